@@ -1,0 +1,1 @@
+"""Controllers acting on nmpc_gym observations (filled in by the agents issue)."""

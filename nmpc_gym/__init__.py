@@ -1,0 +1,23 @@
+"""nmpc_gym: nonlinear plants as Gymnasium reference-tracking tasks, for comparing nonlinear MPC and RL.
+
+Importing the package registers the environments (Gymnasium 1.x has no plugin entry points)::
+
+    import gymnasium as gym
+    import nmpc_gym  # noqa: F401
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", reference="irregular")
+"""
+
+from gymnasium.envs.registration import register, registry
+
+__version__ = "0.1.0"
+
+ENV_IDS = ("nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0")
+_ENTRY_POINTS = ("nmpc_gym.envs.pendulum:InvertedPendulumEnv", "nmpc_gym.envs.vanderpol:VanDerPolEnv",
+                 "nmpc_gym.envs.arm:TwoLinkArmEnv")
+
+for _id, _entry in zip(ENV_IDS, _ENTRY_POINTS, strict=True):
+    if _id not in registry:
+        # Episode length is the env's own ``duration`` (the reference is tabulated for it), so no TimeLimit.
+        register(id=_id, entry_point=_entry, max_episode_steps=None)
+
+__all__ = ["ENV_IDS", "__version__"]

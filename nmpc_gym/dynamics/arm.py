@@ -1,0 +1,200 @@
+"""The 2-link vertical arm as a Pinocchio model: URDF generation/loading and the plant of truth.
+
+The arm moves in the x-y plane, joints rotate about z and gravity points along -y, so q1 is measured
+from the horizontal. Pinocchio's ``aba`` ignores ``model.damping``/``model.friction``; the viscous
+and smooth Coulomb friction of ``ArmParams`` is applied here, as a torque, before calling it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from nmpc_gym.dynamics.params import ArmParams
+
+_TOL = 1e-9
+
+
+def arm_urdf(params: ArmParams) -> str:
+    """A URDF (as a string) of the planar 2-link arm described by ``params``."""
+
+    def link(name: str, m: float, lc: float, inertia: float) -> str:
+        return (f'  <link name="{name}"><inertial><origin xyz="{lc!r} 0 0" rpy="0 0 0"/>'
+                f'<mass value="{m!r}"/><inertia ixx="{inertia!r}" iyy="{inertia!r}" izz="{inertia!r}"'
+                ' ixy="0" ixz="0" iyz="0"/></inertial></link>\n')
+
+    def joint(name: str, parent: str, child: str, x: float, effort: float) -> str:
+        return (f'  <joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
+                f'<origin xyz="{x!r} 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>'
+                f'<limit lower="-1e6" upper="1e6" effort="{effort!r}" velocity="1e6"/></joint>\n')
+
+    p = params
+    return ('<?xml version="1.0"?>\n<robot name="two_link_vertical_arm">\n  <link name="base"/>\n'
+            + link("link1", p.m1, p.lc1, p.I1) + link("link2", p.m2, p.lc2, p.I2)
+            + '  <link name="ee"/>\n'
+            + joint("joint1", "base", "link1", 0.0, p.u_limit1)
+            + joint("joint2", "link1", "link2", p.l1, p.u_limit2)
+            + f'  <joint name="ee_fixed" type="fixed"><parent link="link2"/><child link="ee"/>'
+              f'<origin xyz="{p.l2!r} 0 0" rpy="0 0 0"/></joint>\n</robot>\n')
+
+
+def _build(urdf: str | Path | None, params: ArmParams | None) -> pin.Model:
+    if urdf is None:
+        return pin.buildModelFromXML(arm_urdf(params if params is not None else ArmParams()))
+    path = Path(urdf)
+    if not path.is_file():
+        raise ValueError(f"urdf must be the path of an existing URDF file, got {str(urdf)!r}")
+    return pin.buildModelFromUrdf(str(path))
+
+
+def _planar_2dof(model: pin.Model, source: str) -> None:
+    ok = model.nq == 2 and model.nv == 2 and all(model.joints[i].shortname() == "JointModelRZ"
+                                                 for i in (1, 2))
+    if not ok:
+        kinds = [model.joints[i].shortname() for i in range(1, model.njoints)]
+        raise ValueError(f"{source}: expected two revolute joints about z (JointModelRZ, nq = 2), got {kinds}")
+    M2 = model.jointPlacements[2]
+    for i in (1, 2):
+        c = model.inertias[i].lever
+        if abs(c[1]) > _TOL or abs(c[2]) > _TOL:
+            raise ValueError(f"{source}: the centre of mass of link {i} must lie on its x axis, got {c}")
+    if (not np.allclose(M2.rotation, np.eye(3), atol=_TOL) or abs(M2.translation[1]) > _TOL
+            or abs(M2.translation[2]) > _TOL or not np.allclose(model.jointPlacements[1].rotation, np.eye(3))):
+        raise ValueError(f"{source}: joint 2 must sit on link 1's x axis with no rotation")
+
+
+def arm_params_from_urdf(urdf: str | Path, **overrides: float) -> ArmParams:
+    """ArmParams whose inertial fields are read from a planar 2-DoF URDF.
+
+    The URDF must have two revolute joints about z, joint 2 placed on link 1's x axis and each link's
+    centre of mass on its x axis (the convention of ``arm_urdf``). l2 is read from a frame fixed to
+    link 2 (the end effector) when there is one, else taken as 2 * lc2. Friction, torque limits and g,
+    which a URDF does not carry for us, come from ``overrides`` or the ArmParams defaults.
+    """
+    model = _build(urdf, None)
+    _planar_2dof(model, str(urdf))
+    l2 = None
+    for fr in model.frames:
+        if fr.parentJoint == 2 and fr.type == pin.FrameType.BODY or fr.type == pin.FrameType.FIXED_JOINT:
+            if fr.parentJoint == 2 and abs(fr.placement.translation[0]) > _TOL:
+                l2 = float(fr.placement.translation[0])
+    I = model.inertias
+    values = dict(m1=float(I[1].mass), m2=float(I[2].mass), l1=float(model.jointPlacements[2].translation[0]),
+                  lc1=float(I[1].lever[0]), lc2=float(I[2].lever[0]),
+                  I1=float(I[1].inertia[2, 2]), I2=float(I[2].inertia[2, 2]))
+    values["l2"] = l2 if l2 is not None else 2.0 * values["lc2"]
+    unknown = set(overrides) - {f.name for f in dataclasses.fields(ArmParams)}
+    if unknown:
+        raise ValueError(f"unknown ArmParams fields {sorted(unknown)}; valid: "
+                         f"{[f.name for f in dataclasses.fields(ArmParams)]}")
+    values.update(overrides)
+    return ArmParams(**values)
+
+
+class PinocchioArm:
+    """Plant of truth of the arm: Pinocchio forward dynamics (``pin.aba``) plus our joint friction.
+
+    Args:
+        params: the arm's parameters. With ``urdf=None`` the model is generated from them.
+        dt: control period [s].
+        substeps: RK4 steps per period.
+        urdf: optional path of a planar 2-DoF URDF; its inertial values must agree with ``params``
+            (build ``params`` with ``arm_params_from_urdf``); friction and limits come from ``params``.
+    """
+
+    def __init__(self, params: ArmParams, dt: float, substeps: int, urdf: str | Path | None = None) -> None:
+        self.params = params
+        self.model = _build(urdf, params)
+        _planar_2dof(self.model, str(urdf) if urdf is not None else "generated URDF")
+        if urdf is not None:
+            from_file = arm_params_from_urdf(urdf).inertial
+            bad = {k: (v, getattr(params, k)) for k, v in from_file.items()
+                   if k != "l2" and not math.isclose(v, getattr(params, k), rel_tol=1e-9, abs_tol=1e-12)}
+            if bad:
+                raise ValueError(f"params disagree with the URDF {str(urdf)!r} on {bad} (file, params); "
+                                 "build params with nmpc_gym.dynamics.arm_params_from_urdf(urdf, ...)")
+        self.model.gravity.linear = np.array([0.0, -params.g, 0.0])
+        self.data = self.model.createData()
+        self.dt, self.substeps = float(dt), int(substeps)
+        self._q = np.zeros(2)
+        self._v = np.zeros(2)
+        self._tau = np.zeros(2)
+
+    def acceleration(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """ddq from Pinocchio's ABA with our friction torque subtracted from ``tau``."""
+        p = self.params
+        fr = np.array([p.b1 * dq[0] + p.fc1 * math.tanh(dq[0] / p.coulomb_eps),
+                       p.b2 * dq[1] + p.fc2 * math.tanh(dq[1] / p.coulomb_eps)])
+        return pin.aba(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), tau - fr).copy()
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """RK4 over one control period with ``u`` held; plain floats around ``pin.aba`` for speed."""
+        p = self.params
+        b1, b2, f1, f2, eps = p.b1, p.b2, p.fc1, p.fc2, p.coulomb_eps
+        model, data, qa, va, ta = self.model, self.data, self._q, self._v, self._tau
+        u1, u2 = float(u[0]), float(u[1])
+        tanh = math.tanh
+
+        def acc(q1: float, q2: float, v1: float, v2: float) -> list[float]:
+            qa[0] = q1
+            qa[1] = q2
+            va[0] = v1
+            va[1] = v2
+            ta[0] = u1 - b1 * v1 - f1 * tanh(v1 / eps)
+            ta[1] = u2 - b2 * v2 - f2 * tanh(v2 / eps)
+            return pin.aba(model, data, qa, va, ta).tolist()
+
+        q1, q2, v1, v2 = (float(v) for v in x)
+        h = self.dt / self.substeps
+        hh = 0.5 * h
+        for _ in range(self.substeps):
+            a1, b1_ = acc(q1, q2, v1, v2)
+            v1b, v2b = v1 + hh * a1, v2 + hh * b1_
+            a2, b2_ = acc(q1 + hh * v1, q2 + hh * v2, v1b, v2b)
+            v1c, v2c = v1 + hh * a2, v2 + hh * b2_
+            a3, b3_ = acc(q1 + hh * v1b, q2 + hh * v2b, v1c, v2c)
+            v1d, v2d = v1 + h * a3, v2 + h * b3_
+            a4, b4_ = acc(q1 + h * v1c, q2 + h * v2c, v1d, v2d)
+            h6 = h / 6.0
+            q1 += h6 * (v1 + 2.0 * v1b + 2.0 * v1c + v1d)
+            q2 += h6 * (v2 + 2.0 * v2b + 2.0 * v2c + v2d)
+            v1 += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            v2 += h6 * (b1_ + 2.0 * b2_ + 2.0 * b3_ + b4_)
+        return np.array([q1, q2, v1, v2])
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        return pin.crba(self.model, self.data, np.asarray(q, float)).copy()
+
+    def bias_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """C(q, dq) dq + g(q) from Pinocchio's RNEA with zero acceleration (no friction)."""
+        return pin.rnea(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), np.zeros(2)).copy()
+
+
+def forward_kinematics(q: np.ndarray, params: ArmParams) -> tuple[np.ndarray, np.ndarray]:
+    """Elbow and end-effector positions (x, y) for joint angles q; q may be (2,) or (T, 2)."""
+    q = np.asarray(q, float)
+    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+    elbow = np.stack([params.l1 * np.cos(q1), params.l1 * np.sin(q1)], axis=-1)
+    ee = elbow + np.stack([params.l2 * np.cos(q12), params.l2 * np.sin(q12)], axis=-1)
+    return elbow, ee
+
+
+def inverse_kinematics(p: np.ndarray, params: ArmParams, elbow_sign: float = 1.0) -> np.ndarray:
+    """Joint angles (T, 2) reaching the end-effector points ``p`` (T, 2); q1 is unwrapped over T.
+
+    Raises:
+        ValueError: if a point is out of reach.
+    """
+    p = np.atleast_2d(np.asarray(p, float))
+    l1, l2 = params.l1, params.l2
+    c2 = (np.sum(p**2, axis=1) - l1**2 - l2**2) / (2 * l1 * l2)
+    if np.any(np.abs(c2) > 1.0):
+        k = int(np.argmax(np.abs(c2)))
+        raise ValueError(f"end-effector point {p[k].tolist()} is out of reach of links {l1} and {l2} m")
+    q2 = elbow_sign * np.arccos(np.clip(c2, -1.0, 1.0))
+    q1 = np.arctan2(p[:, 1], p[:, 0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+    return np.stack([np.unwrap(q1), q2], axis=1)

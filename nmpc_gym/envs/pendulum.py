@@ -1,0 +1,69 @@
+"""nmpc_gym/InvertedPendulum-v0."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nmpc_gym.dynamics import PendulumParams
+from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.rendering import Canvas
+from nmpc_gym.references import ReferenceProfile
+
+
+class InvertedPendulumEnv(TrackingEnv):
+    """Track an angle reference with a torque-driven pendulum held about its unstable upright position.
+
+    ## Description
+    A point mass m on a massless rod of length l, driven by a torque u at the pivot, with viscous
+    friction b: ``m l^2 theta'' = u + m g l sin(theta) - b theta'``; theta is measured from upright
+    (theta = 0 is the unstable equilibrium). Integrated with RK4 (2 sub-steps per period by default).
+    The task is to make theta follow a reference.
+
+    ## Action Space
+    ``Box(-u_limit, u_limit, (1,), float64)``: the pivot torque in N m (default limit 20 N m, about
+    2 m g l). Finite actions outside the limits are saturated (``info["saturated"]``).
+
+    ## Observation Space
+    ``Box((2 + preview + 1,), float64)``: ``[theta, dtheta, r(t), r(t + dt), ..., r(t + preview dt)]``;
+    see ``TrackingTask``. Bounds: |theta| <= 8 pi rad, |dtheta| <= 100 rad/s, references within
+    |r| <= 8 pi.
+
+    ## Rewards
+    ``-( (theta - r)^2 + 1e-4 u^2 )`` per step, at the new time; ``info["stage_cost"]`` is its negative.
+
+    ## Starting State
+    theta, dtheta uniform in +-0.05 about 0 (``initial_state_range``), or ``options["initial_state"]``.
+
+    ## Episode End
+    Truncation after ``duration`` (default 6 s = 600 steps). Termination when the state leaves its
+    bounds or becomes non-finite (``info["diverged"]``).
+
+    ## Arguments
+    ``params`` (PendulumParams), ``reference`` ("random" (default), "step", "sine", "irregular", a
+    callable r(t) or an array), ``preview`` (50), ``dt`` (0.01 s), ``substeps`` (2), ``duration`` (6 s),
+    ``initial_state_range``, ``measurement_noise`` (std per state), ``input_disturbance`` (N m, added
+    from ``disturbance_start``), ``render_mode`` ("rgb_array" or "human").
+    Named references: step 0 -> 0.5 rad at 0.2 s; sine 0.5 sin(2 pi 0.5 t); irregular with A = 0.5.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    PARAMS_TYPE = PendulumParams
+    PROFILE = ReferenceProfile(operating_point=(0.0,), amplitude=(0.5,), start=(0.0,), step_size=(0.5,))
+    NOMINAL_STATE = (0.0, 0.0)
+    INITIAL_STATE_RANGE = (0.05, 0.05)
+    STATE_LIMIT = (8 * np.pi, 100.0)
+    OUTPUT_WEIGHTS = (1.0,)
+    INPUT_WEIGHTS = (1e-4,)
+
+    def _canvas(self) -> Canvas:
+        return Canvas(extent=1.3 * self.params.l)
+
+    def _draw(self, canvas: Canvas, x: np.ndarray, r: np.ndarray) -> None:
+        l = self.params.l
+        canvas.line((0, 0), (l * np.sin(r[0]), l * np.cos(r[0])), 0.04 * l, (170, 210, 250))
+        tip = (l * np.sin(x[0]), l * np.cos(x[0]))
+        canvas.line((0, 0), tip, 0.06 * l, (40, 60, 90))
+        canvas.circle(tip, 0.08 * l, (200, 60, 40))
+        canvas.circle((0, 0), 0.04 * l, (0, 0, 0))

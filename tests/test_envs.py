@@ -1,0 +1,204 @@
+import dataclasses
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import nmpc_gym
+from nmpc_gym.dynamics import ArmParams, PendulumParams, arm_urdf
+
+IDS = list(nmpc_gym.ENV_IDS)
+# The only warnings we accept, both from the checkers' advice for RL: actions are in physical units
+# (N m) and float64 so that MPC agents and the plant agree to machine precision (see README).
+ACCEPTED = ("symmetric and normalized", "dtype float64")
+
+
+def rollout(env, seed, n=120):
+    obs, info = env.reset(seed=seed)
+    out = [obs]
+    rng = np.random.default_rng(123)
+    for _ in range(n):
+        obs, reward, term, trunc, info = env.step(rng.uniform(-1, 1, env.action_space.shape) * env.action_space.high)
+        out += [obs, np.array([reward]), info["state"]]
+        if term or trunc:
+            break
+    return np.concatenate(out)
+
+
+def test_registered_ids():
+    assert all(i in gym.registry for i in IDS)
+    env = gym.make("nmpc_gym:nmpc_gym/TwoLinkArm-v0")
+    assert env.unwrapped.task.nu == 2
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_checker(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert all(any(a in str(w.message) for a in ACCEPTED) for w in caught), [str(w.message) for w in caught]
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_sb3_checker(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_check_env(gym.make(env_id), warn=True)
+    assert all(any(a in str(w.message) for a in ACCEPTED) for w in caught), [str(w.message) for w in caught]
+
+
+@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("reference", ["random", "irregular"])
+def test_same_seed_same_episode_bit_for_bit(env_id, reference):
+    kw = dict(reference=reference, measurement_noise=0.01)
+    a = rollout(gym.make(env_id, **kw), seed=7)
+    b = rollout(gym.make(env_id, **kw), seed=7)
+    assert a.tobytes() == b.tobytes()
+    assert a.tobytes() != rollout(gym.make(env_id, **kw), seed=8).tobytes()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_observation_layout_info_and_task(env_id):
+    env = gym.make(env_id, reference="irregular", preview=7)
+    task = env.unwrapped.task
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (task.obs_dim,) == env.observation_space.shape
+    x, ref = task.split(obs)
+    np.testing.assert_array_equal(x, info["state"])
+    np.testing.assert_array_equal(ref[0], info["reference"])
+    obs2, reward, term, trunc, info2 = env.step(np.zeros(task.nu))
+    np.testing.assert_array_equal(task.split(obs2)[1][0], ref[1])  # the preview moves by one sample
+    assert info2["time"] == pytest.approx(task.dt)
+    np.testing.assert_array_equal(info2["output"], info2["state"][task.output_index])
+    e = info2["output"] - info2["reference"]
+    assert reward == pytest.approx(-np.sum(task.output_weights * e**2))
+    assert info2["stage_cost"] == -reward
+    assert env.unwrapped.params is task.params
+    for key in ("state", "output", "reference"):  # fresh arrays, never views of env internals
+        info2[key][...] = 1e3
+    assert not np.any(env.unwrapped._x == 1e3)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_duration_truncates(env_id):
+    env = gym.make(env_id, duration=0.05)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(env.action_space.shape))[3] for _ in range(5)]
+    assert flags == [False] * 4 + [True]
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_bad_actions(env_id):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    nu = env.action_space.shape[0]
+    with pytest.raises(ValueError, match=rf"shape \({nu},\)"):
+        env.step(np.zeros(nu + 1))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.full(nu, np.nan))
+    _, _, _, _, info = env.step(np.full(nu, 1e6))
+    assert info["saturated"]
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(reference="nope"), "valid names"), (dict(dt=0.0), "dt"), (dict(dt=-0.01), "dt"),
+    (dict(preview=-1), "preview"), (dict(duration=0.0), "duration"), (dict(render_mode="ascii"), "render_mode"),
+    (dict(measurement_noise=-1.0), "measurement_noise"), (dict(initial_state_range=[1.0]), "initial_state_range"),
+    (dict(params=ArmParams()), "PendulumParams"), (dict(substeps=0), "substeps"),
+    (dict(input_disturbance=[1.0, 2.0]), "input_disturbance"),
+])
+def test_bad_kwargs(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        env = gym.make("nmpc_gym/InvertedPendulum-v0", **kwargs)
+        env.reset(seed=0)
+
+
+def test_bad_reset_options_and_reference_out_of_bounds():
+    env = gym.make("nmpc_gym/InvertedPendulum-v0")
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"x0": 1})
+    with pytest.raises(ValueError, match="outside the state limits"):
+        env.reset(options={"initial_state": [1e3, 0.0]})
+    with pytest.raises(ValueError, match="leaves the output limits"):
+        gym.make("nmpc_gym/InvertedPendulum-v0", reference=lambda t: np.array([1e3])).reset(seed=0)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_divergence_terminates_without_non_finite_values(env_id):
+    env = gym.make(env_id, input_disturbance=1e5)
+    obs, _ = env.reset(seed=0)
+    for _ in range(600):
+        obs, reward, term, trunc, info = env.step(np.zeros(env.action_space.shape))
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward) and env.observation_space.contains(obs)
+        if term:
+            break
+    assert term and info["diverged"]
+
+
+def test_mismatched_params_and_initial_state_option():
+    p = dataclasses.replace(PendulumParams(), m=1.2)
+    env = gym.make("nmpc_gym/InvertedPendulum-v0", params=p)
+    assert env.unwrapped.task.params.m == 1.2
+    obs, info = env.reset(seed=0, options={"initial_state": [0.1, 0.0]})
+    np.testing.assert_array_equal(info["state"], [0.1, 0.0])
+
+
+def test_input_disturbance_starts_on_time():
+    base = gym.make("nmpc_gym/VanDerPol-v0", disturbance_start=0.05, initial_state_range=0.0)
+    dist = gym.make("nmpc_gym/VanDerPol-v0", input_disturbance=2.0, disturbance_start=0.05, initial_state_range=0.0)
+    xa = [base.reset(seed=0)[1]["state"]] + [base.step(np.zeros(1))[4]["state"] for _ in range(8)]
+    xb = [dist.reset(seed=0)[1]["state"]] + [dist.step(np.zeros(1))[4]["state"] for _ in range(8)]
+    np.testing.assert_array_equal(xa[:6], xb[:6])
+    assert not np.array_equal(xa[6], xb[6])
+
+
+def test_arm_paths_and_user_urdf(tmp_path):
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", reference="circle")
+    env.reset(seed=0)
+    u = env.unwrapped
+    from nmpc_gym.dynamics import forward_kinematics
+    from nmpc_gym.envs.arm import PATH_CENTRE_Q
+
+    _, ee = forward_kinematics(u._ref.reshape(-1, 2), u.params)
+    _, centre = forward_kinematics(np.array(PATH_CENTRE_Q), u.params)
+    np.testing.assert_allclose(np.linalg.norm(ee - centre, axis=1), 0.2, atol=1e-9)
+    gym.make("nmpc_gym/TwoLinkArm-v0", reference="figure8").reset(seed=0)
+    p = dataclasses.replace(ArmParams(), l1=0.3, l2=0.25, lc1=0.15, lc2=0.12, m2=0.4, I1=0.01, I2=0.003)
+    path = tmp_path / "lab_arm.urdf"
+    path.write_text(arm_urdf(p))
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", urdf=path, reference="step")
+    assert env.unwrapped.params == p
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_render_rgb_array(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (400, 400, 3) and frame.dtype == np.uint8
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) >= 3  # background, plant, reference
+
+
+def test_render_human_with_pygame():
+    pytest.importorskip("pygame")
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", render_mode="human")
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_make_vec(env_id):
+    envs = gym.make_vec(env_id, num_envs=2, reference="irregular")
+    obs, _ = envs.reset(seed=3)
+    assert obs.shape == (2,) + gym.make(env_id).observation_space.shape
+    obs, rew, term, trunc, info = envs.step(np.zeros((2,) + envs.single_action_space.shape))
+    assert np.all(np.isfinite(obs)) and rew.shape == (2,)
+    envs.close()
