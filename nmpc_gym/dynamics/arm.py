@@ -132,39 +132,44 @@ class PinocchioArm:
         return pin.aba(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), tau - fr).copy()
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """RK4 over one control period with ``u`` held; plain floats around ``pin.aba`` for speed."""
+        """RK4 over one control period with ``u`` held (a new array).
+
+        The hot path of the env: Python floats around ``pin.aba`` (a 2-DoF state makes numpy
+        temporaries the dominant cost), friction applied to the torque before each call.
+        """
         p = self.params
-        b1, b2, f1, f2, eps = p.b1, p.b2, p.fc1, p.fc2, p.coulomb_eps
-        model, data, qa, va, ta = self.model, self.data, self._q, self._v, self._tau
+        b1, b2, f1, f2, ieps = p.b1, p.b2, p.fc1, p.fc2, 1.0 / p.coulomb_eps
+        aba, model, data, qa, va, ta = pin.aba, self.model, self.data, self._q, self._v, self._tau
         u1, u2 = float(u[0]), float(u[1])
         tanh = math.tanh
-
-        def acc(q1: float, q2: float, v1: float, v2: float) -> list[float]:
-            qa[0] = q1
-            qa[1] = q2
-            va[0] = v1
-            va[1] = v2
-            ta[0] = u1 - b1 * v1 - f1 * tanh(v1 / eps)
-            ta[1] = u2 - b2 * v2 - f2 * tanh(v2 / eps)
-            return pin.aba(model, data, qa, va, ta).tolist()
-
-        q1, q2, v1, v2 = (float(v) for v in x)
+        q1, q2, v1, v2 = x.tolist()
         h = self.dt / self.substeps
-        hh = 0.5 * h
+        hh, h6 = 0.5 * h, h / 6.0
         for _ in range(self.substeps):
-            a1, b1_ = acc(q1, q2, v1, v2)
-            v1b, v2b = v1 + hh * a1, v2 + hh * b1_
-            a2, b2_ = acc(q1 + hh * v1, q2 + hh * v2, v1b, v2b)
-            v1c, v2c = v1 + hh * a2, v2 + hh * b2_
-            a3, b3_ = acc(q1 + hh * v1b, q2 + hh * v2b, v1c, v2c)
-            v1d, v2d = v1 + h * a3, v2 + h * b3_
-            a4, b4_ = acc(q1 + h * v1c, q2 + h * v2c, v1d, v2d)
-            h6 = h / 6.0
-            q1 += h6 * (v1 + 2.0 * v1b + 2.0 * v1c + v1d)
-            q2 += h6 * (v2 + 2.0 * v2b + 2.0 * v2c + v2d)
-            v1 += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            v2 += h6 * (b1_ + 2.0 * b2_ + 2.0 * b3_ + b4_)
-        return np.array([q1, q2, v1, v2])
+            # stage 1 at (q, v)
+            qa[0], qa[1], va[0], va[1] = q1, q2, v1, v2
+            ta[0], ta[1] = u1 - b1 * v1 - f1 * tanh(v1 * ieps), u2 - b2 * v2 - f2 * tanh(v2 * ieps)
+            a1, c1 = aba(model, data, qa, va, ta).tolist()
+            # stage 2 at (q + h/2 v, v + h/2 a1)
+            w1, w2 = v1 + hh * a1, v2 + hh * c1
+            qa[0], qa[1], va[0], va[1] = q1 + hh * v1, q2 + hh * v2, w1, w2
+            ta[0], ta[1] = u1 - b1 * w1 - f1 * tanh(w1 * ieps), u2 - b2 * w2 - f2 * tanh(w2 * ieps)
+            a2, c2 = aba(model, data, qa, va, ta).tolist()
+            # stage 3 at (q + h/2 w, v + h/2 a2)
+            z1, z2 = v1 + hh * a2, v2 + hh * c2
+            qa[0], qa[1], va[0], va[1] = q1 + hh * w1, q2 + hh * w2, z1, z2
+            ta[0], ta[1] = u1 - b1 * z1 - f1 * tanh(z1 * ieps), u2 - b2 * z2 - f2 * tanh(z2 * ieps)
+            a3, c3 = aba(model, data, qa, va, ta).tolist()
+            # stage 4 at (q + h z, v + h a3)
+            s1, s2 = v1 + h * a3, v2 + h * c3
+            qa[0], qa[1], va[0], va[1] = q1 + h * z1, q2 + h * z2, s1, s2
+            ta[0], ta[1] = u1 - b1 * s1 - f1 * tanh(s1 * ieps), u2 - b2 * s2 - f2 * tanh(s2 * ieps)
+            a4, c4 = aba(model, data, qa, va, ta).tolist()
+            q1 += h6 * (v1 + 2.0 * (w1 + z1) + s1)
+            q2 += h6 * (v2 + 2.0 * (w2 + z2) + s2)
+            v1 += h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            v2 += h6 * (c1 + 2.0 * (c2 + c3) + c4)
+        return np.array((q1, q2, v1, v2))
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         return pin.crba(self.model, self.data, np.asarray(q, float)).copy()
