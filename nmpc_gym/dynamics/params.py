@@ -36,6 +36,7 @@ class PlantParams:
     STATE_NAMES: ClassVar[tuple[str, ...]]
     INPUT_NAMES: ClassVar[tuple[str, ...]]
     OUTPUT_INDEX: ClassVar[tuple[int, ...]]
+    VELOCITY_INDEX: ClassVar[tuple[int, ...]]  # state index of each output's time derivative
     _POSITIVE: ClassVar[tuple[str, ...]] = ()
     _NONNEG: ClassVar[tuple[str, ...]] = ()
 
@@ -82,6 +83,7 @@ class PendulumParams(PlantParams):
     STATE_NAMES: ClassVar[tuple[str, ...]] = ("theta", "dtheta")
     INPUT_NAMES: ClassVar[tuple[str, ...]] = ("torque",)
     OUTPUT_INDEX: ClassVar[tuple[int, ...]] = (0,)
+    VELOCITY_INDEX: ClassVar[tuple[int, ...]] = (1,)
     _POSITIVE: ClassVar[tuple[str, ...]] = ("m", "l", "u_limit")
     _NONNEG: ClassVar[tuple[str, ...]] = ("b", "g")
 
@@ -101,6 +103,7 @@ class VanDerPolParams(PlantParams):
     STATE_NAMES: ClassVar[tuple[str, ...]] = ("x", "dx")
     INPUT_NAMES: ClassVar[tuple[str, ...]] = ("u",)
     OUTPUT_INDEX: ClassVar[tuple[int, ...]] = (0,)
+    VELOCITY_INDEX: ClassVar[tuple[int, ...]] = (1,)
     _POSITIVE: ClassVar[tuple[str, ...]] = ("u_limit",)
 
     @property
@@ -138,6 +141,7 @@ class ArmParams(PlantParams):
     STATE_NAMES: ClassVar[tuple[str, ...]] = ("q1", "q2", "dq1", "dq2")
     INPUT_NAMES: ClassVar[tuple[str, ...]] = ("tau1", "tau2")
     OUTPUT_INDEX: ClassVar[tuple[int, ...]] = (0, 1)
+    VELOCITY_INDEX: ClassVar[tuple[int, ...]] = (2, 3)
     _POSITIVE: ClassVar[tuple[str, ...]] = ("m1", "m2", "l1", "l2", "I1", "I2", "coulomb_eps",
                                             "u_limit1", "u_limit2")
     _NONNEG: ClassVar[tuple[str, ...]] = ("lc1", "lc2", "g", "b1", "b2", "fc1", "fc2")
