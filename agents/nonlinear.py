@@ -33,6 +33,39 @@ from nmpc_gym.envs.base import TrackingTask
 DIVERGENCE_LIMIT = 1e6  # |predicted output| beyond this is treated as a diverging prediction
 
 
+_TROUBLE = {1: "diverging prediction", 2: "ill-conditioned dynamic matrix"}
+
+
+@njit(cache=True)
+def _fd_sensitivity(Y, delta):
+    """Step responses S (N, ny, nu) from rollouts Y (1 + nu, N, ny): row 0 free, row 1 + k input k stepped."""
+    nu = Y.shape[0] - 1
+    N, ny = Y.shape[1], Y.shape[2]
+    S = np.empty((N, ny, nu))
+    for i in range(N):
+        for j in range(ny):
+            for k in range(nu):
+                S[i, j, k] = (Y[1 + k, i, j] - Y[0, i, j]) / delta
+    return S
+
+
+@njit(cache=True)
+def _move(free, S, r_hat, phi, n_u, w, lam_abs, lam_rel, u_prev, u_max):
+    """(u, y_hat(t+1|t), status) from the free response, step responses and targets (status 0 = ok)."""
+    N, ny, nu = S.shape
+    if not (np.all(np.isfinite(free)) and np.all(np.isfinite(S))) or np.abs(free).max() > DIVERGENCE_LIMIT:
+        return u_prev.copy(), free[0].copy(), 1
+    E = np.empty(N * ny)
+    for i in range(N):
+        for j in range(ny):
+            E[i * ny + j] = r_hat[i, j] - free[i, j] - phi[j]
+    du, ok = first_moves(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, MAX_CONDITION)
+    if not ok:
+        return u_prev.copy(), free[0].copy(), 2
+    u = np.minimum(np.maximum(u_prev + du, -u_max), u_max)
+    return u, free[0] + S[0] @ (u - u_prev), 0
+
+
 @njit(cache=True)
 def _update_disturbance(d, B, ex, out, vel, dt, gain, d_max):
     """d + gain * pinv(Gamma) e, Gamma = [dt^2/2 B; dt B] = d[y; dy](t+1)/du, clipped to +-d_max.
@@ -113,7 +146,7 @@ class NonlinearDMC(AgentBase):
         self.delta = float(delta)
         self.use_preview = bool(use_preview)
         self.disturbance_gain = float(disturbance_gain)
-        nu, ny, N = task.nu, task.ny, horizons.N
+        nu, N = task.nu, horizons.N
         # output weights over the horizon, alpha_i per step (SnMPC) times the task's output weights
         self.w = (alpha[:, None] * task.output_weights[None, :]).reshape(-1)
         # rollout inputs: row 0 the free response, row 1 + k the step on input k
@@ -133,33 +166,25 @@ class NonlinearDMC(AgentBase):
         self.y_pred = self.x_pred = None
 
     def _control(self, x: np.ndarray, R: np.ndarray) -> np.ndarray:
-        h, model, nu = self.h, self.model, self.task.nu
+        h, model = self.h, self.model
         y_m = x[self._out]
         if self.disturbance_gain > 0 and self.x_pred is not None:
             # one-step prediction error of the full state -> input disturbance (least squares)
             self.d = _update_disturbance(self.d, model.input_gain(x), x - self.x_pred, self._out, self._vel,
                                          model.dt, self.disturbance_gain, self.u_max)
         phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
-        u0 = self.u_prev + self.d
+        self._U[:] = self.u_prev + self.d
         if self.sensitivity == "fd":
-            self._U[:] = u0
             self._U[1:] += self._steps
             Y = model.rollout_outputs(x, self._U, h.N)
-            free = Y[0]
-            S = (Y[1:] - free[None]).transpose(1, 2, 0) / self.delta  # (N, ny, nu)
+            S = _fd_sensitivity(Y, self.delta)
         else:
-            self._U[0] = u0
-            free = model.rollout_outputs(x, self._U[:1], h.N)[0]
+            Y = model.rollout_outputs(x, self._U[:1], h.N)
             S = self._i2[:, None, None] * model.input_gain(x)[None]
-        if not (np.abs(free).max() < DIVERGENCE_LIMIT and np.isfinite(S).all()):
-            raise NumericalTrouble("diverging prediction")
-        E = (targets(R, h.N, self.use_preview) - free - phi).reshape(-1)
-        du, ok = first_moves(S, h.n_u, self.w, h.lam_abs, h.lam_rel, E, self.u_prev, self.u_max, MAX_CONDITION)
-        if not ok:
-            raise NumericalTrouble("ill-conditioned dynamic matrix")
-        u = np.clip(self.u_prev + du, -self.u_max, self.u_max)
-        du = u - self.u_prev
-        self.y_pred = free[0] + S[0] @ du
+        u, self.y_pred, status = _move(Y[0], S, targets(R, h.N, self.use_preview), phi, h.n_u, self.w, h.lam_abs,
+                                       h.lam_rel, self.u_prev, self.u_max)
+        if status:
+            raise NumericalTrouble(_TROUBLE[status])
         if self.disturbance_gain > 0:
             self.x_pred = model.step(x, u + self.d)
         return u

@@ -1,9 +1,11 @@
-"""Speed benchmarks: env steps/s against Gymnasium's Pendulum-v1 measured in the same run.
+"""Speed benchmarks: env steps/s (against Gymnasium's Pendulum-v1 in the same run) and agent act() times.
 
-    python scripts/benchmark.py [--envs] [--steps 20000] [--repeats 5] [--json out.json]
+    python scripts/benchmark.py [--only envs|agents] [--steps 20000] [--repeats 5] [--json out.json]
 
-Each env is stepped through ``gym.make`` with a fixed mid-range action and reset when an episode ends
-(so resets count, as for Pendulum-v1); the best of ``--repeats`` timings is kept.
+Envs: each is stepped through ``gym.make`` with a fixed action and reset when an episode ends (resets
+count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: every MPC/PID agent with
+its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular"
+reference (after one warm-up episode for the JIT); act() times are reported as p50 / p95 / max.
 """
 
 from __future__ import annotations
@@ -20,10 +22,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import agents  # noqa: E402
 import nmpc_gym  # noqa: E402
 
 REFERENCE_ENV = "Pendulum-v1"
 TARGETS = {"nmpc_gym/InvertedPendulum-v0": 0.7, "nmpc_gym/VanDerPol-v0": 0.7, "nmpc_gym/TwoLinkArm-v0": 0.4}
+# p50 act() targets [ms] (issue 3): nMPC and SnMPC 0.1 on the SISO plants and 0.2 on the arm, PIDnMPC 0.03
+AGENT_TARGETS_MS = {"nmpc": (0.1, 0.1, 0.2), "snmpc": (0.1, 0.1, 0.2), "pidnmpc": (0.03, 0.03, 0.03)}
+BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc")
 
 
 def env_steps_per_second(env_id: str, steps: int, repeats: int, seed: int = 0) -> float:
@@ -57,23 +63,64 @@ def bench_envs(steps: int, repeats: int) -> dict:
     return rows
 
 
+def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> np.ndarray:
+    """act() wall times [s] of one agent over ``episodes`` closed-loop episodes (after a warm-up one)."""
+    env = gym.make(env_id, reference="irregular")
+    agent = agents.make(name, env)
+    times = []
+    for ep in range(episodes + 1):
+        obs, _ = env.reset(seed=seed + ep)
+        agent.reset(seed=seed + ep)
+        done = False
+        while not done:
+            u = agent.act(obs)
+            if ep:
+                times.append(agent.last_info["compute_time"])
+            obs, _, term, trunc, _ = env.step(u)
+            done = term or trunc
+    return np.array(times)
+
+
+def bench_agents(episodes: int) -> dict:
+    rows = {}
+    for name in BENCH_AGENTS:
+        for i, env_id in enumerate(nmpc_gym.ENV_IDS):
+            t = agent_act_times(env_id, name, episodes) * 1e3
+            row = {"p50_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max())}
+            if name in AGENT_TARGETS_MS:
+                row["target_p50_ms"] = AGENT_TARGETS_MS[name][i]
+                row["ok"] = row["p50_ms"] <= row["target_p50_ms"]
+            rows[f"{name} {env_id}"] = row
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
     parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
+    parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
+    parser.add_argument("--only", choices=("envs", "agents"), default=None, help="run one part only")
     parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
-    if args.steps < 1 or args.repeats < 1:
-        parser.error("--steps and --repeats must be >= 1")
-    results = {"envs": bench_envs(args.steps, args.repeats),
-               "versions": {"python": platform.python_version(), "numpy": np.__version__,
-                            "gymnasium": gym.__version__, "nmpc_gym": nmpc_gym.__version__},
-               "machine": platform.platform()}
-    print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")
-    for env_id, row in results["envs"].items():
-        target = f">={row['target_ratio']:.2f}" if "target_ratio" in row else ""
-        flag = "" if row.get("ok", True) else "  BELOW TARGET"
-        print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
+    if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
+        parser.error("--steps, --repeats and --episodes must be >= 1")
+    results: dict = {"versions": {"python": platform.python_version(), "numpy": np.__version__,
+                                  "gymnasium": gym.__version__, "nmpc_gym": nmpc_gym.__version__},
+                     "machine": platform.platform()}
+    if args.only in (None, "envs"):
+        results["envs"] = bench_envs(args.steps, args.repeats)
+        print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")
+        for env_id, row in results["envs"].items():
+            target = f">={row['target_ratio']:.2f}" if "target_ratio" in row else ""
+            flag = "" if row.get("ok", True) else "  BELOW TARGET"
+            print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
+    if args.only in (None, "agents"):
+        results["agents"] = bench_agents(args.episodes)
+        print(f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s}")
+        for key, row in results["agents"].items():
+            target = f"<={row['target_p50_ms']:.2f}" if "target_p50_ms" in row else ""
+            flag = "" if row.get("ok", True) else "  ABOVE TARGET"
+            print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s}{flag}")
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     return 0
