@@ -15,7 +15,7 @@ $(VENV)/.installed: pyproject.toml
 setup: $(VENV)/.installed
 
 demo: setup
-	$(PY) scripts/demo.py
+	$(PY) scripts/evaluate.py --out runs/evaluate
 
 test: setup
 	$(PY) -m pytest -q

@@ -21,9 +21,10 @@ def test_readme_quickstart_is_two_make_targets_and_ci_runs_the_test_one():
     assert "make test" in (ROOT / ".ci" / "run").read_text()
 
 
-def test_demo_script_runs(tmp_path):
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "demo.py"), "--out", str(tmp_path)],
-                         capture_output=True, text=True, timeout=300)
+def test_evaluate_script_is_importable_and_thin(tmp_path):
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--envs", "nmpc_gym/VanDerPol-v0",
+                          "--agents", "pid", "--references", "sine", "--seeds", "0", "--duration", "1",
+                          "--workers", "1", "--no-figures", "--out", str(tmp_path / "run")],
+                         capture_output=True, text=True, timeout=300, check=False)
     assert out.returncode == 0, out.stderr
-    for stem in ("InvertedPendulum-v0", "VanDerPol-v0", "TwoLinkArm-v0"):
-        assert (tmp_path / f"{stem}.npz").is_file()
+    assert "Evaluation summary" in out.stdout and (tmp_path / "run" / "metrics.csv").is_file()

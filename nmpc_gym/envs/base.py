@@ -12,7 +12,7 @@ from numba import njit
 
 from nmpc_gym.dynamics import Model, PlantParams, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
-from nmpc_gym.references import ReferenceProfile, ReferenceSpec, build_reference
+from nmpc_gym.references import BASE_REFERENCES, ReferenceProfile, ReferenceSpec, build_reference
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,6 +176,11 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     def _paths(self) -> Mapping[str, Callable[[np.ndarray], np.ndarray]]:
         """Extra named references of this plant."""
         return {}
+
+    @property
+    def reference_names(self) -> tuple[str, ...]:
+        """The named references this env accepts."""
+        return BASE_REFERENCES + tuple(self._paths())
 
     def _draw(self, canvas: Canvas, x: np.ndarray, r: np.ndarray) -> None:  # pragma: no cover
         raise NotImplementedError

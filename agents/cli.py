@@ -1,0 +1,85 @@
+"""Command lines composing the harness (nmpc_gym.evaluation) with the agents; see scripts/."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import nmpc_gym
+from agents import AGENT_NAMES, make
+from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
+from nmpc_gym.evaluation.runner import EvalConfig, RunDirectoryError, evaluate, specs
+
+DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc")
+DEFAULT_REFERENCES = ("step", "sine", "irregular")
+DEFAULT_SEEDS = (0, 1, 2, 3, 4)
+
+
+def evaluate_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="nmpc-gym-evaluate",
+        description="Evaluate agents on nmpc_gym envs: metrics.csv, episodes/*.npz, summary.md, figures/ and "
+                    "run.json in --out. Rerunning the same command resumes an interrupted run.")
+    p.add_argument("--envs", nargs="+", default=list(nmpc_gym.ENV_IDS), help="env ids (default: all three)")
+    p.add_argument("--agents", nargs="+", default=list(DEFAULT_AGENTS), help=f"agents, from {list(AGENT_NAMES)}")
+    p.add_argument("--references", nargs="+", default=list(DEFAULT_REFERENCES), help="reference names")
+    p.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS), help="episode seeds")
+    p.add_argument("--mismatch", nargs="+", type=float, default=[1.0],
+                   help="factors on the model's mismatch parameter (pendulum m, Van der Pol mu, arm m2); each "
+                        "model-based agent is run once per factor (default 1.0: perfect model)")
+    p.add_argument("--disturbance", type=float, default=0.0, help="constant input disturbance on the plant")
+    p.add_argument("--noise", type=float, default=0.0, help="std of the measurement noise on the state")
+    p.add_argument("--duration", type=float, default=None, help="episode length [s] (default: the env's, 6 s)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="run directory (default runs/evaluate)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    return p
+
+
+def evaluate_main(argv: list[str] | None = None) -> int:
+    args = evaluate_parser().parse_args(argv)
+    unknown = [a for a in args.agents if a not in AGENT_NAMES]
+    if unknown:
+        print(f"error: unknown agent(s) {unknown}; valid: {list(AGENT_NAMES)}", file=sys.stderr)
+        return 2
+    config = EvalConfig(envs=tuple(args.envs), references=tuple(args.references), seeds=tuple(args.seeds),
+                        agents=specs(args.agents, args.mismatch, args.disturbance, args.noise),
+                        duration=args.duration)
+    n = len(config.jobs())
+    try:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, desc="episodes", unit="ep", file=sys.stderr)
+    except ImportError:  # pragma: no cover - tqdm comes with the rl extra
+        bar = None
+    failed = []
+
+    def progress(row: dict) -> None:
+        if row.get("failed") is True:
+            failed.append(row)
+        if bar is not None:
+            bar.update(1)
+
+    t0 = time.perf_counter()
+    try:
+        rows = evaluate(config, args.out, make, workers=args.workers, progress=progress)
+    except (ValueError, RunDirectoryError) as exc:
+        if bar is not None:
+            bar.close()
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - t0
+    summary = summary_markdown(read_rows(args.out))
+    (args.out / "summary.md").write_text(summary)
+    figures = [] if args.no_figures else write_figures(args.out, read_rows(args.out))
+    print(summary)
+    for row in failed:
+        print(f"FAILED {row['agent']} on {row['env']} {row['reference']} seed {row['seed']}: {row['error']}")
+    print(f"{len(rows)} episodes in {args.out}/ ({n} in the matrix, {wall:.1f} s this run, "
+          f"{args.workers} worker(s)); summary: {args.out / 'summary.md'}"
+          + (f"; figures: {args.out / 'figures'}/" if figures else ""))
+    return 0

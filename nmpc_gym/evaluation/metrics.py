@@ -1,0 +1,148 @@
+"""Tracking, transient, effort and compute metrics as pure numpy functions.
+
+Signals are arrays over time (axis 0), one column per output or input; per-output metrics return one
+value per column. ``t`` is in seconds and ``dt`` is the sampling period.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+TRANSIENT_TIME = 0.5  # [s] errors before this are excluded from the "after the transient" metrics
+SETTLING_BAND = 0.02  # 2 % settling band
+
+
+def _2d(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    return a[:, None] if a.ndim == 1 else a
+
+
+def rmse(e: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.mean(_2d(e) ** 2, axis=0))
+
+
+def iae(e: np.ndarray, dt: float) -> np.ndarray:
+    """Integral of |e| (rectangle rule)."""
+    return np.sum(np.abs(_2d(e)), axis=0) * dt
+
+
+def ise(e: np.ndarray, dt: float) -> np.ndarray:
+    return np.sum(_2d(e) ** 2, axis=0) * dt
+
+
+def itae(e: np.ndarray, t: np.ndarray, dt: float) -> np.ndarray:
+    return np.sum(np.asarray(t)[:, None] * np.abs(_2d(e)), axis=0) * dt
+
+
+def normalized_rmse(e: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """RMSE(e) / std(r); NaN where the reference is constant (std < 1e-12)."""
+    s = np.std(_2d(r), axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(s > 1e-12, rmse(e) / np.where(s > 1e-12, s, 1.0), np.nan)
+
+
+def max_abs(e: np.ndarray) -> np.ndarray:
+    return np.max(np.abs(_2d(e)), axis=0)
+
+
+def step_response(y: np.ndarray, t: np.ndarray, y0: np.ndarray, yf: np.ndarray, t_step: float) -> dict[str, np.ndarray]:
+    """Overshoot [%], 10-90 % rise time [s] and 2 % settling time [s] after a step at ``t_step``.
+
+    Times are measured from ``t_step``; NaN when the response never rises / settles. Overshoot is
+    relative to the step size |yf - y0| and 0 when the response stays on its side of yf.
+    """
+    y = _2d(y)
+    t = np.asarray(t, float)
+    after = t >= t_step
+    ys, ts = y[after], t[after] - t_step
+    size = np.asarray(yf, float) - np.asarray(y0, float)
+    n = y.shape[1]
+    over, rise, settle = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    for i in range(n):
+        if abs(size[i]) < 1e-12 or len(ys) == 0:
+            continue
+        frac = (ys[:, i] - y0[i]) / size[i]  # 0 before, 1 at the target
+        over[i] = max(0.0, float(frac.max() - 1.0)) * 100.0
+        t10 = np.nonzero(frac >= 0.1)[0]
+        t90 = np.nonzero(frac >= 0.9)[0]
+        if len(t10) and len(t90):
+            rise[i] = ts[t90[0]] - ts[t10[0]]
+        outside = np.nonzero(np.abs(frac - 1.0) > SETTLING_BAND)[0]
+        if len(outside) == 0:
+            settle[i] = 0.0
+        elif outside[-1] < len(ts) - 1:
+            settle[i] = ts[outside[-1] + 1]
+    return {"overshoot_pct": over, "rise_time": rise, "settling_time": settle}
+
+
+def control_effort(u: np.ndarray, dt: float) -> np.ndarray:
+    """Integral of u^2 per input."""
+    return np.sum(_2d(u) ** 2, axis=0) * dt
+
+
+def total_variation(u: np.ndarray) -> np.ndarray:
+    """Sum of |u(k) - u(k-1)| per input."""
+    return np.sum(np.abs(np.diff(_2d(u), axis=0)), axis=0)
+
+
+def saturation_fraction(u: np.ndarray, u_max: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Fraction of samples with |u| at or beyond its limit, per input."""
+    return np.mean(np.abs(_2d(u)) >= np.asarray(u_max) * (1 - tol), axis=0)
+
+
+def compute_stats(ct: np.ndarray, dt: float) -> dict[str, float]:
+    """p50 / p95 / max compute time [ms] and the number of deadline misses (compute > dt)."""
+    ct = np.asarray(ct, float)
+    if ct.size == 0:
+        return {"ct_p50_ms": np.nan, "ct_p95_ms": np.nan, "ct_max_ms": np.nan, "deadline_misses": 0}
+    return {"ct_p50_ms": float(np.median(ct) * 1e3), "ct_p95_ms": float(np.percentile(ct, 95) * 1e3),
+            "ct_max_ms": float(ct.max() * 1e3), "deadline_misses": int(np.sum(ct > dt))}
+
+
+PER_OUTPUT = ("rmse", "nrmse", "iae", "ise", "itae", "max_error", "overshoot_pct", "rise_time", "settling_time")
+PER_INPUT = ("effort", "total_variation", "saturation")
+
+
+def episode_metrics(ep: Any, step: bool, transient: float = TRANSIENT_TIME) -> dict[str, float]:
+    """Every metric of an Episode as a flat dict (per-output/input values suffixed _0, _1, ...).
+
+    Tracking metrics use the true outputs after ``transient`` seconds; step metrics (overshoot, rise,
+    settling) are computed when ``step`` is true, with the step read off the reference.
+    """
+    t, y, r = ep.times, _2d(ep.outputs), _2d(ep.references)
+    keep = t >= transient - 1e-12
+    e = (y - r)[keep]
+    n = y.shape[1]
+    nan = np.full(n, np.nan)
+    if e.size:
+        vals: dict[str, np.ndarray] = {
+            "rmse": rmse(e), "nrmse": normalized_rmse(e, r[keep]), "iae": iae(e, ep.dt), "ise": ise(e, ep.dt),
+            "itae": itae(e, t[keep], ep.dt), "max_error": max_abs(e)}
+    else:  # the episode ended within the transient
+        vals = {k: nan for k in ("rmse", "nrmse", "iae", "ise", "itae", "max_error")}
+    sr = {"overshoot_pct": nan, "rise_time": nan, "settling_time": nan}
+    if step:
+        jumps = np.nonzero(np.any(np.abs(np.diff(r, axis=0)) > 0, axis=1))[0]
+        if len(jumps):
+            k = jumps[0] + 1
+            sr = step_response(y, t, r[0], r[-1], float(t[k]))
+    vals.update(sr)
+    u = _2d(ep.actions) if len(ep.actions) else np.zeros((0, len(ep.u_max)))
+    u_applied = np.clip(u, -ep.u_max, ep.u_max)
+    vals.update({"effort": control_effort(u_applied, ep.dt), "total_variation": total_variation(u_applied),
+                 "saturation": saturation_fraction(u_applied, ep.u_max)})
+    out: dict[str, float] = {}
+    for key, arr in vals.items():
+        for i, v in enumerate(np.atleast_1d(arr)):
+            out[f"{key}_{i}"] = float(v)
+    with np.errstate(all="ignore"):
+        out["nrmse_worst"] = float(np.nanmax(vals["nrmse"])) if np.any(np.isfinite(vals["nrmse"])) else np.nan
+    out["rmse_worst"] = float(np.max(vals["rmse"])) if e.size else np.nan
+    out["return"] = float(np.sum(ep.rewards))
+    out["steps"] = int(len(ep.rewards))
+    out["fallbacks"] = int(np.sum(ep.fallbacks))
+    out["diverged"] = bool(ep.terminated)
+    out.update(compute_stats(ep.compute_times, ep.dt))
+    return out

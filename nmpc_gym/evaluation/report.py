@@ -1,0 +1,162 @@
+"""Tables and figures of a run directory, made from its saved files (never by re-running)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from nmpc_gym.evaluation.episode import Episode
+from nmpc_gym.evaluation.runner import RunDirectory, episode_key, spec_from_json
+
+# (column, header, format) of the summary tables
+TRACKING = (("nrmse_worst", "nRMSE (worst output)", "{:.3f}"), ("rmse_worst", "RMSE (worst)", "{:.4f}"),
+            ("max_error_0", "max abs error y0", "{:.3f}"), ("effort_0", "effort u0", "{:.3g}"))
+STEP = (("rmse_worst", "RMSE (worst)", "{:.4f}"), ("overshoot_pct_0", "overshoot y0 %", "{:.1f}"),
+        ("settling_time_0", "2% settling y0 [s]", "{:.2f}"), ("rise_time_0", "rise y0 [s]", "{:.3f}"))
+COMPUTE = (("ct_p50_ms", "p50 [ms]", "{:.4f}"), ("ct_p95_ms", "p95 [ms]", "{:.4f}"),
+           ("ct_max_ms", "max [ms]", "{:.3f}"), ("deadline_misses", "deadline misses", "{:.1f}"))
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    with open(Path(path) / "metrics.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _num(v: str) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def mean_std(values: list[float], fmt: str) -> str:
+    a = np.array([v for v in values if math.isfinite(v)])
+    if a.size == 0:
+        return "n/a"
+    return f"{fmt.format(a.mean())} ± {fmt.format(a.std())}" if a.size > 1 else fmt.format(a.mean())
+
+
+def summary_markdown(rows: list[dict[str, str]], extra: dict[str, dict[str, str]] | None = None) -> str:
+    """mean ± std over seeds per agent x env x reference, compute cost per agent x env.
+
+    ``extra`` adds columns to the compute table: {column title: {agent: text}} (e.g. training cost).
+    """
+    groups: dict[tuple[str, str, str], list[dict[str, str]]] = defaultdict(list)
+    for r in rows:
+        groups[(r["env"], r["reference"], r["agent"])].append(r)
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    refs = list(dict.fromkeys(r["reference"] for r in rows))
+    agents = list(dict.fromkeys(r["agent"] for r in rows))
+    lines = ["# Evaluation summary", "",
+             "Mean ± std over seeds. nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
+             "where r is constant then); tracking metrics use the true outputs.", ""]
+    for env in envs:
+        lines += [f"## {env}", ""]
+        for ref in refs:
+            cols = STEP if ref == "step" else TRACKING
+            lines += [f"### {ref}", "", "| agent | " + " | ".join(c[1] for c in cols) + " | failed/diverged |",
+                      "|---" * (len(cols) + 2) + "|"]
+            for agent in agents:
+                g = groups.get((env, ref, agent), [])
+                if not g:
+                    continue
+                ok = [r for r in g if r["failed"] != "True"]
+                cells = [mean_std([_num(r[c]) for r in ok], f) for c, _, f in cols]
+                bad = f"{sum(r['failed'] == 'True' for r in g)}/{sum(r.get('diverged') == 'True' for r in ok)}"
+                lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
+            lines.append("")
+    extra = extra or {}
+    lines += ["## Compute time per control step (act), all references and seeds", "",
+              "| agent | env | " + " | ".join(c[1] for c in COMPUTE) + "".join(f" | {t}" for t in extra) + " |",
+              "|---" * (len(COMPUTE) + 2 + len(extra)) + "|"]
+    for agent in agents:
+        for env in envs:
+            g = [r for ref in refs for r in groups.get((env, ref, agent), []) if r["failed"] != "True"]
+            if not g:
+                continue
+            cells = [mean_std([_num(r[c]) for r in g], f) for c, _, f in COMPUTE]
+            ex = "".join(f" | {col.get(agent, '')}" for col in extra.values())
+            lines.append(f"| {agent} | {env} | " + " | ".join(cells) + ex + " |")
+    return "\n".join(lines) + "\n"
+
+
+def load_episode(rd: RunDirectory, row: dict[str, str]) -> Episode:
+    key = episode_key(row["env"], row["reference"], int(row["seed"]), spec_from_json(row["spec"]))
+    return Episode.load(rd.episodes / f"{key}.npz")
+
+
+def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None) -> list[Path]:
+    """PNG figures: per env x reference, reference vs output, error and input per agent (one seed), and
+    the compute-time distribution per agent and env. Needs matplotlib (the ``plots`` extra)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError('figures need matplotlib: pip install "nmpc_gym[plots]"') from exc
+    run = Path(run)
+    figdir = run / "figures"
+    figdir.mkdir(exist_ok=True)
+    ok = [r for r in rows if r["failed"] != "True"]
+    if not ok:
+        return []
+    seed = int(ok[0]["seed"]) if seed is None else seed
+    rd = RunDirectory(run)
+    written = []
+    by_case: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
+    for r in ok:
+        if int(r["seed"]) == seed:
+            by_case[(r["env"], r["reference"])].append(r)
+    for (env, ref), group in by_case.items():
+        eps = [(r["agent"], load_episode(rd, r)) for r in group]
+        ny, nu = eps[0][1].outputs.shape[1], eps[0][1].actions.shape[1]
+        fig, axes = plt.subplots(2 * ny + nu, 1, figsize=(9, 2.2 * (2 * ny + nu)), sharex=True)
+        for i in range(ny):
+            axes[i].plot(eps[0][1].times, eps[0][1].references[:, i], "k--", lw=1.5, label="reference")
+            axes[i].set_ylabel(f"y{i}")
+            axes[ny + i].set_ylabel(f"error y{i}")
+        for j in range(nu):
+            axes[2 * ny + j].set_ylabel(f"u{j}")
+        for name, ep in eps:
+            for i in range(ny):
+                axes[i].plot(ep.times, ep.outputs[:, i], lw=1, label=name)
+                axes[ny + i].plot(ep.times, ep.outputs[:, i] - ep.references[:, i], lw=1)
+            for j in range(nu):
+                axes[2 * ny + j].plot(ep.times[:-1], ep.actions[:, j], lw=0.8)
+        axes[0].legend(fontsize=7, ncol=4, loc="upper right")
+        axes[0].set_title(f"{env}, {ref}, seed {seed}")
+        axes[-1].set_xlabel("time [s]")
+        fig.tight_layout()
+        path = figdir / f"{env.split('/')[-1]}_{ref}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        written.append(path)
+    # compute-time distribution
+    envs = list(dict.fromkeys(r["env"] for r in ok))
+    agents = list(dict.fromkeys(r["agent"] for r in ok))
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.5), squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=True):
+        data, labels = [], []
+        for agent in agents:
+            rs = [r for r in ok if r["env"] == env and r["agent"] == agent]
+            if not rs:
+                continue
+            cts = np.concatenate([load_episode(rd, r).compute_times for r in rs[:3]]) * 1e3
+            data.append(np.maximum(cts, 1e-4))
+            labels.append(agent)
+        ax.boxplot(data, showfliers=False)
+        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=30, fontsize=7)
+        ax.set_yscale("log")
+        ax.set_title(env.split("/")[-1], fontsize=9)
+        ax.set_ylabel("act() time [ms]")
+    fig.tight_layout()
+    path = figdir / "compute_time.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    written.append(path)
+    return written

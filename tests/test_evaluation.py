@@ -1,0 +1,155 @@
+import csv
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import agents
+from agents.cli import evaluate_main
+from nmpc_gym.evaluation import Agent
+from nmpc_gym.evaluation.episode import Episode, rollout
+from nmpc_gym.evaluation.report import read_rows
+from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, RunDirectoryError, evaluate
+
+VDP, ARM = "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0"
+
+
+def small_config(**kw):
+    base = dict(envs=(VDP,), references=("step",), seeds=(0, 1), agents=(AgentSpec("pid"), AgentSpec("snmpc")),
+                duration=0.3)
+    base.update(kw)
+    return EvalConfig(**base)
+
+
+def flaky_factory(name, env, model_params=None, **options):
+    """agents.make, except that "zero" agents fail on seed 1 in the middle of the episode."""
+    agent = agents.make(name, env, model_params=model_params, **options)
+    if name == "zero":
+        real = agent.act
+
+        def act(obs):
+            if env.unwrapped.np_random_seed == 1 and env.unwrapped._k == 5:
+                raise RuntimeError("boom")
+            return real(obs)
+
+        agent.act = act
+    return agent
+
+
+def test_rollout_records_the_episode():
+    env = gym.make(ARM, reference="irregular", duration=0.2)
+    agent = agents.make("nmpc", env)
+    assert isinstance(agent, Agent)
+    ep = rollout(env, agent, seed=3)
+    assert ep.states.shape == (21, 4) and ep.actions.shape == (20, 2) and ep.outputs.shape == (21, 2)
+    np.testing.assert_array_equal(ep.outputs, ep.states[:, :2])
+    assert ep.times[-1] == pytest.approx(0.2) and not ep.terminated
+    assert np.all(ep.compute_times > 0) and not ep.fallbacks.any()
+    again = rollout(env, agents.make("nmpc", env), seed=3)
+    assert again.states.tobytes() == ep.states.tobytes()
+
+
+def test_episode_save_load_round_trip(tmp_path):
+    env = gym.make(VDP, duration=0.1)
+    ep = rollout(env, agents.make("pid", env), seed=0)
+    ep.save(tmp_path / "e.npz")
+    back = Episode.load(tmp_path / "e.npz")
+    for name in ("states", "actions", "compute_times", "fallbacks"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(ep, name))
+    assert back.terminated is False and back.dt == ep.dt
+
+
+def test_evaluate_writes_results_and_resumes(tmp_path):
+    out = tmp_path / "run"
+    cfg = small_config()
+    seen = []
+    rows = evaluate(cfg, out, agents.make, progress=seen.append)
+    assert len(rows) == 4 and len(seen) == 4
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["config"]["seeds"] == [0, 1] and "numpy" in meta["versions"] and "commit" in meta["git"]
+    assert len(list((out / "episodes").glob("*.npz"))) == 4
+    first = (out / "metrics.csv").read_text()
+    # a rerun of the same configuration redoes nothing
+    seen.clear()
+    evaluate(cfg, out, agents.make, progress=seen.append)
+    assert all(s.get("skipped") for s in seen) and (out / "metrics.csv").read_text() == first
+    # an episode file whose row was lost (interrupted write) is recovered without re-running
+    lines = first.splitlines(keepends=True)
+    (out / "metrics.csv").write_text("".join(lines[:-1]))
+    seen.clear()
+    evaluate(cfg, out, agents.make, progress=seen.append)
+    assert sum(not s.get("skipped") for s in seen) == 1 and len(read_rows(out)) == 4
+
+
+def test_failing_episode_is_recorded_and_others_go_on(tmp_path):
+    cfg = small_config(agents=(AgentSpec("zero"), AgentSpec("pid")))
+    rows = evaluate(cfg, tmp_path / "run", flaky_factory, workers=2)
+    failed = [r for r in rows if r["failed"] == "True"]
+    assert len(rows) == 4 and len(failed) == 1 and "boom" in failed[0]["error"]
+    assert failed[0]["agent"] == "zero" and failed[0]["seed"] == "1"
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(envs=("nmpc_gym/Nope-v0",)), "unknown env"), (dict(references=("spiral",)), "unknown reference"),
+    (dict(agents=(AgentSpec("nmpc", options=(("horizn", 3),)),)), "unknown option"),
+    (dict(agents=(AgentSpec("mpc"),)), "unknown agent"), (dict(seeds=()), "at least one"),
+])
+def test_bad_names_fail_before_anything_is_written(tmp_path, kw, match):
+    with pytest.raises(ValueError, match=match):
+        evaluate(small_config(**kw), tmp_path / "run", agents.make)
+    assert not (tmp_path / "run").exists()
+
+
+def test_corrupted_or_foreign_run_directories_are_refused_untouched(tmp_path):
+    out = tmp_path / "run"
+    evaluate(small_config(), out, agents.make)
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(RunDirectoryError, match="another configuration"):
+        evaluate(small_config(seeds=(0, 1, 2)), out, agents.make)
+    (out / "metrics.csv").write_bytes(before["metrics.csv"] + b"VanDerPol,partial")
+    with pytest.raises(RunDirectoryError, match="partial line"):
+        evaluate(small_config(), out, agents.make)
+    (out / "metrics.csv").write_bytes(before["metrics.csv"])
+    (out / "run.json").write_text("{not json")
+    with pytest.raises(RunDirectoryError, match="corrupted"):
+        evaluate(small_config(), out, agents.make)
+    (out / "run.json").write_bytes(before["run.json"])
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(RunDirectoryError, match="not a run directory"):
+        evaluate(small_config(), other, agents.make)
+    assert (other / "notes.txt").read_text() == "mine"
+    after = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test_unwritable_out_gives_a_clear_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(RunDirectoryError, match="cannot write"):
+        evaluate(small_config(), blocker / "run", agents.make)
+
+
+def test_command_line_runs_the_matrix_and_reports(tmp_path, capsys):
+    out = tmp_path / "cli"
+    argv = ["--envs", VDP, ARM, "--agents", "nmpc", "pid", "--references", "step", "irregular", "--seeds", "0",
+            "--mismatch", "1.0", "1.2", "--duration", "0.6", "--workers", "1", "--out", str(out)]
+    assert evaluate_main(argv) == 0
+    text = capsys.readouterr().out
+    assert "nmpc model x1.2" in text and "Compute time" in text
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert len(rows) == 2 * 2 * 3  # envs x references x (nmpc, nmpc x1.2, pid)
+    assert {r["agent"] for r in rows} == {"nmpc", "nmpc model x1.2", "pid"}
+    assert (out / "summary.md").is_file() and (out / "figures" / "compute_time.png").is_file()
+    assert (out / "figures" / "TwoLinkArm-v0_irregular.png").is_file()
+    assert evaluate_main(argv) == 0  # resumes: nothing left to do
+    assert len(list(csv.DictReader(open(out / "metrics.csv")))) == 12
+
+
+def test_command_line_bad_input(tmp_path, capsys):
+    assert evaluate_main(["--agents", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert "valid" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    assert evaluate_main(["--references", "zigzag", "--out", str(tmp_path / "y")]) == 2
+    assert not (tmp_path / "y").exists()
