@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: setup demo test test-slow benchmark clean
+.PHONY: setup demo test test-slow benchmark train-rl clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,12 @@ test-slow: setup
 
 benchmark: setup
 	$(PY) scripts/benchmark.py
+
+# Retrain the shipped SAC models (about 8.5 min per env on one core; the three run two at a time)
+train-rl: setup
+	$(PY) scripts/train_rl.py --env nmpc_gym/InvertedPendulum-v0 --out agents/models --no-progress & \
+	$(PY) scripts/train_rl.py --env nmpc_gym/TwoLinkArm-v0 --out agents/models --no-progress; wait
+	$(PY) scripts/train_rl.py --env nmpc_gym/VanDerPol-v0 --out agents/models --no-progress
 
 clean:
 	rm -rf $(VENV) runs

@@ -1,6 +1,7 @@
 """Controllers for nmpc_gym tasks, built with ``agents.make(name, env, **options)``.
 
-Names: "nmpc", "pidnmpc", "snmpc" (Wilson, Charest & Dubay 2016), "pid", "dmc" (linear DMC), "zero".
+Names: "nmpc", "pidnmpc", "snmpc" (Wilson, Charest & Dubay 2016), "pid", "dmc" (linear DMC), "zero",
+and the SB3 baselines "sac", "td3", "ppo" (trained models; see agents.rl).
 Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
 """
@@ -17,7 +18,8 @@ from agents.nonlinear import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, m
 from nmpc_gym.dynamics import PlantParams
 from nmpc_gym.envs.base import TrackingTask
 
-AGENT_NAMES = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "zero")
+AGENT_NAMES = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "zero", "sac", "td3", "ppo")
+MODEL_FREE = ("pid", "zero", "sac", "td3", "ppo")
 
 _CONFIGS = {"nmpc": NMPCConfig, "snmpc": SnMPCConfig, "pidnmpc": PIDnMPCConfig, "pid": PIDConfig,
             "dmc": DMCConfig}
@@ -52,10 +54,24 @@ def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | 
     task = task_of(env)
     if model_params is not None and type(model_params) is not type(task.params):
         raise ValueError(f"model_params must be a {type(task.params).__name__}, got {type(model_params).__name__}")
+    if model_params is not None and name in MODEL_FREE:
+        raise ValueError(f"agent {name!r} has no prediction model; model_params applies to "
+                         f"{[n for n in AGENT_NAMES if n not in MODEL_FREE]}")
     if name == "zero":
         if options:
             raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
         return ZeroAgent(task)
+    if name in ("sac", "td3", "ppo"):
+        from agents.rl import RLAgent  # torch/SB3 only when asked for
+
+        unknown = sorted(set(options) - {"model_path"})
+        if unknown:
+            raise ValueError(f"unknown option(s) {unknown} for agent {name!r}; valid options: ['model_path']")
+        env_id = getattr(getattr(getattr(env, "unwrapped", None), "spec", None), "id", None) or \
+            getattr(getattr(env, "spec", None), "id", None)
+        if env_id is None:
+            raise ValueError(f"agent {name!r} needs an env made with gym.make (to find its model), got {env!r}")
+        return RLAgent(task, name, env_id, options.get("model_path"))
     cfg = make_config(_CONFIGS[name], options, name)
     if name == "pid":
         return PIDAgent(task, cfg)

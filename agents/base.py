@@ -38,6 +38,13 @@ def per_channel(name: str, value: Any, n: int, *, positive: bool = False, nonneg
     return arr
 
 
+def positive_float(name: str, value: Any) -> float:
+    if not isinstance(value, (int, float, np.floating)) or isinstance(value, bool) or not np.isfinite(value) \
+            or value <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
 def positive_int(name: str, value: Any) -> int:
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")

@@ -12,7 +12,7 @@ from agents import AGENT_NAMES, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
 from nmpc_gym.evaluation.runner import EvalConfig, RunDirectoryError, evaluate, specs
 
-DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc")
+DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "sac")
 DEFAULT_REFERENCES = ("step", "sine", "irregular")
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 
@@ -36,6 +36,25 @@ def evaluate_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="run directory (default runs/evaluate)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     return p
+
+
+def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
+    """{(agent label, env): "N steps, S s on this machine"} for the RL agents of a run (from model metadata)."""
+    from agents.rl import ALGOS, default_model_path, read_metadata
+
+    out = {}
+    for spec in config.agents:
+        if spec.agent not in ALGOS:
+            continue
+        for env_id in config.envs:
+            path = dict(spec.options).get("model_path") or default_model_path(spec.agent, env_id)
+            try:
+                meta = read_metadata(Path(path))
+            except (ValueError, OSError):
+                continue
+            out[(spec.name, env_id)] = (f"{meta['steps'] / 1000:.0f}k steps, {meta['train_wall_s']:.0f} s "
+                                        f"({meta['threads']} thread)")
+    return out
 
 
 def evaluate_main(argv: list[str] | None = None) -> int:
@@ -73,7 +92,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t0
-    summary = summary_markdown(read_rows(args.out))
+    summary = summary_markdown(read_rows(args.out), training_costs(config))
     (args.out / "summary.md").write_text(summary)
     figures = [] if args.no_figures else write_figures(args.out, read_rows(args.out))
     print(summary)
@@ -82,4 +101,40 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     print(f"{len(rows)} episodes in {args.out}/ ({n} in the matrix, {wall:.1f} s this run, "
           f"{args.workers} worker(s)); summary: {args.out / 'summary.md'}"
           + (f"; figures: {args.out / 'figures'}/" if figures else ""))
+    return 0
+
+
+def train_parser() -> argparse.ArgumentParser:
+    from agents.rl import ALGOS, DEFAULT_STEPS
+
+    p = argparse.ArgumentParser(prog="nmpc-gym-train", description="Train an SB3 agent on an nmpc_gym env.")
+    p.add_argument("--env", required=True, help=f"env id, one of {list(nmpc_gym.ENV_IDS)}")
+    p.add_argument("--algo", default="sac", help=f"algorithm, one of {list(ALGOS)} (default sac)")
+    p.add_argument("--steps", type=int, default=None, help=f"environment steps (default per env: {DEFAULT_STEPS})")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n-envs", type=int, default=1, help="parallel training envs (default 1)")
+    p.add_argument("--eval-freq", type=int, default=10000, help="steps between evaluations (default 10000)")
+    p.add_argument("--checkpoint-freq", type=int, default=10000, help="steps between checkpoints")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for small MLPs)")
+    p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory (needs tensorboard)")
+    p.add_argument("--out", type=Path, default=Path("runs/train"), help="output directory (default runs/train)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    from agents.rl import learning_curve_figure, train
+
+    args = train_parser().parse_args(argv)
+    try:
+        meta = train(args.env, algo=args.algo, steps=args.steps, seed=args.seed, n_envs=args.n_envs, out=args.out,
+                     eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
+                     progress_bar=not args.no_progress, threads=args.threads)
+    except (ValueError, ImportError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    fig = learning_curve_figure([Path(meta["model_path"])], args.out / f"{Path(meta['model_path']).stem}_curve.png")
+    print(f"{meta['algo']} on {meta['env_id']}: {meta['steps']} steps in {meta['train_wall_s']:.0f} s "
+          f"({meta['steps_per_s']:.0f} steps/s){' (interrupted)' if meta['interrupted'] else ''}; "
+          f"model {meta['model_path']}; learning curve {fig}")
     return 0

@@ -202,10 +202,10 @@ class Horizons:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         if self.n_u > self.N:
             raise ValueError(f"control horizon n_u = {self.n_u} must not exceed the prediction horizon N = {self.N}")
-        for name in ("lam_abs", "lam_rel"):
+        for name, option in (("lam_abs", "lam"), ("lam_rel", "lam_rel")):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+                raise ValueError(f"{option} must be a finite number >= 0, got {v!r}")
 
 
 def targets(R: np.ndarray, N: int, use_preview: bool) -> np.ndarray:

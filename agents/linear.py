@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from agents.base import AgentBase, per_channel, positive_int
+from agents.base import AgentBase, per_channel, positive_float, positive_int
 from agents.dmc import FixedMove, Horizons, targets
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import TrackingTask
@@ -207,9 +207,7 @@ class LinearDMC(AgentBase):
     def __init__(self, model: Model, task: TrackingTask, cfg: DMCConfig) -> None:
         super().__init__(task)
         P = positive_int("model_horizon", cfg.model_horizon)
-        if not np.isfinite(cfg.delta) or cfg.delta <= 0:
-            raise ValueError(f"delta must be a finite number > 0, got {cfg.delta!r}")
-        a = open_loop_step_model(model, task, P, cfg.delta)
+        a = open_loop_step_model(model, task, P, positive_float("delta", cfg.delta))
         self.core = FixedModelDMC(a, Horizons(cfg.horizon, cfg.control_horizon, cfg.lam, cfg.lam_rel),
                                   task.output_weights, cfg.use_preview)
 
@@ -279,10 +277,8 @@ class PIDnMPC(AgentBase):
     def __init__(self, model: Model, task: TrackingTask, cfg: PIDnMPCConfig) -> None:
         super().__init__(task)
         P = positive_int("model_horizon", cfg.model_horizon)
-        if not np.isfinite(cfg.step) or cfg.step <= 0:
-            raise ValueError(f"step must be a finite number > 0, got {cfg.step!r}")
         self.pid = PID(task, *pid_gains(task, PIDConfig(cfg.kp, cfg.ki, cfg.kd)))
-        a = closed_loop_step_model(model, task, self.pid, P, cfg.step)
+        a = closed_loop_step_model(model, task, self.pid, P, positive_float("step", cfg.step))
         if not np.isfinite(a).all():
             raise ValueError("the PID closed-loop step test diverged; choose other PID gains (kp, ki, kd)")
         # the loop should settle to unit DC gain within the model horizon (reconstruction section 5)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from agents.base import AgentBase, NumericalTrouble, per_channel, positive_int
+from agents.base import AgentBase, NumericalTrouble, per_channel, positive_float, positive_int
 from agents.dmc import MAX_CONDITION, Horizons, first_moves, targets
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import TrackingTask
@@ -135,15 +135,13 @@ class NonlinearDMC(AgentBase):
         super().__init__(task)
         if sensitivity not in SENSITIVITIES:
             raise ValueError(f"sensitivity must be one of {list(SENSITIVITIES)}, got {sensitivity!r}")
-        if not np.isfinite(delta) or delta <= 0:
-            raise ValueError(f"delta must be a finite number > 0, got {delta!r}")
         if not np.isfinite(disturbance_gain) or not 0 <= disturbance_gain <= 1:
             raise ValueError(f"disturbance_gain must be in [0, 1], got {disturbance_gain!r}")
         self.name = name
         self.model = model
         self.h = horizons
         self.sensitivity = sensitivity
-        self.delta = float(delta)
+        self.delta = positive_float("delta", delta)
         self.use_preview = bool(use_preview)
         self.disturbance_gain = float(disturbance_gain)
         nu, N = task.nu, horizons.N

@@ -6,6 +6,8 @@ Envs: each is stepped through ``gym.make`` with a fixed action and reset when an
 count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: every MPC/PID agent with
 its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular"
 reference (after one warm-up episode for the JIT); act() times are reported as p50 / p95 / max.
+Training: act() times of the pretrained SAC agents, and SAC training steps/s with the package's
+hyperparameters on each env next to SAC on Pendulum-v1, with the env's share of the training time.
 """
 
 from __future__ import annotations
@@ -81,16 +83,62 @@ def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> np.
     return np.array(times)
 
 
+def act_summary(times_s: np.ndarray) -> dict:
+    t = times_s * 1e3
+    return {"p50_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max())}
+
+
 def bench_agents(episodes: int) -> dict:
     rows = {}
     for name in BENCH_AGENTS:
         for i, env_id in enumerate(nmpc_gym.ENV_IDS):
-            t = agent_act_times(env_id, name, episodes) * 1e3
-            row = {"p50_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max())}
+            row = act_summary(agent_act_times(env_id, name, episodes))
             if name in AGENT_TARGETS_MS:
                 row["target_p50_ms"] = AGENT_TARGETS_MS[name][i]
                 row["ok"] = row["p50_ms"] <= row["target_p50_ms"]
             rows[f"{name} {env_id}"] = row
+    return rows
+
+
+def bench_training(steps: int) -> dict:
+    """SAC training steps/s on each env (through the RL wrapper) next to SAC on Pendulum-v1, same settings,
+    and the share of the training time the env itself takes (env-only stepping of the same wrapper)."""
+    import torch
+    from gymnasium.wrappers import RescaleAction
+    from stable_baselines3 import SAC
+
+    from agents.rl import HYPERPARAMS, make_training_env
+
+    torch.set_num_threads(1)
+    rows = {}
+    for env_id in (REFERENCE_ENV,) + tuple(nmpc_gym.ENV_IDS):
+        make = (lambda: RescaleAction(gym.make(REFERENCE_ENV), -1.0, 1.0)) if env_id == REFERENCE_ENV else (
+            lambda e=env_id: make_training_env(e))
+        env = make()
+        model = SAC("MlpPolicy", env, seed=0, device="cpu", **HYPERPARAMS["sac"])
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=steps)
+        train_s = time.perf_counter() - t0
+        env = make()
+        env.reset(seed=0)
+        a = env.action_space.sample() * 0.1
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+        env_s = time.perf_counter() - t0
+        rows[env_id] = {"train_steps_per_s": steps / train_s, "env_share": env_s / train_s}
+    ref = rows[REFERENCE_ENV]["train_steps_per_s"]
+    for row in rows.values():
+        row["ratio"] = row["train_steps_per_s"] / ref
+    return rows
+
+
+def rl_act_times(episodes: int) -> dict:
+    rows = {}
+    for env_id in nmpc_gym.ENV_IDS:
+        rows[f"sac {env_id}"] = act_summary(agent_act_times(env_id, "sac", episodes))
     return rows
 
 
@@ -99,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
     parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
-    parser.add_argument("--only", choices=("envs", "agents"), default=None, help="run one part only")
+    parser.add_argument("--only", choices=("envs", "agents", "training"), default=None, help="run one part only")
+    parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
@@ -121,6 +170,14 @@ def main(argv: list[str] | None = None) -> int:
             target = f"<={row['target_p50_ms']:.2f}" if "target_p50_ms" in row else ""
             flag = "" if row.get("ok", True) else "  ABOVE TARGET"
             print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s}{flag}")
+    if args.only in (None, "training"):
+        results["rl_act"] = rl_act_times(args.episodes)
+        for key, row in results["rl_act"].items():
+            print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f}")  # no target
+        results["training"] = bench_training(args.train_steps)
+        print(f"\n{'SAC training on':34s} {'steps/s':>10s} {'ratio':>7s} {'env share':>10s}")
+        for env_id, row in results["training"].items():
+            print(f"{env_id:34s} {row['train_steps_per_s']:10.1f} {row['ratio']:7.2f} {row['env_share']:10.2%}")
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

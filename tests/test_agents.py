@@ -51,7 +51,8 @@ def test_unknown_names_and_options_list_the_valid_ones():
 
 @pytest.mark.parametrize("name,options,match", [
     ("nmpc", dict(horizon=0), "horizon"), ("nmpc", dict(control_horizon=30), "must not exceed"),
-    ("nmpc", dict(lam=-1.0), "lam_abs"), ("nmpc", dict(delta=0.0), "delta"),
+    ("nmpc", dict(lam=-1.0), "lam must be"), ("nmpc", dict(lam_rel=float("nan")), "lam_rel"),
+    ("nmpc", dict(delta=0.0), "delta"),
     ("nmpc", dict(disturbance_gain=2.0), "disturbance_gain"), ("snmpc", dict(sensitivity="exact"), "fd"),
     ("snmpc", dict(alpha=0.0), "alpha"), ("snmpc", dict(alpha=[1.0, 2.0]), "alpha"),
     ("pid", dict(kp=[1.0, 2.0]), "kp"), ("pidnmpc", dict(step=-0.1), "step"),
@@ -67,7 +68,7 @@ def test_model_params_must_match_the_plant():
         agents.make("nmpc", gym.make(IDS[0]), model_params=VanDerPolParams())
 
 
-@pytest.mark.parametrize("name", agents.AGENT_NAMES)
+@pytest.mark.parametrize("name", [n for n in agents.AGENT_NAMES if n not in ("td3", "ppo")])  # shipped models: sac
 def test_protocol_predict_and_bad_observations(name):
     env = gym.make(IDS[2])
     agent = agents.make(name, env)

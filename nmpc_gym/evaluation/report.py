@@ -40,10 +40,10 @@ def mean_std(values: list[float], fmt: str) -> str:
     return f"{fmt.format(a.mean())} ± {fmt.format(a.std())}" if a.size > 1 else fmt.format(a.mean())
 
 
-def summary_markdown(rows: list[dict[str, str]], extra: dict[str, dict[str, str]] | None = None) -> str:
+def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str], str] | None = None) -> str:
     """mean ± std over seeds per agent x env x reference, compute cost per agent x env.
 
-    ``extra`` adds columns to the compute table: {column title: {agent: text}} (e.g. training cost).
+    ``training`` adds a "training cost" column to the compute table: {(agent, env): text}.
     """
     groups: dict[tuple[str, str, str], list[dict[str, str]]] = defaultdict(list)
     for r in rows:
@@ -69,18 +69,17 @@ def summary_markdown(rows: list[dict[str, str]], extra: dict[str, dict[str, str]
                 bad = f"{sum(r['failed'] == 'True' for r in g)}/{sum(r.get('diverged') == 'True' for r in ok)}"
                 lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
             lines.append("")
-    extra = extra or {}
+    training = training or {}
     lines += ["## Compute time per control step (act), all references and seeds", "",
-              "| agent | env | " + " | ".join(c[1] for c in COMPUTE) + "".join(f" | {t}" for t in extra) + " |",
-              "|---" * (len(COMPUTE) + 2 + len(extra)) + "|"]
+              "| agent | env | " + " | ".join(c[1] for c in COMPUTE) + " | training cost |",
+              "|---" * (len(COMPUTE) + 3) + "|"]
     for agent in agents:
         for env in envs:
             g = [r for ref in refs for r in groups.get((env, ref, agent), []) if r["failed"] != "True"]
             if not g:
                 continue
             cells = [mean_std([_num(r[c]) for r in g], f) for c, _, f in COMPUTE]
-            ex = "".join(f" | {col.get(agent, '')}" for col in extra.values())
-            lines.append(f"| {agent} | {env} | " + " | ".join(cells) + ex + " |")
+            lines.append(f"| {agent} | {env} | " + " | ".join(cells) + f" | {training.get((agent, env), '')} |")
     return "\n".join(lines) + "\n"
 
 

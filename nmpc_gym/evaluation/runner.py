@@ -338,7 +338,7 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
 def specs(names: Iterable[str], mismatches: Sequence[float] = (1.0,), input_disturbance: float = 0.0,
           measurement_noise: float = 0.0) -> tuple[AgentSpec, ...]:
     """Agent specs for names x mismatch factors (mismatch applies to model-based agents only)."""
-    model_free = {"pid", "zero", "sac", "td3", "ppo"}
+    model_free = {"pid", "zero", "sac", "td3", "ppo"}  # mismatch is meaningless without a model
     out = []
     for name in names:
         for m in mismatches if name not in model_free else (1.0,):

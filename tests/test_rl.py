@@ -1,0 +1,88 @@
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import agents  # noqa: E402
+import nmpc_gym  # noqa: E402
+from agents.rl import Features, RLEnvWrapper, default_model_path, train  # noqa: E402
+from nmpc_gym.evaluation import Agent  # noqa: E402
+
+IDS = list(nmpc_gym.ENV_IDS)
+
+
+def test_features_of_a_hand_made_observation():
+    env = gym.make(IDS[2], preview=40)
+    task = env.unwrapped.task
+    f = Features.for_task(task)
+    assert f.preview_steps == (0, 1, 2, 4, 8, 16, 32)
+    x = np.array([-1.0, 0.5, 10.0, -100.0])
+    R = np.tile([-0.5, 0.5], (41, 1))
+    R[32] = [-1.0, 1.5]
+    out = f(x, R, task)
+    np.testing.assert_allclose(out[:4], [-1.0, 0.5, 2.0, -10.0])  # velocity -20 clipped to -10
+    np.testing.assert_allclose(out[4:6], [1.0, 0.0])  # (r - y) / 0.5 at j = 0
+    np.testing.assert_allclose(out[-2:], [0.0, 2.0])  # j = 32
+    assert out.dtype == np.float32 and out.shape == (f.dim(task),)
+
+
+def test_training_wrapper_passes_the_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    env = RLEnvWrapper(gym.make(IDS[0]), Features.for_task(gym.make(IDS[0]).unwrapped.task))
+    check_env(env, skip_render_check=True)
+    assert env.action_space.high.tolist() == [1.0]
+
+
+def test_missing_model_says_how_to_train_it(tmp_path):
+    with pytest.raises(ValueError, match=r"python scripts/train_rl.py --env nmpc_gym/VanDerPol-v0 --algo td3"):
+        agents.make("td3", gym.make(IDS[1]), model_path=tmp_path / "none.zip")
+
+
+def test_rl_agents_reject_model_params_and_unknown_options():
+    env = gym.make(IDS[0])
+    with pytest.raises(ValueError, match="no prediction model"):
+        agents.make("sac", env, model_params=env.unwrapped.params)
+    with pytest.raises(ValueError, match="valid options: \\['model_path'\\]"):
+        agents.make("sac", env, horizon=3)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_pretrained_sac_loads_and_acts(env_id):
+    assert default_model_path("sac", env_id).is_file(), "the package ships a SAC model per env"
+    env = gym.make(env_id, reference="irregular")
+    agent = agents.make("sac", env)
+    assert isinstance(agent, Agent)
+    obs, _ = env.reset(seed=0)
+    agent.reset(seed=0)
+    for _ in range(20):
+        u = agent.act(obs)
+        assert u.shape == env.action_space.shape and np.all(np.abs(u) <= env.unwrapped.task.u_max)
+        assert agent.last_info["compute_time"] > 0 and agent.last_info["fallback"] is None
+        obs, *_ = env.step(u)
+    u2, _ = agent.predict(obs[None], None, np.array([False]))
+    assert u2.shape == (1,) + env.action_space.shape
+    meta = agent.metadata
+    assert meta["env_id"] == env_id and meta["steps"] > 0 and meta["train_wall_s"] > 0
+
+
+def test_model_trained_for_another_env_is_refused():
+    with pytest.raises(ValueError, match="trained with sac on nmpc_gym/TwoLinkArm-v0"):
+        agents.make("sac", gym.make(IDS[0]), model_path=default_model_path("sac", IDS[2]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
+    meta = train(IDS[1], algo=algo, steps=300 if algo != "ppo" else 1024, out=tmp_path, eval_freq=150,
+                 checkpoint_freq=150, progress_bar=False)
+    assert meta["steps"] >= 300 and (tmp_path / f"{algo}_VanDerPol-v0.json").is_file()
+    stored = json.loads((tmp_path / f"{algo}_VanDerPol-v0.json").read_text())
+    assert stored["hyperparameters"]["learning_rate"] == 1e-3 and stored["eval_timesteps"]
+    agent = agents.make(algo, gym.make(IDS[1]), model_path=meta["model_path"])
+    obs, _ = gym.make(IDS[1]).reset(seed=0)
+    assert np.all(np.isfinite(agent.act(obs)))
+    assert any((tmp_path / f"{algo}_VanDerPol-v0_ckpt").iterdir())
