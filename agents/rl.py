@@ -11,6 +11,7 @@ package or files you trust.
 
 from __future__ import annotations
 
+import copy
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -172,7 +173,7 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
             "policy_kwargs": {"net_arch": [64, 64]}},
 }
 DEFAULT_STEPS = {"nmpc_gym/InvertedPendulum-v0": 80_000, "nmpc_gym/VanDerPol-v0": 80_000,
-                 "nmpc_gym/TwoLinkArm-v0": 160_000}
+                 "nmpc_gym/TwoLinkArm-v0": 80_000}
 EVAL_REFERENCES = ("step", "sine", "irregular", "random")
 
 
@@ -217,7 +218,7 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     eval_env = DummyVecEnv([lambda r=r: Monitor(make_training_env(env_id, reference=r, cost_clip=None))
                             for r in EVAL_REFERENCES])  # the env's own reward
     eval_env.seed(seed + 10_000)
-    hp = dict(HYPERPARAMS[algo])
+    hp = copy.deepcopy(HYPERPARAMS[algo])  # SB3 edits policy_kwargs in place
     cls = {"sac": sb3.SAC, "td3": sb3.TD3, "ppo": sb3.PPO}[algo]
     if algo == "td3":
         from stable_baselines3.common.noise import NormalActionNoise

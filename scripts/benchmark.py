@@ -112,8 +112,12 @@ def bench_training(steps: int) -> dict:
     torch.set_num_threads(1)
     rows = {}
     for env_id in (REFERENCE_ENV,) + tuple(nmpc_gym.ENV_IDS):
-        make = (lambda: RescaleAction(gym.make(REFERENCE_ENV), -1.0, 1.0)) if env_id == REFERENCE_ENV else (
-            lambda e=env_id: make_training_env(e))
+        if env_id == REFERENCE_ENV:
+            def make():
+                return RescaleAction(gym.make(REFERENCE_ENV), np.float32(-1), np.float32(1))
+        else:
+            def make(e=env_id):
+                return make_training_env(e)
         env = make()
         model = SAC("MlpPolicy", env, seed=0, device="cpu", **HYPERPARAMS["sac"])
         t0 = time.perf_counter()

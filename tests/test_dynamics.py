@@ -36,6 +36,18 @@ def test_closed_form_step_matches_pinocchio_plant():
         assert np.abs(model.step(x, tau) - arm.step(x, tau)).max() <= 1e-10
 
 
+def test_batched_rollouts_agree_with_the_pinocchio_plant():
+    arm, model = PinocchioArm(ARM, 0.01, 2), Model(ARM, 0.01, 2)
+    x0 = np.array([-1.2, 0.7, 1.0, -2.0])
+    U = np.array([[3.0, -1.0], [3.001, -1.0], [3.0, -0.999]])  # an nMPC batch: free + finite-difference steps
+    Y = model.rollout_outputs(x0, U, 20)
+    for b, u in enumerate(U):
+        x = x0.copy()
+        for k in range(20):
+            x = arm.step(x, u)
+            assert np.abs(Y[b, k] - x[:2]).max() <= 1e-10
+
+
 def test_rollout_outputs_match_repeated_steps():
     model = Model(ARM, 0.01, 2)
     x0 = np.array([-1.4, 0.3, 0.5, -0.2])

@@ -153,3 +153,12 @@ def test_command_line_bad_input(tmp_path, capsys):
     assert "valid" in capsys.readouterr().err and not (tmp_path / "x").exists()
     assert evaluate_main(["--references", "zigzag", "--out", str(tmp_path / "y")]) == 2
     assert not (tmp_path / "y").exists()
+
+
+def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
+    cfg = small_config(envs=(VDP, ARM), agents=(AgentSpec("nmpc"), AgentSpec("pidnmpc")), duration=1.0)
+    one = {(r["agent"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "a", agents.make, workers=1)}
+    two = {(r["agent"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "b", agents.make, workers=2)}
+    cols = [c for c in next(iter(one.values())) if not c.startswith("ct_") and c != "deadline_misses"]
+    assert one.keys() == two.keys()
+    assert all(one[k][c] == two[k][c] for k in one for c in cols)

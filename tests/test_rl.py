@@ -86,3 +86,17 @@ def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
     obs, _ = gym.make(IDS[1]).reset(seed=0)
     assert np.all(np.isfinite(agent.act(obs)))
     assert any((tmp_path / f"{algo}_VanDerPol-v0_ckpt").iterdir())
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_pretrained_sac_beats_pid_on_its_training_distribution(env_id):
+    from nmpc_gym.evaluation.episode import rollout
+    from nmpc_gym.evaluation.metrics import episode_metrics
+
+    env = gym.make(env_id, reference="random")
+    score = {}
+    for name in ("pid", "sac"):
+        agent = agents.make(name, env)
+        score[name] = np.mean([episode_metrics(rollout(env, agent, seed), step=False)["nrmse_worst"]
+                               for seed in (0, 1, 2, 3, 4)])
+    assert score["sac"] < score["pid"], score

@@ -137,6 +137,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.n_steps = int(round(self.duration / self.dt))
         self.reference = reference
         self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}  # real time in "human" mode
         self.initial_state_range = _vector(
             "initial_state_range", self.INITIAL_STATE_RANGE if initial_state_range is None else initial_state_range, nx)
         self.measurement_noise = _vector("measurement_noise", measurement_noise, nx)
