@@ -90,8 +90,9 @@ def test_protocol_predict_and_bad_observations(name):
 
 def test_sb3_evaluate_policy_accepts_an_agent():
     from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
 
-    env = gym.make(IDS[1], reference="sine", duration=1.0)
+    env = Monitor(gym.make(IDS[1], reference="sine", duration=1.0))
     mean, _ = evaluate_policy(agents.make("snmpc", env), env, n_eval_episodes=2)
     assert np.isfinite(mean) and mean > -50
 

@@ -105,6 +105,7 @@ def test_bad_actions(env_id):
     assert info["saturated"]
 
 
+@pytest.mark.filterwarnings("ignore:.*render_mode='ascii'")  # Gymnasium's own warning before our error
 @pytest.mark.parametrize("kwargs,match", [
     (dict(reference="nope"), "valid names"), (dict(dt=0.0), "dt"), (dict(dt=-0.01), "dt"),
     (dict(preview=-1), "preview"), (dict(duration=0.0), "duration"), (dict(render_mode="ascii"), "render_mode"),

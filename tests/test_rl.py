@@ -29,6 +29,7 @@ def test_features_of_a_hand_made_observation():
     assert out.dtype == np.float32 and out.shape == (f.dim(task),)
 
 
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped")  # checking the wrapper is the point
 def test_training_wrapper_passes_the_checker():
     from gymnasium.utils.env_checker import check_env
 
