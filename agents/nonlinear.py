@@ -178,7 +178,7 @@ class NonlinearDMC(AgentBase):
             S = _fd_sensitivity(Y, self.delta)
         else:
             Y = model.rollout_outputs(x, self._U[:1], h.N)
-            S = self._i2[:, None, None] * model.input_gain(x)[None]
+            S = np.ascontiguousarray(self._i2[:, None, None] * model.input_gain(x)[None])
         u, self.y_pred, status = _move(Y[0], S, targets(R, h.N, self.use_preview), phi, h.n_u, self.w, h.lam_abs,
                                        h.lam_rel, self.u_prev, self.u_max)
         if status:
