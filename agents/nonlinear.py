@@ -51,14 +51,15 @@ def _fd_sensitivity(Y, delta):
 
 @njit(cache=True)
 def _move(free, S, r_hat, phi, n_u, w, lam_abs, lam_rel, u_prev, u_max):
-    """(u, y_hat(t+1|t), status) from the free response, step responses and targets (status 0 = ok)."""
+    """(u, y_hat(t+1|t), status) from the free response, step responses, targets and the model correction
+    over the horizon phi (N, ny); status 0 = ok."""
     N, ny, nu = S.shape
     if not (np.all(np.isfinite(free)) and np.all(np.isfinite(S))) or np.abs(free).max() > DIVERGENCE_LIMIT:
         return u_prev.copy(), free[0].copy(), 1
     E = np.empty(N * ny)
     for i in range(N):
         for j in range(ny):
-            E[i * ny + j] = r_hat[i, j] - free[i, j] - phi[j]
+            E[i * ny + j] = r_hat[i, j] - free[i, j] - phi[i, j]
     du, ok = first_moves(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, MAX_CONDITION)
     if not ok:
         return u_prev.copy(), free[0].copy(), 2
@@ -91,6 +92,8 @@ class NMPCConfig:
         delta: finite-difference test step for the step responses (input units).
         use_preview: use the previewed reference trajectory (the tracking enhancement).
         disturbance_gain: integration gain of the input-disturbance estimate (0 disables it).
+        phi_trend: ramp compensation of the model correction, phi_j = phi + j (phi - phi_prev) (the
+            reconstruction's second reading of the "tracking enhancement"; off by default).
         substeps: RK4 sub-steps of the prediction model (None: the task's).
     """
 
@@ -101,6 +104,7 @@ class NMPCConfig:
     delta: float = 1e-3
     use_preview: bool = True
     disturbance_gain: float = 0.5
+    phi_trend: bool = False
     substeps: int | None = None
 
 
@@ -112,7 +116,7 @@ class SnMPCConfig:
         horizon: Nu, the number of future steps in the error optimisation.
         alpha: per-step weights alpha_i (a number or Nu numbers; the paper uses 1).
         sensitivity: "fd" (finite-difference simulation, default) or "analytic" (1/2 (i dt)^2 B(x)).
-        delta, use_preview, disturbance_gain, substeps: as for nMPC.
+        delta, use_preview, disturbance_gain, phi_trend, substeps: as for nMPC.
     """
 
     horizon: int = 20
@@ -121,6 +125,7 @@ class SnMPCConfig:
     delta: float = 1e-3
     use_preview: bool = True
     disturbance_gain: float = 0.5
+    phi_trend: bool = False
     substeps: int | None = None
 
 
@@ -131,7 +136,8 @@ class NonlinearDMC(AgentBase):
     """The adaptive nonlinear DMC law shared by nMPC and SnMPC (they differ only in configuration)."""
 
     def __init__(self, model: Model, task: TrackingTask, *, horizons: Horizons, alpha: np.ndarray,
-                 sensitivity: str, delta: float, use_preview: bool, disturbance_gain: float, name: str) -> None:
+                 sensitivity: str, delta: float, use_preview: bool, disturbance_gain: float, phi_trend: bool,
+                 name: str) -> None:
         super().__init__(task)
         if sensitivity not in SENSITIVITIES:
             raise ValueError(f"sensitivity must be one of {list(SENSITIVITIES)}, got {sensitivity!r}")
@@ -144,7 +150,9 @@ class NonlinearDMC(AgentBase):
         self.delta = positive_float("delta", delta)
         self.use_preview = bool(use_preview)
         self.disturbance_gain = float(disturbance_gain)
+        self.phi_trend = bool(phi_trend)
         nu, N = task.nu, horizons.N
+        self._j = np.arange(1, N + 1, dtype=np.float64)[:, None]
         # output weights over the horizon, alpha_i per step (SnMPC) times the task's output weights
         self.w = (alpha[:, None] * task.output_weights[None, :]).reshape(-1)
         # rollout inputs: row 0 the free response, row 1 + k the step on input k
@@ -158,10 +166,11 @@ class NonlinearDMC(AgentBase):
     def _reset(self) -> None:
         self.y_pred: np.ndarray | None = None  # y_hat(t|t-1) without the bias
         self.x_pred: np.ndarray | None = None  # x_hat(t|t-1) for the disturbance estimate
+        self.phi_prev: np.ndarray | None = None
         self.d = np.zeros(self.task.nu)
 
     def _fallback(self) -> None:
-        self.y_pred = self.x_pred = None
+        self.y_pred = self.x_pred = self.phi_prev = None
 
     def _control(self, x: np.ndarray, R: np.ndarray) -> np.ndarray:
         h, model = self.h, self.model
@@ -171,6 +180,11 @@ class NonlinearDMC(AgentBase):
             self.d = _update_disturbance(self.d, model.input_gain(x), x - self.x_pred, self._out, self._vel,
                                          model.dt, self.disturbance_gain, self.u_max)
         phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
+        if self.phi_trend and self.phi_prev is not None:  # ramp compensation: phi_j = phi + j (phi - phi_prev)
+            phi_h = phi + self._j * (phi - self.phi_prev)
+        else:
+            phi_h = np.broadcast_to(phi, (h.N, phi.shape[0]))
+        self.phi_prev = phi
         self._U[:] = self.u_prev + self.d
         if self.sensitivity == "fd":
             self._U[1:] += self._steps
@@ -179,7 +193,7 @@ class NonlinearDMC(AgentBase):
         else:
             Y = model.rollout_outputs(x, self._U[:1], h.N)
             S = np.ascontiguousarray(self._i2[:, None, None] * model.input_gain(x)[None])
-        u, self.y_pred, status = _move(Y[0], S, targets(R, h.N, self.use_preview), phi, h.n_u, self.w, h.lam_abs,
+        u, self.y_pred, status = _move(Y[0], S, targets(R, h.N, self.use_preview), phi_h, h.n_u, self.w, h.lam_abs,
                                        h.lam_rel, self.u_prev, self.u_max)
         if status:
             raise NumericalTrouble(_TROUBLE[status])
@@ -192,7 +206,7 @@ def make_nmpc(model: Model, task: TrackingTask, cfg: NMPCConfig) -> NonlinearDMC
     N = positive_int("horizon", cfg.horizon)
     return NonlinearDMC(model, task, horizons=Horizons(N, cfg.control_horizon, cfg.lam, cfg.lam_rel),
                         alpha=np.ones(N), sensitivity="fd", delta=cfg.delta, use_preview=cfg.use_preview,
-                        disturbance_gain=cfg.disturbance_gain, name="nmpc")
+                        disturbance_gain=cfg.disturbance_gain, phi_trend=cfg.phi_trend, name="nmpc")
 
 
 def make_snmpc(model: Model, task: TrackingTask, cfg: SnMPCConfig) -> NonlinearDMC:
@@ -202,4 +216,4 @@ def make_snmpc(model: Model, task: TrackingTask, cfg: SnMPCConfig) -> NonlinearD
         raise ValueError("alpha must not be all zero")
     return NonlinearDMC(model, task, horizons=Horizons(N, 1, 0.0, 0.0), alpha=alpha,
                         sensitivity=cfg.sensitivity, delta=cfg.delta, use_preview=cfg.use_preview,
-                        disturbance_gain=cfg.disturbance_gain, name="snmpc")
+                        disturbance_gain=cfg.disturbance_gain, phi_trend=cfg.phi_trend, name="snmpc")

@@ -183,3 +183,14 @@ def test_offset_free_on_a_step_with_20_percent_model_mismatch(env_id, name):
     assert np.all(offset < 0.02 * np.array(STEP[env_id])), offset
     y_irr, r_irr, _, terminated, _ = episode(env_id, name, model_params=wrong)
     assert not terminated and worst_nrmse(y_irr, r_irr) < 0.5
+
+
+def test_phi_trend_option():
+    # perfect model: phi is only the linearisation error of y_hat(t+1|t), so the ramp changes little
+    y, r, *_ = episode(IDS[0], "nmpc")
+    y_t, r_t, u_t, _, _ = episode(IDS[0], "nmpc", phi_trend=True)
+    assert worst_nrmse(y_t, r_t) == pytest.approx(worst_nrmse(y, r), rel=0.05)
+    assert not np.array_equal(u_t, episode(IDS[0], "nmpc")[2])  # but the option is in effect
+    wrong = dataclasses.replace(PendulumParams(), m=1.2)
+    y, r, _, terminated, _ = episode(IDS[0], "snmpc", model_params=wrong, phi_trend=True)
+    assert not terminated and worst_nrmse(y, r) < 0.2
