@@ -49,9 +49,6 @@ class Model:
         """The state one control period later with ``u`` held (a new array)."""
         return kernels.rk4(self.kind, x, u, self._p, self._h, self.substeps)
 
-    def output(self, x: np.ndarray) -> np.ndarray:
-        return x[self.output_index]
-
     def rollout_outputs(self, x0: np.ndarray, U: np.ndarray, nsteps: int) -> np.ndarray:
         """Outputs of constant-input rollouts, shape (len(U), nsteps, ny); ``U`` is (B, nu)."""
         return kernels.rollout_outputs(self.kind, x0, U, self._p, self._h, self.substeps, nsteps,
