@@ -24,6 +24,7 @@ from agents.base import NumericalTrouble
 
 _OPTS = {"cache": True, "nogil": True}
 MAX_CONDITION = 1e12  # beyond this the move is not trusted and the agent falls back
+DIVERGENCE_LIMIT = 1e6  # |predicted output| beyond this is treated as a diverging prediction
 
 
 @njit(**_OPTS)
@@ -164,6 +165,40 @@ def first_moves(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, max_cond):
     if not np.all(np.isfinite(du)):
         return np.zeros(nu), False
     return constrained_first_move(H, g, du, u_prev, u_max, n_u)
+
+
+@njit(**_OPTS)
+def fd_step_responses(Y, delta):
+    """Step responses S (N, ny, nu) from rollouts Y (1 + nu, N, ny): row 0 free, row 1 + k input k stepped."""
+    nu = Y.shape[0] - 1
+    N, ny = Y.shape[1], Y.shape[2]
+    S = np.empty((N, ny, nu))
+    for i in range(N):
+        for j in range(ny):
+            for k in range(nu):
+                S[i, j, k] = (Y[1 + k, i, j] - Y[0, i, j]) / delta
+    return S
+
+
+@njit(**_OPTS)
+def adaptive_move(free, S, r_hat, phi, n_u, w, lam_abs, lam_rel, u_prev, u_max):
+    """One adaptive DMC step: (v, y_hat(t+1|t), status) for manipulated variables v within +-v_max.
+
+    From the free response (N, ny), step responses S (N, ny, nv), targets r_hat (N, ny) and the model
+    correction over the horizon phi (N, ny); status 0 = ok, 1 = diverging prediction, 2 = ill-conditioned.
+    """
+    N, ny, nu = S.shape
+    if not (np.all(np.isfinite(free)) and np.all(np.isfinite(S))) or np.abs(free).max() > DIVERGENCE_LIMIT:
+        return u_prev.copy(), free[0].copy(), 1
+    E = np.empty(N * ny)
+    for i in range(N):
+        for j in range(ny):
+            E[i * ny + j] = r_hat[i, j] - free[i, j] - phi[i, j]
+    du, ok = first_moves(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, MAX_CONDITION)
+    if not ok:
+        return u_prev.copy(), free[0].copy(), 2
+    u = np.minimum(np.maximum(u_prev + du, -u_max), u_max)
+    return u, free[0] + S[0] @ (u - u_prev), 0
 
 
 class FixedMove:

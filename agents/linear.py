@@ -13,9 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from agents.base import AgentBase, per_channel, positive_float, positive_int
-from agents.dmc import FixedMove, Horizons, targets
-from nmpc_gym.dynamics import Model
+from agents.base import AgentBase, NumericalTrouble, per_channel, positive_float, positive_int
+from agents.dmc import FixedMove, Horizons, adaptive_move, fd_step_responses, targets
+from nmpc_gym.dynamics import Model, kernels
 from nmpc_gym.envs.base import TrackingTask
 
 # PID gains per plant (reconstruction section 7.3): (kp, ki, kd) per output channel
@@ -77,6 +77,21 @@ def _pid_step(x, r, out, vel, kp, ki, kd, integral, dt, u_max):
             integral[i] = I
         u[i] = ui
     return u
+
+
+@njit(cache=True)
+def closed_loop_rollouts(kind, x0, integral0, V, p, h, nsub, nsteps, out, vel, kp, ki, kd, dt, u_max):
+    """Outputs (B, nsteps, ny) of the PID loop from state x0 and PID integral integral0, setpoint V[b] held."""
+    B, ny = V.shape[0], out.shape[0]
+    Y = np.empty((B, nsteps, ny))
+    for b in range(B):
+        x = x0.copy()
+        integral = integral0.copy()
+        for k in range(nsteps):
+            x = kernels.rk4(kind, x, _pid_step(x, V[b], out, vel, kp, ki, kd, integral, dt, u_max), p, h, nsub)
+            for j in range(ny):
+                Y[b, k, j] = x[out[j]]
+    return Y
 
 
 @njit(cache=True)
@@ -231,6 +246,8 @@ class PIDnMPCConfig:
         horizon, control_horizon, lam, lam_rel, use_preview: of the outer DMC (dimensionless model).
         model_horizon: closed-loop step-response length [samples]; the loop must settle within it.
         step: amplitude of the closed-loop setpoint step test (output units).
+        adaptive: re-simulate the closed-loop step responses and free response from the current state
+            every sample (nonlinear outer DMC, as nMPC) instead of the fixed model.
         kp, ki, kd: inner PID gains (None: the plant's defaults).
     """
 
@@ -241,6 +258,7 @@ class PIDnMPCConfig:
     model_horizon: int = 400
     step: float = 0.05
     use_preview: bool = True
+    adaptive: bool = False
     kp: float | tuple[float, ...] | None = None
     ki: float | tuple[float, ...] | None = None
     kd: float | tuple[float, ...] | None = None
@@ -287,20 +305,43 @@ class PIDnMPC(AgentBase):
                                   task.output_weights, cfg.use_preview)
         self.setpoint: np.ndarray | None = None
         self._no_limit = np.full(task.ny, np.inf)
+        self.adaptive = bool(cfg.adaptive)
+        self.model, self.h, self.step = model, self.core.h, float(cfg.step)
+        self._w = np.tile(task.output_weights, cfg.horizon)
+        self.y_pred: np.ndarray | None = None
 
     def _reset(self) -> None:
         self.core.reset()
         self.pid.reset()
-        self.setpoint = None
+        self.setpoint = self.y_pred = None
 
     def _fallback(self) -> None:
         self.core.reset()
+        self.y_pred = None
 
     def _control(self, x: np.ndarray, R: np.ndarray) -> np.ndarray:
         y_m = x[self.task.output_index]
         if self.setpoint is None:
             self.setpoint = y_m.copy()
-        dv = self.core.move(y_m, R, self.setpoint, self._no_limit)
-        self.setpoint = self.setpoint + dv
-        self.core.apply(dv)
+        if self.adaptive:
+            self.setpoint = self._adaptive_setpoint(x, y_m, R)
+        else:
+            dv = self.core.move(y_m, R, self.setpoint, self._no_limit)
+            self.setpoint = self.setpoint + dv
+            self.core.apply(dv)
         return self.pid(x, self.setpoint)
+
+    def _adaptive_setpoint(self, x: np.ndarray, y_m: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """nMPC's adaptive move with the PID loop as the model and its setpoints as the inputs."""
+        m, pid, h = self.model, self.pid, self.h
+        V = self.setpoint[None, :] + np.vstack([np.zeros(self.task.ny), self.step * np.eye(self.task.ny)])
+        Y = closed_loop_rollouts(m.kind, x, pid.integral, V, m.p_array, m.h, m.substeps, h.N, pid.out, pid.vel,
+                                 pid.kp, pid.ki, pid.kd, pid.dt, pid.u_max)
+        phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
+        v, self.y_pred, status = adaptive_move(Y[0], fd_step_responses(Y, self.step),
+                                               targets(R, h.N, self.core.use_preview),
+                                               np.broadcast_to(phi, (h.N, phi.shape[0])), h.n_u, self._w,
+                                               h.lam_abs, h.lam_rel, self.setpoint, self._no_limit)
+        if status:
+            raise NumericalTrouble("diverging prediction" if status == 1 else "ill-conditioned dynamic matrix")
+        return v

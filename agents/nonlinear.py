@@ -26,45 +26,11 @@ import numpy as np
 from numba import njit
 
 from agents.base import AgentBase, NumericalTrouble, per_channel, positive_float, positive_int
-from agents.dmc import MAX_CONDITION, Horizons, first_moves, targets
+from agents.dmc import Horizons, adaptive_move, fd_step_responses, targets
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import TrackingTask
 
-DIVERGENCE_LIMIT = 1e6  # |predicted output| beyond this is treated as a diverging prediction
-
-
 _TROUBLE = {1: "diverging prediction", 2: "ill-conditioned dynamic matrix"}
-
-
-@njit(cache=True)
-def _fd_sensitivity(Y, delta):
-    """Step responses S (N, ny, nu) from rollouts Y (1 + nu, N, ny): row 0 free, row 1 + k input k stepped."""
-    nu = Y.shape[0] - 1
-    N, ny = Y.shape[1], Y.shape[2]
-    S = np.empty((N, ny, nu))
-    for i in range(N):
-        for j in range(ny):
-            for k in range(nu):
-                S[i, j, k] = (Y[1 + k, i, j] - Y[0, i, j]) / delta
-    return S
-
-
-@njit(cache=True)
-def _move(free, S, r_hat, phi, n_u, w, lam_abs, lam_rel, u_prev, u_max):
-    """(u, y_hat(t+1|t), status) from the free response, step responses, targets and the model correction
-    over the horizon phi (N, ny); status 0 = ok."""
-    N, ny, nu = S.shape
-    if not (np.all(np.isfinite(free)) and np.all(np.isfinite(S))) or np.abs(free).max() > DIVERGENCE_LIMIT:
-        return u_prev.copy(), free[0].copy(), 1
-    E = np.empty(N * ny)
-    for i in range(N):
-        for j in range(ny):
-            E[i * ny + j] = r_hat[i, j] - free[i, j] - phi[i, j]
-    du, ok = first_moves(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, MAX_CONDITION)
-    if not ok:
-        return u_prev.copy(), free[0].copy(), 2
-    u = np.minimum(np.maximum(u_prev + du, -u_max), u_max)
-    return u, free[0] + S[0] @ (u - u_prev), 0
 
 
 @njit(cache=True)
@@ -189,12 +155,12 @@ class NonlinearDMC(AgentBase):
         if self.sensitivity == "fd":
             self._U[1:] += self._steps
             Y = model.rollout_outputs(x, self._U, h.N)
-            S = _fd_sensitivity(Y, self.delta)
+            S = fd_step_responses(Y, self.delta)
         else:
             Y = model.rollout_outputs(x, self._U[:1], h.N)
             S = np.ascontiguousarray(self._i2[:, None, None] * model.input_gain(x)[None])
-        u, self.y_pred, status = _move(Y[0], S, targets(R, h.N, self.use_preview), phi_h, h.n_u, self.w, h.lam_abs,
-                                       h.lam_rel, self.u_prev, self.u_max)
+        u, self.y_pred, status = adaptive_move(Y[0], S, targets(R, h.N, self.use_preview), phi_h, h.n_u, self.w,
+                                               h.lam_abs, h.lam_rel, self.u_prev, self.u_max)
         if status:
             raise NumericalTrouble(_TROUBLE[status])
         if self.disturbance_gain > 0:

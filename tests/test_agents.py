@@ -194,3 +194,17 @@ def test_phi_trend_option():
     wrong = dataclasses.replace(PendulumParams(), m=1.2)
     y, r, _, terminated, _ = episode(IDS[0], "snmpc", model_params=wrong, phi_trend=True)
     assert not terminated and worst_nrmse(y, r) < 0.2
+
+
+def test_adaptive_pidnmpc_tracks_where_the_fixed_model_fails():
+    # Van der Pol "random" (jumps of up to 2): the fixed closed-loop model breaks down, re-simulation does not
+    fixed, adaptive = [], []
+    for seed in (0, 1):
+        y, r, _, term, flags = episode(IDS[1], "pidnmpc", reference="random", seed=seed)
+        fixed.append(worst_nrmse(y, r))
+        y, r, _, term, flags = episode(IDS[1], "pidnmpc", reference="random", seed=seed, adaptive=True)
+        assert not term and not any(flags)
+        adaptive.append(worst_nrmse(y, r))
+    assert max(adaptive) < 1.0 and np.mean(adaptive) < 0.5 * np.mean(fixed), (fixed, adaptive)
+    y, r, *_ = episode(IDS[2], "pidnmpc", adaptive=True)
+    assert worst_nrmse(y, r) < 0.15  # and it tracks the arm on irregular (fixed model: 0.147)

@@ -38,26 +38,26 @@ class Model:
         self.kind = params.KIND
         self.nx, self.nu, self.ny = params.nx, params.nu, params.ny
         self.output_index = np.array(params.OUTPUT_INDEX, dtype=np.int64)
-        self._p = params.to_array()
-        self._h = self.dt / self.substeps
+        self.p_array = params.to_array()  # what the compiled kernels read
+        self.h = self.dt / self.substeps  # RK4 step
 
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Continuous-time derivative dx/dt."""
-        return kernels.deriv(self.kind, np.asarray(x, float), np.asarray(u, float), self._p)
+        return kernels.deriv(self.kind, np.asarray(x, float), np.asarray(u, float), self.p_array)
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The state one control period later with ``u`` held (a new array)."""
-        return kernels.rk4(self.kind, x, u, self._p, self._h, self.substeps)
+        return kernels.rk4(self.kind, x, u, self.p_array, self.h, self.substeps)
 
     def rollout_outputs(self, x0: np.ndarray, U: np.ndarray, nsteps: int) -> np.ndarray:
         """Outputs of constant-input rollouts, shape (len(U), nsteps, ny); ``U`` is (B, nu)."""
-        return kernels.rollout_outputs(self.kind, x0, U, self._p, self._h, self.substeps, nsteps,
+        return kernels.rollout_outputs(self.kind, x0, U, self.p_array, self.h, self.substeps, nsteps,
                                        self.output_index)
 
     def input_gain(self, x: np.ndarray) -> np.ndarray:
         """B(x) with y'' = a(x) + B(x) u, shape (ny, nu)."""
-        return kernels.input_gain(self.kind, x, self._p)
+        return kernels.input_gain(self.kind, x, self.p_array)
 
     def static_input(self, y: np.ndarray) -> np.ndarray:
         """The input holding the plant at rest at output ``y``."""
-        return kernels.static_input(self.kind, np.asarray(y, float), self._p)
+        return kernels.static_input(self.kind, np.asarray(y, float), self.p_array)
