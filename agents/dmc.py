@@ -25,6 +25,7 @@ from agents.base import NumericalTrouble
 _OPTS = {"cache": True, "nogil": True}
 MAX_CONDITION = 1e12  # beyond this the move is not trusted and the agent falls back
 DIVERGENCE_LIMIT = 1e6  # |predicted output| beyond this is treated as a diverging prediction
+MOVE_TROUBLE = {1: "diverging prediction", 2: "ill-conditioned dynamic matrix"}  # adaptive_move status
 
 
 @njit(**_OPTS)

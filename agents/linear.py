@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from agents.base import AgentBase, NumericalTrouble, per_channel, positive_float, positive_int
-from agents.dmc import FixedMove, Horizons, adaptive_move, fd_step_responses, targets
+from agents.dmc import MOVE_TROUBLE, FixedMove, Horizons, adaptive_move, fd_step_responses, targets
 from nmpc_gym.dynamics import Model, kernels
 from nmpc_gym.envs.base import TrackingTask
 
@@ -343,5 +343,5 @@ class PIDnMPC(AgentBase):
                                                np.broadcast_to(phi, (h.N, phi.shape[0])), h.n_u, self._w,
                                                h.lam_abs, h.lam_rel, self.setpoint, self._no_limit)
         if status:
-            raise NumericalTrouble("diverging prediction" if status == 1 else "ill-conditioned dynamic matrix")
+            raise NumericalTrouble(MOVE_TROUBLE[status])
         return v

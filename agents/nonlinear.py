@@ -26,12 +26,9 @@ import numpy as np
 from numba import njit
 
 from agents.base import AgentBase, NumericalTrouble, per_channel, positive_float, positive_int
-from agents.dmc import Horizons, adaptive_move, fd_step_responses, targets
+from agents.dmc import MOVE_TROUBLE, Horizons, adaptive_move, fd_step_responses, targets
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import TrackingTask
-
-_TROUBLE = {1: "diverging prediction", 2: "ill-conditioned dynamic matrix"}
-
 
 @njit(cache=True)
 def _update_disturbance(d, B, ex, out, vel, dt, gain, d_max):
@@ -162,7 +159,7 @@ class NonlinearDMC(AgentBase):
         u, self.y_pred, status = adaptive_move(Y[0], S, targets(R, h.N, self.use_preview), phi_h, h.n_u, self.w,
                                                h.lam_abs, h.lam_rel, self.u_prev, self.u_max)
         if status:
-            raise NumericalTrouble(_TROUBLE[status])
+            raise NumericalTrouble(MOVE_TROUBLE[status])
         if self.disturbance_gain > 0:
             self.x_pred = model.step(x, u + self.d)
         return u
