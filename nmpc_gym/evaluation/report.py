@@ -7,6 +7,7 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
@@ -83,6 +84,15 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
     return "\n".join(lines) + "\n"
 
 
+def signal_names(env_id: str, ny: int, nu: int) -> tuple[list[str], list[str]]:
+    """Output and input names of a registered env (y0.., u0.. when it is not an nmpc_gym env)."""
+    try:
+        p = gym.make(env_id).unwrapped.params
+        return [p.STATE_NAMES[i] for i in p.OUTPUT_INDEX], list(p.INPUT_NAMES)
+    except (gym.error.Error, AttributeError):
+        return [f"y{i}" for i in range(ny)], [f"u{j}" for j in range(nu)]
+
+
 def load_episode(rd: RunDirectory, row: dict[str, str]) -> Episode:
     key = episode_key(row["env"], row["reference"], int(row["seed"]), spec_from_json(row["spec"]))
     return Episode.load(rd.episodes / f"{key}.npz")
@@ -117,10 +127,12 @@ def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None
         fig, axes = plt.subplots(2 * ny + nu, 1, figsize=(9, 2.2 * (2 * ny + nu)), sharex=True)
         for i in range(ny):
             axes[i].plot(eps[0][1].times, eps[0][1].references[:, i], "k--", lw=1.5, label="reference")
-            axes[i].set_ylabel(f"y{i}")
-            axes[ny + i].set_ylabel(f"error y{i}")
+        y_names, u_names = signal_names(env, ny, nu)
+        for i in range(ny):
+            axes[i].set_ylabel(y_names[i])
+            axes[ny + i].set_ylabel(f"error {y_names[i]}")
         for j in range(nu):
-            axes[2 * ny + j].set_ylabel(f"u{j}")
+            axes[2 * ny + j].set_ylabel(u_names[j])
         for name, ep in eps:
             for i in range(ny):
                 axes[i].plot(ep.times, ep.outputs[:, i], lw=1, label=name)
