@@ -119,6 +119,12 @@ def test_bad_kwargs(kwargs, match):
         env.reset(seed=0)
 
 
+def test_unknown_reference_fails_at_make():
+    valid = r"valid names: \['step', 'sine', 'irregular', 'random', 'circle', 'figure8'\]"
+    with pytest.raises(ValueError, match=valid):
+        gym.make("nmpc_gym/TwoLinkArm-v0", reference="spiral")
+
+
 def test_bad_reset_options_and_reference_out_of_bounds():
     env = gym.make("nmpc_gym/InvertedPendulum-v0")
     with pytest.raises(ValueError, match="unknown reset options"):

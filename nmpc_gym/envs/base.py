@@ -136,6 +136,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.duration = float(duration)
         self.n_steps = int(round(self.duration / self.dt))
         self.reference = reference
+        if isinstance(reference, str) and reference not in self.reference_names:
+            raise ValueError(f"unknown reference {reference!r}; valid names: {list(self.reference_names)}, "
+                             "or a callable r(t), or an array of samples")
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}  # real time in "human" mode
         self.initial_state_range = _vector(
