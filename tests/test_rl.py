@@ -101,3 +101,13 @@ def test_pretrained_sac_beats_pid_on_its_training_distribution(env_id):
         score[name] = np.mean([episode_metrics(rollout(env, agent, seed), step=False)["nrmse_worst"]
                                for seed in (0, 1, 2, 3, 4)])
     assert score["sac"] < score["pid"], score
+
+
+def test_train_command_line_bad_input(tmp_path, capsys):
+    from agents.cli import train_main
+
+    assert train_main(["--env", "nmpc_gym/Nope-v0", "--out", str(tmp_path)]) == 2
+    assert "valid" in capsys.readouterr().err
+    assert train_main(["--env", IDS[0], "--algo", "a2c", "--out", str(tmp_path)]) == 2
+    assert "['sac', 'td3', 'ppo']" in capsys.readouterr().err
+    assert train_main(["--env", IDS[0], "--steps", "0", "--out", str(tmp_path)]) == 2
