@@ -208,9 +208,8 @@ def open_loop_step_model(model: Model, task: TrackingTask, P: int, delta: float)
     x0 = operating_state(task)
     u0 = model.static_input(x0[task.output_index])
     U = np.vstack([u0, u0 + delta * np.eye(task.nu)])
-    Y = model.rollout_outputs(x0, U, P)
     a = np.zeros((P + 1, task.ny, task.nu))
-    a[1:] = (Y[1:] - Y[0][None]).transpose(1, 2, 0) / delta
+    a[1:] = fd_step_responses(model.rollout_outputs(x0, U, P), delta)
     return a
 
 
@@ -268,22 +267,13 @@ def closed_loop_step_model(model: Model, task: TrackingTask, pid: PID, P: int, s
     """a (P + 1, ny, ny): normalized responses of the PID loop to setpoint steps at the operating point."""
     x0 = operating_state(task)
     y0 = x0[task.output_index]
-    hold = model.static_input(y0)
+    hold = model.static_input(y0)  # the integral starts at the value that holds the operating point
+    integral0 = np.where(pid.ki > 0, hold / np.where(pid.ki > 0, pid.ki, 1.0), 0.0)
+    V = y0[None, :] + np.vstack([np.zeros(task.ny), step * np.eye(task.ny)])
+    Y = closed_loop_rollouts(model.kind, x0, integral0, V, model.p_array, model.h, model.substeps, P, pid.out,
+                             pid.vel, pid.kp, pid.ki, pid.kd, pid.dt, pid.u_max)
     a = np.zeros((P + 1, task.ny, task.ny))
-    base = np.zeros((P, task.ny))
-    for k in range(task.ny + 1):
-        r = y0 + (step * np.eye(task.ny)[k - 1] if k else 0.0)
-        pid.reset(integral=np.where(pid.ki > 0, hold / np.where(pid.ki > 0, pid.ki, 1.0), 0.0))
-        x = x0.copy()
-        Y = np.empty((P, task.ny))
-        for i in range(P):
-            x = model.step(x, pid(x, r))
-            Y[i] = x[task.output_index]
-        if k == 0:
-            base = Y
-        else:
-            a[1:, :, k - 1] = (Y - base) / step
-    pid.reset()
+    a[1:] = fd_step_responses(Y, step)
     return a
 
 
