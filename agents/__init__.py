@@ -4,25 +4,66 @@ Names: "nmpc", "pidnmpc", "snmpc" (Wilson, Charest & Dubay 2016), "pid", "dmc" (
 and the SB3 baselines "sac", "td3", "ppo" (trained models; see agents.rl).
 Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
+
+Layout: ``dmc.py`` the DMC core (dynamic matrix, moves, box QP, Eq. 4 bookkeeping), ``nmpc.py`` nMPC and
+SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py``, ``rl.py`` the SB3 adapter and training, ``base.py``
+what every agent shares.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 
-from agents.base import AgentBase, ZeroAgent, make_config
-from agents.linear import DMCConfig, LinearDMC, PIDAgent, PIDConfig, PIDnMPC, PIDnMPCConfig
-from agents.nonlinear import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_snmpc
-from nmpc_gym.dynamics import PlantParams
+from agents.base import AgentBase, ZeroAgent, build_config, option_names, warm_up_with_message
+from agents.lineardmc import DMCConfig, LinearDMC
+from agents.nmpc import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_snmpc
+from agents.pid import PIDAgent, PIDConfig
+from agents.pidnmpc import PIDnMPC, PIDnMPCConfig
 from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.plants.base import PlantParams
 
-AGENT_NAMES = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "zero", "sac", "td3", "ppo")
-MODEL_FREE = ("pid", "zero", "sac", "td3", "ppo")
 
-_CONFIGS = {"nmpc": NMPCConfig, "snmpc": SnMPCConfig, "pidnmpc": PIDnMPCConfig, "pid": PIDConfig,
-            "dmc": DMCConfig}
+@dataclass(frozen=True)
+class _Entry:
+    config: type | None  # None: no options (zero) or the RL adapter's own
+    build: Callable[..., AgentBase] | None
+    model_based: bool  # has a prediction model (model_params applies; the harness sweeps mismatch)
+
+
+RL_ALGOS = ("sac", "td3", "ppo")
+_AGENTS: dict[str, _Entry] = {
+    "nmpc": _Entry(NMPCConfig, make_nmpc, True),
+    "pidnmpc": _Entry(PIDnMPCConfig, PIDnMPC, True),
+    "snmpc": _Entry(SnMPCConfig, make_snmpc, True),
+    "pid": _Entry(PIDConfig, None, False),
+    "dmc": _Entry(DMCConfig, LinearDMC, True),
+    "zero": _Entry(None, None, False),
+    **{algo: _Entry(None, None, False) for algo in RL_ALGOS},
+}
+AGENT_NAMES = tuple(_AGENTS)
+
+
+def _entry(name: str) -> _Entry:
+    if name not in _AGENTS:
+        raise ValueError(f"unknown agent {name!r}; valid names: {list(AGENT_NAMES)}")
+    return _AGENTS[name]
+
+
+def is_model_based(name: str) -> bool:
+    """Whether agent ``name`` has a prediction model (and so takes ``model_params``)."""
+    return _entry(name).model_based
+
+
+def options_of(name: str) -> list[str]:
+    """The valid keyword options of agent ``name``."""
+    entry = _entry(name)
+    if name in RL_ALGOS:
+        return ["model_path"]
+    return option_names(entry.config) if entry.config is not None else []
 
 
 def task_of(env: gym.Env | TrackingTask) -> TrackingTask:
@@ -37,52 +78,57 @@ def task_of(env: gym.Env | TrackingTask) -> TrackingTask:
 
 def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | None = None,
          **options: Any) -> AgentBase:
-    """Build an agent for an env.
+    """Build an agent for an env, compiled and warmed up (no ``act`` ever compiles).
 
     Args:
         name: one of ``AGENT_NAMES``.
         env: an nmpc_gym env (or its ``TrackingTask``).
         model_params: params of the agent's prediction model (default: the env's true params).
-        **options: fields of the agent's config class (``NMPCConfig``, ``SnMPCConfig``,
-            ``PIDnMPCConfig``, ``PIDConfig``, ``DMCConfig``).
+        **options: the agent's options (``options_of(name)``): the fields of its config class
+            (``NMPCConfig``, ``SnMPCConfig``, ``PIDnMPCConfig``, ``PIDConfig``, ``DMCConfig``) and of the
+            tunings they compose, e.g. ``horizon=30``; ``model_path`` for the RL agents.
 
     Raises:
         ValueError: for an unknown name or option, or invalid values.
     """
-    if name not in AGENT_NAMES:
-        raise ValueError(f"unknown agent {name!r}; valid names: {list(AGENT_NAMES)}")
+    entry = _entry(name)
     task = task_of(env)
-    if model_params is not None and type(model_params) is not type(task.params):
-        raise ValueError(f"model_params must be a {type(task.params).__name__}, got {type(model_params).__name__}")
-    if model_params is not None and name in MODEL_FREE:
+    if model_params is not None and not entry.model_based:
         raise ValueError(f"agent {name!r} has no prediction model; model_params applies to "
-                         f"{[n for n in AGENT_NAMES if n not in MODEL_FREE]}")
-    if name == "zero":
+                         f"{[n for n in AGENT_NAMES if is_model_based(n)]}")
+    if model_params is not None and type(model_params) is not task.plant.params_type:
+        raise ValueError(f"model_params must be a {task.plant.params_type.__name__}, got "
+                         f"{type(model_params).__name__}")
+    if name in RL_ALGOS:
+        agent = _make_rl(name, env, task, options)
+    elif name == "zero":
         if options:
             raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
-        return ZeroAgent(task)
-    if name in ("sac", "td3", "ppo"):
-        from agents.rl import RLAgent  # torch/SB3 only when asked for
-
-        unknown = sorted(set(options) - {"model_path"})
-        if unknown:
-            raise ValueError(f"unknown option(s) {unknown} for agent {name!r}; valid options: ['model_path']")
-        env_id = getattr(getattr(getattr(env, "unwrapped", None), "spec", None), "id", None) or \
-            getattr(getattr(env, "spec", None), "id", None)
-        if env_id is None:
-            raise ValueError(f"agent {name!r} needs an env made with gym.make (to find its model), got {env!r}")
-        return RLAgent(task, name, env_id, options.get("model_path"))
-    cfg = make_config(_CONFIGS[name], options, name)
-    if name == "pid":
-        return PIDAgent(task, cfg)
-    model = task.make_model(model_params, getattr(cfg, "substeps", None))
-    if name == "nmpc":
-        return make_nmpc(model, task, cfg)
-    if name == "snmpc":
-        return make_snmpc(model, task, cfg)
-    if name == "dmc":
-        return LinearDMC(model, task, cfg)
-    return PIDnMPC(model, task, cfg)
+        agent = ZeroAgent(task)
+    else:
+        cfg = build_config(entry.config, options, name)
+        if name == "pid":
+            agent = PIDAgent(task, cfg)
+        else:
+            substeps = cfg.prediction.substeps if hasattr(cfg, "prediction") else None
+            model = task.make_model(model_params, substeps)
+            model.warm_up()
+            agent = entry.build(model, task, cfg)
+    warm_up_with_message(agent)
+    return agent
 
 
-__all__ = ["AGENT_NAMES", "AgentBase", "NonlinearDMC", "make", "task_of"]
+def _make_rl(name: str, env: gym.Env | TrackingTask, task: TrackingTask, options: dict[str, Any]) -> AgentBase:
+    from agents.rl import RLAgent  # torch/SB3 only when asked for
+
+    unknown = sorted(set(options) - {"model_path"})
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown} for agent {name!r}; valid options: ['model_path']")
+    env_id = getattr(getattr(getattr(env, "unwrapped", None), "spec", None), "id", None) or \
+        getattr(getattr(env, "spec", None), "id", None)
+    if env_id is None:
+        raise ValueError(f"agent {name!r} needs an env made with gym.make (to find its model), got {env!r}")
+    return RLAgent(task, name, env_id, options.get("model_path"))
+
+
+__all__ = ["AGENT_NAMES", "AgentBase", "NonlinearDMC", "is_model_based", "make", "options_of", "task_of"]

@@ -1,13 +1,17 @@
-"""What every agent shares: observation checks, timing, safe fallback, the SB3 ``predict`` adapter."""
+"""What every agent shares: observation checks, timing, safe fallback, warm-up, the SB3 ``predict``
+adapter, and building config dataclasses from flat keyword options."""
 
 from __future__ import annotations
 
 import dataclasses
+import sys
+import threading
 import time
 from typing import Any
 
 import numpy as np
 
+from nmpc_gym import validation
 from nmpc_gym.envs.base import TrackingTask
 
 
@@ -15,48 +19,67 @@ class NumericalTrouble(Exception):
     """Raised inside a control law when its numbers cannot be trusted (handled by ``act``)."""
 
 
-def make_config(cls: type, options: dict[str, Any], agent: str) -> Any:
-    """Build a frozen config dataclass, rejecting unknown options with the list of valid ones."""
-    valid = [f.name for f in dataclasses.fields(cls)]
-    unknown = sorted(set(options) - set(valid))
+def _nested(cls: type) -> dict[str, type]:
+    """Fields of a config dataclass whose values are themselves (tuning) dataclasses."""
+    return {f.name: type(f.default) for f in dataclasses.fields(cls)
+            if dataclasses.is_dataclass(f.default) and not isinstance(f.default, type)}
+
+
+def option_names(cls: type) -> list[str]:
+    """The flat keyword options of a config: its own fields and those of its nested tuning dataclasses."""
+    nested = _nested(cls)
+    names: list[str] = []
+    for f in dataclasses.fields(cls):
+        names += [g.name for g in dataclasses.fields(nested[f.name])] if f.name in nested else [f.name]
+    return names
+
+
+def build_config(cls: type, options: dict[str, Any], agent: str) -> Any:
+    """A frozen config from flat options, e.g. ``horizon=30`` goes into ``cls.dmc`` (a ``DMCTuning``).
+
+    A nested tuning can also be given whole (``dmc=DMCTuning(...)``). Unknown options raise with the
+    list of valid ones; each dataclass validates its own values.
+    """
+    nested = _nested(cls)
+    valid = option_names(cls)
+    unknown = sorted(set(options) - set(valid) - set(nested))
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for agent {agent!r}; valid options: {valid}")
-    return cls(**options)
+    top: dict[str, Any] = {}
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    for name, sub in nested.items():
+        given = {k: v for k, v in options.items() if k in {g.name for g in dataclasses.fields(sub)}}
+        if name in options:
+            if given:
+                raise ValueError(f"give {name}= or its fields {sorted(given)}, not both")
+            if not isinstance(options[name], sub):
+                raise ValueError(f"{name} must be a {sub.__name__}, got {options[name]!r}")
+            top[name] = options[name]
+        elif given:
+            top[name] = dataclasses.replace(defaults[name], **given)
+    top.update({k: v for k, v in options.items() if k not in top and k in defaults and k not in nested})
+    return cls(**top)
 
 
-def per_channel(name: str, value: Any, n: int, *, positive: bool = False, nonneg: bool = True) -> np.ndarray:
-    """A float vector of length n from a scalar or a sequence, validated."""
-    arr = np.array(value, dtype=np.float64)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be a finite number or {n} finite numbers, got {value!r}")
-    if positive and np.any(arr <= 0):
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    if nonneg and np.any(arr < 0):
-        raise ValueError(f"{name} must be >= 0, got {value!r}")
+def real_observation(obs: Any, dim: int) -> np.ndarray:
+    """A finite float64 observation of shape (dim,); complex, string or non-finite data raise."""
+    arr = np.asarray(obs)
+    if arr.dtype.kind not in validation.REAL_KINDS:
+        raise ValueError(f"observation must hold real numbers, got dtype {arr.dtype}")
+    arr = arr.astype(np.float64, copy=False)
+    if arr.shape != (dim,):
+        raise ValueError(f"observation must have shape ({dim},) for this task, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError("observation contains non-finite values")
     return arr
-
-
-def positive_float(name: str, value: Any) -> float:
-    if not isinstance(value, (int, float, np.floating)) or isinstance(value, bool) or not np.isfinite(value) \
-            or value <= 0:
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
-
-
-def positive_int(name: str, value: Any) -> int:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
 
 
 class AgentBase:
     """Base class of the controllers.
 
-    Subclasses implement ``_reset()`` and ``_control(x, R) -> u`` where ``x`` is the measured state
-    and ``R`` the reference preview (preview + 1, ny), and may raise ``NumericalTrouble``; ``act``
-    then returns the last input (saturated) and records the reason in ``last_info["fallback"]``.
+    Subclasses implement ``_reset()`` and ``_control(x, r_preview) -> u`` where ``x`` is the measured
+    state and ``r_preview`` the reference preview (preview + 1, ny), and may raise ``NumericalTrouble``;
+    ``act`` then returns the last input (saturated) and records the reason in ``last_info["fallback"]``.
     """
 
     name = "agent"
@@ -76,24 +99,16 @@ class AgentBase:
     def _reset(self) -> None:
         pass
 
-    def _control(self, x: np.ndarray, R: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+    def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
-
-    def _check_obs(self, obs: Any) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float64)
-        if obs.shape != (self.task.obs_dim,):
-            raise ValueError(f"observation must have shape ({self.task.obs_dim},) for this task, got {obs.shape}")
-        if not np.isfinite(obs).all():
-            raise ValueError("observation contains non-finite values")
-        return obs
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The input for one observation (physical units, within the limits); never NaN."""
         t0 = time.perf_counter()
-        x, R = self.task.split(self._check_obs(obs))
+        x, r_preview = self.task.split(real_observation(obs, self.task.obs_dim))
         self.last_info = {"fallback": None}
         try:
-            u = self._control(x, R)
+            u = self._control(x, r_preview)
             if not np.isfinite(u).all():
                 raise NumericalTrouble("non-finite input")
         except (NumericalTrouble, np.linalg.LinAlgError) as exc:
@@ -106,6 +121,24 @@ class AgentBase:
 
     def _fallback(self) -> None:
         """Hook: forget predictions that the fallback invalidated."""
+
+    def warm_up(self) -> None:
+        """Run every code path of ``act`` once on synthetic observations, then reset.
+
+        Compiles (or loads from numba's disk cache) every kernel, including the box-constrained move
+        that only runs when the input limits bind, so that no ``act`` of an episode ever compiles.
+        ``agents.make`` calls it; a one-line message is printed to stderr while a first compilation runs.
+        """
+        task = self.task
+        x = np.array(task.plant.nominal_state, dtype=np.float64)
+        y = x[task.output_index]
+        amplitude = np.asarray(task.plant.references.amplitude, dtype=np.float64)
+        for offset in (0.0, 10.0):  # at the reference, then so far away that the limits bind
+            r = np.tile(y + offset * np.maximum(amplitude, 1e-3), task.preview + 1)
+            obs = np.concatenate([x, r])
+            for _ in range(3):  # first and later samples take different paths (Eq. 4 shift, phi)
+                self.act(obs)
+        self.reset()
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
@@ -120,10 +153,23 @@ class AgentBase:
         return (u[None, :] if batched else u), state
 
 
+def warm_up_with_message(agent: AgentBase, after_s: float = 1.0) -> None:
+    """``agent.warm_up()``, printing one line to stderr if it takes longer than ``after_s`` (compiling)."""
+    msg = (f"nmpc_gym: compiling the {agent.name} kernels for the {agent.task.plant.name} plant "
+           "(first use only; numba caches them on disk)...\n")
+    timer = threading.Timer(after_s, lambda: (sys.stderr.write(msg), sys.stderr.flush()))
+    timer.daemon = True
+    timer.start()
+    try:
+        agent.warm_up()
+    finally:
+        timer.cancel()
+
+
 class ZeroAgent(AgentBase):
     """Applies zero input (the open-loop plant): a floor for every comparison."""
 
     name = "zero"
 
-    def _control(self, x: np.ndarray, R: np.ndarray) -> np.ndarray:
+    def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         return np.zeros(self.task.nu)

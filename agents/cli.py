@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import nmpc_gym
-from agents import AGENT_NAMES, make
+from agents import AGENT_NAMES, is_model_based, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
 from nmpc_gym.evaluation.runner import EvalConfig, RunDirectoryError, evaluate, specs
 
@@ -64,9 +64,16 @@ def evaluate_main(argv: list[str] | None = None) -> int:
         print(f"error: unknown agent(s) {unknown}; valid: {list(AGENT_NAMES)}", file=sys.stderr)
         return 2
     config = EvalConfig(envs=tuple(args.envs), references=tuple(args.references), seeds=tuple(args.seeds),
-                        agents=specs(args.agents, args.mismatch, args.disturbance, args.noise),
+                        agents=specs(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
                         duration=args.duration)
-    n = len(config.jobs())
+    try:
+        n = len(config.jobs())
+        from nmpc_gym.evaluation.runner import validate
+
+        validate(config, make)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     try:
         from tqdm import tqdm
 

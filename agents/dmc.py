@@ -1,4 +1,5 @@
-"""The one DMC core every MPC agent uses: dynamic matrix, least-squares move, reference targets.
+"""The one DMC core every MPC agent uses: dynamic matrix, least-squares move, box-constrained QP,
+reference targets, and the fixed-model prediction vector of Eq. 4 (``FixedModelDMC``).
 
 Notation (controllers-reconstruction.md, sections 1-2): N prediction horizon, n_u control horizon,
 nu inputs, ny outputs. ``S`` holds normalized step-response blocks, ``S[i]`` (ny x nu) = response
@@ -21,11 +22,15 @@ import numpy as np
 from numba import njit
 
 from agents.base import NumericalTrouble
+from nmpc_gym import validation
 
 _OPTS = {"cache": True, "nogil": True}
 MAX_CONDITION = 1e12  # beyond this the move is not trusted and the agent falls back
 DIVERGENCE_LIMIT = 1e6  # |predicted output| beyond this is treated as a diverging prediction
-MOVE_TROUBLE = {1: "diverging prediction", 2: "ill-conditioned dynamic matrix"}  # adaptive_move status
+# status codes of the compiled moves and their reasons in last_info["fallback"]
+OK, DIVERGING, ILL_CONDITIONED, QP_FAILED = 0, 1, 2, 3
+MOVE_TROUBLE = {DIVERGING: "diverging prediction", ILL_CONDITIONED: "ill-conditioned dynamic matrix",
+                QP_FAILED: "box-constrained QP did not converge"}
 
 
 @njit(**_OPTS)
@@ -118,7 +123,8 @@ def constrained_first_move(H, g, du, u_prev, u_max, n_u):
 
     ``du`` is the unconstrained solution H^-1 g; it is returned as is when the inputs it implies,
     u(t + j) = u_prev + du_0 + ... + du_j, respect the limits. Otherwise the QP is solved in the
-    inputs v = u_prev + cumsum(du), where the limits are simple bounds. Returns (du_0, ok).
+    inputs v = u_prev + cumsum(du), where the limits are simple bounds. Returns (du_0, status) with
+    status OK or QP_FAILED.
     """
     nu = u_prev.shape[0]
     n = du.shape[0]
@@ -131,7 +137,7 @@ def constrained_first_move(H, g, du, u_prev, u_max, n_u):
             if abs(u[j * nu + k]) > u_max[k]:
                 inside = False
     if inside:
-        return du[:nu].copy(), True
+        return du[:nu].copy(), OK
     Dinv = np.zeros((n, n))  # du = Dinv v - c: block differencing of the inputs
     c = np.zeros(n)
     c[:nu] = u_prev
@@ -146,25 +152,26 @@ def constrained_first_move(H, g, du, u_prev, u_max, n_u):
             hi[j * nu + k] = u_max[k]
     v, ok = box_qp(Dinv.T @ H @ Dinv, Dinv.T @ (g + H @ c), lo, hi, u)
     if not ok or not np.all(np.isfinite(v)):
-        return np.zeros(nu), False
-    return v[:nu] - u_prev, True
+        return np.zeros(nu), QP_FAILED
+    return v[:nu] - u_prev, OK
 
 
 @njit(**_OPTS)
-def first_moves(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, max_cond):
-    """Adaptive case: the first nu moves for step responses S and predicted errors E (N ny,).
+def solve_move(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, max_cond):
+    """Adaptive case: the first move (nu,) for step responses S and predicted errors E (N ny,).
 
-    Returns (du_0, ok); ok is False when the normal matrix is ill-conditioned or non-finite.
+    Returns (du_0, status): ILL_CONDITIONED when the normal matrix is ill-conditioned or non-finite,
+    QP_FAILED when the box-constrained QP did not converge, else OK.
     """
     nu = S.shape[2]
     A = dynamic_matrix(S, n_u)
     H, Aw = _normal_equations(A, w, nu, lam_abs, lam_rel)
     if not np.all(np.isfinite(H)) or np.linalg.cond(H) > max_cond:
-        return np.zeros(nu), False
+        return np.zeros(nu), ILL_CONDITIONED
     g = Aw.T @ E
     du = np.linalg.solve(H, g)
     if not np.all(np.isfinite(du)):
-        return np.zeros(nu), False
+        return np.zeros(nu), ILL_CONDITIONED
     return constrained_first_move(H, g, du, u_prev, u_max, n_u)
 
 
@@ -186,20 +193,20 @@ def adaptive_move(free, S, r_hat, phi, n_u, w, lam_abs, lam_rel, u_prev, u_max):
     """One adaptive DMC step: (v, y_hat(t+1|t), status) for manipulated variables v within +-v_max.
 
     From the free response (N, ny), step responses S (N, ny, nv), targets r_hat (N, ny) and the model
-    correction over the horizon phi (N, ny); status 0 = ok, 1 = diverging prediction, 2 = ill-conditioned.
+    correction over the horizon phi (N, ny); status is a key of MOVE_TROUBLE or OK.
     """
     N, ny, nu = S.shape
     if not (np.all(np.isfinite(free)) and np.all(np.isfinite(S))) or np.abs(free).max() > DIVERGENCE_LIMIT:
-        return u_prev.copy(), free[0].copy(), 1
+        return u_prev.copy(), free[0].copy(), DIVERGING
     E = np.empty(N * ny)
     for i in range(N):
         for j in range(ny):
             E[i * ny + j] = r_hat[i, j] - free[i, j] - phi[i, j]
-    du, ok = first_moves(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, MAX_CONDITION)
-    if not ok:
-        return u_prev.copy(), free[0].copy(), 2
+    du, status = solve_move(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, MAX_CONDITION)
+    if status != OK:
+        return u_prev.copy(), free[0].copy(), status
     u = np.minimum(np.maximum(u_prev + du, -u_max), u_max)
-    return u, free[0] + S[0] @ (u - u_prev), 0
+    return u, free[0] + S[0] @ (u - u_prev), OK
 
 
 class FixedMove:
@@ -216,42 +223,114 @@ class FixedMove:
         self.n_u = n_u
 
     def first_move(self, E: np.ndarray, u_prev: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-        du, ok = constrained_first_move(self.H, self.AwT @ E, self.G @ E, u_prev, u_max, self.n_u)
-        if not ok:
-            raise NumericalTrouble("constrained DMC move did not converge")
+        du, status = constrained_first_move(self.H, self.AwT @ E, self.G @ E, u_prev, u_max, self.n_u)
+        if status != OK:
+            raise NumericalTrouble(MOVE_TROUBLE[status])
         return du
 
 
 @dataclass(frozen=True)
-class Horizons:
-    """Prediction horizon N, control horizon n_u and move suppression of a DMC law."""
+class DMCTuning:
+    """The tuning every DMC law shares (composed into the agents' configs).
 
-    N: int
-    n_u: int
-    lam_abs: float
-    lam_rel: float
+    Attributes:
+        horizon: prediction horizon N [samples].
+        control_horizon: number of future moves n_u (<= N).
+        lam: absolute move suppression; lam_rel: suppression relative to mean(diag(A'WA)) per input.
+        use_preview: use the previewed reference trajectory (the "tracking enhancement"); False repeats
+            the current reference over the horizon.
+    """
+
+    horizon: int = 20
+    control_horizon: int = 2
+    lam: float = 0.0
+    lam_rel: float = 0.01
+    use_preview: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("N", "n_u"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        if self.n_u > self.N:
-            raise ValueError(f"control horizon n_u = {self.n_u} must not exceed the prediction horizon N = {self.N}")
-        for name, option in (("lam_abs", "lam"), ("lam_rel", "lam_rel")):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
-                raise ValueError(f"{option} must be a finite number >= 0, got {v!r}")
+        N = validation.integer("horizon", self.horizon, minimum=1)
+        n_u = validation.integer("control_horizon", self.control_horizon, minimum=1)
+        if n_u > N:
+            raise ValueError(f"control horizon n_u = {n_u} must not exceed the prediction horizon N = {N}")
+        object.__setattr__(self, "lam", validation.real("lam", self.lam, nonneg=True))
+        object.__setattr__(self, "lam_rel", validation.real("lam_rel", self.lam_rel, nonneg=True))
+        validation.boolean("use_preview", self.use_preview)
 
 
-def targets(R: np.ndarray, N: int, use_preview: bool) -> np.ndarray:
-    """Future references r(t+1..t+N) (N, ny) from the observation's preview.
+def targets(r_preview: np.ndarray, N: int, use_preview: bool) -> np.ndarray:
+    """Future references r(t+1..t+N) (N, ny) from the observation's preview (preview + 1, ny).
 
     With ``use_preview`` (the reconstruction's "tracking enhancement") the previewed trajectory is used,
     the last previewed sample held beyond the preview; without it, the current reference is repeated.
     """
-    if not use_preview or R.shape[0] == 1:
-        return np.repeat(R[:1], N, axis=0)
-    if R.shape[0] > N:
-        return R[1:N + 1]
-    return np.concatenate([R[1:], np.repeat(R[-1:], N + 1 - R.shape[0], axis=0)])
+    if not use_preview or r_preview.shape[0] == 1:
+        return np.repeat(r_preview[:1], N, axis=0)
+    if r_preview.shape[0] > N:
+        return r_preview[1:N + 1]
+    return np.concatenate([r_preview[1:], np.repeat(r_preview[-1:], N + 1 - r_preview.shape[0], axis=0)])
+
+
+# -- fixed-model DMC: the prediction vector of Eq. 4 ----------------------------------------------------
+@njit(**_OPTS)
+def _shift_and_correct(pred, y_m):
+    """Eq. 4's shift (last sample held) then Eq. 5's correction phi = y_m - pred[0] on every sample."""
+    P, ny = pred.shape
+    for i in range(P - 1):
+        for j in range(ny):
+            pred[i, j] = pred[i + 1, j]
+    for j in range(ny):
+        phi = y_m[j] - pred[0, j]
+        for i in range(P):
+            pred[i, j] += phi
+
+
+@njit(**_OPTS)
+def _add_move(pred, a, dv):
+    """pred += a @ dv for a (P, ny, nv): the effect of the move actually made (Eq. 4)."""
+    P, ny, nv = a.shape
+    for i in range(P):
+        for j in range(ny):
+            acc = 0.0
+            for k in range(nv):
+                acc += a[i, j, k] * dv[k]
+            pred[i, j] += acc
+
+
+class FixedModelDMC:
+    """Classic DMC over a fixed step-response model a (P, ny, nv), a[0] = 0, with Eq. 4 bookkeeping.
+
+    At each sample the stored prediction vector is shifted one step (last element held), corrected by
+    phi = y_m - y_hat_1 (Eq. 5, added to all elements) and, after the move, updated by a * dv. With a
+    model longer than the episode plus the horizon this is exact superposition for a linear plant
+    (the tests use it to check nMPC == linear DMC).
+    """
+
+    def __init__(self, a: np.ndarray, tuning: DMCTuning, w: np.ndarray) -> None:
+        P = a.shape[0]
+        if P <= tuning.horizon:
+            raise ValueError(f"model_horizon ({P - 1}) must exceed the prediction horizon N = {tuning.horizon}")
+        self.a = np.ascontiguousarray(a)
+        self.tuning = tuning
+        self.law = FixedMove(a[1:tuning.horizon + 1], tuning.control_horizon, np.tile(w, tuning.horizon),
+                             tuning.lam, tuning.lam_rel)
+        self.pred: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.pred = None
+
+    def move(self, y_m: np.ndarray, r_preview: np.ndarray, v_prev: np.ndarray, v_max: np.ndarray) -> np.ndarray:
+        """Shift, correct (Eq. 5) and return the first move for measured output y_m.
+
+        The manipulated variables v stay within +-v_max over the control horizon.
+        """
+        if self.pred is None:
+            self.pred = np.tile(y_m, (self.a.shape[0], 1))  # at rest at the measured output
+        else:
+            _shift_and_correct(self.pred, y_m)
+        N = self.tuning.horizon
+        E = (targets(r_preview, N, self.tuning.use_preview) - self.pred[1:N + 1]).reshape(-1)
+        return self.law.first_move(E, v_prev, v_max)
+
+    def apply(self, dv: np.ndarray) -> None:
+        """Add the effect of the move actually made (Eq. 4)."""
+        _add_move(self.pred, self.a, dv)

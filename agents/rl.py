@@ -28,9 +28,6 @@ ALGOS = ("sac", "td3", "ppo")
 MODEL_DIR = Path(__file__).resolve().parent / "models"
 PREVIEW_STEPS = (0, 1, 2, 4, 8, 16, 32)  # look-ahead samples of the error features
 FEATURE_CLIP = 10.0
-# per plant: (state scales, error scale) of the features
-SCALES = {"PendulumParams": ((1.0, 5.0), 0.5), "VanDerPolParams": ((1.0, 5.0), 0.5),
-          "ArmParams": ((1.0, 1.0, 5.0, 5.0), 0.5)}
 
 
 def _sb3():
@@ -53,16 +50,15 @@ class Features:
 
     @classmethod
     def for_task(cls, task: TrackingTask) -> Features:
-        state_scale, error_scale = SCALES[type(task.params).__name__]
         steps = tuple(j for j in PREVIEW_STEPS if j <= task.preview)
-        return cls(tuple(state_scale), float(error_scale), steps)
+        return cls(tuple(task.plant.rl_state_scale), float(task.plant.rl_error_scale), steps)
 
     def dim(self, task: TrackingTask) -> int:
         return task.nx + len(self.preview_steps) * task.ny
 
-    def __call__(self, x: np.ndarray, R: np.ndarray, task: TrackingTask) -> np.ndarray:
-        """Features of a split observation (state x, reference preview R)."""
-        e = (R[list(self.preview_steps)] - x[task.output_index]) / self.error_scale
+    def __call__(self, x: np.ndarray, r_preview: np.ndarray, task: TrackingTask) -> np.ndarray:
+        """Features of a split observation (state x, reference preview r_preview)."""
+        e = (r_preview[list(self.preview_steps)] - x[task.output_index]) / self.error_scale
         f = np.concatenate([x / np.asarray(self.state_scale), e.reshape(-1)])
         return np.clip(f, -FEATURE_CLIP, FEATURE_CLIP).astype(np.float32)
 
@@ -144,15 +140,28 @@ class RLAgent(AgentBase):
                                     for k, v in self.metadata["features"].items()})
         if task.preview < max(self.features.preview_steps):
             raise ValueError(f"this model needs preview >= {max(self.features.preview_steps)}, got {task.preview}")
+        self.path = path
+        self._load()
+
+    def _load(self) -> None:
         sb3, torch = _sb3()
         torch.set_num_threads(1)
-        cls = {"sac": sb3.SAC, "td3": sb3.TD3, "ppo": sb3.PPO}[algo]
-        self.model = cls.load(str(path), device="cpu")  # unpickles: trusted files only (module docstring)
+        cls = {"sac": sb3.SAC, "td3": sb3.TD3, "ppo": sb3.PPO}[self.name]
+        self.model = cls.load(str(self.path), device="cpu")  # unpickles: trusted files only (module docstring)
         self._torch = torch
-        self.path = path
 
-    def _control(self, x: np.ndarray, R: np.ndarray) -> np.ndarray:
-        f = self._torch.as_tensor(self.features(x, R, self.task)[None])
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the torch policy; it is loaded again from ``path`` (process pools, Ray)."""
+        state = self.__dict__.copy()
+        del state["model"], state["_torch"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._load()
+
+    def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
+        f = self._torch.as_tensor(self.features(x, r_preview, self.task)[None])
         with self._torch.no_grad():  # the policy's deterministic action, as policy.predict, minus its overhead
             a = self.model.policy._predict(f, deterministic=True).numpy()
         return np.clip(a.astype(np.float64).reshape(-1), -1.0, 1.0) * self.u_max
@@ -242,7 +251,7 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     done = int(model.num_timesteps)
     path = out / (f"{stem}_interrupted.zip" if interrupted else f"{stem}.zip")
     model.save(str(path))
-    from nmpc_gym.evaluation.runner import git_commit, versions
+    from nmpc_gym.evaluation.provenance import git_commit, versions
 
     meta = {"algo": algo, "env_id": env_id, "steps": done, "requested_steps": steps, "seed": seed, "n_envs": n_envs,
             "threads": threads, "train_cost_clip": TRAIN_COST_CLIP,

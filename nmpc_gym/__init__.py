@@ -20,4 +20,13 @@ for _id, _entry in zip(ENV_IDS, _ENTRY_POINTS, strict=True):
         # Episode length is the env's own ``duration`` (the reference is tabulated for it), so no TimeLimit.
         register(id=_id, entry_point=_entry, max_episode_steps=None)
 
-__all__ = ["ENV_IDS", "__version__"]
+
+
+def register_plant_env(env_id: str, plant) -> None:
+    """Register an env for your own ``nmpc_gym.plants.Plant`` (see the README, "Adding your own plant")."""
+    from nmpc_gym.envs.base import register_plant_env as _register
+
+    _register(env_id, plant)
+
+
+__all__ = ["ENV_IDS", "__version__", "register_plant_env"]

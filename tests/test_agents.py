@@ -6,7 +6,7 @@ import pytest
 
 import agents
 import nmpc_gym
-from nmpc_gym.dynamics import PendulumParams, VanDerPolParams
+from nmpc_gym.plants import PendulumParams, VanDerPolParams
 from nmpc_gym.evaluation import Agent
 
 IDS = list(nmpc_gym.ENV_IDS)

@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from nmpc_gym.dynamics import (ArmParams, Model, PendulumParams, PinocchioArm, VanDerPolParams, arm_params_from_urdf,
-                               arm_urdf, forward_kinematics, inverse_kinematics)
-from nmpc_gym.dynamics import kernels
+from nmpc_gym.dynamics import Model, PinocchioArm, arm_urdf
+from nmpc_gym.plants import (ARM, PENDULUM, VANDERPOL, ArmParams, PendulumParams, VanDerPolParams, arm_params_from_urdf,
+                             forward_kinematics, inverse_kinematics)
+from nmpc_gym.plants.arm import arm_mcg
 
-ARM = ArmParams()
+NOMINAL_ARM = ArmParams()
 
 
 def random_states(n, seed=0):
@@ -16,28 +17,31 @@ def random_states(n, seed=0):
     return rng.uniform(-np.pi, np.pi, (n, 2)), rng.uniform(-5, 5, (n, 2)), rng.uniform(-60, 60, (n, 2))
 
 
-@pytest.mark.parametrize("params", [ARM, dataclasses.replace(ARM, m2=0.3, l1=0.4, lc1=0.15, lc2=0.1, I2=0.004)])
+SMALL_ARM = dataclasses.replace(NOMINAL_ARM, m2=0.3, l1=0.4, lc1=0.15, lc2=0.1, I2=0.004)
+
+
+@pytest.mark.parametrize("params", [NOMINAL_ARM, SMALL_ARM])
 def test_closed_form_matches_pinocchio(params):
     arm = PinocchioArm(params, 0.01, 2)
     p = params.to_array()
     for q, dq, tau in zip(*random_states(250), strict=True):
-        M, C, G = kernels.arm_mcg(q, dq, p)
+        M, C, G = arm_mcg(q, dq, p)
         assert np.abs(M - arm.mass_matrix(q)).max() <= 1e-9
         assert np.abs(C @ dq + G - arm.bias_torque(q, dq)).max() <= 1e-9
         x = np.concatenate([q, dq])
-        ddq = Model(params, 0.01).f(x, tau)[2:]
+        ddq = Model(ARM, params, 0.01).f(x, tau)[2:]
         assert np.abs(ddq - arm.acceleration(q, dq, tau)).max() <= 1e-9
 
 
 def test_closed_form_step_matches_pinocchio_plant():
-    arm, model = PinocchioArm(ARM, 0.01, 2), Model(ARM, 0.01, 2)
+    arm, model = PinocchioArm(NOMINAL_ARM, 0.01, 2), Model(ARM, NOMINAL_ARM, 0.01, 2)
     for q, dq, tau in zip(*random_states(200, seed=1), strict=True):
         x = np.concatenate([q, dq])
         assert np.abs(model.step(x, tau) - arm.step(x, tau)).max() <= 1e-10
 
 
 def test_batched_rollouts_agree_with_the_pinocchio_plant():
-    arm, model = PinocchioArm(ARM, 0.01, 2), Model(ARM, 0.01, 2)
+    arm, model = PinocchioArm(NOMINAL_ARM, 0.01, 2), Model(ARM, NOMINAL_ARM, 0.01, 2)
     x0 = np.array([-1.2, 0.7, 1.0, -2.0])
     U = np.array([[3.0, -1.0], [3.001, -1.0], [3.0, -0.999]])  # an nMPC batch: free + finite-difference steps
     Y = model.rollout_outputs(x0, U, 20)
@@ -49,7 +53,7 @@ def test_batched_rollouts_agree_with_the_pinocchio_plant():
 
 
 def test_rollout_outputs_match_repeated_steps():
-    model = Model(ARM, 0.01, 2)
+    model = Model(ARM, NOMINAL_ARM, 0.01, 2)
     x0 = np.array([-1.4, 0.3, 0.5, -0.2])
     U = np.array([[0.0, 0.0], [5.0, -3.0], [20.0, 1.0]])
     Y = model.rollout_outputs(x0, U, 15)
@@ -66,7 +70,7 @@ def pendulum_energy(x, p):
 
 def test_undamped_pendulum_energy_drift_default_accuracy():
     p = PendulumParams(b=0.0)
-    model = Model(p, 0.01, 2)  # the env's default integration settings
+    model = Model(PENDULUM, p, 0.01, 2)  # the env's default integration settings
     x = np.array([0.3, 0.0])  # from upright it swings all the way round: a demanding orbit
     e0 = pendulum_energy(x, p)
     for _ in range(1000):  # 10 s
@@ -75,7 +79,7 @@ def test_undamped_pendulum_energy_drift_default_accuracy():
 
 
 def test_linear_van_der_pol_matches_analytic_solution():
-    model = Model(VanDerPolParams(mu=0.0), 0.01, 2)
+    model = Model(VANDERPOL, VanDerPolParams(mu=0.0), 0.01, 2)
     x = np.array([1.0, 0.0])
     for _ in range(1000):
         x = model.step(x, np.array([0.5]))
@@ -84,8 +88,8 @@ def test_linear_van_der_pol_matches_analytic_solution():
 
 
 def test_arm_default_accuracy_against_tight_ode_solution():
-    arm = PinocchioArm(ARM, 0.01, 2)
-    model = Model(ARM, 0.01, 2)
+    arm = PinocchioArm(NOMINAL_ARM, 0.01, 2)
+    model = Model(ARM, NOMINAL_ARM, 0.01, 2)
     x0, u = np.array([-1.0, 0.5, 0.0, 0.0]), np.array([5.0, -2.0])
     sol = solve_ivp(lambda t, x: model.f(x, u), (0, 2.0), x0, rtol=1e-12, atol=1e-12, t_eval=[2.0])
     x = x0
@@ -97,13 +101,13 @@ def test_arm_default_accuracy_against_tight_ode_solution():
 
 def test_input_gain_and_static_input():
     x = np.array([-1.2, 0.4, 0.0, 0.0])
-    model = Model(ARM, 0.01)
-    M, _, G = kernels.arm_mcg(x[:2], x[2:], ARM.to_array())
+    model = Model(ARM, NOMINAL_ARM, 0.01)
+    M, _, G = arm_mcg(x[:2], x[2:], NOMINAL_ARM.to_array())
     np.testing.assert_allclose(model.input_gain(x) @ M, np.eye(2), atol=1e-12)
     np.testing.assert_allclose(model.static_input(x[:2]), G)
     # holding the static input keeps the (frictionless at rest) arm still
     np.testing.assert_allclose(model.step(x, G), x, atol=1e-12)
-    pend = Model(PendulumParams(), 0.01)
+    pend = Model(PENDULUM, PendulumParams(), 0.01)
     np.testing.assert_allclose(pend.input_gain(np.zeros(2)), [[1.0]])
     x = np.array([0.3, 0.0])
     np.testing.assert_allclose(pend.step(x, pend.static_input(x[:1])), x, atol=1e-12)
@@ -129,39 +133,39 @@ def test_params_are_frozen_and_replace_makes_a_mismatched_copy():
 
 def test_model_rejects_bad_integration_settings():
     with pytest.raises(ValueError, match="dt"):
-        Model(PendulumParams(), 0.0)
+        Model(PENDULUM, PendulumParams(), 0.0)
     with pytest.raises(ValueError, match="substeps"):
-        Model(PendulumParams(), 0.01, 0)
+        Model(PENDULUM, PendulumParams(), 0.01, 0)
 
 
 def test_urdf_round_trip_and_user_urdf(tmp_path):
-    p = dataclasses.replace(ARM, m1=2.0, lc2=0.3, I2=0.05, l2=0.8)
+    p = dataclasses.replace(NOMINAL_ARM, m1=2.0, lc2=0.3, I2=0.05, l2=0.8)
     path = tmp_path / "arm.urdf"
     path.write_text(arm_urdf(p))
     assert arm_params_from_urdf(path, b1=p.b1) == p
     arm = PinocchioArm(p, 0.01, 2, urdf=path)
     x, u = np.array([-1.0, 0.2, 0.1, 0.0]), np.array([3.0, 1.0])
-    np.testing.assert_allclose(arm.step(x, u), Model(p, 0.01).step(x, u), atol=1e-10)
+    np.testing.assert_allclose(arm.step(x, u), Model(ARM, p, 0.01).step(x, u), atol=1e-10)
     with pytest.raises(ValueError, match="disagree"):
-        PinocchioArm(ARM, 0.01, 2, urdf=path)
+        PinocchioArm(NOMINAL_ARM, 0.01, 2, urdf=path)
 
 
 def test_bad_urdfs_are_rejected(tmp_path):
     with pytest.raises(ValueError, match="existing URDF"):
         arm_params_from_urdf(tmp_path / "missing.urdf")
     bad = tmp_path / "bad.urdf"
-    bad.write_text(arm_urdf(ARM).replace('<axis xyz="0 0 1"/>', '<axis xyz="1 0 0"/>', 1))
+    bad.write_text(arm_urdf(NOMINAL_ARM).replace('<axis xyz="0 0 1"/>', '<axis xyz="1 0 0"/>', 1))
     with pytest.raises(ValueError, match="revolute joints about z"):
         arm_params_from_urdf(bad)
     with pytest.raises(ValueError, match="unknown ArmParams fields"):
         ok = tmp_path / "ok.urdf"
-        ok.write_text(arm_urdf(ARM))
+        ok.write_text(arm_urdf(NOMINAL_ARM))
         arm_params_from_urdf(ok, mass=1.0)
 
 
 def test_inverse_kinematics_round_trip():
     q = np.array([[-1.2, 0.8], [-0.3, 1.5], [0.4, 0.2]])
-    _, ee = forward_kinematics(q, ARM)
-    np.testing.assert_allclose(inverse_kinematics(ee, ARM), q, atol=1e-12)
+    _, ee = forward_kinematics(q, NOMINAL_ARM)
+    np.testing.assert_allclose(inverse_kinematics(ee, NOMINAL_ARM), q, atol=1e-12)
     with pytest.raises(ValueError, match="out of reach"):
-        inverse_kinematics(np.array([[3.0, 0.0]]), ARM)
+        inverse_kinematics(np.array([[3.0, 0.0]]), NOMINAL_ARM)

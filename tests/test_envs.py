@@ -7,7 +7,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import nmpc_gym
-from nmpc_gym.dynamics import ArmParams, PendulumParams, arm_urdf
+from nmpc_gym.dynamics import arm_urdf
+from nmpc_gym.plants import ArmParams, PendulumParams
 
 IDS = list(nmpc_gym.ENV_IDS)
 # The only warnings we accept, both from the checkers' advice for RL: actions are in physical units
@@ -168,8 +169,7 @@ def test_arm_paths_and_user_urdf(tmp_path):
     env = gym.make("nmpc_gym/TwoLinkArm-v0", reference="circle")
     env.reset(seed=0)
     u = env.unwrapped
-    from nmpc_gym.dynamics import forward_kinematics
-    from nmpc_gym.envs.arm import PATH_CENTRE_Q
+    from nmpc_gym.plants.arm import PATH_CENTRE_Q, forward_kinematics
 
     _, ee = forward_kinematics(u._ref.reshape(-1, 2), u.params)
     _, centre = forward_kinematics(np.array(PATH_CENTRE_Q), u.params)

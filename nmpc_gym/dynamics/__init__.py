@@ -1,16 +1,7 @@
-"""Pure physics: parameter dataclasses, compiled closed-form dynamics and the Pinocchio arm."""
+"""Plant-independent physics machinery: compiled RK4 integrators specialised per plant, the discrete-time
+``Model``, and the Pinocchio arm. The plants themselves are defined in ``nmpc_gym.plants``."""
 
-from nmpc_gym.dynamics.arm import (
-    PinocchioArm,
-    arm_params_from_urdf,
-    arm_urdf,
-    forward_kinematics,
-    inverse_kinematics,
-)
 from nmpc_gym.dynamics.model import Model, check_integration
-from nmpc_gym.dynamics.params import ArmParams, PendulumParams, PlantParams, VanDerPolParams
+from nmpc_gym.dynamics.pinocchio_arm import PinocchioArm, arm_urdf, inertial_from_urdf
 
-__all__ = [
-    "ArmParams", "Model", "PendulumParams", "PinocchioArm", "PlantParams", "VanDerPolParams",
-    "arm_params_from_urdf", "arm_urdf", "check_integration", "forward_kinematics", "inverse_kinematics",
-]
+__all__ = ["Model", "PinocchioArm", "arm_urdf", "check_integration", "inertial_from_urdf"]

@@ -1,63 +1,109 @@
-"""Discrete-time models: the closed-form plant (compiled kernels) at a control period dt."""
+"""Discrete-time models: a plant's compiled dynamics at a control period dt (RK4 with sub-steps)."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from nmpc_gym.dynamics import kernels
-from nmpc_gym.dynamics.params import PlantParams
+from nmpc_gym import validation
+
+if TYPE_CHECKING:  # pragma: no cover
+    from nmpc_gym.plants.base import Plant, PlantParams
 
 
-def check_integration(dt: float, substeps: int) -> None:
-    """Validate a control period and the number of RK4 sub-steps per period."""
-    if not isinstance(dt, (int, float)) or isinstance(dt, bool) or not np.isfinite(dt) or dt <= 0:
-        raise ValueError(f"dt must be a finite number > 0 (seconds), got {dt!r}")
-    if not isinstance(substeps, (int, np.integer)) or isinstance(substeps, bool) or substeps < 1:
-        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+def check_integration(dt: float, substeps: int) -> tuple[float, int]:
+    """Validate a control period [s] and the number of RK4 sub-steps per period."""
+    return validation.real("dt", dt, positive=True), validation.integer("substeps", substeps, minimum=1)
 
 
 class Model:
-    """Closed-form dynamics of a plant, integrated with RK4 at ``substeps`` steps per period ``dt``.
+    """A plant's compiled dynamics, integrated with RK4 at ``substeps`` steps per period ``dt``.
 
-    This is both the plant of truth for the pendulum and Van der Pol envs and the prediction model of
-    the MPC agents (possibly with mismatched ``params`` or other integration settings).
+    This is both the plant of truth of the closed-form envs and the prediction model of the MPC agents
+    (possibly with mismatched ``params`` or other integration settings).
 
     Args:
-        params: the plant's parameters; their class selects the dynamics.
+        plant: the plant definition (its ``deriv`` kernel and signal layout).
+        params: parameters of that plant (``plant.params_type``).
         dt: control period [s]; the input is held over a period (zero-order hold).
         substeps: RK4 steps per period.
     """
 
-    def __init__(self, params: PlantParams, dt: float, substeps: int = 2) -> None:
-        if not isinstance(params, PlantParams):
-            raise ValueError(f"params must be a PlantParams instance, got {type(params).__name__}")
-        check_integration(dt, substeps)
+    def __init__(self, plant: Plant, params: PlantParams, dt: float, substeps: int = 2) -> None:
+        if not isinstance(params, plant.params_type):
+            raise ValueError(f"params must be a {plant.params_type.__name__} for plant {plant.name!r}, "
+                             f"got {type(params).__name__}")
+        self.plant = plant
         self.params = params
-        self.dt = float(dt)
-        self.substeps = int(substeps)
-        self.kind = params.KIND
-        self.nx, self.nu, self.ny = params.nx, params.nu, params.ny
-        self.output_index = np.array(params.OUTPUT_INDEX, dtype=np.int64)
+        self.dt, self.substeps = check_integration(dt, substeps)
+        self.nx, self.nu, self.ny = plant.nx, plant.nu, plant.ny
+        self.output_index = np.array(plant.output_index, dtype=np.int64)
+        self.velocity_index = np.array(plant.velocity_index, dtype=np.int64)
         self.p_array = params.to_array()  # what the compiled kernels read
-        self.h = self.dt / self.substeps  # RK4 step
+        self.rk4_step = self.dt / self.substeps
+        self._k = plant.kernels
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_k"]  # compiled kernels are looked up again from the plant
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._k = self.plant.kernels
 
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Continuous-time derivative dx/dt."""
-        return kernels.deriv(self.kind, np.asarray(x, float), np.asarray(u, float), self.p_array)
+        """Continuous-time derivative dx/dt (a new array)."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        out = np.empty_like(x)
+        self._k.deriv(x, np.ascontiguousarray(u, dtype=np.float64), self.p_array, out)
+        return out
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The state one control period later with ``u`` held (a new array)."""
-        return kernels.rk4(self.kind, x, u, self.p_array, self.h, self.substeps)
+        return self._k.rk4(x, u, self.p_array, self.rk4_step, self.substeps)
 
     def rollout_outputs(self, x0: np.ndarray, U: np.ndarray, nsteps: int) -> np.ndarray:
         """Outputs of constant-input rollouts, shape (len(U), nsteps, ny); ``U`` is (B, nu)."""
-        return kernels.rollout_outputs(self.kind, x0, U, self.p_array, self.h, self.substeps, nsteps,
-                                       self.output_index)
+        return self._k.rollout_outputs(x0, U, self.p_array, self.rk4_step, self.substeps, nsteps, self.output_index)
+
+    def closed_loop_rollouts(self, x0: np.ndarray, integral0: np.ndarray, V: np.ndarray, nsteps: int,
+                             gains: tuple[np.ndarray, np.ndarray, np.ndarray], u_max: np.ndarray) -> np.ndarray:
+        """Outputs (len(V), nsteps, ny) of the plant under the PID loop (gains kp, ki, kd per channel).
+
+        The PID starts from ``integral0`` and tracks setpoint ``V[b]``, held, in rollout b.
+        """
+        kp, ki, kd = gains
+        return self._k.closed_loop_rollouts(x0, integral0, V, self.p_array, self.rk4_step, self.substeps, nsteps,
+                                            self.output_index, self.velocity_index, kp, ki, kd, self.dt, u_max)
 
     def input_gain(self, x: np.ndarray) -> np.ndarray:
         """B(x) with y'' = a(x) + B(x) u, shape (ny, nu)."""
-        return kernels.input_gain(self.kind, x, self.p_array)
+        return self._k.input_gain(x, self.p_array, self.nu, self.velocity_index)
 
     def static_input(self, y: np.ndarray) -> np.ndarray:
-        """The input holding the plant at rest at output ``y``."""
-        return kernels.static_input(self.kind, np.asarray(y, float), self.p_array)
+        """The input holding the plant at rest at output ``y`` (``plant.rest_state(y)``).
+
+        Newton's method on the output accelerations with the Jacobian ``input_gain``: one iteration
+        for input-affine plants (the gravity torque of the arm, -m g l sin(theta) of the pendulum).
+        """
+        x = self.plant.rest_state(np.asarray(y, dtype=np.float64))
+        u = np.zeros(self.nu)
+        for _ in range(20):
+            acc = self.f(x, u)[self.velocity_index]
+            if np.abs(acc).max() <= 1e-13 * (1.0 + np.abs(u).max()):
+                break
+            u = u - np.linalg.solve(self.input_gain(x), acc)
+        return u
+
+    def warm_up(self) -> None:
+        """Call every compiled kernel once, so that no later call compiles (or loads the disk cache)."""
+        x = self.plant.rest_state(np.zeros(self.ny))
+        u = np.zeros((2, self.nu))
+        self.f(x, u[0])
+        self.step(x, u[0])
+        self.rollout_outputs(x, u, 2)
+        gains = (np.ones(self.nu), np.ones(self.nu), np.ones(self.nu))
+        self.closed_loop_rollouts(x, np.zeros(self.nu), np.zeros((2, self.ny)), 2, gains, np.ones(self.nu))
+        self.input_gain(x)

@@ -2,19 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-
-from nmpc_gym.dynamics import ArmParams, PinocchioArm, arm_params_from_urdf, forward_kinematics, inverse_kinematics
+from nmpc_gym.dynamics import PinocchioArm
 from nmpc_gym.envs.base import TrackingEnv
-from nmpc_gym.envs.rendering import Canvas
-from nmpc_gym.references import ReferenceProfile
-
-PATH_PERIOD = 4.0  # period of the Cartesian paths [s]
-PATH_SIZE = 0.2  # circle radius / figure-8 half-width [m] for the default 1 m links
-PATH_CENTRE_Q = (-np.pi / 2 + 0.3, 1.2)  # joint angles whose end-effector point centres the paths
+from nmpc_gym.plants.arm import ARM, ArmParams, arm_params_from_urdf
 
 
 class TwoLinkArmEnv(TrackingEnv):
@@ -55,16 +48,9 @@ class TwoLinkArmEnv(TrackingEnv):
     * v0: initial version.
     """
 
-    PARAMS_TYPE = ArmParams
-    PROFILE = ReferenceProfile(operating_point=(-np.pi / 2, 0.0), amplitude=(0.8, 0.6), start=(-np.pi / 2, 0.0),
-                               step_size=(0.8, 0.6))
-    NOMINAL_STATE = (-np.pi / 2, 0.0, 0.0, 0.0)
-    INITIAL_STATE_RANGE = (0.05, 0.05, 0.05, 0.05)
-    STATE_LIMIT = (50.0, 50.0, 200.0, 200.0)
-    OUTPUT_WEIGHTS = (1.0, 1.0)
-    INPUT_WEIGHTS = (1e-4, 1e-4)
+    PLANT = ARM
 
-    def __init__(self, *, urdf: str | Path | None = None, params: ArmParams | None = None, **kwargs) -> None:
+    def __init__(self, *, urdf: str | Path | None = None, params: ArmParams | None = None, **kwargs: Any) -> None:
         if urdf is not None and params is None:
             params = arm_params_from_urdf(urdf)
         self.urdf = urdf
@@ -72,33 +58,3 @@ class TwoLinkArmEnv(TrackingEnv):
 
     def _make_plant(self) -> PinocchioArm:
         return PinocchioArm(self.params, self.dt, self.task.substeps, urdf=self.urdf)
-
-    def path_points(self, name: str, t: np.ndarray) -> np.ndarray:
-        """End-effector points (T, 2) of the "circle" or "figure8" path at times t."""
-        _, centre = forward_kinematics(np.array(PATH_CENTRE_Q), self.params)
-        a = PATH_SIZE * (self.params.l1 + self.params.l2) / 2.0
-        w = 2 * np.pi / PATH_PERIOD * np.asarray(t, float)
-        if name == "circle":
-            d = np.stack([np.cos(w), np.sin(w)], axis=1)
-        elif name == "figure8":
-            d = np.stack([np.sin(w), np.sin(w) * np.cos(w)], axis=1)
-        else:
-            raise ValueError(f"unknown path {name!r}; valid: ['circle', 'figure8']")
-        return centre + a * d
-
-    def _paths(self) -> Mapping[str, Callable[[np.ndarray], np.ndarray]]:
-        return {name: (lambda t, n=name: inverse_kinematics(self.path_points(n, t), self.params))
-                for name in ("circle", "figure8")}
-
-    def _canvas(self) -> Canvas:
-        return Canvas(extent=1.15 * (self.params.l1 + self.params.l2))
-
-    def _draw(self, canvas: Canvas, x: np.ndarray, r: np.ndarray) -> None:
-        w = 0.04 * (self.params.l1 + self.params.l2)
-        for q, color, width in ((r, (170, 210, 250), 0.6 * w), (x[:2], (40, 60, 90), w)):
-            elbow, ee = forward_kinematics(q, self.params)
-            canvas.line((0, 0), elbow, width, color)
-            canvas.line(elbow, ee, width, color)
-        canvas.circle((0, 0), w, (0, 0, 0))
-        _, ee = forward_kinematics(x[:2], self.params)
-        canvas.circle(ee, w, (200, 60, 40))

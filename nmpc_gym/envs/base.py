@@ -1,8 +1,8 @@
-"""The reference-tracking environment shared by the three plants; plant modules only configure it."""
+"""The reference-tracking environment shared by every plant; a plant definition configures it."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import functools
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -10,9 +10,13 @@ import gymnasium as gym
 import numpy as np
 from numba import njit
 
-from nmpc_gym.dynamics import Model, PlantParams, check_integration
+from nmpc_gym import validation
+from nmpc_gym.dynamics import Model, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
-from nmpc_gym.references import BASE_REFERENCES, ReferenceProfile, ReferenceSpec, build_reference
+from nmpc_gym.plants.base import Plant, PlantParams
+from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference
+
+MAX_SAMPLES = 10_000_000  # longest reference table an env tabulates (duration / dt + preview + 1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -25,6 +29,7 @@ class TrackingTask:
     ``sum(output_weights * (y - r)**2) + sum(input_weights * u**2)`` with y, r at the new time.
 
     Attributes:
+        plant: the plant definition (names, units, kernels, defaults).
         params: the plant's true parameters (the perfect-model choice for an agent).
         dt: control period [s]; substeps: the plant's RK4 steps per period.
         preview: number of future reference samples in the observation.
@@ -34,6 +39,7 @@ class TrackingTask:
         nx, ny, nu: state, output and input dimensions; output_index: y = x[output_index].
     """
 
+    plant: Plant
     params: PlantParams
     dt: float
     substeps: int
@@ -62,46 +68,26 @@ class TrackingTask:
         return obs[self.state_slice], obs[self.reference_slice].reshape(self.preview + 1, self.ny)
 
     def make_model(self, params: PlantParams | None = None, substeps: int | None = None) -> Model:
-        """A closed-form prediction model of this task (optionally with other params or sub-steps)."""
-        return Model(self.params if params is None else params, self.dt,
+        """A compiled prediction model of this task (optionally with other params or sub-steps)."""
+        return Model(self.plant, self.params if params is None else params, self.dt,
                      self.substeps if substeps is None else substeps)
 
 
-def _vector(name: str, value: Any, n: int, *, nonneg: bool = True) -> np.ndarray:
-    """A float vector of length n from a scalar or a sequence, validated."""
-    try:
-        arr = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number or a sequence of {n} numbers, got {value!r}") from None
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ValueError(f"{name} must be a number or have shape ({n},), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)) or (nonneg and np.any(arr < 0)):
-        raise ValueError(f"{name} must be finite{' and >= 0' if nonneg else ''}, got {arr.tolist()}")
-    return arr
-
-
 class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
-    """Base class: a plant tracking a reference, observed with a preview of that reference.
+    """A plant tracking a reference, observed with a preview of that reference.
 
-    Subclasses set the class attributes below and implement ``_make_plant`` and ``_draw``.
+    The shipped envs are thin subclasses that set ``PLANT`` and document it; any other ``Plant`` works
+    through ``TrackingEnv(plant, ...)`` or ``nmpc_gym.register_plant_env``. Keyword arguments are
+    documented in the subclasses (and the README).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
-
-    PARAMS_TYPE: ClassVar[type[PlantParams]]
-    PROFILE: ClassVar[ReferenceProfile]
-    NOMINAL_STATE: ClassVar[tuple[float, ...]]
-    INITIAL_STATE_RANGE: ClassVar[tuple[float, ...]]
-    STATE_LIMIT: ClassVar[tuple[float, ...]]
-    OUTPUT_WEIGHTS: ClassVar[tuple[float, ...]]
-    INPUT_WEIGHTS: ClassVar[tuple[float, ...]]
-    SUBSTEPS: ClassVar[int] = 2
+    PLANT: ClassVar[Plant | None] = None
     DEFAULT_PREVIEW: ClassVar[int] = 50
 
     def __init__(
         self,
+        plant: Plant | None = None,
         *,
         params: PlantParams | None = None,
         reference: ReferenceSpec = "random",
@@ -115,79 +101,98 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         disturbance_start: float = 0.0,
         render_mode: str | None = None,
     ) -> None:
-        params = self.PARAMS_TYPE() if params is None else params
-        if not isinstance(params, self.PARAMS_TYPE):
-            raise ValueError(f"params must be a {self.PARAMS_TYPE.__name__}, got {type(params).__name__}")
-        substeps = self.SUBSTEPS if substeps is None else substeps
-        check_integration(dt, substeps)
-        if not isinstance(preview, (int, np.integer)) or isinstance(preview, bool) or preview < 0:
-            raise ValueError(f"preview must be an integer >= 0 (reference samples), got {preview!r}")
-        if not isinstance(duration, (int, float)) or not np.isfinite(duration) or duration < dt:
+        plant = self.PLANT if plant is None else plant
+        if not isinstance(plant, Plant):
+            raise ValueError(f"plant must be a nmpc_gym.plants.Plant, got {plant!r}")
+        params = plant.params_type() if params is None else params
+        if not isinstance(params, plant.params_type):
+            raise ValueError(f"params must be a {plant.params_type.__name__}, got {type(params).__name__}")
+        dt, substeps = check_integration(dt, plant.substeps if substeps is None else substeps)
+        preview = validation.integer("preview", preview, minimum=0)
+        duration = validation.real("duration", duration)
+        if duration < dt:
             raise ValueError(f"duration must be a number of seconds >= dt = {dt}, got {duration!r}")
+        n_steps = int(round(duration / dt))
+        if n_steps + preview + 1 > MAX_SAMPLES:
+            raise ValueError(f"duration = {duration!r} s at dt = {dt} s is {n_steps} samples: more than the "
+                             f"{MAX_SAMPLES} this env can tabulate; shorten the episode or raise dt")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if not (isinstance(reference, str) or callable(reference)):
-            reference = np.array(reference, dtype=np.float64)  # keep a private copy
-        if not isinstance(disturbance_start, (int, float)) or not np.isfinite(disturbance_start):
-            raise ValueError(f"disturbance_start must be a finite number of seconds, got {disturbance_start!r}")
-        nx, nu, ny = params.nx, params.nu, params.ny
+        self.plant = plant
         self.params = params
-        self.dt = float(dt)
-        self.duration = float(duration)
-        self.n_steps = int(round(self.duration / self.dt))
-        self.reference = reference
-        if isinstance(reference, str) and reference not in self.reference_names:
-            raise ValueError(f"unknown reference {reference!r}; valid names: {list(self.reference_names)}, "
-                             "or a callable r(t), or an array of samples")
+        self.dt = dt
+        self.duration = duration
+        self.n_steps = n_steps
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}  # real time in "human" mode
-        self.initial_state_range = _vector(
-            "initial_state_range", self.INITIAL_STATE_RANGE if initial_state_range is None else initial_state_range, nx)
-        self.measurement_noise = _vector("measurement_noise", measurement_noise, nx)
-        self.input_disturbance = _vector("input_disturbance", input_disturbance, nu, nonneg=False)
-        self.disturbance_start = float(disturbance_start)
+        nx, nu, ny = plant.nx, plant.nu, plant.ny
+        self.initial_state_range = validation.vector(
+            "initial_state_range", plant.initial_state_range if initial_state_range is None else initial_state_range,
+            nx, nonneg=True)
+        self.measurement_noise = validation.vector("measurement_noise", measurement_noise, nx, nonneg=True)
+        self.input_disturbance = validation.vector("input_disturbance", input_disturbance, nu)
+        self.disturbance_start = validation.real("disturbance_start", disturbance_start)
+        u_max = plant.u_max(params)
         self.task = TrackingTask(
-            params=params, dt=self.dt, substeps=int(substeps), preview=int(preview), u_max=params.u_max,
-            output_weights=np.array(self.OUTPUT_WEIGHTS, float), input_weights=np.array(self.INPUT_WEIGHTS, float),
-            operating_point=np.array(self.PROFILE.operating_point, float), nx=nx, ny=ny, nu=nu,
-            output_index=np.array(params.OUTPUT_INDEX, dtype=np.int64))
+            plant=plant, params=params, dt=self.dt, substeps=substeps, preview=preview, u_max=u_max,
+            output_weights=np.array(plant.output_weights), input_weights=np.array(plant.input_weights),
+            operating_point=np.array(plant.references.operating_point, float), nx=nx, ny=ny, nu=nu,
+            output_index=np.array(plant.output_index, dtype=np.int64))
         self._plant = self._make_plant()
-        self._x_limit = np.array(self.STATE_LIMIT, float)
+        self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
+        self._paths = plant.paths(params)
+        self.reference = reference
+        self._fixed_ref = self._tabulate_fixed_reference(reference)
         obs_high = np.concatenate([self._x_limit, np.tile(self._r_limit, preview + 1)])
         self.observation_space = gym.spaces.Box(-obs_high, obs_high, dtype=np.float64)
-        self.action_space = gym.spaces.Box(-params.u_max, params.u_max, dtype=np.float64)
+        self.action_space = gym.spaces.Box(-u_max, u_max, dtype=np.float64)
         # hot-path constants
         self._u_shape = (nu,)
-        self._u_max = params.u_max
+        self._u_max = u_max
         self._out = self.task.output_index
-        self._Q, self._R = self.task.output_weights, self.task.input_weights
+        self._output_w, self._input_w = self.task.output_weights, self.task.input_weights
         self._ny, self._n_ref = ny, (preview + 1) * ny
         self._noisy = bool(np.any(self.measurement_noise > 0))
         self._k_dist = int(np.ceil(self.disturbance_start / self.dt - 1e-9))  # first disturbed period
         self._disturbed = bool(np.any(self.input_disturbance != 0))
-        self._x = np.array(self.NOMINAL_STATE, float)
+        self._x = np.array(plant.nominal_state, float)
         self._k = 0
+        self._done = True  # no episode until reset()
         self._ref = np.zeros(0)
         self._y_meas = self._x[self._out]
         self._window: HumanWindow | None = None
+        _stage(self._x, np.zeros(nu), np.zeros(2 * ny), 1, self._out, self._output_w, self._input_w, self._x_limit)
+        _saturate(np.zeros(nu), u_max)  # compiled now, not in the first step
 
     # -- plant-specific hooks ---------------------------------------------------------------------
     def _make_plant(self) -> Any:
-        """An object with ``step(x, u) -> x_next``; the closed-form kernels by default."""
-        return self.task.make_model()
-
-    def _paths(self) -> Mapping[str, Callable[[np.ndarray], np.ndarray]]:
-        """Extra named references of this plant."""
-        return {}
+        """An object with ``step(x, u) -> x_next``: the plant definition's plant of truth."""
+        return self.plant.plant_of_truth(self.params, self.dt, self.task.substeps)
 
     @property
     def reference_names(self) -> tuple[str, ...]:
         """The named references this env accepts."""
-        return BASE_REFERENCES + tuple(self._paths())
+        return BASE_REFERENCES + tuple(self._paths)
 
-    def _draw(self, canvas: Canvas, x: np.ndarray, r: np.ndarray) -> None:  # pragma: no cover
-        raise NotImplementedError
+    def _times(self) -> np.ndarray:
+        return self.dt * np.arange(self.n_steps + self.task.preview + 1)
+
+    def _tabulate_fixed_reference(self, reference: ReferenceSpec) -> np.ndarray | None:
+        """Validate the reference now; a callable or an array is tabulated once (it cannot depend on the seed)."""
+        if isinstance(reference, str):
+            if reference not in self.reference_names:
+                raise ValueError(f"unknown reference {reference!r}; valid names: {list(self.reference_names)}, "
+                                 "or a callable r(t), or an array of samples")
+            return None
+        r = build_reference(reference, self._times(), self.plant.references, np.random.default_rng(0), self._paths)
+        self._check_reference_limits(r)
+        return r
+
+    def _check_reference_limits(self, r: np.ndarray) -> None:
+        if np.any(np.abs(r) > self._r_limit):
+            raise ValueError(f"the reference leaves the output limits +-{self._r_limit.tolist()} "
+                             f"(max |r| = {np.abs(r).max(axis=0).tolist()})")
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -199,19 +204,20 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"unknown reset options {sorted(options)}; valid: ['initial_state']")
         if x0 is None:
             noise = self.np_random.uniform(-1.0, 1.0, self.task.nx)
-            x0 = np.array(self.NOMINAL_STATE) + noise * self.initial_state_range
+            x0 = np.array(self.plant.nominal_state) + noise * self.initial_state_range
         else:
-            x0 = _vector("initial_state", x0, self.task.nx, nonneg=False)
+            x0 = validation.vector("initial_state", x0, self.task.nx)
             if np.any(np.abs(x0) > self._x_limit):
                 raise ValueError(f"initial_state {x0.tolist()} is outside the state limits +-{self._x_limit.tolist()}")
-        t = self.dt * np.arange(self.n_steps + self.task.preview + 1)
-        r = build_reference(self.reference, t, self.PROFILE, self.np_random, self._paths())
-        if np.any(np.abs(r) > self._r_limit):
-            raise ValueError(f"the reference leaves the output limits +-{self._r_limit.tolist()} "
-                             f"(max |r| = {np.abs(r).max(axis=0).tolist()})")
-        self._ref = r.reshape(-1)
+        if self._fixed_ref is not None:
+            r = self._fixed_ref
+        else:
+            r = build_reference(self.reference, self._times(), self.plant.references, self.np_random, self._paths)
+            self._check_reference_limits(r)
+        self._ref = r.reshape(-1).copy()
         self._x = np.array(x0, dtype=np.float64)
         self._k = 0
+        self._done = False
         obs = self._observe()
         info = self._info(0.0, False, False)
         if self.render_mode == "human":
@@ -219,26 +225,35 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         return obs, info
 
     def step(self, action: np.ndarray):
-        u = np.asarray(action, dtype=np.float64)
+        if self._done:
+            raise gym.error.ResetNeeded(
+                "the episode has ended (truncated after duration or terminated); call reset() before step()"
+                if self._ref.size else "call reset() before step()")
+        u = np.asarray(action)
+        if u.dtype.kind not in validation.REAL_KINDS:
+            raise ValueError(f"action must hold real numbers (inputs {list(self.plant.input_names)}), got dtype "
+                             f"{u.dtype}: {action!r}")
         if u.shape != self._u_shape:
-            raise ValueError(f"action must have shape {self._u_shape} (inputs {list(self.params.INPUT_NAMES)}), "
+            raise ValueError(f"action must have shape {self._u_shape} (inputs {list(self.plant.input_names)}), "
                              f"got shape {u.shape}")
-        u_sat, finite, saturated = _saturate(u, self._u_max)
+        u_sat, finite, saturated = _saturate(u.astype(np.float64, copy=False), self._u_max)
         if not finite:
             raise ValueError(f"action must be finite, got {u.tolist()}")
         disturbed = self._disturbed and self._k >= self._k_dist
         x = self._plant.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
         self._k += 1
-        cost, diverged = _stage(x, u_sat, self._ref, self._k, self._out, self._Q, self._R, self._x_limit)
+        cost, diverged = _stage(x, u_sat, self._ref, self._k, self._out, self._output_w, self._input_w, self._x_limit)
         if diverged:
             x = np.clip(np.nan_to_num(x, nan=0.0), -self._x_limit, self._x_limit)
-            cost, _ = _stage(x, u_sat, self._ref, self._k, self._out, self._Q, self._R, self._x_limit)
+            cost, _ = _stage(x, u_sat, self._ref, self._k, self._out, self._output_w, self._input_w, self._x_limit)
         self._x = x
+        truncated = self._k >= self.n_steps
+        self._done = diverged or truncated
         obs = self._observe()
         info = self._info(cost, saturated, diverged)
         if self.render_mode == "human":
             self.render()
-        return obs, -cost, diverged, self._k >= self.n_steps, info
+        return obs, -cost, diverged, truncated, info
 
     def _observe(self) -> np.ndarray:
         x = self._x
@@ -258,10 +273,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array' or 'human'")
             return None
-        canvas = self._canvas()
+        canvas = Canvas(extent=self.plant.canvas_extent(self.params))
         k = min(self._k, max(len(self._ref) // self._ny - 1, 0)) * self._ny
         r = self._ref[k:k + self._ny] if len(self._ref) else self._x[self._out]
-        self._draw(canvas, self._x, r)
+        self.plant.draw(canvas, self._x, r, self.params)
         frame = canvas.image
         if self.render_mode == "human":
             if self._window is None:
@@ -270,13 +285,22 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             return None
         return frame
 
-    def _canvas(self) -> Canvas:
-        return Canvas()
-
     def close(self) -> None:
         if self._window is not None:
             self._window.close()
             self._window = None
+
+
+def register_plant_env(env_id: str, plant: Plant) -> None:
+    """Register ``TrackingEnv(plant, ...)`` under ``env_id`` for ``gym.make`` (your own plant).
+
+    The episode length is the env's own ``duration`` (no TimeLimit), as for the shipped envs.
+    """
+    if not isinstance(plant, Plant):
+        raise ValueError(f"plant must be a nmpc_gym.plants.Plant, got {plant!r}")
+    if env_id in gym.registry:
+        raise ValueError(f"{env_id!r} is already registered; choose another id")
+    gym.register(id=env_id, entry_point=functools.partial(TrackingEnv, plant), max_episode_steps=None)
 
 
 @njit(cache=True)

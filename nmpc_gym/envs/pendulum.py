@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import numpy as np
-
-from nmpc_gym.dynamics import PendulumParams
 from nmpc_gym.envs.base import TrackingEnv
-from nmpc_gym.envs.rendering import Canvas
-from nmpc_gym.references import ReferenceProfile
+from nmpc_gym.plants.pendulum import PENDULUM
 
 
 class InvertedPendulumEnv(TrackingEnv):
@@ -49,21 +45,4 @@ class InvertedPendulumEnv(TrackingEnv):
     * v0: initial version.
     """
 
-    PARAMS_TYPE = PendulumParams
-    PROFILE = ReferenceProfile(operating_point=(0.0,), amplitude=(0.5,), start=(0.0,), step_size=(0.5,))
-    NOMINAL_STATE = (0.0, 0.0)
-    INITIAL_STATE_RANGE = (0.05, 0.05)
-    STATE_LIMIT = (8 * np.pi, 100.0)
-    OUTPUT_WEIGHTS = (1.0,)
-    INPUT_WEIGHTS = (1e-4,)
-
-    def _canvas(self) -> Canvas:
-        return Canvas(extent=1.3 * self.params.l)
-
-    def _draw(self, canvas: Canvas, x: np.ndarray, r: np.ndarray) -> None:
-        l = self.params.l
-        canvas.line((0, 0), (l * np.sin(r[0]), l * np.cos(r[0])), 0.04 * l, (170, 210, 250))
-        tip = (l * np.sin(x[0]), l * np.cos(x[0]))
-        canvas.line((0, 0), tip, 0.06 * l, (40, 60, 90))
-        canvas.circle(tip, 0.08 * l, (200, 60, 40))
-        canvas.circle((0, 0), 0.04 * l, (0, 0, 0))
+    PLANT = PENDULUM

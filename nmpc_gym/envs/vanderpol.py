@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import numpy as np
-
-from nmpc_gym.dynamics import VanDerPolParams
 from nmpc_gym.envs.base import TrackingEnv
-from nmpc_gym.envs.rendering import Canvas
-from nmpc_gym.references import ReferenceProfile
+from nmpc_gym.plants.vanderpol import VANDERPOL
 
 
 class VanDerPolEnv(TrackingEnv):
@@ -42,19 +38,4 @@ class VanDerPolEnv(TrackingEnv):
     * v0: initial version.
     """
 
-    PARAMS_TYPE = VanDerPolParams
-    PROFILE = ReferenceProfile(operating_point=(0.0,), amplitude=(1.0,), start=(0.5,), step_size=(0.5,))
-    NOMINAL_STATE = (0.5, 0.0)
-    INITIAL_STATE_RANGE = (0.1, 0.1)
-    STATE_LIMIT = (20.0, 200.0)
-    OUTPUT_WEIGHTS = (1.0,)
-    INPUT_WEIGHTS = (1e-3,)
-
-    def _canvas(self) -> Canvas:
-        return Canvas(extent=3.0)
-
-    def _draw(self, canvas: Canvas, x: np.ndarray, r: np.ndarray) -> None:
-        canvas.line((-2.8, 0), (2.8, 0), 0.03, (120, 120, 120))
-        canvas.line((r[0], -0.5), (r[0], 0.5), 0.05, (170, 210, 250))
-        canvas.circle((float(np.clip(x[0], -2.9, 2.9)), 0.0), 0.2, (200, 60, 40))
-        canvas.line((0, 0), (0, 0.8 * np.tanh(x[1] / 3.0)), 0.06, (40, 60, 90))
+    PLANT = VANDERPOL

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
-from nmpc_gym.evaluation.runner import RunDirectory, episode_key, spec_from_json
+from nmpc_gym.evaluation.runner import episode_key, spec_from_json
 
 # (column, header, format) of the summary tables
 TRACKING = (("nrmse_worst", "nRMSE (worst output)", "{:.3f}"), ("rmse_worst", "RMSE (worst)", "{:.4f}"),
@@ -85,17 +85,19 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
 
 
 def signal_names(env_id: str, ny: int, nu: int) -> tuple[list[str], list[str]]:
-    """Output and input names of a registered env (y0.., u0.. when it is not an nmpc_gym env)."""
+    """Output and input names with units of a registered env's plant (y0.., u0.. when it is not registered)."""
     try:
-        p = gym.make(env_id).unwrapped.params
-        return [p.STATE_NAMES[i] for i in p.OUTPUT_INDEX], list(p.INPUT_NAMES)
+        plant = gym.make(env_id).unwrapped.plant
     except (gym.error.Error, AttributeError):
         return [f"y{i}" for i in range(ny)], [f"u{j}" for j in range(nu)]
+    return ([f"{n} [{u}]" for n, u in zip(plant.output_names, plant.output_units, strict=True)],
+            [f"{n} [{u}]" for n, u in zip(plant.input_names, plant.input_units, strict=True)])
 
 
-def load_episode(rd: RunDirectory, row: dict[str, str]) -> Episode:
+def load_episode(episodes: Path, row: dict[str, str]) -> Episode:
+    """The Episode of a metrics.csv row from a run's episodes/ directory."""
     key = episode_key(row["env"], row["reference"], int(row["seed"]), spec_from_json(row["spec"]))
-    return Episode.load(rd.episodes / f"{key}.npz")
+    return Episode.load(Path(episodes) / f"{key}.npz")
 
 
 def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None) -> list[Path]:
@@ -115,14 +117,14 @@ def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None
     if not ok:
         return []
     seed = int(ok[0]["seed"]) if seed is None else seed
-    rd = RunDirectory(run)
+    episodes = run / "episodes"
     written = []
     by_case: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
     for r in ok:
         if int(r["seed"]) == seed:
             by_case[(r["env"], r["reference"])].append(r)
     for (env, ref), group in by_case.items():
-        eps = [(r["agent"], load_episode(rd, r)) for r in group]
+        eps = [(r["agent"], load_episode(episodes, r)) for r in group]
         ny, nu = eps[0][1].outputs.shape[1], eps[0][1].actions.shape[1]
         fig, axes = plt.subplots(2 * ny + nu, 1, figsize=(9, 2.2 * (2 * ny + nu)), sharex=True)
         for i in range(ny):
@@ -157,7 +159,7 @@ def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None
             rs = [r for r in ok if r["env"] == env and r["agent"] == agent]
             if not rs:
                 continue
-            cts = np.concatenate([load_episode(rd, r).compute_times for r in rs[:3]]) * 1e3
+            cts = np.concatenate([load_episode(episodes, r).compute_times for r in rs[:3]]) * 1e3
             data.append(np.maximum(cts, 1e-4))
             labels.append(agent)
         ax.boxplot(data, showfliers=False)

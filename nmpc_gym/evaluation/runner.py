@@ -12,8 +12,6 @@ import csv
 import dataclasses
 import json
 import os
-import platform
-import subprocess
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -26,18 +24,20 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-import nmpc_gym
+from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.evaluation.episode import Episode, rollout
 from nmpc_gym.evaluation.metrics import PER_INPUT, PER_OUTPUT, episode_metrics
+from nmpc_gym.evaluation.provenance import git_commit, versions
 
-# The model parameter that "mismatch" scales, per plant (reconstruction section 7.1)
-MISMATCH_FIELDS = {"PendulumParams": "m", "VanDerPolParams": "mu", "ArmParams": "m2"}
 ID_COLUMNS = ("agent", "env", "reference", "seed", "spec", "failed", "error")
-METRIC_COLUMNS = tuple(f"{m}_{i}" for m in PER_OUTPUT for i in range(2)) + tuple(
-    f"{m}_{i}" for m in PER_INPUT for i in range(2)) + (
-    "nrmse_worst", "rmse_worst", "return", "steps", "fallbacks", "diverged", "ct_p50_ms", "ct_p95_ms",
-    "ct_max_ms", "deadline_misses")
-COLUMNS = ID_COLUMNS + METRIC_COLUMNS
+SCALAR_COLUMNS = ("nrmse_worst", "rmse_worst", "return", "steps", "fallbacks", "diverged", "ct_p50_ms", "ct_p95_ms",
+                  "ct_max_ms", "deadline_misses")
+
+
+def columns(ny: int, nu: int) -> tuple[str, ...]:
+    """metrics.csv columns for plants with up to ny outputs and nu inputs (per-signal metrics suffixed _i)."""
+    return (ID_COLUMNS + tuple(f"{m}_{i}" for m in PER_OUTPUT for i in range(ny))
+            + tuple(f"{m}_{i}" for m in PER_INPUT for i in range(nu)) + SCALAR_COLUMNS)
 
 AgentFactory = Callable[..., Any]  # (name, env, model_params=..., **options) -> Agent
 
@@ -53,8 +53,8 @@ class AgentSpec:
     Attributes:
         agent: agent name for the factory (e.g. "nmpc").
         options: agent options as (key, value) pairs.
-        mismatch: factor on the plant's mismatch parameter (pendulum m, Van der Pol mu, arm m2) in the
-            agent's prediction model; 1.0 is a perfect model.
+        mismatch: factor on the plant's mismatch parameter (``Plant.mismatch_field``: pendulum m, Van der
+            Pol mu, arm m2) in the agent's prediction model; 1.0 is a perfect model.
         input_disturbance: constant input disturbance added to the plant input (env units).
         measurement_noise: std of the noise on the observed state.
         label: display name; default derived from the fields.
@@ -99,6 +99,22 @@ class EvalConfig:
     def jobs(self) -> list[tuple[str, str, int, AgentSpec]]:
         return [(e, r, s, a) for e in self.envs for r in self.references for s in self.seeds for a in self.agents]
 
+    def columns(self) -> tuple[str, ...]:
+        """metrics.csv columns for the plants of this run."""
+        plants = [tracking_env(env_id).plant for env_id in self.envs]
+        return columns(max(p.ny for p in plants), max(p.nu for p in plants))
+
+
+def tracking_env(env_id: str, **kwargs: Any) -> TrackingEnv:
+    """``gym.make(env_id).unwrapped``, checked to be an nmpc_gym tracking env."""
+    try:
+        env = gym.make(env_id, **kwargs)
+    except gym.error.Error as exc:
+        raise ValueError(f"unknown env {env_id!r} ({exc}); register it first (nmpc_gym.register_plant_env)") from None
+    if not isinstance(env.unwrapped, TrackingEnv):
+        raise ValueError(f"{env_id!r} is not an nmpc_gym tracking env ({type(env.unwrapped).__name__})")
+    return env.unwrapped
+
 
 def episode_key(env_id: str, reference: str, seed: int, spec: AgentSpec) -> str:
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in spec.name)
@@ -107,11 +123,13 @@ def episode_key(env_id: str, reference: str, seed: int, spec: AgentSpec) -> str:
 
 def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
     """Fail before anything runs: unknown envs, references, agents or options raise ValueError."""
-    for env_id in config.envs:
-        if env_id not in nmpc_gym.ENV_IDS:
-            raise ValueError(f"unknown env {env_id!r}; valid: {list(nmpc_gym.ENV_IDS)}")
-    if not config.seeds or not config.agents or not config.references:
+    if not config.envs or not config.seeds or not config.agents or not config.references:
         raise ValueError("envs, references, seeds and agents must each list at least one value")
+    for env_id in config.envs:
+        tracking_env(env_id)
+    bad = [s for s in config.seeds if not isinstance(s, int) or isinstance(s, bool) or s < 0]
+    if bad:
+        raise ValueError(f"seeds must be integers >= 0 (Gymnasium's reset(seed=...)), got {bad}")
     if len({a.name for a in config.agents}) != len(config.agents):
         raise ValueError(f"agent specs must have distinct names, got {[a.name for a in config.agents]}")
     for env_id in config.envs:
@@ -136,11 +154,10 @@ def make_env(env_id: str, reference: str, spec: AgentSpec, duration: float | Non
 
 
 def model_params(env: gym.Env, spec: AgentSpec) -> Any:
+    """The agent's model params: the env's, with the plant's mismatch field scaled by ``spec.mismatch``."""
     if spec.mismatch == 1.0:
         return None
-    p = env.unwrapped.params
-    f = MISMATCH_FIELDS[type(p).__name__]
-    return dataclasses.replace(p, **{f: spec.mismatch * getattr(p, f)})
+    return env.unwrapped.plant.scaled_params(env.unwrapped.params, spec.mismatch)
 
 
 def run_job(job: tuple[str, str, int, AgentSpec], duration: float | None,
@@ -158,40 +175,22 @@ def run_job(job: tuple[str, str, int, AgentSpec], duration: float | None,
         return row, ep
     except Exception as exc:  # one failing episode must not stop the others
         row.update(failed=True, error=f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500])
-        row["trace"] = traceback.format_exc()
+        row["trace"] = traceback.format_exc()  # written to failures/<key>.txt, not to metrics.csv
         return row, None
-
-
-def versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for pkg in ("nmpc_gym", "numpy", "scipy", "gymnasium", "pin", "numba", "stable-baselines3", "torch"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            pass
-    return out
-
-
-def git_commit() -> dict[str, Any]:
-    root = Path(__file__).resolve().parents[2]
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10,
-                             check=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                                    capture_output=True, text=True, timeout=10, check=True).stdout.strip())
-        return {"commit": sha, "dirty": dirty}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
 
 
 @dataclass
 class RunDirectory:
-    """The files of one run; ``open`` creates it or checks it for a resume."""
+    """The files of one run; ``open`` creates it or checks it for a resume.
+
+    ``done`` holds the finished (not failed) episodes by key. Failed episodes are not done: opening a
+    run again drops their rows (metrics.csv is rewritten atomically) so that the rerun retries them.
+    """
 
     path: Path
+    columns: tuple[str, ...]
     done: dict[str, dict[str, str]] = field(default_factory=dict)
+    failed: dict[str, dict[str, str]] = field(default_factory=dict)  # failed in this session
 
     @property
     def csv_path(self) -> Path:
@@ -201,10 +200,14 @@ class RunDirectory:
     def episodes(self) -> Path:
         return self.path / "episodes"
 
+    @property
+    def failures(self) -> Path:
+        return self.path / "failures"
+
     @classmethod
     def open(cls, path: Path, config: EvalConfig) -> RunDirectory:
         path = Path(path)
-        rd = cls(path)
+        rd = cls(path, config.columns())
         meta_path = path / "run.json"
         try:
             path.mkdir(parents=True, exist_ok=True)
@@ -223,7 +226,7 @@ class RunDirectory:
                     "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
             meta_path.write_text(json.dumps(meta, indent=2))
             with open(rd.csv_path, "w", newline="") as fh:
-                csv.writer(fh).writerow(COLUMNS)
+                csv.writer(fh).writerow(rd.columns)
             return rd
         try:
             meta = json.loads(meta_path.read_text())
@@ -248,27 +251,48 @@ class RunDirectory:
             raise RunDirectoryError(f"{self.csv_path} ends in a partial line (an interrupted write?); "
                                     "remove that last line to resume; nothing was changed")
         reader = csv.DictReader(text.splitlines())
-        if tuple(reader.fieldnames or ()) != COLUMNS:
+        if tuple(reader.fieldnames or ()) != self.columns:
             raise RunDirectoryError(f"{self.csv_path} has unexpected columns; it was written by another version or "
                                     "edited; nothing was changed")
+        failed = 0
         for n, row in enumerate(reader, start=2):
-            if None in row or any(row[c] is None for c in COLUMNS):
+            if None in row or any(row[c] is None for c in self.columns):
                 raise RunDirectoryError(f"{self.csv_path} line {n} is malformed; nothing was changed")
             key = episode_key(row["env"], row["reference"], int(row["seed"]), spec_from_json(row["spec"]))
-            if row["failed"] != "True" and not (self.episodes / f"{key}.npz").is_file():
+            if row["failed"] == "True":
+                failed += 1
+                continue
+            if not (self.episodes / f"{key}.npz").is_file():
                 raise RunDirectoryError(f"{self.csv_path} line {n} refers to a missing episode file {key}.npz; "
                                         "nothing was changed")
             self.done[key] = row
+        if failed:  # forget failed episodes so that they run again
+            tmp = self.csv_path.with_name("metrics.csv.tmp")
+            with open(tmp, "w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=self.columns)
+                writer.writeheader()
+                writer.writerows(self.done.values())
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.csv_path)
 
     def write(self, key: str, row: dict[str, Any], ep: Episode | None) -> None:
-        """Episode file first (atomic), then its row, flushed to disk."""
+        """Episode file first (atomic), then its row, flushed to disk; a failure's traceback to failures/."""
+        row = dict(row)
+        trace = row.pop("trace", None)
+        unknown = sorted(set(row) - set(self.columns))
+        if unknown:
+            raise RunDirectoryError(f"row for {key} has values for columns this run does not have: {unknown}")
         if ep is not None:
             ep.save(self.episodes / f"{key}.npz")
+        if trace:
+            self.failures.mkdir(exist_ok=True)
+            (self.failures / f"{key}.txt").write_text(trace)
         with open(self.csv_path, "a", newline="") as fh:
-            csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore").writerow(row)
+            csv.DictWriter(fh, fieldnames=self.columns).writerow(row)
             fh.flush()
             os.fsync(fh.fileno())
-        self.done[key] = {k: str(row.get(k, "")) for k in COLUMNS}
+        (self.failed if row.get("failed") is True else self.done)[key] = {k: str(row.get(k, "")) for k in self.columns}
 
 
 def spec_from_json(text: str) -> AgentSpec:
@@ -280,6 +304,8 @@ def spec_from_json(text: str) -> AgentSpec:
 def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, workers: int = 1,
              progress: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, str]]:
     """Run every episode of ``config`` not yet in ``out``; returns all rows of the run.
+
+    Failed episodes of an earlier run in ``out`` are retried.
 
     Args:
         config: the evaluation matrix.
@@ -335,16 +361,16 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
                 rd.write(futures[fut], row, ep)
                 if progress:
                     progress(row)
-    return list(rd.done.values())
+    return list(rd.done.values()) + list(rd.failed.values())
 
 
-def specs(names: Iterable[str], mismatches: Sequence[float] = (1.0,), input_disturbance: float = 0.0,
-          measurement_noise: float = 0.0) -> tuple[AgentSpec, ...]:
-    """Agent specs for names x mismatch factors (mismatch applies to model-based agents only)."""
-    model_free = {"pid", "zero", "sac", "td3", "ppo"}  # mismatch is meaningless without a model
+def specs(names: Iterable[str], model_based: Callable[[str], bool], mismatches: Sequence[float] = (1.0,),
+          input_disturbance: float = 0.0, measurement_noise: float = 0.0) -> tuple[AgentSpec, ...]:
+    """Agent specs for names x mismatch factors; mismatch applies to the agents ``model_based(name)`` says
+    have a prediction model (e.g. ``agents.is_model_based``)."""
     out = []
     for name in names:
-        for m in mismatches if name not in model_free else (1.0,):
+        for m in mismatches if model_based(name) else (1.0,):
             out.append(AgentSpec(name, mismatch=float(m), input_disturbance=input_disturbance,
                                  measurement_noise=measurement_noise))
     return tuple(out)

@@ -25,10 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from agents.base import AgentBase, NumericalTrouble, per_channel, positive_float, positive_int
-from agents.dmc import MOVE_TROUBLE, Horizons, adaptive_move, fd_step_responses, targets
+from agents.base import AgentBase, NumericalTrouble
+from agents.dmc import MOVE_TROUBLE, OK, DMCTuning, adaptive_move, fd_step_responses, targets
+from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import TrackingTask
+
+SENSITIVITIES = ("fd", "analytic")
+
 
 @njit(cache=True)
 def _update_disturbance(d, B, ex, out, vel, dt, gain, d_max):
@@ -45,30 +49,43 @@ def _update_disturbance(d, B, ex, out, vel, dt, gain, d_max):
 
 
 @dataclass(frozen=True)
-class NMPCConfig:
-    """Options of "nmpc" (adaptive nonlinear DMC). Defaults: reconstruction section 7.3.
+class PredictionTuning:
+    """How nMPC and SnMPC use their nonlinear model (composed into their configs).
 
     Attributes:
-        horizon: prediction horizon N [samples].
-        control_horizon: number of future moves n_u.
-        lam: absolute move suppression; lam_rel: suppression relative to mean(diag(A'WA)).
         delta: finite-difference test step for the step responses (input units).
-        use_preview: use the previewed reference trajectory (the tracking enhancement).
-        disturbance_gain: integration gain of the input-disturbance estimate (0 disables it).
+        disturbance_gain: integration gain of the input-disturbance estimate in [0, 1] (0 disables it).
         phi_trend: ramp compensation of the model correction, phi_j = phi + j (phi - phi_prev) (the
             reconstruction's second reading of the "tracking enhancement"; off by default).
         substeps: RK4 sub-steps of the prediction model (None: the task's).
     """
 
-    horizon: int = 20
-    control_horizon: int = 2
-    lam: float = 0.0
-    lam_rel: float = 0.01
     delta: float = 1e-3
-    use_preview: bool = True
     disturbance_gain: float = 0.5
     phi_trend: bool = False
     substeps: int | None = None
+
+    def __post_init__(self) -> None:
+        validation.real("delta", self.delta, positive=True)
+        gain = validation.real("disturbance_gain", self.disturbance_gain, nonneg=True)
+        if gain > 1:
+            raise ValueError(f"disturbance_gain must be in [0, 1], got {self.disturbance_gain!r}")
+        validation.boolean("phi_trend", self.phi_trend)
+        if self.substeps is not None:
+            validation.integer("substeps", self.substeps, minimum=1)
+
+
+@dataclass(frozen=True)
+class NMPCConfig:
+    """Options of "nmpc" (adaptive nonlinear DMC). Defaults: reconstruction section 7.3.
+
+    Attributes:
+        dmc: horizon N, control_horizon n_u, lam, lam_rel, use_preview (``DMCTuning``).
+        prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
+    """
+
+    dmc: DMCTuning = DMCTuning()
+    prediction: PredictionTuning = PredictionTuning()
 
 
 @dataclass(frozen=True)
@@ -77,53 +94,53 @@ class SnMPCConfig:
 
     Attributes:
         horizon: Nu, the number of future steps in the error optimisation.
-        alpha: per-step weights alpha_i (a number or Nu numbers; the paper uses 1).
+        alpha: per-step weights alpha_i (a number or Nu numbers, not all zero; the paper uses 1).
         sensitivity: "fd" (finite-difference simulation, default) or "analytic" (1/2 (i dt)^2 B(x)).
-        delta, use_preview, disturbance_gain, phi_trend, substeps: as for nMPC.
+        use_preview: as for nMPC.
+        prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
     """
 
     horizon: int = 20
     alpha: float | tuple[float, ...] = 1.0
     sensitivity: str = "fd"
-    delta: float = 1e-3
     use_preview: bool = True
-    disturbance_gain: float = 0.5
-    phi_trend: bool = False
-    substeps: int | None = None
+    prediction: PredictionTuning = PredictionTuning()
 
+    def __post_init__(self) -> None:
+        validation.integer("horizon", self.horizon, minimum=1)
+        alpha = validation.vector("alpha", self.alpha, self.horizon, nonneg=True)
+        if not alpha.any():
+            raise ValueError("alpha must not be all zero")
+        validation.choice("sensitivity", self.sensitivity, SENSITIVITIES)
+        validation.boolean("use_preview", self.use_preview)
 
-SENSITIVITIES = ("fd", "analytic")
+    @property
+    def dmc(self) -> DMCTuning:
+        """SnMPC as the DMC core sees it: one move, no suppression."""
+        return DMCTuning(horizon=self.horizon, control_horizon=1, lam=0.0, lam_rel=0.0, use_preview=self.use_preview)
 
 
 class NonlinearDMC(AgentBase):
     """The adaptive nonlinear DMC law shared by nMPC and SnMPC (they differ only in configuration)."""
 
-    def __init__(self, model: Model, task: TrackingTask, *, horizons: Horizons, alpha: np.ndarray,
-                 sensitivity: str, delta: float, use_preview: bool, disturbance_gain: float, phi_trend: bool,
-                 name: str) -> None:
+    def __init__(self, model: Model, task: TrackingTask, *, tuning: DMCTuning, alpha: np.ndarray, sensitivity: str,
+                 prediction: PredictionTuning, name: str) -> None:
         super().__init__(task)
-        if sensitivity not in SENSITIVITIES:
-            raise ValueError(f"sensitivity must be one of {list(SENSITIVITIES)}, got {sensitivity!r}")
-        if not np.isfinite(disturbance_gain) or not 0 <= disturbance_gain <= 1:
-            raise ValueError(f"disturbance_gain must be in [0, 1], got {disturbance_gain!r}")
         self.name = name
         self.model = model
-        self.h = horizons
+        self.tuning = tuning
         self.sensitivity = sensitivity
-        self.delta = positive_float("delta", delta)
-        self.use_preview = bool(use_preview)
-        self.disturbance_gain = float(disturbance_gain)
-        self.phi_trend = bool(phi_trend)
-        nu, N = task.nu, horizons.N
+        self.prediction = prediction
+        nu, N = task.nu, tuning.horizon
         self._j = np.arange(1, N + 1, dtype=np.float64)[:, None]
         # output weights over the horizon, alpha_i per step (SnMPC) times the task's output weights
         self.w = (alpha[:, None] * task.output_weights[None, :]).reshape(-1)
         # rollout inputs: row 0 the free response, row 1 + k the step on input k
         self._U = np.zeros((1 + nu, nu))
-        self._steps = self.delta * np.eye(nu)
+        self._steps = prediction.delta * np.eye(nu)
         self._i2 = 0.5 * (task.dt * np.arange(1, N + 1)) ** 2  # analytic sensitivity shape
         self._out = task.output_index
-        self._vel = np.array(task.params.VELOCITY_INDEX)
+        self._vel = np.array(task.plant.velocity_index, dtype=np.int64)
         self._reset()
 
     def _reset(self) -> None:
@@ -135,48 +152,42 @@ class NonlinearDMC(AgentBase):
     def _fallback(self) -> None:
         self.y_pred = self.x_pred = self.phi_prev = None
 
-    def _control(self, x: np.ndarray, R: np.ndarray) -> np.ndarray:
-        h, model = self.h, self.model
+    def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
+        t, model, pr = self.tuning, self.model, self.prediction
+        N = t.horizon
         y_m = x[self._out]
-        if self.disturbance_gain > 0 and self.x_pred is not None:
+        if pr.disturbance_gain > 0 and self.x_pred is not None:
             # one-step prediction error of the full state -> input disturbance (least squares)
             self.d = _update_disturbance(self.d, model.input_gain(x), x - self.x_pred, self._out, self._vel,
-                                         model.dt, self.disturbance_gain, self.u_max)
+                                         model.dt, pr.disturbance_gain, self.u_max)
         phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
-        if self.phi_trend and self.phi_prev is not None:  # ramp compensation: phi_j = phi + j (phi - phi_prev)
+        if pr.phi_trend and self.phi_prev is not None:  # ramp compensation: phi_j = phi + j (phi - phi_prev)
             phi_h = phi + self._j * (phi - self.phi_prev)
         else:
-            phi_h = np.broadcast_to(phi, (h.N, phi.shape[0]))
+            phi_h = np.broadcast_to(phi, (N, phi.shape[0]))
         self.phi_prev = phi
         self._U[:] = self.u_prev + self.d
         if self.sensitivity == "fd":
             self._U[1:] += self._steps
-            Y = model.rollout_outputs(x, self._U, h.N)
-            S = fd_step_responses(Y, self.delta)
+            Y = model.rollout_outputs(x, self._U, N)
+            S = fd_step_responses(Y, pr.delta)
         else:
-            Y = model.rollout_outputs(x, self._U[:1], h.N)
+            Y = model.rollout_outputs(x, self._U[:1], N)
             S = np.ascontiguousarray(self._i2[:, None, None] * model.input_gain(x)[None])
-        u, self.y_pred, status = adaptive_move(Y[0], S, targets(R, h.N, self.use_preview), phi_h, h.n_u, self.w,
-                                               h.lam_abs, h.lam_rel, self.u_prev, self.u_max)
-        if status:
+        u, self.y_pred, status = adaptive_move(Y[0], S, targets(r_preview, N, t.use_preview), phi_h,
+                                               t.control_horizon, self.w, t.lam, t.lam_rel, self.u_prev, self.u_max)
+        if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
-        if self.disturbance_gain > 0:
+        if pr.disturbance_gain > 0:
             self.x_pred = model.step(x, u + self.d)
         return u
 
 
 def make_nmpc(model: Model, task: TrackingTask, cfg: NMPCConfig) -> NonlinearDMC:
-    N = positive_int("horizon", cfg.horizon)
-    return NonlinearDMC(model, task, horizons=Horizons(N, cfg.control_horizon, cfg.lam, cfg.lam_rel),
-                        alpha=np.ones(N), sensitivity="fd", delta=cfg.delta, use_preview=cfg.use_preview,
-                        disturbance_gain=cfg.disturbance_gain, phi_trend=cfg.phi_trend, name="nmpc")
+    return NonlinearDMC(model, task, tuning=cfg.dmc, alpha=np.ones(cfg.dmc.horizon), sensitivity="fd",
+                        prediction=cfg.prediction, name="nmpc")
 
 
 def make_snmpc(model: Model, task: TrackingTask, cfg: SnMPCConfig) -> NonlinearDMC:
-    N = positive_int("horizon", cfg.horizon)
-    alpha = per_channel("alpha", cfg.alpha, N)
-    if not alpha.any():
-        raise ValueError("alpha must not be all zero")
-    return NonlinearDMC(model, task, horizons=Horizons(N, 1, 0.0, 0.0), alpha=alpha,
-                        sensitivity=cfg.sensitivity, delta=cfg.delta, use_preview=cfg.use_preview,
-                        disturbance_gain=cfg.disturbance_gain, phi_trend=cfg.phi_trend, name="snmpc")
+    return NonlinearDMC(model, task, tuning=cfg.dmc, alpha=validation.vector("alpha", cfg.alpha, cfg.horizon),
+                        sensitivity=cfg.sensitivity, prediction=cfg.prediction, name="snmpc")

@@ -1,4 +1,4 @@
-"""The 2-link vertical arm as a Pinocchio model: URDF generation/loading and the plant of truth.
+"""The 2-link vertical arm as a Pinocchio model: URDF generation/loading and the arm's plant of truth.
 
 The arm moves in the x-y plane, joints rotate about z and gravity points along -y, so q1 is measured
 from the horizontal. Pinocchio's ``aba`` ignores ``model.damping``/``model.friction``; the viscous
@@ -7,20 +7,19 @@ and smooth Coulomb friction of ``ArmParams`` is applied here, as a torque, befor
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from nmpc_gym.dynamics.params import ArmParams
 
 _TOL = 1e-9
 
 
-def arm_urdf(params: ArmParams) -> str:
-    """A URDF (as a string) of the planar 2-link arm described by ``params``."""
+def arm_urdf(params: Any) -> str:
+    """A URDF (as a string) of the planar 2-link arm described by ``params`` (an ``ArmParams``)."""
 
     def link(name: str, m: float, lc: float, inertia: float) -> str:
         return (f'  <link name="{name}"><inertial><origin xyz="{lc!r} 0 0" rpy="0 0 0"/>'
@@ -42,9 +41,9 @@ def arm_urdf(params: ArmParams) -> str:
               f'<origin xyz="{p.l2!r} 0 0" rpy="0 0 0"/></joint>\n</robot>\n')
 
 
-def _build(urdf: str | Path | None, params: ArmParams | None) -> pin.Model:
+def _build(urdf: str | Path | None, params: Any) -> pin.Model:
     if urdf is None:
-        return pin.buildModelFromXML(arm_urdf(params if params is not None else ArmParams()))
+        return pin.buildModelFromXML(arm_urdf(params))
     path = Path(urdf)
     if not path.is_file():
         raise ValueError(f"urdf must be the path of an existing URDF file, got {str(urdf)!r}")
@@ -67,32 +66,25 @@ def _planar_2dof(model: pin.Model, source: str) -> None:
         raise ValueError(f"{source}: joint 2 must sit on link 1's x axis with no rotation")
 
 
-def arm_params_from_urdf(urdf: str | Path, **overrides: float) -> ArmParams:
-    """ArmParams whose inertial fields are read from a planar 2-DoF URDF.
+def inertial_from_urdf(urdf: str | Path) -> dict[str, float]:
+    """The inertial values (m1, m2, l1, l2, lc1, lc2, I1, I2) of a planar 2-DoF URDF.
 
     The URDF must have two revolute joints about z, joint 2 placed on link 1's x axis and each link's
     centre of mass on its x axis (the convention of ``arm_urdf``). l2 is read from a frame fixed to
-    link 2 (the end effector) when there is one, else taken as 2 * lc2. Friction, torque limits and g,
-    which a URDF does not carry for us, come from ``overrides`` or the ArmParams defaults.
+    link 2 (the end effector) when there is one, else taken as 2 * lc2.
     """
     model = _build(urdf, None)
     _planar_2dof(model, str(urdf))
     l2 = None
     for fr in model.frames:
-        if fr.parentJoint == 2 and fr.type == pin.FrameType.BODY or fr.type == pin.FrameType.FIXED_JOINT:
-            if fr.parentJoint == 2 and abs(fr.placement.translation[0]) > _TOL:
-                l2 = float(fr.placement.translation[0])
+        if fr.parentJoint == 2 and fr.type == pin.FrameType.FIXED_JOINT and abs(fr.placement.translation[0]) > _TOL:
+            l2 = float(fr.placement.translation[0])
     I = model.inertias
     values = dict(m1=float(I[1].mass), m2=float(I[2].mass), l1=float(model.jointPlacements[2].translation[0]),
                   lc1=float(I[1].lever[0]), lc2=float(I[2].lever[0]),
                   I1=float(I[1].inertia[2, 2]), I2=float(I[2].inertia[2, 2]))
     values["l2"] = l2 if l2 is not None else 2.0 * values["lc2"]
-    unknown = set(overrides) - {f.name for f in dataclasses.fields(ArmParams)}
-    if unknown:
-        raise ValueError(f"unknown ArmParams fields {sorted(unknown)}; valid: "
-                         f"{[f.name for f in dataclasses.fields(ArmParams)]}")
-    values.update(overrides)
-    return ArmParams(**values)
+    return values
 
 
 class PinocchioArm:
@@ -106,17 +98,17 @@ class PinocchioArm:
             (build ``params`` with ``arm_params_from_urdf``); friction and limits come from ``params``.
     """
 
-    def __init__(self, params: ArmParams, dt: float, substeps: int, urdf: str | Path | None = None) -> None:
+    def __init__(self, params: Any, dt: float, substeps: int, urdf: str | Path | None = None) -> None:
         self.params = params
         self.model = _build(urdf, params)
         _planar_2dof(self.model, str(urdf) if urdf is not None else "generated URDF")
         if urdf is not None:
-            from_file = arm_params_from_urdf(urdf).inertial
+            from_file = inertial_from_urdf(urdf)
             bad = {k: (v, getattr(params, k)) for k, v in from_file.items()
                    if k != "l2" and not math.isclose(v, getattr(params, k), rel_tol=1e-9, abs_tol=1e-12)}
             if bad:
                 raise ValueError(f"params disagree with the URDF {str(urdf)!r} on {bad} (file, params); "
-                                 "build params with nmpc_gym.dynamics.arm_params_from_urdf(urdf, ...)")
+                                 "build params with nmpc_gym.plants.arm_params_from_urdf(urdf, ...)")
         self.model.gravity.linear = np.array([0.0, -params.g, 0.0])
         self.data = self.model.createData()
         self.dt, self.substeps = float(dt), int(substeps)
@@ -177,29 +169,3 @@ class PinocchioArm:
     def bias_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """C(q, dq) dq + g(q) from Pinocchio's RNEA with zero acceleration (no friction)."""
         return pin.rnea(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), np.zeros(2)).copy()
-
-
-def forward_kinematics(q: np.ndarray, params: ArmParams) -> tuple[np.ndarray, np.ndarray]:
-    """Elbow and end-effector positions (x, y) for joint angles q; q may be (2,) or (T, 2)."""
-    q = np.asarray(q, float)
-    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
-    elbow = np.stack([params.l1 * np.cos(q1), params.l1 * np.sin(q1)], axis=-1)
-    ee = elbow + np.stack([params.l2 * np.cos(q12), params.l2 * np.sin(q12)], axis=-1)
-    return elbow, ee
-
-
-def inverse_kinematics(p: np.ndarray, params: ArmParams, elbow_sign: float = 1.0) -> np.ndarray:
-    """Joint angles (T, 2) reaching the end-effector points ``p`` (T, 2); q1 is unwrapped over T.
-
-    Raises:
-        ValueError: if a point is out of reach.
-    """
-    p = np.atleast_2d(np.asarray(p, float))
-    l1, l2 = params.l1, params.l2
-    c2 = (np.sum(p**2, axis=1) - l1**2 - l2**2) / (2 * l1 * l2)
-    if np.any(np.abs(c2) > 1.0):
-        k = int(np.argmax(np.abs(c2)))
-        raise ValueError(f"end-effector point {p[k].tolist()} is out of reach of links {l1} and {l2} m")
-    q2 = elbow_sign * np.arccos(np.clip(c2, -1.0, 1.0))
-    q1 = np.arctan2(p[:, 1], p[:, 0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
-    return np.stack([np.unwrap(q1), q2], axis=1)

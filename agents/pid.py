@@ -1,0 +1,93 @@
+"""The PID baseline: one PID per output/input pair, derivative on measurement, anti-windup."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.base import AgentBase
+from nmpc_gym import validation
+from nmpc_gym.envs.base import TrackingTask
+
+Gain = float | tuple[float, ...] | None
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """PID gains per channel: a number, one per channel, or None for the plant's defaults (``Plant.pid_gains``)."""
+
+    kp: Gain = None
+    ki: Gain = None
+    kd: Gain = None
+
+    def resolve(self, task: TrackingTask) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(kp, ki, kd) arrays for the task's channels, validated (>= 0)."""
+        return tuple(validation.vector(name, default if given is None else given, task.nu, nonneg=True)
+                     for name, given, default in zip(("kp", "ki", "kd"), (self.kp, self.ki, self.kd),
+                                                     task.plant.pid_gains, strict=True))  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class PIDConfig:
+    """Options of "pid".
+
+    Attributes:
+        pid: the gains (options kp, ki, kd).
+        use_preview: track r(t + dt) (the next sample) instead of r(t).
+    """
+
+    pid: PIDGains = PIDGains()
+    use_preview: bool = False
+
+    def __post_init__(self) -> None:
+        validation.boolean("use_preview", self.use_preview)
+
+
+class PID:
+    """Discrete PID on e = r - y with derivative on the measured velocity (no setpoint kick) and
+    conditional-integration anti-windup (the compiled ``pid_step`` of the plant's kernels)."""
+
+    def __init__(self, task: TrackingTask, gains: PIDGains) -> None:
+        self.gains = gains.resolve(task)
+        self.kp, self.ki, self.kd = self.gains
+        self.dt = task.dt
+        self.u_max = task.u_max
+        self.out = task.output_index
+        self.vel = np.array(task.plant.velocity_index, dtype=np.int64)
+        self.integral = np.zeros(task.nu)
+        self.plant = task.plant
+        self._step = task.plant.kernels.pid_step
+
+    def reset(self, integral: np.ndarray | None = None) -> None:
+        self.integral = np.zeros_like(self.integral) if integral is None else integral.copy()
+
+    def __call__(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The input for state x and setpoint r; updates the integral."""
+        return self._step(x, r, self.out, self.vel, self.kp, self.ki, self.kd, self.integral, self.dt, self.u_max)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_step"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._step = self.plant.kernels.pid_step  # compiled kernels are looked up, not pickled
+
+
+class PIDAgent(AgentBase):
+    """The PID baseline."""
+
+    name = "pid"
+
+    def __init__(self, task: TrackingTask, cfg: PIDConfig) -> None:
+        super().__init__(task)
+        self.pid = PID(task, cfg.pid)
+        self.row = 1 if cfg.use_preview and task.preview > 0 else 0
+
+    def _reset(self) -> None:
+        self.pid.reset()
+
+    def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
+        return self.pid(x, r_preview[self.row])

@@ -1,0 +1,110 @@
+"""PIDnMPC: the DMC core moves the setpoints of an inner PID loop (fixed closed-loop model, or
+re-simulated from the current state every sample with ``adaptive=True``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.base import AgentBase, NumericalTrouble
+from agents.dmc import MOVE_TROUBLE, OK, DMCTuning, FixedModelDMC, adaptive_move, fd_step_responses, targets
+from agents.lineardmc import operating_state
+from agents.pid import PID, PIDGains
+from nmpc_gym import validation
+from nmpc_gym.dynamics import Model
+from nmpc_gym.envs.base import TrackingTask
+
+
+@dataclass(frozen=True)
+class PIDnMPCConfig:
+    """Options of "pidnmpc": linear DMC over the PID closed loop, manipulating the PID setpoints.
+
+    Attributes:
+        dmc: the outer DMC's horizon, control_horizon, lam, lam_rel, use_preview (dimensionless model).
+        model_horizon: closed-loop step-response length [samples]; the loop must settle within it.
+        step: amplitude of the closed-loop setpoint step test (output units).
+        adaptive: re-simulate the closed-loop step responses and free response from the current state
+            every sample (nonlinear outer DMC, as nMPC) instead of the fixed model.
+        pid: inner PID gains kp, ki, kd (None: the plant's defaults).
+    """
+
+    dmc: DMCTuning = DMCTuning(horizon=50, control_horizon=2, lam=0.3, lam_rel=0.0)
+    model_horizon: int = 400
+    step: float = 0.05
+    adaptive: bool = False
+    pid: PIDGains = PIDGains()
+
+    def __post_init__(self) -> None:
+        validation.integer("model_horizon", self.model_horizon, minimum=1)
+        validation.real("step", self.step, positive=True)
+        validation.boolean("adaptive", self.adaptive)
+
+
+def closed_loop_step_model(model: Model, task: TrackingTask, pid: PID, P: int, step: float) -> np.ndarray:
+    """a (P + 1, ny, ny): normalized responses of the PID loop to setpoint steps at the operating point."""
+    x0 = operating_state(task)
+    y0 = x0[task.output_index]
+    hold = model.static_input(y0)  # the integral starts at the value that holds the operating point
+    integral0 = np.where(pid.ki > 0, hold / np.where(pid.ki > 0, pid.ki, 1.0), 0.0)
+    V = y0[None, :] + np.vstack([np.zeros(task.ny), step * np.eye(task.ny)])
+    a = np.zeros((P + 1, task.ny, task.ny))
+    a[1:] = fd_step_responses(model.closed_loop_rollouts(x0, integral0, V, P, pid.gains, pid.u_max), step)
+    return a
+
+
+class PIDnMPC(AgentBase):
+    """PIDnMPC: the DMC core moves the setpoints of an inner PID loop."""
+
+    name = "pidnmpc"
+
+    def __init__(self, model: Model, task: TrackingTask, cfg: PIDnMPCConfig) -> None:
+        super().__init__(task)
+        self.pid = PID(task, cfg.pid)
+        a = closed_loop_step_model(model, task, self.pid, cfg.model_horizon, cfg.step)
+        if not np.isfinite(a).all():
+            raise ValueError("the PID closed-loop step test diverged; choose other PID gains (kp, ki, kd)")
+        # the loop should settle to unit DC gain within the model horizon (reconstruction section 5)
+        self.settling_error = float(np.abs(a[-1] - np.eye(task.ny)).max())
+        self.core = FixedModelDMC(a, cfg.dmc, task.output_weights)
+        self.tuning = cfg.dmc
+        self.model, self.step, self.adaptive = model, cfg.step, cfg.adaptive
+        self.setpoint: np.ndarray | None = None
+        self._no_limit = np.full(task.ny, np.inf)
+        self._w = np.tile(task.output_weights, cfg.dmc.horizon)
+        self.y_pred: np.ndarray | None = None
+
+    def _reset(self) -> None:
+        self.core.reset()
+        self.pid.reset()
+        self.setpoint = self.y_pred = None
+
+    def _fallback(self) -> None:
+        self.core.reset()
+        self.y_pred = None
+
+    def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
+        y_m = x[self.task.output_index]
+        if self.setpoint is None:
+            self.setpoint = y_m.copy()
+        if self.adaptive:
+            self.setpoint = self._adaptive_setpoint(x, y_m, r_preview)
+        else:
+            dv = self.core.move(y_m, r_preview, self.setpoint, self._no_limit)
+            self.setpoint = self.setpoint + dv
+            self.core.apply(dv)
+        return self.pid(x, self.setpoint)
+
+    def _adaptive_setpoint(self, x: np.ndarray, y_m: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
+        """nMPC's adaptive move with the PID loop as the model and its setpoints as the inputs."""
+        t, N = self.tuning, self.tuning.horizon
+        V = self.setpoint[None, :] + np.vstack([np.zeros(self.task.ny), self.step * np.eye(self.task.ny)])
+        Y = self.model.closed_loop_rollouts(x, self.pid.integral, V, N, self.pid.gains, self.pid.u_max)
+        phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
+        v, self.y_pred, status = adaptive_move(Y[0], fd_step_responses(Y, self.step),
+                                               targets(r_preview, N, t.use_preview),
+                                               np.broadcast_to(phi, (N, phi.shape[0])), t.control_horizon, self._w,
+                                               t.lam, t.lam_rel, self.setpoint, self._no_limit)
+        if status != OK:
+            raise NumericalTrouble(MOVE_TROUBLE[status])
+        return v

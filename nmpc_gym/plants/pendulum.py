@@ -1,0 +1,69 @@
+"""The torque-driven inverted pendulum: params, compiled dynamics and its plant definition."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from numba import njit
+
+from nmpc_gym.plants.base import Plant, PlantParams
+from nmpc_gym.references import ReferenceProfile
+
+
+@dataclass(frozen=True)
+class PendulumParams(PlantParams):
+    """Torque-driven pendulum, angle theta measured from upright (theta = 0 is the unstable top).
+
+    m l^2 theta'' = u + m g l sin(theta) - b theta'
+    """
+
+    m: float = 1.0  # point mass at the tip [kg]
+    l: float = 1.0  # rod length [m]
+    b: float = 0.1  # viscous friction at the pivot [N m s / rad]
+    g: float = 9.81  # gravity [m / s^2]
+    u_limit: float = 20.0  # symmetric torque limit |u| <= u_limit [N m]
+
+    POSITIVE: ClassVar[tuple[str, ...]] = ("m", "l", "u_limit")
+    NONNEG: ClassVar[tuple[str, ...]] = ("b", "g")
+
+
+P = PendulumParams.index()
+
+
+@njit(cache=True, nogil=True)
+def pendulum_deriv(x, u, p, out):
+    """dx/dt of x = (theta, dtheta)."""
+    m, l, b, g = p[P.m], p[P.l], p[P.b], p[P.g]
+    out[0] = x[1]
+    out[1] = (u[0] + m * g * l * np.sin(x[0]) - b * x[1]) / (m * l * l)
+
+
+def _draw(canvas, x, r, params: PendulumParams) -> None:
+    l = params.l
+    canvas.line((0, 0), (l * np.sin(r[0]), l * np.cos(r[0])), 0.04 * l, (170, 210, 250))
+    tip = (l * np.sin(x[0]), l * np.cos(x[0]))
+    canvas.line((0, 0), tip, 0.06 * l, (40, 60, 90))
+    canvas.circle(tip, 0.08 * l, (200, 60, 40))
+    canvas.circle((0, 0), 0.04 * l, (0, 0, 0))
+
+
+PENDULUM = Plant(
+    name="pendulum",
+    description="torque-driven pendulum about upright, viscous friction",
+    params_type=PendulumParams,
+    deriv=pendulum_deriv,
+    state_names=("theta", "dtheta"), state_units=("rad", "rad/s"),
+    input_names=("torque",), input_units=("N m",),
+    output_index=(0,), velocity_index=(1,),
+    limit_fields=("u_limit",),
+    nominal_state=(0.0, 0.0), initial_state_range=(0.05, 0.05), state_limit=(8 * np.pi, 100.0),
+    output_weights=(1.0,), input_weights=(1e-4,),
+    references=ReferenceProfile(operating_point=(0.0,), amplitude=(0.5,), start=(0.0,), step_size=(0.5,)),
+    pid_gains=((60.0,), (60.0,), (12.0,)),  # reconstruction section 7.3
+    rl_state_scale=(1.0, 5.0), rl_error_scale=0.5,
+    mismatch_field="m",
+    canvas_extent=lambda params: 1.3 * params.l,
+    draw=_draw,
+)
