@@ -74,6 +74,8 @@ def box_qp(H, g, lo, hi, x0):
     """
     n = g.shape[0]
     x = np.minimum(np.maximum(x0, lo), hi)
+    if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g))):
+        return x, False  # NaN gradients would pass every KKT test below
     fixed = np.zeros(n, dtype=np.bool_)
     for i in range(n):
         fixed[i] = x[i] <= lo[i] or x[i] >= hi[i]
@@ -128,6 +130,8 @@ def constrained_first_move(H, g, du, u_prev, u_max, n_u):
     """
     nu = u_prev.shape[0]
     n = du.shape[0]
+    if not np.all(np.isfinite(du)):
+        return np.zeros(nu), QP_FAILED
     u = np.empty(n)
     inside = True
     for j in range(n_u):

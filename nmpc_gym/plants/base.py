@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
+import pickle
+import sys
 from collections import namedtuple
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -67,6 +70,10 @@ class PlantParams:
     def to_array(self) -> np.ndarray:
         """The parameters packed as the float64 vector the compiled kernels read (field order)."""
         return np.array([getattr(self, name) for name in self.field_names()], dtype=np.float64)
+
+
+def _plant_by_name(module: str, name: str) -> Plant:
+    return getattr(importlib.import_module(module), name)
 
 
 def _no_paths(params: Any) -> Mapping[str, Callable[[np.ndarray], np.ndarray]]:
@@ -167,6 +174,17 @@ class Plant:
         if len(self.references.operating_point) != ny:
             raise ValueError(f"plant {self.name!r}: references need {ny} values per output")
         validation.integer(f"plant {self.name!r} substeps", self.substeps, minimum=1)
+
+    def __reduce__(self) -> Any:
+        """Pickled by reference to the module-level name that holds it (its lambdas and compiled ``deriv``
+        cannot be pickled by value); a plant not bound to a module-level name cannot be pickled."""
+        module = sys.modules.get(self.deriv.py_func.__module__)
+        for name, value in vars(module).items() if module is not None else ():
+            if value is self:
+                return _plant_by_name, (module.__name__, name)
+        raise pickle.PicklingError(f"plant {self.name!r} is not a module-level name of "
+                                   f"{self.deriv.py_func.__module__}; define it at module level next to its deriv "
+                                   "to pickle it (process pools, Ray)")
 
     # -- sizes and names --------------------------------------------------------------------------
     @property

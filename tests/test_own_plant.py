@@ -1,0 +1,69 @@
+"""The extension point is real: a plant defined in one file outside the package (tests/example_plant.py)
+gets an env id, passes the checkers and runs every MPC agent, PID and the evaluation harness."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import agents
+import nmpc_gym
+from example_plant import SPRING, SpringParams
+from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate
+
+ENV_ID = "example/CubicSpring-v0"
+if ENV_ID not in gym.registry:
+    nmpc_gym.register_plant_env(ENV_ID, SPRING)
+
+
+def nrmse(name, reference, seed=0, **options):
+    env = gym.make(ENV_ID, reference=reference)
+    agent = agents.make(name, env, **options)
+    obs, _ = env.reset(seed=seed)
+    agent.reset(seed=seed)
+    ys, rs, done = [], [], False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(agent.act(obs))
+        done = terminated or truncated
+        ys.append(info["output"])
+        rs.append(info["reference"])
+    y, r = np.array(ys)[50:], np.array(rs)[50:]
+    return float(np.sqrt(np.mean((y - r) ** 2)) / r.std())
+
+
+def test_registered_env_passes_the_checker_and_knows_its_plant():
+    env = gym.make(ENV_ID, reference="sine", render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*(symmetric and normalized|dtype float64).*")
+        check_env(env.unwrapped)
+    task = env.unwrapped.task
+    assert task.plant is SPRING and isinstance(task.params, SpringParams) and task.u_max.tolist() == [20.0]
+    with pytest.raises(ValueError, match="already registered"):
+        nmpc_gym.register_plant_env(ENV_ID, SPRING)
+
+
+# Measured (seed 0): sine PID 0.695, nMPC 0.0019, SnMPC 0.0138, PIDnMPC 0.0464;
+# irregular PID 0.606, nMPC 0.031, SnMPC 0.063, PIDnMPC 0.079. Thresholds: measured x 1.25.
+@pytest.mark.parametrize("reference,expected", [
+    ("sine", {"pid": 0.695, "nmpc": 0.0019, "snmpc": 0.0138, "pidnmpc": 0.0464}),
+    ("irregular", {"pid": 0.606, "nmpc": 0.031, "snmpc": 0.063, "pidnmpc": 0.079}),
+])
+def test_every_mpc_agent_tracks_the_new_plant_far_better_than_pid(reference, expected):
+    got = {name: nrmse(name, reference) for name in expected}
+    for name, value in expected.items():
+        assert got[name] <= 1.25 * value, (name, got)
+    assert got["pid"] >= 0.8 * expected["pid"], got  # the baseline is what we think it is
+    assert max(got["nmpc"], got["snmpc"], got["pidnmpc"]) < 0.15 * got["pid"], got
+
+
+def test_the_harness_runs_the_new_plant_with_mismatch(tmp_path):
+    config = EvalConfig(envs=(ENV_ID,), references=("sine",), seeds=(0, 1),
+                        agents=(AgentSpec("pid"), AgentSpec("nmpc"), AgentSpec("nmpc", mismatch=1.3)), duration=2.0)
+    rows = evaluate(config, tmp_path / "run", agents.make, workers=2)
+    assert len(rows) == 6 and not any(r["failed"] == "True" for r in rows)
+    score = {(r["agent"], r["seed"]): float(r["nrmse_worst"]) for r in rows}
+    for seed in ("0", "1"):
+        assert score[("nmpc", seed)] < 0.1 * score[("pid", seed)]
+        assert score[("nmpc model x1.3", seed)] != score[("nmpc", seed)]  # the k3 mismatch reached the model
