@@ -10,8 +10,7 @@ from nmpc_gym.plants import PendulumParams, VanDerPolParams
 from nmpc_gym.evaluation import Agent
 
 IDS = list(nmpc_gym.ENV_IDS)
-MISMATCH = {"nmpc_gym/InvertedPendulum-v0": "m", "nmpc_gym/VanDerPol-v0": "mu", "nmpc_gym/TwoLinkArm-v0": "m2"}
-STEP = {"nmpc_gym/InvertedPendulum-v0": [0.5], "nmpc_gym/VanDerPol-v0": [0.5], "nmpc_gym/TwoLinkArm-v0": [0.8, 0.6]}
+PEND, VDP, ARM = IDS
 
 
 def episode(env_id, name, reference="irregular", seed=0, model_params=None, **options):
@@ -40,7 +39,7 @@ def worst_nrmse(y, r, dt=0.01):
 
 # -- construction and options -------------------------------------------------------------------
 def test_unknown_names_and_options_list_the_valid_ones():
-    env = gym.make(IDS[0])
+    env = gym.make(PEND)
     with pytest.raises(ValueError, match="valid names.*nmpc.*pidnmpc.*snmpc.*pid.*dmc.*zero"):
         agents.make("mpc", env)
     with pytest.raises(ValueError, match=r"unknown option\(s\) \['horizn'\].*valid options: \['horizon'"):
@@ -60,17 +59,17 @@ def test_unknown_names_and_options_list_the_valid_ones():
 ])
 def test_bad_option_values(name, options, match):
     with pytest.raises(ValueError, match=match):
-        agents.make(name, gym.make(IDS[0]), **options)
+        agents.make(name, gym.make(PEND), **options)
 
 
 def test_model_params_must_match_the_plant():
     with pytest.raises(ValueError, match="PendulumParams"):
-        agents.make("nmpc", gym.make(IDS[0]), model_params=VanDerPolParams())
+        agents.make("nmpc", gym.make(PEND), model_params=VanDerPolParams())
 
 
 @pytest.mark.parametrize("name", [n for n in agents.AGENT_NAMES if n not in ("td3", "ppo")])  # shipped models: sac
 def test_protocol_predict_and_bad_observations(name):
-    env = gym.make(IDS[2])
+    env = gym.make(ARM)
     agent = agents.make(name, env)
     assert isinstance(agent, Agent)
     obs, _ = env.reset(seed=0)
@@ -92,20 +91,20 @@ def test_sb3_evaluate_policy_accepts_an_agent():
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    env = Monitor(gym.make(IDS[1], reference="sine", duration=1.0))
+    env = Monitor(gym.make(VDP, reference="sine", duration=1.0))
     mean, _ = evaluate_policy(agents.make("snmpc", env), env, n_eval_episodes=2)
     assert np.isfinite(mean) and mean > -50
 
 
 def test_same_observations_same_actions():
-    a = episode(IDS[2], "nmpc", seed=3)[2]
-    b = episode(IDS[2], "nmpc", seed=3)[2]
+    a = episode(ARM, "nmpc", seed=3)[2]
+    b = episode(ARM, "nmpc", seed=3)[2]
     assert a.tobytes() == b.tobytes()
 
 
 # -- numerical trouble ----------------------------------------------------------------------------
 def test_diverging_prediction_falls_back_to_the_last_input(monkeypatch):
-    env = gym.make(IDS[0])
+    env = gym.make(PEND)
     agent = agents.make("nmpc", env)
     obs, _ = env.reset(seed=0)
     agent.reset()
@@ -117,7 +116,7 @@ def test_diverging_prediction_falls_back_to_the_last_input(monkeypatch):
 
 
 def test_ill_conditioned_matrix_falls_back(monkeypatch):
-    env = gym.make(IDS[2])
+    env = gym.make(ARM)
     agent = agents.make("snmpc", env)  # no move suppression: a zero dynamic matrix is singular
     obs, _ = env.reset(seed=0)
     agent.reset()
@@ -128,7 +127,7 @@ def test_ill_conditioned_matrix_falls_back(monkeypatch):
 
 
 # -- analytic checks ------------------------------------------------------------------------------
-@pytest.mark.parametrize("env_id,params", [(IDS[0], PendulumParams(g=0.0)), (IDS[1], VanDerPolParams(mu=0.0))])
+@pytest.mark.parametrize("env_id,params", [(PEND, PendulumParams(g=0.0)), (VDP, VanDerPolParams(mu=0.0))])
 def test_nmpc_equals_linear_dmc_on_a_linear_plant(env_id, params):
     env = gym.make(env_id, params=params, reference="irregular")
     nmpc = agents.make("nmpc", env, delta=1.0)
@@ -147,9 +146,11 @@ def test_nmpc_equals_linear_dmc_on_a_linear_plant(env_id, params):
 
 
 def test_analytic_sensitivity_close_to_finite_differences():
-    y_fd, r, *_ = episode(IDS[2], "snmpc")
-    y_an, *_ = episode(IDS[2], "snmpc", sensitivity="analytic")
-    assert abs(worst_nrmse(y_fd, r) - worst_nrmse(y_an, r)) < 0.02
+    y_fd, r, *_ = episode(ARM, "snmpc")
+    y_an, *_ = episode(ARM, "snmpc", sensitivity="analytic")
+    # measured 0.0662 (finite differences) and 0.0658 (analytic): the same tracking, as in the prototype
+    assert abs(worst_nrmse(y_fd, r) - worst_nrmse(y_an, r)) < 0.002
+    assert not np.array_equal(y_fd, y_an)  # and the option is in effect
 
 
 def test_pidnmpc_closed_loop_model_settles():
@@ -158,53 +159,138 @@ def test_pidnmpc_closed_loop_model_settles():
         assert agent.settling_error < 0.01
 
 
-# -- closed-loop quality (reconstruction section 7.3; numbers in the README) ----------------------
+# -- closed-loop quality (numbers in the README) --------------------------------------------------
+# Worst-output nRMSE on "irregular", seed 0, perfect model, measured; thresholds are measured x 1.1.
+IRREGULAR = {PEND: {"pid": 0.759, "pidnmpc": 0.0798, "nmpc": 0.0329, "snmpc": 0.0802},
+             VDP: {"pid": 0.716, "pidnmpc": 0.112, "nmpc": 0.0512, "snmpc": 0.0707},
+             ARM: {"pid": 0.994, "pidnmpc": 0.147, "nmpc": 0.0509, "snmpc": 0.0661}}
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_tracking_quality_on_irregular_with_a_perfect_model(env_id):
     score = {}
-    for name in ("pid", "pidnmpc", "nmpc", "snmpc"):
+    for name in IRREGULAR[env_id]:
         y, r, _, terminated, flags = episode(env_id, name)
         assert not terminated and not any(flags), name
         score[name] = worst_nrmse(y, r)
-    assert score["nmpc"] <= 0.5 * score["pid"], score
-    assert score["snmpc"] <= 0.5 * score["pid"], score
-    assert score["pidnmpc"] < score["pid"], score
+    for name, measured in IRREGULAR[env_id].items():
+        assert score[name] <= 1.1 * measured, (name, score)
+    assert score["pid"] >= 0.9 * IRREGULAR[env_id]["pid"], score  # the baseline did not get easier
+    assert max(score["nmpc"], score["snmpc"], score["pidnmpc"]) < 0.2 * score["pid"], score
+
+
+# The reconstruction's prototype (controllers-reconstruction.md, table 7.3), an independent implementation:
+# RMSE per output over the whole 6 s, +20 % model mismatch (pendulum m, Van der Pol mu, arm m2).
+PROTOTYPE = {
+    (PEND, "irregular"): {"pid": [0.17], "pidnmpc": [0.054], "nmpc": [0.029], "snmpc": [0.031], "snmpc_an": [0.031]},
+    (VDP, "irregular"): {"pid": [0.31], "pidnmpc": [0.16], "nmpc": [0.032], "snmpc": [0.036], "snmpc_an": [0.036]},
+    (ARM, "step"): {"pid": [0.13, 0.13], "pidnmpc": [0.063, 0.056], "nmpc": [0.066, 0.040],
+                    "snmpc": [0.069, 0.111], "snmpc_an": [0.069, 0.124]},
+    (ARM, "irregular"): {"pid": [0.21, 0.26], "pidnmpc": [0.11, 0.064], "nmpc": [0.069, 0.028],
+                         "snmpc": [0.096, 0.104], "snmpc_an": [0.088, 0.076]},
+}
+# Ours, measured in the same terms (seed 0).
+OURS = {
+    (PEND, "irregular"): {"pid": [0.1715], "pidnmpc": [0.0381], "nmpc": [0.0259], "snmpc": [0.0359],
+                          "snmpc_an": [0.0358]},
+    (VDP, "irregular"): {"pid": [0.3158], "pidnmpc": [0.0491], "nmpc": [0.0258], "snmpc": [0.0344],
+                         "snmpc_an": [0.0344]},
+    (ARM, "step"): {"pid": [0.1344, 0.1335], "pidnmpc": [0.0617, 0.0481], "nmpc": [0.0593, 0.0309],
+                    "snmpc": [0.0610, 0.0342], "snmpc_an": [0.0613, 0.0333]},
+    (ARM, "irregular"): {"pid": [0.2156, 0.2730], "pidnmpc": [0.0745, 0.0674], "nmpc": [0.0627, 0.0320],
+                         "snmpc": [0.0641, 0.0397], "snmpc_an": [0.0635, 0.0416]},
+}
+
+
+@pytest.mark.parametrize("case", list(PROTOTYPE), ids=lambda c: f"{c[0].split('/')[1]}-{c[1]}")
+def test_against_the_prototype(case):
+    """PID reproduces the prototype (it cross-checks plants, gains and references: the prototype's two
+    digits allow +-4 %, plus 2 % slack); every MPC scheme is within 10 % of our measured value and never
+    more than 20 % worse than the prototype (SnMPC on the pendulum, nMPC's and PIDnMPC's arm joint 2 on
+    irregular are the cases where we are worse, by 16 %, 14 % and 5 %)."""
+    env_id, reference = case
+    params = gym.make(env_id).unwrapped.params
+    wrong = gym.make(env_id).unwrapped.plant.scaled_params(params, 1.2)
+    for key, proto in PROTOTYPE[case].items():
+        name, options = ("snmpc", {"sensitivity": "analytic"}) if key == "snmpc_an" else (key, {})
+        y, r, *_ = episode(env_id, name, reference=reference, model_params=None if name == "pid" else wrong,
+                           **options)
+        rmse = np.sqrt(np.mean((y - r) ** 2, axis=0))
+        if key == "pid":
+            np.testing.assert_allclose(rmse, proto, rtol=0.06, err_msg=key)
+        else:
+            assert np.all(rmse <= 1.1 * np.array(OURS[case][key])), (key, rmse)
+            assert np.all(rmse <= 1.2 * np.array(proto)), (key, rmse, proto)
+
+
+# Offset over the last second of the step with a 20 % wrong model, as a fraction of the step. Van der
+# Pol's mu cannot cause a static offset (u = k x holds x for any mu), so its stiffness k is made wrong.
+OFFSET_FIELD = {PEND: "m", VDP: "k", ARM: "m2"}
+
+
+def step_offset(env_id, name, **options):
+    env = gym.make(env_id)
+    plant, params = env.unwrapped.plant, env.unwrapped.params
+    wrong = plant.scaled_params(params, 1.2, OFFSET_FIELD[env_id])
+    y, r, _, terminated, flags = episode(env_id, name, reference="step", model_params=wrong, **options)
+    assert not terminated and not any(flags)
+    return np.abs(np.mean(y[-100:] - r[-100:], axis=0)) / np.array(plant.references.step_size)
 
 
 @pytest.mark.parametrize("env_id", IDS)
-@pytest.mark.parametrize("name", ["nmpc", "snmpc", "pidnmpc"])
-def test_offset_free_on_a_step_with_20_percent_model_mismatch(env_id, name):
-    p = gym.make(env_id).unwrapped.params
-    field = MISMATCH[env_id]
-    wrong = dataclasses.replace(p, **{field: 1.2 * getattr(p, field)})
-    y, r, _, terminated, flags = episode(env_id, name, reference="step", model_params=wrong)
-    assert not terminated and not any(flags)
-    offset = np.abs(np.mean(y[-100:] - r[-100:], axis=0))
-    assert np.all(offset < 0.02 * np.array(STEP[env_id])), offset
-    y_irr, r_irr, _, terminated, _ = episode(env_id, name, model_params=wrong)
-    assert not terminated and worst_nrmse(y_irr, r_irr) < 0.5
+@pytest.mark.parametrize("name", ["nmpc", "snmpc"])
+def test_offset_free_with_a_wrong_model_thanks_to_the_disturbance_estimate(env_id, name):
+    # measured: 0.000 with the estimate; without it 0.0017-0.028 of the step (negative control)
+    assert np.all(step_offset(env_id, name) < 1e-4)
+    assert np.all(step_offset(env_id, name, disturbance_gain=0.0) > 1e-3)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_pidnmpc_is_offset_free_with_a_wrong_model(env_id):
+    # measured 2e-5 to 1.4e-4 of the step: the PID integral and the DMC bias phi both remove offsets
+    # (with ki = 0 phi alone does it), so there is no switch-off control for this agent.
+    assert np.all(step_offset(env_id, "pidnmpc") < 5e-4)
+
+
+# Worst-output nRMSE on "irregular" with the 20 % wrong model (the harness's mismatch field), measured.
+IRREGULAR_MISMATCH = {PEND: {"nmpc": 0.0341, "snmpc": 0.0835, "pidnmpc": 0.1154},
+                      VDP: {"nmpc": 0.0512, "snmpc": 0.0707, "pidnmpc": 0.1117},
+                      ARM: {"nmpc": 0.0522, "snmpc": 0.0719, "pidnmpc": 0.1927}}
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_tracking_with_a_wrong_model(env_id):
+    env = gym.make(env_id)
+    wrong = env.unwrapped.plant.scaled_params(env.unwrapped.params, 1.2, OFFSET_FIELD[env_id])
+    for name, measured in IRREGULAR_MISMATCH[env_id].items():
+        y, r, _, terminated, _ = episode(env_id, name, model_params=wrong)
+        assert not terminated and worst_nrmse(y, r) <= 1.1 * measured, name
 
 
 def test_phi_trend_option():
     # perfect model: phi is only the linearisation error of y_hat(t+1|t), so the ramp changes little
-    y, r, *_ = episode(IDS[0], "nmpc")
-    y_t, r_t, u_t, _, _ = episode(IDS[0], "nmpc", phi_trend=True)
+    y, r, *_ = episode(PEND, "nmpc")
+    y_t, r_t, u_t, _, _ = episode(PEND, "nmpc", phi_trend=True)
     assert worst_nrmse(y_t, r_t) == pytest.approx(worst_nrmse(y, r), rel=0.05)
-    assert not np.array_equal(u_t, episode(IDS[0], "nmpc")[2])  # but the option is in effect
+    assert not np.array_equal(u_t, episode(PEND, "nmpc")[2])  # but the option is in effect
     wrong = dataclasses.replace(PendulumParams(), m=1.2)
-    y, r, _, terminated, _ = episode(IDS[0], "snmpc", model_params=wrong, phi_trend=True)
-    assert not terminated and worst_nrmse(y, r) < 0.2
+    y, r, _, terminated, _ = episode(PEND, "snmpc", model_params=wrong, phi_trend=True)
+    assert not terminated and worst_nrmse(y, r) < 1.1 * 0.0835
 
 
-def test_adaptive_pidnmpc_tracks_where_the_fixed_model_fails():
-    # Van der Pol "random" (jumps of up to 2): the fixed closed-loop model breaks down, re-simulation does not
-    fixed, adaptive = [], []
+def test_adaptive_pidnmpc_beats_the_fixed_model():
+    # Van der Pol "random" (jumps of up to 2): the fixed closed-loop model breaks down (measured nRMSE
+    # 6.22 and 6.02 on seeds 0 and 1), re-simulating the closed loop does not (0.96 and 0.27)
     for seed in (0, 1):
-        y, r, _, term, flags = episode(IDS[1], "pidnmpc", reference="random", seed=seed)
-        fixed.append(worst_nrmse(y, r))
-        y, r, _, term, flags = episode(IDS[1], "pidnmpc", reference="random", seed=seed, adaptive=True)
+        y, r, *_ = episode(VDP, "pidnmpc", reference="random", seed=seed)
+        fixed = worst_nrmse(y, r)
+        y, r, _, term, flags = episode(VDP, "pidnmpc", reference="random", seed=seed, adaptive=True)
         assert not term and not any(flags)
-        adaptive.append(worst_nrmse(y, r))
-    assert max(adaptive) < 1.0 and np.mean(adaptive) < 0.5 * np.mean(fixed), (fixed, adaptive)
-    y, r, *_ = episode(IDS[2], "pidnmpc", adaptive=True)
-    assert worst_nrmse(y, r) < 0.15  # and it tracks the arm on irregular (fixed model: 0.147)
+        assert worst_nrmse(y, r) < 0.2 * fixed and worst_nrmse(y, r) < 1.1
+    # and on the arm (irregular 0.147 -> 0.118, sine 0.148 -> 0.125, measured)
+    for reference, adaptive_measured in (("irregular", 0.118), ("sine", 0.125)):
+        y, r, *_ = episode(ARM, "pidnmpc", reference=reference)
+        fixed = worst_nrmse(y, r)
+        y, r, *_ = episode(ARM, "pidnmpc", reference=reference, adaptive=True)
+        adaptive = worst_nrmse(y, r)
+        assert adaptive < 0.9 * fixed and adaptive <= 1.05 * adaptive_measured, (reference, fixed, adaptive)

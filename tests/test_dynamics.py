@@ -96,7 +96,52 @@ def test_arm_default_accuracy_against_tight_ode_solution():
     for _ in range(200):
         x = arm.step(x, u)
     err = np.abs(x - sol.y[:, -1])
-    assert err[:2].max() < 1e-6 and err[2:].max() < 1e-5  # rad, rad/s after 2 s (the README's claim)
+    assert err[:2].max() < 1e-6 and err[2:].max() < 1e-5  # rad, rad/s after 2 s of a constant input from rest
+
+
+@pytest.mark.parametrize("substeps,q_tol,dq_tol", [(2, 5e-5, 9e-3), (8, 5e-6, 1.1e-3)])
+def test_arm_one_period_accuracy_under_random_inputs(substeps, q_tol, dq_tol):
+    """Worst one-period error over a trajectory of random torques within the limits (the README's claim).
+
+    Measured at 2 sub-steps: 2.6e-5 rad and 4.5e-3 rad/s (the stiff tanh Coulomb term as velocities cross
+    zero); at 8: 2.3e-6 and 5.5e-4 (the error shrinks with the step: the control case). Over seconds the
+    random-torque arm is chaotic and such errors grow (about 1e-2 rad after 2 s), as for any fixed step.
+    """
+    arm, model = PinocchioArm(NOMINAL_ARM, 0.01, substeps), Model(ARM, NOMINAL_ARM, 0.01, 2)
+    rng = np.random.default_rng(0)
+    x, worst = np.array([-np.pi / 2, 0.0, 0.0, 0.0]), np.zeros(4)
+    for _ in range(200):
+        u = rng.uniform(-60.0, 60.0, 2)
+        sol = solve_ivp(lambda t, z, u=u: model.f(z, u), (0, 0.01), x, rtol=1e-12, atol=1e-12, method="DOP853")
+        exact = sol.y[:, -1]
+        worst = np.maximum(worst, np.abs(arm.step(x, u) - exact))
+        x = exact
+    assert worst[:2].max() < q_tol and worst[2:].max() < dq_tol, worst
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_kernels_read_every_parameter_by_name(seed):
+    """The compiled dynamics against by-name references for random params: the pendulum and Van der Pol
+    equations written here, Pinocchio (reading ArmParams by attribute) for the arm; every field is drawn."""
+    rng = np.random.default_rng(seed)
+    pend = PendulumParams(m=rng.uniform(0.5, 2), l=rng.uniform(0.5, 2), b=rng.uniform(0, 1), g=rng.uniform(5, 15),
+                          u_limit=rng.uniform(5, 30))
+    vdp = VanDerPolParams(mu=rng.uniform(0, 3), u_limit=rng.uniform(1, 20), k=rng.uniform(0.5, 3))
+    arm = ArmParams(**{f: rng.uniform(0.05, 1.0) for f in ArmParams.field_names()})
+    for _ in range(20):
+        x, u = rng.uniform(-2, 2, 2), rng.uniform(-5, 5, 1)
+        th, w = x
+        np.testing.assert_allclose(Model(PENDULUM, pend, 0.01).f(x, u)[1],
+                                   (u[0] + pend.m * pend.g * pend.l * np.sin(th) - pend.b * w) / (pend.m * pend.l**2),
+                                   rtol=1e-12)
+        np.testing.assert_allclose(Model(VANDERPOL, vdp, 0.01).f(x, u)[1],
+                                   vdp.mu * (1 - th**2) * w - vdp.k * th + u[0], rtol=1e-12, atol=1e-12)
+        q, dq, tau = rng.uniform(-3, 3, 2), rng.uniform(-3, 3, 2), rng.uniform(-5, 5, 2)
+        np.testing.assert_allclose(Model(ARM, arm, 0.01).f(np.concatenate([q, dq]), tau)[2:],
+                                   PinocchioArm(arm, 0.01, 2).acceleration(q, dq, tau), rtol=1e-9, atol=1e-9)
+    assert PendulumParams.index().g == PendulumParams.field_names().index("g")  # generated from the fields
+    np.testing.assert_array_equal(pend.to_array()[list(PendulumParams.index())],
+                                  [getattr(pend, f) for f in PendulumParams.index()._fields])
 
 
 def test_input_gain_and_static_input():

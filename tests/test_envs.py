@@ -174,7 +174,11 @@ def test_arm_paths_and_user_urdf(tmp_path):
     _, ee = forward_kinematics(u._ref.reshape(-1, 2), u.params)
     _, centre = forward_kinematics(np.array(PATH_CENTRE_Q), u.params)
     np.testing.assert_allclose(np.linalg.norm(ee - centre, axis=1), 0.2, atol=1e-9)
-    gym.make("nmpc_gym/TwoLinkArm-v0", reference="figure8").reset(seed=0)
+    env8 = gym.make("nmpc_gym/TwoLinkArm-v0", reference="figure8")
+    env8.reset(seed=0)
+    _, ee = forward_kinematics(env8.unwrapped._ref.reshape(-1, 2), u.params)
+    w = 2 * np.pi / 4.0 * env8.unwrapped.dt * np.arange(len(ee))  # period 4 s, half-width 0.2 m
+    np.testing.assert_allclose(ee - centre, 0.2 * np.stack([np.sin(w), np.sin(w) * np.cos(w)], axis=1), atol=1e-9)
     p = dataclasses.replace(ArmParams(), l1=0.3, l2=0.25, lc1=0.15, lc2=0.12, m2=0.4, I1=0.01, I2=0.003)
     path = tmp_path / "lab_arm.urdf"
     path.write_text(arm_urdf(p))
@@ -193,12 +197,18 @@ def test_render_rgb_array(env_id):
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) >= 3  # background, plant, reference
 
 
-def test_render_human_with_pygame():
-    pytest.importorskip("pygame")
-    env = gym.make("nmpc_gym/TwoLinkArm-v0", render_mode="human")
-    env.reset(seed=0)
-    env.step(np.zeros(2))
-    env.close()
+def test_render_human_with_pygame_shows_the_rgb_frame():
+    pygame = pytest.importorskip("pygame")
+    human = gym.make("nmpc_gym/TwoLinkArm-v0", render_mode="human", reference="irregular")
+    rgb = gym.make("nmpc_gym/TwoLinkArm-v0", render_mode="rgb_array", reference="irregular")
+    for env in (human, rgb):
+        env.reset(seed=0)
+        env.step(np.array([30.0, -10.0]))
+    shown = np.transpose(pygame.surfarray.array3d(pygame.display.get_surface()), (1, 0, 2))
+    np.testing.assert_array_equal(shown, rgb.render())  # the window shows exactly the rgb_array frame
+    assert human.unwrapped._window is not None
+    human.close()
+    assert human.unwrapped._window is None and not pygame.display.get_init()
 
 
 @pytest.mark.parametrize("env_id", IDS)
