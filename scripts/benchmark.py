@@ -1,11 +1,13 @@
 """Speed benchmarks: env steps/s (against Gymnasium's Pendulum-v1 in the same run) and agent act() times.
 
-    python scripts/benchmark.py [--only envs|agents] [--steps 20000] [--repeats 5] [--json out.json]
+    python scripts/benchmark.py [--only envs|agents|cold|training] [--steps 20000] [--repeats 5] [--json out.json]
 
 Envs: each is stepped through ``gym.make`` with a fixed action and reset when an episode ends (resets
 count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: every MPC/PID agent with
 its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular"
 reference (after one warm-up episode for the JIT); act() times are reported as p50 / p95 / max.
+Cold start: each agent in a fresh process with an empty numba cache (``NUMBA_CACHE_DIR``): its construction
+time (compilation happens there) and the worst act() of its first episode, which must stay below 1 ms.
 Training: act() times of the pretrained SAC agents, and SAC training steps/s with the package's
 hyperparameters on each env next to SAC on Pendulum-v1, with the env's share of the training time.
 """
@@ -139,6 +141,54 @@ def bench_training(steps: int) -> dict:
     return rows
 
 
+COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take longer (issue 8)
+
+
+def cold_child(name: str) -> dict:
+    """In a process with an empty numba cache: construction time and the worst act() of the first
+    episode of agent ``name`` on every env (the "irregular" reference and a reference beyond the limits)."""
+    rows = {}
+    for env_id in nmpc_gym.ENV_IDS:
+        for reference in ("irregular", "beyond limits"):
+            if reference == "irregular":
+                env = gym.make(env_id, reference=reference)
+            else:  # 4x the irregular amplitude at 1.5 Hz: the constrained move runs from the first samples
+                task = gym.make(env_id).unwrapped.task
+                amp = 4.0 * np.asarray(task.plant.references.amplitude)
+                env = gym.make(env_id, reference=lambda t, op=task.operating_point, a=amp:
+                               op + a * np.sin(2 * np.pi * 1.5 * t))
+            t0 = time.perf_counter()
+            agent = agents.make(name, env)
+            build = time.perf_counter() - t0
+            obs, _ = env.reset(seed=0)
+            agent.reset(seed=0)
+            worst, done = 0.0, False
+            while not done:
+                u = agent.act(obs)
+                worst = max(worst, agent.last_info["compute_time"])
+                obs, _, term, trunc, _ = env.step(u)
+                done = term or trunc
+            rows[f"{name} {env_id} {reference}"] = {"construct_s": build, "first_episode_max_ms": worst * 1e3}
+    return rows
+
+
+def cold_start() -> dict:
+    """``cold_child`` for every agent, each in a fresh process with its own empty NUMBA_CACHE_DIR."""
+    import os
+    import subprocess
+    import tempfile
+
+    rows = {}
+    for name in BENCH_AGENTS + ("sac",):
+        with tempfile.TemporaryDirectory() as cache:
+            out = subprocess.run([sys.executable, __file__, "--cold-child", name], capture_output=True, text=True,
+                                 env={**os.environ, "NUMBA_CACHE_DIR": cache}, check=True)
+        for key, row in json.loads(out.stdout.strip().splitlines()[-1]).items():
+            row["ok"] = row["first_episode_max_ms"] < COLD_LIMIT_MS
+            rows[key] = row
+    return rows
+
+
 def rl_act_times(episodes: int) -> dict:
     rows = {}
     for env_id in nmpc_gym.ENV_IDS:
@@ -151,10 +201,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
     parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
-    parser.add_argument("--only", choices=("envs", "agents", "training"), default=None, help="run one part only")
+    parser.add_argument("--only", choices=("envs", "agents", "cold", "training"), default=None,
+                        help="run one part only")
+    parser.add_argument("--cold-child", default=None, help=argparse.SUPPRESS)  # internal: one cold-start process
     parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
+    if args.cold_child is not None:
+        print(json.dumps(cold_child(args.cold_child)))
+        return 0
     if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
         parser.error("--steps, --repeats and --episodes must be >= 1")
     results: dict = {"versions": {"python": platform.python_version(), "numpy": np.__version__,
@@ -174,6 +229,12 @@ def main(argv: list[str] | None = None) -> int:
             target = f"<={row['target_p50_ms']:.2f}" if "target_p50_ms" in row else ""
             flag = "" if row.get("ok", True) else "  ABOVE TARGET"
             print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s}{flag}")
+    if args.only in (None, "cold"):
+        results["cold_start"] = cold_start()
+        print(f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s}")
+        for key, row in results["cold_start"].items():
+            flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
+            print(f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f}{flag}")
     if args.only in (None, "training"):
         results["rl_act"] = rl_act_times(args.episodes)
         for key, row in results["rl_act"].items():
