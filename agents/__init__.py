@@ -18,7 +18,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from agents.base import AgentBase, ZeroAgent, build_config, option_names, warm_up_with_message
+from agents.base import AgentBase, ZeroAgent, build_config, compile_notice, option_names
 from agents.lineardmc import DMCConfig, LinearDMC
 from agents.nmpc import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_snmpc
 from agents.pid import PIDAgent, PIDConfig
@@ -99,22 +99,22 @@ def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | 
     if model_params is not None and type(model_params) is not task.plant.params_type:
         raise ValueError(f"model_params must be a {task.plant.params_type.__name__}, got "
                          f"{type(model_params).__name__}")
-    if name in RL_ALGOS:
-        agent = _make_rl(name, env, task, options)
-    elif name == "zero":
-        if options:
-            raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
-        agent = ZeroAgent(task)
-    else:
-        cfg = build_config(entry.config, options, name)
-        if name == "pid":
+    if name == "zero" and options:
+        raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
+    cfg = build_config(entry.config, options, name) if entry.config is not None else None
+    with compile_notice(name, task.plant.name):
+        if name in RL_ALGOS:
+            agent = _make_rl(name, env, task, options)
+        elif name == "zero":
+            agent = ZeroAgent(task)
+        elif name == "pid":
             agent = PIDAgent(task, cfg)
         else:
             substeps = cfg.prediction.substeps if hasattr(cfg, "prediction") else None
             model = task.make_model(model_params, substeps)
             model.warm_up()
             agent = entry.build(model, task, cfg)
-    warm_up_with_message(agent)
+        agent.warm_up()
     return agent
 
 

@@ -3,10 +3,12 @@ adapter, and building config dataclasses from flat keyword options."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -127,7 +129,7 @@ class AgentBase:
 
         Compiles (or loads from numba's disk cache) every kernel, including the box-constrained move
         that only runs when the input limits bind, so that no ``act`` of an episode ever compiles.
-        ``agents.make`` calls it; a one-line message is printed to stderr while a first compilation runs.
+        ``agents.make`` calls it (a one-line message goes to stderr while a first compilation runs).
         """
         task = self.task
         x = np.array(task.plant.nominal_state, dtype=np.float64)
@@ -153,15 +155,16 @@ class AgentBase:
         return (u[None, :] if batched else u), state
 
 
-def warm_up_with_message(agent: AgentBase, after_s: float = 1.0) -> None:
-    """``agent.warm_up()``, printing one line to stderr if it takes longer than ``after_s`` (compiling)."""
-    msg = (f"nmpc_gym: compiling the {agent.name} kernels for the {agent.task.plant.name} plant "
+@contextlib.contextmanager
+def compile_notice(agent: str, plant: str, after_s: float = 1.0) -> Iterator[None]:
+    """Print one line to stderr if the enclosed construction takes longer than ``after_s`` (numba compiling)."""
+    msg = (f"nmpc_gym: compiling the {agent} kernels for the {plant} plant "
            "(first use only; numba caches them on disk)...\n")
     timer = threading.Timer(after_s, lambda: (sys.stderr.write(msg), sys.stderr.flush()))
     timer.daemon = True
     timer.start()
     try:
-        agent.warm_up()
+        yield
     finally:
         timer.cancel()
 

@@ -169,7 +169,6 @@ def run_job(job: tuple[str, str, int, AgentSpec], duration: float | None,
     try:
         env = make_env(env_id, reference, spec, duration)
         agent = agent_factory(spec.agent, env, model_params=model_params(env, spec), **dict(spec.options))
-        agent.act(env.reset(seed=seed)[0])  # JIT/cache warm-up, kept out of the timings (rollout resets both)
         ep = rollout(env, agent, seed)
         row.update(episode_metrics(ep, step=reference == "step"))
         return row, ep
