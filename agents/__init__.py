@@ -1,13 +1,14 @@
 """Controllers for nmpc_gym tasks, built with ``agents.make(name, env, **options)``.
 
 Names: "nmpc", "pidnmpc", "snmpc" (Wilson, Charest & Dubay 2016), "pid", "dmc" (linear DMC), "zero",
-and the SB3 baselines "sac", "td3", "ppo" (trained models; see agents.rl).
+the full-NMPC yardsticks "nlmpc" (IPOPT) and "rti" (real-time iteration; both need the nlmpc extra,
+CasADi), and the SB3 baselines "sac", "td3", "ppo" (trained models; see agents.rl).
 Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
 
 Layout: ``dmc.py`` the DMC core (dynamic matrix, moves, box QP, Eq. 4 bookkeeping), ``nmpc.py`` nMPC and
-SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py``, ``rl.py`` the SB3 adapter and training, ``base.py``
-what every agent shares.
+SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py``, ``nlmpc.py`` full NMPC (CasADi), ``rl.py`` the SB3
+adapter and training, ``base.py`` what every agent shares.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import gymnasium as gym
 
 from agents.base import AgentBase, ZeroAgent, build_config, compile_notice, option_names
 from agents.lineardmc import DMCConfig, LinearDMC
+from agents.nlmpc import NLMPCConfig, RTIConfig, make_nlmpc, make_rti
 from agents.nmpc import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_snmpc
 from agents.pid import PIDAgent, PIDConfig
 from agents.pidnmpc import PIDnMPC, PIDnMPCConfig
@@ -41,6 +43,8 @@ _AGENTS: dict[str, _Entry] = {
     "snmpc": _Entry(SnMPCConfig, make_snmpc, True),
     "pid": _Entry(PIDConfig, None, False),
     "dmc": _Entry(DMCConfig, LinearDMC, True),
+    "nlmpc": _Entry(NLMPCConfig, make_nlmpc, True),
+    "rti": _Entry(RTIConfig, make_rti, True),
     "zero": _Entry(None, None, False),
     **{algo: _Entry(None, None, False) for algo in RL_ALGOS},
 }
@@ -110,7 +114,8 @@ def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | 
         elif name == "pid":
             agent = PIDAgent(task, cfg)
         else:
-            substeps = cfg.prediction.substeps if hasattr(cfg, "prediction") else None
+            substeps = (cfg.prediction.substeps if hasattr(cfg, "prediction")
+                        else cfg.ocp.substeps if hasattr(cfg, "ocp") else None)
             model = task.make_model(model_params, substeps)
             model.warm_up()
             agent = entry.build(model, task, cfg)

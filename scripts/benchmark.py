@@ -32,8 +32,10 @@ import nmpc_gym  # noqa: E402
 REFERENCE_ENV = "Pendulum-v1"
 TARGETS = {"nmpc_gym/InvertedPendulum-v0": 0.7, "nmpc_gym/VanDerPol-v0": 0.7, "nmpc_gym/TwoLinkArm-v0": 0.4}
 # p50 act() targets [ms] (issue 3): nMPC and SnMPC 0.1 on the SISO plants and 0.2 on the arm, PIDnMPC 0.03
-AGENT_TARGETS_MS = {"nmpc": (0.1, 0.1, 0.2), "snmpc": (0.1, 0.1, 0.2), "pidnmpc": (0.03, 0.03, 0.03)}
-BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc")
+# and the CasADi real-time iteration rti 0.4 / 0.4 / 1.0 at N = 30 (issue 9); nlmpc (IPOPT) has no target
+AGENT_TARGETS_MS = {"nmpc": (0.1, 0.1, 0.2), "snmpc": (0.1, 0.1, 0.2), "pidnmpc": (0.03, 0.03, 0.03),
+                    "rti": (0.4, 0.4, 1.0)}
+BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "rti", "nlmpc")
 
 
 def env_steps_per_second(env_id: str, steps: int, repeats: int, seed: int = 0) -> float:

@@ -143,7 +143,7 @@ def test_command_line_runs_the_matrix_and_reports(tmp_path, capsys):
     assert len(rows) == 2 * 2 * 3  # envs x references x (nmpc, nmpc x1.2, pid)
     assert {r["agent"] for r in rows} == {"nmpc", "nmpc model x1.2", "pid"}
     assert (out / "summary.md").is_file() and (out / "figures" / "compute_time.png").is_file()
-    assert (out / "figures" / "TwoLinkArm-v0_irregular.png").is_file()
+    assert (out / "figures" / "TwoLinkArm-v0_irregular.png").is_file() and (out / "figures" / "frontier.png").is_file()
     assert evaluate_main(argv) == 0  # resumes: nothing left to do
     assert len(list(csv.DictReader(open(out / "metrics.csv")))) == 12
 
@@ -162,3 +162,17 @@ def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     cols = [c for c in next(iter(one.values())) if not c.startswith("ct_") and c != "deadline_misses"]
     assert one.keys() == two.keys()
     assert all(one[k][c] == two[k][c] for k in one for c in cols)
+
+
+def test_frontier_points_average_references_then_take_the_median_compute_time():
+    from nmpc_gym.evaluation.report import frontier_points
+
+    def row(agent, ref, nrmse, ct):
+        return {"env": VDP, "agent": agent, "reference": ref, "nrmse_worst": str(nrmse), "ct_p50_ms": str(ct)}
+
+    rows = [row("a", "sine", 0.1, 1.0), row("a", "sine", 0.3, 3.0), row("a", "irregular", 0.4, 2.0),
+            row("a", "step", "nan", 5.0), row("b", "sine", 1.0, 0.1)]
+    pts = frontier_points(rows)[VDP]
+    ct, mean, lo, hi = pts["a"]
+    assert ct == 2.5 and mean == pytest.approx(0.3) and (lo, hi) == (pytest.approx(0.2), 0.4)
+    assert pts["b"] == (0.1, 1.0, 1.0, 1.0)

@@ -101,8 +101,9 @@ def load_episode(episodes: Path, row: dict[str, str]) -> Episode:
 
 
 def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None) -> list[Path]:
-    """PNG figures: per env x reference, reference vs output, error and input per agent (one seed), and
-    the compute-time distribution per agent and env. Needs matplotlib (the ``plots`` extra)."""
+    """PNG figures: per env x reference, reference vs output, error and input per agent (one seed), the
+    compute-time distribution per agent and env, and the quality-compute frontier (``frontier.png``).
+    Needs matplotlib (the ``plots`` extra)."""
     try:
         import matplotlib
 
@@ -172,4 +173,57 @@ def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None
     fig.savefig(path, dpi=90)
     plt.close(fig)
     written.append(path)
+    written.append(frontier_figure(ok, episodes, figdir / "frontier.png"))
     return written
+
+
+def frontier_points(rows: list[dict[str, str]]) -> dict[str, dict[str, tuple[float, float, float, float]]]:
+    """{env: {agent: (act() p50 [ms], mean nRMSE, lowest and highest per-reference mean nRMSE)}}.
+
+    nRMSE is the worst output's, averaged over seeds per reference, then over the references where it is
+    defined (not on steps, where r is constant after the transient); the p50 is the median over episodes.
+    """
+    out: dict[str, dict[str, tuple[float, float, float, float]]] = defaultdict(dict)
+    for env in dict.fromkeys(r["env"] for r in rows):
+        for agent in dict.fromkeys(r["agent"] for r in rows):
+            rs = [r for r in rows if r["env"] == env and r["agent"] == agent]
+            per_ref = []
+            for ref in dict.fromkeys(r["reference"] for r in rs):
+                vals = [_num(r["nrmse_worst"]) for r in rs if r["reference"] == ref]
+                vals = [v for v in vals if math.isfinite(v)]
+                if vals:
+                    per_ref.append(float(np.mean(vals)))
+            cts = [_num(r["ct_p50_ms"]) for r in rs]
+            if per_ref and rs:
+                out[env][agent] = (float(np.median(cts)), float(np.mean(per_ref)), min(per_ref), max(per_ref))
+    return out
+
+
+def frontier_figure(rows: list[dict[str, str]], episodes: Path, path: Path) -> Path:
+    """The quality-compute frontier: per plant, tracking nRMSE against act() p50 (log-log), one marker per
+    agent with its spread over references, and the control period dt as a vertical line."""
+    import matplotlib.pyplot as plt
+
+    points = frontier_points(rows)
+    envs = list(points)
+    fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(4.8 * max(len(envs), 1), 4.0), squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=False):
+        for agent, (ct, mean, lo, hi) in points[env].items():
+            ax.errorbar([max(ct, 1e-4)], [mean], yerr=[[mean - lo], [hi - mean]], fmt="o", capsize=3, label=agent)
+            ax.annotate(agent, (max(ct, 1e-4), mean), textcoords="offset points", xytext=(4, 4), fontsize=7)
+        first = next(r for r in rows if r["env"] == env)
+        dt_ms = 1e3 * load_episode(episodes, first).dt
+        ax.axvline(dt_ms, color="k", ls="--", lw=1, label=f"dt = {dt_ms:g} ms")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("act() p50 [ms]")
+        ax.set_ylabel("nRMSE (worst output)")
+        ax.set_title(env.split("/")[-1], fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle("Tracking quality against compute: mean over references and seeds, bars the range over references; "
+                 "lower left is better, right of dt misses the control period", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

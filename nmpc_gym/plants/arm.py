@@ -108,6 +108,26 @@ def arm_deriv(x, u, p, out):
     out[3] = (m11 * rhs1 - m12 * rhs0) / det
 
 
+def arm_symbolic(x, u, p):
+    """dx/dt as CasADi expressions: the closed form of ``arm_deriv`` (M, C, g and our friction), since the
+    PyPI ``pin`` has no pinocchio.casadi; tested against Pinocchio's aba."""
+    import casadi as ca
+
+    m1, m2, l1, lc1, lc2, I1, I2, g = p[A.m1], p[A.m2], p[A.l1], p[A.lc1], p[A.lc2], p[A.I1], p[A.I2], p[A.g]
+    q1, q2, v1, v2 = x[0], x[1], x[2], x[3]
+    bb = m2 * l1 * lc2
+    d = I2 + m2 * lc2 * lc2
+    m11 = I1 + I2 + m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2) + 2.0 * bb * ca.cos(q2)
+    m12 = d + bb * ca.cos(q2)
+    g2 = m2 * lc2 * g * ca.cos(q1 + q2)
+    g1 = (m1 * lc1 + m2 * l1) * g * ca.cos(q1) + g2
+    eps = p[A.coulomb_eps]
+    rhs0 = u[0] + bb * ca.sin(q2) * v2 * (2.0 * v1 + v2) - g1 - p[A.b1] * v1 - p[A.fc1] * ca.tanh(v1 / eps)
+    rhs1 = u[1] - bb * ca.sin(q2) * v1 * v1 - g2 - p[A.b2] * v2 - p[A.fc2] * ca.tanh(v2 / eps)
+    det = m11 * d - m12 * m12
+    return [v1, v2, (d * rhs0 - m12 * rhs1) / det, (m11 * rhs1 - m12 * rhs0) / det]
+
+
 def arm_params_from_urdf(urdf: str | Path, **overrides: float) -> ArmParams:
     """ArmParams whose inertial fields are read from a planar 2-DoF URDF (see ``inertial_from_urdf``).
 
@@ -212,5 +232,6 @@ ARM = Plant(
     canvas_extent=lambda params: 1.15 * (params.l1 + params.l2),
     draw=_draw,
     true_dynamics=pinocchio_arm,
+    symbolic=arm_symbolic,
 )
 

@@ -109,6 +109,9 @@ class Plant:
         true_dynamics: ``true_dynamics(params, dt, substeps) -> object with step(x, u)``: the env's
             plant of truth; None: the compiled closed-form model (the arm uses Pinocchio).
         rest: ``rest(y) -> x``: the state at rest with output y; None: outputs y, every other state 0.
+        symbolic: ``symbolic(x, u, p) -> [dx_i/dt]``: the same dynamics as CasADi expressions (x, u, p are
+            casadi SX vectors, p in field order); needed by the full-NMPC agents ("nlmpc", "rti") and
+            ``nmpc_gym.dynamics.symbolic``.
     """
 
     name: str
@@ -138,6 +141,7 @@ class Plant:
     paths: Callable[[Any], Mapping[str, Callable[[np.ndarray], np.ndarray]]] = field(default=_no_paths)
     true_dynamics: Callable[..., Any] | None = None
     rest: Callable[[np.ndarray], np.ndarray] | None = None
+    symbolic: Callable[[Any, Any, Any], Any] | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.params_type, type) and issubclass(self.params_type, PlantParams)):

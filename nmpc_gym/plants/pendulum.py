@@ -40,6 +40,14 @@ def pendulum_deriv(x, u, p, out):
     out[1] = (u[0] + m * g * l * np.sin(x[0]) - b * x[1]) / (m * l * l)
 
 
+def pendulum_symbolic(x, u, p):
+    """dx/dt as CasADi expressions (same equations as ``pendulum_deriv``)."""
+    import casadi as ca
+
+    m, l, b, g = p[P.m], p[P.l], p[P.b], p[P.g]
+    return [x[1], (u[0] + m * g * l * ca.sin(x[0]) - b * x[1]) / (m * l * l)]
+
+
 def _draw(canvas, x, r, params: PendulumParams) -> None:
     l = params.l
     canvas.line((0, 0), (l * np.sin(r[0]), l * np.cos(r[0])), 0.04 * l, (170, 210, 250))
@@ -66,4 +74,5 @@ PENDULUM = Plant(
     mismatch_field="m",
     canvas_extent=lambda params: 1.3 * params.l,
     draw=_draw,
+    symbolic=pendulum_symbolic,
 )

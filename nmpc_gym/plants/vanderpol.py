@@ -33,6 +33,11 @@ def vanderpol_deriv(x, u, p, out):
     out[1] = p[V.mu] * (1.0 - x[0] * x[0]) * x[1] - p[V.k] * x[0] + u[0]
 
 
+def vanderpol_symbolic(x, u, p):
+    """dx/dt as CasADi expressions (same equations as ``vanderpol_deriv``)."""
+    return [x[1], p[V.mu] * (1.0 - x[0] * x[0]) * x[1] - p[V.k] * x[0] + u[0]]
+
+
 def _draw(canvas, x, r, params: VanDerPolParams) -> None:
     canvas.line((-2.8, 0), (2.8, 0), 0.03, (120, 120, 120))
     canvas.line((r[0], -0.5), (r[0], 0.5), 0.05, (170, 210, 250))
@@ -57,4 +62,5 @@ VANDERPOL = Plant(
     mismatch_field="mu",  # the reconstruction's choice; note mu cannot cause a static offset (k can)
     canvas_extent=lambda params: 3.0,
     draw=_draw,
+    symbolic=vanderpol_symbolic,
 )
