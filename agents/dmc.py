@@ -34,13 +34,19 @@ MOVE_TROUBLE = {DIVERGING: "diverging prediction", ILL_CONDITIONED: "ill-conditi
 
 
 @njit(**_OPTS)
-def dynamic_matrix(S, n_u):
-    """Block lower-triangular Toeplitz A (N ny x n_u nu) from step-response blocks S (N, ny, nu)."""
+def dynamic_matrix(S, move_times):
+    """The dynamic matrix A (N ny x n_u nu) from step-response blocks S (N, ny, nu).
+
+    Move j is made at sample ``move_times[j]`` and held until the next one: block (i, j) is
+    S[i - move_times[j]] for i >= move_times[j], else 0. Consecutive moves (0, 1, ..., n_u - 1) give the
+    block lower-triangular Toeplitz matrix of Eq. 1; spread-out moves are input blocking.
+    """
     N, ny, nu = S.shape
+    n_u = move_times.shape[0]
     A = np.zeros((N * ny, n_u * nu))
     for j in range(n_u):
-        for i in range(j, N):
-            A[i * ny:(i + 1) * ny, j * nu:(j + 1) * nu] = S[i - j]
+        for i in range(move_times[j], N):
+            A[i * ny:(i + 1) * ny, j * nu:(j + 1) * nu] = S[i - move_times[j]]
     return A
 
 
@@ -161,14 +167,14 @@ def constrained_first_move(H, g, du, u_prev, u_max, n_u):
 
 
 @njit(**_OPTS)
-def solve_move(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, max_cond):
+def solve_move(S, move_times, w, lam_abs, lam_rel, E, u_prev, u_max, max_cond):
     """Adaptive case: the first move (nu,) for step responses S and predicted errors E (N ny,).
 
     Returns (du_0, status): ILL_CONDITIONED when the normal matrix is ill-conditioned or non-finite,
     QP_FAILED when the box-constrained QP did not converge, else OK.
     """
     nu = S.shape[2]
-    A = dynamic_matrix(S, n_u)
+    A = dynamic_matrix(S, move_times)
     H, Aw = _normal_equations(A, w, nu, lam_abs, lam_rel)
     if not np.all(np.isfinite(H)) or np.linalg.cond(H) > max_cond:
         return np.zeros(nu), ILL_CONDITIONED
@@ -176,7 +182,7 @@ def solve_move(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, max_cond):
     du = np.linalg.solve(H, g)
     if not np.all(np.isfinite(du)):
         return np.zeros(nu), ILL_CONDITIONED
-    return constrained_first_move(H, g, du, u_prev, u_max, n_u)
+    return constrained_first_move(H, g, du, u_prev, u_max, move_times.shape[0])
 
 
 @njit(**_OPTS)
@@ -193,8 +199,9 @@ def fd_step_responses(Y, delta):
 
 
 @njit(**_OPTS)
-def adaptive_move(free, S, r_hat, phi, n_u, w, lam_abs, lam_rel, u_prev, u_max):
-    """One adaptive DMC step: (v, y_hat(t+1|t), status) for manipulated variables v within +-v_max.
+def adaptive_move(free, S, r_hat, phi, move_times, w, lam_abs, lam_rel, u_prev, u_max):
+    """One adaptive DMC step: (v, y_hat(t+1|t), status) for manipulated variables v within +-v_max,
+    with moves at samples ``move_times``.
 
     From the free response (N, ny), step responses S (N, ny, nv), targets r_hat (N, ny) and the model
     correction over the horizon phi (N, ny); status is a key of MOVE_TROUBLE or OK.
@@ -206,7 +213,7 @@ def adaptive_move(free, S, r_hat, phi, n_u, w, lam_abs, lam_rel, u_prev, u_max):
     for i in range(N):
         for j in range(ny):
             E[i * ny + j] = r_hat[i, j] - free[i, j] - phi[i, j]
-    du, status = solve_move(S, n_u, w, lam_abs, lam_rel, E, u_prev, u_max, MAX_CONDITION)
+    du, status = solve_move(S, move_times, w, lam_abs, lam_rel, E, u_prev, u_max, MAX_CONDITION)
     if status != OK:
         return u_prev.copy(), free[0].copy(), status
     u = np.minimum(np.maximum(u_prev + du, -u_max), u_max)
@@ -217,7 +224,7 @@ class FixedMove:
     """Fixed-model case: H, A'W and the full gain H^-1 A'W precomputed once from S (N, ny, nu)."""
 
     def __init__(self, S: np.ndarray, n_u: int, w: np.ndarray, lam_abs: float, lam_rel: float) -> None:
-        A = dynamic_matrix(S, n_u)
+        A = dynamic_matrix(S, np.arange(n_u))
         self.H, Aw = _normal_equations(A, w, S.shape[2], lam_abs, lam_rel)
         cond = np.linalg.cond(self.H)
         if not np.isfinite(cond) or cond > MAX_CONDITION:
@@ -259,6 +266,11 @@ class DMCTuning:
         object.__setattr__(self, "lam", validation.real("lam", self.lam, nonneg=True))
         object.__setattr__(self, "lam_rel", validation.real("lam_rel", self.lam_rel, nonneg=True))
         validation.boolean("use_preview", self.use_preview)
+
+    @property
+    def move_times(self) -> np.ndarray:
+        """The samples of the control horizon's moves: 0, 1, ..., n_u - 1."""
+        return np.arange(self.control_horizon, dtype=np.int64)
 
 
 def targets(r_preview: np.ndarray, N: int, use_preview: bool) -> np.ndarray:

@@ -76,16 +76,58 @@ class PredictionTuning:
 
 
 @dataclass(frozen=True)
+class LimitTuning:
+    """What nMPC and SnMPC do when the reference asks for more than the actuators give.
+
+    Every sample the previewed reference is checked against the input limits: the feed-forward input
+    that would keep the model's output exactly on r (``Model.reference_input_excess``) is computed over
+    the next ``limit_horizon`` samples. When more than ``limit_share`` of them exceed the limits, the
+    move is planned over that longer horizon with moves at the samples ``limit_moves`` (input blocking:
+    room to plan the braking, which the default 0.2 s horizon with 2 consecutive moves cannot see) and
+    suppression ``limit_lam_rel``; otherwise the agent's own configuration is used unchanged.
+
+    Attributes:
+        limit_mode: enable the check (False: the agent's configuration always, the paper's behaviour).
+        limit_horizon: horizon of the check and of the limits plan [samples].
+        limit_moves: samples of the limits plan's moves (strictly increasing, from 0, < limit_horizon).
+        limit_lam_rel: relative move suppression of the limits plan.
+        limit_share: share of the checked samples whose feed-forward input exceeds the limits that
+            switches to the limits plan, in (0, 1].
+    """
+
+    limit_mode: bool = True
+    limit_horizon: int = 40
+    limit_moves: tuple[int, ...] = (0, 2, 6, 12, 20, 30)
+    limit_lam_rel: float = 0.01
+    limit_share: float = 0.25
+
+    def __post_init__(self) -> None:
+        validation.boolean("limit_mode", self.limit_mode)
+        N = validation.integer("limit_horizon", self.limit_horizon, minimum=2)
+        moves = tuple(validation.integer("limit_moves", m, minimum=0) for m in tuple(self.limit_moves))
+        if not moves or moves[0] != 0 or any(b <= a for a, b in zip(moves, moves[1:], strict=False)) or moves[-1] >= N:
+            raise ValueError(f"limit_moves must be strictly increasing samples starting at 0 and below "
+                             f"limit_horizon = {N}, got {self.limit_moves!r}")
+        object.__setattr__(self, "limit_moves", moves)
+        validation.real("limit_lam_rel", self.limit_lam_rel, nonneg=True)
+        share = validation.real("limit_share", self.limit_share, positive=True)
+        if share > 1:
+            raise ValueError(f"limit_share must be in (0, 1], got {self.limit_share!r}")
+
+
+@dataclass(frozen=True)
 class NMPCConfig:
     """Options of "nmpc" (adaptive nonlinear DMC). Defaults: reconstruction section 7.3.
 
     Attributes:
         dmc: horizon N, control_horizon n_u, lam, lam_rel, use_preview (``DMCTuning``).
         prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
+        limits: limit_mode, limit_horizon, limit_moves, limit_lam_rel, limit_share (``LimitTuning``).
     """
 
     dmc: DMCTuning = DMCTuning()
     prediction: PredictionTuning = PredictionTuning()
+    limits: LimitTuning = LimitTuning()
 
 
 @dataclass(frozen=True)
@@ -98,6 +140,9 @@ class SnMPCConfig:
         sensitivity: "fd" (finite-difference simulation, default) or "analytic" (1/2 (i dt)^2 B(x)).
         use_preview: as for nMPC.
         prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
+        limits: as for nMPC (``LimitTuning``); the limits plan is the same for both agents (uniform
+            weights instead of alpha, its own suppression), so SnMPC's simplification applies while the
+            reference is within reach.
     """
 
     horizon: int = 20
@@ -105,6 +150,7 @@ class SnMPCConfig:
     sensitivity: str = "fd"
     use_preview: bool = True
     prediction: PredictionTuning = PredictionTuning()
+    limits: LimitTuning = LimitTuning()
 
     def __post_init__(self) -> None:
         validation.integer("horizon", self.horizon, minimum=1)
@@ -120,25 +166,50 @@ class SnMPCConfig:
         return DMCTuning(horizon=self.horizon, control_horizon=1, lam=0.0, lam_rel=0.0, use_preview=self.use_preview)
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """One move parametrisation of the nonlinear DMC law: horizon, move samples, weights, suppression."""
+
+    N: int
+    move_times: np.ndarray
+    w: np.ndarray  # output weights over the horizon, flattened (N ny,)
+    lam: float
+    lam_rel: float
+    use_preview: bool
+    j: np.ndarray  # 1..N as a column (phi_trend)
+    i2: np.ndarray  # 1/2 (i dt)^2, i = 1..N (analytic sensitivities)
+
+    @classmethod
+    def make(cls, N: int, move_times: np.ndarray, w: np.ndarray, lam: float, lam_rel: float, use_preview: bool,
+             dt: float) -> _Plan:
+        return cls(N, np.asarray(move_times, dtype=np.int64), w, lam, lam_rel, use_preview,
+                   np.arange(1, N + 1, dtype=np.float64)[:, None], 0.5 * (dt * np.arange(1, N + 1)) ** 2)
+
+
 class NonlinearDMC(AgentBase):
     """The adaptive nonlinear DMC law shared by nMPC and SnMPC (they differ only in configuration)."""
 
     def __init__(self, model: Model, task: TrackingTask, *, tuning: DMCTuning, alpha: np.ndarray, sensitivity: str,
-                 prediction: PredictionTuning, name: str) -> None:
+                 prediction: PredictionTuning, limits: LimitTuning, name: str) -> None:
         super().__init__(task)
         self.name = name
         self.model = model
         self.tuning = tuning
         self.sensitivity = sensitivity
         self.prediction = prediction
-        nu, N = task.nu, tuning.horizon
-        self._j = np.arange(1, N + 1, dtype=np.float64)[:, None]
-        # output weights over the horizon, alpha_i per step (SnMPC) times the task's output weights
-        self.w = (alpha[:, None] * task.output_weights[None, :]).reshape(-1)
+        self.limits = limits
+        nu, q = task.nu, task.output_weights
+        # the agent's own plan: alpha_i per step (SnMPC) times the task's output weights
+        self.plan = _Plan.make(tuning.horizon, tuning.move_times, (alpha[:, None] * q[None, :]).reshape(-1),
+                               tuning.lam, tuning.lam_rel, tuning.use_preview, task.dt)
+        self.limits_plan = _Plan.make(limits.limit_horizon, np.array(limits.limit_moves),
+                                      np.tile(q, limits.limit_horizon), 0.0, limits.limit_lam_rel, True, task.dt)
+        # the check needs the state to be (outputs, velocities) and a preview beyond the current sample
+        self._check_limits = (limits.limit_mode and task.nx == 2 * task.ny and task.preview >= 3)
+        self._n_check = min(limits.limit_horizon, task.preview - 1)
         # rollout inputs: row 0 the free response, row 1 + k the step on input k
         self._U = np.zeros((1 + nu, nu))
         self._steps = prediction.delta * np.eye(nu)
-        self._i2 = 0.5 * (task.dt * np.arange(1, N + 1)) ** 2  # analytic sensitivity shape
         self._out = task.output_index
         self._vel = np.array(task.plant.velocity_index, dtype=np.int64)
         self._reset()
@@ -153,8 +224,12 @@ class NonlinearDMC(AgentBase):
         self.y_pred = self.x_pred = self.phi_prev = None
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
-        t, model, pr = self.tuning, self.model, self.prediction
-        N = t.horizon
+        model, pr = self.model, self.prediction
+        beyond = self._check_limits and model.reference_input_excess(r_preview, self._n_check, self.u_max) \
+            > self.limits.limit_share
+        plan = self.limits_plan if beyond else self.plan
+        self.last_info["limits_plan"] = beyond
+        N = plan.N
         y_m = x[self._out]
         if pr.disturbance_gain > 0 and self.x_pred is not None:
             # one-step prediction error of the full state -> input disturbance (least squares)
@@ -162,7 +237,7 @@ class NonlinearDMC(AgentBase):
                                          model.dt, pr.disturbance_gain, self.u_max)
         phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
         if pr.phi_trend and self.phi_prev is not None:  # ramp compensation: phi_j = phi + j (phi - phi_prev)
-            phi_h = phi + self._j * (phi - self.phi_prev)
+            phi_h = phi + plan.j * (phi - self.phi_prev)
         else:
             phi_h = np.broadcast_to(phi, (N, phi.shape[0]))
         self.phi_prev = phi
@@ -173,9 +248,10 @@ class NonlinearDMC(AgentBase):
             S = fd_step_responses(Y, pr.delta)
         else:
             Y = model.rollout_outputs(x, self._U[:1], N)
-            S = np.ascontiguousarray(self._i2[:, None, None] * model.input_gain(x)[None])
-        u, self.y_pred, status = adaptive_move(Y[0], S, targets(r_preview, N, t.use_preview), phi_h,
-                                               t.control_horizon, self.w, t.lam, t.lam_rel, self.u_prev, self.u_max)
+            S = np.ascontiguousarray(plan.i2[:, None, None] * model.input_gain(x)[None])
+        u, self.y_pred, status = adaptive_move(Y[0], S, targets(r_preview, N, plan.use_preview), phi_h,
+                                               plan.move_times, plan.w, plan.lam, plan.lam_rel, self.u_prev,
+                                               self.u_max)
         if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
         if pr.disturbance_gain > 0:
@@ -185,9 +261,9 @@ class NonlinearDMC(AgentBase):
 
 def make_nmpc(model: Model, task: TrackingTask, cfg: NMPCConfig) -> NonlinearDMC:
     return NonlinearDMC(model, task, tuning=cfg.dmc, alpha=np.ones(cfg.dmc.horizon), sensitivity="fd",
-                        prediction=cfg.prediction, name="nmpc")
+                        prediction=cfg.prediction, limits=cfg.limits, name="nmpc")
 
 
 def make_snmpc(model: Model, task: TrackingTask, cfg: SnMPCConfig) -> NonlinearDMC:
     return NonlinearDMC(model, task, tuning=cfg.dmc, alpha=validation.vector("alpha", cfg.alpha, cfg.horizon),
-                        sensitivity=cfg.sensitivity, prediction=cfg.prediction, name="snmpc")
+                        sensitivity=cfg.sensitivity, prediction=cfg.prediction, limits=cfg.limits, name="snmpc")

@@ -130,7 +130,7 @@ def test_ill_conditioned_matrix_falls_back(monkeypatch):
 @pytest.mark.parametrize("env_id,params", [(PEND, PendulumParams(g=0.0)), (VDP, VanDerPolParams(mu=0.0))])
 def test_nmpc_equals_linear_dmc_on_a_linear_plant(env_id, params):
     env = gym.make(env_id, params=params, reference="irregular")
-    nmpc = agents.make("nmpc", env, delta=1.0)
+    nmpc = agents.make("nmpc", env, delta=1.0, limit_mode=False)  # the identity is for the paper's nMPC
     dmc = agents.make("dmc", env, delta=1.0, model_horizon=700)  # longer than the episode: exact
     obs, _ = env.reset(seed=0, options={"initial_state": [0.0, 0.0]})
     nmpc.reset()
@@ -162,7 +162,7 @@ def test_pidnmpc_closed_loop_model_settles():
 # -- closed-loop quality (numbers in the README) --------------------------------------------------
 # Worst-output nRMSE on "irregular", seed 0, perfect model, measured; thresholds are measured x 1.1.
 IRREGULAR = {PEND: {"pid": 0.759, "pidnmpc": 0.0798, "nmpc": 0.0329, "snmpc": 0.0802},
-             VDP: {"pid": 0.716, "pidnmpc": 0.112, "nmpc": 0.0512, "snmpc": 0.0707},
+             VDP: {"pid": 0.716, "pidnmpc": 0.112, "nmpc": 0.0474, "snmpc": 0.0648},  # limits plan on jumps
              ARM: {"pid": 0.994, "pidnmpc": 0.147, "nmpc": 0.0509, "snmpc": 0.0661}}
 
 
@@ -193,8 +193,8 @@ PROTOTYPE = {
 OURS = {
     (PEND, "irregular"): {"pid": [0.1715], "pidnmpc": [0.0381], "nmpc": [0.0259], "snmpc": [0.0359],
                           "snmpc_an": [0.0358]},
-    (VDP, "irregular"): {"pid": [0.3158], "pidnmpc": [0.0491], "nmpc": [0.0258], "snmpc": [0.0344],
-                         "snmpc_an": [0.0344]},
+    (VDP, "irregular"): {"pid": [0.3158], "pidnmpc": [0.0491], "nmpc": [0.0246], "snmpc": [0.0315],
+                         "snmpc_an": [0.0319]},
     (ARM, "step"): {"pid": [0.1344, 0.1335], "pidnmpc": [0.0617, 0.0481], "nmpc": [0.0593, 0.0309],
                     "snmpc": [0.0610, 0.0342], "snmpc_an": [0.0613, 0.0333]},
     (ARM, "irregular"): {"pid": [0.2156, 0.2730], "pidnmpc": [0.0745, 0.0674], "nmpc": [0.0627, 0.0320],
@@ -254,7 +254,7 @@ def test_pidnmpc_is_offset_free_with_a_wrong_model(env_id):
 
 # Worst-output nRMSE on "irregular" with the 20 % wrong model (the harness's mismatch field), measured.
 IRREGULAR_MISMATCH = {PEND: {"nmpc": 0.0341, "snmpc": 0.0835, "pidnmpc": 0.1154},
-                      VDP: {"nmpc": 0.0512, "snmpc": 0.0707, "pidnmpc": 0.1117},
+                      VDP: {"nmpc": 0.0475, "snmpc": 0.0646, "pidnmpc": 0.1117},
                       ARM: {"nmpc": 0.0522, "snmpc": 0.0719, "pidnmpc": 0.1927}}
 
 

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-KERNELS = ("rk4_inplace", "rk4", "rollout_outputs", "pid_step", "closed_loop_rollouts", "input_gain")
+KERNELS = ("rk4_inplace", "rk4", "rollout_outputs", "pid_step", "closed_loop_rollouts", "input_gain",
+           "reference_input_excess")
 
 
 def deriv(x, u, p, out):  # pragma: no cover - replaced by the plant's derivative in every specialisation
@@ -135,6 +136,58 @@ def input_gain(x, p, nu, vel):
         for i in range(vel.shape[0]):
             G[i, k] = 0.5 * (f_plus[vel[i]] - f_minus[vel[i]])
     return G
+
+
+def reference_input_excess(R, dt, p, out, vel, nx, nu, u_max, n):
+    """Share of the previewed samples k = 1..n whose feed-forward input exceeds the limits.
+
+    The feed-forward input is the one that makes the output follow r exactly at sample k: from the state
+    with outputs r_k, velocities r'_k and any other state 0, u = B^-1 (r''_k - a) with a the output
+    acceleration at u = 0 and B = d(output acceleration)/du (central differences, as ``input_gain``);
+    r' and r'' by central differences of the preview R, which needs n + 2 rows. Allocation-free per
+    sample and with a closed-form solve for one or two inputs (this runs every act of nMPC and SnMPC).
+    """
+    ny = out.shape[0]
+    x = np.zeros(nx)
+    f0 = np.empty(nx)
+    fp = np.empty(nx)
+    fm = np.empty(nx)
+    u = np.zeros(nu)
+    acc = np.empty(ny)
+    B = np.empty((ny, nu))
+    bad = 0
+    for k in range(1, n + 1):
+        for j in range(ny):
+            x[out[j]] = R[k, j]
+            x[vel[j]] = (R[k + 1, j] - R[k - 1, j]) / (2.0 * dt)
+        deriv(x, u, p, f0)
+        for i in range(nu):
+            u[i] = 1.0
+            deriv(x, u, p, fp)
+            u[i] = -1.0
+            deriv(x, u, p, fm)
+            u[i] = 0.0
+            for j in range(ny):
+                B[j, i] = 0.5 * (fp[vel[j]] - fm[vel[j]])
+        for j in range(ny):
+            acc[j] = (R[k + 1, j] - 2.0 * R[k, j] + R[k - 1, j]) / (dt * dt) - f0[vel[j]]
+        if nu == 1:
+            v0 = acc[0] / B[0, 0]
+            exceeded = not abs(v0) <= u_max[0]  # also for non-finite values
+        elif nu == 2:
+            det = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
+            v0 = (B[1, 1] * acc[0] - B[0, 1] * acc[1]) / det
+            v1 = (B[0, 0] * acc[1] - B[1, 0] * acc[0]) / det
+            exceeded = not (abs(v0) <= u_max[0] and abs(v1) <= u_max[1])
+        else:
+            v = np.linalg.solve(B, acc)
+            exceeded = False
+            for i in range(nu):
+                if not abs(v[i]) <= u_max[i]:
+                    exceeded = True
+        if exceeded:
+            bad += 1
+    return bad / n
 
 
 _CACHE: dict[Any, types.SimpleNamespace] = {}

@@ -82,6 +82,16 @@ class Model:
         """B(x) with y'' = a(x) + B(x) u, shape (ny, nu)."""
         return self._k.input_gain(x, self.p_array, self.nu, self.velocity_index)
 
+    def reference_input_excess(self, r_preview: np.ndarray, n: int, u_max: np.ndarray) -> float:
+        """Share of the next n previewed samples that the limits cannot follow: their feed-forward input
+        (the one that keeps the output exactly on r, from the state (r, r')) exceeds ``u_max``.
+
+        ``r_preview`` is (>= n + 2, ny), row 0 the current time. Meaningful for plants whose state is
+        (outputs, their velocities), as all shipped plants.
+        """
+        return self._k.reference_input_excess(r_preview, self.dt, self.p_array, self.output_index,
+                                              self.velocity_index, self.nx, self.nu, u_max, n)
+
     def static_input(self, y: np.ndarray) -> np.ndarray:
         """The input holding the plant at rest at output ``y`` (``plant.rest_state(y)``).
 
@@ -107,3 +117,4 @@ class Model:
         gains = (np.ones(self.nu), np.ones(self.nu), np.ones(self.nu))
         self.closed_loop_rollouts(x, np.zeros(self.nu), np.zeros((2, self.ny)), 2, gains, np.ones(self.nu))
         self.input_gain(x)
+        self.reference_input_excess(np.zeros((4, self.ny)), 2, np.ones(self.nu))
