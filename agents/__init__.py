@@ -2,12 +2,13 @@
 
 Names: "nmpc", "pidnmpc", "snmpc" (Wilson, Charest & Dubay 2016), "pid", "dmc" (linear DMC), "zero",
 the full-NMPC yardsticks "nlmpc" (IPOPT) and "rti" (real-time iteration; both need the nlmpc extra,
-CasADi), and the SB3 baselines "sac", "td3", "ppo" (trained models; see agents.rl).
+CasADi), "gnmpc" (the compiled Gauss-Newton NMPC grown from the DMC core), and the SB3 baselines "sac",
+"td3", "ppo" (trained models; see agents.rl).
 Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
 
 Layout: ``dmc.py`` the DMC core (dynamic matrix, moves, box QP, Eq. 4 bookkeeping), ``nmpc.py`` nMPC and
-SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py``, ``nlmpc.py`` full NMPC (CasADi), ``rl.py`` the SB3
+SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py``, ``nlmpc.py`` full NMPC (CasADi), ``gnmpc.py``, ``rl.py`` the SB3
 adapter and training, ``base.py`` what every agent shares.
 """
 
@@ -20,6 +21,7 @@ from typing import Any
 import gymnasium as gym
 
 from agents.base import AgentBase, ZeroAgent, build_config, compile_notice, option_names
+from agents.gnmpc import GNMPCConfig, make_gnmpc
 from agents.lineardmc import DMCConfig, LinearDMC
 from agents.nlmpc import NLMPCConfig, RTIConfig, make_nlmpc, make_rti
 from agents.nmpc import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_snmpc
@@ -43,6 +45,7 @@ _AGENTS: dict[str, _Entry] = {
     "snmpc": _Entry(SnMPCConfig, make_snmpc, True),
     "pid": _Entry(PIDConfig, None, False),
     "dmc": _Entry(DMCConfig, LinearDMC, True),
+    "gnmpc": _Entry(GNMPCConfig, make_gnmpc, True),
     "nlmpc": _Entry(NLMPCConfig, make_nlmpc, True),
     "rti": _Entry(RTIConfig, make_rti, True),
     "zero": _Entry(None, None, False),
@@ -115,7 +118,7 @@ def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | 
             agent = PIDAgent(task, cfg)
         else:
             substeps = (cfg.prediction.substeps if hasattr(cfg, "prediction")
-                        else cfg.ocp.substeps if hasattr(cfg, "ocp") else None)
+                        else cfg.ocp.substeps if hasattr(cfg, "ocp") else getattr(cfg, "substeps", None))
             model = task.make_model(model_params, substeps)
             model.warm_up()
             agent = entry.build(model, task, cfg)

@@ -12,7 +12,7 @@ from agents import AGENT_NAMES, is_model_based, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
 from nmpc_gym.evaluation.runner import EvalConfig, RunDirectoryError, evaluate, specs
 
-DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "rti", "sac")
+DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "gnmpc", "rti", "sac")
 DEFAULT_REFERENCES = ("step", "sine", "irregular")
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 

@@ -32,10 +32,11 @@ import nmpc_gym  # noqa: E402
 REFERENCE_ENV = "Pendulum-v1"
 TARGETS = {"nmpc_gym/InvertedPendulum-v0": 0.7, "nmpc_gym/VanDerPol-v0": 0.7, "nmpc_gym/TwoLinkArm-v0": 0.4}
 # p50 act() targets [ms] (issue 3): nMPC and SnMPC 0.1 on the SISO plants and 0.2 on the arm, PIDnMPC 0.03
-# and the CasADi real-time iteration rti 0.4 / 0.4 / 1.0 at N = 30 (issue 9); nlmpc (IPOPT) has no target
+# the CasADi real-time iteration rti 0.4 / 0.4 / 1.0 at N = 30 (issue 9), the compiled Gauss-Newton gnmpc
+# 0.1 / 0.1 / 0.2 at N = 30 (issue 12); nlmpc (IPOPT) has no target
 AGENT_TARGETS_MS = {"nmpc": (0.1, 0.1, 0.2), "snmpc": (0.1, 0.1, 0.2), "pidnmpc": (0.03, 0.03, 0.03),
-                    "rti": (0.4, 0.4, 1.0)}
-BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "rti", "nlmpc")
+                    "rti": (0.4, 0.4, 1.0), "gnmpc": (0.1, 0.1, 0.2)}
+BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "rti", "nlmpc")
 
 
 def env_steps_per_second(env_id: str, steps: int, repeats: int, seed: int = 0) -> float:
@@ -146,7 +147,7 @@ def bench_training(steps: int) -> dict:
 COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take longer (issue 8)
 # the numba-compiled agents and SAC; rti/nlmpc compile nothing at act time (CasADi builds its solver at
 # construction) and their solve times alone exceed 1 ms on the arm (see the agents part)
-COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "sac")
+COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "sac")
 
 
 def cold_child(name: str) -> dict:

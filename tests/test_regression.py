@@ -18,7 +18,7 @@ from nmpc_gym.evaluation.episode import rollout
 from nmpc_gym.evaluation.metrics import episode_metrics
 
 DATA = Path(__file__).parent / "data" / "closed_loop.json"
-AGENTS = ("pid", "pidnmpc", "nmpc", "snmpc", "dmc", "rti", "nlmpc", "sac")
+AGENTS = ("pid", "pidnmpc", "nmpc", "snmpc", "dmc", "gnmpc", "rti", "nlmpc", "sac")
 CASES = [f"{a} {e}" for e in nmpc_gym.ENV_IDS for a in AGENTS]
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 KERNELS = ("rk4_inplace", "rk4", "rollout_outputs", "pid_step", "closed_loop_rollouts", "input_gain",
-           "reference_input_excess")
+           "reference_input_excess", "shooting_sensitivities")
 
 
 def deriv(x, u, p, out):  # pragma: no cover - replaced by the plant's derivative in every specialisation
@@ -188,6 +188,139 @@ def reference_input_excess(R, dt, p, out, vel, nx, nu, u_max, n):
         if exceeded:
             bad += 1
     return bad / n
+
+
+def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
+    """Single shooting along an input trajectory: the outputs and their Jacobian.
+
+    From x0 with inputs U (N, nu) (plus the constant disturbance d on every input), returns the outputs
+    Y (N, ny) after each period and G (N ny, N nu) with G[i ny + a, j nu + b] = d y_{i+1, a} / d u_{j, b}.
+    Per period k the dynamics are linearised at (x_k, u_k) by forward differences of ``deriv``
+    (A = df/dx, B = df/du, eps relative) and discretised as the RK4 step of that linear system:
+    Phi_k = T^nsub, Gamma_k = (T^(nsub-1) + ... + I) S with T = I + hA + (hA)^2/2 + (hA)^3/6 + (hA)^4/24,
+    S = h (I + hA/2 + (hA)^2/6 + (hA)^3/24) B. This is the exact Jacobian of the RK4 step for a linear
+    plant and a frozen-Jacobian approximation of it otherwise (Gauss-Newton needs no more); G follows by
+    the forward sensitivity recursion, allocation-free.
+    """
+    N, nu = U.shape
+    nx, ny = x0.shape[0], out.shape[0]
+    Phi = np.empty((N, nx, nx))
+    Gam = np.empty((N, nx, nu))
+    Y = np.empty((N, ny))
+    s = np.empty((5, nx))
+    x = x0.copy()
+    up = np.empty(nu)
+    f0 = np.empty(nx)
+    fp = np.empty(nx)
+    xp = np.empty(nx)
+    A = np.empty((nx, nx))
+    B = np.empty((nx, nu))
+    P = np.empty((nx, nx))  # powers of hA
+    T = np.empty((nx, nx))
+    Q = np.empty((nx, nx))  # I + hA/2 + (hA)^2/6 + (hA)^3/24
+    tmp = np.empty((nx, nx))
+    S = np.empty((nx, nu))
+    SG = np.empty((nx, nu))
+    for k in range(N):
+        for b in range(nu):
+            up[b] = U[k, b] + d[b]
+        deriv(x, up, p, f0)
+        for i in range(nx):
+            step = eps * max(1.0, abs(x[i]))
+            xp[:] = x
+            xp[i] += step
+            deriv(xp, up, p, fp)
+            for a in range(nx):
+                A[a, i] = (fp[a] - f0[a]) / step
+        for b in range(nu):
+            step = eps * max(1.0, abs(up[b]))
+            up[b] += step
+            deriv(x, up, p, fp)
+            up[b] -= step
+            for a in range(nx):
+                B[a, b] = (fp[a] - f0[a]) / step
+        # T and Q from the powers of hA (1, 1/2, 1/6, 1/24 and 1, 1/2, 1/6, 1/24 shifted)
+        for a in range(nx):
+            for c in range(nx):
+                P[a, c] = h * A[a, c]
+                eye = 1.0 if a == c else 0.0
+                T[a, c] = eye + P[a, c]
+                Q[a, c] = eye + 0.5 * P[a, c]
+        for m in range(2, 5):  # P = (hA)^m: T += P / m!, Q += P / (m + 1)!
+            for a in range(nx):
+                for c in range(nx):
+                    acc = 0.0
+                    for e in range(nx):
+                        acc += P[a, e] * A[e, c]
+                    tmp[a, c] = h * acc
+            P[:, :] = tmp
+            ct = 0.5 if m == 2 else (1.0 / 6.0 if m == 3 else 1.0 / 24.0)
+            cq = 1.0 / 6.0 if m == 2 else (1.0 / 24.0 if m == 3 else 0.0)
+            for a in range(nx):
+                for c in range(nx):
+                    T[a, c] += ct * P[a, c]
+                    Q[a, c] += cq * P[a, c]
+        for a in range(nx):
+            for b in range(nu):
+                acc = 0.0
+                for e in range(nx):
+                    acc += Q[a, e] * B[e, b]
+                S[a, b] = h * acc
+        # one period of nsub frozen substeps: Phi = T^nsub, Gamma = (T^(nsub-1) + ... + I) S
+        Pk = Phi[k]
+        Gk = Gam[k]
+        Pk[:, :] = T
+        Gk[:, :] = S
+        for _ in range(nsub - 1):
+            for a in range(nx):
+                for b in range(nu):
+                    acc = S[a, b]
+                    for e in range(nx):
+                        acc += T[a, e] * Gk[e, b]
+                    SG[a, b] = acc
+                for c in range(nx):
+                    acc = 0.0
+                    for e in range(nx):
+                        acc += T[a, e] * Pk[e, c]
+                    tmp[a, c] = acc
+            Gk[:, :] = SG
+            Pk[:, :] = tmp
+        # the nominal step (full RK4 of the nonlinear plant); its first stage is f0, already evaluated
+        for i in range(nx):
+            s[0, i] = f0[i]
+            s[4, i] = x[i] + 0.5 * h * f0[i]
+        deriv(s[4], up, p, s[1])
+        for i in range(nx):
+            s[4, i] = x[i] + 0.5 * h * s[1, i]
+        deriv(s[4], up, p, s[2])
+        for i in range(nx):
+            s[4, i] = x[i] + h * s[2, i]
+        deriv(s[4], up, p, s[3])
+        for i in range(nx):
+            x[i] += (h / 6.0) * (s[0, i] + 2.0 * s[1, i] + 2.0 * s[2, i] + s[3, i])
+        if nsub > 1:
+            rk4_inplace(x, up, p, h, nsub - 1, s[0], s[1], s[2], s[3], s[4])
+        for a in range(ny):
+            Y[k, a] = x[out[a]]
+    G = np.zeros((N * ny, N * nu))
+    M = np.empty((nx, nu))
+    Mn = np.empty((nx, nu))
+    for j in range(N):  # input u_j: x_{j+1} sensitivity Gamma_j, then propagated by Phi_{j+1}, Phi_{j+2}, ...
+        M[:, :] = Gam[j]
+        for i in range(j, N):
+            if i > j:
+                Pi = Phi[i]
+                for a in range(nx):
+                    for b in range(nu):
+                        acc = 0.0
+                        for e in range(nx):
+                            acc += Pi[a, e] * M[e, b]
+                        Mn[a, b] = acc
+                M[:, :] = Mn
+            for a in range(ny):
+                for b in range(nu):
+                    G[i * ny + a, j * nu + b] = M[out[a], b]
+    return Y, G
 
 
 _CACHE: dict[Any, types.SimpleNamespace] = {}

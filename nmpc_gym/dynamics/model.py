@@ -92,6 +92,12 @@ class Model:
         return self._k.reference_input_excess(r_preview, self.dt, self.p_array, self.output_index,
                                               self.velocity_index, self.nx, self.nu, u_max, n)
 
+    def shooting_sensitivities(self, x0: np.ndarray, U: np.ndarray, d: np.ndarray,
+                               eps: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+        """Outputs Y (N, ny) along the inputs U (N, nu) + d from x0, and G = dY/dU (N ny, N nu)."""
+        return self._k.shooting_sensitivities(x0, U, d, self.p_array, self.rk4_step, self.substeps,
+                                              self.output_index, eps)
+
     def static_input(self, y: np.ndarray) -> np.ndarray:
         """The input holding the plant at rest at output ``y`` (``plant.rest_state(y)``).
 
@@ -118,3 +124,4 @@ class Model:
         self.closed_loop_rollouts(x, np.zeros(self.nu), np.zeros((2, self.ny)), 2, gains, np.ones(self.nu))
         self.input_gain(x)
         self.reference_input_excess(np.zeros((4, self.ny)), 2, np.ones(self.nu))
+        self.shooting_sensitivities(x, u, np.zeros(self.nu))
