@@ -170,7 +170,7 @@ class GNMPC(AgentBase):
                 raise NumericalTrouble(MOVE_TROUBLE[status])
             U, cold = v.reshape(N, nu), False
         self.U = U
-        u = np.clip(U[0], -self.u_max, self.u_max)
+        u = np.minimum(np.maximum(U[0], -self.u_max), self.u_max)  # within the QP's bounds already, up to rounding
         x_next = model.step(x, u + self.d)  # the model's prediction of the next state, for phi and d
         self.y_pred = x_next[self._out]
         self.x_pred = x_next
