@@ -10,7 +10,8 @@ class VanDerPolEnv(TrackingEnv):
     """Track a reference with the position of a forced Van der Pol oscillator.
 
     ## Description
-    ``x'' - mu (1 - x^2) x' + x = u`` (default mu = 1), integrated with RK4 (2 sub-steps per period).
+    ``x'' - mu (1 - x^2) x' + k x = u`` (default mu = 1, k = 1: the classic form), integrated with RK4
+    (2 sub-steps per period).
     The output is x; the unforced system has a stable limit cycle and an unstable origin.
 
     ## Action Space
