@@ -117,9 +117,7 @@ def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | 
         elif name == "pid":
             agent = PIDAgent(task, cfg)
         else:
-            substeps = (cfg.prediction.substeps if hasattr(cfg, "prediction")
-                        else cfg.ocp.substeps if hasattr(cfg, "ocp") else getattr(cfg, "substeps", None))
-            model = task.make_model(model_params, substeps)
+            model = task.make_model(model_params, getattr(cfg, "substeps", None))  # None: the task's
             model.warm_up()
             agent = entry.build(model, task, cfg)
         agent.warm_up()

@@ -157,9 +157,10 @@ class AgentBase:
 
 @contextlib.contextmanager
 def compile_notice(agent: str, plant: str, after_s: float = 1.0) -> Iterator[None]:
-    """Print one line to stderr if the enclosed construction takes longer than ``after_s`` (numba compiling)."""
-    msg = (f"nmpc_gym: compiling the {agent} kernels for the {plant} plant "
-           "(first use only; numba caches them on disk)...\n")
+    """Print one line to stderr if the enclosed construction takes longer than ``after_s`` (typically numba
+    compiling on first use; also a CasADi solver or torch policy build)."""
+    msg = (f"nmpc_gym: building the {agent} agent for the {plant} plant (on first use this compiles numba "
+           "kernels, cached on disk afterwards)...\n")
     timer = threading.Timer(after_s, lambda: (sys.stderr.write(msg), sys.stderr.flush()))
     timer.daemon = True
     timer.start()

@@ -71,7 +71,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
         from nmpc_gym.evaluation.runner import validate
 
         validate(config, make)
-    except ValueError as exc:
+    except (ValueError, ImportError) as exc:  # ImportError: an agent's optional extra is not installed
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:

@@ -133,8 +133,8 @@ def box_qp(H, g, lo, hi, x0):
     Primal active-set method from the feasible start x0 (warm start: the variables at their bounds
     start fixed): minimise over the free variables, fix a bound that blocks the step, and after a full
     step free the bound with the most negative multiplier; at most 3 n + 10 iterations are allowed.
-    With more than 8 variables the primal-dual active-set method runs first, from x0, and the primal
-    method only finishes what it did not (the DMC moves, at most 8 variables here, skip it).
+    With more than 8 variables (gnmpc, the arm's limits plan, long control horizons) the primal-dual
+    active-set method runs first, from x0, and the primal method only finishes what it did not.
     """
     n = g.shape[0]
     x = np.minimum(np.maximum(x0, lo), hi)
@@ -326,7 +326,7 @@ class DMCTuning:
         N = validation.integer("horizon", self.horizon, minimum=1)
         n_u = validation.integer("control_horizon", self.control_horizon, minimum=1)
         if n_u > N:
-            raise ValueError(f"control horizon n_u = {n_u} must not exceed the prediction horizon N = {N}")
+            raise ValueError(f"control_horizon = {n_u} must not exceed horizon = {N}")
         object.__setattr__(self, "lam", validation.real("lam", self.lam, nonneg=True))
         object.__setattr__(self, "lam_rel", validation.real("lam_rel", self.lam_rel, nonneg=True))
         validation.boolean("use_preview", self.use_preview)
@@ -388,7 +388,7 @@ class FixedModelDMC:
     def __init__(self, a: np.ndarray, tuning: DMCTuning, w: np.ndarray) -> None:
         P = a.shape[0]
         if P <= tuning.horizon:
-            raise ValueError(f"model_horizon ({P - 1}) must exceed the prediction horizon N = {tuning.horizon}")
+            raise ValueError(f"model_horizon = {P - 1} must be >= the prediction horizon = {tuning.horizon}")
         self.a = np.ascontiguousarray(a)
         self.tuning = tuning
         self.law = FixedMove(a[1:tuning.horizon + 1], tuning.control_horizon, np.tile(w, tuning.horizon),

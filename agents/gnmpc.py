@@ -27,8 +27,8 @@ from numba import njit
 
 from agents.base import AgentBase, NumericalTrouble
 from agents.dmc import DIVERGENCE_LIMIT, DIVERGING, MOVE_TROUBLE, OK, QP_FAILED, box_qp
-from agents.nlmpc import COSTS, DU_WEIGHT_FACTOR
-from agents.nmpc import _update_disturbance
+from agents.nlmpc import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
+from agents.estimation import DisturbanceEstimate, disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import TrackingTask
@@ -59,9 +59,8 @@ class GNMPCConfig:
         validation.integer("horizon", self.horizon, minimum=1)
         validation.choice("cost", self.cost, COSTS)
         validation.integer("iterations", self.iterations, minimum=1)
-        gain = validation.real("disturbance_gain", self.disturbance_gain, nonneg=True)
-        if gain > 1:
-            raise ValueError(f"disturbance_gain must be in [0, 1], got {self.disturbance_gain!r}")
+        check_du_weight(self.du_weight, self.cost)
+        disturbance_gain(self.disturbance_gain)
         if self.substeps is not None:
             validation.integer("substeps", self.substeps, minimum=1)
 
@@ -125,10 +124,7 @@ class GNMPC(AgentBase):
     def __init__(self, model: Model, task: TrackingTask, cfg: GNMPCConfig) -> None:
         super().__init__(task)
         N = cfg.horizon
-        if task.preview < N:
-            raise ValueError(f"gnmpc needs the reference over its horizon: preview = {task.preview} < horizon = {N}; "
-                             f"make the env with gym.make(..., preview={N}) or more, or pass horizon <= "
-                             f"{task.preview}")
+        require_preview(task, N, "gnmpc")
         self.model, self.cfg = model, cfg
         nu = task.nu
         du = DU_WEIGHT_FACTOR * task.input_weights if cfg.du_weight is None else cfg.du_weight
@@ -137,23 +133,21 @@ class GNMPC(AgentBase):
         self._lo = -np.tile(task.u_max, N)
         self._hi = np.tile(task.u_max, N)
         self._out = task.output_index
-        self._vel = np.array(task.plant.velocity_index, dtype=np.int64)
+        self.estimate = DisturbanceEstimate(model, task, cfg.disturbance_gain)
         self._reset()
 
     def _reset(self) -> None:
         self.U: np.ndarray | None = None  # the last optimal input trajectory (N, nu)
         self.y_pred: np.ndarray | None = None
-        self.x_pred: np.ndarray | None = None
-        self.d = np.zeros(self.task.nu)
+        self.estimate.reset()
 
     def _fallback(self) -> None:
-        self.U = self.y_pred = self.x_pred = None
+        self.U = self.y_pred = None
+        self.estimate.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         model, cfg, N, nu = self.model, self.cfg, self.cfg.horizon, self.task.nu
-        if cfg.disturbance_gain > 0 and self.x_pred is not None:  # as nMPC
-            self.d = _update_disturbance(self.d, model.input_gain(x), x - self.x_pred, self._out, self._vel,
-                                         model.dt, cfg.disturbance_gain, self.u_max)
+        d = self.estimate.update(x)
         phi = x[self._out] - self.y_pred if self.y_pred is not None else np.zeros(self.task.ny)
         cold = self.U is None
         if cold:  # first sample: linearise along the last input held
@@ -163,7 +157,7 @@ class GNMPC(AgentBase):
             U[:-1] = U[1:]
         R = r_preview[1:N + 1]
         for _ in range(cfg.iterations):
-            Y0, G = model.shooting_sensitivities(x, U, self.d)
+            Y0, G = model.shooting_sensitivities(x, U, d)
             v, status = gauss_newton_step(G, Y0, phi, R, U.reshape(-1), self.task.output_weights, self.w_du,
                                           self.w_u, self.u_prev, self._lo, self._hi, cold)
             if status != OK:
@@ -171,9 +165,7 @@ class GNMPC(AgentBase):
             U, cold = v.reshape(N, nu), False
         self.U = U
         u = np.minimum(np.maximum(U[0], -self.u_max), self.u_max)  # within the QP's bounds already, up to rounding
-        x_next = model.step(x, u + self.d)  # the model's prediction of the next state, for phi and d
-        self.y_pred = x_next[self._out]
-        self.x_pred = x_next
+        self.y_pred = self.estimate.predict(x, u)[self._out]  # the model's next output, for phi
         self.last_info["iterations"] = cfg.iterations
         return u
 

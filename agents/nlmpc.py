@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
-from agents.nmpc import _update_disturbance
+from agents.estimation import DisturbanceEstimate, disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.dynamics.symbolic import casadi, symbolic_model
@@ -37,6 +37,26 @@ from nmpc_gym.envs.base import TrackingTask
 
 COSTS = ("tracking", "task")
 QP_SOLVERS = ("piqp", "qrqp", "proxqp", "qpoases", "osqp")  # measured fastest first (README)
+
+
+def check_du_weight(du_weight: object, cost: str) -> None:
+    """du_weight is a number >= 0 or one per input, and belongs to the tracking cost only."""
+    if du_weight is None:
+        return
+    if cost != "tracking":
+        raise ValueError(f"du_weight={du_weight!r} weights the tracking cost's move rate; cost={cost!r} has none "
+                         "(it uses the task's input weights)")
+    weights = validation.real_array("du_weight", du_weight)
+    if weights.ndim > 1 or np.any(weights < 0):
+        raise ValueError(f"du_weight must be a number >= 0 or one per input, got {du_weight!r}")
+
+
+def require_preview(task: TrackingTask, horizon: int, name: str) -> None:
+    """Refuse an env whose reference preview does not cover the horizon, saying which preview to pass."""
+    if task.preview < horizon:
+        raise ValueError(f"{name} needs the reference over its horizon: preview = {task.preview} < horizon = "
+                         f"{horizon}; make the env with gym.make(..., preview={horizon}) or more, or pass horizon <= "
+                         f"{task.preview}")
 DU_WEIGHT_FACTOR = 0.01  # default move-rate weight of the tracking cost, relative to the task's input weights
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -66,11 +86,10 @@ class OCPTuning:
         validation.integer("horizon", self.horizon, minimum=1)
         validation.choice("cost", self.cost, COSTS)
         validation.real("terminal_weight", self.terminal_weight, nonneg=True)
+        check_du_weight(self.du_weight, self.cost)
         if self.substeps is not None:
             validation.integer("substeps", self.substeps, minimum=1)
-        gain = validation.real("disturbance_gain", self.disturbance_gain, nonneg=True)
-        if gain > 1:
-            raise ValueError(f"disturbance_gain must be in [0, 1], got {self.disturbance_gain!r}")
+        disturbance_gain(self.disturbance_gain)
 
 
 @dataclass(frozen=True)
@@ -85,6 +104,10 @@ class NLMPCConfig:
     ocp: OCPTuning = OCPTuning()
     max_iter: int = 200
     tol: float = 1e-8
+
+    @property
+    def substeps(self) -> int | None:
+        return self.ocp.substeps
 
     def __post_init__(self) -> None:
         validation.integer("max_iter", self.max_iter, minimum=1)
@@ -104,6 +127,10 @@ class RTIConfig:
 
     ocp: OCPTuning = OCPTuning()
     qp_solver: str = "piqp"
+
+    @property
+    def substeps(self) -> int | None:
+        return self.ocp.substeps
 
     def __post_init__(self) -> None:
         validation.choice("qp_solver", self.qp_solver, QP_SOLVERS)
@@ -170,14 +197,14 @@ class ShootingOCP:
         nx = self.nx
         return np.concatenate([lam_g[nx:], lam_g[-nx:]])
 
-    def initial_guess(self, model: Model, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The model's trajectory from x with u held."""
+    def initial_guess(self, model: Model, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The model's trajectory from x with u held (the plant input u + d, as in the constraints)."""
         w = np.empty(self.n_w)
         z = x.copy()
         for k in range(self.N):
             w[k * self.stage:k * self.stage + self.nx] = z
             w[k * self.stage + self.nx:(k + 1) * self.stage] = u
-            z = model.step(z, u)
+            z = model.step(z, u + d)
         w[-self.nx:] = z
         return w
 
@@ -185,22 +212,18 @@ class ShootingOCP:
 class FullNMPC(AgentBase):
     """Multiple-shooting NMPC on the plant's symbolic model (see the module docstring)."""
 
-    def __init__(self, model: Model, task: TrackingTask, tuning: OCPTuning, *, name: str, qp_solver: str = "qrqp",
+    def __init__(self, model: Model, task: TrackingTask, tuning: OCPTuning, *, name: str, qp_solver: str = "piqp",
                  max_iter: int = 200, tol: float = 1e-8) -> None:
         if task.plant.symbolic is None:
             raise ValueError(f"{name} needs the plant's symbolic model; plant {task.plant.name!r} has no "
                              "Plant.symbolic")
         super().__init__(task)
-        if task.preview < tuning.horizon:
-            raise ValueError(f"{name} needs the reference over its horizon: preview = {task.preview} < horizon = "
-                             f"{tuning.horizon}; make the env with gym.make(..., preview={tuning.horizon}) or more, "
-                             f"or pass horizon <= {task.preview}")
+        require_preview(task, tuning.horizon, name)
         self.name = name
         self.model = model
         self.tuning = tuning
         self.qp_solver, self.max_iter, self.tol = qp_solver, max_iter, tol
-        self._out = task.output_index
-        self._vel = np.array(task.plant.velocity_index, dtype=np.int64)
+        self.estimate = DisturbanceEstimate(model, task, tuning.disturbance_gain)
         self._build()
         self._reset()
 
@@ -248,19 +271,17 @@ class FullNMPC(AgentBase):
         self.w: np.ndarray | None = None
         self.lam_g: np.ndarray | None = None
         self.lam_x: np.ndarray | None = None
-        self.x_pred: np.ndarray | None = None
-        self.d = np.zeros(self.task.nu)
+        self.estimate.reset()
 
     def _fallback(self) -> None:
-        self.w = self.lam_g = self.lam_x = self.x_pred = None
+        self.w = self.lam_g = self.lam_x = None
+        self.estimate.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         ocp, model, gain = self.ocp, self.model, self.tuning.disturbance_gain
-        if gain > 0 and self.x_pred is not None:
-            self.d = _update_disturbance(self.d, model.input_gain(x), x - self.x_pred, self._out, self._vel,
-                                         model.dt, gain, self.u_max)
-        P = np.concatenate([x, r_preview[1:ocp.N + 1].reshape(-1), self.u_prev, self.d, model.p_array])
-        w0 = ocp.initial_guess(model, x, self.u_prev) if self.w is None else ocp.shift(self.w)
+        d = self.estimate.update(x)
+        P = np.concatenate([x, r_preview[1:ocp.N + 1].reshape(-1), self.u_prev, d, model.p_array])
+        w0 = ocp.initial_guess(model, x, self.u_prev, d) if self.w is None else ocp.shift(self.w)
         w0[:ocp.nx] = x
         t0 = time.perf_counter()
         try:
@@ -285,7 +306,7 @@ class FullNMPC(AgentBase):
         self.w = w
         u = np.clip(w[ocp.u0], -self.u_max, self.u_max)
         if gain > 0:
-            self.x_pred = model.step(x, u + self.d)
+            self.estimate.predict(x, u)
         return u
 
 

@@ -23,29 +23,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from agents.base import AgentBase, NumericalTrouble
 from agents.dmc import MOVE_TROUBLE, OK, DMCTuning, adaptive_move, fd_step_responses, targets
+from agents.estimation import DisturbanceEstimate, disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import TrackingTask
 
 SENSITIVITIES = ("fd", "analytic")
-
-
-@njit(cache=True)
-def _update_disturbance(d, B, ex, out, vel, dt, gain, d_max):
-    """d + gain * pinv(Gamma) e, Gamma = [dt^2/2 B; dt B] = d[y; dy](t+1)/du, clipped to +-d_max.
-
-    pinv(Gamma) e = B^-1 (c1 e_y + c2 e_dy) / (c1^2 + c2^2) since B is square and invertible.
-    """
-    c1, c2 = 0.5 * dt * dt, dt
-    v = np.empty(out.shape[0])
-    for i in range(out.shape[0]):
-        v[i] = (c1 * ex[out[i]] + c2 * ex[vel[i]]) / (c1 * c1 + c2 * c2)
-    d_new = d + gain * np.linalg.solve(B, v)
-    return np.minimum(np.maximum(d_new, -d_max), d_max)
 
 
 @dataclass(frozen=True)
@@ -67,9 +53,7 @@ class PredictionTuning:
 
     def __post_init__(self) -> None:
         validation.real("delta", self.delta, positive=True)
-        gain = validation.real("disturbance_gain", self.disturbance_gain, nonneg=True)
-        if gain > 1:
-            raise ValueError(f"disturbance_gain must be in [0, 1], got {self.disturbance_gain!r}")
+        disturbance_gain(self.disturbance_gain)
         validation.boolean("phi_trend", self.phi_trend)
         if self.substeps is not None:
             validation.integer("substeps", self.substeps, minimum=1)
@@ -104,7 +88,9 @@ class LimitTuning:
     def __post_init__(self) -> None:
         validation.boolean("limit_mode", self.limit_mode)
         N = validation.integer("limit_horizon", self.limit_horizon, minimum=2)
-        moves = tuple(validation.integer("limit_moves", m, minimum=0) for m in tuple(self.limit_moves))
+        if not isinstance(self.limit_moves, (tuple, list, np.ndarray)):
+            raise ValueError(f"limit_moves must be a sequence of samples, e.g. (0, 2, 6), got {self.limit_moves!r}")
+        moves = tuple(validation.integer("limit_moves", m, minimum=0) for m in self.limit_moves)
         if not moves or moves[0] != 0 or any(b <= a for a, b in zip(moves, moves[1:], strict=False)) or moves[-1] >= N:
             raise ValueError(f"limit_moves must be strictly increasing samples starting at 0 and below "
                              f"limit_horizon = {N}, got {self.limit_moves!r}")
@@ -128,6 +114,10 @@ class NMPCConfig:
     dmc: DMCTuning = DMCTuning()
     prediction: PredictionTuning = PredictionTuning()
     limits: LimitTuning = LimitTuning()
+
+    @property
+    def substeps(self) -> int | None:
+        return self.prediction.substeps
 
 
 @dataclass(frozen=True)
@@ -159,6 +149,10 @@ class SnMPCConfig:
             raise ValueError("alpha must not be all zero")
         validation.choice("sensitivity", self.sensitivity, SENSITIVITIES)
         validation.boolean("use_preview", self.use_preview)
+
+    @property
+    def substeps(self) -> int | None:
+        return self.prediction.substeps
 
     @property
     def dmc(self) -> DMCTuning:
@@ -211,17 +205,17 @@ class NonlinearDMC(AgentBase):
         self._U = np.zeros((1 + nu, nu))
         self._steps = prediction.delta * np.eye(nu)
         self._out = task.output_index
-        self._vel = np.array(task.plant.velocity_index, dtype=np.int64)
+        self.estimate = DisturbanceEstimate(model, task, prediction.disturbance_gain)
         self._reset()
 
     def _reset(self) -> None:
         self.y_pred: np.ndarray | None = None  # y_hat(t|t-1) without the bias
-        self.x_pred: np.ndarray | None = None  # x_hat(t|t-1) for the disturbance estimate
         self.phi_prev: np.ndarray | None = None
-        self.d = np.zeros(self.task.nu)
+        self.estimate.reset()
 
     def _fallback(self) -> None:
-        self.y_pred = self.x_pred = self.phi_prev = None
+        self.y_pred = self.phi_prev = None
+        self.estimate.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         model, pr = self.model, self.prediction
@@ -231,17 +225,14 @@ class NonlinearDMC(AgentBase):
         self.last_info["limits_plan"] = beyond
         N = plan.N
         y_m = x[self._out]
-        if pr.disturbance_gain > 0 and self.x_pred is not None:
-            # one-step prediction error of the full state -> input disturbance (least squares)
-            self.d = _update_disturbance(self.d, model.input_gain(x), x - self.x_pred, self._out, self._vel,
-                                         model.dt, pr.disturbance_gain, self.u_max)
+        d = self.estimate.update(x)
         phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
         if pr.phi_trend and self.phi_prev is not None:  # ramp compensation: phi_j = phi + j (phi - phi_prev)
             phi_h = phi + plan.j * (phi - self.phi_prev)
         else:
             phi_h = np.broadcast_to(phi, (N, phi.shape[0]))
         self.phi_prev = phi
-        self._U[:] = self.u_prev + self.d
+        self._U[:] = self.u_prev + d
         if self.sensitivity == "fd":
             self._U[1:] += self._steps
             Y = model.rollout_outputs(x, self._U, N)
@@ -255,7 +246,7 @@ class NonlinearDMC(AgentBase):
         if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
         if pr.disturbance_gain > 0:
-            self.x_pred = model.step(x, u + self.d)
+            self.estimate.predict(x, u)
         return u
 
 

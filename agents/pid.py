@@ -59,8 +59,8 @@ class PID:
         self.plant = task.plant
         self._step = task.plant.kernels.pid_step
 
-    def reset(self, integral: np.ndarray | None = None) -> None:
-        self.integral = np.zeros_like(self.integral) if integral is None else integral.copy()
+    def reset(self) -> None:
+        self.integral = np.zeros_like(self.integral)
 
     def __call__(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
         """The input for state x and setpoint r; updates the integral."""
@@ -84,7 +84,9 @@ class PIDAgent(AgentBase):
     def __init__(self, task: TrackingTask, cfg: PIDConfig) -> None:
         super().__init__(task)
         self.pid = PID(task, cfg.pid)
-        self.row = 1 if cfg.use_preview and task.preview > 0 else 0
+        if cfg.use_preview and task.preview == 0:
+            raise ValueError("use_preview=True tracks r(t + dt), which needs preview >= 1; the env has preview = 0")
+        self.row = 1 if cfg.use_preview else 0
 
     def _reset(self) -> None:
         self.pid.reset()

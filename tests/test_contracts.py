@@ -12,6 +12,8 @@ from numba.core.registry import CPUDispatcher
 
 import agents
 import agents.dmc
+import agents.estimation
+import agents.gnmpc
 import agents.nmpc
 import nmpc_gym
 import nmpc_gym.envs.base
@@ -161,7 +163,7 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
 
 def compiled_signatures():
     """Number of compiled specialisations of every numba kernel the agents and envs use."""
-    modules = [agents.dmc, agents.nmpc, nmpc_gym.envs.base]
+    modules = [agents.dmc, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
     kernels = [v for m in modules for v in vars(m).values() if isinstance(v, CPUDispatcher)]
     kernels += [getattr(k, n) for k in integrators._CACHE.values() for n in integrators.KERNELS]
     return sum(len(d.signatures) for d in kernels)
@@ -172,7 +174,7 @@ def test_no_act_compiles_even_when_the_limits_first_bind(env_id):
     amplitude = 4.0 * np.asarray(gym.make(env_id).unwrapped.plant.references.amplitude)
     op = gym.make(env_id).unwrapped.task.operating_point
     env = gym.make(env_id, reference=lambda t: op + amplitude * np.sin(2 * np.pi * 1.5 * t), duration=2.0)
-    for name in ("nmpc", "snmpc", "pidnmpc", "pid", "dmc"):
+    for name in ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc"):
         agent = agents.make(name, env)
         before = compiled_signatures()
         obs, _ = env.reset(seed=0)
@@ -262,3 +264,28 @@ def test_datetime_is_not_mistaken_for_a_number():
 
     with pytest.raises(ValueError, match="real number"):
         validation.real("dt", datetime.timedelta(seconds=1))
+
+
+@pytest.mark.parametrize("name,kwargs,options,match", [
+    ("gnmpc", {}, dict(cost="task", du_weight=0.5), "du_weight=0.5 weights the tracking cost"),
+    ("rti", {}, dict(du_weight="abc"), "du_weight must hold real numbers"),
+    ("nmpc", {}, dict(limit_moves=5), "limit_moves must be a sequence"),
+    ("pid", dict(preview=0), dict(use_preview=True), "needs preview >= 1"),
+])
+def test_more_option_holes(name, kwargs, options, match):
+    with pytest.raises(ValueError, match=match):
+        agents.make(name, gym.make(PEND, **kwargs), **options)
+
+
+def test_a_shipped_env_refuses_another_plant():
+    from nmpc_gym.plants import VANDERPOL
+
+    with pytest.raises(ValueError, match="simulates the 'pendulum' plant"):
+        gym.make(PEND, plant=VANDERPOL)
+
+
+def test_agent_labels_that_collide_in_file_names_are_refused(tmp_path):
+    cfg = EvalConfig(envs=(VDP,), references=("step",), seeds=(0,), duration=0.1,
+                     agents=(AgentSpec("pid", label="a b"), AgentSpec("pid", label="a_b")))
+    with pytest.raises(ValueError, match="collide in the episode file names"):
+        evaluate(cfg, tmp_path / "run", agents.make)

@@ -109,9 +109,12 @@ class Model:
         for _ in range(20):
             acc = self.f(x, u)[self.velocity_index]
             if np.abs(acc).max() <= 1e-13 * (1.0 + np.abs(u).max()):
-                break
+                return u
             u = u - np.linalg.solve(self.input_gain(x), acc)
-        return u
+        if np.abs(self.f(x, u)[self.velocity_index]).max() <= 1e-9 * (1.0 + np.abs(u).max()):
+            return u
+        raise ValueError(f"no input holds plant {self.plant.name!r} at rest at output y = {np.asarray(y).tolist()} "
+                         "(Newton's method did not converge)")
 
     def warm_up(self) -> None:
         """Call every compiled kernel once, so that no later call compiles (or loads the disk cache)."""

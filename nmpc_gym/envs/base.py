@@ -101,6 +101,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         disturbance_start: float = 0.0,
         render_mode: str | None = None,
     ) -> None:
+        if plant is not None and self.PLANT is not None and plant is not self.PLANT:
+            raise ValueError(f"{type(self).__name__} simulates the {self.PLANT.name!r} plant; for another plant use "
+                             "TrackingEnv(plant, ...) or nmpc_gym.register_plant_env, not plant=")
         plant = self.PLANT if plant is None else plant
         if not isinstance(plant, Plant):
             raise ValueError(f"plant must be a nmpc_gym.plants.Plant, got {plant!r}")

@@ -8,7 +8,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-PACKAGES = ("nmpc_gym", "numpy", "scipy", "gymnasium", "pin", "numba", "stable-baselines3", "torch")
+PACKAGES = ("nmpc_gym", "numpy", "scipy", "gymnasium", "pin", "numba", "casadi", "stable-baselines3", "torch")
 
 
 def versions() -> dict[str, str]:

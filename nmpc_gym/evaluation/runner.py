@@ -132,6 +132,10 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
         raise ValueError(f"seeds must be integers >= 0 (Gymnasium's reset(seed=...)), got {bad}")
     if len({a.name for a in config.agents}) != len(config.agents):
         raise ValueError(f"agent specs must have distinct names, got {[a.name for a in config.agents]}")
+    keys = [episode_key("e", "r", 0, a) for a in config.agents]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"agent names {[a.name for a in config.agents]} collide in the episode file names "
+                         "(characters other than letters, digits, '-', '_' and '.' become '_'); rename a label")
     for env_id in config.envs:
         env = make_env(env_id, "step", AgentSpec("zero"), config.duration)
         valid = list(env.unwrapped.reference_names)

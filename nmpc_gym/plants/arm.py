@@ -49,11 +49,6 @@ class ArmParams(PlantParams):
     POSITIVE: ClassVar[tuple[str, ...]] = ("m1", "m2", "l1", "l2", "I1", "I2", "coulomb_eps", "u_limit1", "u_limit2")
     NONNEG: ClassVar[tuple[str, ...]] = ("lc1", "lc2", "g", "b1", "b2", "fc1", "fc2")
 
-    @property
-    def inertial(self) -> dict[str, float]:
-        """The fields a URDF determines (masses, lengths, centres of mass, inertias)."""
-        return {k: getattr(self, k) for k in ("m1", "m2", "l1", "lc1", "lc2", "I1", "I2")}
-
 
 A = ArmParams.index()
 

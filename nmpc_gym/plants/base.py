@@ -171,12 +171,19 @@ class Plant:
                                      f"{self.params_type.__name__} {list(fields)}")
         if len(self.pid_gains) != 3 or any(len(g) != nu for g in self.pid_gains):
             raise ValueError(f"plant {self.name!r}: pid_gains must be (kp, ki, kd) with {nu} values each")
-        for attr in ("nominal_state", "initial_state_range", "state_limit", "output_weights", "input_weights",
-                     "rl_state_scale"):
-            object.__setattr__(self, attr, tuple(validation.vector(f"plant {self.name!r} {attr}",
-                                                                   getattr(self, attr), len(getattr(self, attr)))))
-        if len(self.references.operating_point) != ny:
-            raise ValueError(f"plant {self.name!r}: references need {ny} values per output")
+        for attr, positive, nonneg in (("nominal_state", False, False), ("initial_state_range", False, True),
+                                       ("state_limit", True, False), ("output_weights", False, True),
+                                       ("input_weights", False, True), ("rl_state_scale", True, False)):
+            object.__setattr__(self, attr, tuple(validation.vector(
+                f"plant {self.name!r} {attr}", getattr(self, attr), len(getattr(self, attr)), positive=positive,
+                nonneg=nonneg)))
+        validation.real(f"plant {self.name!r} rl_error_scale", self.rl_error_scale, positive=True)
+        for g in self.pid_gains:
+            validation.vector(f"plant {self.name!r} pid_gains", g, nu, nonneg=True)
+        ref = self.references
+        if any(len(v) != ny for v in (ref.operating_point, ref.amplitude, ref.start, ref.step_size)):
+            raise ValueError(f"plant {self.name!r}: references need {ny} values per output in operating_point, "
+                             "amplitude, start and step_size")
         validation.integer(f"plant {self.name!r} substeps", self.substeps, minimum=1)
 
     def __reduce__(self) -> Any:
