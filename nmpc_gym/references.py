@@ -15,7 +15,7 @@ import numpy as np
 
 BASE_REFERENCES = ("step", "sine", "irregular", "random")
 
-ReferenceSpec = str | Callable[[float], np.ndarray] | np.ndarray
+ReferenceSpec = str | Mapping[str, float] | Callable[[float], np.ndarray] | np.ndarray
 
 
 @dataclass(frozen=True)

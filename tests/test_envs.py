@@ -219,3 +219,54 @@ def test_make_vec(env_id):
     obs, rew, term, trunc, info = envs.step(np.zeros((2,) + envs.single_action_space.shape))
     assert np.all(np.isfinite(obs)) and rew.shape == (2,)
     envs.close()
+
+
+@pytest.mark.filterwarnings("ignore:.*(symmetric and normalized|dtype float64)")  # the accepted two (above)
+def test_domain_randomisation_draws_the_true_plant_per_reset_from_the_seed():
+    kw = dict(randomize={"m2": (0.7, 1.3), "b1": (0.5, 2.0)}, reference="step")
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", **kw)
+    nominal = env.unwrapped.task.params
+    draws = []
+    for seed in (0, 1, 0):
+        _, info = env.reset(seed=seed)
+        p = env.unwrapped.params
+        assert info["params"] == dataclasses.asdict(p) and env.unwrapped.task.params is nominal  # agents: nominal
+        assert 0.7 <= p.m2 / nominal.m2 <= 1.3 and 0.5 <= p.b1 / nominal.b1 <= 2.0 and p.m1 == nominal.m1
+        draws.append((p.m2, p.b1))
+    assert draws[0] == draws[2] and draws[0] != draws[1]
+    # the drawn plant is the one simulated: the same torques move the arm differently than the nominal plant
+    env_nominal = gym.make("nmpc_gym/TwoLinkArm-v0", reference="step")
+    a = rollout(gym.make("nmpc_gym/TwoLinkArm-v0", **kw), seed=1)
+    b = rollout(env_nominal, seed=1)
+    assert a.shape == b.shape and not np.array_equal(a, b)
+    check_env(gym.make("nmpc_gym/InvertedPendulum-v0", randomize={"m": (0.5, 1.5)}).unwrapped)
+
+
+def test_randomisation_works_with_a_user_urdf(tmp_path):
+    path = tmp_path / "arm.urdf"
+    path.write_text(arm_urdf(dataclasses.replace(ArmParams(), l1=0.4, lc1=0.2, m2=0.5)))
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", urdf=path, randomize={"m2": (0.5, 1.5), "fc1": (0.0 + 1e-3, 2.0)})
+    _, info = env.reset(seed=3)
+    assert info["params"]["l1"] == 0.4 and info["params"]["m2"] != 0.5
+    env.step(np.zeros(2))
+
+
+@pytest.mark.parametrize("randomize,match", [
+    ({"mass": (0.9, 1.1)}, r"unknown PendulumParams field 'mass'; valid: \['m', 'l'"),
+    ({"u_limit": (0.9, 1.1)}, "action space"), ({"m": (1.2, 0.8)}, "low <= high"), ({"m": (0.0, 1.0)}, "> 0"),
+    ({"m": 1.1}, r"\(low, high\)"), (["m"], "must map params fields"),
+])
+def test_bad_randomize_arguments(randomize, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make("nmpc_gym/InvertedPendulum-v0", randomize=randomize)
+
+
+def test_reference_mixture_draws_named_references_with_their_weights():
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step": 1.0, "sine": 0.0, "figure8": 3.0}, duration=0.05)
+    names = [env.reset(seed=s)[1]["reference_name"] for s in range(200)]
+    assert set(names) == {"step", "figure8"} and 0.65 < names.count("figure8") / 200 < 0.85
+    assert names[:5] == [env.reset(seed=s)[1]["reference_name"] for s in range(5)]  # from the seed
+    with pytest.raises(ValueError, match=r"unknown names \['spiral'\]"):
+        gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step": 1.0, "spiral": 1.0})
+    with pytest.raises(ValueError, match="weight > 0"):
+        gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step": 0.0})

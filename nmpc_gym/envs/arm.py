@@ -9,6 +9,8 @@ from nmpc_gym.dynamics import PinocchioArm
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.plants.arm import ARM, ArmParams, arm_params_from_urdf
 
+INERTIAL = ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2")  # the fields a URDF determines
+
 
 class TwoLinkArmEnv(TrackingEnv):
     """Track joint references with a planar 2-link arm moving in a vertical plane (Pinocchio model).
@@ -57,4 +59,7 @@ class TwoLinkArmEnv(TrackingEnv):
         super().__init__(params=params, **kwargs)
 
     def _make_plant(self) -> PinocchioArm:
-        return PinocchioArm(self.params, self.dt, self.task.substeps, urdf=self.urdf)
+        # a randomized episode whose inertial values differ from the user's URDF uses the URDF generated from
+        # its params (the same planar model: the URDF was checked to follow that convention)
+        same = all(getattr(self.params, k) == getattr(self.nominal_params, k) for k in INERTIAL)
+        return PinocchioArm(self.params, self.dt, self.task.substeps, urdf=self.urdf if same else None)

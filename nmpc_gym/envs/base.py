@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -99,6 +101,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         measurement_noise: float | np.ndarray = 0.0,
         input_disturbance: float | np.ndarray = 0.0,
         disturbance_start: float = 0.0,
+        randomize: Mapping[str, tuple[float, float]] | None = None,
         render_mode: str | None = None,
     ) -> None:
         if plant is not None and self.PLANT is not None and plant is not self.PLANT:
@@ -122,7 +125,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.plant = plant
-        self.params = params
+        self.params = params  # the true plant of the current episode
+        self.nominal_params = params
+        self.randomize = self._check_randomize(plant, params, randomize)
         self.dt = dt
         self.duration = duration
         self.n_steps = n_steps
@@ -146,6 +151,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
         self.reference = reference
+        self.reference_name: str | None = reference if isinstance(reference, str) else None
+        self._mixture: tuple[tuple[str, ...], np.ndarray] | None = None
         self._fixed_ref = self._tabulate_fixed_reference(reference)
         obs_high = np.concatenate([self._x_limit, np.tile(self._r_limit, preview + 1)])
         self.observation_space = gym.spaces.Box(-obs_high, obs_high, dtype=np.float64)
@@ -181,12 +188,53 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     def _times(self) -> np.ndarray:
         return self.dt * np.arange(self.n_steps + self.task.preview + 1)
 
+    @staticmethod
+    def _check_randomize(plant: Plant, params: PlantParams,
+                         randomize: Mapping[str, tuple[float, float]] | None) -> dict[str, tuple[float, float]]:
+        """{field: (low, high)} factors on the nominal params, validated (every draw must be valid params)."""
+        if randomize is None:
+            return {}
+        if not isinstance(randomize, Mapping):
+            raise ValueError(f"randomize must map params fields to (low, high) factors, e.g. {{'m': (0.7, 1.3)}}, "
+                             f"got {randomize!r}")
+        fields = plant.params_type.field_names()
+        out = {}
+        for name, bounds in randomize.items():
+            if name not in fields:
+                raise ValueError(f"randomize: unknown {plant.params_type.__name__} field {name!r}; "
+                                 f"valid: {list(fields)}")
+            if name in plant.limit_fields:
+                raise ValueError(f"randomize: {name!r} sets the action space's limits, which cannot change between "
+                                 f"episodes; randomizable: {[f for f in fields if f not in plant.limit_fields]}")
+            try:
+                low, high = (validation.real(f"randomize[{name!r}]", v, positive=True) for v in bounds)
+            except (TypeError, ValueError):
+                raise ValueError(f"randomize[{name!r}] must be (low, high) factors > 0, got {bounds!r}") from None
+            if low > high:
+                raise ValueError(f"randomize[{name!r}] needs low <= high, got {bounds!r}")
+            out[name] = (low, high)
+        for corner in (0, 1):  # both ends of every range must give valid params (their validation runs here)
+            dataclasses.replace(params, **{k: v[corner] * getattr(params, k) for k, v in out.items()})
+        return out
+
     def _tabulate_fixed_reference(self, reference: ReferenceSpec) -> np.ndarray | None:
         """Validate the reference now; a callable or an array is tabulated once (it cannot depend on the seed)."""
+        if isinstance(reference, Mapping):  # a mixture of named references, one drawn per reset
+            names = tuple(reference)
+            bad = [n for n in names if not isinstance(n, str) or n not in self.reference_names]
+            if not names or bad:
+                raise ValueError(f"a reference mixture maps names to weights; unknown names {bad}; valid: "
+                                 f"{list(self.reference_names)}")
+            weights = np.array([validation.real(f"reference weight of {n!r}", reference[n], nonneg=True)
+                                for n in names])
+            if weights.sum() <= 0:
+                raise ValueError(f"a reference mixture needs a weight > 0, got {dict(reference)}")
+            self._mixture = (names, weights / weights.sum())
+            return None
         if isinstance(reference, str):
             if reference not in self.reference_names:
                 raise ValueError(f"unknown reference {reference!r}; valid names: {list(self.reference_names)}, "
-                                 "or a callable r(t), or an array of samples")
+                                 "a {name: weight} mixture, a callable r(t), or an array of samples")
             return None
         r = build_reference(reference, self._times(), self.plant.references, np.random.default_rng(0), self._paths)
         self._check_reference_limits(r)
@@ -212,10 +260,20 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             x0 = validation.vector("initial_state", x0, self.task.nx)
             if np.any(np.abs(x0) > self._x_limit):
                 raise ValueError(f"initial_state {x0.tolist()} is outside the state limits +-{self._x_limit.tolist()}")
+        if self.randomize:  # the true plant of this episode (after the initial state: seeds stay comparable)
+            factors = {k: self.np_random.uniform(lo, hi) for k, (lo, hi) in self.randomize.items()}
+            self.params = dataclasses.replace(
+                self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()})
+            self._plant = self._make_plant()
+        reference = self.reference
+        if self._mixture is not None:
+            names, probs = self._mixture
+            reference = names[int(self.np_random.choice(len(names), p=probs))]
+            self.reference_name = reference
         if self._fixed_ref is not None:
             r = self._fixed_ref
         else:
-            r = build_reference(self.reference, self._times(), self.plant.references, self.np_random, self._paths)
+            r = build_reference(reference, self._times(), self.plant.references, self.np_random, self._paths)
             self._check_reference_limits(r)
         self._ref = r.reshape(-1).copy()
         self._x = np.array(x0, dtype=np.float64)
@@ -223,6 +281,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._done = False
         obs = self._observe()
         info = self._info(0.0, False, False)
+        info["params"] = dataclasses.asdict(self.params)  # the true plant of this episode
+        info["reference_name"] = self.reference_name
         if self.render_mode == "human":
             self.render()
         return obs, info
