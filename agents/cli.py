@@ -32,6 +32,8 @@ def evaluate_parser() -> argparse.ArgumentParser:
     p.add_argument("--disturbance", type=float, default=0.0, help="constant input disturbance on the plant")
     p.add_argument("--noise", type=float, default=0.0, help="std of the measurement noise on the state")
     p.add_argument("--duration", type=float, default=None, help="episode length [s] (default: the env's, 6 s)")
+    p.add_argument("--latency", default="0", help="'0' (default), 'fixed:T' (each input applied T seconds after "
+                   "its measurement) or 'measured' (after the agent's act() time; not bit-reproducible)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="run directory (default runs/evaluate)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -65,7 +67,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
         return 2
     config = EvalConfig(envs=tuple(args.envs), references=tuple(args.references), seeds=tuple(args.seeds),
                         agents=specs(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
-                        duration=args.duration)
+                        duration=args.duration, latency=args.latency)
     try:
         n = len(config.jobs())
         from nmpc_gym.evaluation.runner import validate

@@ -270,3 +270,35 @@ def test_reference_mixture_draws_named_references_with_their_weights():
         gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step": 1.0, "spiral": 1.0})
     with pytest.raises(ValueError, match="weight > 0"):
         gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step": 0.0})
+
+
+@pytest.mark.parametrize("env_id", ["nmpc_gym/InvertedPendulum-v0", "nmpc_gym/TwoLinkArm-v0"])
+def test_latency_applies_each_input_later_on_the_integration_sub_steps(env_id):
+    nu = gym.make(env_id).action_space.shape[0]
+    U = np.random.default_rng(0).uniform(-1, 1, (40, nu)) * 15
+
+    def states(latency, shift=0):
+        env = gym.make(env_id, latency=latency, reference="step")
+        env.reset(seed=0)
+        return np.array([env.step(U[k - shift] if k >= shift else np.zeros(nu))[4]["state"] for k in range(40)])
+
+    zero = states(0.0)
+    assert states(1e-9).tobytes() == zero.tobytes()  # below half a sub-step: exactly no latency
+    assert states(0.01).tobytes() == states(0.0, shift=1).tobytes()  # one period: the input one period later
+    assert states(0.02).tobytes() == states(0.0, shift=2).tobytes()
+    half = states(0.005)  # one of the two sub-steps with the previous input
+    assert not np.array_equal(half, zero) and not np.array_equal(half, states(0.01))
+    with pytest.raises(ValueError, match="latency"):
+        gym.make(env_id, latency=-0.001)
+
+
+def test_an_overtaken_input_is_never_applied():
+    env = gym.make("nmpc_gym/VanDerPol-v0", reference="step", initial_state_range=0.0).unwrapped
+    env.reset(seed=0)
+    env.set_latency(0.025)  # due 2.5 periods later ...
+    env.step(np.array([10.0]))
+    env.set_latency(0.0)  # ... but the next input applies at once and replaces it
+    env.step(np.array([-10.0]))
+    for _ in range(3):
+        env.step(np.array([-10.0]))
+        assert env._u_applied[0] == -10.0

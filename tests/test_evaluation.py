@@ -176,3 +176,15 @@ def test_frontier_points_average_references_then_take_the_median_compute_time():
     ct, mean, lo, hi = pts["a"]
     assert ct == 2.5 and mean == pytest.approx(0.3) and (lo, hi) == (pytest.approx(0.2), 0.4)
     assert pts["b"] == (0.1, 1.0, 1.0, 1.0)
+
+
+def test_latency_in_the_harness(tmp_path):
+    base = dict(envs=(VDP,), references=("sine",), seeds=(0,), agents=(AgentSpec("nmpc"),), duration=1.0)
+    rows = {lat: evaluate(EvalConfig(latency=lat, **base), tmp_path / lat.replace(":", "_"), agents.make)[0]
+            for lat in ("0", "fixed:0.02", "measured")}
+    assert float(rows["fixed:0.02"]["nrmse_worst"]) > 1.2 * float(rows["0"]["nrmse_worst"])  # 2 periods late
+    assert json.loads((tmp_path / "measured" / "run.json").read_text())["bit_reproducible"] is False
+    assert json.loads((tmp_path / "0" / "run.json").read_text())["bit_reproducible"] is True
+    for bad in ("0.003", "fixed:-1", "fixed:x", "late"):
+        with pytest.raises(ValueError, match="latency must be"):
+            evaluate(EvalConfig(latency=bad, **base), tmp_path / "bad", agents.make)

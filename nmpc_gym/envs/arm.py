@@ -58,8 +58,9 @@ class TwoLinkArmEnv(TrackingEnv):
         self.urdf = urdf
         super().__init__(params=params, **kwargs)
 
-    def _make_plant(self) -> PinocchioArm:
+    def _make_plant(self, dt: float | None = None, substeps: int | None = None) -> PinocchioArm:
         # a randomized episode whose inertial values differ from the user's URDF uses the URDF generated from
         # its params (the same planar model: the URDF was checked to follow that convention)
         same = all(getattr(self.params, k) == getattr(self.nominal_params, k) for k in INERTIAL)
-        return PinocchioArm(self.params, self.dt, self.task.substeps, urdf=self.urdf if same else None)
+        return PinocchioArm(self.params, self.dt if dt is None else dt, self.task.substeps if substeps is None
+                            else substeps, urdf=self.urdf if same else None)

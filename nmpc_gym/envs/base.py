@@ -102,6 +102,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         input_disturbance: float | np.ndarray = 0.0,
         disturbance_start: float = 0.0,
         randomize: Mapping[str, tuple[float, float]] | None = None,
+        latency: float = 0.0,
         render_mode: str | None = None,
     ) -> None:
         if plant is not None and self.PLANT is not None and plant is not self.PLANT:
@@ -140,6 +141,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.measurement_noise = validation.vector("measurement_noise", measurement_noise, nx, nonneg=True)
         self.input_disturbance = validation.vector("input_disturbance", input_disturbance, nu)
         self.disturbance_start = validation.real("disturbance_start", disturbance_start)
+        self.latency = validation.real("latency", latency, nonneg=True)
         u_max = plant.u_max(params)
         self.task = TrackingTask(
             plant=plant, params=params, dt=self.dt, substeps=substeps, preview=preview, u_max=u_max,
@@ -147,6 +149,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             operating_point=np.array(plant.references.operating_point, float), nx=nx, ny=ny, nu=nu,
             output_index=np.array(plant.output_index, dtype=np.int64))
         self._plant = self._make_plant()
+        self._plant_sub: Any = None  # built on first use by a latency
         self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
@@ -172,13 +175,19 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._ref = np.zeros(0)
         self._y_meas = self._x[self._out]
         self._window: HumanWindow | None = None
+        self._h = self.dt / substeps  # integration sub-step: the resolution of the latency
+        self._pending: list[tuple[int, int, np.ndarray]] = []  # (sub-step it applies from, sequence, input)
+        self._u_applied = np.zeros(nu)
+        self._seq = 0
         _stage(self._x, np.zeros(nu), np.zeros(2 * ny), 1, self._out, self._output_w, self._input_w, self._x_limit)
         _saturate(np.zeros(nu), u_max)  # compiled now, not in the first step
 
     # -- plant-specific hooks ---------------------------------------------------------------------
-    def _make_plant(self) -> Any:
-        """An object with ``step(x, u) -> x_next``: the plant definition's plant of truth."""
-        return self.plant.plant_of_truth(self.params, self.dt, self.task.substeps)
+    def _make_plant(self, dt: float | None = None, substeps: int | None = None) -> Any:
+        """An object with ``step(x, u) -> x_next``: the plant definition's plant of truth (per period dt by
+        default)."""
+        return self.plant.plant_of_truth(self.params, self.dt if dt is None else dt,
+                                         self.task.substeps if substeps is None else substeps)
 
     @property
     def reference_names(self) -> tuple[str, ...]:
@@ -264,7 +273,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             factors = {k: self.np_random.uniform(lo, hi) for k, (lo, hi) in self.randomize.items()}
             self.params = dataclasses.replace(
                 self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()})
-            self._plant = self._make_plant()
+            self._plant, self._plant_sub = self._make_plant(), None
         reference = self.reference
         if self._mixture is not None:
             names, probs = self._mixture
@@ -279,6 +288,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._x = np.array(x0, dtype=np.float64)
         self._k = 0
         self._done = False
+        self._pending, self._u_applied, self._seq = [], np.zeros(self.task.nu), 0
         obs = self._observe()
         info = self._info(0.0, False, False)
         info["params"] = dataclasses.asdict(self.params)  # the true plant of this episode
@@ -303,7 +313,11 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if not finite:
             raise ValueError(f"action must be finite, got {u.tolist()}")
         disturbed = self._disturbed and self._k >= self._k_dist
-        x = self._plant.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
+        if self.latency == 0.0 and not self._pending:
+            x = self._plant.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
+            self._u_applied = u_sat
+        else:
+            x = self._step_with_latency(u_sat, self.input_disturbance if disturbed else 0.0, self.latency)
         self._k += 1
         cost, diverged = _stage(x, u_sat, self._ref, self._k, self._out, self._output_w, self._input_w, self._x_limit)
         if diverged:
@@ -317,6 +331,30 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode == "human":
             self.render()
         return obs, -cost, diverged, truncated, info
+
+    def set_latency(self, latency: float) -> None:
+        """The latency of the next action [s] (the harness's "measured" mode sets the act() time here)."""
+        self.latency = validation.real("latency", latency, nonneg=True)
+
+    def _step_with_latency(self, u: np.ndarray, offset: Any, latency: float) -> np.ndarray:
+        """One period in which the input u, computed at the start of the period, is applied ``latency``
+        seconds later (rounded to the integration sub-steps); until then the inputs applied so far are held.
+        An input that a later-computed one has already replaced when it becomes due is never applied."""
+        nsub = self.task.substeps
+        start = self._k * nsub
+        self._pending.append((start + int(round(latency / self._h)), self._seq, u))
+        self._seq += 1
+        if self._plant_sub is None:  # the plant of truth over one sub-step (the same RK4 steps, one at a time)
+            self._plant_sub = self._make_plant(self._h, 1)
+        x = self._x
+        for s in range(start, start + nsub):
+            due = [p for p in self._pending if p[0] <= s]
+            if due:
+                latest = max(due, key=lambda p: p[1])
+                self._u_applied = latest[2]
+                self._pending = [p for p in self._pending if p[0] > s and p[1] > latest[1]]
+            x = self._plant_sub.step(x, self._u_applied + offset)
+        return x
 
     def _observe(self) -> np.ndarray:
         x = self._x

@@ -56,10 +56,13 @@ class Episode:
         return cls(**values)
 
 
-def rollout(env: gym.Env, agent: Agent, seed: int, options: dict[str, Any] | None = None) -> Episode:
+def rollout(env: gym.Env, agent: Agent, seed: int, options: dict[str, Any] | None = None, *,
+            measured_latency: bool = False) -> Episode:
     """Run one episode of ``agent`` on ``env`` from ``env.reset(seed=seed)``.
 
-    The agent sees only the observations; the record keeps the true states from ``info``.
+    The agent sees only the observations; the record keeps the true states from ``info``. With
+    ``measured_latency`` each input is applied after the agent's measured act() time of that step
+    (``TrackingEnv.set_latency``; not bit-reproducible); the env's own ``latency`` otherwise.
     """
     task = env.unwrapped.task
     obs, info = env.reset(seed=seed, options=options)
@@ -74,6 +77,8 @@ def rollout(env: gym.Env, agent: Agent, seed: int, options: dict[str, Any] | Non
         last = getattr(agent, "last_info", {}) or {}
         cts.append(float(last.get("compute_time", wall)))
         fbs.append(last.get("fallback") is not None)
+        if measured_latency:
+            env.unwrapped.set_latency(cts[-1])
         obs, reward, terminated, truncated, info = env.step(u)
         actions.append(u)
         rewards.append(reward)

@@ -83,13 +83,15 @@ class AgentSpec:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """The evaluation matrix. ``duration`` None keeps each env's default episode length."""
+    """The evaluation matrix. ``duration`` None keeps each env's default episode length; ``latency`` is
+    "0", "fixed:T" (seconds) or "measured" (``parse_latency``)."""
 
     envs: tuple[str, ...]
     references: tuple[str, ...]
     seeds: tuple[int, ...]
     agents: tuple[AgentSpec, ...]
     duration: float | None = None
+    latency: str = "0"
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -125,6 +127,7 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
     """Fail before anything runs: unknown envs, references, agents or options raise ValueError."""
     if not config.envs or not config.seeds or not config.agents or not config.references:
         raise ValueError("envs, references, seeds and agents must each list at least one value")
+    parse_latency(config.latency)
     for env_id in config.envs:
         tracking_env(env_id)
     bad = [s for s in config.seeds if not isinstance(s, int) or isinstance(s, bool) or s < 0]
@@ -137,7 +140,7 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
         raise ValueError(f"agent names {[a.name for a in config.agents]} collide in the episode file names "
                          "(characters other than letters, digits, '-', '_' and '.' become '_'); rename a label")
     for env_id in config.envs:
-        env = make_env(env_id, "step", AgentSpec("zero"), config.duration)
+        env = make_env(env_id, "step", AgentSpec("zero"), config)
         valid = list(env.unwrapped.reference_names)
         for ref in config.references:
             if ref not in valid:
@@ -145,15 +148,30 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
         for spec in config.agents:
             if not np.isfinite(spec.mismatch) or spec.mismatch <= 0:
                 raise ValueError(f"mismatch must be a number > 0, got {spec.mismatch!r}")
-            make_env(env_id, "step", spec, config.duration)  # validates disturbance and noise
+            make_env(env_id, "step", spec, config)  # validates disturbance and noise
             agent_factory(spec.agent, env, model_params=model_params(env, spec), **dict(spec.options))
 
 
-def make_env(env_id: str, reference: str, spec: AgentSpec, duration: float | None) -> gym.Env:
+def parse_latency(text: str) -> tuple[str, float]:
+    """("fixed", T) for "0" or "fixed:T" (T >= 0 seconds), ("measured", 0.0) for "measured"."""
+    if text == "measured":
+        return "measured", 0.0
+    value = text.split(":", 1)[1] if text.startswith("fixed:") else text
+    try:
+        T = float(value)
+    except ValueError:
+        T = -1.0
+    if text != "0" and not text.startswith("fixed:") or not T >= 0 or T == float("inf"):
+        raise ValueError(f"latency must be '0', 'fixed:T' with T >= 0 seconds (e.g. 'fixed:0.003') or 'measured', "
+                         f"got {text!r}")
+    return "fixed", T
+
+
+def make_env(env_id: str, reference: str, spec: AgentSpec, config: EvalConfig) -> gym.Env:
     kwargs: dict[str, Any] = {"reference": reference, "input_disturbance": spec.input_disturbance,
-                              "measurement_noise": spec.measurement_noise}
-    if duration is not None:
-        kwargs["duration"] = duration
+                              "measurement_noise": spec.measurement_noise, "latency": parse_latency(config.latency)[1]}
+    if config.duration is not None:
+        kwargs["duration"] = config.duration
     return gym.make(env_id, **kwargs)
 
 
@@ -164,16 +182,16 @@ def model_params(env: gym.Env, spec: AgentSpec) -> Any:
     return env.unwrapped.plant.scaled_params(env.unwrapped.params, spec.mismatch)
 
 
-def run_job(job: tuple[str, str, int, AgentSpec], duration: float | None,
+def run_job(job: tuple[str, str, int, AgentSpec], config: EvalConfig,
             agent_factory: AgentFactory) -> tuple[dict[str, Any], Episode | None]:
     """One episode -> (metrics row, Episode); an exception gives a failed row and no Episode."""
     env_id, reference, seed, spec = job
     row: dict[str, Any] = {"agent": spec.name, "env": env_id, "reference": reference, "seed": seed,
                            "spec": json.dumps(dataclasses.asdict(spec), default=list), "failed": False, "error": ""}
     try:
-        env = make_env(env_id, reference, spec, duration)
+        env = make_env(env_id, reference, spec, config)
         agent = agent_factory(spec.agent, env, model_params=model_params(env, spec), **dict(spec.options))
-        ep = rollout(env, agent, seed)
+        ep = rollout(env, agent, seed, measured_latency=parse_latency(config.latency)[0] == "measured")
         row.update(episode_metrics(ep, step=reference == "step"))
         return row, ep
     except Exception as exc:  # one failing episode must not stop the others
@@ -226,6 +244,8 @@ class RunDirectory:
                 raise RunDirectoryError(f"{str(path)!r} is not empty but has no run.json: it is not a run directory "
                                         "of this tool (or a corrupted one); choose another --out")
             meta = {"config": config.to_json(), "versions": versions(), "git": git_commit(),
+                    # with the measured latency the applied inputs depend on this machine's act() times
+                    "bit_reproducible": parse_latency(config.latency)[0] != "measured",
                     "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
             meta_path.write_text(json.dumps(meta, indent=2))
             with open(rd.csv_path, "w", newline="") as fh:
@@ -349,7 +369,7 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
         todo.append((key, job))
     if workers == 1 or len(todo) <= 1:
         for key, job in todo:
-            row, ep = run_job(job, config.duration, agent_factory)
+            row, ep = run_job(job, config, agent_factory)
             rd.write(key, row, ep)
             if progress:
                 progress(row)
@@ -358,7 +378,7 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
         # instead of 12.4 s for the default run with 2 workers; results are identical either way (tested)
         method = "fork" if "fork" in get_all_start_methods() else "spawn"
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(method)) as pool:
-            futures = {pool.submit(run_job, job, config.duration, agent_factory): key for key, job in todo}
+            futures = {pool.submit(run_job, job, config, agent_factory): key for key, job in todo}
             for fut in as_completed(futures):
                 row, ep = fut.result()
                 rd.write(futures[fut], row, ep)
