@@ -233,6 +233,7 @@ class FullNMPC(AgentBase):
         ocp = self.ocp = ShootingOCP(self.task, self.tuning, self.model.substeps)
         if self.name == "nlmpc":
             opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": self.tol,
+                    "show_eval_warnings": False,
                     "ipopt.max_iter": self.max_iter, "ipopt.warm_start_init_point": "yes",
                     "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9,
                     "ipopt.mu_init": 1e-4}
@@ -243,7 +244,8 @@ class FullNMPC(AgentBase):
             H, h = ca.mtimes(J.T, J), ca.mtimes(J.T, ocp.res)
             A = ca.jacobian(ocp.g, ocp.w)
             data = ca.Function("qp_data", [ocp.w, ocp.P], [H, h, A, ocp.g])
-            qp_opts = {"error_on_fail": True}
+            qp_opts = {"error_on_fail": False}  # failures are read from the step's residual (an exception in the
+            # embedded call would make CasADi print every QP input)
             if self.qp_solver == "qrqp":
                 qp_opts.update({"print_iter": False, "print_header": False, "print_info": False})
             elif self.qp_solver == "osqp":
@@ -255,12 +257,26 @@ class FullNMPC(AgentBase):
             qp = ca.conic("rti_qp", self.qp_solver, {"h": H.sparsity(), "a": A.sparsity()}, qp_opts)
             wbar, P = ca.MX.sym("w", ocp.n_w), ca.MX.sym("P", ocp.P.shape[0])
             Hm, hm, Am, gm = data(wbar, P)
-            sol = qp(h=Hm, g=hm, a=Am, lba=-gm, uba=-gm, lbx=ocp.lbw - wbar, ubx=ocp.ubw - wbar)
-            self.solver = ca.Function("rti", [wbar, P], [wbar + sol["x"]])
+            # bounds must be finite and ordered or the conic raises (and CasADi prints the whole QP): a NaN or
+            # infinite constraint value (a diverging warm start) becomes 0, and the residual below still sees it
+            gs = ca.if_else(gm == gm, ca.fmin(ca.fmax(gm, -1e20), 1e20), 0)
+            sol = qp(h=Hm, g=hm, a=Am, lba=-gs, uba=-gs, lbx=ocp.lbw - wbar, ubx=ocp.ubw - wbar)
+            # the linearised dynamics' residual of the step tells a solved QP from a failed one
+            residual = ca.norm_inf(ca.mtimes(Am, sol["x"]) + gm)
+            self._rti = ca.Function("rti", [wbar, P], [wbar + sol["x"], residual])
+            self.solver = self._rti_step
+
+    def _rti_step(self, w0: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """One Gauss-Newton SQP iteration from w0 (one QP) and the new point."""
+        w, residual = self._rti(w0, P)
+        if not float(residual) <= 1e-6:  # also for NaN: non-finite data (a diverging linearisation)
+            raise NumericalTrouble(f"rti: the QP failed (dynamics residual {float(residual):.3g})")
+        return np.array(w).ravel()
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        del state["solver"], state["ocp"]
+        for key in ("solver", "ocp", "_rti"):
+            state.pop(key, None)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
