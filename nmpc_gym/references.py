@@ -2,8 +2,24 @@
 
 A reference is given by name, by a callable ``r(t) -> array (ny,)`` or as an array of samples
 (one row per control period, ``(n, ny)`` or ``(n,)`` for one output). Named references are shaped by a
-plant's ``ReferenceProfile`` (operating point, amplitude, step size); "random" draws from the
-generator the environment passes (its ``np_random``), so it is reproducible from the env seed.
+plant's ``ReferenceProfile`` (operating point, amplitude, step size).
+
+"step", "sine", "irregular" and "random" are seeded *families*: every episode draws its member from
+the generator the environment passes (its ``np_random``), so a seed picks a reference and the same seed
+gives the same one. "step_fixed", "sine_fixed" and "irregular_fixed" are single fixed trajectories
+(the family's reference member, used by regression data and by studies that need one signal):
+
+- step: from ``start`` to ``start + s * step_size`` per output, s = +-U(STEP_LEVEL) with a random sign,
+  at a time U(STEP_TIME); step_fixed: s = +1 at ``step_time``.
+- sine: ``operating_point + amplitude sin(2 pi f t + phi)``, f = U(SINE_FREQUENCY) x ``sine_frequency``,
+  phi = U(0, 2 pi) per output; sine_fixed: f = ``sine_frequency``, phi = 0.
+- irregular: ``amplitude (a1 0.6 sin(2 pi 0.3 t + p1) + a2 0.3 sin(2 pi 0.9 t + p2) + a3 0.1 sign(sin(2 pi
+  0.2 t + p3)))`` with factors a = U(IRREGULAR_WEIGHT) and phases p = U(0, 2 pi) per output;
+  irregular_fixed: a = 1, p = (0, 1, 0).
+- random: random levels held for random durations (``random_steps_and_segments``).
+
+Every family member stays within the envelope of its fixed member (|level - start| <= step_size,
+|r - operating_point| <= amplitude), so a family never asks more of the plant's limits.
 """
 
 from __future__ import annotations
@@ -13,7 +29,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BASE_REFERENCES = ("step", "sine", "irregular", "random")
+FAMILIES = ("step", "sine", "irregular", "random")
+FIXED = ("step_fixed", "sine_fixed", "irregular_fixed")
+BASE_REFERENCES = FAMILIES + FIXED
+STEP_LEVEL = (0.5, 1.0)  # |step| / step_size
+STEP_TIME = (0.2, 1.0)  # [s]
+SINE_FREQUENCY = (0.5, 1.5)  # x the profile's sine_frequency
+IRREGULAR_WEIGHT = (0.7, 1.0)  # factor on each component's amplitude
+STEPS = ("step", "step_fixed")  # the references whose step response (overshoot, rise, settling) is measured
+IRREGULAR_COMPONENTS = ((0.6, 0.3), (0.3, 0.9), (0.1, 0.2))  # (amplitude, frequency [Hz]); the last is a square wave
 
 ReferenceSpec = str | Mapping[str, float] | Callable[[float], np.ndarray] | np.ndarray
 
@@ -39,10 +63,29 @@ class ReferenceProfile:
     sine_frequency: float = 0.5
 
 
-def irregular(t: np.ndarray) -> np.ndarray:
-    """The unit 'irregular' signal 0.6 sin(2 pi 0.3 t) + 0.3 sin(2 pi 0.9 t + 1) + 0.1 sign(sin(2 pi 0.2 t))."""
-    return (0.6 * np.sin(2 * np.pi * 0.3 * t) + 0.3 * np.sin(2 * np.pi * 0.9 * t + 1.0)
-            + 0.1 * np.sign(np.sin(2 * np.pi * 0.2 * t)))
+def irregular(t: np.ndarray, weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
+              phases: tuple[float, float, float] = (0.0, 1.0, 0.0)) -> np.ndarray:
+    """The unit 'irregular' signal, by default 0.6 sin(2 pi 0.3 t) + 0.3 sin(2 pi 0.9 t + 1)
+    + 0.1 sign(sin(2 pi 0.2 t)); ``weights`` scale and ``phases`` shift the three terms."""
+    (a1, f1), (a2, f2), (a3, f3) = IRREGULAR_COMPONENTS
+    return (weights[0] * a1 * np.sin(2 * np.pi * f1 * t + phases[0])
+            + weights[1] * a2 * np.sin(2 * np.pi * f2 * t + phases[1])
+            + weights[2] * a3 * np.sign(np.sin(2 * np.pi * f3 * t + phases[2])))
+
+
+def _family(name: str, t: np.ndarray, profile: ReferenceProfile, rng: np.random.Generator) -> np.ndarray:
+    """One member of the "step", "sine" or "irregular" family (see the module docstring), (len(t), ny)."""
+    op, amp = np.array(profile.operating_point, float), np.array(profile.amplitude, float)
+    ny = len(op)
+    if name == "step":
+        level = np.add(profile.start, rng.choice((-1.0, 1.0), ny) * rng.uniform(*STEP_LEVEL, ny)
+                       * np.array(profile.step_size, float))
+        return np.where((t >= rng.uniform(*STEP_TIME))[:, None], level, np.array(profile.start, float))
+    if name == "sine":
+        f = profile.sine_frequency * rng.uniform(*SINE_FREQUENCY, ny)
+        return op + amp * np.sin(2 * np.pi * f * t[:, None] + rng.uniform(0.0, 2 * np.pi, ny))
+    weights, phases = rng.uniform(*IRREGULAR_WEIGHT, (ny, 3)), rng.uniform(0.0, 2 * np.pi, (ny, 3))
+    return op + amp * np.stack([irregular(t, weights[i], phases[i]) for i in range(ny)], axis=1)
 
 
 def random_steps_and_segments(t: np.ndarray, centre: np.ndarray, half_range: np.ndarray,
@@ -79,7 +122,7 @@ def build_reference(reference: ReferenceSpec, t: np.ndarray, profile: ReferenceP
             Arrays shorter than ``t`` hold their last sample.
         t: sample times [s].
         profile: the plant's reference shapes.
-        rng: random generator for "random".
+        rng: random generator for the families ("step", "sine", "irregular", "random").
         paths: extra named references of the plant, e.g. the arm's Cartesian paths.
 
     Raises:
@@ -91,12 +134,14 @@ def build_reference(reference: ReferenceSpec, t: np.ndarray, profile: ReferenceP
     ny = len(op)
     t = np.asarray(t, float)
     if isinstance(reference, str):
-        if reference == "step":
+        if reference in ("step", "sine", "irregular"):
+            r = _family(reference, t, profile, rng)
+        elif reference == "step_fixed":
             r = np.where((t >= profile.step_time)[:, None], np.add(profile.start, profile.step_size),
                          np.array(profile.start, float))
-        elif reference == "sine":
+        elif reference == "sine_fixed":
             r = op + amp * np.sin(2 * np.pi * profile.sine_frequency * t)[:, None]
-        elif reference == "irregular":
+        elif reference == "irregular_fixed":
             r = op + amp * irregular(t)[:, None]
         elif reference == "random":
             r = random_steps_and_segments(t, op, amp, rng)

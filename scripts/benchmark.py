@@ -4,7 +4,7 @@
 
 Envs: each is stepped through ``gym.make`` with a fixed action and reset when an episode ends (resets
 count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: every MPC/PID agent with
-its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular"
+its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular_fixed"
 reference (after one warm-up episode for the JIT); act() times are reported as p50 / p95 / max.
 Cold start: each agent in a fresh process with an empty numba cache (``NUMBA_CACHE_DIR``): its construction
 time (compilation happens there) and the worst act() of its first episode, which must stay below 1 ms.
@@ -72,7 +72,7 @@ def bench_envs(steps: int, repeats: int) -> dict:
 
 def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> np.ndarray:
     """act() wall times [s] of one agent over ``episodes`` closed-loop episodes (after a warm-up one)."""
-    env = gym.make(env_id, reference="irregular")
+    env = gym.make(env_id, reference="irregular_fixed")
     agent = agents.make(name, env)
     times = []
     for ep in range(episodes + 1):
@@ -155,8 +155,8 @@ def cold_child(name: str) -> dict:
     episode of agent ``name`` on every env (the "irregular" reference and a reference beyond the limits)."""
     rows = {}
     for env_id in nmpc_gym.ENV_IDS:
-        for reference in ("irregular", "beyond limits"):
-            if reference == "irregular":
+        for reference in ("irregular_fixed", "beyond limits"):
+            if reference == "irregular_fixed":
                 env = gym.make(env_id, reference=reference)
             else:  # 4x the irregular amplitude at 1.5 Hz: the constrained move runs from the first samples
                 task = gym.make(env_id).unwrapped.task

@@ -13,7 +13,7 @@ IDS = list(nmpc_gym.ENV_IDS)
 PEND, VDP, ARM = IDS
 
 
-def episode(env_id, name, reference="irregular", seed=0, model_params=None, **options):
+def episode(env_id, name, reference="irregular_fixed", seed=0, model_params=None, **options):
     env = gym.make(env_id, reference=reference)
     agent = agents.make(name, env, model_params=model_params, **options)
     obs, info = env.reset(seed=seed)
@@ -91,7 +91,7 @@ def test_sb3_evaluate_policy_accepts_an_agent():
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    env = Monitor(gym.make(VDP, reference="sine", duration=1.0))
+    env = Monitor(gym.make(VDP, reference="sine_fixed", duration=1.0))
     mean, _ = evaluate_policy(agents.make("snmpc", env), env, n_eval_episodes=2)
     assert np.isfinite(mean) and mean > -50
 
@@ -129,7 +129,7 @@ def test_ill_conditioned_matrix_falls_back(monkeypatch):
 # -- analytic checks ------------------------------------------------------------------------------
 @pytest.mark.parametrize("env_id,params", [(PEND, PendulumParams(g=0.0)), (VDP, VanDerPolParams(mu=0.0))])
 def test_nmpc_equals_linear_dmc_on_a_linear_plant(env_id, params):
-    env = gym.make(env_id, params=params, reference="irregular")
+    env = gym.make(env_id, params=params, reference="irregular_fixed")
     nmpc = agents.make("nmpc", env, delta=1.0, limit_mode=False)  # the identity is for the paper's nMPC
     dmc = agents.make("dmc", env, delta=1.0, model_horizon=700)  # longer than the episode: exact
     obs, _ = env.reset(seed=0, options={"initial_state": [0.0, 0.0]})
@@ -160,7 +160,7 @@ def test_pidnmpc_closed_loop_model_settles():
 
 
 # -- closed-loop quality (numbers in the README) --------------------------------------------------
-# Worst-output nRMSE on "irregular", seed 0, perfect model, measured; thresholds are measured x 1.1.
+# Worst-output nRMSE on "irregular_fixed", seed 0, perfect model, measured; thresholds are measured x 1.1.
 IRREGULAR = {PEND: {"pid": 0.759, "pidnmpc": 0.0798, "nmpc": 0.0329, "snmpc": 0.0802},
              VDP: {"pid": 0.716, "pidnmpc": 0.112, "nmpc": 0.0474, "snmpc": 0.0648},  # limits plan on jumps
              ARM: {"pid": 0.994, "pidnmpc": 0.147, "nmpc": 0.0509, "snmpc": 0.0661}}
@@ -182,22 +182,24 @@ def test_tracking_quality_on_irregular_with_a_perfect_model(env_id):
 # The reconstruction's prototype (controllers-reconstruction.md, table 7.3), an independent implementation:
 # RMSE per output over the whole 6 s, +20 % model mismatch (pendulum m, Van der Pol mu, arm m2).
 PROTOTYPE = {
-    (PEND, "irregular"): {"pid": [0.17], "pidnmpc": [0.054], "nmpc": [0.029], "snmpc": [0.031], "snmpc_an": [0.031]},
-    (VDP, "irregular"): {"pid": [0.31], "pidnmpc": [0.16], "nmpc": [0.032], "snmpc": [0.036], "snmpc_an": [0.036]},
-    (ARM, "step"): {"pid": [0.13, 0.13], "pidnmpc": [0.063, 0.056], "nmpc": [0.066, 0.040],
+    (PEND, "irregular_fixed"): {"pid": [0.17], "pidnmpc": [0.054], "nmpc": [0.029], "snmpc": [0.031],
+                                "snmpc_an": [0.031]},
+    (VDP, "irregular_fixed"): {"pid": [0.31], "pidnmpc": [0.16], "nmpc": [0.032], "snmpc": [0.036],
+                               "snmpc_an": [0.036]},
+    (ARM, "step_fixed"): {"pid": [0.13, 0.13], "pidnmpc": [0.063, 0.056], "nmpc": [0.066, 0.040],
                     "snmpc": [0.069, 0.111], "snmpc_an": [0.069, 0.124]},
-    (ARM, "irregular"): {"pid": [0.21, 0.26], "pidnmpc": [0.11, 0.064], "nmpc": [0.069, 0.028],
+    (ARM, "irregular_fixed"): {"pid": [0.21, 0.26], "pidnmpc": [0.11, 0.064], "nmpc": [0.069, 0.028],
                          "snmpc": [0.096, 0.104], "snmpc_an": [0.088, 0.076]},
 }
 # Ours, measured in the same terms (seed 0).
 OURS = {
-    (PEND, "irregular"): {"pid": [0.1715], "pidnmpc": [0.0381], "nmpc": [0.0259], "snmpc": [0.0359],
+    (PEND, "irregular_fixed"): {"pid": [0.1715], "pidnmpc": [0.0381], "nmpc": [0.0259], "snmpc": [0.0359],
                           "snmpc_an": [0.0358]},
-    (VDP, "irregular"): {"pid": [0.3158], "pidnmpc": [0.0491], "nmpc": [0.0246], "snmpc": [0.0315],
+    (VDP, "irregular_fixed"): {"pid": [0.3158], "pidnmpc": [0.0491], "nmpc": [0.0246], "snmpc": [0.0315],
                          "snmpc_an": [0.0319]},
-    (ARM, "step"): {"pid": [0.1344, 0.1335], "pidnmpc": [0.0617, 0.0481], "nmpc": [0.0593, 0.0309],
+    (ARM, "step_fixed"): {"pid": [0.1344, 0.1335], "pidnmpc": [0.0617, 0.0481], "nmpc": [0.0593, 0.0309],
                     "snmpc": [0.0610, 0.0342], "snmpc_an": [0.0613, 0.0333]},
-    (ARM, "irregular"): {"pid": [0.2156, 0.2730], "pidnmpc": [0.0745, 0.0674], "nmpc": [0.0627, 0.0320],
+    (ARM, "irregular_fixed"): {"pid": [0.2156, 0.2730], "pidnmpc": [0.0745, 0.0674], "nmpc": [0.0627, 0.0320],
                          "snmpc": [0.0641, 0.0397], "snmpc_an": [0.0635, 0.0416]},
 }
 
@@ -232,7 +234,7 @@ def step_offset(env_id, name, **options):
     env = gym.make(env_id)
     plant, params = env.unwrapped.plant, env.unwrapped.params
     wrong = plant.scaled_params(params, 1.2, OFFSET_FIELD[env_id])
-    y, r, _, terminated, flags = episode(env_id, name, reference="step", model_params=wrong, **options)
+    y, r, _, terminated, flags = episode(env_id, name, reference="step_fixed", model_params=wrong, **options)
     assert not terminated and not any(flags)
     return np.abs(np.mean(y[-100:] - r[-100:], axis=0)) / np.array(plant.references.step_size)
 
@@ -252,7 +254,7 @@ def test_pidnmpc_is_offset_free_with_a_wrong_model(env_id):
     assert np.all(step_offset(env_id, "pidnmpc") < 5e-4)
 
 
-# Worst-output nRMSE on "irregular" with the 20 % wrong model (the harness's mismatch field), measured.
+# Worst-output nRMSE on "irregular_fixed" with the 20 % wrong model (the harness's mismatch field), measured.
 IRREGULAR_MISMATCH = {PEND: {"nmpc": 0.0341, "snmpc": 0.0835, "pidnmpc": 0.1154},
                       VDP: {"nmpc": 0.0475, "snmpc": 0.0646, "pidnmpc": 0.1117},
                       ARM: {"nmpc": 0.0522, "snmpc": 0.0719, "pidnmpc": 0.1927}}
@@ -288,7 +290,7 @@ def test_adaptive_pidnmpc_beats_the_fixed_model():
         assert not term and not any(flags)
         assert worst_nrmse(y, r) < 0.2 * fixed and worst_nrmse(y, r) < 1.1
     # and on the arm (irregular 0.147 -> 0.118, sine 0.148 -> 0.125, measured)
-    for reference, adaptive_measured in (("irregular", 0.118), ("sine", 0.125)):
+    for reference, adaptive_measured in (("irregular_fixed", 0.118), ("sine_fixed", 0.125)):
         y, r, *_ = episode(ARM, "pidnmpc", reference=reference)
         fixed = worst_nrmse(y, r)
         y, r, *_ = episode(ARM, "pidnmpc", reference=reference, adaptive=True)

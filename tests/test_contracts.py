@@ -133,7 +133,7 @@ def test_nested_tunings_can_be_given_whole_or_by_field():
 
 @pytest.mark.parametrize("name", ["nmpc", "snmpc", "pidnmpc", "pid", "dmc", "zero", "sac"])
 def test_every_agent_pickles_and_deep_copies_and_the_copy_acts_the_same(name):
-    env = gym.make(ARM, reference="irregular")
+    env = gym.make(ARM, reference="irregular_fixed")
     agent = agents.make(name, env)
     obs, _ = env.reset(seed=0)
     agent.reset(seed=0)
@@ -146,7 +146,7 @@ def test_every_agent_pickles_and_deep_copies_and_the_copy_acts_the_same(name):
 
 
 def test_a_box_qp_that_does_not_converge_has_its_own_reason():
-    env = gym.make(PEND, reference="step")
+    env = gym.make(PEND, reference="step_fixed")
     agent = agents.make("dmc", env)
     obs, _ = env.reset(seed=0)
     agent.reset()
@@ -199,7 +199,7 @@ def test_negative_control_an_agent_built_without_warm_up_compiles_in_its_first_a
     fresh = njit(cache=False)(SPRING.deriv.py_func.__wrapped__ if hasattr(SPRING.deriv.py_func, "__wrapped__")
                               else SPRING.deriv.py_func)
     plant = Plant(**{**{f: getattr(SPRING, f) for f in SPRING.__dataclass_fields__}, "deriv": fresh})
-    env = TrackingEnv(plant, reference="sine")
+    env = TrackingEnv(plant, reference="sine_fixed")
     task = env.task
     agent = agents.nmpc.make_nmpc(task.make_model(), task, agents.nmpc.NMPCConfig())  # no agents.make: cold
     before = compiled_signatures()
@@ -210,7 +210,7 @@ def test_negative_control_an_agent_built_without_warm_up_compiles_in_its_first_a
 
 # -- harness -------------------------------------------------------------------------------------
 def test_negative_seeds_are_refused_up_front(tmp_path, capsys):
-    cfg = EvalConfig(envs=(VDP,), references=("step",), seeds=(-1,), agents=(AgentSpec("pid"),), duration=0.1)
+    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(-1,), agents=(AgentSpec("pid"),), duration=0.1)
     with pytest.raises(ValueError, match=r"seeds must be integers >= 0.*\[-1\]"):
         evaluate(cfg, tmp_path / "run", agents.make)
     assert evaluate_main(["--envs", VDP, "--agents", "pid", "--seeds", "-1", "--out", str(tmp_path / "cli")]) == 2
@@ -230,7 +230,7 @@ def test_a_rerun_retries_failed_episodes(tmp_path):
             agent.act = act
         return agent
 
-    cfg = EvalConfig(envs=(VDP,), references=("step",), seeds=(0,), agents=(AgentSpec("pid"),), duration=0.1)
+    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), agents=(AgentSpec("pid"),), duration=0.1)
     rows = evaluate(cfg, tmp_path / "run", factory)
     assert [r["failed"] for r in rows] == ["True"] and (tmp_path / "run" / "failures").is_dir()
     calls["fail"] = False
@@ -241,19 +241,19 @@ def test_a_rerun_retries_failed_episodes(tmp_path):
 
 
 def test_metrics_columns_follow_the_plants_of_the_run(tmp_path):
-    one = EvalConfig(envs=(VDP,), references=("step",), seeds=(0,), agents=(AgentSpec("pid"),), duration=0.1)
+    one = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), agents=(AgentSpec("pid"),), duration=0.1)
     evaluate(one, tmp_path / "vdp", agents.make)
     header = next(csv.reader(open(tmp_path / "vdp" / "metrics.csv")))
     assert "rmse_0" in header and "rmse_1" not in header
     assert one.columns() == tuple(header)
-    two = EvalConfig(envs=(VDP, ARM), references=("step",), seeds=(0,), agents=(AgentSpec("pid"),), duration=0.1)
+    two = EvalConfig(envs=(VDP, ARM), references=("step_fixed",), seeds=(0,), agents=(AgentSpec("pid"),), duration=0.1)
     assert "rmse_1" in two.columns() and "effort_1" in two.columns()
 
 
 def test_the_writer_refuses_values_for_unknown_columns(tmp_path):
     from nmpc_gym.evaluation.runner import RunDirectory, RunDirectoryError
 
-    cfg = EvalConfig(envs=(VDP,), references=("step",), seeds=(0,), agents=(AgentSpec("pid"),), duration=0.1)
+    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), agents=(AgentSpec("pid"),), duration=0.1)
     rd = RunDirectory.open(tmp_path / "run", cfg)
     with pytest.raises(RunDirectoryError, match="rmse_1"):
         rd.write("k", {"agent": "pid", "rmse_1": 0.1}, None)
@@ -285,7 +285,7 @@ def test_a_shipped_env_refuses_another_plant():
 
 
 def test_agent_labels_that_collide_in_file_names_are_refused(tmp_path):
-    cfg = EvalConfig(envs=(VDP,), references=("step",), seeds=(0,), duration=0.1,
+    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), duration=0.1,
                      agents=(AgentSpec("pid", label="a b"), AgentSpec("pid", label="a_b")))
     with pytest.raises(ValueError, match="collide in the episode file names"):
         evaluate(cfg, tmp_path / "run", agents.make)

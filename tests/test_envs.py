@@ -54,7 +54,7 @@ def test_sb3_checker(env_id):
 
 
 @pytest.mark.parametrize("env_id", IDS)
-@pytest.mark.parametrize("reference", ["random", "irregular"])
+@pytest.mark.parametrize("reference", ["random", "irregular_fixed"])
 def test_same_seed_same_episode_bit_for_bit(env_id, reference):
     kw = dict(reference=reference, measurement_noise=0.01)
     a = rollout(gym.make(env_id, **kw), seed=7)
@@ -65,7 +65,7 @@ def test_same_seed_same_episode_bit_for_bit(env_id, reference):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_observation_layout_info_and_task(env_id):
-    env = gym.make(env_id, reference="irregular", preview=7)
+    env = gym.make(env_id, reference="irregular_fixed", preview=7)
     task = env.unwrapped.task
     obs, info = env.reset(seed=0)
     assert obs.shape == (task.obs_dim,) == env.observation_space.shape
@@ -121,7 +121,8 @@ def test_bad_kwargs(kwargs, match):
 
 
 def test_unknown_reference_fails_at_make():
-    valid = r"valid names: \['step', 'sine', 'irregular', 'random', 'circle', 'figure8'\]"
+    valid = (r"valid names: \['step', 'sine', 'irregular', 'random', 'step_fixed', 'sine_fixed', 'irregular_fixed', "
+             r"'circle', 'figure8'\]")
     with pytest.raises(ValueError, match=valid):
         gym.make("nmpc_gym/TwoLinkArm-v0", reference="spiral")
 
@@ -182,7 +183,7 @@ def test_arm_paths_and_user_urdf(tmp_path):
     p = dataclasses.replace(ArmParams(), l1=0.3, l2=0.25, lc1=0.15, lc2=0.12, m2=0.4, I1=0.01, I2=0.003)
     path = tmp_path / "lab_arm.urdf"
     path.write_text(arm_urdf(p))
-    env = gym.make("nmpc_gym/TwoLinkArm-v0", urdf=path, reference="step")
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", urdf=path, reference="step_fixed")
     assert env.unwrapped.params == p
     env.reset(seed=0)
     env.step(np.zeros(2))
@@ -199,8 +200,8 @@ def test_render_rgb_array(env_id):
 
 def test_render_human_with_pygame_shows_the_rgb_frame():
     pygame = pytest.importorskip("pygame")
-    human = gym.make("nmpc_gym/TwoLinkArm-v0", render_mode="human", reference="irregular")
-    rgb = gym.make("nmpc_gym/TwoLinkArm-v0", render_mode="rgb_array", reference="irregular")
+    human = gym.make("nmpc_gym/TwoLinkArm-v0", render_mode="human", reference="irregular_fixed")
+    rgb = gym.make("nmpc_gym/TwoLinkArm-v0", render_mode="rgb_array", reference="irregular_fixed")
     for env in (human, rgb):
         env.reset(seed=0)
         env.step(np.array([30.0, -10.0]))
@@ -213,7 +214,7 @@ def test_render_human_with_pygame_shows_the_rgb_frame():
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_make_vec(env_id):
-    envs = gym.make_vec(env_id, num_envs=2, reference="irregular")
+    envs = gym.make_vec(env_id, num_envs=2, reference="irregular_fixed")
     obs, _ = envs.reset(seed=3)
     assert obs.shape == (2,) + gym.make(env_id).observation_space.shape
     obs, rew, term, trunc, info = envs.step(np.zeros((2,) + envs.single_action_space.shape))
@@ -223,7 +224,7 @@ def test_make_vec(env_id):
 
 @pytest.mark.filterwarnings("ignore:.*(symmetric and normalized|dtype float64)")  # the accepted two (above)
 def test_domain_randomisation_draws_the_true_plant_per_reset_from_the_seed():
-    kw = dict(randomize={"m2": (0.7, 1.3), "b1": (0.5, 2.0)}, reference="step")
+    kw = dict(randomize={"m2": (0.7, 1.3), "b1": (0.5, 2.0)}, reference="step_fixed")
     env = gym.make("nmpc_gym/TwoLinkArm-v0", **kw)
     nominal = env.unwrapped.task.params
     draws = []
@@ -235,7 +236,7 @@ def test_domain_randomisation_draws_the_true_plant_per_reset_from_the_seed():
         draws.append((p.m2, p.b1))
     assert draws[0] == draws[2] and draws[0] != draws[1]
     # the drawn plant is the one simulated: the same torques move the arm differently than the nominal plant
-    env_nominal = gym.make("nmpc_gym/TwoLinkArm-v0", reference="step")
+    env_nominal = gym.make("nmpc_gym/TwoLinkArm-v0", reference="step_fixed")
     a = rollout(gym.make("nmpc_gym/TwoLinkArm-v0", **kw), seed=1)
     b = rollout(env_nominal, seed=1)
     assert a.shape == b.shape and not np.array_equal(a, b)
@@ -262,14 +263,15 @@ def test_bad_randomize_arguments(randomize, match):
 
 
 def test_reference_mixture_draws_named_references_with_their_weights():
-    env = gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step": 1.0, "sine": 0.0, "figure8": 3.0}, duration=0.05)
+    env = gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step_fixed": 1.0, "sine_fixed": 0.0, "figure8": 3.0},
+                   duration=0.05)
     names = [env.reset(seed=s)[1]["reference_name"] for s in range(200)]
-    assert set(names) == {"step", "figure8"} and 0.65 < names.count("figure8") / 200 < 0.85
+    assert set(names) == {"step_fixed", "figure8"} and 0.65 < names.count("figure8") / 200 < 0.85
     assert names[:5] == [env.reset(seed=s)[1]["reference_name"] for s in range(5)]  # from the seed
     with pytest.raises(ValueError, match=r"unknown names \['spiral'\]"):
-        gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step": 1.0, "spiral": 1.0})
+        gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step_fixed": 1.0, "spiral": 1.0})
     with pytest.raises(ValueError, match="weight > 0"):
-        gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step": 0.0})
+        gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step_fixed": 0.0})
 
 
 @pytest.mark.parametrize("env_id", ["nmpc_gym/InvertedPendulum-v0", "nmpc_gym/TwoLinkArm-v0"])
@@ -278,7 +280,7 @@ def test_latency_applies_each_input_later_on_the_integration_sub_steps(env_id):
     U = np.random.default_rng(0).uniform(-1, 1, (40, nu)) * 15
 
     def states(latency, shift=0):
-        env = gym.make(env_id, latency=latency, reference="step")
+        env = gym.make(env_id, latency=latency, reference="step_fixed")
         env.reset(seed=0)
         return np.array([env.step(U[k - shift] if k >= shift else np.zeros(nu))[4]["state"] for k in range(40)])
 
@@ -293,7 +295,7 @@ def test_latency_applies_each_input_later_on_the_integration_sub_steps(env_id):
 
 
 def test_an_overtaken_input_is_never_applied():
-    env = gym.make("nmpc_gym/VanDerPol-v0", reference="step", initial_state_range=0.0).unwrapped
+    env = gym.make("nmpc_gym/VanDerPol-v0", reference="step_fixed", initial_state_range=0.0).unwrapped
     env.reset(seed=0)
     env.set_latency(0.025)  # due 2.5 periods later ...
     env.step(np.array([10.0]))

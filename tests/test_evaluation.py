@@ -1,5 +1,6 @@
 import csv
 import json
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -16,7 +17,7 @@ VDP, ARM = "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0"
 
 
 def small_config(**kw):
-    base = dict(envs=(VDP,), references=("step",), seeds=(0, 1), agents=(AgentSpec("pid"), AgentSpec("snmpc")),
+    base = dict(envs=(VDP,), references=("step_fixed",), seeds=(0, 1), agents=(AgentSpec("pid"), AgentSpec("snmpc")),
                 duration=0.3)
     base.update(kw)
     return EvalConfig(**base)
@@ -38,7 +39,7 @@ def flaky_factory(name, env, model_params=None, **options):
 
 
 def test_rollout_records_the_episode():
-    env = gym.make(ARM, reference="irregular", duration=0.2)
+    env = gym.make(ARM, reference="irregular_fixed", duration=0.2)
     agent = agents.make("nmpc", env)
     assert isinstance(agent, Agent)
     ep = rollout(env, agent, seed=3)
@@ -134,8 +135,8 @@ def test_unwritable_out_gives_a_clear_error(tmp_path):
 
 def test_command_line_runs_the_matrix_and_reports(tmp_path, capsys):
     out = tmp_path / "cli"
-    argv = ["--envs", VDP, ARM, "--agents", "nmpc", "pid", "--references", "step", "irregular", "--seeds", "0",
-            "--mismatch", "1.0", "1.2", "--duration", "0.6", "--workers", "1", "--out", str(out)]
+    argv = ["--envs", VDP, ARM, "--agents", "nmpc", "pid", "--references", "step_fixed", "irregular_fixed",
+            "--seeds", "0", "--mismatch", "1.0", "1.2", "--duration", "0.6", "--workers", "1", "--out", str(out)]
     assert evaluate_main(argv) == 0
     text = capsys.readouterr().out
     assert "nmpc model x1.2" in text and "Compute time" in text
@@ -143,7 +144,8 @@ def test_command_line_runs_the_matrix_and_reports(tmp_path, capsys):
     assert len(rows) == 2 * 2 * 3  # envs x references x (nmpc, nmpc x1.2, pid)
     assert {r["agent"] for r in rows} == {"nmpc", "nmpc model x1.2", "pid"}
     assert (out / "summary.md").is_file() and (out / "figures" / "compute_time.png").is_file()
-    assert (out / "figures" / "TwoLinkArm-v0_irregular.png").is_file() and (out / "figures" / "frontier.png").is_file()
+    assert (out / "figures" / "TwoLinkArm-v0_irregular_fixed.png").is_file()
+    assert (out / "figures" / "frontier.png").is_file()
     assert evaluate_main(argv) == 0  # resumes: nothing left to do
     assert len(list(csv.DictReader(open(out / "metrics.csv")))) == 12
 
@@ -170,8 +172,8 @@ def test_frontier_points_average_references_then_take_the_median_compute_time():
     def row(agent, ref, nrmse, ct):
         return {"env": VDP, "agent": agent, "reference": ref, "nrmse_worst": str(nrmse), "ct_p50_ms": str(ct)}
 
-    rows = [row("a", "sine", 0.1, 1.0), row("a", "sine", 0.3, 3.0), row("a", "irregular", 0.4, 2.0),
-            row("a", "step", "nan", 5.0), row("b", "sine", 1.0, 0.1)]
+    rows = [row("a", "sine_fixed", 0.1, 1.0), row("a", "sine_fixed", 0.3, 3.0), row("a", "irregular_fixed", 0.4, 2.0),
+            row("a", "step_fixed", "nan", 5.0), row("b", "sine_fixed", 1.0, 0.1)]
     pts = frontier_points(rows)[VDP]
     ct, mean, lo, hi = pts["a"]
     assert ct == 2.5 and mean == pytest.approx(0.3) and (lo, hi) == (pytest.approx(0.2), 0.4)
@@ -179,7 +181,7 @@ def test_frontier_points_average_references_then_take_the_median_compute_time():
 
 
 def test_latency_in_the_harness(tmp_path):
-    base = dict(envs=(VDP,), references=("sine",), seeds=(0,), agents=(AgentSpec("nmpc"),), duration=1.0)
+    base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), agents=(AgentSpec("nmpc"),), duration=1.0)
     rows = {lat: evaluate(EvalConfig(latency=lat, **base), tmp_path / lat.replace(":", "_"), agents.make)[0]
             for lat in ("0", "fixed:0.02", "measured")}
     assert float(rows["fixed:0.02"]["nrmse_worst"]) > 1.2 * float(rows["0"]["nrmse_worst"])  # 2 periods late
@@ -188,3 +190,17 @@ def test_latency_in_the_harness(tmp_path):
     for bad in ("0.003", "fixed:-1", "fixed:x", "late"):
         with pytest.raises(ValueError, match="latency must be"):
             evaluate(EvalConfig(latency=bad, **base), tmp_path / "bad", agents.make)
+
+
+def test_summary_reports_bootstrap_confidence_intervals():
+    from nmpc_gym.evaluation.report import summary_markdown
+
+    rows = [{"env": VDP, "agent": "a", "reference": "sine", "failed": "False", "diverged": "False",
+             "nrmse_worst": str(v), "rmse_worst": "0.1", "max_error_0": "0.2", "effort_0": "1.0",
+             "ct_p50_ms": "0.1", "ct_p95_ms": "0.2", "ct_max_ms": "0.3", "deadline_misses": "0"}
+            for v in (0.10, 0.20, 0.40, 0.35, 0.15)]
+    text = summary_markdown(rows)
+    line = next(x for x in text.splitlines() if x.startswith("| a |"))
+    mean, lo, hi = re.match(r"\| a \| ([\d.]+) \[([\d.]+), ([\d.]+)\]", line).groups()
+    assert float(mean) == pytest.approx(0.24, abs=1e-3) and 0.1 <= float(lo) < 0.24 < float(hi) <= 0.4
+    assert "95 % bootstrap" in text

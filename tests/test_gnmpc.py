@@ -74,7 +74,7 @@ def test_with_active_limits_it_is_the_box_constrained_qp_solution():
 
 
 def test_contract_pickling_determinism_and_fallback():
-    env = gym.make(ARM, reference="irregular", duration=0.3)
+    env = gym.make(ARM, reference="irregular_fixed", duration=0.3)
     agent = agents.make("gnmpc", env)
     assert agents.is_model_based("gnmpc") and "iterations" in agents.options_of("gnmpc")
     obs, _ = env.reset(seed=0)
@@ -106,7 +106,8 @@ def test_bad_options(options, match):
 # measured nRMSE, seed 0: gnmpc equals rti/nlmpc to the digits shown (pendulum sine < 1e-5, irregular 0.0222;
 # Van der Pol 0.0024, 0.0361; arm 6e-5, 0.0285)
 @pytest.mark.parametrize("env_id,reference,measured", [
-    (PEND, "irregular", 0.0222), (VDP, "sine", 0.00237), (VDP, "irregular", 0.0361), (ARM, "irregular", 0.0285)])
+    (PEND, "irregular_fixed", 0.0222), (VDP, "sine_fixed", 0.00237),
+    (VDP, "irregular_fixed", 0.0361), (ARM, "irregular_fixed", 0.0285)])
 def test_gnmpc_tracks_as_the_full_nmpc(env_id, reference, measured):
     y, r, _, terminated, flags = episode(env_id, "gnmpc", reference=reference)
     assert not terminated and not any(flags)

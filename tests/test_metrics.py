@@ -51,3 +51,19 @@ def test_effort_variation_saturation_and_compute_stats():
     st = M.compute_stats(np.array([0.001, 0.002, 0.003, 0.02]), 0.01)
     assert st["ct_p50_ms"] == pytest.approx(2.5) and st["ct_max_ms"] == pytest.approx(20.0)
     assert st["deadline_misses"] == 1
+
+
+def test_bootstrap_ci_agrees_with_the_normal_interval_for_a_large_sample():
+    from nmpc_gym.evaluation.metrics import bootstrap_ci
+
+    a = np.random.default_rng(5).normal(2.0, 0.5, 400)
+    mean, lo, hi = bootstrap_ci(a)
+    half = 1.96 * a.std(ddof=1) / np.sqrt(a.size)  # the textbook interval, an independent reference
+    assert mean == pytest.approx(a.mean()) and lo < mean < hi
+    assert (hi - lo) / 2 == pytest.approx(half, rel=0.1)
+    assert bootstrap_ci(a) == (mean, lo, hi)  # reproducible
+    assert bootstrap_ci(np.array([0.3])) == (0.3, 0.3, 0.3)
+    assert bootstrap_ci(np.array([0.3, 0.3, np.nan])) == (0.3, 0.3, 0.3)
+    assert all(np.isnan(bootstrap_ci(np.array([np.nan]))))
+    m, lo5, hi5 = bootstrap_ci(np.array([0.1, 0.2, 0.4, 0.35, 0.15]))  # five seeds: a finite, honest interval
+    assert 0.1 <= lo5 < m < hi5 <= 0.4

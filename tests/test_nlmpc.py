@@ -48,7 +48,7 @@ def test_discretisations_agree_across_sub_steps():
 # -- agent contract ------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", ["nlmpc", "rti"])
 def test_contract_limits_info_determinism_and_pickling(name):
-    env = gym.make(ARM_ID, reference="irregular", duration=0.3)
+    env = gym.make(ARM_ID, reference="irregular_fixed", duration=0.3)
     agent = agents.make(name, env)
     assert agents.is_model_based(name) and "horizon" in agents.options_of(name)
     us = []
@@ -73,7 +73,7 @@ def test_contract_limits_info_determinism_and_pickling(name):
 
 @pytest.mark.parametrize("name", ["nlmpc", "rti"])
 def test_a_solver_failure_falls_back_to_the_last_input(name):
-    env = gym.make(PEND, reference="sine")
+    env = gym.make(PEND, reference="sine_fixed")
     agent = agents.make(name, env)
     obs, _ = env.reset(seed=0)
     agent.reset()
@@ -88,7 +88,7 @@ def test_a_solver_failure_falls_back_to_the_last_input(name):
 
 
 def test_ipopt_status_is_checked():
-    env = gym.make(PEND, reference="sine")
+    env = gym.make(PEND, reference="sine_fixed")
     agent = agents.make("nlmpc", env, max_iter=1)
     obs, _ = env.reset(seed=0)
     agent.reset()
@@ -118,16 +118,16 @@ def test_a_plant_without_a_symbolic_model_is_refused():
 # -- what they must show -------------------------------------------------------------------------
 def test_rti_tracks_a_pendulum_sine_far_better_than_nmpc_and_equals_nlmpc():
     # measured nRMSE (seed 0, 6 s): nMPC 0.0060, nlmpc and rti < 1e-5
-    nmpc = worst_nrmse(*episode(PEND, "nmpc", reference="sine")[:2])
-    y_rti, r, u_rti, *_ = episode(PEND, "rti", reference="sine")
-    y_nl, _, u_nl, *_ = episode(PEND, "nlmpc", reference="sine")
+    nmpc = worst_nrmse(*episode(PEND, "nmpc", reference="sine_fixed")[:2])
+    y_rti, r, u_rti, *_ = episode(PEND, "rti", reference="sine_fixed")
+    y_nl, _, u_nl, *_ = episode(PEND, "nlmpc", reference="sine_fixed")
     assert worst_nrmse(y_rti, r) < 0.01 * nmpc and worst_nrmse(y_nl, r) < 0.01 * nmpc
     assert np.abs(u_rti - u_nl).max() < 1e-3 * 20.0  # one real-time iteration suffices here
 
 
 def test_task_cost_agent_has_the_lowest_episode_cost_on_a_pendulum_sine():
     def cost(name, **options):
-        env = gym.make(PEND, reference="sine")
+        env = gym.make(PEND, reference="sine_fixed")
         agent = agents.make(name, env, **options)
         obs, _ = env.reset(seed=0)
         agent.reset()
@@ -153,8 +153,8 @@ def test_rti_is_offset_free_with_a_wrong_model_thanks_to_the_disturbance_estimat
 @pytest.mark.parametrize("env_id", IDS)
 def test_full_nmpc_beats_nmpc_on_sine_and_rti_matches_it(env_id):
     # measured nRMSE on sine (seed 0): nMPC 0.0060 / 0.0448 / 0.0075, nlmpc < 1e-5 / 0.0024 / 6e-5
-    nmpc = worst_nrmse(*episode(env_id, "nmpc", reference="sine")[:2])
-    y, r, u_nl, *_ = episode(env_id, "nlmpc", reference="sine")
+    nmpc = worst_nrmse(*episode(env_id, "nmpc", reference="sine_fixed")[:2])
+    y, r, u_nl, *_ = episode(env_id, "nlmpc", reference="sine_fixed")
     assert worst_nrmse(y, r) <= 0.2 * nmpc
-    y, r, u_rti, *_ = episode(env_id, "rti", reference="sine")
+    y, r, u_rti, *_ = episode(env_id, "rti", reference="sine_fixed")
     assert worst_nrmse(y, r) <= 0.2 * nmpc

@@ -34,7 +34,7 @@ def nrmse(name, reference, seed=0, **options):
 
 
 def test_registered_env_passes_the_checker_and_knows_its_plant():
-    env = gym.make(ENV_ID, reference="sine", render_mode="rgb_array")
+    env = gym.make(ENV_ID, reference="sine_fixed", render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*(symmetric and normalized|dtype float64).*")
         check_env(env.unwrapped)
@@ -47,8 +47,8 @@ def test_registered_env_passes_the_checker_and_knows_its_plant():
 # Measured (seed 0): sine PID 0.695, nMPC 0.0019, SnMPC 0.0138, PIDnMPC 0.0464;
 # irregular PID 0.606, nMPC 0.031, SnMPC 0.063, PIDnMPC 0.079. Thresholds: measured x 1.25.
 @pytest.mark.parametrize("reference,expected", [
-    ("sine", {"pid": 0.695, "nmpc": 0.0019, "snmpc": 0.0138, "pidnmpc": 0.0464}),
-    ("irregular", {"pid": 0.606, "nmpc": 0.031, "snmpc": 0.063, "pidnmpc": 0.079}),
+    ("sine_fixed", {"pid": 0.695, "nmpc": 0.0019, "snmpc": 0.0138, "pidnmpc": 0.0464}),
+    ("irregular_fixed", {"pid": 0.606, "nmpc": 0.031, "snmpc": 0.063, "pidnmpc": 0.079}),
 ])
 def test_every_mpc_agent_tracks_the_new_plant_far_better_than_pid(reference, expected):
     got = {name: nrmse(name, reference) for name in expected}
@@ -59,7 +59,7 @@ def test_every_mpc_agent_tracks_the_new_plant_far_better_than_pid(reference, exp
 
 
 def test_the_harness_runs_the_new_plant_with_mismatch(tmp_path):
-    config = EvalConfig(envs=(ENV_ID,), references=("sine",), seeds=(0, 1),
+    config = EvalConfig(envs=(ENV_ID,), references=("sine_fixed",), seeds=(0, 1),
                         agents=(AgentSpec("pid"), AgentSpec("nmpc"), AgentSpec("nmpc", mismatch=1.3)), duration=2.0)
     rows = evaluate(config, tmp_path / "run", agents.make, workers=2)
     assert len(rows) == 6 and not any(r["failed"] == "True" for r in rows)

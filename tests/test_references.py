@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
 
-from nmpc_gym.references import BASE_REFERENCES, ReferenceProfile, build_reference, irregular
+import gymnasium as gym
+
+import nmpc_gym  # noqa: F401
+from nmpc_gym.references import BASE_REFERENCES, FAMILIES, ReferenceProfile, build_reference, irregular
 
 PROFILE = ReferenceProfile(operating_point=(0.1,), amplitude=(0.5,), start=(0.0,), step_size=(0.4,))
 T = 0.01 * np.arange(700)
@@ -15,15 +18,69 @@ def test_irregular_formula():
     t = np.array([0.0, 0.5, 1.7, 3.3])
     expected = 0.1 + 0.5 * (0.6 * np.sin(2 * np.pi * 0.3 * t) + 0.3 * np.sin(2 * np.pi * 0.9 * t + 1)
                             + 0.1 * np.sign(np.sin(2 * np.pi * 0.2 * t)))
-    np.testing.assert_allclose(build_reference("irregular", t, PROFILE, rng())[:, 0], expected)
+    np.testing.assert_allclose(build_reference("irregular_fixed", t, PROFILE, rng())[:, 0], expected)
     assert irregular(np.zeros(1))[0] == pytest.approx(0.3 * np.sin(1.0))
 
 
 def test_step_and_sine():
-    r = build_reference("step", T, PROFILE, rng())[:, 0]
+    r = build_reference("step_fixed", T, PROFILE, rng())[:, 0]
     assert np.all(r[T < 0.2] == 0.0) and np.all(r[T >= 0.2] == pytest.approx(0.4))
-    s = build_reference("sine", T, PROFILE, rng())[:, 0]
+    s = build_reference("sine_fixed", T, PROFILE, rng())[:, 0]
     np.testing.assert_allclose(s, 0.1 + 0.5 * np.sin(2 * np.pi * 0.5 * T))
+
+
+@pytest.mark.parametrize("name", FAMILIES)
+def test_families_are_seeded_and_varied(name):
+    """A seed picks a member: same seed, same reference; 20 seeds, 20 different references."""
+    a = build_reference(name, T, PROFILE, rng(3))
+    np.testing.assert_array_equal(a, build_reference(name, T, PROFILE, rng(3)))
+    members = {build_reference(name, T, PROFILE, rng(s)).tobytes() for s in range(20)}
+    assert len(members) == 20
+
+
+def test_family_ranges():
+    """Members follow the documented ranges and stay in the envelope of the fixed member."""
+    for s in range(200):
+        step = build_reference("step", T, PROFILE, rng(s))[:, 0]
+        jump = np.nonzero(np.diff(step))[0]
+        assert len(jump) == 1 and 0.2 <= T[jump[0] + 1] <= 1.0 + 0.01 and step[0] == 0.0
+        assert 0.5 * 0.4 - 1e-12 <= abs(step[-1]) <= 0.4 + 1e-12
+        sine = build_reference("sine", T, PROFILE, rng(s))[:, 0]
+        assert np.all(np.abs(sine - 0.1) <= 0.5 + 1e-12) and np.ptp(sine) > 0.9  # full amplitude over 7 s
+        irr = build_reference("irregular", T, PROFILE, rng(s))[:, 0]
+        assert np.all(np.abs(irr - 0.1) <= 0.5 + 1e-12)
+    signs = {np.sign(build_reference("step", T, PROFILE, rng(s))[-1, 0]) for s in range(20)}
+    assert signs == {-1.0, 1.0}
+
+
+def test_the_sine_family_has_a_frequency_band_and_random_phase():
+    t = 0.001 * np.arange(20000)  # 20 s
+    freqs, phases = [], []
+    for s in range(50):
+        r = build_reference("sine", t, PROFILE, rng(s))[:, 0] - 0.1
+        spectrum = np.abs(np.fft.rfft(r))
+        freqs.append(np.fft.rfftfreq(len(t), 0.001)[np.argmax(spectrum)])
+        phases.append(np.arcsin(np.clip(r[0] / 0.5, -1, 1)))
+    assert 0.25 - 0.05 <= min(freqs) < 0.35 and 0.65 < max(freqs) <= 0.75 + 0.05  # 0.5 Hz x U(0.5, 1.5)
+    assert np.ptp(phases) > 2.5
+
+
+@pytest.mark.parametrize("env_id", ["nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0"])
+def test_families_in_the_env_follow_the_seed(env_id):
+    env = gym.make(env_id, reference="irregular", duration=1.0)
+    refs = [env.unwrapped._ref.copy() for s in (0, 0, 1) if env.reset(seed=s)]
+    np.testing.assert_array_equal(refs[0], refs[1])
+    assert not np.array_equal(refs[0], refs[2])
+    fixed = gym.make(env_id, reference="irregular_fixed", duration=1.0)
+    for s in (0, 1):
+        fixed.reset(seed=s)
+        ref = fixed.unwrapped._ref.copy()
+    fixed.reset(seed=0)
+    np.testing.assert_array_equal(ref, fixed.unwrapped._ref)  # the fixed member ignores the seed
+    for name in ("step", "sine", "irregular"):  # no member leaves the output limits (reset would raise)
+        env = gym.make(env_id, reference=name, duration=1.0)
+        for s in range(100):
+            env.reset(seed=s)
 
 
 def test_random_is_seeded_bounded_and_varied():

@@ -24,7 +24,7 @@ CASES = [f"{a} {e}" for e in nmpc_gym.ENV_IDS for a in AGENTS]
 
 def measure(case: str) -> dict:
     name, env_id = case.split()
-    env = gym.make(env_id, reference="irregular")
+    env = gym.make(env_id, reference="irregular_fixed")
     m = episode_metrics(rollout(env, agents.make(name, env), seed=0), step=False)
     return {"nrmse_worst": round(m["nrmse_worst"], 6), "diverged": m["diverged"]}
 
@@ -41,7 +41,7 @@ def test_closed_loop_regression(case):
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     values = {case: measure(case) for case in CASES}
-    DATA.write_text(json.dumps({"about": "worst-output nRMSE after 0.5 s, 'irregular' reference, seed 0, perfect "
+    DATA.write_text(json.dumps({"about": "worst-output nRMSE after 0.5 s, 'irregular_fixed' reference, seed 0, perfect "
                                          "model (tests/test_regression.py)", "tolerance_rel": 0.02,
                                 "values": values}, indent=1) + "\n")
     print(f"wrote {DATA}: {np.round([v['nrmse_worst'] for v in values.values()], 3).tolist()}")

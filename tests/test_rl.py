@@ -54,7 +54,7 @@ def test_rl_agents_reject_model_params_and_unknown_options():
 @pytest.mark.parametrize("env_id", IDS)
 def test_pretrained_sac_loads_and_acts(env_id):
     assert default_model_path("sac", env_id).is_file(), "the package ships a SAC model per env"
-    env = gym.make(env_id, reference="irregular")
+    env = gym.make(env_id, reference="irregular_fixed")
     agent = agents.make("sac", env)
     assert isinstance(agent, Agent)
     obs, _ = env.reset(seed=0)

@@ -35,11 +35,13 @@ class InvertedPendulumEnv(TrackingEnv):
     bounds or becomes non-finite (``info["diverged"]``).
 
     ## Arguments
-    ``params`` (PendulumParams), ``reference`` ("random" (default), "step", "sine", "irregular", a
-    callable r(t) or an array), ``preview`` (50), ``dt`` (0.01 s), ``substeps`` (2), ``duration`` (6 s),
+    ``params`` (PendulumParams), ``reference`` (the seeded families "random" (default), "step", "sine",
+    "irregular"; the fixed "step_fixed", "sine_fixed", "irregular_fixed"; a mixture; a callable r(t) or an
+    array), ``preview`` (50), ``dt`` (0.01 s), ``substeps`` (2), ``duration`` (6 s),
     ``initial_state_range``, ``measurement_noise`` (std per state), ``input_disturbance`` (N m, added
     from ``disturbance_start``), ``render_mode`` ("rgb_array" or "human").
-    Named references: step 0 -> 0.5 rad at 0.2 s; sine 0.5 sin(2 pi 0.5 t); irregular with A = 0.5.
+    Fixed references: step 0 -> 0.5 rad at 0.2 s; sine 0.5 sin(2 pi 0.5 t); irregular with A = 0.5; the
+    families draw sizes, times, frequencies and phases around them (``nmpc_gym.references``).
 
     ## Version History
     * v0: initial version.

@@ -32,8 +32,8 @@ class VanDerPolEnv(TrackingEnv):
     Truncation after ``duration`` (6 s); termination when the state leaves its bounds.
 
     ## Arguments
-    As InvertedPendulum-v0, with ``params`` a VanDerPolParams. Named references: step 0.5 -> 1.0 at
-    0.2 s; sine sin(2 pi 0.5 t); irregular with A = 1; random levels in [-1, 1].
+    As InvertedPendulum-v0, with ``params`` a VanDerPolParams. Fixed references: step 0.5 -> 1.0 at
+    0.2 s; sine sin(2 pi 0.5 t); irregular with A = 1; random levels in [-1, 1] (families as for the pendulum).
 
     ## Version History
     * v0: initial version.

@@ -101,6 +101,30 @@ def compute_stats(ct: np.ndarray, dt: float) -> dict[str, float]:
             "ct_max_ms": float(ct.max() * 1e3), "deadline_misses": int(np.sum(ct > dt))}
 
 
+def bootstrap_ci(values: np.ndarray, confidence: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high): the mean and its bootstrap confidence interval (scipy, BCa, 9999 resamples).
+
+    Non-finite values are dropped; NaNs for no values; the interval collapses to the mean for one value or
+    identical values. Deterministic (the resampling generator is seeded), so a summary is reproducible.
+    """
+    from scipy.stats import bootstrap
+
+    a = np.asarray(values, float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return np.nan, np.nan, np.nan
+    mean = float(a.mean())
+    if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(mean)):
+        return mean, mean, mean
+    with np.errstate(all="ignore"):
+        for method in ("BCa", "percentile"):  # BCa can be undefined for tiny samples
+            ci = bootstrap((a,), np.mean, confidence_level=confidence, method=method,
+                           rng=np.random.default_rng(0)).confidence_interval
+            if np.isfinite(ci.low) and np.isfinite(ci.high):
+                return mean, float(ci.low), float(ci.high)
+    return mean, float(a.min()), float(a.max())
+
+
 PER_OUTPUT = ("rmse", "nrmse", "iae", "ise", "itae", "max_error", "overshoot_pct", "rise_time", "settling_time")
 PER_INPUT = ("effort", "total_variation", "saturation")
 

@@ -11,7 +11,9 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
+from nmpc_gym.evaluation.metrics import bootstrap_ci
 from nmpc_gym.evaluation.runner import episode_key, spec_from_json
+from nmpc_gym.references import STEPS
 
 # (column, header, format) of the summary tables
 TRACKING = (("nrmse_worst", "nRMSE (worst output)", "{:.3f}"), ("rmse_worst", "RMSE (worst)", "{:.4f}"),
@@ -34,15 +36,17 @@ def _num(v: str) -> float:
         return math.nan
 
 
-def mean_std(values: list[float], fmt: str) -> str:
-    a = np.array([v for v in values if math.isfinite(v)])
-    if a.size == 0:
+def mean_ci(values: list[float], fmt: str) -> str:
+    """'mean [low, high]' with the 95 % bootstrap interval of the mean; the mean alone for one value."""
+    finite = [v for v in values if math.isfinite(v)]
+    if not finite:
         return "n/a"
-    return f"{fmt.format(a.mean())} ± {fmt.format(a.std())}" if a.size > 1 else fmt.format(a.mean())
+    mean, lo, hi = bootstrap_ci(np.array(finite))
+    return f"{fmt.format(mean)} [{fmt.format(lo)}, {fmt.format(hi)}]" if len(finite) > 1 else fmt.format(mean)
 
 
 def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str], str] | None = None) -> str:
-    """mean ± std over seeds per agent x env x reference, compute cost per agent x env.
+    """Mean [95 % CI] over seeds per agent x env x reference, compute cost per agent x env.
 
     ``training`` adds a "training cost" column to the compute table: {(agent, env): text}.
     """
@@ -53,12 +57,13 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
     refs = list(dict.fromkeys(r["reference"] for r in rows))
     agents = list(dict.fromkeys(r["agent"] for r in rows))
     lines = ["# Evaluation summary", "",
-             "Mean ± std over seeds. nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
+             "Mean over seeds [95 % bootstrap confidence interval of the mean]. "
+             "nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
              "where r is constant then); tracking metrics use the true outputs.", ""]
     for env in envs:
         lines += [f"## {env}", ""]
         for ref in refs:
-            cols = STEP if ref == "step" else TRACKING
+            cols = STEP if ref in STEPS else TRACKING
             lines += [f"### {ref}", "", "| agent | " + " | ".join(c[1] for c in cols) + " | failed/diverged |",
                       "|---" * (len(cols) + 2) + "|"]
             for agent in agents:
@@ -66,7 +71,7 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
                 if not g:
                     continue
                 ok = [r for r in g if r["failed"] != "True"]
-                cells = [mean_std([_num(r[c]) for r in ok], f) for c, _, f in cols]
+                cells = [mean_ci([_num(r[c]) for r in ok], f) for c, _, f in cols]
                 bad = f"{sum(r['failed'] == 'True' for r in g)}/{sum(r.get('diverged') == 'True' for r in ok)}"
                 lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
             lines.append("")
@@ -79,7 +84,7 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
             g = [r for ref in refs for r in groups.get((env, ref, agent), []) if r["failed"] != "True"]
             if not g:
                 continue
-            cells = [mean_std([_num(r[c]) for r in g], f) for c, _, f in COMPUTE]
+            cells = [mean_ci([_num(r[c]) for r in g], f) for c, _, f in COMPUTE]
             lines.append(f"| {agent} | {env} | " + " | ".join(cells) + f" | {training.get((agent, env), '')} |")
     return "\n".join(lines) + "\n"
 

@@ -28,6 +28,7 @@ from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.evaluation.episode import Episode, rollout
 from nmpc_gym.evaluation.metrics import PER_INPUT, PER_OUTPUT, episode_metrics
 from nmpc_gym.evaluation.provenance import git_commit, versions
+from nmpc_gym.references import STEPS
 
 ID_COLUMNS = ("agent", "env", "reference", "seed", "spec", "failed", "error")
 SCALAR_COLUMNS = ("nrmse_worst", "rmse_worst", "return", "steps", "fallbacks", "diverged", "ct_p50_ms", "ct_p95_ms",
@@ -192,7 +193,7 @@ def run_job(job: tuple[str, str, int, AgentSpec], config: EvalConfig,
         env = make_env(env_id, reference, spec, config)
         agent = agent_factory(spec.agent, env, model_params=model_params(env, spec), **dict(spec.options))
         ep = rollout(env, agent, seed, measured_latency=parse_latency(config.latency)[0] == "measured")
-        row.update(episode_metrics(ep, step=reference == "step"))
+        row.update(episode_metrics(ep, step=reference in STEPS))
         return row, ep
     except Exception as exc:  # one failing episode must not stop the others
         row.update(failed=True, error=f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500])
@@ -361,7 +362,7 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
                                         "nothing was changed") from None
             row = {"agent": job[3].name, "env": job[0], "reference": job[1], "seed": job[2], "failed": False,
                    "error": "", "spec": json.dumps(dataclasses.asdict(job[3]), default=list)}
-            row.update(episode_metrics(ep, step=job[1] == "step"))
+            row.update(episode_metrics(ep, step=job[1] in STEPS))
             rd.write(key, row, None)
             if progress:
                 progress(row)

@@ -97,7 +97,8 @@ class Plant:
         initial_state_range: half-widths of the uniform initial-state distribution.
         state_limit: |x_i| beyond this is divergence (episode terminates).
         output_weights, input_weights: stage cost sum(Q (y - r)^2) + sum(R u^2); reward = -cost.
-        references: shapes of the named references ("step", "sine", "irregular", "random").
+        references: shapes of the named references (the families "step", "sine", "irregular", "random"
+            and their fixed members).
         pid_gains: default (kp, ki, kd), one value per output/input channel.
         rl_state_scale, rl_error_scale: RL feature scaling (state / scale, tracking error / scale).
         mismatch_field: the params field that "model mismatch" scales by default.
