@@ -42,7 +42,7 @@ def evaluate_parser() -> argparse.ArgumentParser:
 
 def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
     """{(agent label, env): "N steps, S s on this machine"} for the RL agents of a run (from model metadata)."""
-    from agents.rl import ALGOS, default_model_path, read_metadata
+    from agents.rl import ALGOS, default_model_path, read_metadata, training_cost
 
     out = {}
     for spec in config.agents:
@@ -54,8 +54,7 @@ def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
                 meta = read_metadata(Path(path))
             except (ValueError, OSError):
                 continue
-            out[(spec.name, env_id)] = (f"{meta['steps'] / 1000:.0f}k steps, {meta['train_wall_s']:.0f} s "
-                                        f"({meta['threads']} thread)")
+            out[(spec.name, env_id)] = training_cost(meta)
     return out
 
 
@@ -119,11 +118,11 @@ def train_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="nmpc-gym-train", description="Train an SB3 agent on an nmpc_gym env.")
     p.add_argument("--env", required=True, help=f"env id, one of {list(nmpc_gym.ENV_IDS)}")
     p.add_argument("--algo", default="sac", help=f"algorithm, one of {list(ALGOS)} (default sac)")
-    p.add_argument("--steps", type=int, default=None, help=f"environment steps (default per env: {DEFAULT_STEPS})")
+    p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-envs", type=int, default=1, help="parallel training envs (default 1)")
-    p.add_argument("--eval-freq", type=int, default=10000, help="steps between evaluations (default 10000)")
-    p.add_argument("--checkpoint-freq", type=int, default=10000, help="steps between checkpoints")
+    p.add_argument("--eval-freq", type=int, default=10000, help="steps between validations (default 10000)")
+    p.add_argument("--checkpoint-freq", type=int, default=50000, help="steps between checkpoints (default 50000)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for small MLPs)")
     p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory (needs tensorboard)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="output directory (default runs/train)")

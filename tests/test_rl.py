@@ -8,7 +8,7 @@ pytest.importorskip("stable_baselines3")
 
 import agents  # noqa: E402
 import nmpc_gym  # noqa: E402
-from agents.rl import Features, RLEnvWrapper, default_model_path, train  # noqa: E402
+from agents.rl import Features, RLEnvWrapper, default_model_path, train, training_mixture  # noqa: E402
 from nmpc_gym.evaluation import Agent  # noqa: E402
 
 IDS = list(nmpc_gym.ENV_IDS)
@@ -18,15 +18,60 @@ def test_features_of_a_hand_made_observation():
     env = gym.make(IDS[2], preview=40)
     task = env.unwrapped.task
     f = Features.for_task(task)
-    assert f.preview_steps == (0, 1, 2, 4, 8, 16, 32)
+    assert f.preview_steps == (0, 1, 2, 4, 8, 16, 32) and f.integral_time == 1.0 and f.previous_action
+    tracker = f.tracker(task)
     x = np.array([-1.0, 0.5, 10.0, -100.0])
     R = np.tile([-0.5, 0.5], (41, 1))
     R[32] = [-1.0, 1.5]
-    out = f(x, R, task)
+    out = tracker.features(x, R)
     np.testing.assert_allclose(out[:4], [-1.0, 0.5, 2.0, -10.0])  # velocity -20 clipped to -10
     np.testing.assert_allclose(out[4:6], [1.0, 0.0])  # (r - y) / 0.5 at j = 0
-    np.testing.assert_allclose(out[-2:], [0.0, 2.0])  # j = 32
-    assert out.dtype == np.float32 and out.shape == (f.dim(task),)
+    np.testing.assert_allclose(out[16:18], [0.0, 2.0])  # j = 32
+    np.testing.assert_allclose(out[18:20], [0.01 * 0.5 / 0.5, 0.0])  # integral: e dt / (scale tau)
+    np.testing.assert_allclose(out[20:], [0.0, 0.0])  # no previous action yet
+    assert out.dtype == np.float32 and out.shape == (f.dim(task),) == (22,)
+
+
+def test_integral_feature_integrates_clamps_and_resets():
+    env = gym.make(IDS[1])
+    task = env.unwrapped.task
+    tracker = Features.for_task(task).tracker(task)
+    x, R = np.zeros(2), np.full((task.preview + 1, 1), 0.25)  # constant error 0.25
+    for _ in range(100):  # 1 s
+        f = tracker.features(x, R)
+    assert f[-2] == pytest.approx(0.25 / 0.5, rel=1e-6)  # integral of e over 1 s / (error_scale tau)
+    for _ in range(1000):
+        f = tracker.features(x, R)
+    assert f[-2] == pytest.approx(3.0)  # anti-windup clamp
+    tracker.record(np.array([0.7]))
+    assert tracker.features(x, R)[-1] == pytest.approx(0.7)
+    tracker.reset()
+    f = tracker.features(x, R)
+    assert f[-2] == pytest.approx(0.005) and f[-1] == 0.0
+    off = Features.for_task(task, integral_time=None, previous_action=False)
+    assert off.dim(task) == 2 + 7  # negative control: the plain features have neither
+    with pytest.raises(ValueError, match="integral_time must be"):
+        Features((1.0, 1.0), 0.5, (0, 1), integral_time=-1.0)
+    with pytest.raises(ValueError, match="state_scale must be > 0"):
+        Features((1.0, 0.0), 0.5, (0, 1))
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_the_adapter_resets_its_features_with_the_episode(env_id):
+    """Same seed, same actions bit for bit, whatever ran before (the integral does not leak)."""
+    from nmpc_gym.evaluation.episode import rollout
+
+    env = gym.make(env_id, reference="step", duration=1.0)
+    agent = agents.make("sac", env)
+    first = rollout(env, agent, seed=3).actions
+    rollout(env, agent, seed=4)
+    np.testing.assert_array_equal(first, rollout(env, agent, seed=3).actions)
+
+
+def test_training_mixture_covers_every_named_family():
+    mix = training_mixture(IDS[2])
+    assert set(mix) == {"step", "sine", "irregular", "random", "circle", "figure8"}
+    assert set(training_mixture(IDS[0])) == {"step", "sine", "irregular", "random"}
 
 
 @pytest.mark.filterwarnings("ignore:.*different from the unwrapped")  # checking the wrapper is the point
@@ -35,6 +80,8 @@ def test_training_wrapper_passes_the_checker():
 
     env = RLEnvWrapper(gym.make(IDS[0]), Features.for_task(gym.make(IDS[0]).unwrapped.task))
     check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == env.observation_space.shape == (2 + 7 + 1 + 1,)  # state, errors, integral, last action
     assert env.action_space.high.tolist() == [1.0]
 
 
@@ -82,7 +129,8 @@ def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
                  checkpoint_freq=150, progress_bar=False)
     assert meta["steps"] >= 300 and (tmp_path / f"{algo}_VanDerPol-v0.json").is_file()
     stored = json.loads((tmp_path / f"{algo}_VanDerPol-v0.json").read_text())
-    assert stored["hyperparameters"]["learning_rate"] == 1e-3 and stored["eval_timesteps"]
+    assert stored["hyperparameters"]["learning_rate"] == 1e-3 and stored["validation_timesteps"]
+    assert stored["chosen_score"] == min(stored["validation_score"]) and stored["training_references"]
     agent = agents.make(algo, gym.make(IDS[1]), model_path=meta["model_path"])
     obs, _ = gym.make(IDS[1]).reset(seed=0)
     assert np.all(np.isfinite(agent.act(obs)))

@@ -1,0 +1,114 @@
+"""The observation transform of the RL agents, shared by acting and training (saved with every model).
+
+RL policies see a scaled, compact version of the env observation (the MPC agents see the same raw
+observation):
+
+- the state divided by per-plant scales (``Plant.rl_state_scale``);
+- the previewed tracking errors r(t + j dt) - y(t) at a few look-ahead steps j (``preview_steps``),
+  divided by ``Plant.rl_error_scale``;
+- integral action: the running integral of the current error, ``I += e(t) dt / (error_scale *
+  integral_time)``, clamped to +-``integral_clip`` (anti-windup by clamping);
+- the previous action in [-1, 1] (the policy's own last output).
+
+Every feature is clipped to +-FEATURE_CLIP. The integral and the previous action are state: a
+``FeatureTracker`` holds them, the agent adapter and the training wrapper own one each and reset it with
+the episode, so act() stays a function of the observations of the episode so far and is deterministic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nmpc_gym import validation
+from nmpc_gym.envs.base import TrackingTask
+
+PREVIEW_STEPS = (0, 1, 2, 4, 8, 16, 32)  # look-ahead samples of the error features
+FEATURE_CLIP = 10.0
+
+
+@dataclass(frozen=True)
+class Features:
+    """What the policy sees (the spec; ``tracker(task)`` makes the stateful transform).
+
+    Attributes:
+        state_scale: per-state divisors.
+        error_scale: divisor of the tracking errors.
+        preview_steps: look-ahead samples of the error features.
+        integral_time: time constant tau of the error integral [s]; None: no integral feature.
+        integral_clip: anti-windup bound of the (scaled) integral.
+        previous_action: whether the previous action is a feature.
+    """
+
+    state_scale: tuple[float, ...]
+    error_scale: float
+    preview_steps: tuple[int, ...]
+    integral_time: float | None = None
+    integral_clip: float = 3.0
+    previous_action: bool = False
+
+    def __post_init__(self) -> None:
+        if np.any(validation.real_array("state_scale", self.state_scale) <= 0):
+            raise ValueError(f"state_scale must be > 0, got {self.state_scale!r}")
+        validation.real("error_scale", self.error_scale, positive=True)
+        if not self.preview_steps or any(not isinstance(j, int) or j < 0 for j in self.preview_steps):
+            raise ValueError(f"preview_steps must be integers >= 0, got {self.preview_steps!r}")
+        if self.integral_time is not None:
+            validation.real("integral_time", self.integral_time, positive=True)
+        validation.real("integral_clip", self.integral_clip, positive=True)
+        validation.boolean("previous_action", self.previous_action)
+
+    @classmethod
+    def for_task(cls, task: TrackingTask, integral_time: float | None = 1.0, previous_action: bool = True) -> Features:
+        """The default features of a task (the plant's scales, every preview step the task offers)."""
+        steps = tuple(j for j in PREVIEW_STEPS if j <= task.preview)
+        return cls(tuple(task.plant.rl_state_scale), float(task.plant.rl_error_scale), steps,
+                   integral_time=integral_time, previous_action=previous_action)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Features:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+    def dim(self, task: TrackingTask) -> int:
+        return (task.nx + len(self.preview_steps) * task.ny + (task.ny if self.integral_time else 0)
+                + (task.nu if self.previous_action else 0))
+
+    def tracker(self, task: TrackingTask) -> FeatureTracker:
+        return FeatureTracker(self, task)
+
+
+class FeatureTracker:
+    """The stateful feature transform of one episode stream: call ``reset()`` at each episode start,
+    ``features(x, r_preview)`` once per step, then ``record(action)`` with the action in [-1, 1]."""
+
+    def __init__(self, spec: Features, task: TrackingTask) -> None:
+        if task.preview < max(spec.preview_steps):
+            raise ValueError(f"these features need preview >= {max(spec.preview_steps)}, got {task.preview}")
+        self.spec, self.task = spec, task
+        self._steps = list(spec.preview_steps)
+        self._state_scale = np.asarray(spec.state_scale, float)
+        if len(self._state_scale) != task.nx:
+            raise ValueError(f"state_scale has {len(self._state_scale)} values, the task has {task.nx} states")
+        self._gain = task.dt / (spec.error_scale * spec.integral_time) if spec.integral_time else 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral = np.zeros(self.task.ny)
+        self.last_action = np.zeros(self.task.nu)
+
+    def features(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
+        """Features at this step (advances the integral by this step's error)."""
+        e = r_preview[self._steps] - x[self.task.output_index]
+        parts = [x / self._state_scale, (e / self.spec.error_scale).reshape(-1)]
+        if self.spec.integral_time:
+            clip = self.spec.integral_clip
+            self.integral = np.clip(self.integral + self._gain * e[0], -clip, clip)
+            parts.append(self.integral)
+        if self.spec.previous_action:
+            parts.append(self.last_action)
+        return np.clip(np.concatenate(parts), -FEATURE_CLIP, FEATURE_CLIP).astype(np.float32)
+
+    def record(self, action: np.ndarray) -> None:
+        self.last_action = np.clip(np.asarray(action, float).reshape(-1), -1.0, 1.0)
