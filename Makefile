@@ -9,7 +9,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet "torch==2.13.0"
-	$(PY) -m pip install --quiet -e ".[rl,render,dev,nlmpc,tune]"
+	$(PY) -m pip install --quiet -e ".[rl,render,dev,nlmpc,tune,ray]"
 	touch $@
 
 setup: $(VENV)/.installed

@@ -8,8 +8,8 @@ Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
 
 Layout: ``dmc.py`` the DMC core (dynamic matrix, moves, box QP, Eq. 4 bookkeeping), ``nmpc.py`` nMPC and
-SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py``, ``nlmpc.py`` full NMPC (CasADi), ``gnmpc.py``, ``rl.py`` the SB3
-adapter and training, ``base.py`` what every agent shares.
+SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py``, ``nlmpc.py`` full NMPC (CasADi), ``gnmpc.py``, ``rl/`` the SB3
+adapter (``policy``), its features and training, ``base.py`` what every agent shares.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from agents.base import AgentBase, ZeroAgent, build_config, compile_notice, option_names
+from agents.base import AgentBase, ZeroAgent, build_config, compile_notice, option_defaults, option_names
 from agents.gnmpc import GNMPCConfig, make_gnmpc
 from agents.lineardmc import DMCConfig, LinearDMC
 from agents.nlmpc import NLMPCConfig, RTIConfig, make_nlmpc, make_rti
@@ -65,12 +65,42 @@ def is_model_based(name: str) -> bool:
     return _entry(name).model_based
 
 
+def is_learned(name: str) -> bool:
+    """Whether agent ``name`` is a trained policy (tied to the control period it was trained at)."""
+    _entry(name)
+    return name in RL_ALGOS
+
+
 def options_of(name: str) -> list[str]:
     """The valid keyword options of agent ``name``."""
     entry = _entry(name)
     if name in RL_ALGOS:
         return ["model_path"]
     return option_names(entry.config) if entry.config is not None else []
+
+
+# options counted in control periods that describe a span of time (prediction horizons, the step-response
+# length, the limits plan's horizon and move samples); the number of moves (control_horizon) is not one
+TIME_OPTIONS = ("horizon", "model_horizon", "limit_horizon", "limit_moves")
+
+
+def horizon_options(name: str, factor: float) -> dict[str, Any]:
+    """Options that keep agent ``name``'s horizons constant in seconds when the period shrinks by ``factor``
+    (factor = old dt / new dt): every ``TIME_OPTIONS`` default times ``factor``, rounded, at least 1."""
+    entry = _entry(name)
+    if entry.config is None:
+        return {}
+    defaults = option_defaults(entry.config)
+    out: dict[str, Any] = {}
+    for key in TIME_OPTIONS:
+        if key not in defaults:
+            continue
+        if key == "limit_moves":  # strictly increasing samples from 0, below the scaled limit_horizon
+            top = max(2, round(defaults["limit_horizon"] * factor))
+            out[key] = tuple(sorted({min(round(m * factor), top - 1) for m in defaults[key]}))
+        else:
+            out[key] = max(2 if key == "limit_horizon" else 1, round(defaults[key] * factor))
+    return out
 
 
 def task_of(env: gym.Env | TrackingTask) -> TrackingTask:
@@ -137,4 +167,5 @@ def _make_rl(name: str, env: gym.Env | TrackingTask, task: TrackingTask, options
     return RLAgent(task, name, env_id, options.get("model_path"))
 
 
-__all__ = ["AGENT_NAMES", "AgentBase", "NonlinearDMC", "is_model_based", "make", "options_of", "task_of"]
+__all__ = ["AGENT_NAMES", "AgentBase", "NonlinearDMC", "horizon_options", "is_learned", "is_model_based", "make",
+           "options_of", "task_of"]

@@ -36,6 +36,18 @@ def option_names(cls: type) -> list[str]:
     return names
 
 
+def option_defaults(cls: type) -> dict[str, Any]:
+    """{flat option: default value} of a config (nested tunings flattened, as ``option_names``)."""
+    nested = _nested(cls)
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name in nested:
+            out.update({g.name: getattr(f.default, g.name) for g in dataclasses.fields(nested[f.name])})
+        else:
+            out[f.name] = f.default
+    return out
+
+
 def build_config(cls: type, options: dict[str, Any], agent: str) -> Any:
     """A frozen config from flat options, e.g. ``horizon=30`` goes into ``cls.dmc`` (a ``DMCTuning``).
 

@@ -34,10 +34,54 @@ def evaluate_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="episode length [s] (default: the env's, 6 s)")
     p.add_argument("--latency", default="0", help="'0' (default), 'fixed:T' (each input applied T seconds after "
                    "its measurement) or 'measured' (after the agent's act() time; not bit-reproducible)")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    p.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="run directory (default runs/evaluate)")
-    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_execution_arguments(p, "runs/evaluate")
     return p
+
+
+def add_execution_arguments(p: argparse.ArgumentParser, out: str) -> None:
+    p.add_argument("--workers", type=int, default=2, help="worker processes of the local executor, or the CPUs "
+                   "of a local Ray cluster (default 2)")
+    p.add_argument("--executor", default="local", help="'local' (default: a process pool, needs nothing) or "
+                   "'ray' (the ray extra)")
+    p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (e.g. 'auto' or "
+                   "'ray://head:10001'); without it --executor ray starts a local one")
+    p.add_argument("--out", type=Path, default=Path(out), help=f"run directory (default {out})")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def executor_of(args: argparse.Namespace):
+    from nmpc_gym.evaluation.executors import EXECUTORS, make_executor
+
+    if args.executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {args.executor!r}; valid: {list(EXECUTORS)}")
+    if args.ray_address and args.executor != "ray":
+        raise ValueError("--ray-address needs --executor ray")
+    if not isinstance(args.workers, int) or args.workers < 1:
+        raise ValueError(f"--workers must be an integer >= 1, got {args.workers!r}")
+    return make_executor(args.executor, args.workers, args.ray_address)
+
+
+class Progress:
+    """A tqdm bar over the episodes (when tqdm is installed) that also collects the failed rows."""
+
+    def __init__(self, total: int) -> None:
+        self.failed: list[dict] = []
+        try:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc="episodes", unit="ep", file=sys.stderr)
+        except ImportError:  # pragma: no cover - tqdm comes with the rl extra
+            self.bar = None
+
+    def __call__(self, row: dict) -> None:
+        if row.get("failed") is True:
+            self.failed.append(row)
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
@@ -58,6 +102,34 @@ def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
     return out
 
 
+def _run(config: EvalConfig, args: argparse.Namespace) -> tuple[list[dict], Progress, float] | None:
+    """Validate, then run (or resume) the matrix in ``args.out`` on the chosen executor; None after an error
+    (printed)."""
+    try:
+        from nmpc_gym.evaluation.runner import validate
+
+        validate(config, make)
+        executor = executor_of(args)
+    except (ValueError, ImportError) as exc:  # ImportError: an optional extra is not installed
+        print(f"error: {exc}", file=sys.stderr)
+        return None
+    progress = Progress(len(config.jobs()))
+    t0 = time.perf_counter()
+    try:
+        rows = evaluate(config, args.out, make, executor=executor, progress=progress)
+    except (ValueError, RunDirectoryError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None
+    finally:
+        progress.close()
+    wall = time.perf_counter() - t0
+    for row in progress.failed:
+        print(f"FAILED {row['agent']} on {row['env']} {row['reference']} seed {row['seed']}: {row['error']}")
+    print(f"{len(rows)} episodes in {args.out}/ ({len(config.jobs())} in the matrix, {wall:.1f} s this run, "
+          f"executor {args.executor}, {args.workers} worker(s))")
+    return rows, progress, wall
+
+
 def evaluate_main(argv: list[str] | None = None) -> int:
     args = evaluate_parser().parse_args(argv)
     unknown = [a for a in args.agents if a not in AGENT_NAMES]
@@ -67,48 +139,93 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     config = EvalConfig(envs=tuple(args.envs), references=tuple(args.references), seeds=tuple(args.seeds),
                         agents=specs(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
                         duration=args.duration, latency=args.latency)
-    try:
-        n = len(config.jobs())
-        from nmpc_gym.evaluation.runner import validate
-
-        validate(config, make)
-    except (ValueError, ImportError) as exc:  # ImportError: an agent's optional extra is not installed
-        print(f"error: {exc}", file=sys.stderr)
+    if _run(config, args) is None:
         return 2
-    try:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n, desc="episodes", unit="ep", file=sys.stderr)
-    except ImportError:  # pragma: no cover - tqdm comes with the rl extra
-        bar = None
-    failed = []
-
-    def progress(row: dict) -> None:
-        if row.get("failed") is True:
-            failed.append(row)
-        if bar is not None:
-            bar.update(1)
-
-    t0 = time.perf_counter()
-    try:
-        rows = evaluate(config, args.out, make, workers=args.workers, progress=progress)
-    except (ValueError, RunDirectoryError) as exc:
-        if bar is not None:
-            bar.close()
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if bar is not None:
-        bar.close()
-    wall = time.perf_counter() - t0
     summary = summary_markdown(read_rows(args.out), training_costs(config))
     (args.out / "summary.md").write_text(summary)
     figures = [] if args.no_figures else write_figures(args.out, read_rows(args.out))
     print(summary)
-    for row in failed:
-        print(f"FAILED {row['agent']} on {row['env']} {row['reference']} seed {row['seed']}: {row['error']}")
-    print(f"{len(rows)} episodes in {args.out}/ ({n} in the matrix, {wall:.1f} s this run, "
-          f"{args.workers} worker(s)); summary: {args.out / 'summary.md'}"
-          + (f"; figures: {args.out / 'figures'}/" if figures else ""))
+    print(f"summary: {args.out / 'summary.md'}" + (f"; figures: {args.out / 'figures'}/" if figures else ""))
+    return 0
+
+
+def sweep_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="nmpc-gym-sweep",
+        description="Run a study: the evaluation matrix crossed with swept variables (one at a time), each "
+                    "point a full set of seeds. Writes the run directory of evaluate plus study.toml (enough to "
+                    "rerun it), sweeps.md, sweeps.json and sweeps/*.png. Rerunning resumes.")
+    p.add_argument("--study", type=Path, default=None, help="a study file (TOML); the options below then "
+                   "must not be given")
+    p.add_argument("--envs", nargs="+", default=None, help="env ids (default: all three)")
+    p.add_argument("--agents", nargs="+", default=None, help=f"agents (default {list(SWEEP_AGENTS)})")
+    p.add_argument("--references", nargs="+", default=None, help=f"references (default {list(DEFAULT_REFERENCES)})")
+    p.add_argument("--seeds", nargs="+", type=int, default=None, help="seeds (default 0 1 2 3 4)")
+    p.add_argument("--sweep", nargs="+", default=None, metavar="VAR=VALUES",
+                   help="swept variables: mismatch=0.5:2:7 (the plant's mismatch field), m2=0.5:2:7 or "
+                        "mismatch.m2=... (a model field), plant.m2=0.7,1,1.3 (the true plant), "
+                        "dt=0.02,0.01,0.005, noise=0,0.01, disturbance=0,2, latency=0,0.005; lo:hi:n is "
+                        "geometric for factors, linear otherwise")
+    p.add_argument("--duration", type=float, default=None, help="episode length [s] (default the env's)")
+    p.add_argument("--metric", default=None, help="metrics.csv column to sweep (default nrmse_worst)")
+    add_execution_arguments(p, "runs/sweep")
+    return p
+
+
+SWEEP_AGENTS = ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "pid", "sac")
+
+
+def study_of(args: argparse.Namespace):
+    from nmpc_gym.evaluation.study import Study, Sweep
+
+    matrix = {k: getattr(args, k) for k in ("envs", "agents", "references", "seeds", "sweep", "duration", "metric")}
+    if args.study is not None:
+        given = sorted(k for k, v in matrix.items() if v is not None)
+        if given:
+            raise ValueError(f"--study describes the whole study; do not also give {['--' + k for k in given]}")
+        return Study.from_toml(args.study)
+    if not args.sweep:
+        raise ValueError("give --study FILE or at least one --sweep VAR=VALUES")
+    return Study(envs=tuple(args.envs or nmpc_gym.ENV_IDS), agents=tuple(args.agents or SWEEP_AGENTS),
+                 references=tuple(args.references or DEFAULT_REFERENCES), seeds=tuple(args.seeds or DEFAULT_SEEDS),
+                 sweeps=tuple(Sweep.parse(t) for t in args.sweep), duration=args.duration,
+                 metric=args.metric or "nrmse_worst")
+
+
+def sweep_main(argv: list[str] | None = None) -> int:
+    import json
+
+    import agents
+    from nmpc_gym.evaluation.study import sweep_report
+
+    args = sweep_parser().parse_args(argv)
+    try:
+        study = study_of(args)
+        unknown = [a for a in study.agents if a not in AGENT_NAMES]
+        if unknown:
+            raise ValueError(f"unknown agent(s) {unknown}; valid: {list(AGENT_NAMES)}")
+        config = study.config(agents)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    saved = args.out / "study.toml"
+    if saved.is_file() and saved.read_text() != study.to_toml():
+        print(f"error: {args.out} holds another study ({saved}); rerun it with --study {saved}, or choose another "
+              "--out", file=sys.stderr)
+        return 2
+    if not saved.exists() and not (args.out / "run.json").exists():  # a fresh run: the study file goes first
+        args.out.mkdir(parents=True, exist_ok=True)
+        saved.write_text(study.to_toml())
+    if _run(config, args) is None:
+        return 2
+    rows = read_rows(args.out)
+    text, data = sweep_report(args.out, study, rows, figures=not args.no_figures)
+    (args.out / "sweeps.md").write_text(text)
+    (args.out / "sweeps.json").write_text(json.dumps(data, indent=1, default=float))
+    (args.out / "summary.md").write_text(summary_markdown(rows, training_costs(config)))
+    print(text)
+    print(f"study: {saved}; sweeps: {args.out / 'sweeps.md'}"
+          + ("" if args.no_figures else f"; figures: {args.out / 'sweeps'}/"))
     return 0
 
 

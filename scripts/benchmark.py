@@ -1,6 +1,7 @@
 """Speed benchmarks: env steps/s (against Gymnasium's Pendulum-v1 in the same run) and agent act() times.
 
-    python scripts/benchmark.py [--only envs|agents|cold|training] [--steps 20000] [--repeats 5] [--json out.json]
+    python scripts/benchmark.py [--only envs|agents|cold|training|executors] [--steps 20000] [--repeats 5]
+                                [--json out.json]
 
 Envs: each is stepped through ``gym.make`` with a fixed action and reset when an episode ends (resets
 count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: every MPC/PID agent with
@@ -10,6 +11,9 @@ Cold start: each agent in a fresh process with an empty numba cache (``NUMBA_CAC
 time (compilation happens there) and the worst act() of its first episode, which must stay below 1 ms.
 Training: act() times of the pretrained SAC agents, and SAC training steps/s with the package's
 hyperparameters on each env next to SAC on Pendulum-v1, with the env's share of the training time.
+Executors: episodes/s of a 540-episode sweep (PID and nMPC on the three envs, 1 s episodes, a mismatch
+sweep) on the local executor with 1 and 2 workers and on a local Ray cluster with 2 CPUs, and Ray's fixed
+overhead (start-up, first results, shutdown); each in a fresh run directory.
 """
 
 from __future__ import annotations
@@ -202,12 +206,45 @@ def rl_act_times(episodes: int) -> dict:
     return rows
 
 
+def bench_executors() -> dict:
+    import shutil
+    import tempfile
+
+    from nmpc_gym.evaluation.executors import make_executor
+    from nmpc_gym.evaluation.runner import evaluate
+    from nmpc_gym.evaluation.study import Study, Sweep
+
+    study = Study(envs=tuple(nmpc_gym.ENV_IDS), agents=("nmpc", "pid"), references=("sine", "random"),
+                  seeds=tuple(range(10)), sweeps=(Sweep("mismatch", (0.5, 0.8, 1.25, 2.0)),), duration=1.0)
+    config = study.config(agents)
+    n = len(config.jobs())
+    out: dict = {"episodes": n}
+    for label, kind, workers in (("local, 1 worker", "local", 1), ("local, 2 workers", "local", 2),
+                                 ("ray, 2 CPUs", "ray", 2)):
+        tmp = Path(tempfile.mkdtemp())
+        t0 = time.perf_counter()
+        executor = make_executor(kind, workers)
+        t_start = time.perf_counter() - t0
+        evaluate(config, tmp / "run", agents.make, executor=executor)
+        wall = time.perf_counter() - t0
+        row = {"wall_s": wall, "episodes_per_s": n / wall}
+        if kind == "ray":
+            import ray
+
+            t1 = time.perf_counter()
+            ray.shutdown()
+            row.update(ray_init_s=t_start, ray_shutdown_s=time.perf_counter() - t1)
+        out[label] = row
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
     parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
-    parser.add_argument("--only", choices=("envs", "agents", "cold", "training"), default=None,
+    parser.add_argument("--only", choices=("envs", "agents", "cold", "training", "executors"), default=None,
                         help="run one part only")
     parser.add_argument("--cold-child", default=None, help=argparse.SUPPRESS)  # internal: one cold-start process
     parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
@@ -249,6 +286,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{'SAC training on':34s} {'steps/s':>10s} {'ratio':>7s} {'env share':>10s}")
         for env_id, row in results["training"].items():
             print(f"{env_id:34s} {row['train_steps_per_s']:10.1f} {row['ratio']:7.2f} {row['env_share']:10.2%}")
+    if args.only in (None, "executors"):
+        results["executors"] = bench_executors()
+        print(f"\n{'executor (' + str(results['executors']['episodes']) + ' episodes)':34s} {'wall s':>8s} "
+              f"{'episodes/s':>11s}")
+        for label, row in results["executors"].items():
+            if isinstance(row, dict):
+                extra = (f"  (Ray start {row['ray_init_s']:.1f} s, shutdown {row['ray_shutdown_s']:.1f} s)"
+                         if "ray_init_s" in row else "")
+                print(f"{label:34s} {row['wall_s']:8.1f} {row['episodes_per_s']:11.1f}{extra}")
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

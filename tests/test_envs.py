@@ -304,3 +304,15 @@ def test_an_overtaken_input_is_never_applied():
     for _ in range(3):
         env.step(np.array([-10.0]))
         assert env._u_applied[0] == -10.0
+
+
+def test_randomisation_keeps_a_seeds_start_and_reference():
+    """The params are drawn last, so a plant sweep compares agents on the same references."""
+    base = gym.make("nmpc_gym/VanDerPol-v0", reference="sine", duration=1.0)
+    randomized = gym.make("nmpc_gym/VanDerPol-v0", reference="sine", duration=1.0, randomize={"mu": (0.7, 0.7)})
+    for seed in (0, 1):
+        o1, i1 = base.reset(seed=seed)
+        o2, i2 = randomized.reset(seed=seed)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(base.unwrapped._ref, randomized.unwrapped._ref)
+        assert i2["params"]["mu"] == pytest.approx(0.7) and i1["params"]["mu"] == 1.0

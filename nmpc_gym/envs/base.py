@@ -269,11 +269,6 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             x0 = validation.vector("initial_state", x0, self.task.nx)
             if np.any(np.abs(x0) > self._x_limit):
                 raise ValueError(f"initial_state {x0.tolist()} is outside the state limits +-{self._x_limit.tolist()}")
-        if self.randomize:  # the true plant of this episode (after the initial state: seeds stay comparable)
-            factors = {k: self.np_random.uniform(lo, hi) for k, (lo, hi) in self.randomize.items()}
-            self.params = dataclasses.replace(
-                self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()})
-            self._plant, self._plant_sub = self._make_plant(), None
         reference = self.reference
         if self._mixture is not None:
             names, probs = self._mixture
@@ -284,6 +279,11 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         else:
             r = build_reference(reference, self._times(), self.plant.references, self.np_random, self._paths)
             self._check_reference_limits(r)
+        if self.randomize:  # the true plant, drawn last: a seed gives the same x0 and reference with or without
+            factors = {k: self.np_random.uniform(lo, hi) for k, (lo, hi) in self.randomize.items()}
+            self.params = dataclasses.replace(
+                self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()})
+            self._plant, self._plant_sub = self._make_plant(), None
         self._ref = r.reshape(-1).copy()
         self._x = np.array(x0, dtype=np.float64)
         self._k = 0

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import os
 import traceback
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from multiprocessing import get_all_start_methods, get_context
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.evaluation.episode import Episode, rollout
+from nmpc_gym.evaluation.executors import Lost, make_executor
 from nmpc_gym.evaluation.metrics import PER_INPUT, PER_OUTPUT, episode_metrics
 from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.references import STEPS
@@ -54,18 +54,30 @@ class AgentSpec:
     Attributes:
         agent: agent name for the factory (e.g. "nmpc").
         options: agent options as (key, value) pairs.
-        mismatch: factor on the plant's mismatch parameter (``Plant.mismatch_field``: pendulum m, Van der
-            Pol mu, arm m2) in the agent's prediction model; 1.0 is a perfect model.
+        mismatch: factor on one parameter of the agent's prediction model (``mismatch_field``); 1.0 is a
+            perfect model.
+        mismatch_field: the model parameter ``mismatch`` scales; None: the plant's ``mismatch_field``
+            (pendulum m, Van der Pol mu, arm m2).
+        plant_factors: (field, factor) pairs applied to the *true* plant (the env's params); prediction
+            models stay nominal (unless ``mismatch`` says otherwise).
         input_disturbance: constant input disturbance added to the plant input (env units).
         measurement_noise: std of the noise on the observed state.
+        dt: control period [s]; None: the env's. The env's preview is scaled to keep its length in
+            seconds and its integration sub-steps to keep their length (at least 1); the agent's horizons
+            come from ``options`` (the sweep fills them in, see ``agents.horizon_options``).
+        latency: "0", "fixed:T" or "measured" for this spec; None: the run's ``EvalConfig.latency``.
         label: display name; default derived from the fields.
     """
 
     agent: str
     options: tuple[tuple[str, Any], ...] = ()
     mismatch: float = 1.0
+    mismatch_field: str | None = None
+    plant_factors: tuple[tuple[str, float], ...] = ()
     input_disturbance: float = 0.0
     measurement_noise: float = 0.0
+    dt: float | None = None
+    latency: str | None = None
     label: str | None = None
 
     @property
@@ -74,7 +86,12 @@ class AgentSpec:
             return self.label
         parts = [self.agent] + [f"{k}={v}" for k, v in self.options]
         if self.mismatch != 1.0:
-            parts.append(f"model x{self.mismatch:g}")
+            parts.append(f"model {self.mismatch_field + ' ' if self.mismatch_field else ''}x{self.mismatch:g}")
+        parts += [f"plant {k} x{f:g}" for k, f in self.plant_factors]
+        if self.dt is not None:
+            parts.append(f"dt {self.dt:g}")
+        if self.latency is not None:
+            parts.append(f"latency {self.latency}")
         if self.input_disturbance:
             parts.append(f"dist {self.input_disturbance:g}")
         if self.measurement_noise:
@@ -149,8 +166,10 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
         for spec in config.agents:
             if not np.isfinite(spec.mismatch) or spec.mismatch <= 0:
                 raise ValueError(f"mismatch must be a number > 0, got {spec.mismatch!r}")
-            make_env(env_id, "step", spec, config)  # validates disturbance and noise
-            agent_factory(spec.agent, env, model_params=model_params(env, spec), **dict(spec.options))
+            if spec.latency is not None:
+                parse_latency(spec.latency)
+            spec_env = make_env(env_id, "step", spec, config)  # validates disturbance, noise, plant factors, dt
+            agent_factory(spec.agent, spec_env, model_params=model_params(spec_env, spec), **dict(spec.options))
 
 
 def parse_latency(text: str) -> tuple[str, float]:
@@ -168,31 +187,53 @@ def parse_latency(text: str) -> tuple[str, float]:
     return "fixed", T
 
 
+def spec_latency(spec: AgentSpec, config: EvalConfig) -> tuple[str, float]:
+    return parse_latency(config.latency if spec.latency is None else spec.latency)
+
+
 def make_env(env_id: str, reference: str, spec: AgentSpec, config: EvalConfig) -> gym.Env:
     kwargs: dict[str, Any] = {"reference": reference, "input_disturbance": spec.input_disturbance,
-                              "measurement_noise": spec.measurement_noise, "latency": parse_latency(config.latency)[1]}
+                              "measurement_noise": spec.measurement_noise, "latency": spec_latency(spec, config)[1]}
     if config.duration is not None:
         kwargs["duration"] = config.duration
+    if spec.plant_factors:  # the true plant changes, the task (what agents build models from) stays nominal
+        plant = tracking_env(env_id).plant
+        kwargs["randomize"] = {plant.mismatch_field if name is None else name: (float(f), float(f))
+                               for name, f in spec.plant_factors}
+    if spec.dt is not None:  # preview constant in seconds, integration sub-steps no longer than the env's
+        nominal = tracking_env(env_id)
+        dt = float(spec.dt)
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"dt must be a number > 0 (seconds), got {spec.dt!r}")
+        kwargs.update(dt=dt, preview=max(1, round(nominal.task.preview * nominal.dt / dt)),
+                      substeps=max(1, int(np.ceil(nominal.task.substeps * dt / nominal.dt - 1e-9))))
     return gym.make(env_id, **kwargs)
 
 
 def model_params(env: gym.Env, spec: AgentSpec) -> Any:
-    """The agent's model params: the env's, with the plant's mismatch field scaled by ``spec.mismatch``."""
+    """The agent's model params: the nominal plant's (the task's) with ``spec.mismatch_field`` scaled by
+    ``spec.mismatch``; None (the task's own) for a perfect model."""
     if spec.mismatch == 1.0:
         return None
-    return env.unwrapped.plant.scaled_params(env.unwrapped.params, spec.mismatch)
+    u = env.unwrapped
+    return u.plant.scaled_params(u.task.params, spec.mismatch, spec.mismatch_field)
+
+
+def _row(job: tuple[str, str, int, AgentSpec]) -> dict[str, Any]:
+    env_id, reference, seed, spec = job
+    return {"agent": spec.name, "env": env_id, "reference": reference, "seed": seed,
+            "spec": json.dumps(dataclasses.asdict(spec), default=list), "failed": False, "error": ""}
 
 
 def run_job(job: tuple[str, str, int, AgentSpec], config: EvalConfig,
             agent_factory: AgentFactory) -> tuple[dict[str, Any], Episode | None]:
     """One episode -> (metrics row, Episode); an exception gives a failed row and no Episode."""
     env_id, reference, seed, spec = job
-    row: dict[str, Any] = {"agent": spec.name, "env": env_id, "reference": reference, "seed": seed,
-                           "spec": json.dumps(dataclasses.asdict(spec), default=list), "failed": False, "error": ""}
+    row = _row(job)
     try:
         env = make_env(env_id, reference, spec, config)
         agent = agent_factory(spec.agent, env, model_params=model_params(env, spec), **dict(spec.options))
-        ep = rollout(env, agent, seed, measured_latency=parse_latency(config.latency)[0] == "measured")
+        ep = rollout(env, agent, seed, measured_latency=spec_latency(spec, config)[0] == "measured")
         row.update(episode_metrics(ep, step=reference in STEPS))
         return row, ep
     except Exception as exc:  # one failing episode must not stop the others
@@ -239,14 +280,15 @@ class RunDirectory:
             probe.unlink()
         except OSError as exc:
             raise RunDirectoryError(f"cannot write to the output directory {str(path)!r}: {exc}") from None
-        existing = [p.name for p in path.iterdir() if p.name != "episodes"] + [p.name for p in rd.episodes.iterdir()]
+        existing = [p.name for p in path.iterdir() if p.name not in ("episodes", "study.toml")] + \
+            [p.name for p in rd.episodes.iterdir()]  # a sweep writes its study file first
         if not meta_path.exists():
             if existing:
                 raise RunDirectoryError(f"{str(path)!r} is not empty but has no run.json: it is not a run directory "
                                         "of this tool (or a corrupted one); choose another --out")
             meta = {"config": config.to_json(), "versions": versions(), "git": git_commit(),
                     # with the measured latency the applied inputs depend on this machine's act() times
-                    "bit_reproducible": parse_latency(config.latency)[0] != "measured",
+                    "bit_reproducible": all(spec_latency(s, config)[0] != "measured" for s in config.agents),
                     "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
             meta_path.write_text(json.dumps(meta, indent=2))
             with open(rd.csv_path, "w", newline="") as fh:
@@ -322,11 +364,12 @@ class RunDirectory:
 def spec_from_json(text: str) -> AgentSpec:
     d = json.loads(text)
     d["options"] = tuple(tuple(o) for o in d.get("options", ()))
+    d["plant_factors"] = tuple(tuple(o) for o in d.get("plant_factors", ()))
     return AgentSpec(**d)
 
 
 def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, workers: int = 1,
-             progress: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, str]]:
+             executor: Any = None, progress: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, str]]:
     """Run every episode of ``config`` not yet in ``out``; returns all rows of the run.
 
     Failed episodes of an earlier run in ``out`` are retried.
@@ -335,7 +378,10 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
         config: the evaluation matrix.
         out: run directory (created, or resumed when it holds the same configuration).
         agent_factory: builds agents, ``factory(name, env, model_params=..., **options)`` (``agents.make``).
-        workers: processes; 1 runs in this process.
+        workers: processes of the default executor; 1 runs in this process.
+        executor: where the episodes run (``executors.make_executor``: local pool or Ray); default the
+            local one with ``workers`` processes. Fork-started local workers begin with the compiled
+            kernels and torch loaded (8.5 s instead of 12.4 s for the default run with 2 workers).
         progress: called with each finished row (and once per skipped episode with ``{"skipped": True}``).
 
     Raises:
@@ -360,31 +406,25 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
             except Exception as exc:
                 raise RunDirectoryError(f"episode file {orphan} is corrupted ({exc}); move it away to resume; "
                                         "nothing was changed") from None
-            row = {"agent": job[3].name, "env": job[0], "reference": job[1], "seed": job[2], "failed": False,
-                   "error": "", "spec": json.dumps(dataclasses.asdict(job[3]), default=list)}
+            row = _row(job)
             row.update(episode_metrics(ep, step=job[1] in STEPS))
             rd.write(key, row, None)
             if progress:
                 progress(row)
             continue
         todo.append((key, job))
-    if workers == 1 or len(todo) <= 1:
-        for key, job in todo:
-            row, ep = run_job(job, config, agent_factory)
-            rd.write(key, row, ep)
-            if progress:
-                progress(row)
-    else:
-        # fork (POSIX) starts workers with the agents' compiled kernels and torch already loaded: 8.5 s
-        # instead of 12.4 s for the default run with 2 workers; results are identical either way (tested)
-        method = "fork" if "fork" in get_all_start_methods() else "spawn"
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(method)) as pool:
-            futures = {pool.submit(run_job, job, config, agent_factory): key for key, job in todo}
-            for fut in as_completed(futures):
-                row, ep = fut.result()
-                rd.write(futures[fut], row, ep)
-                if progress:
-                    progress(row)
+    if executor is None:
+        executor = make_executor("local", 1 if len(todo) <= 1 else workers)
+    jobs = dict(todo)
+    for key, outcome in executor.map(functools.partial(run_job, config=config, agent_factory=agent_factory), todo):
+        if isinstance(outcome, Lost):  # the worker died (twice): the episode is recorded as failed
+            row, ep = _row(jobs[key]), None
+            row.update(failed=True, error=outcome.message)
+        else:
+            row, ep = outcome
+        rd.write(key, row, ep)
+        if progress:
+            progress(row)
     return list(rd.done.values()) + list(rd.failed.values())
 
 

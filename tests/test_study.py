@@ -1,0 +1,135 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import agents
+from agents.cli import sweep_main
+from nmpc_gym.evaluation.runner import AgentSpec
+from nmpc_gym.evaluation.study import (
+    Curve,
+    Study,
+    Sweep,
+    coordinate,
+    crossings,
+    deadline_points,
+    parse_values,
+)
+
+VDP = "nmpc_gym/VanDerPol-v0"
+
+
+def test_values_ranges_and_lists():
+    assert parse_values("mismatch", "0.5:2.0:3") == (0.5, 1.0, 2.0)  # geometric for factors
+    assert parse_values("noise", "0:0.02:3") == (0.0, 0.01, 0.02)  # linear otherwise
+    assert parse_values("dt", [0.02, 0.01]) == (0.02, 0.01)
+    for bad in ("0.5:2", "a:b:3", "1:2:1", [], ["x"], [float("nan")]):
+        with pytest.raises(ValueError, match="sweep values must be"):
+            parse_values("noise", bad)
+    with pytest.raises(ValueError, match="factors must be > 0"):
+        parse_values("plant", "0:2:3")
+
+
+def test_sweep_arguments_name_the_valid_choices():
+    assert Sweep.parse("m2=0.5:2.0:3") == Sweep("mismatch", (0.5, 1.0, 2.0), "m2")
+    assert Sweep.parse("plant.mu=0.7,1.3") == Sweep("plant", (0.7, 1.3), "mu")
+    assert Sweep.parse("dt=0.02,0.01").variable == "dt"
+    with pytest.raises(ValueError, match="VARIABLE=VALUES"):
+        Sweep.parse("dt")
+    with pytest.raises(ValueError, match=r"unknown sweep variable 'speed'; valid: \['mismatch', 'plant', 'dt'"):
+        Sweep("speed", (1.0,))
+    with pytest.raises(ValueError, match="field= applies to"):
+        Sweep("dt", (0.01,), "m2")
+    with pytest.raises(ValueError, match="dt values must be > 0"):
+        Sweep("dt", (0.0,))
+
+
+def test_study_file_round_trips_and_refuses_unknown_keys(tmp_path):
+    study = Study(envs=(VDP,), agents=("nmpc", "pid"), references=("sine",), seeds=(0, 1),
+                  sweeps=(Sweep("mismatch", "0.5:2:3", "mu"), Sweep("latency", (0.0, 0.01))), duration=2.0)
+    path = tmp_path / "s.toml"
+    path.write_text(study.to_toml())
+    assert Study.from_toml(path) == study
+    path.write_text("speed = 3\n" + study.to_toml())
+    with pytest.raises(ValueError, match=r"unknown study key\(s\) \['speed'\]"):
+        Study.from_toml(path)
+    with pytest.raises(ValueError, match="each variable is swept once"):
+        Study(envs=(VDP,), agents=("pid",), references=("sine",), seeds=(0,),
+              sweeps=(Sweep("noise", (0.0,)), Sweep("noise", (0.1,))))
+
+
+def test_specs_follow_what_each_agent_is():
+    study = Study(envs=(VDP,), agents=("nmpc", "pid", "sac"), references=("sine",), seeds=(0,),
+                  sweeps=(Sweep("mismatch", (0.5, 1.0, 2.0)), Sweep("plant", (0.7, 1.0)),
+                          Sweep("dt", (0.01, 0.005))))
+    specs = study.specs(agents)
+    names = [s.name for s in specs]
+    assert names[:3] == ["nmpc", "pid", "sac"]  # the shared nominal point
+    assert "nmpc model x0.5" in names and not any(n.startswith(("pid model", "sac model")) for n in names)
+    assert {"nmpc plant None x0.7", "pid plant None x0.7", "sac plant None x0.7"} <= set(names)
+    dt_specs = [s for s in specs if s.dt is not None]
+    assert {s.agent for s in dt_specs} == {"nmpc", "pid"}  # trained policies are tied to their period
+    nmpc_fast = next(s for s in dt_specs if s.agent == "nmpc")
+    assert dict(nmpc_fast.options)["horizon"] == 2 * 20  # the default 0.2 s at 5 ms
+    for s in specs:  # every spec lies on exactly its own sweep's axis (the nominal on all of them)
+        on = [sw.variable for sw in study.sweeps if coordinate(s, sw, 0.01) is not None]
+        expected = 3 if s == AgentSpec(s.agent) else 1
+        assert len(on) == expected, (s, on)
+
+
+def test_crossings_and_deadlines_on_hand_made_curves():
+    a = Curve("a", x=[1.0, 2.0, 4.0], mean=[1.0, 2.0, 3.0])
+    b = Curve("b", x=[1.0, 2.0, 4.0], mean=[2.0, 2.5, 2.0])
+    (x, text), = crossings(a, b, log_x=False)
+    assert text == "b overtakes a" and x == pytest.approx(2 + 2 * 0.5 / 1.5)  # a - b: -0.5 at 2, +1 at 4
+    (xl, _), = crossings(a, b, log_x=True)
+    assert xl == pytest.approx(np.exp(np.log(2) + np.log(2) / 3))
+    flat = Curve("pid", x=[1.0], mean=[1.5], flat=True)
+    (xf, tf), = crossings(a, flat, log_x=False)
+    assert xf == pytest.approx(1.5) and tf == "pid overtakes a"
+    assert crossings(Curve("c", x=[1.0, 2.0], mean=[1.0, 1.0]), Curve("d", x=[1.0, 2.0], mean=[2.0, 3.0]), False) == []
+    dt = Curve("mpc", x=[0.001, 0.002, 0.01], ct_p95_ms=[1.5, 1.2, 1.0])
+    assert deadline_points(dt) == (0.002, 0.001)
+
+
+def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    argv = ["--envs", VDP, "--agents", "nmpc", "pid", "--references", "sine_fixed", "--seeds", "0", "1",
+            "--sweep", "mu=0.5,2.0", "plant.mu=0.7,1.3", "latency=0,0.03", "dt=0.02,0.01", "--duration", "2",
+            "--workers", "1", "--out", str(out)]
+    assert sweep_main(argv) == 0
+    text = capsys.readouterr().out
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    # nominal (2 agents) + mismatch (nmpc x2) + plant (2 x 2) + latency (2) + dt (2), x 2 seeds
+    assert len(rows) == (2 + 2 + 4 + 2 + 2) * 2
+    for name in ("mismatch_mu", "plant_mu", "latency", "dt"):
+        assert (out / "sweeps" / f"VanDerPol-v0_{name}.png").is_file()
+    data = json.loads((out / "sweeps.json").read_text())[VDP]
+    lat = {c["agent"]: c for c in data["latency"]["curves"]}
+    assert lat["nmpc"]["mean"][1] > 1.5 * lat["nmpc"]["mean"][0]  # 3 periods late hurts the MPC
+    plant = {c["agent"]: c for c in data["plant_mu"]["curves"]}
+    assert plant["pid"]["x"] == [0.7, 1.0, 1.3] and not plant["pid"]["flat"]
+    assert {c["agent"]: c["flat"] for c in data["mismatch_mu"]["curves"]} == {"nmpc": False, "pid": True}
+    assert set(data["dt"]["deadlines"]) == {"nmpc", "pid"}
+    assert "Break-even" in text or "No curves cross" in text
+    assert (out / "study.toml").is_file()
+    assert sweep_main(["--study", str(out / "study.toml"), "--out", str(out), "--workers", "1"]) == 0  # resumes
+    assert len(list(csv.DictReader(open(out / "metrics.csv")))) == len(rows)
+    capsys.readouterr()
+    assert sweep_main(["--study", str(out / "study.toml"), "--seeds", "3", "--out", str(out)]) == 2
+    assert "do not also give ['--seeds']" in capsys.readouterr().err
+    other = ["--envs", VDP, "--agents", "pid", "--sweep", "noise=0,0.1", "--out", str(out)]
+    assert sweep_main(other) == 2
+    assert "holds another study" in capsys.readouterr().err
+
+
+def test_dt_sweep_runs_each_agent_at_its_period_with_horizons_in_seconds(tmp_path):
+    from nmpc_gym.evaluation.runner import make_env, EvalConfig
+
+    spec = AgentSpec("nmpc", options=tuple(agents.horizon_options("nmpc", 2.0).items()), dt=0.005)
+    env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), agents=(spec,)))
+    u = env.unwrapped
+    assert u.dt == 0.005 and u.task.preview == 100 and u.task.substeps == 1  # 0.5 s preview, 5 ms sub-steps
+    agent = agents.make("nmpc", env, **dict(spec.options))
+    assert agent.plan.N * 0.005 == pytest.approx(20 * 0.01)  # the 0.2 s horizon, in seconds
