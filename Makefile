@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: setup demo test test-slow benchmark train-rl clean
+.PHONY: setup demo test test-slow benchmark train-rl results clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,11 +26,15 @@ test-slow: setup
 benchmark: setup
 	$(PY) scripts/benchmark.py
 
-# Retrain the shipped SAC models (about 8.5 min per env on one core; the three run two at a time)
+# Retrain the shipped SAC models (240k steps, about 28 min per env on one core; two run side by side)
 train-rl: setup
 	$(PY) scripts/train_rl.py --env nmpc_gym/InvertedPendulum-v0 --out agents/models --no-progress & \
 	$(PY) scripts/train_rl.py --env nmpc_gym/TwoLinkArm-v0 --out agents/models --no-progress; wait
 	$(PY) scripts/train_rl.py --env nmpc_gym/VanDerPol-v0 --out agents/models --no-progress
+
+# Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 30 min on 2 cores)
+results: setup
+	$(PY) scripts/results.py --workers 2
 
 clean:
 	rm -rf $(VENV) runs

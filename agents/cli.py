@@ -236,7 +236,8 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", required=True, help=f"env id, one of {list(nmpc_gym.ENV_IDS)}")
     p.add_argument("--algo", default="sac", help=f"algorithm, one of {list(ALGOS)} (default sac)")
     p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0); several seeds "
+                   "write <algo>_<Env>_seed<k>.zip each and run on the executor")
     p.add_argument("--n-envs", type=int, default=1, help="parallel training envs (default 1)")
     p.add_argument("--eval-freq", type=int, default=10000, help="steps between validations (default 10000)")
     p.add_argument("--checkpoint-freq", type=int, default=50000, help="steps between checkpoints (default 50000)")
@@ -244,22 +245,50 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory (needs tensorboard)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="output directory (default runs/train)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--workers", type=int, default=1, help="parallel training runs of the local executor, or the "
+                   "CPUs of a local Ray cluster (default 1)")
+    p.add_argument("--executor", default="local", help="'local' (default) or 'ray' (one task per seed)")
+    p.add_argument("--ray-address", default=None, help="an existing Ray cluster (with --executor ray)")
     return p
 
 
 def train_main(argv: list[str] | None = None) -> int:
-    from agents.rl import learning_curve_figure, train
+    from agents.rl import learning_curve_figure
+
+    import functools
+
+    from agents.rl.policy import model_stem
+    from nmpc_gym.evaluation.executors import Lost
 
     args = train_parser().parse_args(argv)
+    several = len(args.seeds) > 1
     try:
-        meta = train(args.env, algo=args.algo, steps=args.steps, seed=args.seed, n_envs=args.n_envs, out=args.out,
-                     eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
-                     progress_bar=not args.no_progress, threads=args.threads)
+        executor = executor_of(args)
+        run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=args.n_envs,
+                                out=args.out, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
+                                tensorboard=args.tensorboard, progress_bar=not args.no_progress and not several,
+                                threads=args.threads, several=several)
+        stem = model_stem(args.algo, args.env)
+        outcomes = list(executor.map(run, [(f"{stem}_seed{s}" if several else stem, s) for s in args.seeds]))
     except (ValueError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    fig = learning_curve_figure([Path(meta["model_path"])], args.out / f"{Path(meta['model_path']).stem}_curve.png")
-    print(f"{meta['algo']} on {meta['env_id']}: {meta['steps']} steps in {meta['train_wall_s']:.0f} s "
-          f"({meta['steps_per_s']:.0f} steps/s){' (interrupted)' if meta['interrupted'] else ''}; "
-          f"model {meta['model_path']}; learning curve {fig}")
-    return 0
+    failed = False
+    for name, meta in outcomes:
+        if isinstance(meta, Lost):
+            print(f"FAILED {name}: {meta.message}", file=sys.stderr)
+            failed = True
+            continue
+        fig = learning_curve_figure([Path(meta["model_path"])], args.out / f"{Path(meta['model_path']).stem}_curve.png")
+        print(f"{meta['algo']} on {meta['env_id']} (seed {meta['seed']}): {meta['steps']} steps in "
+              f"{meta['train_wall_s']:.0f} s ({meta['steps_per_s']:.0f} steps/s)"
+              f"{' (interrupted)' if meta['interrupted'] else ''}; validation score {meta['chosen_score']:.3f} at "
+              f"{meta['chosen_step']} steps; model {meta['model_path']}; learning curve {fig}")
+    return 1 if failed else 0
+
+
+def _train_seed(env_id: str, seed: int, *, several: bool, **kwargs) -> dict:
+    from agents.rl import model_stem, train
+
+    name = f"{model_stem(kwargs['algo'], env_id)}_seed{seed}" if several else None
+    return train(env_id, seed=seed, name=name, **kwargs)

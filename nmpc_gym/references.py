@@ -17,6 +17,9 @@ gives the same one. "step_fixed", "sine_fixed" and "irregular_fixed" are single 
   0.2 t + p3)))`` with factors a = U(IRREGULAR_WEIGHT) and phases p = U(0, 2 pi) per output;
   irregular_fixed: a = 1, p = (0, 1, 0).
 - random: random levels held for random durations (``random_steps_and_segments``).
+- chirp (fixed): ``operating_point + amplitude sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T)))``, a linear sweep
+  from f0 = CHIRP_START Hz to f1 = CHIRP_END x ``sine_frequency`` over T = CHIRP_TIME seconds, held at f1
+  after T: a frequency-response test that the RL training mixture leaves out.
 
 Every family member stays within the envelope of its fixed member (|level - start| <= step_size,
 |r - operating_point| <= amplitude), so a family never asks more of the plant's limits.
@@ -30,12 +33,13 @@ from dataclasses import dataclass
 import numpy as np
 
 FAMILIES = ("step", "sine", "irregular", "random")
-FIXED = ("step_fixed", "sine_fixed", "irregular_fixed")
+FIXED = ("step_fixed", "sine_fixed", "irregular_fixed", "chirp")
 BASE_REFERENCES = FAMILIES + FIXED
 STEP_LEVEL = (0.5, 1.0)  # |step| / step_size
 STEP_TIME = (0.2, 1.0)  # [s]
 SINE_FREQUENCY = (0.5, 1.5)  # x the profile's sine_frequency
 IRREGULAR_WEIGHT = (0.7, 1.0)  # factor on each component's amplitude
+CHIRP_START, CHIRP_END, CHIRP_TIME = 0.1, 3.0, 6.0  # [Hz], [x sine_frequency], [s]
 STEPS = ("step", "step_fixed")  # the references whose step response (overshoot, rise, settling) is measured
 IRREGULAR_COMPONENTS = ((0.6, 0.3), (0.3, 0.9), (0.1, 0.2))  # (amplitude, frequency [Hz]); the last is a square wave
 
@@ -143,6 +147,10 @@ def build_reference(reference: ReferenceSpec, t: np.ndarray, profile: ReferenceP
             r = op + amp * np.sin(2 * np.pi * profile.sine_frequency * t)[:, None]
         elif reference == "irregular_fixed":
             r = op + amp * irregular(t)[:, None]
+        elif reference == "chirp":
+            f1, tc = CHIRP_END * profile.sine_frequency, np.minimum(t, CHIRP_TIME)
+            phase = CHIRP_START * tc + (f1 - CHIRP_START) * tc ** 2 / (2 * CHIRP_TIME) + f1 * (t - tc)
+            r = op + amp * np.sin(2 * np.pi * phase)[:, None]
         elif reference == "random":
             r = random_steps_and_segments(t, op, amp, rng)
         elif reference in paths:

@@ -122,7 +122,7 @@ def test_bad_kwargs(kwargs, match):
 
 def test_unknown_reference_fails_at_make():
     valid = (r"valid names: \['step', 'sine', 'irregular', 'random', 'step_fixed', 'sine_fixed', 'irregular_fixed', "
-             r"'circle', 'figure8'\]")
+             r"'chirp', 'circle', 'figure8'\]")
     with pytest.raises(ValueError, match=valid):
         gym.make("nmpc_gym/TwoLinkArm-v0", reference="spiral")
 

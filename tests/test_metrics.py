@@ -67,3 +67,14 @@ def test_bootstrap_ci_agrees_with_the_normal_interval_for_a_large_sample():
     assert all(np.isnan(bootstrap_ci(np.array([np.nan]))))
     m, lo5, hi5 = bootstrap_ci(np.array([0.1, 0.2, 0.4, 0.35, 0.15]))  # five seeds: a finite, honest interval
     assert 0.1 <= lo5 < m < hi5 <= 0.4
+
+
+def test_steady_offset_of_a_response_that_stops_short():
+    t = np.arange(0, 3.0, DT)
+    r = np.where(t >= 0.2, 0.5, 0.0)
+    y = np.where(t >= 0.2, 0.5 - 0.1 * np.exp(-5 * (t - 0.2)) - 0.02, 0.0)  # settles 0.02 short (4 % of the step)
+    off = M.steady_offset(y, r, t, np.array([0.5]))[0]
+    tail = t >= t[-1] - 1.0 + 1e-12
+    assert off == pytest.approx(100 * np.mean(0.1 * np.exp(-5 * (t[tail] - 0.2)) + 0.02) / 0.5)
+    assert 4.0 < off < 4.01
+    assert np.isnan(M.steady_offset(y, r, t, np.array([0.0]))[0])

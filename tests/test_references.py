@@ -113,3 +113,17 @@ def test_unknown_name_lists_valid_names():
         build_reference("nope", T, PROFILE, rng(), paths={"circle": lambda t: t[:, None]})
     for name in (*BASE_REFERENCES, "circle"):
         assert name in str(err.value)
+
+
+def test_chirp_sweeps_from_f0_to_three_times_the_sine_frequency():
+    from nmpc_gym.references import CHIRP_END, CHIRP_START, CHIRP_TIME
+
+    t = 0.001 * np.arange(8000)
+    r = build_reference("chirp", t, PROFILE, rng())[:, 0] - 0.1
+    assert np.all(np.abs(r) <= 0.5 + 1e-12)
+    crossings = t[1:][np.diff(np.sign(r)) != 0]
+    freq = 0.5 / np.diff(crossings)  # half a period between zero crossings
+    mid = 0.5 * (crossings[1:] + crossings[:-1])
+    expected = CHIRP_START + (CHIRP_END * 0.5 - CHIRP_START) * np.minimum(mid, CHIRP_TIME) / CHIRP_TIME
+    np.testing.assert_allclose(freq[mid > 1.0], expected[mid > 1.0], rtol=0.05)
+    assert freq[-1] == pytest.approx(1.5, rel=0.02)  # held at f1 after T

@@ -159,3 +159,22 @@ def test_train_command_line_bad_input(tmp_path, capsys):
     assert train_main(["--env", IDS[0], "--algo", "a2c", "--out", str(tmp_path)]) == 2
     assert "['sac', 'td3', 'ppo']" in capsys.readouterr().err
     assert train_main(["--env", IDS[0], "--steps", "0", "--out", str(tmp_path)]) == 2
+
+
+@pytest.mark.slow
+def test_training_several_seeds_writes_one_model_each(tmp_path):
+    from agents.cli import train_main
+
+    argv = ["--env", IDS[1], "--steps", "400", "--eval-freq", "200", "--seeds", "0", "1", "--workers", "2",
+            "--out", str(tmp_path), "--no-progress"]
+    assert train_main(argv) == 0
+    for seed in (0, 1):
+        meta = json.loads((tmp_path / f"sac_VanDerPol-v0_seed{seed}.json").read_text())
+        assert meta["seed"] == seed and meta["steps"] >= 400 and meta["name"] == f"sac_VanDerPol-v0_seed{seed}"
+
+
+def test_train_command_line_refuses_an_unknown_executor(tmp_path, capsys):
+    from agents.cli import train_main
+
+    assert train_main(["--env", IDS[0], "--executor", "dask", "--out", str(tmp_path)]) == 2
+    assert "valid: ['local', 'ray']" in capsys.readouterr().err

@@ -23,7 +23,7 @@ import numpy as np
 from agents.rl.features import FEATURE_CLIP, Features
 from agents.rl.policy import ALGOS, RLAgent, algo_class, model_stem, read_metadata, sb3
 from nmpc_gym.envs.base import TrackingTask
-from nmpc_gym.references import FAMILIES
+from nmpc_gym.references import BASE_REFERENCES, FAMILIES
 
 TRAIN_COST_CLIP = 10.0  # training reward = -min(stage cost, this): a bounded critic target
 VALIDATION_SEED = 10_000  # validation episodes use seeds VALIDATION_SEED, VALIDATION_SEED + 1, ...
@@ -32,11 +32,12 @@ DIVERGED_RATIO = 100.0  # the RMSE ratio a diverged validation episode counts as
 
 # Hyperparameters, per algorithm, in one place. Starting point: rl-zoo3's tuned Pendulum-v1 values
 # (SAC: lr 1e-3; TD3: lr 1e-3, gamma 0.98, normal noise 0.1; PPO: gamma 0.9, n_steps 1024, gae_lambda
-# 0.95, lr 1e-3, use_sde) with smaller networks for speed on 2 CPU cores; SAC's were then searched
-# (docs/rl_tuning.md). TD3 and PPO are untuned.
+# 0.95, lr 1e-3, use_sde) with smaller networks for speed on 2 CPU cores. SAC's gamma, learning rate,
+# width, tau and entropy target are the best of the recorded Optuna search (docs/rl_tuning.md: 6 trials
+# of 30k steps on Van der Pol). TD3 and PPO are untuned.
 HYPERPARAMS: dict[str, dict[str, Any]] = {
-    "sac": {"learning_rate": 1e-3, "buffer_size": 300_000, "learning_starts": 1_000, "batch_size": 256,
-            "gamma": 0.98, "tau": 0.02, "train_freq": 1, "gradient_steps": 1, "target_entropy": "auto",
+    "sac": {"learning_rate": 1.8e-3, "buffer_size": 300_000, "learning_starts": 1_000, "batch_size": 256,
+            "gamma": 0.99, "tau": 0.02, "train_freq": 1, "gradient_steps": 1,
             "policy_kwargs": {"net_arch": [128, 128]}},
     "td3": {"learning_rate": 1e-3, "buffer_size": 200_000, "learning_starts": 1_000, "batch_size": 256,
             "gamma": 0.98, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [64, 64]}},
@@ -44,7 +45,8 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
             "n_epochs": 10, "ent_coef": 0.0, "clip_range": 0.2, "use_sde": True, "sde_sample_freq": 4,
             "policy_kwargs": {"net_arch": [64, 64]}},
 }
-DEFAULT_STEPS = 250_000
+SAC_ENTROPY_PER_INPUT = -2.0  # SAC's target entropy is this x the number of inputs (SB3's "auto": -1 x)
+DEFAULT_STEPS = 240_000  # about 28 min per model at 140 steps/s on one core (two trainings side by side)
 
 
 class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -83,11 +85,11 @@ class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
 
 def training_mixture(env_id: str) -> dict[str, float]:
-    """Every named reference of the env: the families (random twice as often) and the plant's paths."""
+    """The families (random twice as often) and the plant's own paths (the arm's circle and figure8); the
+    fixed members and the chirp are held out (the chirp tests generalisation to unseen frequencies)."""
     env = gym.make(env_id)
     mixture = {name: (2.0 if name == "random" else 1.0) for name in FAMILIES}
-    mixture.update({name: 0.5 for name in env.unwrapped.reference_names if name not in FAMILIES
-                    and not name.endswith("_fixed")})
+    mixture.update({name: 0.5 for name in env.unwrapped.reference_names if name not in BASE_REFERENCES})
     return mixture
 
 
@@ -178,9 +180,10 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
                    ("checkpoint_freq", checkpoint_freq), ("threads", threads)):
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{key} must be an integer >= 1, got {v!r}")
-    unknown = sorted(set(hyperparameters or {}) - set(HYPERPARAMS[algo]))
+    valid = set(HYPERPARAMS[algo]) | ({"target_entropy"} if algo == "sac" else set())
+    unknown = sorted(set(hyperparameters or {}) - valid)
     if unknown:
-        raise ValueError(f"unknown hyperparameter(s) {unknown} for {algo}; valid: {sorted(HYPERPARAMS[algo])}")
+        raise ValueError(f"unknown hyperparameter(s) {unknown} for {algo}; valid: {sorted(valid)}")
     _, torch = sb3()
     from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.env_util import make_vec_env
@@ -194,6 +197,8 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     features = Features.for_task(gym.make(env_id).unwrapped.task)
     venv = make_vec_env(lambda: make_training_env(env_id, features=features, **env_kwargs), n_envs=n_envs, seed=seed)
     hp = copy.deepcopy(HYPERPARAMS[algo])  # SB3 edits policy_kwargs in place
+    if algo == "sac":
+        hp["target_entropy"] = SAC_ENTROPY_PER_INPUT * venv.action_space.shape[0]
     hp.update(copy.deepcopy(hyperparameters or {}))
     if algo == "td3":
         from stable_baselines3.common.noise import NormalActionNoise

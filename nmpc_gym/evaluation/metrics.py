@@ -125,7 +125,21 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95) -> tuple[float, f
     return mean, float(a.min()), float(a.max())
 
 
-PER_OUTPUT = ("rmse", "nrmse", "iae", "ise", "itae", "max_error", "overshoot_pct", "rise_time", "settling_time")
+OFFSET_WINDOW = 1.0  # [s] the steady offset of a step is the mean error over the episode's last second
+
+
+def steady_offset(y: np.ndarray, r: np.ndarray, t: np.ndarray, size: np.ndarray,
+                  window: float = OFFSET_WINDOW) -> np.ndarray:
+    """|mean(y - r)| over the last ``window`` seconds in % of the step size (NaN for a zero step)."""
+    last = np.asarray(t) >= np.asarray(t)[-1] - window + 1e-12
+    err = np.abs(np.mean((_2d(y) - _2d(r))[last], axis=0))
+    size = np.abs(np.asarray(size, float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(size > 1e-12, 100.0 * err / np.where(size > 1e-12, size, 1.0), np.nan)
+
+
+PER_OUTPUT = ("rmse", "nrmse", "iae", "ise", "itae", "max_error", "overshoot_pct", "rise_time", "settling_time",
+              "steady_offset_pct")
 PER_INPUT = ("effort", "total_variation", "saturation")
 
 
@@ -133,7 +147,8 @@ def episode_metrics(ep: Any, step: bool, transient: float = TRANSIENT_TIME) -> d
     """Every metric of an Episode as a flat dict (per-output/input values suffixed _0, _1, ...).
 
     Tracking metrics use the true outputs after ``transient`` seconds; step metrics (overshoot, rise,
-    settling) are computed when ``step`` is true, with the step read off the reference.
+    settling, steady offset over the last second) are computed when ``step`` is true, with the step read
+    off the reference.
     """
     t, y, r = ep.times, _2d(ep.outputs), _2d(ep.references)
     keep = t >= transient - 1e-12
@@ -146,12 +161,13 @@ def episode_metrics(ep: Any, step: bool, transient: float = TRANSIENT_TIME) -> d
             "itae": itae(e, t[keep], ep.dt), "max_error": max_abs(e)}
     else:  # the episode ended within the transient
         vals = {k: nan for k in ("rmse", "nrmse", "iae", "ise", "itae", "max_error")}
-    sr = {"overshoot_pct": nan, "rise_time": nan, "settling_time": nan}
+    sr = {"overshoot_pct": nan, "rise_time": nan, "settling_time": nan, "steady_offset_pct": nan}
     if step:
         jumps = np.nonzero(np.any(np.abs(np.diff(r, axis=0)) > 0, axis=1))[0]
         if len(jumps):
             k = jumps[0] + 1
             sr = step_response(y, t, r[0], r[-1], float(t[k]))
+            sr["steady_offset_pct"] = steady_offset(y, r, t, r[-1] - r[0])
     vals.update(sr)
     u = _2d(ep.actions) if len(ep.actions) else np.zeros((0, len(ep.u_max)))
     u_applied = np.clip(u, -ep.u_max, ep.u_max)

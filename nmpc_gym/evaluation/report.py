@@ -19,7 +19,8 @@ from nmpc_gym.references import STEPS
 TRACKING = (("nrmse_worst", "nRMSE (worst output)", "{:.3f}"), ("rmse_worst", "RMSE (worst)", "{:.4f}"),
             ("max_error_0", "max abs error y0", "{:.3f}"), ("effort_0", "effort u0", "{:.3g}"))
 STEP = (("rmse_worst", "RMSE (worst)", "{:.4f}"), ("overshoot_pct_0", "overshoot y0 %", "{:.1f}"),
-        ("settling_time_0", "2% settling y0 [s]", "{:.2f}"), ("rise_time_0", "rise y0 [s]", "{:.3f}"))
+        ("settling_time_0", "2% settling y0 [s]", "{:.2f}"), ("rise_time_0", "rise y0 [s]", "{:.3f}"),
+        ("steady_offset_pct_0", "offset y0 % (last 1 s)", "{:.2f}"))
 COMPUTE = (("ct_p50_ms", "p50 [ms]", "{:.4f}"), ("ct_p95_ms", "p95 [ms]", "{:.4f}"),
            ("ct_max_ms", "max [ms]", "{:.3f}"), ("deadline_misses", "deadline misses", "{:.1f}"))
 
