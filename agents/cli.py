@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import nmpc_gym
@@ -102,21 +103,24 @@ def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
     return out
 
 
-def _run(config: EvalConfig, args: argparse.Namespace) -> tuple[list[dict], Progress, float] | None:
-    """Validate, then run (or resume) the matrix in ``args.out`` on the chosen executor; None after an error
-    (printed)."""
+def _run(config: EvalConfig, args: argparse.Namespace,
+         before: Callable[[], None] | None = None) -> tuple[list[dict], Progress, float] | None:
+    """Validate, call ``before`` (if given), then run (or resume) the matrix in ``args.out`` on the chosen
+    executor; None after an error (printed)."""
     try:
         from nmpc_gym.evaluation.runner import validate
 
         validate(config, make)
         executor = executor_of(args)
+        if before is not None:
+            before()
     except (ValueError, ImportError) as exc:  # ImportError: an optional extra is not installed
         print(f"error: {exc}", file=sys.stderr)
         return None
     progress = Progress(len(config.jobs()))
     t0 = time.perf_counter()
     try:
-        rows = evaluate(config, args.out, make, executor=executor, progress=progress)
+        rows = evaluate(config, args.out, make, executor=executor, progress=progress, validated=True)
     except (ValueError, RunDirectoryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return None
@@ -213,13 +217,15 @@ def sweep_main(argv: list[str] | None = None) -> int:
         print(f"error: {args.out} holds another study ({saved}); rerun it with --study {saved}, or choose another "
               "--out", file=sys.stderr)
         return 2
-    if not saved.exists() and not (args.out / "run.json").exists():  # a fresh run: the study file goes first
-        args.out.mkdir(parents=True, exist_ok=True)
-        saved.write_text(study.to_toml())
-    if _run(config, args) is None:
+    def save_study() -> None:  # a fresh, validated run: the study file goes first
+        if not saved.exists() and not (args.out / "run.json").exists():
+            args.out.mkdir(parents=True, exist_ok=True)
+            saved.write_text(study.to_toml())
+
+    if _run(config, args, before=save_study) is None:
         return 2
     rows = read_rows(args.out)
-    text, data = sweep_report(args.out, study, rows, figures=not args.no_figures)
+    text, data = sweep_report(args.out, study, rows, agents, figures=not args.no_figures)
     (args.out / "sweeps.md").write_text(text)
     (args.out / "sweeps.json").write_text(json.dumps(data, indent=1, default=float))
     (args.out / "summary.md").write_text(summary_markdown(rows, training_costs(config)))
@@ -263,6 +269,8 @@ def train_main(argv: list[str] | None = None) -> int:
     args = train_parser().parse_args(argv)
     several = len(args.seeds) > 1
     try:
+        if len(set(args.seeds)) != len(args.seeds):
+            raise ValueError(f"--seeds must be distinct (each writes its own model), got {args.seeds}")
         executor = executor_of(args)
         run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=args.n_envs,
                                 out=args.out, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
@@ -275,8 +283,8 @@ def train_main(argv: list[str] | None = None) -> int:
         return 2
     failed = False
     for name, meta in outcomes:
-        if isinstance(meta, Lost):
-            print(f"FAILED {name}: {meta.message}", file=sys.stderr)
+        if isinstance(meta, (Lost, str)):
+            print(f"FAILED {name}: {meta.message if isinstance(meta, Lost) else meta}", file=sys.stderr)
             failed = True
             continue
         fig = learning_curve_figure([Path(meta["model_path"])], args.out / f"{Path(meta['model_path']).stem}_curve.png")
@@ -287,8 +295,14 @@ def train_main(argv: list[str] | None = None) -> int:
     return 1 if failed else 0
 
 
-def _train_seed(env_id: str, seed: int, *, several: bool, **kwargs) -> dict:
+def _train_seed(env_id: str, seed: int, *, several: bool, **kwargs) -> dict | str:
+    """One training run; a failure is returned as its message, so the other seeds' results are kept."""
     from agents.rl import model_stem, train
 
     name = f"{model_stem(kwargs['algo'], env_id)}_seed{seed}" if several else None
-    return train(env_id, seed=seed, name=name, **kwargs)
+    try:
+        return train(env_id, seed=seed, name=name, **kwargs)
+    except (ValueError, ImportError):
+        raise
+    except Exception as exc:  # e.g. a NaN in the networks: report it, keep the other seeds
+        return f"{type(exc).__name__}: {exc}"

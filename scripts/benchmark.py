@@ -11,9 +11,10 @@ Cold start: each agent in a fresh process with an empty numba cache (``NUMBA_CAC
 time (compilation happens there) and the worst act() of its first episode, which must stay below 1 ms.
 Training: act() times of the pretrained SAC agents, and SAC training steps/s with the package's
 hyperparameters on each env next to SAC on Pendulum-v1, with the env's share of the training time.
-Executors: episodes/s of a 540-episode sweep (PID and nMPC on the three envs, 1 s episodes, a mismatch
-sweep) on the local executor with 1 and 2 workers and on a local Ray cluster with 2 CPUs, and Ray's fixed
-overhead (start-up, first results, shutdown); each in a fresh run directory.
+Executors: episodes/s of a 540-episode sweep (PID and nMPC on the three envs, sine and random, seeds 0-14,
+1 s episodes, a 4-point mismatch sweep of nMPC) on the local executor with 1 and 2 workers and on a local
+Ray cluster with 2 CPUs (wall time from ray.init, which is reported apart with the shutdown: Ray's fixed
+overhead); each in a fresh run directory.
 """
 
 from __future__ import annotations
@@ -215,7 +216,7 @@ def bench_executors() -> dict:
     from nmpc_gym.evaluation.study import Study, Sweep
 
     study = Study(envs=tuple(nmpc_gym.ENV_IDS), agents=("nmpc", "pid"), references=("sine", "random"),
-                  seeds=tuple(range(10)), sweeps=(Sweep("mismatch", (0.5, 0.8, 1.25, 2.0)),), duration=1.0)
+                  seeds=tuple(range(15)), sweeps=(Sweep("mismatch", (0.5, 0.8, 1.25, 2.0)),), duration=1.0)
     config = study.config(agents)
     n = len(config.jobs())
     out: dict = {"episodes": n}

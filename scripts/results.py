@@ -63,10 +63,11 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
 def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]) -> list[str]:
     """The issue's SAC targets, each with the measured numbers and whether it holds."""
     by = defaultdict(list)
-    for r in nominal(main_rows) + check_rows:
+    ok_rows = [r for r in main_rows if r["failed"] != "True"]
+    for r in nominal(ok_rows) + [r for r in check_rows if r["failed"] != "True"]:
         by[(r["env"], r["reference"], r["agent"])].append(r)
     plant_rows = defaultdict(list)
-    for r in main_rows:
+    for r in ok_rows:
         spec = spec_from_json(r["spec"])
         if spec.plant_factors and spec.plant_factors[0][1] in (0.7, 1.3):
             plant_rows[(r["env"], spec.plant_factors[0][1], spec.agent)].append(r)
@@ -81,8 +82,8 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
             add(env, f"{ref}: nRMSE <= 3x nMPC's (ratio {s / m:.1f}x)", s, m, s <= 3 * m)
         s, p = mean_of(by[(env, "random", "sac")], "nrmse_worst"), mean_of(by[(env, "random", "pid")], "nrmse_worst")
         add(env, f"random: nRMSE <= 0.6x PID's (ratio {s / p:.2f}x)", s, p, s <= 0.6 * p)
-        offsets = [max(float(r[c]) for c in r if c.startswith("steady_offset_pct_") and r[c] not in ("", "nan"))
-                   for r in by[(env, "step", "sac")]]
+        offsets = [max((float(r[c]) for c in r if c.startswith("steady_offset_pct_") and r[c] not in ("", "nan")),
+                       default=math.nan) for r in by[(env, "step", "sac")]]
         off = float(np.mean(offsets)) if offsets else math.nan
         add(env, "step: steady offset < 2 % of the step (worst output, last 1 s)", off, 2.0, off < 2.0)
         refs = ["step", "sine", "irregular", "random", "chirp"] + (["circle", "figure8"] if env == ARM else [])
@@ -117,11 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--executor", default="local")
-    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "results")
+    p.add_argument("--runs", type=Path, default=None, help="run directories (default runs/results, "
+                   "runs/results_smoke with --smoke)")
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
     p.add_argument("--smoke", action="store_true", help="one seed, 1 s episodes, PID/nMPC/SAC only: checks the "
                    "pipeline in a minute (the page then says so); not for publishing")
     args = p.parse_args(argv)
+    if args.runs is None:
+        args.runs = ROOT / "runs" / ("results_smoke" if args.smoke else "results")
     t0 = time.perf_counter()
     args.runs.mkdir(parents=True, exist_ok=True)
     for name in STUDIES:
@@ -154,8 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     tmp.mkdir(parents=True)
     (tmp / "episodes").symlink_to((main_run / "episodes").resolve())
     figs = write_figures(tmp, nominal_rows, seed=0)
-    sweep_text, sweep_data = sweep_report(main_run, main_study, main_rows, figures=True)
-    dt_text, dt_data = sweep_report(dt_run, dt_study, dt_rows, figures=True)
+    sweep_text, sweep_data = sweep_report(main_run, main_study, main_rows, agents)
+    dt_text, dt_data = sweep_report(dt_run, dt_study, dt_rows, agents)
     copied = copy_figures([f for f in figs if "irregular" in f.name or f.name == "frontier.png"]
                           + sorted((main_run / "sweeps").glob("*.png")) + sorted((dt_run / "sweeps").glob("*.png")),
                           figdir)

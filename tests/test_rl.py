@@ -63,6 +63,7 @@ def test_the_adapter_resets_its_features_with_the_episode(env_id):
 
     env = gym.make(env_id, reference="step", duration=1.0)
     agent = agents.make("sac", env)
+    assert agent.features.integral_time and agent.features.previous_action  # the shipped models are stateful
     first = rollout(env, agent, seed=3).actions
     rollout(env, agent, seed=4)
     np.testing.assert_array_equal(first, rollout(env, agent, seed=3).actions)
@@ -129,7 +130,10 @@ def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
                  checkpoint_freq=150, progress_bar=False)
     assert meta["steps"] >= 300 and (tmp_path / f"{algo}_VanDerPol-v0.json").is_file()
     stored = json.loads((tmp_path / f"{algo}_VanDerPol-v0.json").read_text())
-    assert stored["hyperparameters"]["learning_rate"] == 1e-3 and stored["validation_timesteps"]
+    from agents.rl import HYPERPARAMS
+
+    assert stored["hyperparameters"]["learning_rate"] == HYPERPARAMS[algo]["learning_rate"]
+    assert stored["validation_timesteps"] and stored["dt"] == 0.01
     assert stored["chosen_score"] == min(stored["validation_score"]) and stored["training_references"]
     agent = agents.make(algo, gym.make(IDS[1]), model_path=meta["model_path"])
     obs, _ = gym.make(IDS[1]).reset(seed=0)
@@ -178,3 +182,30 @@ def test_train_command_line_refuses_an_unknown_executor(tmp_path, capsys):
 
     assert train_main(["--env", IDS[0], "--executor", "dask", "--out", str(tmp_path)]) == 2
     assert "valid: ['local', 'ray']" in capsys.readouterr().err
+
+
+def test_the_training_wrapper_and_the_adapter_see_the_same_features():
+    """Step by step, with the policy's actions: what SAC trains on is what it acts on."""
+    from agents.rl import make_training_env
+
+    env_id = IDS[2]
+    agent = agents.make("sac", gym.make(env_id))
+    seen = []
+    compute = agent.tracker.features
+    agent.tracker.features = lambda x, r: seen.append(compute(x, r)) or seen[-1]  # record what the policy sees
+    wrapped = make_training_env(env_id, reference="sine", cost_clip=None, features=agent.features)
+    plain = gym.make(env_id, reference="sine")
+    f_wrapped, _ = wrapped.reset(seed=5)
+    obs, _ = plain.reset(seed=5)
+    agent.reset(seed=5)
+    for _ in range(40):
+        u = agent.act(obs)
+        np.testing.assert_array_equal(f_wrapped, seen[-1])
+        f_wrapped, *_ = wrapped.step(u / plain.unwrapped.task.u_max)
+        obs, *_ = plain.step(u)
+    assert len(seen) == 40 and np.any(seen[-1][-4:] != 0)  # the integral and the last action are in use
+
+
+def test_a_policy_is_refused_at_another_period():
+    with pytest.raises(ValueError, match=r"trained at dt = 0.01 s; this env runs at dt = 0.005 s"):
+        agents.make("sac", gym.make(IDS[1], dt=0.005, preview=100))

@@ -73,7 +73,7 @@ def test_specs_follow_what_each_agent_is():
     nmpc_fast = next(s for s in dt_specs if s.agent == "nmpc")
     assert dict(nmpc_fast.options)["horizon"] == 2 * 20  # the default 0.2 s at 5 ms
     for s in specs:  # every spec lies on exactly its own sweep's axis (the nominal on all of them)
-        on = [sw.variable for sw in study.sweeps if coordinate(s, sw, 0.01) is not None]
+        on = [sw.variable for sw in study.sweeps if coordinate(s, sw, study.nominal(sw.variable)) is not None]
         expected = 3 if s == AgentSpec(s.agent) else 1
         assert len(on) == expected, (s, on)
 
@@ -112,7 +112,9 @@ def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys):
     assert plant["pid"]["x"] == [0.7, 1.0, 1.3] and not plant["pid"]["flat"]
     assert {c["agent"]: c["flat"] for c in data["mismatch_mu"]["curves"]} == {"nmpc": False, "pid": True}
     assert set(data["dt"]["deadlines"]) == {"nmpc", "pid"}
-    assert "Break-even" in text or "No curves cross" in text
+    assert "No curves cross within the swept range" in text  # mismatch: nMPC beats PID everywhere
+    cross = data["latency"]["crossings"]  # 30 ms of latency costs nMPC more than PID on a 0.5 Hz sine?
+    assert all(c["event"] in ("pid overtakes nmpc", "nmpc overtakes pid") for c in cross)
     assert (out / "study.toml").is_file()
     assert sweep_main(["--study", str(out / "study.toml"), "--out", str(out), "--workers", "1"]) == 0  # resumes
     assert len(list(csv.DictReader(open(out / "metrics.csv")))) == len(rows)
@@ -133,3 +135,20 @@ def test_dt_sweep_runs_each_agent_at_its_period_with_horizons_in_seconds(tmp_pat
     assert u.dt == 0.005 and u.task.preview == 100 and u.task.substeps == 1  # 0.5 s preview, 5 ms sub-steps
     agent = agents.make("nmpc", env, **dict(spec.options))
     assert agent.plan.N * 0.005 == pytest.approx(20 * 0.01)  # the 0.2 s horizon, in seconds
+
+
+@pytest.mark.slow
+def test_results_page_pipeline_in_smoke_mode(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "scripts" / "results.py"), "--smoke", "--workers", "2",
+                          "--runs", str(tmp_path / "runs"), "--docs", str(tmp_path / "docs")],
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    page = (tmp_path / "docs" / "results.md").read_text()
+    assert page.startswith("# Results (SMOKE RUN") and "## 6. The SAC targets" in page
+    for name in ("frontier.png", "TwoLinkArm-v0_plant.png", "VanDerPol-v0_dt.png", "InvertedPendulum-v0_irregular.png"):
+        assert (tmp_path / "docs" / "results" / name).is_file() and f"results/{name}" in page

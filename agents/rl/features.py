@@ -53,8 +53,10 @@ class Features:
         if np.any(validation.real_array("state_scale", self.state_scale) <= 0):
             raise ValueError(f"state_scale must be > 0, got {self.state_scale!r}")
         validation.real("error_scale", self.error_scale, positive=True)
-        if not self.preview_steps or any(not isinstance(j, int) or j < 0 for j in self.preview_steps):
-            raise ValueError(f"preview_steps must be integers >= 0, got {self.preview_steps!r}")
+        if not self.preview_steps or self.preview_steps[0] != 0 or \
+                any(not isinstance(j, int) or j < 0 for j in self.preview_steps):
+            raise ValueError(f"preview_steps must be integers >= 0 starting with 0 (the current error), "
+                             f"got {self.preview_steps!r}")
         if self.integral_time is not None:
             validation.real("integral_time", self.integral_time, positive=True)
         validation.real("integral_clip", self.integral_clip, positive=True)

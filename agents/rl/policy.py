@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from agents.base import AgentBase
@@ -83,6 +84,10 @@ class RLAgent(AgentBase):
         if self.metadata.get("env_id") != env_id or self.metadata.get("algo") != algo:
             raise ValueError(f"{path} was trained with {self.metadata.get('algo')} on {self.metadata.get('env_id')}, "
                              f"not {algo} on {env_id}")
+        trained_dt = self.metadata.get("dt", gym.make(env_id).unwrapped.dt)  # older files: the env's default
+        if abs(task.dt - trained_dt) > 1e-12:
+            raise ValueError(f"{path} was trained at dt = {trained_dt} s; this env runs at dt = {task.dt} s (a policy "
+                             "is tied to its period: train one for it)")
         self.features = Features.from_json(self.metadata["features"])
         self.tracker = self.features.tracker(task)
         self.path = path

@@ -114,7 +114,11 @@ class Validator:
         self.envs = {ref: gym.make(env_id, reference=ref) for ref in references}
         self.task = self.envs[references[0]].unwrapped.task
         pid = agents.make("pid", self.envs[references[0]])
-        self.pid_rmse = [self._rmse(pid, ref, seed)[0] for ref, seed in self.cases]
+        cases = [(case, self._rmse(pid, *case)[0]) for case in self.cases]
+        self.cases = [case for case, rmse in cases if np.isfinite(rmse) and rmse > 0]  # a score needs PID's RMSE
+        self.pid_rmse = [rmse for _, rmse in cases if np.isfinite(rmse) and rmse > 0]
+        if not self.cases:
+            raise ValueError(f"no validation episode of {env_id} gives PID a finite RMSE after the transient")
 
     def _rmse(self, agent: Any, ref: str, seed: int) -> tuple[float, bool]:
         m = self._metrics(self._rollout(self.envs[ref], agent, seed=seed), step=False)
@@ -226,6 +230,8 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
         log.append((done, validator.score(RLAgent.from_model(validator.task, algo, model, features))))
         if log[-1][1] <= min(s for _, s in log):
             model.save(str(best_path))
+    if not best_path.is_file():  # every score was NaN: keep the final policy
+        model.save(str(best_path))
     best_step, best_score = min(log, key=lambda p: p[1])
     shutil.move(str(best_path), str(path))
     from nmpc_gym.evaluation.provenance import git_commit, versions
@@ -233,7 +239,8 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     meta = {"algo": algo, "env_id": env_id, "name": stem, "steps": done, "requested_steps": steps, "seed": seed,
             "n_envs": n_envs, "threads": threads, "train_cost_clip": TRAIN_COST_CLIP,
             "hyperparameters": {k: v for k, v in hp.items() if k != "action_noise"},
-            "features": asdict(features), "training_references": mixture, "randomize": randomize,
+            "features": asdict(features), "dt": features_task_dt(env_id), "training_references": mixture,
+            "randomize": randomize,
             "train_wall_s": wall, "steps_per_s": done / wall if wall > 0 else None, "interrupted": interrupted,
             "validation": {"references": list(FAMILIES), "seeds": sorted({s for _, s in validator.cases}),
                            "score": "geometric mean of RMSE(agent) / RMSE(PID), worst output, after 0.5 s",
@@ -244,6 +251,11 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
     meta["model_path"] = str(path)
     return meta
+
+
+def features_task_dt(env_id: str) -> float:
+    """The control period a model is trained at (the env's default): the integral feature's gain uses it."""
+    return float(gym.make(env_id).unwrapped.dt)
 
 
 def training_cost(meta: dict[str, Any]) -> str:

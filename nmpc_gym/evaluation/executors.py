@@ -22,7 +22,8 @@ EXECUTORS = ("local", "ray")
 
 @dataclass(frozen=True)
 class Lost:
-    """A job whose worker died twice (the first loss is retried)."""
+    """A job without a result: its worker died twice (the first loss is retried), or the executor could not
+    run it or return its result."""
 
     message: str
 
@@ -80,9 +81,12 @@ class LocalPoolExecutor:
                     done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                     for fut in done:
                         key, job = inflight.pop(fut)
-                        if isinstance(fut.exception(), BrokenProcessPool):
+                        exc = fut.exception()
+                        if isinstance(exc, BrokenProcessPool):
                             retry.append((key, job))
                             broken = True
+                        elif exc is not None:  # e.g. a result that cannot be pickled: that job fails alone
+                            yield key, Lost(f"{type(exc).__name__}: {exc}")
                         else:
                             yield key, fut.result()
                 if broken:  # the pool is unusable: every job still in flight died with it

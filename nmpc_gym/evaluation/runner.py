@@ -363,13 +363,14 @@ class RunDirectory:
 
 def spec_from_json(text: str) -> AgentSpec:
     d = json.loads(text)
-    d["options"] = tuple(tuple(o) for o in d.get("options", ()))
+    d["options"] = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in d.get("options", ()))
     d["plant_factors"] = tuple(tuple(o) for o in d.get("plant_factors", ()))
     return AgentSpec(**d)
 
 
 def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, workers: int = 1,
-             executor: Any = None, progress: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, str]]:
+             executor: Any = None, progress: Callable[[dict[str, Any]], None] | None = None,
+             validated: bool = False) -> list[dict[str, str]]:
     """Run every episode of ``config`` not yet in ``out``; returns all rows of the run.
 
     Failed episodes of an earlier run in ``out`` are retried.
@@ -383,6 +384,7 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
             local one with ``workers`` processes. Fork-started local workers begin with the compiled
             kernels and torch loaded (8.5 s instead of 12.4 s for the default run with 2 workers).
         progress: called with each finished row (and once per skipped episode with ``{"skipped": True}``).
+        validated: the caller already ran ``validate(config, agent_factory)`` (it builds every agent once).
 
     Raises:
         ValueError: unknown envs, references, agents or options (nothing is written).
@@ -390,7 +392,8 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
     """
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-    validate(config, agent_factory)
+    if not validated:
+        validate(config, agent_factory)
     rd = RunDirectory.open(Path(out), config)
     todo = []
     for job in config.jobs():

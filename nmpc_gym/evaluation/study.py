@@ -44,13 +44,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, spec_from_json, tracking_env
+from nmpc_gym.evaluation.report import _num
+from nmpc_gym.evaluation.runner import ID_COLUMNS, AgentSpec, EvalConfig, parse_latency, spec_from_json, tracking_env
 
 VARIABLES = ("mismatch", "plant", "dt", "noise", "disturbance", "latency")
 FACTOR_VARIABLES = ("mismatch", "plant")
 UNITS = {"mismatch": "model factor", "plant": "true-plant factor", "dt": "control period [s]",
          "noise": "measurement noise std", "disturbance": "input disturbance", "latency": "latency [s]"}
-NOMINAL = {"mismatch": 1.0, "plant": 1.0, "noise": 0.0, "disturbance": 0.0, "latency": 0.0}  # dt: the env's
+NOMINAL = {"mismatch": 1.0, "plant": 1.0, "noise": 0.0, "disturbance": 0.0}  # dt: the env's; latency: the study's
 
 
 class AgentCatalog(Protocol):
@@ -69,7 +70,7 @@ def parse_values(variable: str, values: Any) -> tuple[float, ...]:
         parts = values.split(":")
         try:
             lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
-            if len(parts) != 3 or n < 2:
+            if len(parts) != 3 or n < 2 or not (math.isfinite(lo) and math.isfinite(hi)):
                 raise ValueError
         except (ValueError, IndexError):
             raise ValueError(f"sweep values must be a list of numbers or 'lo:hi:n' with n >= 2, got {values!r}") \
@@ -123,6 +124,9 @@ class Sweep:
         key, values = text.split("=", 1)
         variable, _, fld = key.partition(".")
         if variable not in VARIABLES:  # a bare field name: model mismatch of that field
+            if "." in key or not key.isidentifier():
+                raise ValueError(f"unknown sweep variable {key!r}; valid: {list(VARIABLES)}, "
+                                 "or a params field name for a model mismatch (e.g. m2=0.5:2:5)")
             variable, fld = "mismatch", key
         parsed: Any = values if values.count(":") == 2 else _floats(values)
         return cls(variable, parsed, fld or None)
@@ -149,10 +153,17 @@ class Study:
     latency: str = "0"
 
     def __post_init__(self) -> None:
-        for name in ("envs", "agents", "references", "seeds", "sweeps"):
-            if not getattr(self, name):
-                raise ValueError(f"a study needs at least one entry in {name}")
-            object.__setattr__(self, name, tuple(getattr(self, name)))
+        kinds = {"envs": str, "agents": str, "references": str, "seeds": int, "sweeps": Sweep}
+        for name, kind in kinds.items():
+            value = getattr(self, name)
+            if not isinstance(value, (list, tuple)) or not value or \
+                    any(not isinstance(v, kind) or isinstance(v, bool) for v in value):
+                raise ValueError(f"a study's {name} must be a non-empty list of {kind.__name__}, got {value!r}")
+            object.__setattr__(self, name, tuple(value))
+        if not isinstance(self.metric, str) or not isinstance(self.latency, str):
+            raise ValueError(f"metric and latency must be strings, got {self.metric!r} and {self.latency!r}")
+        if self.duration is not None and (not isinstance(self.duration, (int, float)) or self.duration <= 0):
+            raise ValueError(f"duration must be a number of seconds > 0, got {self.duration!r}")
         names = [s.name for s in self.sweeps]
         if len(set(names)) != len(names):
             raise ValueError(f"each variable is swept once per study, got {names}")
@@ -175,7 +186,7 @@ class Study:
             if catalog.is_learned(agent) or math.isclose(v, dt0):
                 return None
             return AgentSpec(agent, options=tuple(sorted(catalog.horizon_options(agent, dt0 / v).items())), dt=v)
-        if v == NOMINAL[sw.variable]:
+        if v == self.nominal(sw.variable):
             return None
         if sw.variable == "mismatch":
             return AgentSpec(agent, mismatch=v, mismatch_field=sw.field) if catalog.is_model_based(agent) else None
@@ -194,8 +205,21 @@ class Study:
         return dts.pop()
 
     def config(self, catalog: AgentCatalog) -> EvalConfig:
-        return EvalConfig(envs=self.envs, references=self.references, seeds=self.seeds,
-                          agents=self.specs(catalog), duration=self.duration, latency=self.latency)
+        """The evaluation matrix; raises ValueError if ``metric`` is not a numeric metrics.csv column."""
+        config = EvalConfig(envs=self.envs, references=self.references, seeds=self.seeds,
+                            agents=self.specs(catalog), duration=self.duration, latency=self.latency)
+        numeric = [c for c in config.columns() if c not in ID_COLUMNS + ("diverged",)]
+        if self.metric not in numeric:
+            raise ValueError(f"unknown metric {self.metric!r}; valid: metrics.csv columns {numeric}")
+        return config
+
+    def nominal(self, variable: str) -> float:
+        """The value of ``variable`` at the nominal point."""
+        if variable == "dt":
+            return self.nominal_dt()
+        if variable == "latency":
+            return parse_latency(self.latency)[1]
+        return NOMINAL[variable]
 
     # -- the file --------------------------------------------------------------------------------
     @classmethod
@@ -254,11 +278,12 @@ class Curve:
     flat: bool = False  # the agent does not depend on this variable (run at the nominal point only)
 
 
-def coordinate(spec: AgentSpec, sw: Sweep, dt0: float) -> float | None:
-    """The spec's value of ``sw`` if the spec lies on that sweep's axis (nominal included), else None."""
+def coordinate(spec: AgentSpec, sw: Sweep, nominal_value: float) -> float | None:
+    """The spec's value of ``sw`` if the spec lies on that sweep's axis (the nominal point, at
+    ``nominal_value``, lies on every axis), else None."""
     nominal = AgentSpec(spec.agent)
     if spec == nominal:
-        return dt0 if sw.variable == "dt" else NOMINAL[sw.variable]
+        return nominal_value
     if sw.variable == "mismatch" and spec.mismatch_field == sw.field and spec.mismatch != 1.0 and \
             dataclasses.replace(spec, mismatch=1.0, mismatch_field=None) == nominal:
         return spec.mismatch
@@ -278,22 +303,29 @@ def coordinate(spec: AgentSpec, sw: Sweep, dt0: float) -> float | None:
     return None
 
 
-def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str) -> list[Curve]:
-    """Mean and 95 % bootstrap CI of the study's metric over references x seeds at each point, per agent."""
+def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
+           catalog: AgentCatalog) -> list[Curve]:
+    """Mean and 95 % bootstrap CI of the study's metric over references x seeds at each point, per agent.
+
+    Agents without a model are flat on the mismatch axis (their nominal value); trained policies are left
+    out of the dt axis (they are not run there)."""
     from nmpc_gym.evaluation.metrics import bootstrap_ci
 
-    dt0 = study.nominal_dt() if sw.variable == "dt" else 0.0
-    points: dict[str, dict[float, list[dict[str, str]]]] = {a: {} for a in study.agents}
+    nominal_value = study.nominal(sw.variable)
+    names = [a for a in study.agents if not (sw.variable == "dt" and catalog.is_learned(a))]
+    points: dict[str, dict[float, list[dict[str, str]]]] = {a: {} for a in names}
     for r in rows:
         if r["env"] != env_id or r["failed"] == "True" or r["reference"] not in study.references:
             continue
         spec = spec_from_json(r["spec"])
-        x = coordinate(spec, sw, dt0)
+        x = coordinate(spec, sw, nominal_value)
         if x is not None and spec.agent in points:
             points[spec.agent].setdefault(x, []).append(r)
     out = []
     for agent, by_x in points.items():
-        c = Curve(agent, flat=len(by_x) == 1)
+        if not by_x:
+            continue
+        c = Curve(agent, flat=sw.variable == "mismatch" and not catalog.is_model_based(agent))
         for x in sorted(by_x):
             vals = np.array([_num(r[study.metric]) for r in by_x[x]])
             mean, lo, hi = bootstrap_ci(vals)  # a diverged episode keeps its (large) metric; counted below
@@ -306,13 +338,6 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str)
             c.diverged.append(sum(r.get("diverged") == "True" for r in by_x[x]))
         out.append(c)
     return out
-
-
-def _num(v: str) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 def crossings(a: Curve, b: Curve, log_x: bool) -> list[tuple[float, str]]:
@@ -351,7 +376,8 @@ def _fmt(v: float) -> str:
     return "n/a" if not math.isfinite(v) else (f"{v:.3g}" if abs(v) < 1e4 else f"{v:.2e}")
 
 
-def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], figures: bool = True) -> tuple[str, dict]:
+def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalog: AgentCatalog,
+                 figures: bool = True) -> tuple[str, dict]:
     """``sweeps.md`` text and the numbers behind it ({env: {sweep: [curve dicts], crossings, deadlines}}).
 
     Per env and swept variable: a table of mean [95 % CI] of the metric per agent and point, the
@@ -370,7 +396,7 @@ def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], figure
         lines += [f"## {env_name}", ""]
         data[env_id] = {}
         for sw in study.sweeps:
-            cs = curves(rows, study, sw, env_id)
+            cs = curves(rows, study, sw, env_id, catalog)
             label = f"{sw.variable}" + (f" ({sw.field})" if sw.field else "")
             xs = sorted({x for c in cs for x in c.x})
             lines += [f"### {label}: {UNITS[sw.variable]}", "",
