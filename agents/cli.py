@@ -245,6 +245,9 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0); several seeds "
                    "write <algo>_<Env>_seed<k>.zip each and run on the executor")
     p.add_argument("--n-envs", type=int, default=1, help="parallel training envs (default 1)")
+    p.add_argument("--reward", default="env", help="training reward: 'env' (the env's stage cost, default) or "
+                   "'rate' (the input rate penalised instead of the input size)")
+    p.add_argument("--learning-rate", type=float, default=None, help="override the table's learning rate")
     p.add_argument("--eval-freq", type=int, default=10000, help="steps between validations (default 10000)")
     p.add_argument("--checkpoint-freq", type=int, default=50000, help="steps between checkpoints (default 50000)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for small MLPs)")
@@ -272,7 +275,9 @@ def train_main(argv: list[str] | None = None) -> int:
         if len(set(args.seeds)) != len(args.seeds):
             raise ValueError(f"--seeds must be distinct (each writes its own model), got {args.seeds}")
         executor = executor_of(args)
+        hp = {"learning_rate": args.learning_rate} if args.learning_rate is not None else None
         run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=args.n_envs,
+                                reward=args.reward, hyperparameters=hp,
                                 out=args.out, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                                 tensorboard=args.tensorboard, progress_bar=not args.no_progress and not several,
                                 threads=args.threads, several=several)

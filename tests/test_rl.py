@@ -209,3 +209,25 @@ def test_the_training_wrapper_and_the_adapter_see_the_same_features():
 def test_a_policy_is_refused_at_another_period():
     with pytest.raises(ValueError, match=r"trained at dt = 0.01 s; this env runs at dt = 0.005 s"):
         agents.make("sac", gym.make(IDS[1], dt=0.005, preview=100))
+
+
+def test_rate_reward_penalises_input_changes_not_the_input():
+    from agents.rl import make_training_env
+    from agents.rl.training import RATE_WEIGHT
+
+    env = make_training_env(IDS[2], reference="step_fixed", cost_clip=None, reward="rate")
+    plain = make_training_env(IDS[2], reference="step_fixed", cost_clip=None)
+    env.reset(seed=0)
+    plain.reset(seed=0)
+    w = env.task.input_weights
+    a = np.array([0.5, -0.25])
+    _, r1, *_, info = env.step(a)
+    _, r_env, *_ = plain.step(a)
+    u = a * env.task.u_max
+    tracking = info["stage_cost"] - np.sum(w * u ** 2)
+    assert r_env == pytest.approx(-info["stage_cost"])
+    assert r1 == pytest.approx(-(tracking + RATE_WEIGHT * np.sum(w * u ** 2)))  # from u_prev = 0
+    _, r2, *_, info2 = env.step(a)  # the same input again: no rate penalty, no size penalty
+    assert r2 == pytest.approx(-(info2["stage_cost"] - np.sum(w * u ** 2)))
+    with pytest.raises(ValueError, match=r"unknown training reward 'size'; valid: \['env', 'rate'\]"):
+        make_training_env(IDS[0], reward="size")

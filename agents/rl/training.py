@@ -26,6 +26,8 @@ from nmpc_gym.envs.base import TrackingTask
 from nmpc_gym.references import BASE_REFERENCES, FAMILIES
 
 TRAIN_COST_CLIP = 10.0  # training reward = -min(stage cost, this): a bounded critic target
+REWARDS = ("env", "rate")  # the training reward: the env's stage cost, or with the input rate penalised instead
+RATE_WEIGHT = 10.0  # "rate": the weight on (u - u_prev)^2, times the env's input weights
 VALIDATION_SEED = 10_000  # validation episodes use seeds VALIDATION_SEED, VALIDATION_SEED + 1, ...
 VALIDATION_EPISODES = 2  # per family
 DIVERGED_RATIO = 100.0  # the RMSE ratio a diverged validation episode counts as
@@ -53,16 +55,23 @@ class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """The env as the RL algorithms see it: feature observations and actions in [-1, 1].
 
     The wrapper owns a feature tracker (error integral, previous action) and resets it with the episode,
-    exactly as the agent adapter does, so training and acting see the same features. With ``cost_clip``
+    exactly as the agent adapter does, so training and acting see the same features. ``reward="rate"``
+    trains on ``Q (y - r)^2 + RATE_WEIGHT R (u - u_prev)^2`` instead of the env's ``Q (y - r)^2 + R u^2``:
+    the env's input penalty makes a steady offset optimal where holding the output needs torque (the arm
+    against gravity: about 9 % of its step), the rate penalty (as the MPC agents' move suppression) does
+    not. With ``cost_clip``
     the reward is ``-min(stage cost, cost_clip)``: early in training the arm and the pendulum spin and
     their costs reach thousands per step, which wrecks the critic; below the clip (the whole region near
     the reference) the objective is unchanged. ``info["stage_cost"]`` keeps the env's own cost.
     """
 
-    def __init__(self, env: gym.Env, features: Features, cost_clip: float | None = None) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, features=features, cost_clip=cost_clip)
+    def __init__(self, env: gym.Env, features: Features, cost_clip: float | None = None,
+                 reward: str = "env") -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, features=features, cost_clip=cost_clip, reward=reward)
         gym.Wrapper.__init__(self, env)
-        self.cost_clip = cost_clip
+        if reward not in REWARDS:
+            raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
+        self.cost_clip, self.reward = cost_clip, reward
         self.task: TrackingTask = env.unwrapped.task
         self.features = features
         self.tracker = features.tracker(self.task)
@@ -73,14 +82,21 @@ class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         self.tracker.reset()
+        self._u_prev = np.zeros(self.task.nu)
         return self.tracker.features(*self.task.split(obs)), info
 
     def step(self, action):
         a = np.clip(np.asarray(action, np.float64).reshape(-1), -1.0, 1.0)
         self.tracker.record(a)
-        obs, reward, terminated, truncated, info = self.env.step(a * self.task.u_max)
-        if self.cost_clip is not None:
-            reward = -min(info["stage_cost"], self.cost_clip)
+        u = a * self.task.u_max
+        obs, reward, terminated, truncated, info = self.env.step(u)
+        cost = info["stage_cost"]
+        if self.reward == "rate":  # the input-rate penalty of the MPC agents instead of the input-size one
+            w = self.task.input_weights
+            cost = cost - float(np.sum(w * u ** 2)) + RATE_WEIGHT * float(np.sum(w * (u - self._u_prev) ** 2))
+        self._u_prev = u
+        if self.cost_clip is not None or self.reward != "env":
+            reward = -min(cost, self.cost_clip if self.cost_clip is not None else np.inf)
         return self.tracker.features(*self.task.split(obs)), reward, terminated, truncated, info
 
 
@@ -94,10 +110,10 @@ def training_mixture(env_id: str) -> dict[str, float]:
 
 
 def make_training_env(env_id: str, reference: Any = None, cost_clip: float | None = TRAIN_COST_CLIP,
-                      features: Features | None = None, **env_kwargs: Any) -> RLEnvWrapper:
+                      features: Features | None = None, reward: str = "env", **env_kwargs: Any) -> RLEnvWrapper:
     """The wrapped training env (default reference: ``training_mixture(env_id)``)."""
     env = gym.make(env_id, reference=training_mixture(env_id) if reference is None else reference, **env_kwargs)
-    return RLEnvWrapper(env, features or Features.for_task(env.unwrapped.task), cost_clip)
+    return RLEnvWrapper(env, features or Features.for_task(env.unwrapped.task), cost_clip, reward)
 
 
 class Validator:
@@ -161,13 +177,14 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
           out: Path = Path("runs/train"), eval_freq: int = 10_000, checkpoint_freq: int = 50_000,
           tensorboard: Path | None = None, progress_bar: bool = False, threads: int = 1,
           hyperparameters: dict[str, Any] | None = None, randomize: dict[str, tuple[float, float]] | None = None,
-          name: str | None = None) -> dict[str, Any]:
+          name: str | None = None, reward: str = "env") -> dict[str, Any]:
     """Train an SB3 agent on an nmpc_gym env; writes ``<name>.zip`` and ``.json`` into ``out``.
 
     Args:
         hyperparameters: overrides of ``HYPERPARAMS[algo]`` (the tuner's trials).
         randomize: domain randomisation of the true plant during training (the env's ``randomize``).
         name: file stem (default ``<algo>_<Env>``).
+        reward: the training reward, "env" or "rate" (``RLEnvWrapper``).
 
     The policy is validated every ``eval_freq`` steps (``Validator``), checkpointed every
     ``checkpoint_freq`` steps and, on KeyboardInterrupt, saved as ``<stem>_interrupted.zip``. The written
@@ -199,7 +216,10 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     env_kwargs = {"randomize": randomize} if randomize else {}
     mixture = training_mixture(env_id)
     features = Features.for_task(gym.make(env_id).unwrapped.task)
-    venv = make_vec_env(lambda: make_training_env(env_id, features=features, **env_kwargs), n_envs=n_envs, seed=seed)
+    if reward not in REWARDS:
+        raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
+    venv = make_vec_env(lambda: make_training_env(env_id, features=features, reward=reward, **env_kwargs),
+                        n_envs=n_envs, seed=seed)
     hp = copy.deepcopy(HYPERPARAMS[algo])  # SB3 edits policy_kwargs in place
     if algo == "sac":
         hp["target_entropy"] = SAC_ENTROPY_PER_INPUT * venv.action_space.shape[0]
@@ -237,7 +257,8 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     from nmpc_gym.evaluation.provenance import git_commit, versions
 
     meta = {"algo": algo, "env_id": env_id, "name": stem, "steps": done, "requested_steps": steps, "seed": seed,
-            "n_envs": n_envs, "threads": threads, "train_cost_clip": TRAIN_COST_CLIP,
+            "n_envs": n_envs, "threads": threads, "train_cost_clip": TRAIN_COST_CLIP, "train_reward": reward,
+            "rate_weight": RATE_WEIGHT if reward == "rate" else None,
             "hyperparameters": {k: v for k, v in hp.items() if k != "action_noise"},
             "features": asdict(features), "dt": features_task_dt(env_id), "training_references": mixture,
             "randomize": randomize,
