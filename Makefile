@@ -26,10 +26,12 @@ test-slow: setup
 benchmark: setup
 	$(PY) scripts/benchmark.py
 
-# Retrain the shipped SAC models (240k steps, about 28 min per env on one core; two run side by side)
+# Retrain the shipped SAC models (240k steps, 27-31 min per env on one core; two run side by side). The arm's
+# shipped model uses the input-rate training reward and lr 1e-3 (chosen on validation; README, RL baseline).
 train-rl: setup
 	$(PY) scripts/train_rl.py --env nmpc_gym/InvertedPendulum-v0 --out agents/models --no-progress & \
-	$(PY) scripts/train_rl.py --env nmpc_gym/TwoLinkArm-v0 --out agents/models --no-progress; wait
+	$(PY) scripts/train_rl.py --env nmpc_gym/TwoLinkArm-v0 --reward rate --learning-rate 1e-3 --out agents/models \
+	    --no-progress; wait
 	$(PY) scripts/train_rl.py --env nmpc_gym/VanDerPol-v0 --out agents/models --no-progress
 
 # Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 30 min on 2 cores)

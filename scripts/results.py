@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
 import nmpc_gym  # noqa: E402
-from agents.cli import sweep_main  # noqa: E402
+from agents.cli import sweep_main, training_costs  # noqa: E402
 from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures  # noqa: E402
@@ -38,6 +38,7 @@ from nmpc_gym.evaluation.study import Study, sweep_report  # noqa: E402
 STUDIES = ("results", "results_dt")
 ARM = "nmpc_gym/TwoLinkArm-v0"
 RL_CHECK_AGENTS = ("pid", "nmpc", "sac")
+RL_CHECK_SEEDS = tuple(range(10))
 
 
 def nominal(rows: list[dict[str, str]]) -> list[dict[str, str]]:
@@ -141,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         if code != 0:
             return code
     executor = make_executor(args.executor, args.workers)
-    check_rows = rl_checks(args.runs, executor, (0,) if args.smoke else (0, 1, 2, 3, 4), 1.0 if args.smoke else None)
+    check_seeds = (0,) if args.smoke else RL_CHECK_SEEDS
+    check_rows = rl_checks(args.runs, executor, check_seeds, 1.0 if args.smoke else None)
     wall = time.perf_counter() - t0
 
     figdir = args.docs / "results"
@@ -184,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         "bootstrap intervals cover references as well as initial states. nRMSE is the worst output's "
         "RMSE(y - r) / std(r) after the first 0.5 s; lower is better.", "",
         "## 1. Comparison at the nominal point (perfect models)", "",
-        demote(summary_markdown(nominal_rows).split("\n", 2)[2]), "",
+        demote(summary_markdown(nominal_rows, training_costs(main_study.config(agents))).split("\n", 2)[2]), "",
         "## 2. Quality against compute", "", fig("frontier.png", "quality-compute frontier"), "",
         "## 3. Robustness: model mismatch and true-plant changes", "",
         "`mismatch` scales the mismatch field (pendulum m, Van der Pol mu, arm m2) in the MPC agents' models "
@@ -200,7 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         "## 5. One representative episode per plant (irregular, seed 0)", "",
         *[fig(f"{e}_irregular.png", f"{e} irregular") for e in env_names], "",
         "## 6. The SAC targets (issue 11)", "",
-        "Means over seeds 0-4 (the chirp and the arm's paths: fixed references, seeds move the start).", "",
+        f"Means over the seeds of the studies ({len(main_study.seeds)} at the nominal point and on the plant axis; "
+        f"{len(check_seeds)} on the chirp and the arm's paths, which are fixed references whose seeds move the "
+        "start). SAC, PID and nMPC all see the same episodes.", "",
         *rl_targets(main_rows, check_rows), "",
     ]
     (args.docs / "results.md").write_text("\n".join(lines))
