@@ -21,8 +21,10 @@ gives the same one. "step_fixed", "sine_fixed" and "irregular_fixed" are single 
   from f0 = CHIRP_START Hz to f1 = CHIRP_END x ``sine_frequency`` over T = CHIRP_TIME seconds, held at f1
   after T: a frequency-response test that the RL training mixture leaves out.
 
-Every family member stays within the envelope of its fixed member (|level - start| <= step_size,
-|r - operating_point| <= amplitude), so a family never asks more of the plant's limits.
+Family members stay within +-amplitude of the operating point (steps: within +-step_size of the start,
+in either direction), and a sine member is never faster than the fixed one, so families do not ask for
+more input than their fixed members (a 0.75 Hz sine of amplitude 1 would need |u| ~ 22 on Van der Pol,
+whose limit is 10).
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ FIXED = ("step_fixed", "sine_fixed", "irregular_fixed", "chirp")
 BASE_REFERENCES = FAMILIES + FIXED
 STEP_LEVEL = (0.5, 1.0)  # |step| / step_size
 STEP_TIME = (0.2, 1.0)  # [s]
-SINE_FREQUENCY = (0.5, 1.5)  # x the profile's sine_frequency
+SINE_FREQUENCY = (0.5, 1.0)  # x the profile's sine_frequency (never faster: the fixed 0.5 Hz sine already
+# needs |u| ~ (2 pi 0.5)^2 = 9.9 of Van der Pol's 10)
 IRREGULAR_WEIGHT = (0.7, 1.0)  # factor on each component's amplitude
 CHIRP_START, CHIRP_END, CHIRP_TIME = 0.1, 3.0, 6.0  # [Hz], [x sine_frequency], [s]
 STEPS = ("step", "step_fixed")  # the references whose step response (overshoot, rise, settling) is measured

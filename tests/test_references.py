@@ -61,7 +61,7 @@ def test_the_sine_family_has_a_frequency_band_and_random_phase():
         spectrum = np.abs(np.fft.rfft(r))
         freqs.append(np.fft.rfftfreq(len(t), 0.001)[np.argmax(spectrum)])
         phases.append(np.arcsin(np.clip(r[0] / 0.5, -1, 1)))
-    assert 0.25 - 0.05 <= min(freqs) < 0.35 and 0.65 < max(freqs) <= 0.75 + 0.05  # 0.5 Hz x U(0.5, 1.5)
+    assert 0.25 - 0.05 <= min(freqs) < 0.3 and 0.45 < max(freqs) <= 0.5 + 0.05  # 0.5 Hz x U(0.5, 1.0)
     assert np.ptp(phases) > 2.5
 
 
