@@ -125,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--smoke", action="store_true", help="one seed, 1 s episodes, PID/nMPC/SAC only: checks the "
                    "pipeline in a minute (the page then says so); not for publishing")
     args = p.parse_args(argv)
+    info = git_commit()  # before anything is written: the page's own files are not "uncommitted changes"
     if args.runs is None:
         args.runs = ROOT / "runs" / ("results_smoke" if args.smoke else "results")
     t0 = time.perf_counter()
@@ -165,7 +166,6 @@ def main(argv: list[str] | None = None) -> int:
     copied = copy_figures([f for f in figs if "irregular" in f.name or f.name == "frontier.png"]
                           + sorted((main_run / "sweeps").glob("*.png")) + sorted((dt_run / "sweeps").glob("*.png")),
                           figdir)
-    info = git_commit()
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
     n_main, n_dt, n_check = len(main_rows), len(dt_rows), len(check_rows)
     failed = sum(r["failed"] == "True" for r in main_rows + dt_rows + check_rows)
