@@ -34,7 +34,7 @@ train-rl: setup
 	    --no-progress; wait
 	$(PY) scripts/train_rl.py --env nmpc_gym/VanDerPol-v0 --out agents/models --no-progress
 
-# Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 30 min on 2 cores)
+# Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 11 min on 2 cores)
 results: setup
 	$(PY) scripts/results.py --workers 2
 
