@@ -8,7 +8,8 @@ count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: e
 its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular_fixed"
 reference (after one warm-up episode for the JIT); act() times are reported as p50 / p95 / max.
 Cold start: each agent in a fresh process with an empty numba cache (``NUMBA_CACHE_DIR``): its construction
-time (compilation happens there) and the worst act() of its first episode, which must stay below 1 ms.
+time (compilation happens there) and the worst act() of its first episode, which must stay below 1 ms,
+next to the worst env.step() of that episode (the env compiles its kernels when it is made).
 Training: act() times of the pretrained SAC agents, and SAC training steps/s with the package's
 hyperparameters on each env next to SAC on Pendulum-v1, with the env's share of the training time.
 Executors: episodes/s of a 540-episode sweep (PID and nMPC on the three envs, sine and random, seeds 0-14,
@@ -173,13 +174,16 @@ def cold_child(name: str) -> dict:
             build = time.perf_counter() - t0
             obs, _ = env.reset(seed=0)
             agent.reset(seed=0)
-            worst, done = 0.0, False
+            worst, worst_step, done = 0.0, 0.0, False
             while not done:
                 u = agent.act(obs)
                 worst = max(worst, agent.last_info["compute_time"])
+                t1 = time.perf_counter()
                 obs, _, term, trunc, _ = env.step(u)
+                worst_step = max(worst_step, time.perf_counter() - t1)
                 done = term or trunc
-            rows[f"{name} {env_id} {reference}"] = {"construct_s": build, "first_episode_max_ms": worst * 1e3}
+            rows[f"{name} {env_id} {reference}"] = {"construct_s": build, "first_episode_max_ms": worst * 1e3,
+                                                    "env_step_max_ms": worst_step * 1e3}
     return rows
 
 
@@ -275,10 +279,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s}{flag}")
     if args.only in (None, "cold"):
         results["cold_start"] = cold_start()
-        print(f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s}")
+        print(f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'max step ms':>12s}")
         for key, row in results["cold_start"].items():
             flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
-            print(f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f}{flag}")
+            print(f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} "
+                  f"{row['env_step_max_ms']:12.3f}{flag}")
     if args.only in (None, "training"):
         results["rl_act"] = rl_act_times(args.episodes)
         for key, row in results["rl_act"].items():

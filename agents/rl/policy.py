@@ -84,7 +84,8 @@ class RLAgent(AgentBase):
         if self.metadata.get("env_id") != env_id or self.metadata.get("algo") != algo:
             raise ValueError(f"{path} was trained with {self.metadata.get('algo')} on {self.metadata.get('env_id')}, "
                              f"not {algo} on {env_id}")
-        trained_dt = self.metadata.get("dt", gym.make(env_id).unwrapped.dt)  # older files: the env's default
+        # files without "dt" were trained at the env's default period (built only for those files)
+        trained_dt = self.metadata["dt"] if "dt" in self.metadata else gym.make(env_id).unwrapped.dt
         if abs(task.dt - trained_dt) > 1e-12:
             raise ValueError(f"{path} was trained at dt = {trained_dt} s; this env runs at dt = {task.dt} s (a policy "
                              "is tied to its period: train one for it)")

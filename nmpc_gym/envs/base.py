@@ -179,8 +179,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._pending: list[tuple[int, int, np.ndarray]] = []  # (sub-step it applies from, sequence, input)
         self._u_applied = np.zeros(nu)
         self._seq = 0
+        # compiled (or loaded from numba's cache) now, not in the first step: 0.5 s on an empty cache
         _stage(self._x, np.zeros(nu), np.zeros(2 * ny), 1, self._out, self._output_w, self._input_w, self._x_limit)
-        _saturate(np.zeros(nu), u_max)  # compiled now, not in the first step
+        _saturate(np.zeros(nu), u_max)
+        self._plant.step(self._x, np.zeros(nu))
 
     # -- plant-specific hooks ---------------------------------------------------------------------
     def _make_plant(self, dt: float | None = None, substeps: int | None = None) -> Any:
