@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: setup demo test test-slow benchmark train-rl results clean
+.PHONY: setup demo test test-slow benchmark train-rl results yardstick clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,6 +37,10 @@ train-rl: setup
 # Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 11 min on 2 cores)
 results: setup
 	$(PY) scripts/results.py --workers 2
+
+# Regenerate docs/yardstick.md and docs/frontier.png: the paper's schemes against the full NMPC (nlmpc, rti, gnmpc)
+yardstick: setup
+	$(PY) scripts/yardstick.py --workers 2
 
 clean:
 	rm -rf $(VENV) runs

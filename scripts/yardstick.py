@@ -1,0 +1,310 @@
+"""Regenerate docs/yardstick.md: the paper's schemes against the full NMPC (``make yardstick``).
+
+    python scripts/yardstick.py [--workers 2] [--executor local|ray] [--runs runs/yardstick] [--docs docs]
+
+One run of every comparison the full-NMPC issues ask for, so that each README number about ``nlmpc``,
+``rti`` and ``gnmpc`` comes out of the project with its seeds, commit and versions:
+
+1. quality: PID, PIDnMPC, SnMPC, nMPC, SAC, gnmpc, rti and nlmpc (default options: the tracking cost)
+   on the fixed references and the seeded families, perfect models;
+2. model error: nMPC, gnmpc, rti and nlmpc with the mismatch field 20 % too large;
+3. the task cost: gnmpc, rti and nlmpc with ``cost="task"`` on the families, against every agent of 1;
+4. compute: act() times of the agents of 1 in the same run (with ``--workers`` processes side by side);
+5. references the input limits cannot follow (callables, seed 0): nMPC and SnMPC with and without their
+   limits plan, against PID, PIDnMPC and the full NMPC.
+
+Rerunning resumes the run directories. It also redraws docs/frontier.png (the README's figure) from part 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections import defaultdict
+from datetime import datetime, timezone
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import agents  # noqa: E402
+import nmpc_gym  # noqa: E402
+from nmpc_gym.evaluation.episode import rollout  # noqa: E402
+from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
+from nmpc_gym.evaluation.metrics import episode_metrics  # noqa: E402
+from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
+from nmpc_gym.evaluation.report import frontier_figure  # noqa: E402
+from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
+
+ENVS = tuple(nmpc_gym.ENV_IDS)
+SEEDS = (0, 1, 2)
+FIXED = ("step_fixed", "sine_fixed", "irregular_fixed")
+FAMILIES = ("step", "sine", "irregular", "random")
+QUALITY_AGENTS = ("pid", "pidnmpc", "snmpc", "nmpc", "sac", "gnmpc", "rti", "nlmpc")
+FULL = ("gnmpc", "rti", "nlmpc")
+MISMATCH = 1.2
+MISMATCH_AGENTS = ("nmpc", "gnmpc", "rti", "nlmpc")
+MISMATCH_REFS = ("sine_fixed", "irregular_fixed", "sine", "irregular", "random")
+SMOOTH = ("sine_fixed", "sine")
+TASK = (("cost", "task"),)
+HANGING = np.array([-np.pi / 2, 0.0])
+PEND, VDP, ARM = ENVS
+
+
+# references the limits cannot follow: (env, label, r(t)); module-level functions so that they pickle
+def _pend_10(t):
+    return np.array([0.4 * np.sin(2 * np.pi * 1.0 * t)])
+
+
+def _pend_13(t):
+    return np.array([0.4 * np.sin(2 * np.pi * 1.3 * t)])
+
+
+def _pend_15(t):
+    return np.array([0.35 * np.sin(2 * np.pi * 1.5 * t)])
+
+
+def _vdp_15(t):
+    return np.array([1.5 * np.sin(2 * np.pi * 1.5 * t)])
+
+
+def _arm_12(t):
+    return HANGING + 0.6 * np.array([np.sin(2 * np.pi * 1.2 * t), np.sin(2 * np.pi * 1.2 * t + 1.0)])
+
+
+def _arm_14(t):
+    return HANGING + np.array([0.7 * np.sin(2 * np.pi * t), 0.5 * np.sin(2 * np.pi * 1.4 * t)])
+
+
+INFEASIBLE = ((PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
+              (PEND, "pendulum 0.4 sin(2π·1.3 t)", _pend_13),
+              (PEND, "pendulum 0.35 sin(2π·1.5 t)", _pend_15),
+              (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", _vdp_15),
+              (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
+              (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14))
+INFEASIBLE_AGENTS = (("PID", "pid", {}), ("PIDnMPC", "pidnmpc", {}),
+                     ("SnMPC, no limits plan", "snmpc", {"limit_mode": False}), ("SnMPC", "snmpc", {}),
+                     ("nMPC, no limits plan", "nmpc", {"limit_mode": False}), ("nMPC", "nmpc", {}),
+                     ("gnmpc", "gnmpc", {}), ("rti", "rti", {}), ("nlmpc", "nlmpc", {}))
+
+
+def num(v: str) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def mean(rows: list[dict[str, str]], column: str) -> float:
+    vals = [num(r[column]) for r in rows]
+    vals = [v for v in vals if math.isfinite(v)]
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def cost(rows: list[dict[str, str]]) -> float:
+    """Mean episode cost: minus the return (the env's summed stage cost)."""
+    return -mean(rows, "return")
+
+
+def group(rows: list[dict[str, str]]) -> dict[tuple[str, str, str], list[dict[str, str]]]:
+    """{(env, reference, variant): rows}; variant is the agent, "+20%" / "task" appended for parts 2, 3."""
+    out = defaultdict(list)
+    for r in rows:
+        if r["failed"] == "True":
+            continue
+        spec = spec_from_json(r["spec"])
+        variant = spec.agent + (" +20%" if spec.mismatch != 1.0 else "") + (" task" if spec.options else "")
+        out[(r["env"], r["reference"], variant)].append(r)
+    return out
+
+
+def g(x: float) -> str:
+    return "–" if not math.isfinite(x) else f"{x:.3g}"
+
+
+def yes(ok: bool) -> str:
+    return "yes" if ok else "**no**"
+
+
+def short(env: str) -> str:
+    return env.split("/")[-1].removesuffix("-v0")
+
+
+def infeasible_rows(duration: float | None) -> list[dict]:
+    """Part 5, in this process (callable references do not go into a run directory)."""
+    out = []
+    for env_id, label, ref in INFEASIBLE:
+        env = gym.make(env_id, reference=ref, **({} if duration is None else {"duration": duration}))
+        row = {"env": env_id, "reference": label}
+        for col, name, options in INFEASIBLE_AGENTS:
+            ep = rollout(env, agents.make(name, env, **options), seed=0)
+            row[col] = episode_metrics(ep, step=False)["nrmse_worst"]
+        out.append(row)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--executor", default="local")
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "yardstick")
+    p.add_argument("--docs", type=Path, default=ROOT / "docs")
+    p.add_argument("--smoke", action="store_true", help="seed 0 and 1 s episodes: checks the pipeline (write "
+                   "to other --runs/--docs); not for publishing")
+    args = p.parse_args(argv)
+    info = git_commit()
+    seeds, duration = ((0,), 1.0) if args.smoke else (SEEDS, None)
+    t0 = time.perf_counter()
+    executor = make_executor(args.executor, args.workers)
+    parts = {
+        "quality": EvalConfig(ENVS, FIXED + FAMILIES, seeds, tuple(AgentSpec(a) for a in QUALITY_AGENTS), duration),
+        "mismatch": EvalConfig(ENVS, MISMATCH_REFS, seeds,
+                               tuple(AgentSpec(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS), duration),
+        "task": EvalConfig(ENVS, FAMILIES, seeds, tuple(AgentSpec(a, options=TASK) for a in FULL), duration),
+    }
+    rows = {}
+    for name, config in parts.items():
+        print(f"{name}: {len(config.jobs())} episodes", flush=True)
+        rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor)
+    print("infeasible references", flush=True)
+    infeasible = infeasible_rows(duration)
+    wall = time.perf_counter() - t0
+    by = group(rows["quality"] + rows["mismatch"] + rows["task"])
+    failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
+    data: dict = {"commit": info, "versions": versions(), "seeds": seeds, "smoke": args.smoke, "wall_s": wall,
+                  "failed": failed}
+
+    def m(env: str, ref: str, variant: str, column: str = "nrmse_worst") -> float:
+        return mean(by[(env, ref, variant)], column)
+
+    # 1. quality (issue 9: nlmpc <= 0.2x nMPC on sine and irregular)
+    lines = ["| plant | reference | " + " | ".join(QUALITY_AGENTS) + " | nlmpc / nMPC | ≤ 0.2× |",
+             "|---|---|" + "---|" * (len(QUALITY_AGENTS) + 2)]
+    data["quality"] = {}
+    for env in ENVS:
+        for ref in FIXED + FAMILIES:
+            vals = {a: m(env, ref, a, "rmse_worst" if ref.startswith("step") else "nrmse_worst")
+                    for a in QUALITY_AGENTS}
+            ratio = vals["nlmpc"] / vals["nmpc"]
+            target = yes(ratio <= 0.2) if ref.startswith(("sine", "irregular")) else ""
+            data["quality"][f"{short(env)} {ref}"] = vals
+            lines.append(f"| {short(env)} | {ref} | " + " | ".join(g(vals[a]) for a in QUALITY_AGENTS)
+                         + f" | {g(ratio)} | {target} |")
+    quality = lines
+
+    # 2. rti against nlmpc: episode cost on the smooth references, nRMSE everywhere
+    lines = ["| plant | reference | rti cost | nlmpc cost | rti / nlmpc − 1 | within 10 % |",
+             "|---|---|---|---|---|---|"]
+    for env in ENVS:
+        for ref in SMOOTH:
+            a, b = cost(by[(env, ref, "rti")]), cost(by[(env, ref, "nlmpc")])
+            lines.append(f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {100 * (a / b - 1):+.2f} % | "
+                         f"{yes(a <= 1.1 * b)} |")
+    rti_vs_nlmpc = lines
+
+    # 3. the task cost: nlmpc(task) against every other agent
+    lines = ["| plant | family | nlmpc task | lowest other (agent) | lowest | gnmpc task vs nlmpc task |",
+             "|---|---|---|---|---|---|"]
+    data["task"] = {}
+    for env in ENVS:
+        for ref in FAMILIES:
+            own = cost(by[(env, ref, "nlmpc task")])
+            others = {a: cost(by[(env, ref, a)]) for a in QUALITY_AGENTS + ("gnmpc task", "rti task")}
+            best = min((v, a) for a, v in others.items() if math.isfinite(v))
+            gn = cost(by[(env, ref, "gnmpc task")])
+            data["task"][f"{short(env)} {ref}"] = {"nlmpc task": own, **others}
+            lines.append(f"| {short(env)} | {ref} | {g(own)} | {g(best[0])} ({best[1]}) | "
+                         f"{yes(own <= best[0])} | {100 * (gn / own - 1):+.2f} % |")
+    task = lines
+
+    # 4. gnmpc against nlmpc (issue 12: within 2x, true model and +20 %)
+    lines = ["| plant | reference | gnmpc | nlmpc | ratio | gnmpc +20 % | nlmpc +20 % | ratio | within 2× |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for env in ENVS:
+        for ref in MISMATCH_REFS:
+            a, b = m(env, ref, "gnmpc"), m(env, ref, "nlmpc")
+            c, d = m(env, ref, "gnmpc +20%"), m(env, ref, "nlmpc +20%")
+            lines.append(f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {a / b:.2f} | {g(c)} | {g(d)} | {c / d:.2f} | "
+                         f"{yes(a <= 2 * b and c <= 2 * d)} |")
+    mism = lines
+    lines = ["| plant | reference | nMPC | nMPC +20 % | nlmpc | nlmpc +20 % |", "|---|---|---|---|---|---|"]
+    for env in ENVS:
+        for ref in MISMATCH_REFS:
+            lines.append(f"| {short(env)} | {ref} | {g(m(env, ref, 'nmpc'))} | {g(m(env, ref, 'nmpc +20%'))} | "
+                         f"{g(m(env, ref, 'nlmpc'))} | {g(m(env, ref, 'nlmpc +20%'))} |")
+    mism_nmpc = lines
+
+    # 5. compute in the same run
+    lines = ["| plant | agent | act() p50 [ms] | p95 (worst episode) | max | steps over dt | rti p50 / this p50 |",
+             "|---|---|---|---|---|---|---|"]
+    data["compute"] = {}
+    for env in ENVS:
+        rti_p50 = float(np.median([num(r["ct_p50_ms"]) for ref in FIXED + FAMILIES
+                                   for r in by[(env, ref, "rti")]]))
+        for a in QUALITY_AGENTS:
+            rs = [r for ref in FIXED + FAMILIES for r in by[(env, ref, a)]]
+            p50 = float(np.median([num(r["ct_p50_ms"]) for r in rs]))
+            p95 = max(num(r["ct_p95_ms"]) for r in rs)
+            mx = max(num(r["ct_max_ms"]) for r in rs)
+            miss, steps = sum(int(num(r["deadline_misses"])) for r in rs), sum(int(num(r["steps"])) for r in rs)
+            data["compute"][f"{short(env)} {a}"] = {"p50_ms": p50, "p95_ms": p95, "max_ms": mx, "misses": miss,
+                                                    "steps": steps}
+            lines.append(f"| {short(env)} | {a} | {p50:.4f} | {p95:.3f} | {mx:.2f} | {miss} of {steps} | "
+                         f"{rti_p50 / p50:.1f} |")
+    compute = lines
+
+    cols = [c for c, _, _ in INFEASIBLE_AGENTS]
+    lines = ["| reference | " + " | ".join(cols) + " | nMPC / nlmpc | SnMPC / nlmpc |",
+             "|---|" + "---|" * (len(cols) + 2)]
+    for row in infeasible:
+        lines.append(f"| {row['reference']} | " + " | ".join(g(row[c]) for c in cols)
+                     + f" | {row['nMPC'] / row['nlmpc']:.2f} | {row['SnMPC'] / row['nlmpc']:.2f} |")
+    data["infeasible"] = infeasible
+
+    (args.docs).mkdir(parents=True, exist_ok=True)
+    frontier_figure([r for r in rows["quality"] if r["failed"] != "True"], args.runs / "quality" / "episodes",
+                    args.docs / "frontier.png")
+    commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
+    n = sum(len(rs) for rs in rows.values()) + len(infeasible) * len(INFEASIBLE_AGENTS)
+    page = [
+        "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if args.smoke else ""), "",
+        f"Generated by `make yardstick` (`python scripts/yardstick.py --workers {args.workers} --executor "
+        f"{args.executor}`) on {datetime.now(timezone.utc).date()} from commit `{commit}`: {n} episodes "
+        f"({failed} failed) in {wall / 60:.1f} min on this machine; seeds {list(seeds)}; versions "
+        + ", ".join(f"{k} {v}" for k, v in versions().items() if v) + ". Run directories (metrics.csv, "
+        "episodes, run.json) in `runs/yardstick/`.", "",
+        "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
+        "the step, the RMSE); cost: minus the return (the env's summed stage cost Σ Q (y − r)² + R u²); means "
+        "over the seeds. `*_fixed` are the fixed trajectories, `step`, `sine`, `irregular` and `random` the "
+        "seeded families (a seed draws the member). Default options everywhere (nlmpc, rti and gnmpc: N = 30, "
+        "tracking cost).", "",
+        "## 1. Tracking quality, perfect models", "", *quality, "",
+        "## 2. `rti` (one SQP iteration) against `nlmpc` (IPOPT to convergence): episode cost", "", *rti_vs_nlmpc, "",
+        "## 3. `cost=\"task\"`: the exact episode cost over the horizon", "",
+        "nlmpc with `cost=\"task\"` against the lowest mean cost of every agent of section 1 and of gnmpc and rti "
+        "with the task cost; last column gnmpc's task-cost episode cost against nlmpc's.", "", *task, "",
+        "## 4. `gnmpc` against `nlmpc`, perfect model and the mismatch field 20 % too large", "",
+        "The mismatch field: pendulum m, Van der Pol mu, arm m2, in every model-based agent's model.", "",
+        *mism, "", *mism_nmpc, "",
+        "## 5. Compute in the same run", "",
+        f"act() times of section 1's episodes ({args.workers} worker processes side by side on this 2-core "
+        "machine, so p95 and max include the other worker's interference); dt = 10 ms.", "", *compute, "",
+        "## 6. References the input limits cannot follow", "",
+        "Seed 0, 6 s, nRMSE of the worst output after 0.5 s; \"no limits plan\" is `limit_mode=False`, the "
+        "paper's behaviour.", "", *lines, "",
+        "## Quality against compute", "", "![quality-compute frontier](frontier.png)", "",
+    ]
+    (args.docs / "yardstick.md").write_text("\n".join(page))
+    (args.docs / "yardstick.json").write_text(json.dumps(data, indent=1, default=float))
+    print(f"wrote {args.docs / 'yardstick.md'} ({wall / 60:.1f} min)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
