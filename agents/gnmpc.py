@@ -14,8 +14,8 @@ estimate, the box QP) and removes those approximations:
   each the box-constrained QP in the N nu inputs: min 1/2 U'HU - g'U, |U| <= u_max.
 
 With the linearisation point U0, prediction Y(U) ~ Y0 + phi + G (U - U0) and the QP is
-H = G'QG + D'W D (+ R for "task"), g = G'Q (r - Y0 - phi + G U0) + D'W c, D the differencing matrix
-with the last applied input in c.
+H = G'QG + D'W D (+ diag(w_u) for "task"), g = G'Q (r - Y0 - phi + G U0) + D'W c, D the differencing
+matrix with the last applied input in c, r the previewed reference over the horizon.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ class GNMPCConfig:
 
 
 @njit(cache=True, nogil=True)
-def gauss_newton_qp(G, Y0, phi, R, U0, q, w_du, w_u, u_prev):
+def gauss_newton_qp(G, Y0, phi, r_ahead, U0, q, w_du, w_u, u_prev):
     """(H, g) of the Gauss-Newton QP in the stacked inputs U (N nu,) (see the module docstring).
 
     q (ny,) output weights, w_du (nu,) move-rate weights, w_u (nu,) input weights (zeros for "tracking").
@@ -78,7 +78,7 @@ def gauss_newton_qp(G, Y0, phi, R, U0, q, w_du, w_u, u_prev):
     GU0 = G @ U0
     for i in range(N):
         for a in range(ny):
-            b[i * ny + a] = R[i, a] - Y0[i, a] - phi[a] + GU0[i * ny + a]
+            b[i * ny + a] = r_ahead[i, a] - Y0[i, a] - phi[a] + GU0[i * ny + a]
     Gq = G.copy()
     for r in range(Nny):
         for c in range(Nnu):
@@ -99,7 +99,7 @@ def gauss_newton_qp(G, Y0, phi, R, U0, q, w_du, w_u, u_prev):
 
 
 @njit(cache=True, nogil=True)
-def gauss_newton_step(G, Y0, phi, R, U_lin, q, w_du, w_u, u_prev, lo, hi, cold):
+def gauss_newton_step(G, Y0, phi, r_ahead, U_lin, q, w_du, w_u, u_prev, lo, hi, cold):
     """One Gauss-Newton iteration: the QP data and its box-constrained solution, (inputs, status).
 
     status: OK, DIVERGING (a non-finite or diverging prediction) or QP_FAILED. Warm (the linearisation
@@ -108,7 +108,7 @@ def gauss_newton_step(G, Y0, phi, R, U_lin, q, w_du, w_u, u_prev, lo, hi, cold):
     """
     if not (np.all(np.isfinite(Y0)) and np.all(np.isfinite(G))) or np.abs(Y0).max() > DIVERGENCE_LIMIT:
         return U_lin.copy(), DIVERGING
-    H, g = gauss_newton_qp(G, Y0, phi, R, U_lin, q, w_du, w_u, u_prev)
+    H, g = gauss_newton_qp(G, Y0, phi, r_ahead, U_lin, q, w_du, w_u, u_prev)
     start = np.minimum(np.maximum(np.linalg.solve(H, g), lo), hi) if cold else U_lin
     v, ok = box_qp(H, g, lo, hi, start)
     if not ok or not np.all(np.isfinite(v)):
@@ -155,10 +155,10 @@ class GNMPC(AgentBase):
         else:  # shift by one sample, the last input repeated
             U = self.U
             U[:-1] = U[1:]
-        R = r_preview[1:N + 1]
+        r_ahead = r_preview[1:N + 1]  # r(t+1..t+N)
         for _ in range(cfg.iterations):
             Y0, G = model.shooting_sensitivities(x, U, d)
-            v, status = gauss_newton_step(G, Y0, phi, R, U.reshape(-1), self.task.output_weights, self.w_du,
+            v, status = gauss_newton_step(G, Y0, phi, r_ahead, U.reshape(-1), self.task.output_weights, self.w_du,
                                           self.w_u, self.u_prev, self._lo, self._hi, cold)
             if status != OK:
                 raise NumericalTrouble(MOVE_TROUBLE[status])

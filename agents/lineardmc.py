@@ -33,6 +33,7 @@ class DMCConfig:
     delta: float = 1e-3
 
     def __post_init__(self) -> None:
+        validation.parts(self)
         validation.integer("model_horizon", self.model_horizon, minimum=1)
         validation.real("delta", self.delta, positive=True)
 

@@ -110,6 +110,7 @@ class NLMPCConfig:
         return self.ocp.substeps
 
     def __post_init__(self) -> None:
+        validation.parts(self)
         validation.integer("max_iter", self.max_iter, minimum=1)
         validation.real("tol", self.tol, positive=True)
 
@@ -133,6 +134,7 @@ class RTIConfig:
         return self.ocp.substeps
 
     def __post_init__(self) -> None:
+        validation.parts(self)
         validation.choice("qp_solver", self.qp_solver, QP_SOLVERS)
 
 
@@ -307,6 +309,7 @@ class FullNMPC(AgentBase):
                 sol = self.solver(x0=w0, p=P, lbx=ocp.lbw, ubx=ocp.ubw, lbg=0.0, ubg=0.0, **kw)
                 stats = self.solver.stats()
                 status, iterations = stats["return_status"], int(stats["iter_count"])
+                self.last_info.update(solve_time=time.perf_counter() - t0, status=status, iterations=iterations)
                 w = np.array(sol["x"]).ravel()
                 if status not in IPOPT_OK:
                     raise NumericalTrouble(f"IPOPT: {status}")
@@ -314,11 +317,16 @@ class FullNMPC(AgentBase):
             else:
                 w = np.array(self.solver(w0, P)).ravel()
                 status, iterations = "rti", 1
+        except NumericalTrouble:  # rti's failed QP or IPOPT's status (its statistics are already recorded)
+            self.last_info.setdefault("status", "qp failed")
+            self.last_info.update(solve_time=time.perf_counter() - t0, iterations=self.last_info.get("iterations", 1))
+            raise
         except RuntimeError as exc:  # the QP solver's error_on_fail, or CasADi evaluation errors
+            self.last_info.update(solve_time=time.perf_counter() - t0, status="error", iterations=0)
             raise NumericalTrouble(f"{self.name}: {str(exc).splitlines()[-1][:200]}") from None
+        self.last_info.update(solve_time=time.perf_counter() - t0, status=status, iterations=iterations)
         if not np.all(np.isfinite(w)):
             raise NumericalTrouble(f"{self.name}: non-finite solution")
-        self.last_info.update(solve_time=time.perf_counter() - t0, status=status, iterations=iterations)
         self.w = w
         u = np.clip(w[ocp.u0], -self.u_max, self.u_max)
         if gain > 0:

@@ -115,6 +115,9 @@ class NMPCConfig:
     prediction: PredictionTuning = PredictionTuning()
     limits: LimitTuning = LimitTuning()
 
+    def __post_init__(self) -> None:
+        validation.parts(self)
+
     @property
     def substeps(self) -> int | None:
         return self.prediction.substeps
@@ -143,6 +146,7 @@ class SnMPCConfig:
     limits: LimitTuning = LimitTuning()
 
     def __post_init__(self) -> None:
+        validation.parts(self)
         validation.integer("horizon", self.horizon, minimum=1)
         alpha = validation.vector("alpha", self.alpha, self.horizon, nonneg=True)
         if not alpha.any():

@@ -21,6 +21,14 @@ class PIDGains:
     ki: Gain = None
     kd: Gain = None
 
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd"):
+            value = getattr(self, name)
+            if value is not None:
+                arr = validation.real_array(name, value)
+                if arr.ndim > 1 or np.any(arr < 0):
+                    raise ValueError(f"{name} must be a number >= 0 or one per channel, got {value!r}")
+
     def resolve(self, task: TrackingTask) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(kp, ki, kd) arrays for the task's channels, validated (>= 0)."""
         return tuple(validation.vector(name, default if given is None else given, task.nu, nonneg=True)
@@ -41,6 +49,7 @@ class PIDConfig:
     use_preview: bool = False
 
     def __post_init__(self) -> None:
+        validation.parts(self)
         validation.boolean("use_preview", self.use_preview)
 
 

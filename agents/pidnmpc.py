@@ -36,6 +36,7 @@ class PIDnMPCConfig:
     pid: PIDGains = PIDGains()
 
     def __post_init__(self) -> None:
+        validation.parts(self)
         validation.integer("model_horizon", self.model_horizon, minimum=1)
         validation.real("step", self.step, positive=True)
         validation.boolean("adaptive", self.adaptive)

@@ -7,6 +7,7 @@ non-finite values are not.
 
 from __future__ import annotations
 
+import dataclasses
 import numbers
 from typing import Any
 
@@ -76,3 +77,11 @@ def vector(name: str, value: Any, n: int, *, positive: bool = False, nonneg: boo
     if nonneg and np.any(arr < 0):
         raise ValueError(f"{name} must be >= 0, got {arr.tolist()}")
     return arr.copy()
+
+
+def parts(config: Any) -> None:
+    """Each tuning a config composes (a dataclass field whose default is a dataclass) has that type."""
+    for f in dataclasses.fields(config):
+        default = f.default
+        if dataclasses.is_dataclass(default) and not isinstance(getattr(config, f.name), type(default)):
+            raise ValueError(f"{f.name} must be a {type(default).__name__}, got {getattr(config, f.name)!r}")

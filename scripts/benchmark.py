@@ -80,7 +80,7 @@ def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> np.
     """act() wall times [s] of one agent over ``episodes`` closed-loop episodes (after a warm-up one)."""
     env = gym.make(env_id, reference="irregular_fixed")
     agent = agents.make(name, env)
-    times = []
+    times, probes = [], []
     for ep in range(episodes + 1):
         obs, _ = env.reset(seed=seed + ep)
         agent.reset(seed=seed + ep)
@@ -89,21 +89,25 @@ def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> np.
             u = agent.act(obs)
             if ep:
                 times.append(agent.last_info["compute_time"])
+                probes.append(probe())
             obs, _, term, trunc, _ = env.step(u)
             done = term or trunc
-    return np.array(times)
+    return np.array(times), np.array(probes)
 
 
-def act_summary(times_s: np.ndarray) -> dict:
-    t = times_s * 1e3
-    return {"p50_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max())}
+def act_summary(times_s: np.ndarray, probes_s: np.ndarray) -> dict:
+    """p50 / p95 / max of the act() times, acts above 1 ms, and the same for the probe timed beside them."""
+    t, q = times_s * 1e3, probes_s * 1e3
+    return {"p50_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max()),
+            "over_1ms": int(np.sum(t > 1.0)), "acts": int(t.size), "probe_p50_ms": float(np.median(q)),
+            "probe_max_ms": float(q.max()), "probe_over_1ms": int(np.sum(q > 1.0))}
 
 
 def bench_agents(episodes: int) -> dict:
     rows = {}
     for name in BENCH_AGENTS:
         for i, env_id in enumerate(nmpc_gym.ENV_IDS):
-            row = act_summary(agent_act_times(env_id, name, episodes))
+            row = act_summary(*agent_act_times(env_id, name, episodes))
             if name in AGENT_TARGETS_MS:
                 row["target_p50_ms"] = AGENT_TARGETS_MS[name][i]
                 row["ok"] = row["p50_ms"] <= row["target_p50_ms"]
@@ -156,6 +160,17 @@ COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take lo
 COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "sac")
 
 
+_PROBE = np.random.default_rng(0).normal(size=(64, 64)), np.ones(64)
+
+
+def probe() -> float:
+    """Wall time [s] of a fixed few-microsecond workload (a 64 x 64 matrix-vector product and a sum), timed
+    in the same loop as the agents: an outlier here is the machine's (scheduling, interrupts), not an agent's."""
+    t0 = time.perf_counter()
+    float(np.sum(_PROBE[0] @ _PROBE[1]))
+    return time.perf_counter() - t0
+
+
 def cold_child(name: str) -> dict:
     """In a process with an empty numba cache: construction time and the worst act() of the first
     episode of agent ``name`` on every env (the "irregular" reference and a reference beyond the limits)."""
@@ -174,16 +189,18 @@ def cold_child(name: str) -> dict:
             build = time.perf_counter() - t0
             obs, _ = env.reset(seed=0)
             agent.reset(seed=0)
-            worst, worst_step, done = 0.0, 0.0, False
+            worst, worst_step, worst_probe, done = 0.0, 0.0, 0.0, False
             while not done:
                 u = agent.act(obs)
                 worst = max(worst, agent.last_info["compute_time"])
                 t1 = time.perf_counter()
                 obs, _, term, trunc, _ = env.step(u)
                 worst_step = max(worst_step, time.perf_counter() - t1)
+                worst_probe = max(worst_probe, probe())
                 done = term or trunc
             rows[f"{name} {env_id} {reference}"] = {"construct_s": build, "first_episode_max_ms": worst * 1e3,
-                                                    "env_step_max_ms": worst_step * 1e3}
+                                                    "env_step_max_ms": worst_step * 1e3,
+                                                    "probe_max_ms": worst_probe * 1e3}
     return rows
 
 
@@ -207,7 +224,7 @@ def cold_start() -> dict:
 def rl_act_times(episodes: int) -> dict:
     rows = {}
     for env_id in nmpc_gym.ENV_IDS:
-        rows[f"sac {env_id}"] = act_summary(agent_act_times(env_id, "sac", episodes))
+        rows[f"sac {env_id}"] = act_summary(*agent_act_times(env_id, "sac", episodes))
     return rows
 
 
@@ -272,18 +289,26 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
     if args.only in (None, "agents"):
         results["agents"] = bench_agents(args.episodes)
-        print(f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s}")
+        print(f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s} {'>1 ms':>6s} "
+              f"{'probe max':>9s} {'probe >1 ms':>11s}")
         for key, row in results["agents"].items():
             target = f"<={row['target_p50_ms']:.2f}" if "target_p50_ms" in row else ""
             flag = "" if row.get("ok", True) else "  ABOVE TARGET"
-            print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s}{flag}")
+            print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s} "
+                  f"{row['over_1ms']:6d} {row['probe_max_ms']:9.3f} {row['probe_over_1ms']:11d}{flag}")
+        rows = results["agents"]
+        for env in nmpc_gym.ENV_IDS:  # issue 12: gnmpc at least 4x faster than the CasADi RTI in the same run
+            ratio = rows[f"rti {env}"]["p50_ms"] / rows[f"gnmpc {env}"]["p50_ms"]
+            results.setdefault("rti_over_gnmpc_p50", {})[env] = ratio
+            print(f"rti / gnmpc p50 on {env}: {ratio:.2f}x")
     if args.only in (None, "cold"):
         results["cold_start"] = cold_start()
-        print(f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'max step ms':>12s}")
+        print(f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'max step ms':>12s} "
+              f"{'max probe ms':>12s}")
         for key, row in results["cold_start"].items():
             flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
             print(f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} "
-                  f"{row['env_step_max_ms']:12.3f}{flag}")
+                  f"{row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}")
     if args.only in (None, "training"):
         results["rl_act"] = rl_act_times(args.episodes)
         for key, row in results["rl_act"].items():

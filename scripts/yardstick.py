@@ -53,6 +53,7 @@ MISMATCH_AGENTS = ("nmpc", "gnmpc", "rti", "nlmpc")
 MISMATCH_REFS = ("sine_fixed", "irregular_fixed", "sine", "irregular", "random")
 SMOOTH = ("sine_fixed", "sine")
 TASK = (("cost", "task"),)
+NO_LIMITS_PLAN = (("limit_mode", False),)
 HANGING = np.array([-np.pi / 2, 0.0])
 PEND, VDP, ARM = ENVS
 
@@ -113,13 +114,13 @@ def cost(rows: list[dict[str, str]]) -> float:
 
 
 def group(rows: list[dict[str, str]]) -> dict[tuple[str, str, str], list[dict[str, str]]]:
-    """{(env, reference, variant): rows}; variant is the agent, "+20%" / "task" appended for parts 2, 3."""
+    """{(env, reference, variant): rows}; variant: the agent, then " +20%" (model error) and its options."""
     out = defaultdict(list)
     for r in rows:
         if r["failed"] == "True":
             continue
         spec = spec_from_json(r["spec"])
-        variant = spec.agent + (" +20%" if spec.mismatch != 1.0 else "") + (" task" if spec.options else "")
+        variant = spec.agent + (" +20%" if spec.mismatch != 1.0 else "") + "".join(f" {k}={v}" for k, v in spec.options)
         out[(r["env"], r["reference"], variant)].append(r)
     return out
 
@@ -167,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         "mismatch": EvalConfig(ENVS, MISMATCH_REFS, seeds,
                                tuple(AgentSpec(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS), duration),
         "task": EvalConfig(ENVS, FAMILIES, seeds, tuple(AgentSpec(a, options=TASK) for a in FULL), duration),
+        "limits": EvalConfig(ENVS, FIXED + FAMILIES, seeds,
+                             tuple(AgentSpec(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc")), duration),
     }
     rows = {}
     for name, config in parts.items():
@@ -175,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     print("infeasible references", flush=True)
     infeasible = infeasible_rows(duration)
     wall = time.perf_counter() - t0
-    by = group(rows["quality"] + rows["mismatch"] + rows["task"])
+    by = group([r for rs in rows.values() for r in rs])
     failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
     data: dict = {"commit": info, "versions": versions(), "seeds": seeds, "smoke": args.smoke, "wall_s": wall,
                   "failed": failed}
@@ -214,11 +217,11 @@ def main(argv: list[str] | None = None) -> int:
     data["task"] = {}
     for env in ENVS:
         for ref in FAMILIES:
-            own = cost(by[(env, ref, "nlmpc task")])
-            others = {a: cost(by[(env, ref, a)]) for a in QUALITY_AGENTS + ("gnmpc task", "rti task")}
+            own = cost(by[(env, ref, "nlmpc cost=task")])
+            others = {a: cost(by[(env, ref, a)]) for a in QUALITY_AGENTS + ("gnmpc cost=task", "rti cost=task")}
             best = min((v, a) for a, v in others.items() if math.isfinite(v))
-            gn = cost(by[(env, ref, "gnmpc task")])
-            data["task"][f"{short(env)} {ref}"] = {"nlmpc task": own, **others}
+            gn = cost(by[(env, ref, "gnmpc cost=task")])
+            data["task"][f"{short(env)} {ref}"] = {"nlmpc cost=task": own, **others}
             lines.append(f"| {short(env)} | {ref} | {g(own)} | {g(best[0])} ({best[1]}) | "
                          f"{yes(own <= best[0])} | {100 * (gn / own - 1):+.2f} % |")
     task = lines
@@ -259,6 +262,24 @@ def main(argv: list[str] | None = None) -> int:
                          f"{rti_p50 / p50:.1f} |")
     compute = lines
 
+    # the limits plan on references the limits can follow (issue 13: at most 5 % worse)
+    lines = ["| plant | reference | nMPC without → with the limits plan | change | SnMPC without → with | change |",
+             "|---|---|---|---|---|---|"]
+    data["limits_plan_feasible"] = {}
+    worst_change = 0.0
+    for env in ENVS:
+        for ref in FIXED + FAMILIES:
+            col = "rmse_worst" if ref.startswith("step") else "nrmse_worst"
+            cells = []
+            for a in ("nmpc", "snmpc"):
+                off, on = m(env, ref, f"{a} limit_mode=False", col), m(env, ref, a, col)
+                change = 100 * (on / off - 1)
+                worst_change = max(worst_change, change)
+                data["limits_plan_feasible"][f"{short(env)} {ref} {a}"] = {"off": off, "on": on}
+                cells.append(f"{g(off)} → {g(on)} | {change:+.1f} %")
+            lines.append(f"| {short(env)} | {ref} | " + " | ".join(cells) + " |")
+    limits_feasible = lines + ["", f"Largest loss: {worst_change:+.1f} % (target: at most +5 %)."]
+
     cols = [c for c, _, _ in INFEASIBLE_AGENTS]
     lines = ["| reference | " + " | ".join(cols) + " | nMPC / nlmpc | SnMPC / nlmpc |",
              "|---|" + "---|" * (len(cols) + 2)]
@@ -298,6 +319,10 @@ def main(argv: list[str] | None = None) -> int:
         "## 6. References the input limits cannot follow", "",
         "Seed 0, 6 s, nRMSE of the worst output after 0.5 s; \"no limits plan\" is `limit_mode=False`, the "
         "paper's behaviour.", "", *lines, "",
+        "## 7. The limits plan on the references the limits can follow", "",
+        "nMPC and SnMPC with `limit_mode=False` (the paper's behaviour) and with the default limits plan, on "
+        "the references of section 1 (on steps the RMSE). The Van der Pol families start most members with a "
+        "saturated jump, which triggers the plan.", "", *limits_feasible, "",
         "## Quality against compute", "", "![quality-compute frontier](frontier.png)", "",
     ]
     (args.docs / "yardstick.md").write_text("\n".join(page))

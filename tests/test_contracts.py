@@ -14,7 +14,10 @@ import agents
 import agents.dmc
 import agents.estimation
 import agents.gnmpc
+import agents.nlmpc
 import agents.nmpc
+import agents.pid
+import agents.pidnmpc
 import nmpc_gym
 import nmpc_gym.envs.base
 from agents.cli import evaluate_main
@@ -71,14 +74,31 @@ def test_real_actions_of_any_numeric_dtype_are_accepted():
                                     dict(disturbance_start=np.float64(0.5), input_disturbance=np.float32(1.0)),
                                     dict(preview=np.int64(10), substeps=np.int32(3))])
 def test_numpy_scalars_are_accepted(kwargs):
-    env = gym.make(VDP, **kwargs)
-    env.reset(seed=0)
-    env.step(np.zeros(1))
+    """A numpy scalar gives the same env as the Python number it holds (same episode, bit for bit)."""
+    plain = {k: v.item() for k, v in kwargs.items()}
+    episodes = []
+    for kw in (kwargs, plain):
+        env = gym.make(VDP, **kw)
+        obs, _ = env.reset(seed=0)
+        for _ in range(20):
+            obs, reward, *_ = env.step(np.array([0.5]))
+        episodes.append((obs, reward, env.unwrapped.dt, env.unwrapped.n_steps))
+    assert episodes[0][2:] == episodes[1][2:]
+    np.testing.assert_array_equal(episodes[0][0], episodes[1][0])
+    assert episodes[0][1] == episodes[1][1]
 
 
 def test_numpy_float32_dt_gives_the_same_episode_as_the_float():
     a = gym.make(VDP, dt=np.float32(0.02)).unwrapped
-    assert a.dt == float(np.float32(0.02)) and a.n_steps == 300
+    b = gym.make(VDP, dt=float(np.float32(0.02))).unwrapped
+    assert a.dt == float(np.float32(0.02)) and a.n_steps == b.n_steps == 300
+    for env in (a, b):
+        env.reset(seed=1)
+    for _ in range(50):
+        oa, ra, *_ = a.step(np.array([1.0]))
+        ob, rb, *_ = b.step(np.array([1.0]))
+        np.testing.assert_array_equal(oa, ob)
+        assert ra == rb
 
 
 def test_a_duration_that_cannot_be_tabulated_is_refused_at_make():
@@ -122,6 +142,20 @@ def test_every_config_is_validated(name, options, match):
         agents.make(name, gym.make(PEND), **options)
 
 
+@pytest.mark.parametrize("build,match", [
+    (lambda: agents.pid.PIDGains(kp=-1.0), r"kp must be a number >= 0"),
+    (lambda: agents.pid.PIDGains(ki="a"), "ki must hold real numbers"),
+    (lambda: agents.pid.PIDGains(kd=[[1.0]]), "kd must be a number >= 0 or one per channel"),
+    (lambda: agents.nmpc.NMPCConfig(dmc=3), "dmc must be a DMCTuning"),
+    (lambda: agents.nmpc.SnMPCConfig(limits=agents.dmc.DMCTuning()), "limits must be a LimitTuning"),
+    (lambda: agents.pidnmpc.PIDnMPCConfig(pid=(1, 2, 3)), "pid must be a PIDGains"),
+    (lambda: agents.nlmpc.RTIConfig(ocp=None), "ocp must be a OCPTuning"),
+])
+def test_configs_built_directly_are_validated_too(build, match):
+    with pytest.raises(ValueError, match=match):
+        build()
+
+
 def test_nested_tunings_can_be_given_whole_or_by_field():
     env = gym.make(PEND)
     a = agents.make("nmpc", env, horizon=30, disturbance_gain=0.0)
@@ -153,6 +187,17 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
     agent.act(obs)
     agent.core.law.H[:] = np.nan  # a broken QP: the constrained move cannot converge
     obs[2:] = 25.0  # far away: the unconstrained move would exceed the limits
+    agent.act(obs)
+    assert agent.last_info["fallback"] == "box-constrained QP did not converge"
+    # the iteration limit itself (finite data): a non-convex H, outside the method's precondition, makes
+    # the active-set iterations cycle until the limit
+    A = np.random.default_rng(0).normal(size=(3, 3))
+    lo, hi = -np.ones(3), np.ones(3)
+    x, ok = agents.dmc.box_qp(A + A.T, 10.0 * np.random.default_rng(1).normal(size=3), lo, hi, np.zeros(3))
+    assert not ok and np.all(np.isfinite(x)) and np.all((lo <= x) & (x <= hi))
+    H = A[:2, :2] + A[:2, :2].T
+    assert np.linalg.eigvalsh(H).min() < 0
+    agent.core.law.H[:] = H
     agent.act(obs)
     assert agent.last_info["fallback"] == "box-constrained QP did not converge"
     H = np.full((2, 2), np.nan)
@@ -222,8 +267,6 @@ def test_a_rerun_retries_failed_episodes(tmp_path):
 
     def factory(name, env, model_params=None, **options):
         agent = agents.make(name, env, model_params=model_params, **options)
-        if calls["fail"] and env.unwrapped.np_random_seed is None:
-            pass
         if calls["fail"]:
             def act(obs):
                 raise RuntimeError("boom")

@@ -146,6 +146,7 @@ def test_command_line_runs_the_matrix_and_reports(tmp_path, capsys):
     assert (out / "summary.md").is_file() and (out / "figures" / "compute_time.png").is_file()
     assert (out / "figures" / "TwoLinkArm-v0_irregular_fixed.png").is_file()
     assert (out / "figures" / "frontier.png").is_file()
+    assert "![quality-compute frontier](figures/frontier.png)" in (out / "summary.md").read_text()
     assert evaluate_main(argv) == 0  # resumes: nothing left to do
     assert len(list(csv.DictReader(open(out / "metrics.csv")))) == 12
 

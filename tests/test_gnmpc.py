@@ -1,6 +1,7 @@
 """gnmpc: the compiled Gauss-Newton single-shooting NMPC grown from the DMC core."""
 
 import copy
+import dataclasses
 import pickle
 
 import gymnasium as gym
@@ -109,6 +110,7 @@ def test_bad_options(options, match):
     (PEND, "irregular_fixed", 0.0222), (VDP, "sine_fixed", 0.00237),
     (VDP, "irregular_fixed", 0.0361), (ARM, "irregular_fixed", 0.0285)])
 def test_gnmpc_tracks_as_the_full_nmpc(env_id, reference, measured):
+    pytest.importorskip("casadi")
     y, r, _, terminated, flags = episode(env_id, "gnmpc", reference=reference)
     assert not terminated and not any(flags)
     assert worst_nrmse(y, r) <= 1.05 * measured
@@ -120,3 +122,51 @@ def test_gnmpc_tracks_as_the_full_nmpc(env_id, reference, measured):
 def test_gnmpc_is_offset_free_with_a_wrong_model(env_id):
     assert np.all(step_offset(env_id, "gnmpc") < 1e-6)
     assert np.all(step_offset(env_id, "gnmpc", disturbance_gain=0.0) > 5e-4)  # the negative control
+
+
+def test_more_iterations_converge_to_the_nonlinear_optimum_of_one_sample():
+    """iterations > 1: Gauss-Newton from a cold start on the nonlinear pendulum, one sample. The nonlinear
+    tracking cost of the plan falls with the iterations and the plan converges (the 5th and 10th agree)."""
+    env = gym.make(PEND, reference="sine_fixed")
+    obs, _ = env.reset(seed=0)
+    obs = obs.copy()
+    obs[0] = 0.3  # away from the reference, so that one linearisation is not enough
+    plans, costs = [], []
+    for iterations in (1, 2, 5, 10):
+        agent = agents.make("gnmpc", env, iterations=iterations, disturbance_gain=0.0)
+        agent.reset()
+        agent.act(obs)
+        assert agent.last_info["iterations"] == iterations
+        U = agent.U.copy()
+        x, r_preview = agent.task.split(obs)
+        Y, _ = agent.model.shooting_sensitivities(x, U, np.zeros(1))
+        e = Y - r_preview[1:31]
+        du = np.diff(np.concatenate([[0.0], U[:, 0]]))
+        plans.append(U)
+        costs.append(float(np.sum(agent.task.output_weights * e**2) + np.sum(agent.w_du * du**2)))
+    assert costs[1] < costs[0] and costs[2] <= costs[1] * (1 + 1e-9)
+    np.testing.assert_allclose(plans[3], plans[2], atol=1e-6 * 20.0)
+    assert np.abs(plans[0] - plans[3]).max() > 1e-3  # the negative control: one iteration is not converged
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", [PEND, VDP, ARM])
+@pytest.mark.parametrize("reference", ["sine_fixed", "random"])
+@pytest.mark.parametrize("mismatch", [1.0, 1.2])
+def test_gnmpc_is_within_2x_of_nlmpc_and_its_task_cost_within_10_percent(env_id, reference, mismatch):
+    """Issue 12's targets against IPOPT to convergence (not rti), true model and the mismatch field 20 %
+    too large (measured: ratios 0.95-1.00, task cost +0.00-0.09 %; docs/yardstick.md)."""
+    pytest.importorskip("casadi")
+    from test_nlmpc import cost
+
+    env = gym.make(env_id)
+    field = env.unwrapped.plant.mismatch_field
+    params = env.unwrapped.params
+    model = dataclasses.replace(params, **{field: mismatch * getattr(params, field)})
+    ours = worst_nrmse(*episode(env_id, "gnmpc", reference=reference, seed=1, model_params=model)[:2])
+    full = worst_nrmse(*episode(env_id, "nlmpc", reference=reference, seed=1, model_params=model)[:2])
+    assert ours <= 2.0 * full, (ours, full)
+    if mismatch == 1.0:
+        ours = cost("gnmpc", env_id, reference, seed=1, cost="task")
+        full = cost("nlmpc", env_id, reference, seed=1, cost="task")
+        assert ours <= 1.1 * full, (ours, full)

@@ -85,6 +85,24 @@ def test_a_solver_failure_falls_back_to_the_last_input(name):
     agent.solver = broken
     np.testing.assert_array_equal(agent.act(obs), u0)
     assert agent.last_info["fallback"] == f"{name}: solver failed"
+    assert agent.last_info["status"] == "error" and agent.last_info["solve_time"] > 0
+
+
+def test_a_failed_rti_qp_is_detected_from_the_dynamics_residual():
+    """The real failure path (no patched solver): a state whose prediction overflows gives non-finite QP
+    data; rti falls back to the last input with the reason and its statistics."""
+    env = gym.make(PEND, reference="sine_fixed")
+    agent = agents.make("rti", env, disturbance_gain=0.0)  # (the estimate would fail first on such a state)
+    obs, _ = env.reset(seed=0)
+    agent.reset()
+    u0 = agent.act(obs)
+    assert agent.last_info["fallback"] is None
+    bad = obs.copy()
+    bad[1] = 1e300  # finite, so the observation is accepted; its RK4 prediction is not
+    np.testing.assert_array_equal(agent.act(bad), np.clip(u0, -20.0, 20.0))
+    assert agent.last_info["fallback"].startswith("rti: the QP failed (dynamics residual")
+    assert agent.last_info["status"] == "qp failed" and agent.last_info["iterations"] == 1
+    assert np.all(np.isfinite(agent.act(obs))) and agent.last_info["fallback"] is None  # and it recovers
 
 
 def test_ipopt_status_is_checked():
@@ -94,6 +112,7 @@ def test_ipopt_status_is_checked():
     agent.reset()
     agent.act(obs)
     assert agent.last_info["fallback"] == "IPOPT: Maximum_Iterations_Exceeded"
+    assert agent.last_info["status"] == "Maximum_Iterations_Exceeded" and agent.last_info["iterations"] == 1
 
 
 @pytest.mark.parametrize("kwargs,options,match", [
@@ -125,18 +144,20 @@ def test_rti_tracks_a_pendulum_sine_far_better_than_nmpc_and_equals_nlmpc():
     assert np.abs(u_rti - u_nl).max() < 1e-3 * 20.0  # one real-time iteration suffices here
 
 
-def test_task_cost_agent_has_the_lowest_episode_cost_on_a_pendulum_sine():
-    def cost(name, **options):
-        env = gym.make(PEND, reference="sine_fixed")
-        agent = agents.make(name, env, **options)
-        obs, _ = env.reset(seed=0)
-        agent.reset()
-        total, done = 0.0, False
-        while not done:
-            obs, reward, term, trunc, _ = env.step(agent.act(obs))
-            total, done = total - reward, term or trunc
-        return total
+def cost(name, env_id=PEND, reference="sine_fixed", seed=0, model_params=None, **options):
+    """Episode cost (minus the return: the env's summed stage cost) of one closed-loop episode."""
+    env = gym.make(env_id, reference=reference)
+    agent = agents.make(name, env, model_params=model_params, **options)
+    obs, _ = env.reset(seed=seed)
+    agent.reset()
+    total, done = 0.0, False
+    while not done:
+        obs, reward, term, trunc, _ = env.step(agent.act(obs))
+        total, done = total - reward, term or trunc
+    return total
 
+
+def test_task_cost_agent_has_the_lowest_episode_cost_on_a_pendulum_sine():
     task = cost("rti", cost="task")  # measured 3.128; nMPC 3.199, tracking rti 3.454
     for other in ("nmpc", "snmpc", "pidnmpc", "pid", "rti"):
         assert task <= cost(other), other
@@ -156,5 +177,15 @@ def test_full_nmpc_beats_nmpc_on_sine_and_rti_matches_it(env_id):
     nmpc = worst_nrmse(*episode(env_id, "nmpc", reference="sine_fixed")[:2])
     y, r, u_nl, *_ = episode(env_id, "nlmpc", reference="sine_fixed")
     assert worst_nrmse(y, r) <= 0.2 * nmpc
+    full = worst_nrmse(y, r)
     y, r, u_rti, *_ = episode(env_id, "rti", reference="sine_fixed")
     assert worst_nrmse(y, r) <= 0.2 * nmpc
+    # one real-time iteration is as good as IPOPT to convergence here: nRMSE and episode cost within 10 %
+    # (measured: equal to 3-4 digits) and the same inputs up to 1 % of the limit
+    assert worst_nrmse(y, r) <= 1.1 * full
+    assert np.abs(u_rti - u_nl).max() <= 0.01 * env_limit(env_id)
+    assert cost("rti", env_id) <= 1.1 * cost("nlmpc", env_id)
+
+
+def env_limit(env_id):
+    return float(np.max(gym.make(env_id).unwrapped.task.u_max))

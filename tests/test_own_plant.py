@@ -67,3 +67,40 @@ def test_the_harness_runs_the_new_plant_with_mismatch(tmp_path):
     for seed in ("0", "1"):
         assert score[("nmpc", seed)] < 0.1 * score[("pid", seed)]
         assert score[("nmpc model x1.3", seed)] != score[("nmpc", seed)]  # the k3 mismatch reached the model
+
+
+def test_linear_dmc_and_gnmpc_run_on_the_new_plant_too():
+    # measured (seed 0, sine): linear DMC 0.1216 (its step-response model is linear; the cubic spring at
+    # 0.5 m is not), gnmpc 1.01e-6, PID 0.695; thresholds measured x 1.1 (gnmpc x 1.5)
+    dmc, gn, pid = nrmse("dmc", "sine_fixed"), nrmse("gnmpc", "sine_fixed"), nrmse("pid", "sine_fixed")
+    assert dmc <= 1.1 * 0.1216 and gn <= 1.5 * 1.01e-6 and dmc < 0.25 * pid, (dmc, gn, pid)
+
+
+def test_the_readme_example_is_this_plant(tmp_path, monkeypatch):
+    """The README's "Adding your own plant" code, run as a module of its own, defines the plant of
+    tests/example_plant.py: the same fields and defaults and the same derivative."""
+    import dataclasses
+    import importlib
+    from pathlib import Path
+
+    from example_plant import spring_deriv
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    code = text.split("### Adding your own plant", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    (tmp_path / "readme_spring.py").write_text(code)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("readme_spring")
+    theirs = module.SPRING
+    for f in dataclasses.fields(SPRING):
+        if f.name not in ("params_type", "deriv", "draw", "canvas_extent"):
+            assert getattr(theirs, f.name) == getattr(SPRING, f.name), f.name
+    assert [(f.name, f.default) for f in dataclasses.fields(theirs.params_type)] == \
+        [(f.name, f.default) for f in dataclasses.fields(SpringParams)]
+    rng = np.random.default_rng(0)
+    p = SpringParams().to_array()
+    for _ in range(20):
+        x, u = rng.normal(size=2), rng.normal(size=1)
+        a, b = np.empty(2), np.empty(2)
+        module.spring_deriv(x, u, p, a)
+        spring_deriv(x, u, p, b)
+        np.testing.assert_array_equal(a, b)

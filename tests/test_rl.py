@@ -1,4 +1,6 @@
+import copy
 import json
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -139,6 +141,10 @@ def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
     obs, _ = gym.make(IDS[1]).reset(seed=0)
     assert np.all(np.isfinite(agent.act(obs)))
     assert any((tmp_path / f"{algo}_VanDerPol-v0_ckpt").iterdir())
+    for clone_of in (lambda a: pickle.loads(pickle.dumps(a)), copy.deepcopy):  # every RL agent pickles
+        clone = clone_of(agent)
+        for _ in range(3):
+            np.testing.assert_array_equal(clone.act(obs), agent.act(obs))
 
 
 @pytest.mark.parametrize("env_id", IDS)

@@ -138,13 +138,13 @@ def input_gain(x, p, nu, vel):
     return G
 
 
-def reference_input_excess(R, dt, p, out, vel, nx, nu, u_max, n):
+def reference_input_excess(r_preview, dt, p, out, vel, nx, nu, u_max, n):
     """Share of the previewed samples k = 1..n whose feed-forward input exceeds the limits.
 
     The feed-forward input is the one that makes the output follow r exactly at sample k: from the state
     with outputs r_k, velocities r'_k and any other state 0, u = B^-1 (r''_k - a) with a the output
     acceleration at u = 0 and B = d(output acceleration)/du (central differences, as ``input_gain``);
-    r' and r'' by central differences of the preview R, which needs n + 2 rows. Allocation-free per
+    r' and r'' by central differences of the preview r_preview, which needs n + 2 rows. Allocation-free per
     sample and with a closed-form solve for one or two inputs (this runs every act of nMPC and SnMPC).
     """
     ny = out.shape[0]
@@ -158,8 +158,8 @@ def reference_input_excess(R, dt, p, out, vel, nx, nu, u_max, n):
     bad = 0
     for k in range(1, n + 1):
         for j in range(ny):
-            x[out[j]] = R[k, j]
-            x[vel[j]] = (R[k + 1, j] - R[k - 1, j]) / (2.0 * dt)
+            x[out[j]] = r_preview[k, j]
+            x[vel[j]] = (r_preview[k + 1, j] - r_preview[k - 1, j]) / (2.0 * dt)
         deriv(x, u, p, f0)
         for i in range(nu):  # input_gain's central differences, inlined: calling it costs 3 us per act (measured)
             u[i] = 1.0
@@ -170,7 +170,7 @@ def reference_input_excess(R, dt, p, out, vel, nx, nu, u_max, n):
             for j in range(ny):
                 B[j, i] = 0.5 * (fp[vel[j]] - fm[vel[j]])
         for j in range(ny):
-            acc[j] = (R[k + 1, j] - 2.0 * R[k, j] + R[k - 1, j]) / (dt * dt) - f0[vel[j]]
+            acc[j] = (r_preview[k + 1, j] - 2.0 * r_preview[k, j] + r_preview[k - 1, j]) / (dt * dt) - f0[vel[j]]
         if nu == 1:
             v0 = acc[0] / B[0, 0]
             exceeded = not abs(v0) <= u_max[0]  # also for non-finite values

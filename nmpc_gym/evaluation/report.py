@@ -46,10 +46,12 @@ def mean_ci(values: list[float], fmt: str) -> str:
     return f"{fmt.format(mean)} [{fmt.format(lo)}, {fmt.format(hi)}]" if len(finite) > 1 else fmt.format(mean)
 
 
-def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str], str] | None = None) -> str:
+def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str], str] | None = None,
+                     figures: list[str] | None = None) -> str:
     """Mean [95 % CI] over seeds per agent x env x reference, compute cost per agent x env.
 
-    ``training`` adds a "training cost" column to the compute table: {(agent, env): text}.
+    ``training`` adds a "training cost" column to the compute table: {(agent, env): text}. ``figures``
+    (paths relative to the summary) are shown first, the quality-compute frontier at the top.
     """
     groups: dict[tuple[str, str, str], list[dict[str, str]]] = defaultdict(list)
     for r in rows:
@@ -61,6 +63,10 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
              "Mean over seeds [95 % bootstrap confidence interval of the mean]. "
              "nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
              "where r is constant then); tracking metrics use the true outputs.", ""]
+    if figures:
+        frontier = [f for f in figures if f.endswith("frontier.png")]
+        lines += ["## Quality against compute", "", *[f"![quality-compute frontier]({f})" for f in frontier], "",
+                  "Figures: " + ", ".join(f"[{Path(f).stem}]({f})" for f in figures if f not in frontier), ""]
     for env in envs:
         lines += [f"## {env}", ""]
         for ref in refs:
