@@ -8,10 +8,12 @@ One run of every comparison the full-NMPC issues ask for, so that each README nu
 1. quality: PID, PIDnMPC, SnMPC, nMPC, SAC, gnmpc, rti and nlmpc (default options: the tracking cost)
    on the fixed references and the seeded families, perfect models;
 2. model error: nMPC, gnmpc, rti and nlmpc with the mismatch field 20 % too large;
-3. the task cost: gnmpc, rti and nlmpc with ``cost="task"`` on the families, against every agent of 1;
+3. the task cost: gnmpc, rti and nlmpc with ``cost="task"`` on the families, against every agent of 1,
+   and nlmpc at N = 100 where N = 30 is not the lowest (horizon truncation);
 4. compute: act() times of the agents of 1 in the same run (with ``--workers`` processes side by side);
 5. references the input limits cannot follow (callables, seed 0): nMPC and SnMPC with and without their
-   limits plan, against PID, PIDnMPC and the full NMPC.
+   limits plan, against PID, PIDnMPC and the full NMPC;
+6. the limits plan on the references of 1 (nMPC and SnMPC with ``limit_mode=False``): what it costs there.
 
 Rerunning resumes the run directories. It also redraws docs/frontier.png (the README's figure) from part 1.
 """
@@ -89,6 +91,8 @@ INFEASIBLE = ((PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
               (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", _vdp_15),
               (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
               (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14))
+HORIZON_CASES = ((PEND, "sine"), (VDP, "sine"), (VDP, "irregular"), (VDP, "random"))
+SEEDS_OF: list[tuple[int, ...]] = [SEEDS]  # the seeds of this run (--smoke sets one)
 INFEASIBLE_AGENTS = (("PID", "pid", {}), ("PIDnMPC", "pidnmpc", {}),
                      ("SnMPC, no limits plan", "snmpc", {"limit_mode": False}), ("SnMPC", "snmpc", {}),
                      ("nMPC, no limits plan", "nmpc", {"limit_mode": False}), ("nMPC", "nmpc", {}),
@@ -150,6 +154,21 @@ def infeasible_rows(duration: float | None) -> list[dict]:
     return out
 
 
+def horizon_rows(duration: float | None) -> list[dict]:
+    """nlmpc with the task cost at N = 100 (preview 100) where N = 30 is not the lowest cost: horizon
+    truncation. gnmpc at N = 30 in the same envs checks that the episodes are those of part 3."""
+    out = []
+    for env_id, ref in HORIZON_CASES:
+        env = gym.make(env_id, reference=ref, preview=100, **({} if duration is None else {"duration": duration}))
+        row = {"env": env_id, "reference": ref}
+        for col, options in (("nlmpc N=100", dict(horizon=100)), ("gnmpc N=30", {})):
+            name = col.split()[0]
+            agent = agents.make(name, env, cost="task", **options)
+            row[col] = float(np.mean([-rollout(env, agent, seed=s).rewards.sum() for s in SEEDS_OF[0]]))
+        out.append(row)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
@@ -161,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     info = git_commit()
     seeds, duration = ((0,), 1.0) if args.smoke else (SEEDS, None)
+    SEEDS_OF[0] = seeds
     t0 = time.perf_counter()
     executor = make_executor(args.executor, args.workers)
     parts = {
@@ -177,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor)
     print("infeasible references", flush=True)
     infeasible = infeasible_rows(duration)
+    print("horizon truncation", flush=True)
+    horizon = horizon_rows(duration)
     wall = time.perf_counter() - t0
     by = group([r for rs in rows.values() for r in rs])
     failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
@@ -211,19 +233,23 @@ def main(argv: list[str] | None = None) -> int:
                          f"{yes(a <= 1.1 * b)} |")
     rti_vs_nlmpc = lines
 
-    # 3. the task cost: nlmpc(task) against every other agent
-    lines = ["| plant | family | nlmpc task | lowest other (agent) | lowest | gnmpc task vs nlmpc task |",
-             "|---|---|---|---|---|---|"]
+    # 3. the task cost: nlmpc(task) against every other agent; rti and gnmpc solving the same problem
+    long = {(r["env"], r["reference"]): r for r in horizon}
+    lines = ["| plant | family | nlmpc task, N = 30 | lowest other agent | at or below | nlmpc task, N = 100 | "
+             "at or below | rti task vs nlmpc task | gnmpc task vs nlmpc task |", "|---" * 9 + "|"]
     data["task"] = {}
     for env in ENVS:
         for ref in FAMILIES:
             own = cost(by[(env, ref, "nlmpc cost=task")])
-            others = {a: cost(by[(env, ref, a)]) for a in QUALITY_AGENTS + ("gnmpc cost=task", "rti cost=task")}
+            others = {a: cost(by[(env, ref, a)]) for a in QUALITY_AGENTS}
             best = min((v, a) for a, v in others.items() if math.isfinite(v))
-            gn = cost(by[(env, ref, "gnmpc cost=task")])
-            data["task"][f"{short(env)} {ref}"] = {"nlmpc cost=task": own, **others}
-            lines.append(f"| {short(env)} | {ref} | {g(own)} | {g(best[0])} ({best[1]}) | "
-                         f"{yes(own <= best[0])} | {100 * (gn / own - 1):+.2f} % |")
+            rt, gn = cost(by[(env, ref, "rti cost=task")]), cost(by[(env, ref, "gnmpc cost=task")])
+            n100 = long[(env, ref)]["nlmpc N=100"] if (env, ref) in long else math.nan
+            data["task"][f"{short(env)} {ref}"] = {"nlmpc cost=task": own, "nlmpc cost=task N=100": n100,
+                                                   "rti cost=task": rt, "gnmpc cost=task": gn, **others}
+            lines.append(f"| {short(env)} | {ref} | {g(own)} | {g(best[0])} ({best[1]}) | {yes(own <= best[0])} | "
+                         f"{g(n100)} | {yes(n100 <= best[0]) if math.isfinite(n100) else ''} | "
+                         f"{100 * (rt / own - 1):+.2f} % | {100 * (gn / own - 1):+.2f} % |")
     task = lines
 
     # 4. gnmpc against nlmpc (issue 12: within 2x, true model and +20 %)
@@ -286,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     for row in infeasible:
         lines.append(f"| {row['reference']} | " + " | ".join(g(row[c]) for c in cols)
                      + f" | {row['nMPC'] / row['nlmpc']:.2f} | {row['SnMPC'] / row['nlmpc']:.2f} |")
-    data["infeasible"] = infeasible
+    data["infeasible"], data["horizon"] = infeasible, horizon
 
     (args.docs).mkdir(parents=True, exist_ok=True)
     frontier_figure([r for r in rows["quality"] if r["failed"] != "True"], args.runs / "quality" / "episodes",
@@ -308,8 +334,13 @@ def main(argv: list[str] | None = None) -> int:
         "## 1. Tracking quality, perfect models", "", *quality, "",
         "## 2. `rti` (one SQP iteration) against `nlmpc` (IPOPT to convergence): episode cost", "", *rti_vs_nlmpc, "",
         "## 3. `cost=\"task\"`: the exact episode cost over the horizon", "",
-        "nlmpc with `cost=\"task\"` against the lowest mean cost of every agent of section 1 and of gnmpc and rti "
-        "with the task cost; last column gnmpc's task-cost episode cost against nlmpc's.", "", *task, "",
+        "nlmpc with `cost=\"task\"` (the env's stage cost summed over its horizon) against the lowest mean episode "
+        "cost of every agent of section 1; N = 100 (with `preview=100`) where N = 30 is not the lowest, to "
+        "show horizon truncation; last columns rti and gnmpc with the task cost against nlmpc's (the same "
+        "problem solved by one iteration).", "", *task, "",
+        "Check: gnmpc with the task cost in the preview-100 envs (same episodes?) against section 3's: "
+        + ", ".join(f"{short(h['env'])} {h['reference']} {g(h['gnmpc N=30'])} vs "
+                    f"{g(cost(by[(h['env'], h['reference'], 'gnmpc cost=task')]))}" for h in horizon) + ".", "",
         "## 4. `gnmpc` against `nlmpc`, perfect model and the mismatch field 20 % too large", "",
         "The mismatch field: pendulum m, Van der Pol mu, arm m2, in every model-based agent's model.", "",
         *mism, "", *mism_nmpc, "",
