@@ -36,7 +36,7 @@ from nmpc_gym.dynamics.symbolic import casadi, symbolic_model
 from nmpc_gym.envs.base import TrackingTask
 
 COSTS = ("tracking", "task")
-QP_SOLVERS = ("piqp", "qrqp", "proxqp", "qpoases", "osqp")  # measured fastest first (README)
+QP_SOLVERS = ("piqp", "qrqp", "proxqp", "qpoases", "osqp")  # the default first (benchmark.py --only qp)
 
 
 def check_du_weight(du_weight: object, cost: str) -> None:
@@ -122,8 +122,9 @@ class RTIConfig:
     Attributes:
         ocp: as for "nlmpc".
         qp_solver: the CasADi conic solver of the QP (``QP_SOLVERS``): "piqp" (sparse interior point,
-            measured fastest here: 0.75 ms per QP on the arm at N = 30 against 1.05 ms for "qrqp", 0.94 ms
-            for "proxqp", 10 ms for "qpoases"; "osqp" fails on these QPs at tight tolerances).
+            measured fastest here: act() p50 0.83 ms on the arm at N = 30 against 1.1 ms for "qrqp", 10 ms
+            for "qpoases" and 12 ms for "proxqp" (eps 1e-9; with its defaults it stalls); "osqp" fails on 15 %
+            of these QPs at tight tolerances; ``scripts/benchmark.py --only qp``).
     """
 
     ocp: OCPTuning = OCPTuning()
@@ -256,6 +257,8 @@ class FullNMPC(AgentBase):
                 qp_opts.update({"printLevel": "none"})
             elif self.qp_solver == "piqp":
                 qp_opts.update({"piqp": {"verbose": False}})
+            elif self.qp_solver == "proxqp":  # its defaults (eps 1e-3, no iteration limit) stall on the arm
+                qp_opts.update({"proxqp": {"eps_abs": 1e-9, "max_iter": 1000, "verbose": False}})
             qp = ca.conic("rti_qp", self.qp_solver, {"h": H.sparsity(), "a": A.sparsity()}, qp_opts)
             wbar, P = ca.MX.sym("w", ocp.n_w), ca.MX.sym("P", ocp.P.shape[0])
             Hm, hm, Am, gm = data(wbar, P)

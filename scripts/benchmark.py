@@ -171,6 +171,23 @@ def probe() -> float:
     return time.perf_counter() - t0
 
 
+def machine_jitter(samples: int = 30000) -> dict:
+    """The machine's own outliers: a fixed ~0.1 ms numpy workload (20 products with a 120 x 120 matrix),
+    timed ``samples`` times in this process; what an act of that size sees with no agent code at all."""
+    M, v = np.random.default_rng(0).normal(size=(120, 120)), np.ones(120)
+    times = np.empty(samples)
+    for i in range(samples):
+        t0 = time.perf_counter()
+        x = v
+        for _ in range(20):
+            x = M @ x
+            x = x / np.abs(x).max()
+        times[i] = time.perf_counter() - t0
+    t = times * 1e3
+    return {"samples": samples, "p50_ms": float(np.median(t)), "p999_ms": float(np.percentile(t, 99.9)),
+            "max_ms": float(t.max()), "over_1ms": int(np.sum(t > 1.0))}
+
+
 def cold_child(name: str) -> dict:
     """In a process with an empty numba cache: construction time and the worst act() of the first
     episode of agent ``name`` on every env (the "irregular" reference and a reference beyond the limits)."""
@@ -189,10 +206,14 @@ def cold_child(name: str) -> dict:
             build = time.perf_counter() - t0
             obs, _ = env.reset(seed=0)
             agent.reset(seed=0)
-            worst, worst_step, worst_probe, done = 0.0, 0.0, 0.0, False
+            worst, worst_step, worst_probe, done, k, at, over = 0.0, 0.0, 0.0, False, 0, 0, 0
             while not done:
                 u = agent.act(obs)
-                worst = max(worst, agent.last_info["compute_time"])
+                ct = agent.last_info["compute_time"]
+                if ct > worst:
+                    worst, at = ct, k
+                over += ct > COLD_LIMIT_MS * 1e-3
+                k += 1
                 t1 = time.perf_counter()
                 obs, _, term, trunc, _ = env.step(u)
                 worst_step = max(worst_step, time.perf_counter() - t1)
@@ -200,7 +221,8 @@ def cold_child(name: str) -> dict:
                 done = term or trunc
             rows[f"{name} {env_id} {reference}"] = {"construct_s": build, "first_episode_max_ms": worst * 1e3,
                                                     "env_step_max_ms": worst_step * 1e3,
-                                                    "probe_max_ms": worst_probe * 1e3}
+                                                    "probe_max_ms": worst_probe * 1e3, "worst_at_step": at,
+                                                    "acts_over_limit": over}
     return rows
 
 
@@ -218,6 +240,37 @@ def cold_start() -> dict:
         for key, row in json.loads(out.stdout.strip().splitlines()[-1]).items():
             row["ok"] = row["first_episode_max_ms"] < COLD_LIMIT_MS
             rows[key] = row
+    return rows
+
+
+def bench_qp_solvers() -> dict:
+    """rti's act() on the arm ("irregular_fixed", a 3 s episode after a 1 s warm-up one) with each QP solver
+    CasADi ships that rti offers: p50 / max, fallbacks (failed QPs) and the episode's nRMSE (a failing
+    solver shows up there)."""
+    from agents.nlmpc import QP_SOLVERS
+
+    rows = {}
+    env_id = nmpc_gym.ENV_IDS[2]
+    for solver in QP_SOLVERS:
+        agent = agents.make("rti", gym.make(env_id), qp_solver=solver)
+        for ep, duration in enumerate((1.0, 3.0)):
+            env = gym.make(env_id, reference="irregular_fixed", duration=duration)
+            obs, info = env.reset(seed=ep)
+            agent.reset(seed=ep)
+            times, fallbacks, errors, refs, done = [], 0, [], [], False
+            while not done:
+                u = agent.act(obs)
+                times.append(agent.last_info["compute_time"])
+                fallbacks += agent.last_info["fallback"] is not None
+                obs, _, term, trunc, info = env.step(u)
+                errors.append(info["output"] - info["reference"])
+                refs.append(info["reference"])
+                done = term or trunc
+        e, r = np.array(errors)[50:], np.array(refs)[50:]
+        nrmse = float(np.max(np.sqrt(np.mean(e**2, axis=0)) / r.std(axis=0)))
+        t = np.array(times) * 1e3
+        rows[solver] = {"p50_ms": float(np.median(t)), "max_ms": float(t.max()), "fallbacks": fallbacks,
+                        "steps": len(t), "nrmse": nrmse, "terminated": bool(term)}
     return rows
 
 
@@ -266,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
     parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
-    parser.add_argument("--only", choices=("envs", "agents", "cold", "training", "executors"), default=None,
+    parser.add_argument("--only", choices=("envs", "agents", "qp", "cold", "training", "executors"), default=None,
                         help="run one part only")
     parser.add_argument("--cold-child", default=None, help=argparse.SUPPRESS)  # internal: one cold-start process
     parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
@@ -301,14 +354,23 @@ def main(argv: list[str] | None = None) -> int:
             ratio = rows[f"rti {env}"]["p50_ms"] / rows[f"gnmpc {env}"]["p50_ms"]
             results.setdefault("rti_over_gnmpc_p50", {})[env] = ratio
             print(f"rti / gnmpc p50 on {env}: {ratio:.2f}x")
+    if args.only in (None, "qp"):
+        results["qp_solvers"] = bench_qp_solvers()
+        print(f"\n{'rti QP solver (arm)':20s} {'p50 ms':>8s} {'max ms':>8s} {'fallbacks':>10s} {'nRMSE':>8s}")
+        for solver, row in results["qp_solvers"].items():
+            print(f"{solver:20s} {row['p50_ms']:8.3f} {row['max_ms']:8.2f} {row['fallbacks']:5d}/{row['steps']:<4d} "
+                  f"{row['nrmse']:8.4f}{'  terminated' if row['terminated'] else ''}")
     if args.only in (None, "cold"):
+        jitter = results["machine_jitter"] = machine_jitter()
+        print(f"\nmachine: a fixed {jitter['p50_ms']:.3f} ms workload x {jitter['samples']}: p99.9 "
+              f"{jitter['p999_ms']:.3f} ms, max {jitter['max_ms']:.2f} ms, {jitter['over_1ms']} above 1 ms")
         results["cold_start"] = cold_start()
-        print(f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'max step ms':>12s} "
-              f"{'max probe ms':>12s}")
+        print(f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'at step':>8s} "
+              f"{'acts > 1 ms':>11s} {'max step ms':>12s} {'max probe ms':>12s}")
         for key, row in results["cold_start"].items():
             flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
-            print(f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} "
-                  f"{row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}")
+            print(f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} {row['worst_at_step']:8d} "
+                  f"{row['acts_over_limit']:11d} {row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}")
     if args.only in (None, "training"):
         results["rl_act"] = rl_act_times(args.episodes)
         for key, row in results["rl_act"].items():

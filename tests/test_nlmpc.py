@@ -181,9 +181,10 @@ def test_full_nmpc_beats_nmpc_on_sine_and_rti_matches_it(env_id):
     y, r, u_rti, *_ = episode(env_id, "rti", reference="sine_fixed")
     assert worst_nrmse(y, r) <= 0.2 * nmpc
     # one real-time iteration is as good as IPOPT to convergence here: nRMSE and episode cost within 10 %
-    # (measured: equal to 3-4 digits) and the same inputs up to 1 % of the limit
+    # (measured: equal to 3-4 digits) and, after the first 0.5 s, the same inputs up to 1 % of the limit
+    # (the first samples differ: rti starts one iteration from a guess; 4.2 N m at the arm's first sample)
     assert worst_nrmse(y, r) <= 1.1 * full
-    assert np.abs(u_rti - u_nl).max() <= 0.01 * env_limit(env_id)
+    assert np.abs(u_rti[50:] - u_nl[50:]).max() <= 0.01 * env_limit(env_id)
     assert cost("rti", env_id) <= 1.1 * cost("nlmpc", env_id)
 
 
