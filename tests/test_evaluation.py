@@ -167,7 +167,7 @@ def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     assert all(one[k][c] == two[k][c] for k in one for c in cols)
 
 
-def test_frontier_points_average_references_then_take_the_median_compute_time():
+def test_frontier_points_average_seeds_then_references_geometrically_and_take_the_median_compute_time():
     from nmpc_gym.evaluation.report import frontier_points
 
     def row(agent, ref, nrmse, ct):
@@ -177,7 +177,7 @@ def test_frontier_points_average_references_then_take_the_median_compute_time():
             row("a", "step_fixed", "nan", 5.0), row("b", "sine_fixed", 1.0, 0.1)]
     pts = frontier_points(rows)[VDP]
     ct, mean, lo, hi = pts["a"]
-    assert ct == 2.5 and mean == pytest.approx(0.3) and (lo, hi) == (pytest.approx(0.2), 0.4)
+    assert ct == 2.5 and mean == pytest.approx(np.sqrt(0.2 * 0.4)) and (lo, hi) == (pytest.approx(0.2), 0.4)
     assert pts["b"] == (0.1, 1.0, 1.0, 1.0)
 
 

@@ -192,8 +192,10 @@ def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None
 def frontier_points(rows: list[dict[str, str]]) -> dict[str, dict[str, tuple[float, float, float, float]]]:
     """{env: {agent: (act() p50 [ms], mean nRMSE, lowest and highest per-reference mean nRMSE)}}.
 
-    nRMSE is the worst output's, averaged over seeds per reference, then over the references where it is
-    defined (not on steps, where r is constant after the transient); the p50 is the median over episodes.
+    nRMSE is the worst output's, averaged over seeds per reference, then geometrically over the references
+    where it is defined (not on steps, where r is constant after the transient): on a log axis, and with
+    references whose nRMSE differ by orders of magnitude, the arithmetic mean would only show the worst
+    reference. The p50 is the median over episodes.
     """
     out: dict[str, dict[str, tuple[float, float, float, float]]] = defaultdict(dict)
     for env in dict.fromkeys(r["env"] for r in rows):
@@ -207,7 +209,8 @@ def frontier_points(rows: list[dict[str, str]]) -> dict[str, dict[str, tuple[flo
                     per_ref.append(float(np.mean(vals)))
             cts = [_num(r["ct_p50_ms"]) for r in rs]
             if per_ref and rs:
-                out[env][agent] = (float(np.median(cts)), float(np.mean(per_ref)), min(per_ref), max(per_ref))
+                geo = float(np.exp(np.mean(np.log(np.maximum(per_ref, 1e-12)))))
+                out[env][agent] = (float(np.median(cts)), geo, min(per_ref), max(per_ref))
     return out
 
 
@@ -233,8 +236,8 @@ def frontier_figure(rows: list[dict[str, str]], episodes: Path, path: Path) -> P
         ax.set_title(env.split("/")[-1], fontsize=9)
         ax.grid(alpha=0.3, which="both")
     axes[0][0].legend(fontsize=7, loc="best")
-    fig.suptitle("Tracking quality against compute: mean over references and seeds, bars the range over references; "
-                 "lower left is better, right of dt misses the control period", fontsize=9)
+    fig.suptitle("Tracking quality against compute: geometric mean over references of the mean over seeds, bars the "
+                 "range over references; lower left is better, right of dt misses the control period", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
