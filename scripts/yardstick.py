@@ -45,7 +45,8 @@ from nmpc_gym.evaluation.report import frontier_figure  # noqa: E402
 from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
 
 ENVS = tuple(nmpc_gym.ENV_IDS)
-SEEDS = (0, 1, 2)
+SEEDS = (0, 1, 2)  # the fixed trajectories: a seed only moves the initial state
+FAMILY_SEEDS = tuple(range(10))  # the seeded families: a seed draws the member (3 were too few: VdP sine)
 FIXED = ("step_fixed", "sine_fixed", "irregular_fixed")
 FAMILIES = ("step", "sine", "irregular", "random")
 QUALITY_AGENTS = ("pid", "pidnmpc", "snmpc", "nmpc", "sac", "gnmpc", "rti", "nlmpc")
@@ -92,7 +93,7 @@ INFEASIBLE = ((PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
               (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
               (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14))
 HORIZON_CASES = ((PEND, "sine"), (VDP, "sine"), (VDP, "irregular"), (VDP, "random"))
-SEEDS_OF: list[tuple[int, ...]] = [SEEDS]  # the seeds of this run (--smoke sets one)
+SEEDS_OF: list[tuple[int, ...]] = [FAMILY_SEEDS]  # the family seeds of this run (--smoke sets one)
 INFEASIBLE_AGENTS = (("PID", "pid", {}), ("PIDnMPC", "pidnmpc", {}),
                      ("SnMPC, no limits plan", "snmpc", {"limit_mode": False}), ("SnMPC", "snmpc", {}),
                      ("nMPC, no limits plan", "nmpc", {"limit_mode": False}), ("nMPC", "nmpc", {}),
@@ -179,17 +180,23 @@ def main(argv: list[str] | None = None) -> int:
                    "to other --runs/--docs); not for publishing")
     args = p.parse_args(argv)
     info = git_commit()
-    seeds, duration = ((0,), 1.0) if args.smoke else (SEEDS, None)
-    SEEDS_OF[0] = seeds
+    seeds, family_seeds, duration = ((0,), (0,), 1.0) if args.smoke else (SEEDS, FAMILY_SEEDS, None)
+    SEEDS_OF[0] = family_seeds
+    fixed_mismatch = tuple(r for r in MISMATCH_REFS if r in FIXED)
+    family_mismatch = tuple(r for r in MISMATCH_REFS if r not in FIXED)
+    quality = tuple(AgentSpec(a) for a in QUALITY_AGENTS)
+    wrong = tuple(AgentSpec(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS)
+    no_plan = tuple(AgentSpec(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc"))
     t0 = time.perf_counter()
     executor = make_executor(args.executor, args.workers)
     parts = {
-        "quality": EvalConfig(ENVS, FIXED + FAMILIES, seeds, tuple(AgentSpec(a) for a in QUALITY_AGENTS), duration),
-        "mismatch": EvalConfig(ENVS, MISMATCH_REFS, seeds,
-                               tuple(AgentSpec(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS), duration),
-        "task": EvalConfig(ENVS, FAMILIES, seeds, tuple(AgentSpec(a, options=TASK) for a in FULL), duration),
-        "limits": EvalConfig(ENVS, FIXED + FAMILIES, seeds,
-                             tuple(AgentSpec(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc")), duration),
+        "quality_families": EvalConfig(ENVS, FAMILIES, family_seeds, quality, duration),
+        "quality_fixed": EvalConfig(ENVS, FIXED, seeds, quality, duration),
+        "mismatch_families": EvalConfig(ENVS, family_mismatch, family_seeds, wrong, duration),
+        "mismatch_fixed": EvalConfig(ENVS, fixed_mismatch, seeds, wrong, duration),
+        "task": EvalConfig(ENVS, FAMILIES, family_seeds, tuple(AgentSpec(a, options=TASK) for a in FULL), duration),
+        "limits_families": EvalConfig(ENVS, FAMILIES, family_seeds, no_plan, duration),
+        "limits_fixed": EvalConfig(ENVS, FIXED, seeds, no_plan, duration),
     }
     rows, resumed = {}, []
 
@@ -207,7 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     by = group([r for rs in rows.values() for r in rs])
     failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
-    data: dict = {"commit": info, "versions": versions(), "seeds": seeds, "smoke": args.smoke, "wall_s": wall,
+    data: dict = {"commit": info, "versions": versions(), "seeds": seeds, "family_seeds": family_seeds,
+                  "smoke": args.smoke, "wall_s": wall,
                   "failed": failed, "resumed": len(resumed)}
 
     def m(env: str, ref: str, variant: str, column: str = "nrmse_worst") -> float:
@@ -320,17 +328,20 @@ def main(argv: list[str] | None = None) -> int:
     data["infeasible"], data["horizon"] = infeasible, horizon
 
     (args.docs).mkdir(parents=True, exist_ok=True)
-    frontier_figure([r for r in rows["quality"] if r["failed"] != "True"], args.runs / "quality" / "episodes",
-                    args.docs / "frontier.png")
+    frontier_figure([r for r in rows["quality_families"] + rows["quality_fixed"] if r["failed"] != "True"],
+                    args.runs / "quality_families" / "episodes", args.docs / "frontier.png")
+    made_at = sorted({json.loads((args.runs / name / "run.json").read_text())["git"]["commit"][:10] for name in parts})
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
-    n = sum(len(rs) for rs in rows.values()) + len(infeasible) * len(INFEASIBLE_AGENTS) + 2 * len(horizon) * len(seeds)
+    n = (sum(len(rs) for rs in rows.values()) + len(infeasible) * len(INFEASIBLE_AGENTS)
+         + 2 * len(horizon) * len(family_seeds))
     page = [
         "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if args.smoke else ""), "",
         f"Generated by `make yardstick` (`python scripts/yardstick.py --workers {args.workers} --executor "
         f"{args.executor}`) on {datetime.now(timezone.utc).date()} from commit `{commit}`: {n} episodes "
         f"({failed} failed), {n - len(resumed)} of them run by this invocation in {wall / 60:.1f} min on this "
         f"machine{f' ({len(resumed)} resumed from the run directories of an earlier one)' if resumed else ''}; "
-        f"seeds {list(seeds)}; versions "
+        f"run directories created at commit(s) {', '.join(f'`{c}`' for c in made_at)}; seeds {list(family_seeds)} "
+        f"on the families, {list(seeds)} on the fixed trajectories; versions "
         + ", ".join(f"{k} {v}" for k, v in versions().items() if v) + ". Run directories (metrics.csv, "
         "episodes, run.json) in `runs/yardstick/`.", "",
         "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
