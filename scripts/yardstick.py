@@ -92,7 +92,7 @@ INFEASIBLE = ((PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
               (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", _vdp_15),
               (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
               (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14))
-HORIZON_CASES = ((PEND, "sine"), (VDP, "sine"), (VDP, "irregular"), (VDP, "random"))
+HORIZON_CASES = ((PEND, "sine"), (VDP, "sine"), (VDP, "irregular"), (VDP, "random"), (ARM, "irregular"))
 SEEDS_OF: list[tuple[int, ...]] = [FAMILY_SEEDS]  # the family seeds of this run (--smoke sets one)
 INFEASIBLE_AGENTS = (("PID", "pid", {}), ("PIDnMPC", "pidnmpc", {}),
                      ("SnMPC, no limits plan", "snmpc", {"limit_mode": False}), ("SnMPC", "snmpc", {}),
@@ -142,20 +142,39 @@ def short(env: str) -> str:
     return env.split("/")[-1].removesuffix("-v0")
 
 
-def infeasible_rows(duration: float | None) -> list[dict]:
+class Cache:
+    """Rows computed in this process (parts 5 and 6: callables and env options that do not go into a run
+    directory), kept in ``path`` as they finish, so that a rerun resumes them like the run directories."""
+
+    def __init__(self, path: Path, resumed: list) -> None:
+        self.path, self.resumed = path, resumed
+        self.rows = json.loads(path.read_text()) if path.is_file() else {}
+
+    def get(self, key: str, compute) -> dict:
+        if key in self.rows:
+            self.resumed.append(1)
+        else:
+            self.rows[key] = compute()
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            tmp.write_text(json.dumps(self.rows, indent=1))
+            tmp.replace(self.path)
+        return self.rows[key]
+
+
+def infeasible_rows(duration: float | None, cache: Cache) -> list[dict]:
     """Part 5, in this process (callable references do not go into a run directory)."""
     out = []
     for env_id, label, ref in INFEASIBLE:
         env = gym.make(env_id, reference=ref, **({} if duration is None else {"duration": duration}))
         row = {"env": env_id, "reference": label}
         for col, name, options in INFEASIBLE_AGENTS:
-            ep = rollout(env, agents.make(name, env, **options), seed=0)
-            row[col] = episode_metrics(ep, step=False)["nrmse_worst"]
+            row[col] = cache.get(f"infeasible|{label}|{col}|{duration}", lambda e=env, n=name, o=options:
+                                 episode_metrics(rollout(e, agents.make(n, e, **o), seed=0), step=False)["nrmse_worst"])
         out.append(row)
     return out
 
 
-def horizon_rows(duration: float | None) -> list[dict]:
+def horizon_rows(duration: float | None, cache: Cache) -> list[dict]:
     """nlmpc with the task cost at N = 100 (preview 100) where N = 30 is not the lowest cost: horizon
     truncation. gnmpc at N = 30 in the same envs checks that the episodes are those of part 3."""
     out = []
@@ -163,9 +182,10 @@ def horizon_rows(duration: float | None) -> list[dict]:
         env = gym.make(env_id, reference=ref, preview=100, **({} if duration is None else {"duration": duration}))
         row = {"env": env_id, "reference": ref}
         for col, options in (("nlmpc N=100", dict(horizon=100)), ("gnmpc N=30", {})):
-            name = col.split()[0]
-            agent = agents.make(name, env, cost="task", **options)
-            row[col] = float(np.mean([-rollout(env, agent, seed=s).rewards.sum() for s in SEEDS_OF[0]]))
+            agent = agents.make(col.split()[0], env, cost="task", **options)
+            row[col] = float(np.mean([cache.get(f"horizon|{env_id}|{ref}|{col}|{s}|{duration}",
+                                                lambda s=s, e=env, a=agent: -float(rollout(e, a, seed=s).rewards.sum()))
+                                      for s in SEEDS_OF[0]]))
         out.append(row)
     return out
 
@@ -208,9 +228,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: {len(config.jobs())} episodes", flush=True)
         rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
     print("infeasible references", flush=True)
-    infeasible = infeasible_rows(duration)
+    args.runs.mkdir(parents=True, exist_ok=True)
+    cache = Cache(args.runs / "in_process.json", resumed)
+    infeasible = infeasible_rows(duration, cache)
     print("horizon truncation", flush=True)
-    horizon = horizon_rows(duration)
+    horizon = horizon_rows(duration, cache)
     wall = time.perf_counter() - t0
     by = group([r for rs in rows.values() for r in rs])
     failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)

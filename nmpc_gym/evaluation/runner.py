@@ -141,6 +141,9 @@ def episode_key(env_id: str, reference: str, seed: int, spec: AgentSpec) -> str:
     return f"{env_id.split('/')[-1]}__{reference}__s{seed}__{safe}"
 
 
+NOMINAL = AgentSpec("(nominal conditions)")  # only its conditions are read: nominal plant, no noise or delay
+
+
 def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
     """Fail before anything runs: unknown envs, references, agents or options raise ValueError."""
     if not config.envs or not config.seeds or not config.agents or not config.references:
@@ -158,7 +161,7 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
         raise ValueError(f"agent names {[a.name for a in config.agents]} collide in the episode file names "
                          "(characters other than letters, digits, '-', '_' and '.' become '_'); rename a label")
     for env_id in config.envs:
-        env = make_env(env_id, "step", AgentSpec("zero"), config)
+        env = make_env(env_id, "step", NOMINAL, config)
         valid = list(env.unwrapped.reference_names)
         for ref in config.references:
             if ref not in valid:
