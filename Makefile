@@ -38,7 +38,8 @@ train-rl: setup
 results: setup
 	$(PY) scripts/results.py --workers 2
 
-# Regenerate docs/yardstick.md and docs/frontier.png: the paper's schemes against the full NMPC (nlmpc, rti, gnmpc)
+# Regenerate docs/yardstick.md and docs/frontier.png: the paper's schemes against the full NMPC (nlmpc, rti, gnmpc);
+# about 25 min on 2 cores, resumable (rerunning continues where an interrupted run stopped)
 yardstick: setup
 	$(PY) scripts/yardstick.py --workers 2
 

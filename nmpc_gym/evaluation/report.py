@@ -224,7 +224,8 @@ def frontier_figure(rows: list[dict[str, str]], episodes: Path, path: Path) -> P
     fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(4.8 * max(len(envs), 1), 4.0), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=False):
         for agent, (ct, mean, lo, hi) in points[env].items():
-            ax.errorbar([max(ct, 1e-4)], [mean], yerr=[[mean - lo], [hi - mean]], fmt="o", capsize=3, label=agent)
+            err = [[max(mean - lo, 0.0)], [max(hi - mean, 0.0)]]  # the geometric mean of equal values may round off
+            ax.errorbar([max(ct, 1e-4)], [mean], yerr=err, fmt="o", capsize=3, label=agent)
             ax.annotate(agent, (max(ct, 1e-4), mean), textcoords="offset points", xytext=(4, 4), fontsize=7)
         first = next(r for r in rows if r["env"] == env)
         dt_ms = 1e3 * load_episode(episodes, first).dt
