@@ -145,9 +145,10 @@ def evaluate_main(argv: list[str] | None = None) -> int:
                         duration=args.duration, latency=args.latency)
     if _run(config, args) is None:
         return 2
-    rows = read_rows(args.out)
+    rows, training = read_rows(args.out), training_costs(config)
+    (args.out / "summary.md").write_text(summary_markdown(rows, training))  # first: figures may fail
     figures = [] if args.no_figures else write_figures(args.out, rows)
-    summary = summary_markdown(rows, training_costs(config), [str(f.relative_to(args.out)) for f in figures])
+    summary = summary_markdown(rows, training, [str(f.relative_to(args.out)) for f in figures])
     (args.out / "summary.md").write_text(summary)
     print(summary)
     print(f"summary: {args.out / 'summary.md'}" + (f"; figures: {args.out / 'figures'}/" if figures else ""))

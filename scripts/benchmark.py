@@ -34,6 +34,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import agents  # noqa: E402
 import nmpc_gym  # noqa: E402
+from nmpc_gym.evaluation.episode import rollout  # noqa: E402
+from nmpc_gym.evaluation.metrics import episode_metrics  # noqa: E402
+from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
 
 REFERENCE_ENV = "Pendulum-v1"
 TARGETS = {"nmpc_gym/InvertedPendulum-v0": 0.7, "nmpc_gym/VanDerPol-v0": 0.7, "nmpc_gym/TwoLinkArm-v0": 0.4}
@@ -253,24 +256,12 @@ def bench_qp_solvers() -> dict:
     env_id = nmpc_gym.ENV_IDS[2]
     for solver in QP_SOLVERS:
         agent = agents.make("rti", gym.make(env_id), qp_solver=solver)
-        for ep, duration in enumerate((1.0, 3.0)):
-            env = gym.make(env_id, reference="irregular_fixed", duration=duration)
-            obs, info = env.reset(seed=ep)
-            agent.reset(seed=ep)
-            times, fallbacks, errors, refs, done = [], 0, [], [], False
-            while not done:
-                u = agent.act(obs)
-                times.append(agent.last_info["compute_time"])
-                fallbacks += agent.last_info["fallback"] is not None
-                obs, _, term, trunc, info = env.step(u)
-                errors.append(info["output"] - info["reference"])
-                refs.append(info["reference"])
-                done = term or trunc
-        e, r = np.array(errors)[50:], np.array(refs)[50:]
-        nrmse = float(np.max(np.sqrt(np.mean(e**2, axis=0)) / r.std(axis=0)))
-        t = np.array(times) * 1e3
+        for duration in (1.0, 3.0):  # a warm-up episode, then the timed one
+            ep = rollout(gym.make(env_id, reference="irregular_fixed", duration=duration), agent, seed=0)
+        t, fallbacks, term = ep.compute_times * 1e3, int(ep.fallbacks.sum()), ep.terminated
+        nrmse = episode_metrics(ep, step=False)["nrmse_worst"]
         rows[solver] = {"p50_ms": float(np.median(t)), "max_ms": float(t.max()), "fallbacks": fallbacks,
-                        "steps": len(t), "nrmse": nrmse, "terminated": bool(term)}
+                        "steps": len(t), "nrmse": float(nrmse), "terminated": bool(term)}
     return rows
 
 
@@ -330,9 +321,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
         parser.error("--steps, --repeats and --episodes must be >= 1")
-    results: dict = {"versions": {"python": platform.python_version(), "numpy": np.__version__,
-                                  "gymnasium": gym.__version__, "nmpc_gym": nmpc_gym.__version__},
-                     "machine": platform.platform()}
+    results: dict = {"versions": versions(), "git": git_commit(), "machine": platform.platform(),
+                     "argv": sys.argv[1:]}
     if args.only in (None, "envs"):
         results["envs"] = bench_envs(args.steps, args.repeats)
         print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")

@@ -28,6 +28,7 @@ import time
 from collections import defaultdict
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -92,8 +93,6 @@ INFEASIBLE = ((PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
               (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", _vdp_15),
               (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
               (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14))
-HORIZON_CASES = ((PEND, "sine"), (VDP, "sine"), (VDP, "irregular"), (VDP, "random"), (ARM, "irregular"))
-SEEDS_OF: list[tuple[int, ...]] = [FAMILY_SEEDS]  # the family seeds of this run (--smoke sets one)
 INFEASIBLE_AGENTS = (("PID", "pid", {}), ("PIDnMPC", "pidnmpc", {}),
                      ("SnMPC, no limits plan", "snmpc", {"limit_mode": False}), ("SnMPC", "snmpc", {}),
                      ("nMPC, no limits plan", "nmpc", {"limit_mode": False}), ("nMPC", "nmpc", {}),
@@ -144,19 +143,25 @@ def short(env: str) -> str:
 
 class Cache:
     """Rows computed in this process (parts 5 and 6: callables and env options that do not go into a run
-    directory), kept in ``path`` as they finish, so that a rerun resumes them like the run directories."""
+    directory), kept in ``path`` as they finish, so that a rerun resumes them like the run directories.
 
-    def __init__(self, path: Path, resumed: list) -> None:
-        self.path, self.resumed = path, resumed
-        self.rows = json.loads(path.read_text()) if path.is_file() else {}
+    A key is the whole recipe (agent, options, env options, seed, duration); the file records the commit of
+    the code that computed its rows, and a cache written by other code is discarded, not reused.
+    """
 
-    def get(self, key: str, compute) -> dict:
+    def __init__(self, path: Path, resumed: list, commit: dict) -> None:
+        self.path, self.resumed, self.commit = path, resumed, commit
+        stored = json.loads(path.read_text()) if path.is_file() else {}
+        self.rows = stored.get("rows", {}) if stored.get("commit") == commit else {}
+
+    def get(self, recipe: dict, compute) -> Any:
+        key = json.dumps(recipe, sort_keys=True, default=str)
         if key in self.rows:
             self.resumed.append(1)
         else:
             self.rows[key] = compute()
             tmp = self.path.with_name(self.path.name + ".tmp")
-            tmp.write_text(json.dumps(self.rows, indent=1))
+            tmp.write_text(json.dumps({"commit": self.commit, "rows": self.rows}, indent=1))
             tmp.replace(self.path)
         return self.rows[key]
 
@@ -168,40 +173,59 @@ def infeasible_rows(duration: float | None, cache: Cache) -> list[dict]:
         env = gym.make(env_id, reference=ref, **({} if duration is None else {"duration": duration}))
         row = {"env": env_id, "reference": label}
         for col, name, options in INFEASIBLE_AGENTS:
-            row[col] = cache.get(f"infeasible|{label}|{col}|{duration}", lambda e=env, n=name, o=options:
-                                 episode_metrics(rollout(e, agents.make(n, e, **o), seed=0), step=False)["nrmse_worst"])
+            recipe = {"part": "infeasible", "env": env_id, "reference": ref.__name__, "agent": name,
+                      "options": options, "seed": 0, "duration": duration}
+            row[col] = cache.get(recipe, lambda e=env, n=name, o=options: episode_metrics(
+                rollout(e, agents.make(n, e, **o), seed=0), step=False)["nrmse_worst"])
         out.append(row)
     return out
 
 
-def horizon_rows(duration: float | None, cache: Cache) -> list[dict]:
-    """nlmpc with the task cost at N = 100 (preview 100) where N = 30 is not the lowest cost: horizon
-    truncation. gnmpc at N = 30 in the same envs checks that the episodes are those of part 3."""
+def horizon_rows(cases: list[tuple[str, str]], seeds: tuple[int, ...], duration: float | None,
+                 cache: Cache) -> list[dict]:
+    """nlmpc with the task cost at N = 100 (preview 100) on ``cases``, where at N = 30 it is not the lowest
+    cost: horizon truncation. gnmpc at N = 30 in the same envs checks that the episodes are those of part 3."""
     out = []
-    for env_id, ref in HORIZON_CASES:
-        env = gym.make(env_id, reference=ref, preview=100, **({} if duration is None else {"duration": duration}))
+    for env_id, ref in cases:
+        env_kw = {"reference": ref, "preview": 100, **({} if duration is None else {"duration": duration})}
+        env = gym.make(env_id, **env_kw)
         row = {"env": env_id, "reference": ref}
-        for col, options in (("nlmpc N=100", dict(horizon=100)), ("gnmpc N=30", {})):
-            agent = agents.make(col.split()[0], env, cost="task", **options)
-            row[col] = float(np.mean([cache.get(f"horizon|{env_id}|{ref}|{col}|{s}|{duration}",
-                                                lambda s=s, e=env, a=agent: -float(rollout(e, a, seed=s).rewards.sum()))
-                                      for s in SEEDS_OF[0]]))
+        for col, name, options in (("nlmpc N=100", "nlmpc", {"cost": "task", "horizon": 100}),
+                                   ("gnmpc N=30", "gnmpc", {"cost": "task"})):
+            costs = []
+            for seed in seeds:
+                recipe = {"part": "horizon", "env": env_id, "env_options": env_kw, "agent": name, "options": options,
+                          "seed": seed}
+                costs.append(cache.get(recipe, lambda s=seed, e=env, n=name, o=options: -float(
+                    rollout(e, agents.make(n, e, **o), seed=s).rewards.sum())))
+            row[col] = float(np.mean(costs))
         out.append(row)
     return out
+
+
+def made_at(path: Path) -> str:
+    """The commit a run directory was created at, as the page shows it."""
+    git = json.loads((path / "run.json").read_text()).get("git") or {}
+    return f"{str(git.get('commit'))[:10]}" + (" + uncommitted changes" if git.get("dirty") else "")
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--executor", default="local")
-    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "yardstick")
-    p.add_argument("--docs", type=Path, default=ROOT / "docs")
-    p.add_argument("--smoke", action="store_true", help="seed 0 and 1 s episodes: checks the pipeline (write "
-                   "to other --runs/--docs); not for publishing")
+    p.add_argument("--runs", type=Path, default=None, help="run directories (default runs/yardstick, "
+                   "runs/yardstick_smoke with --smoke)")
+    p.add_argument("--docs", type=Path, default=None, help="where the page goes (default docs, "
+                   "runs/yardstick_smoke/docs with --smoke)")
+    p.add_argument("--smoke", action="store_true", help="seed 0 and 1 s episodes: checks the pipeline in a "
+                   "minute; not for publishing")
     args = p.parse_args(argv)
+    smoke_dir = ROOT / "runs" / "yardstick_smoke"
+    args.runs = args.runs or (smoke_dir if args.smoke else ROOT / "runs" / "yardstick")
+    args.docs = args.docs or (smoke_dir / "docs" if args.smoke else ROOT / "docs")
+    args.runs.mkdir(parents=True, exist_ok=True)
     info = git_commit()
     seeds, family_seeds, duration = ((0,), (0,), 1.0) if args.smoke else (SEEDS, FAMILY_SEEDS, None)
-    SEEDS_OF[0] = family_seeds
     fixed_mismatch = tuple(r for r in MISMATCH_REFS if r in FIXED)
     family_mismatch = tuple(r for r in MISMATCH_REFS if r not in FIXED)
     quality = tuple(AgentSpec(a) for a in QUALITY_AGENTS)
@@ -228,13 +252,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: {len(config.jobs())} episodes", flush=True)
         rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
     print("infeasible references", flush=True)
-    args.runs.mkdir(parents=True, exist_ok=True)
-    cache = Cache(args.runs / "in_process.json", resumed)
+    cache = Cache(args.runs / "in_process.json", resumed, info)
     infeasible = infeasible_rows(duration, cache)
-    print("horizon truncation", flush=True)
-    horizon = horizon_rows(duration, cache)
-    wall = time.perf_counter() - t0
     by = group([r for rs in rows.values() for r in rs])
+    truncated = [(env, ref) for env in ENVS for ref in FAMILIES
+                 if cost(by[(env, ref, "nlmpc cost=task")]) > min(cost(by[(env, ref, a)]) for a in QUALITY_AGENTS)]
+    print(f"horizon truncation: {truncated}", flush=True)
+    horizon = horizon_rows(truncated, family_seeds, duration, cache)
+    wall = time.perf_counter() - t0
     failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
     data: dict = {"commit": info, "versions": versions(), "seeds": seeds, "family_seeds": family_seeds,
                   "smoke": args.smoke, "wall_s": wall,
@@ -349,10 +374,8 @@ def main(argv: list[str] | None = None) -> int:
                      + f" | {row['nMPC'] / row['nlmpc']:.2f} | {row['SnMPC'] / row['nlmpc']:.2f} |")
     data["infeasible"], data["horizon"] = infeasible, horizon
 
-    (args.docs).mkdir(parents=True, exist_ok=True)
-    frontier_figure([r for r in rows["quality_families"] + rows["quality_fixed"] if r["failed"] != "True"],
-                    args.runs / "quality_families" / "episodes", args.docs / "frontier.png")
-    made_at = sorted({json.loads((args.runs / name / "run.json").read_text())["git"]["commit"][:10] for name in parts})
+    args.docs.mkdir(parents=True, exist_ok=True)
+    created = sorted({made_at(args.runs / name) for name in parts})
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
     n = (sum(len(rs) for rs in rows.values()) + len(infeasible) * len(INFEASIBLE_AGENTS)
          + 2 * len(horizon) * len(family_seeds))
@@ -362,10 +385,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.executor}`) on {datetime.now(timezone.utc).date()} from commit `{commit}`: {n} episodes "
         f"({failed} failed), {n - len(resumed)} of them run by this invocation in {wall / 60:.1f} min on this "
         f"machine{f' ({len(resumed)} resumed from the run directories of an earlier one)' if resumed else ''}; "
-        f"run directories created at commit(s) {', '.join(f'`{c}`' for c in made_at)}; seeds {list(family_seeds)} "
+        f"run directories created at {', '.join(f'`{c}`' for c in created)}; seeds {list(family_seeds)} "
         f"on the families, {list(seeds)} on the fixed trajectories; versions "
         + ", ".join(f"{k} {v}" for k, v in versions().items() if v) + ". Run directories (metrics.csv, "
-        "episodes, run.json) in `runs/yardstick/`.", "",
+        f"episodes, run.json) in `{args.runs.relative_to(ROOT) if args.runs.is_relative_to(ROOT) else args.runs}/`"
+        ", rows computed in this process in its `in_process.json`.", "",
         "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
         "the step, the RMSE); cost: minus the return (the env's summed stage cost Σ Q (y − r)² + R u²); means "
         "over the seeds. `*_fixed` are the fixed trajectories, `step`, `sine`, `irregular` and `random` the "
@@ -375,8 +399,8 @@ def main(argv: list[str] | None = None) -> int:
         "## 2. `rti` (one SQP iteration) against `nlmpc` (IPOPT to convergence): episode cost", "", *rti_vs_nlmpc, "",
         "## 3. `cost=\"task\"`: the exact episode cost over the horizon", "",
         "nlmpc with `cost=\"task\"` (the env's stage cost summed over its horizon) against the lowest mean episode "
-        "cost of every agent of section 1; N = 100 (with `preview=100`) where N = 30 is not the lowest, to "
-        "show horizon truncation; last columns rti and gnmpc with the task cost against nlmpc's (the same "
+        "cost of every agent of section 1; N = 100 (with `preview=100`) on every case where N = 30 is not the "
+        "lowest, to show horizon truncation; last columns rti and gnmpc with the task cost against nlmpc's (the same "
         "problem solved by one iteration).", "", *task, "",
         "Check: gnmpc with the task cost in the preview-100 envs (same episodes?) against section 3's: "
         + ", ".join(f"{short(h['env'])} {h['reference']} {g(h['gnmpc N=30'])} vs "
@@ -398,6 +422,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
     (args.docs / "yardstick.md").write_text("\n".join(page))
     (args.docs / "yardstick.json").write_text(json.dumps(data, indent=1, default=float))
+    frontier_figure([r for r in rows["quality_families"] + rows["quality_fixed"] if r["failed"] != "True"],
+                    args.runs / "quality_families" / "episodes", args.docs / "frontier.png")
     print(f"wrote {args.docs / 'yardstick.md'} ({wall / 60:.1f} min)")
     return 0
 

@@ -80,7 +80,7 @@ def test_numpy_scalars_are_accepted(kwargs):
     for kw in (kwargs, plain):
         env = gym.make(VDP, **kw)
         obs, _ = env.reset(seed=0)
-        for _ in range(20):
+        for _ in range(60):  # past disturbance_start = 0.5 s
             obs, reward, *_ = env.step(np.array([0.5]))
         episodes.append((obs, reward, env.unwrapped.dt, env.unwrapped.n_steps))
     assert episodes[0][2:] == episodes[1][2:]
