@@ -31,7 +31,7 @@ import nmpc_gym  # noqa: E402
 from agents.cli import sweep_main, training_costs  # noqa: E402
 from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
-from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures  # noqa: E402
+from nmpc_gym.evaluation.report import column_mean, read_rows, summary_markdown, write_figures  # noqa: E402
 from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
 from nmpc_gym.evaluation.study import Study, sweep_report  # noqa: E402
 
@@ -43,12 +43,6 @@ RL_CHECK_SEEDS = tuple(range(10))
 
 def nominal(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [r for r in rows if spec_from_json(r["spec"]) == AgentSpec(spec_from_json(r["spec"]).agent)]
-
-
-def mean_of(rows: list[dict[str, str]], column: str) -> float:
-    vals = np.array([float(r[column]) if r[column] not in ("", "nan") else np.nan for r in rows])
-    vals = vals[np.isfinite(vals)]
-    return float(vals.mean()) if vals.size else math.nan
 
 
 def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | None) -> list[dict[str, str]]:
@@ -79,9 +73,10 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
 
     for env in nmpc_gym.ENV_IDS:
         for ref in ("sine", "irregular"):
-            s, m = mean_of(by[(env, ref, "sac")], "nrmse_worst"), mean_of(by[(env, ref, "nmpc")], "nrmse_worst")
+            s, m = column_mean(by[(env, ref, "sac")], "nrmse_worst"), column_mean(by[(env, ref, "nmpc")], "nrmse_worst")
             add(env, f"{ref}: nRMSE <= 3x nMPC's (ratio {s / m:.1f}x)", s, m, s <= 3 * m)
-        s, p = mean_of(by[(env, "random", "sac")], "nrmse_worst"), mean_of(by[(env, "random", "pid")], "nrmse_worst")
+        s = column_mean(by[(env, "random", "sac")], "nrmse_worst")
+        p = column_mean(by[(env, "random", "pid")], "nrmse_worst")
         add(env, f"random: nRMSE <= 0.6x PID's (ratio {s / p:.2f}x)", s, p, s <= 0.6 * p)
         offsets = [max((float(r[c]) for c in r if c.startswith("steady_offset_pct_") and r[c] not in ("", "nan")),
                        default=math.nan) for r in by[(env, "step", "sac")]]
@@ -90,12 +85,12 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
         refs = ["step", "sine", "irregular", "random", "chirp"] + (["circle", "figure8"] if env == ARM else [])
         for ref in refs:
             col = "rmse_worst" if ref == "step" else "nrmse_worst"
-            s, p = mean_of(by[(env, ref, "sac")], col), mean_of(by[(env, ref, "pid")], col)
+            s, p = column_mean(by[(env, ref, "sac")], col), column_mean(by[(env, ref, "pid")], col)
             div = sum(r["diverged"] == "True" for r in by[(env, ref, "sac")])
             add(env, f"{ref}: no worse than PID ({col}), no divergence ({div} diverged)", s, p, s <= p and div == 0)
         for f in (0.7, 1.3):
-            s = mean_of(plant_rows[(env, f, "sac")], "nrmse_worst")
-            p = mean_of(plant_rows[(env, f, "pid")], "nrmse_worst")
+            s = column_mean(plant_rows[(env, f, "sac")], "nrmse_worst")
+            p = column_mean(plant_rows[(env, f, "pid")], "nrmse_worst")
             add(env, f"true plant x{f} (mismatch field): no worse than PID", s, p, s <= p)
     return lines
 

@@ -42,7 +42,7 @@ from nmpc_gym.evaluation.episode import rollout  # noqa: E402
 from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
 from nmpc_gym.evaluation.metrics import episode_metrics  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
-from nmpc_gym.evaluation.report import frontier_figure  # noqa: E402
+from nmpc_gym.evaluation.report import column_mean, frontier_figure, number  # noqa: E402
 from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
 
 ENVS = tuple(nmpc_gym.ENV_IDS)
@@ -99,22 +99,9 @@ INFEASIBLE_AGENTS = (("PID", "pid", {}), ("PIDnMPC", "pidnmpc", {}),
                      ("gnmpc", "gnmpc", {}), ("rti", "rti", {}), ("nlmpc", "nlmpc", {}))
 
 
-def num(v: str) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def mean(rows: list[dict[str, str]], column: str) -> float:
-    vals = [num(r[column]) for r in rows]
-    vals = [v for v in vals if math.isfinite(v)]
-    return float(np.mean(vals)) if vals else math.nan
-
-
 def cost(rows: list[dict[str, str]]) -> float:
     """Mean episode cost: minus the return (the env's summed stage cost)."""
-    return -mean(rows, "return")
+    return -column_mean(rows, "return")
 
 
 def group(rows: list[dict[str, str]]) -> dict[tuple[str, str, str], list[dict[str, str]]]:
@@ -266,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
                   "failed": failed, "resumed": len(resumed)}
 
     def m(env: str, ref: str, variant: str, column: str = "nrmse_worst") -> float:
-        return mean(by[(env, ref, variant)], column)
+        return column_mean(by[(env, ref, variant)], column)
 
     # 1. quality (issue 9: nlmpc <= 0.2x nMPC on sine and irregular)
     lines = ["| plant | reference | " + " | ".join(QUALITY_AGENTS) + " | nlmpc / nMPC | ≤ 0.2× |",
@@ -334,14 +321,14 @@ def main(argv: list[str] | None = None) -> int:
              "|---|---|---|---|---|---|---|"]
     data["compute"] = {}
     for env in ENVS:
-        rti_p50 = float(np.median([num(r["ct_p50_ms"]) for ref in FIXED + FAMILIES
+        rti_p50 = float(np.median([number(r["ct_p50_ms"]) for ref in FIXED + FAMILIES
                                    for r in by[(env, ref, "rti")]]))
         for a in QUALITY_AGENTS:
             rs = [r for ref in FIXED + FAMILIES for r in by[(env, ref, a)]]
-            p50 = float(np.median([num(r["ct_p50_ms"]) for r in rs]))
-            p95 = max(num(r["ct_p95_ms"]) for r in rs)
-            mx = max(num(r["ct_max_ms"]) for r in rs)
-            miss, steps = sum(int(num(r["deadline_misses"])) for r in rs), sum(int(num(r["steps"])) for r in rs)
+            p50 = float(np.median([number(r["ct_p50_ms"]) for r in rs]))
+            p95 = max(number(r["ct_p95_ms"]) for r in rs)
+            mx = max(number(r["ct_max_ms"]) for r in rs)
+            miss, steps = sum(int(number(r["deadline_misses"])) for r in rs), sum(int(number(r["steps"])) for r in rs)
             data["compute"][f"{short(env)} {a}"] = {"p50_ms": p50, "p95_ms": p95, "max_ms": mx, "misses": miss,
                                                     "steps": steps}
             lines.append(f"| {short(env)} | {a} | {p50:.4f} | {p95:.3f} | {mx:.2f} | {miss} of {steps} | "

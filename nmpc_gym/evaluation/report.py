@@ -30,11 +30,18 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _num(v: str) -> float:
+def number(v: str) -> float:
+    """A metrics.csv cell as a float (NaN for an empty or non-numeric cell)."""
     try:
         return float(v)
     except (TypeError, ValueError):
         return math.nan
+
+
+def column_mean(rows: list[dict[str, str]], column: str) -> float:
+    """Mean of a metrics.csv column over rows, its non-finite cells left out (NaN if none is finite)."""
+    vals = [v for v in (number(r[column]) for r in rows) if math.isfinite(v)]
+    return float(np.mean(vals)) if vals else math.nan
 
 
 def mean_ci(values: list[float], fmt: str) -> str:
@@ -78,7 +85,7 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
                 if not g:
                     continue
                 ok = [r for r in g if r["failed"] != "True"]
-                cells = [mean_ci([_num(r[c]) for r in ok], f) for c, _, f in cols]
+                cells = [mean_ci([number(r[c]) for r in ok], f) for c, _, f in cols]
                 bad = f"{sum(r['failed'] == 'True' for r in g)}/{sum(r.get('diverged') == 'True' for r in ok)}"
                 lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
             lines.append("")
@@ -91,7 +98,7 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
             g = [r for ref in refs for r in groups.get((env, ref, agent), []) if r["failed"] != "True"]
             if not g:
                 continue
-            cells = [mean_ci([_num(r[c]) for r in g], f) for c, _, f in COMPUTE]
+            cells = [mean_ci([number(r[c]) for r in g], f) for c, _, f in COMPUTE]
             lines.append(f"| {agent} | {env} | " + " | ".join(cells) + f" | {training.get((agent, env), '')} |")
     return "\n".join(lines) + "\n"
 
@@ -203,11 +210,11 @@ def frontier_points(rows: list[dict[str, str]]) -> dict[str, dict[str, tuple[flo
             rs = [r for r in rows if r["env"] == env and r["agent"] == agent]
             per_ref = []
             for ref in dict.fromkeys(r["reference"] for r in rs):
-                vals = [_num(r["nrmse_worst"]) for r in rs if r["reference"] == ref]
+                vals = [number(r["nrmse_worst"]) for r in rs if r["reference"] == ref]
                 vals = [v for v in vals if math.isfinite(v)]
                 if vals:
                     per_ref.append(float(np.mean(vals)))
-            cts = [_num(r["ct_p50_ms"]) for r in rs]
+            cts = [number(r["ct_p50_ms"]) for r in rs]
             if per_ref and rs:
                 geo = float(np.exp(np.mean(np.log(np.maximum(per_ref, 1e-12)))))
                 out[env][agent] = (float(np.median(cts)), geo, min(per_ref), max(per_ref))

@@ -44,7 +44,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from nmpc_gym.evaluation.report import _num
+from nmpc_gym.evaluation.report import number
 from nmpc_gym.evaluation.runner import ID_COLUMNS, AgentSpec, EvalConfig, parse_latency, spec_from_json, tracking_env
 
 VARIABLES = ("mismatch", "plant", "dt", "noise", "disturbance", "latency")
@@ -327,13 +327,13 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
             continue
         c = Curve(agent, flat=sw.variable == "mismatch" and not catalog.is_model_based(agent))
         for x in sorted(by_x):
-            vals = np.array([_num(r[study.metric]) for r in by_x[x]])
+            vals = np.array([number(r[study.metric]) for r in by_x[x]])
             mean, lo, hi = bootstrap_ci(vals)  # a diverged episode keeps its (large) metric; counted below
             c.x.append(x)
             c.mean.append(mean)
             c.lo.append(lo)
             c.hi.append(hi)
-            c.ct_p95_ms.append(float(np.median([_num(r["ct_p95_ms"]) for r in by_x[x]])))
+            c.ct_p95_ms.append(float(np.median([number(r["ct_p95_ms"]) for r in by_x[x]])))
             c.n.append(int(np.isfinite(vals).sum()))
             c.diverged.append(sum(r.get("diverged") == "True" for r in by_x[x]))
         out.append(c)
