@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 KERNELS = ("rk4_inplace", "rk4", "rollout_outputs", "pid_step", "closed_loop_rollouts", "input_gain",
-           "reference_input_excess", "shooting_sensitivities")
+           "reference_input_excess", "shooting_sensitivities", "batch_step")
 INLINED = ("rk4_inplace",)
 
 
@@ -322,6 +322,80 @@ def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
                     G[i * ny + a, j * nu + b] = M[out[a], b]
     return Y, G
 
+
+
+def batch_step(X, U, P, h, nsub, K, n_steps, ref, out_idx, Q, R, x_limit, u_max, dist, k_dist, delay, U_hist,
+               active, cost, sat, div, trunc):
+    """One control period of every active env of a batch, in place: the tracking env's step, compiled.
+
+    Per env i (rows of X, P, ref, U_hist; entries of K and the flags): the action ``U[i]`` saturated at
+    ``u_max``, plus ``dist`` from period ``k_dist`` on, held over ``nsub`` RK4 steps of size h with the
+    params ``P[i]``; with ``delay > 0`` sub-steps of input delay (the env's latency) sub-step s of the
+    episode applies the input computed at period (s - delay) // nsub (zero before the first one), kept in
+    the ring ``U_hist[i]``. Then the period counter ``K[i]`` advances and ``cost[i]`` (the stage cost at
+    the new time against ``ref[i]``, the flattened reference table), ``sat[i]`` (any input saturated),
+    ``div[i]`` (state out of bounds or non-finite: it is then clipped into the bounds, NaN to 0, and the
+    cost recomputed) and ``trunc[i]`` (K >= n_steps) are written. The same arithmetic as the single env
+    (``TrackingEnv.step``), so a batch reproduces it bit for bit.
+    """
+    N, n = X.shape
+    nu = U.shape[1]
+    ny = out_idx.shape[0]
+    m = U_hist.shape[1]
+    k1, k2, k3, k4, tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    u, ua = np.empty(nu), np.empty(nu)
+    for i in range(N):
+        if not active[i]:
+            continue
+        s = False
+        for j in range(nu):
+            v = U[i, j]
+            if v > u_max[j]:
+                v, s = u_max[j], True
+            elif v < -u_max[j]:
+                v, s = -u_max[j], True
+            u[j] = v
+        k = K[i]
+        disturbed = k >= k_dist
+        x = X[i]
+        if delay < 0:  # no latency
+            for j in range(nu):
+                ua[j] = u[j] + dist[j] if disturbed else u[j]
+            rk4_inplace(x, ua, P[i], h, nsub, k1, k2, k3, k4, tmp)
+        else:  # the input applied at each sub-step (the single env's pending inputs, for a constant latency)
+            U_hist[i, k % m] = u
+            for sub in range(nsub):
+                g = k * nsub + sub - delay
+                for j in range(nu):
+                    held = U_hist[i, (g // nsub) % m, j] if g >= 0 else 0.0
+                    ua[j] = held + dist[j] if disturbed else held + 0.0
+                rk4_inplace(x, ua, P[i], h, 1, k1, k2, k3, k4, tmp)
+        k += 1
+        K[i] = k
+        bad = False
+        for j in range(n):
+            if not (abs(x[j]) <= x_limit[j]):  # also true for NaN
+                bad = True
+        if bad:
+            for j in range(n):
+                v = x[j]
+                if np.isnan(v):
+                    v = 0.0
+                if v > x_limit[j]:
+                    v = x_limit[j]
+                elif v < -x_limit[j]:
+                    v = -x_limit[j]
+                x[j] = v
+        c = 0.0
+        for j in range(ny):
+            e = x[out_idx[j]] - ref[i, k * ny + j]
+            c += Q[j] * e * e
+        for j in range(nu):
+            c += R[j] * u[j] * u[j]
+        cost[i] = c
+        sat[i] = s
+        div[i] = bad
+        trunc[i] = k >= n_steps
 
 _CACHE: dict[Any, types.SimpleNamespace] = {}
 

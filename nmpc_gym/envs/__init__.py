@@ -1,9 +1,10 @@
 """Gymnasium reference-tracking environments."""
 
-from nmpc_gym.envs.arm import TwoLinkArmEnv
+from nmpc_gym.envs.arm import TwoLinkArmEnv, TwoLinkArmVectorEnv
 from nmpc_gym.envs.base import TrackingEnv, TrackingTask, register_plant_env
-from nmpc_gym.envs.pendulum import InvertedPendulumEnv
-from nmpc_gym.envs.vanderpol import VanDerPolEnv
+from nmpc_gym.envs.pendulum import InvertedPendulumEnv, InvertedPendulumVectorEnv
+from nmpc_gym.envs.vanderpol import VanDerPolEnv, VanDerPolVectorEnv
+from nmpc_gym.envs.vector import TrackingVectorEnv
 
-__all__ = ["InvertedPendulumEnv", "TrackingEnv", "TrackingTask", "TwoLinkArmEnv", "VanDerPolEnv",
-           "register_plant_env"]
+__all__ = ["InvertedPendulumEnv", "InvertedPendulumVectorEnv", "TrackingEnv", "TrackingTask", "TrackingVectorEnv",
+           "TwoLinkArmEnv", "TwoLinkArmVectorEnv", "VanDerPolEnv", "VanDerPolVectorEnv", "register_plant_env"]

@@ -7,6 +7,7 @@ from typing import Any
 
 from nmpc_gym.dynamics import PinocchioArm
 from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.vector import TrackingVectorEnv
 from nmpc_gym.plants.arm import ARM, ArmParams, arm_params_from_urdf
 
 INERTIAL = ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2")  # the fields a URDF determines
@@ -58,9 +59,21 @@ class TwoLinkArmEnv(TrackingEnv):
         self.urdf = urdf
         super().__init__(params=params, **kwargs)
 
-    def _make_plant(self, dt: float | None = None, substeps: int | None = None) -> PinocchioArm:
+    def _true_plant(self, dt: float, substeps: int) -> PinocchioArm:
         # a randomized episode whose inertial values differ from the user's URDF uses the URDF generated from
         # its params (the same planar model: the URDF was checked to follow that convention)
         same = all(getattr(self.params, k) == getattr(self.nominal_params, k) for k in INERTIAL)
-        return PinocchioArm(self.params, self.dt if dt is None else dt, self.task.substeps if substeps is None
-                            else substeps, urdf=self.urdf if same else None)
+        return PinocchioArm(self.params, dt, substeps, urdf=self.urdf if same else None)
+
+
+class TwoLinkArmVectorEnv(TrackingVectorEnv):
+    """nmpc_gym/TwoLinkArm-v0 batched: ``gym.make_vec("nmpc_gym/TwoLinkArm-v0", num_envs=N)``.
+
+    The batch steps the arm's compiled closed-form dynamics M(q) ddq + C dq + g + friction = tau, not Pinocchio:
+    the closed form is cross-checked against ``pin.aba`` (tests: <= 1e-9 on the states of a 10 s episode
+    under random inputs) and, when the batch is made, against the single env's Pinocchio model over a period
+    from random states (a ``urdf`` it does not reproduce is refused). Bit for bit, env i equals the single env
+    made with ``dynamics="compiled"`` and reset with seed + i. See ``TrackingVectorEnv``.
+    """
+
+    SINGLE = TwoLinkArmEnv

@@ -18,6 +18,7 @@ from nmpc_gym.envs.rendering import Canvas, HumanWindow
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference
 
+DYNAMICS = (None, "truth", "compiled")  # None: the plant of truth (single env) / its compiled counterpart (batch)
 MAX_SAMPLES = 10_000_000  # longest reference table an env tabulates (duration / dt + preview + 1)
 
 
@@ -103,6 +104,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         disturbance_start: float = 0.0,
         randomize: Mapping[str, tuple[float, float]] | None = None,
         latency: float = 0.0,
+        dynamics: str | None = None,
         render_mode: str | None = None,
     ) -> None:
         if plant is not None and self.PLANT is not None and plant is not self.PLANT:
@@ -125,6 +127,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
                              f"{MAX_SAMPLES} this env can tabulate; shorten the episode or raise dt")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {list(DYNAMICS)}, got {dynamics!r}")
+        self.dynamics = dynamics
         self.plant = plant
         self.params = params  # the true plant of the current episode
         self.nominal_params = params
@@ -186,10 +191,17 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # -- plant-specific hooks ---------------------------------------------------------------------
     def _make_plant(self, dt: float | None = None, substeps: int | None = None) -> Any:
-        """An object with ``step(x, u) -> x_next``: the plant definition's plant of truth (per period dt by
-        default)."""
-        return self.plant.plant_of_truth(self.params, self.dt if dt is None else dt,
-                                         self.task.substeps if substeps is None else substeps)
+        """An object with ``step(x, u) -> x_next`` over a period dt (the env's by default): the plant of
+        truth, or the compiled model with ``dynamics="compiled"``."""
+        dt = self.dt if dt is None else dt
+        substeps = self.task.substeps if substeps is None else substeps
+        if self.dynamics == "compiled":
+            return Model(self.plant, self.params, dt, substeps)
+        return self._true_plant(dt, substeps)
+
+    def _true_plant(self, dt: float, substeps: int) -> Any:
+        """The plant definition's plant of truth (the arm: Pinocchio)."""
+        return self.plant.plant_of_truth(self.params, dt, substeps)
 
     @property
     def reference_names(self) -> tuple[str, ...]:
@@ -260,34 +272,12 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode. ``options={"initial_state": x0}`` sets the initial state exactly."""
         super().reset(seed=seed)
-        options = dict(options or {})
-        x0 = options.pop("initial_state", None)
-        if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['initial_state']")
-        if x0 is None:
-            noise = self.np_random.uniform(-1.0, 1.0, self.task.nx)
-            x0 = np.array(self.plant.nominal_state) + noise * self.initial_state_range
-        else:
-            x0 = validation.vector("initial_state", x0, self.task.nx)
-            if np.any(np.abs(x0) > self._x_limit):
-                raise ValueError(f"initial_state {x0.tolist()} is outside the state limits +-{self._x_limit.tolist()}")
-        reference = self.reference
-        if self._mixture is not None:
-            names, probs = self._mixture
-            reference = names[int(self.np_random.choice(len(names), p=probs))]
-            self.reference_name = reference
-        if self._fixed_ref is not None:
-            r = self._fixed_ref
-        else:
-            r = build_reference(reference, self._times(), self.plant.references, self.np_random, self._paths)
-            self._check_reference_limits(r)
-        if self.randomize:  # the true plant, drawn last: a seed gives the same x0 and reference with or without
-            factors = {k: self.np_random.uniform(lo, hi) for k, (lo, hi) in self.randomize.items()}
-            self.params = dataclasses.replace(
-                self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()})
+        x0, self.reference_name, r, params = self.sample_episode(self.np_random, options)
+        if params is not self.params:
+            self.params = params
             self._plant, self._plant_sub = self._make_plant(), None
-        self._ref = r.reshape(-1).copy()
-        self._x = np.array(x0, dtype=np.float64)
+        self._ref = r
+        self._x = x0
         self._k = 0
         self._done = False
         self._pending, self._u_applied, self._seq = [], np.zeros(self.task.nu), 0
@@ -298,6 +288,38 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode == "human":
             self.render()
         return obs, info
+
+    def sample_episode(self, rng: np.random.Generator, options: dict[str, Any] | None = None
+                       ) -> tuple[np.ndarray, str | None, np.ndarray, PlantParams]:
+        """What a reset draws from ``rng``, in this order: (initial state, reference name, flattened reference
+        table, true params). The single env and its batch (``TrackingVectorEnv``, one generator per env) both
+        call it, so a seed gives the same episode in both. Changes no state of the env."""
+        options = dict(options or {})
+        x0 = options.pop("initial_state", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['initial_state']")
+        if x0 is None:
+            noise = rng.uniform(-1.0, 1.0, self.task.nx)
+            x0 = np.array(self.plant.nominal_state) + noise * self.initial_state_range
+        else:
+            x0 = validation.vector("initial_state", x0, self.task.nx)
+            if np.any(np.abs(x0) > self._x_limit):
+                raise ValueError(f"initial_state {x0.tolist()} is outside the state limits +-{self._x_limit.tolist()}")
+        reference, name = self.reference, self.reference_name
+        if self._mixture is not None:
+            names, probs = self._mixture
+            reference = name = names[int(rng.choice(len(names), p=probs))]
+        if self._fixed_ref is not None:
+            r = self._fixed_ref
+        else:
+            r = build_reference(reference, self._times(), self.plant.references, rng, self._paths)
+            self._check_reference_limits(r)
+        params = self.params if not self.randomize else self.nominal_params
+        if self.randomize:  # the true plant, drawn last: a seed gives the same x0 and reference with or without
+            factors = {k: rng.uniform(lo, hi) for k, (lo, hi) in self.randomize.items()}
+            params = dataclasses.replace(
+                self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()})
+        return np.array(x0, dtype=np.float64), name, r.reshape(-1).copy(), params
 
     def step(self, action: np.ndarray):
         if self._done:
@@ -395,7 +417,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 
 
 def register_plant_env(env_id: str, plant: Plant) -> None:
-    """Register ``TrackingEnv(plant, ...)`` under ``env_id`` for ``gym.make`` (your own plant).
+    """Register ``TrackingEnv(plant, ...)`` under ``env_id`` for ``gym.make`` and its batch for ``gym.make_vec``
+    (your own plant).
 
     The episode length is the env's own ``duration`` (no TimeLimit), as for the shipped envs.
     """
@@ -403,7 +426,11 @@ def register_plant_env(env_id: str, plant: Plant) -> None:
         raise ValueError(f"plant must be a nmpc_gym.plants.Plant, got {plant!r}")
     if env_id in gym.registry:
         raise ValueError(f"{env_id!r} is already registered; choose another id")
-    gym.register(id=env_id, entry_point=functools.partial(TrackingEnv, plant), max_episode_steps=None)
+    from nmpc_gym.envs.vector import TrackingVectorEnv
+
+    single = functools.partial(TrackingEnv, plant)
+    gym.register(id=env_id, entry_point=single, vector_entry_point=functools.partial(TrackingVectorEnv, single=single),
+                 max_episode_steps=None)
 
 
 @njit(cache=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.vector import TrackingVectorEnv
 from nmpc_gym.plants.pendulum import PENDULUM
 
 
@@ -48,3 +49,9 @@ class InvertedPendulumEnv(TrackingEnv):
     """
 
     PLANT = PENDULUM
+
+
+class InvertedPendulumVectorEnv(TrackingVectorEnv):
+    """nmpc_gym/InvertedPendulum-v0 batched: ``gym.make_vec("nmpc_gym/InvertedPendulum-v0", num_envs=N)`` (see ``TrackingVectorEnv``)."""
+
+    SINGLE = InvertedPendulumEnv

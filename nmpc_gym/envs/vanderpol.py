@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.vector import TrackingVectorEnv
 from nmpc_gym.plants.vanderpol import VANDERPOL
 
 
@@ -40,3 +41,9 @@ class VanDerPolEnv(TrackingEnv):
     """
 
     PLANT = VANDERPOL
+
+
+class VanDerPolVectorEnv(TrackingVectorEnv):
+    """nmpc_gym/VanDerPol-v0 batched: ``gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=N)`` (see ``TrackingVectorEnv``)."""
+
+    SINGLE = VanDerPolEnv

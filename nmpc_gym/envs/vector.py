@@ -1,0 +1,368 @@
+"""The native batched tracking env: N envs of one plant stepped together by one compiled kernel.
+
+``gym.make_vec(id, num_envs=N)`` builds it for every nmpc_gym id (its ``vector_entry_point``); an own plant
+registered with ``nmpc_gym.register_plant_env`` gets one too. Env i of a batch reset with ``seed`` is, step
+for step and bit for bit, the single env reset with ``seed + i`` (tests/test_vector.py pins it against single
+envs and Gymnasium's ``SyncVectorEnv``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+from numba import njit
+
+from nmpc_gym import validation
+from nmpc_gym.dynamics import Model
+from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.rendering import Canvas
+
+# autoreset_mode: an AutoresetMode, its value ("NextStep") or its name in lower case ("next_step")
+AUTORESET_MODES = {**{m.value: m for m in AutoresetMode}, **{m.name.lower(): m for m in AutoresetMode}}
+COUNTERPART_TOLERANCE = 1e-9  # |x_truth - x_compiled| <= this (1 + |x|) over one period, else the batch refuses
+COUNTERPART_SAMPLES = 32
+
+
+class TrackingVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` tracking envs of one plant, stepped by one compiled kernel (no Python per env and step).
+
+    ## Description
+    The single env's task (``TrackingEnv``: the same plant, reference, preview, cost, limits, noise,
+    disturbance, latency and randomisation), batched: one compiled call integrates every env's period
+    (RK4 sub-steps, saturation, input disturbance, latency, stage cost, divergence) and one more builds the
+    observations. References (families and mixtures) and randomised params are drawn per env and per reset
+    from that env's own generator, exactly as the single env draws them, so env i reset with ``seed`` is the
+    single env reset with ``seed + i``, bit for bit. The batch steps the plant's compiled dynamics; where the
+    single env's plant of truth is something else (the arm's Pinocchio model) the batch steps its compiled
+    closed-form counterpart, and checks at construction that the two agree to 1e-9 over a period from
+    random states (a plant or URDF without such a counterpart is refused, never replaced silently).
+
+    ## Action Space
+    ``Box(-u_max, u_max, (num_envs, nu), float64)``: one input vector per env, saturated as in the single env.
+
+    ## Observation Space
+    ``Box((num_envs, obs_dim), float64)``: row i is env i's observation in the single env's layout (state,
+    then the reference preview; ``task`` describes it).
+
+    ## Rewards
+    Row-wise the single env's reward, minus the stage cost.
+
+    ## Starting State
+    As the single env; ``reset(seed=s)`` seeds env i with ``s + i`` (or pass a list of seeds),
+    ``options={"reset_mask": mask}`` resets only some envs, ``options={"initial_state": x0}`` sets every
+    reset env's state.
+
+    ## Episode End
+    Per env as the single env (truncation after ``duration``, termination on divergence). Envs reset
+    themselves (``autoreset_mode``): "next_step" (Gymnasium's default: the step after an env ended returns
+    its reset observation, reward 0, and ignores its action), "same_step" (the ending step returns the reset
+    observation and puts the final one in ``infos["final_obs"]`` / ``infos["final_info"]``) or "disabled"
+    (``reset(options={"reset_mask": ...})`` yourself).
+
+    ## Arguments
+    ``num_envs`` (>= 1), ``autoreset_mode``, and every keyword of the single env (validated by it), except
+    that the latency is fixed (no ``set_latency``) and ``render_mode`` may only be None or "rgb_array"
+    (``render()`` returns one frame per env). ``dynamics``: None (the compiled counterpart of the plant of
+    truth, checked) or "compiled"; "truth" is refused where the plant of truth is not compiled (use
+    ``gym.make_vec(..., vectorization_mode="sync")`` to step it per env).
+
+    ## Infos
+    A dict of arrays with the single env's keys ("state", "output", "reference", "time", "stage_cost",
+    "saturated", "diverged"; "params" and "reference_name" for envs that reset in this call) and their
+    ``_key`` masks, as ``SyncVectorEnv`` gives them.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"],
+                                          "render_fps": 50}
+    SINGLE: ClassVar[Callable[..., TrackingEnv]] = TrackingEnv
+
+    def __init__(self, num_envs: int, *, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+                 single: Callable[..., TrackingEnv] | None = None, **env_kwargs: Any) -> None:
+        self.num_envs = validation.integer("num_envs", num_envs, minimum=1)
+        mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AUTORESET_MODES.get(autoreset_mode)
+        if mode is None:
+            raise ValueError(f"autoreset_mode must be an AutoresetMode or one of {list(AUTORESET_MODES)}, got "
+                             f"{autoreset_mode!r}")
+        if env_kwargs.get("render_mode") not in (None, "rgb_array"):
+            raise ValueError(f"render_mode of a batch must be None or 'rgb_array', got {env_kwargs['render_mode']!r}")
+        dynamics = env_kwargs.pop("dynamics", None)
+        proto = (self.SINGLE if single is None else single)(**env_kwargs)  # validates every keyword as gym.make
+        if not isinstance(proto, TrackingEnv):
+            raise ValueError(f"single must build a TrackingEnv, got {type(proto).__name__}")
+        self._check_dynamics(proto, dynamics)
+        self.single_env = proto  # the single env whose task the batch runs (its draws, validation and drawing)
+        self.task = proto.task
+        self.dt, self.n_steps, self.latency = proto.dt, proto.n_steps, proto.latency
+        self.autoreset_mode = mode
+        self.render_mode = proto.render_mode
+        self.metadata = {**self.metadata, "autoreset_mode": mode, "render_fps": proto.metadata["render_fps"]}
+        self.single_observation_space = proto.observation_space
+        self.single_action_space = proto.action_space
+        self.observation_space = batch_space(proto.observation_space, self.num_envs)
+        self.action_space = batch_space(proto.action_space, self.num_envs)
+        self.closed = False
+
+        n, task = self.num_envs, self.task
+        self._kernel = proto.plant.kernels.batch_step
+        self._h = proto.dt / task.substeps
+        self._delay = -1 if proto.latency == 0.0 else int(round(proto.latency / self._h))
+        self._X = np.zeros((n, task.nx))
+        self._K = np.zeros(n, dtype=np.int64)
+        self._ref = np.zeros((n, (proto.n_steps + task.preview + 1) * task.ny))
+        self._P = np.tile(proto.nominal_params.to_array(), (n, 1))
+        self._params: list[Any] = [proto.nominal_params] * n
+        self._names: list[str | None] = [proto.reference_name] * n
+        self._U_hist = np.zeros((n, max(self._delay, 0) // task.substeps + 2, task.nu))
+        self._Z = np.zeros((n, task.nx))
+        self._obs = np.zeros((n, task.obs_dim))
+        self._y = np.zeros((n, task.ny))
+        self._cost = np.zeros(n)
+        self._sat = np.zeros(n, dtype=np.bool_)
+        self._div = np.zeros(n, dtype=np.bool_)
+        self._trunc = np.zeros(n, dtype=np.bool_)
+        self._all = np.ones(n, dtype=np.bool_)
+        self._started = np.zeros(n, dtype=np.bool_)
+        self._needs_reset = np.zeros(n, dtype=np.bool_)
+        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._u_max, self._x_limit = task.u_max, proto._x_limit
+        self._dist = proto.input_disturbance if proto._disturbed else np.zeros(task.nu)
+        self._k_dist = proto._k_dist if proto._disturbed else np.iinfo(np.int64).max
+        self._sigma, self._noisy = proto.measurement_noise, proto._noisy
+        # compiled (or loaded from numba's cache) now, not in the first step
+        self._step_rows(np.zeros((n, task.nu)), np.zeros(n, dtype=np.bool_))
+        _observe(self._X, self._Z, self._sigma, self._noisy, self._x_limit, self._ref, self._K, task.output_index,
+                 np.zeros(n, dtype=np.bool_), self._obs, self._y)
+
+    @staticmethod
+    def _check_dynamics(env: TrackingEnv, dynamics: str | None) -> None:
+        """The batch steps the compiled model: refuse where it is not the single env's plant of truth."""
+        if dynamics not in (None, "truth", "compiled"):
+            raise ValueError(f"dynamics must be one of [None, 'truth', 'compiled'], got {dynamics!r}")
+        truth = env._true_plant(env.dt, env.task.substeps)
+        if dynamics == "compiled" or isinstance(truth, Model):
+            return
+        name = type(truth).__name__
+        if dynamics == "truth":
+            raise ValueError(f"the batched env steps compiled dynamics only; the plant of truth of {env.plant.name!r} "
+                             f"is a {name}: pass dynamics=None to step its compiled counterpart (checked to "
+                             f"{COUNTERPART_TOLERANCE:g}), or gym.make_vec(..., vectorization_mode='sync') to step "
+                             f"the {name} per env")
+        model = Model(env.plant, env.params, env.dt, env.task.substeps)
+        rng = np.random.default_rng(0)
+        span = np.maximum(np.asarray(env.initial_state_range), 0.05 * env._x_limit)
+        worst = 0.0
+        for _ in range(COUNTERPART_SAMPLES):
+            x = np.asarray(env.plant.nominal_state) + rng.uniform(-1.0, 1.0, env.task.nx) * span
+            u = rng.uniform(-1.0, 1.0, env.task.nu) * env.task.u_max
+            a, b = truth.step(x, u), model.step(x, u)
+            worst = max(worst, float(np.max(np.abs(a - b) / (1.0 + np.abs(a)))))
+        if not worst <= COUNTERPART_TOLERANCE:
+            raise ValueError(f"the batched env steps the compiled dynamics of {env.plant.name!r}, but they differ from "
+                             f"its plant of truth (a {name}) by {worst:.3g} (relative, over one period; tolerance "
+                             f"{COUNTERPART_TOLERANCE:g}): this model has no compiled counterpart. Use "
+                             "gym.make_vec(..., vectorization_mode='sync') to step it per env")
+
+    # -- Gymnasium VectorEnv API -------------------------------------------------------------------
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Reset every env (or those of ``options["reset_mask"]``); env i gets ``seed + i`` or ``seed[i]``."""
+        self._check_open()
+        n = self.num_envs
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = self._all
+        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) with a True entry, got "
+                             f"{mask!r}")
+        seeds = self._seeds(seed)
+        if isinstance(seed, int) and not isinstance(seed, bool):
+            super().reset(seed=seed)
+        rows = np.flatnonzero(mask)
+        self._reset_rows(rows, seeds, options)
+        self._needs_reset[rows] = False
+        infos: dict[str, Any] = {}
+        for i in rows:
+            infos = self._add_info(infos, self._env_info(i, reset=True), int(i))
+        return self._obs.copy(), infos
+
+    def step(self, actions: np.ndarray):
+        """One period of every env (see the class docstring for autoreset)."""
+        self._check_open()
+        if not self._started.all():
+            raise gym.error.ResetNeeded(f"envs {np.flatnonzero(~self._started)[:10].tolist()} were never reset: "
+                                        "call reset() before step()")
+        U = self._check_actions(actions)
+        mode = self.autoreset_mode
+        resetting = self._needs_reset.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
+        if mode == AutoresetMode.DISABLED and self._needs_reset.any():
+            raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._needs_reset)[:10].tolist()} have ended; with "
+                                        "autoreset_mode='disabled' reset them with reset(options={'reset_mask': mask})")
+        active = ~resetting
+        self._step_rows(U, active)
+        rewards = np.where(active, -self._cost, 0.0)
+        terminated, truncated = self._div & active, self._trunc & active
+        done = terminated | truncated
+        infos: dict[str, Any] = {}
+        if mode == AutoresetMode.SAME_STEP and done.any():
+            rows = np.flatnonzero(done)
+            for i in rows:
+                final = {"final_obs": self._obs[i].copy(), "final_info": self._env_info(i, reset=False)}
+                infos = self._add_info(infos, final, int(i))
+            resetting = done
+        if resetting.any():
+            self._reset_rows(np.flatnonzero(resetting), None, None)
+        self._needs_reset = done if mode != AutoresetMode.SAME_STEP else np.zeros(self.num_envs, bool)
+        infos.update(self._step_infos(resetting))
+        for i in np.flatnonzero(resetting):
+            infos = self._add_info(infos, {"params": dataclasses.asdict(self._params[i]),
+                                           "reference_name": self._names[i]}, int(i))
+        return self._obs.copy(), rewards, terminated, truncated, infos
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One rgb_array frame per env (the single env's drawing)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+            return None
+        plant, ny, frames = self.single_env.plant, self.task.ny, []
+        for i in range(self.num_envs):
+            canvas = Canvas(extent=plant.canvas_extent(self._params[i]))
+            k = min(int(self._K[i]), self._ref.shape[1] // ny - 1) * ny
+            plant.draw(canvas, self._X[i], self._ref[i, k:k + ny], self._params[i])
+            frames.append(canvas.image)
+        return tuple(frames)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.single_env.close()
+
+    @property
+    def np_randoms(self) -> tuple[np.random.Generator | None, ...]:
+        """Each env's generator (what its resets and measurement noise draw from)."""
+        return tuple(self._rngs)
+
+    # -- internals ---------------------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self.closed:
+            raise gym.error.ClosedEnvironmentError("this batched env is closed; make a new one")
+
+    def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
+        n = self.num_envs
+        if seed is None:
+            return [None] * n
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            if seed < 0:
+                raise ValueError(f"seed must be an integer >= 0 (env i gets seed + i), a list of {n} such seeds or "
+                                 f"None, got {seed!r}")
+            return [int(seed) + i for i in range(n)]
+        if isinstance(seed, (str, bytes)) or not isinstance(seed, Sequence):
+            raise ValueError(f"seed must be an integer >= 0, a list of {n} seeds or None, got {seed!r}")
+        if len(seed) != n:
+            raise ValueError(f"a list of seeds needs one per env ({n}), got {len(seed)}")
+        for i, s in enumerate(seed):
+            if s is not None and not (isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s >= 0):
+                raise ValueError(f"seed[{i}] must be an integer >= 0 or None, got {s!r}")
+        return [None if s is None else int(s) for s in seed]
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        U = np.asarray(actions)
+        shape = (self.num_envs, self.task.nu)
+        inputs = list(self.single_env.plant.input_names)
+        if U.dtype.kind not in validation.REAL_KINDS:
+            raise ValueError(f"actions must hold real numbers, shape {shape} (num_envs, inputs {inputs}), got dtype "
+                             f"{U.dtype}")
+        if U.shape != shape:
+            raise ValueError(f"actions must have shape {shape} (num_envs, inputs {inputs}), got shape {U.shape}")
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        finite = np.isfinite(U).all(axis=1)
+        if not finite.all():
+            bad = np.flatnonzero(~finite)
+            raise ValueError(f"actions must be finite; env {int(bad[0])} got {U[bad[0]].tolist()} "
+                             f"({len(bad)} env(s) with non-finite actions: {bad[:10].tolist()})")
+        return U
+
+    def _step_rows(self, U: np.ndarray, active: np.ndarray) -> None:
+        """Step the active envs and observe them (measurement noise drawn from each env's generator)."""
+        if self._noisy:
+            for i in np.flatnonzero(active):
+                self._Z[i] = self._rngs[i].standard_normal(self.task.nx)
+        self._kernel(self._X, U, self._P, self._h, self.task.substeps, self._K, self.n_steps, self._ref,
+                     self.task.output_index, self.task.output_weights, self.task.input_weights, self._x_limit,
+                     self._u_max, self._dist, self._k_dist, self._delay, self._U_hist, active, self._cost,
+                     self._sat, self._div, self._trunc)
+        _observe(self._X, self._Z, self._sigma, self._noisy, self._x_limit, self._ref, self._K,
+                 self.task.output_index, active, self._obs, self._y)
+
+    def _reset_rows(self, rows: np.ndarray, seeds: list[int | None] | None, options: dict[str, Any] | None) -> None:
+        """Start new episodes in ``rows``: the single env's reset draws, from each env's generator."""
+        randomized = bool(self.single_env.randomize)
+        for i in rows:
+            s = None if seeds is None else seeds[i]
+            if s is not None or self._rngs[i] is None:
+                self._rngs[i] = seeding.np_random(s)[0]
+            rng = self._rngs[i]
+            self._X[i], self._names[i], self._ref[i], params = self.single_env.sample_episode(rng, options)
+            if randomized:
+                self._params[i] = params
+                self._P[i] = params.to_array()
+            self._K[i] = 0
+            if self._noisy:
+                self._Z[i] = rng.standard_normal(self.task.nx)
+        self._cost[rows], self._sat[rows], self._div[rows], self._trunc[rows] = 0.0, False, False, False
+        self._started[rows] = True
+        mask = np.zeros(self.num_envs, dtype=np.bool_)
+        mask[rows] = True
+        _observe(self._X, self._Z, self._sigma, self._noisy, self._x_limit, self._ref, self._K,
+                 self.task.output_index, mask, self._obs, self._y)
+
+    def _env_info(self, i: int, reset: bool) -> dict[str, Any]:
+        """Env i's info as the single env gives it (reset or step)."""
+        ny, nx = self.task.ny, self.task.nx
+        info = {"state": self._X[i].copy(), "output": self._y[i].copy(), "reference": self._obs[i, nx:nx + ny].copy(),
+                "time": int(self._K[i]) * self.dt, "stage_cost": float(self._cost[i]),
+                "saturated": bool(self._sat[i]), "diverged": bool(self._div[i])}
+        if reset:
+            info["params"] = dataclasses.asdict(self._params[i])
+            info["reference_name"] = self._names[i]
+        return info
+
+    def _step_infos(self, resetting: np.ndarray) -> dict[str, Any]:
+        """The per-step info arrays of every env (reset values where ``resetting``), with their masks."""
+        nx, ny = self.task.nx, self.task.ny
+        infos = {"state": self._X.copy(), "output": self._y.copy(), "reference": self._obs[:, nx:nx + ny].copy(),
+                 "time": self._K * self.dt, "stage_cost": self._cost.copy(), "saturated": self._sat.copy(),
+                 "diverged": self._div.copy()}
+        for key in list(infos):
+            infos[f"_{key}"] = np.ones(self.num_envs, dtype=np.bool_)
+        return infos
+
+
+@njit(cache=True)
+def _observe(X, Z, sigma, noisy, x_limit, ref, K, out_idx, rows, obs, y_meas):
+    """The observations of the envs in ``rows`` (a bool mask): the state, measured with noise ``sigma Z``
+    (clipped to the state limits) when ``noisy``, then the reference preview; ``y_meas``: the measured outputs."""
+    N, nx = X.shape
+    ny = out_idx.shape[0]
+    n_ref = obs.shape[1] - nx
+    for i in range(N):
+        if not rows[i]:
+            continue
+        for j in range(nx):
+            v = X[i, j]
+            if noisy:
+                v = v + sigma[j] * Z[i, j]
+                v = min(max(v, -x_limit[j]), x_limit[j])
+            obs[i, j] = v
+        for j in range(ny):
+            y_meas[i, j] = obs[i, out_idx[j]]
+        base = K[i] * ny
+        for j in range(n_ref):
+            obs[i, nx + j] = ref[i, base + j]
