@@ -24,8 +24,8 @@ import numpy as np
 from numba import njit
 
 KERNELS = ("rk4_inplace", "rk4", "rollout_outputs", "pid_step", "closed_loop_rollouts", "input_gain",
-           "reference_input_excess", "shooting_sensitivities", "batch_step")
-INLINED = ("rk4_inplace",)
+           "reference_input_excess", "shooting_sensitivities", "observe_row", "batch_step", "observe_rows")
+INLINED = ("rk4_inplace", "observe_row")
 
 
 def deriv(x, u, p, out):  # pragma: no cover - replaced by the plant's derivative in every specialisation
@@ -325,24 +325,26 @@ def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
 
 
 def batch_step(X, U, P, h, nsub, K, n_steps, ref, out_idx, Q, R, x_limit, u_max, dist, k_dist, delay, U_hist,
-               active, cost, sat, div, trunc):
-    """One control period of every active env of a batch, in place: the tracking env's step, compiled.
+               active, Z, sigma, noisy, obs, y, cost, sat, div, trunc):
+    """One control period of every active env of a batch: the tracking env's step and observation, compiled.
 
-    Per env i (rows of X, P, ref, U_hist; entries of K and the flags): the action ``U[i]`` saturated at
-    ``u_max``, plus ``dist`` from period ``k_dist`` on, held over ``nsub`` RK4 steps of size h with the
-    params ``P[i]``; with ``delay > 0`` sub-steps of input delay (the env's latency) sub-step s of the
-    episode applies the input computed at period (s - delay) // nsub (zero before the first one), kept in
-    the ring ``U_hist[i]``. Then the period counter ``K[i]`` advances and ``cost[i]`` (the stage cost at
-    the new time against ``ref[i]``, the flattened reference table), ``sat[i]`` (any input saturated),
-    ``div[i]`` (state out of bounds or non-finite: it is then clipped into the bounds, NaN to 0, and the
-    cost recomputed) and ``trunc[i]`` (K >= n_steps) are written. The same arithmetic as the single env
-    (``TrackingEnv.step``), so a batch reproduces it bit for bit.
+    Per env i (rows of X, P, ref, U_hist, Z, obs, y; entries of K and the flags): the action ``U[i]``
+    saturated at ``u_max``, plus ``dist`` from period ``k_dist`` on, held over ``nsub`` RK4 steps of size h
+    with the params ``P[i]``, in place on ``X[i]``; with ``delay >= 0`` (a latency of ``delay`` sub-steps)
+    sub-step s of the episode applies the input computed at period (s - delay) // nsub (zero before the first
+    one), kept in the ring ``U_hist[i]``. Then the period counter ``K[i]`` advances and ``cost[i]`` (the stage
+    cost at the new time against ``ref[i]``, the flattened reference table), ``sat[i]`` (any input
+    saturated), ``div[i]`` (state out of bounds or non-finite: it is then clipped into the bounds, NaN to 0)
+    and ``trunc[i]`` (K >= n_steps) are written, and the observation (``observe_row``). The same arithmetic
+    as the single env (``TrackingEnv.step``), so a batch reproduces it bit for bit. Rows are copied into
+    scratch vectors rather than viewed (a view per env and step costs more than a cheap plant's RK4).
     """
     N, n = X.shape
     nu = U.shape[1]
     ny = out_idx.shape[0]
     m = U_hist.shape[1]
-    k1, k2, k3, k4, tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    k1, k2, k3, k4, tmp, x = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    p = np.empty(P.shape[1])
     u, ua = np.empty(nu), np.empty(nu)
     for i in range(N):
         if not active[i]:
@@ -355,21 +357,25 @@ def batch_step(X, U, P, h, nsub, K, n_steps, ref, out_idx, Q, R, x_limit, u_max,
             elif v < -u_max[j]:
                 v, s = -u_max[j], True
             u[j] = v
+        for j in range(n):
+            x[j] = X[i, j]
+        for j in range(p.shape[0]):
+            p[j] = P[i, j]
         k = K[i]
         disturbed = k >= k_dist
-        x = X[i]
         if delay < 0:  # no latency
             for j in range(nu):
                 ua[j] = u[j] + dist[j] if disturbed else u[j]
-            rk4_inplace(x, ua, P[i], h, nsub, k1, k2, k3, k4, tmp)
+            rk4_inplace(x, ua, p, h, nsub, k1, k2, k3, k4, tmp)
         else:  # the input applied at each sub-step (the single env's pending inputs, for a constant latency)
-            U_hist[i, k % m] = u
+            for j in range(nu):
+                U_hist[i, k % m, j] = u[j]
             for sub in range(nsub):
                 g = k * nsub + sub - delay
                 for j in range(nu):
                     held = U_hist[i, (g // nsub) % m, j] if g >= 0 else 0.0
                     ua[j] = held + dist[j] if disturbed else held + 0.0
-                rk4_inplace(x, ua, P[i], h, 1, k1, k2, k3, k4, tmp)
+                rk4_inplace(x, ua, p, h, 1, k1, k2, k3, k4, tmp)
         k += 1
         K[i] = k
         bad = False
@@ -386,6 +392,8 @@ def batch_step(X, U, P, h, nsub, K, n_steps, ref, out_idx, Q, R, x_limit, u_max,
                 elif v < -x_limit[j]:
                     v = -x_limit[j]
                 x[j] = v
+        for j in range(n):
+            X[i, j] = x[j]
         c = 0.0
         for j in range(ny):
             e = x[out_idx[j]] - ref[i, k * ny + j]
@@ -396,6 +404,31 @@ def batch_step(X, U, P, h, nsub, K, n_steps, ref, out_idx, Q, R, x_limit, u_max,
         sat[i] = s
         div[i] = bad
         trunc[i] = k >= n_steps
+        observe_row(i, X, Z, sigma, noisy, x_limit, ref, k, out_idx, obs, y)
+
+
+def observe_row(i, X, Z, sigma, noisy, x_limit, ref, k, out_idx, obs, y):
+    """Env i's observation at period k into ``obs[i]``: its state, measured with noise ``sigma Z[i]`` (clipped
+    to the state limits) when ``noisy``, then the reference preview; ``y[i]``: the measured outputs."""
+    nx = X.shape[1]
+    ny = out_idx.shape[0]
+    for j in range(nx):
+        v = X[i, j]
+        if noisy:
+            v = min(max(v + sigma[j] * Z[i, j], -x_limit[j]), x_limit[j])
+        obs[i, j] = v
+    for j in range(ny):
+        y[i, j] = obs[i, out_idx[j]]
+    base = k * ny - nx
+    for j in range(nx, obs.shape[1]):
+        obs[i, j] = ref[i, base + j]
+
+
+def observe_rows(rows, X, Z, sigma, noisy, x_limit, ref, K, out_idx, obs, y):
+    """``observe_row`` for every env of the bool mask ``rows``."""
+    for i in range(X.shape[0]):
+        if rows[i]:
+            observe_row(i, X, Z, sigma, noisy, x_limit, ref, K[i], out_idx, obs, y)
 
 _CACHE: dict[Any, types.SimpleNamespace] = {}
 

@@ -17,7 +17,6 @@ import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
-from numba import njit
 
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
@@ -113,7 +112,8 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self.closed = False
 
         n, task = self.num_envs, self.task
-        self._kernel = proto.plant.kernels.batch_step
+        kernels = proto.plant.kernels
+        self._kernel, self._observe_rows = kernels.batch_step, kernels.observe_rows
         self._h = proto.dt / task.substeps
         self._delay = -1 if proto.latency == 0.0 else int(round(proto.latency / self._h))
         self._X = np.zeros((n, task.nx))
@@ -124,12 +124,6 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._names: list[str | None] = [proto.reference_name] * n
         self._U_hist = np.zeros((n, max(self._delay, 0) // task.substeps + 2, task.nu))
         self._Z = np.zeros((n, task.nx))
-        self._obs = np.zeros((n, task.obs_dim))
-        self._y = np.zeros((n, task.ny))
-        self._cost = np.zeros(n)
-        self._sat = np.zeros(n, dtype=np.bool_)
-        self._div = np.zeros(n, dtype=np.bool_)
-        self._trunc = np.zeros(n, dtype=np.bool_)
         self._all = np.ones(n, dtype=np.bool_)
         self._started = np.zeros(n, dtype=np.bool_)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
@@ -140,8 +134,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._sigma, self._noisy = proto.measurement_noise, proto._noisy
         # compiled (or loaded from numba's cache) now, not in the first step
         self._step_rows(np.zeros((n, task.nu)), np.zeros(n, dtype=np.bool_))
-        _observe(self._X, self._Z, self._sigma, self._noisy, self._x_limit, self._ref, self._K, task.output_index,
-                 np.zeros(n, dtype=np.bool_), self._obs, self._y)
+        self._observe(np.zeros(n, dtype=np.bool_))
 
     @staticmethod
     def _check_dynamics(env: TrackingEnv, dynamics: str | None) -> None:
@@ -188,12 +181,14 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         if isinstance(seed, int) and not isinstance(seed, bool):
             super().reset(seed=seed)
         rows = np.flatnonzero(mask)
+        self._fresh_outputs()  # never write into arrays a step returned
         self._reset_rows(rows, seeds, options)
+        self._observe(self._all)  # the others' observations again, from their state and last noise draw
         self._needs_reset[rows] = False
         infos: dict[str, Any] = {}
         for i in rows:
             infos = self._add_info(infos, self._env_info(i, reset=True), int(i))
-        return self._obs.copy(), infos
+        return self._obs, infos
 
     def step(self, actions: np.ndarray):
         """One period of every env (see the class docstring for autoreset)."""
@@ -207,10 +202,11 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         if mode == AutoresetMode.DISABLED and self._needs_reset.any():
             raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._needs_reset)[:10].tolist()} have ended; with "
                                         "autoreset_mode='disabled' reset them with reset(options={'reset_mask': mask})")
-        active = ~resetting
-        self._step_rows(U, active)
-        rewards = np.where(active, -self._cost, 0.0)
-        terminated, truncated = self._div & active, self._trunc & active
+        self._step_rows(U, ~resetting)
+        rewards = -self._cost
+        terminated, truncated = self._div.copy(), self._trunc.copy()
+        if resetting.any():  # not stepped: reward 0, not ended
+            rewards[resetting], terminated[resetting], truncated[resetting] = 0.0, False, False
         done = terminated | truncated
         infos: dict[str, Any] = {}
         if mode == AutoresetMode.SAME_STEP and done.any():
@@ -221,12 +217,13 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             resetting = done
         if resetting.any():
             self._reset_rows(np.flatnonzero(resetting), None, None)
+            self._observe(resetting)
         self._needs_reset = done if mode != AutoresetMode.SAME_STEP else np.zeros(self.num_envs, bool)
-        infos.update(self._step_infos(resetting))
+        infos.update(self._step_infos())
         for i in np.flatnonzero(resetting):
             infos = self._add_info(infos, {"params": dataclasses.asdict(self._params[i]),
                                            "reference_name": self._names[i]}, int(i))
-        return self._obs.copy(), rewards, terminated, truncated, infos
+        return self._obs, rewards, terminated, truncated, infos
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """One rgb_array frame per env (the single env's drawing)."""
@@ -290,19 +287,33 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         return U
 
     def _step_rows(self, U: np.ndarray, active: np.ndarray) -> None:
-        """Step the active envs and observe them (measurement noise drawn from each env's generator)."""
+        """Step and observe the active envs (measurement noise drawn from each env's generator), into fresh
+        observation, output and flag arrays (what ``step`` returns; the envs that reset fill their rows)."""
+        task = self.task
         if self._noisy:
             for i in np.flatnonzero(active):
-                self._Z[i] = self._rngs[i].standard_normal(self.task.nx)
-        self._kernel(self._X, U, self._P, self._h, self.task.substeps, self._K, self.n_steps, self._ref,
-                     self.task.output_index, self.task.output_weights, self.task.input_weights, self._x_limit,
-                     self._u_max, self._dist, self._k_dist, self._delay, self._U_hist, active, self._cost,
-                     self._sat, self._div, self._trunc)
-        _observe(self._X, self._Z, self._sigma, self._noisy, self._x_limit, self._ref, self._K,
-                 self.task.output_index, active, self._obs, self._y)
+                self._Z[i] = self._rngs[i].standard_normal(task.nx)
+        self._fresh_outputs()
+        self._kernel(self._X, U, self._P, self._h, task.substeps, self._K, self.n_steps, self._ref, task.output_index,
+                     task.output_weights, task.input_weights, self._x_limit, self._u_max, self._dist, self._k_dist,
+                     self._delay, self._U_hist, active, self._Z, self._sigma, self._noisy, self._obs, self._y,
+                     self._cost, self._sat, self._div, self._trunc)
+
+    def _fresh_outputs(self) -> None:
+        """New arrays for what the next call returns (observations, outputs, cost and flags)."""
+        n = self.num_envs
+        self._obs, self._y = np.empty((n, self.task.obs_dim)), np.empty((n, self.task.ny))
+        self._cost, self._sat = np.zeros(n), np.zeros(n, dtype=np.bool_)
+        self._div, self._trunc = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
+
+    def _observe(self, rows: np.ndarray) -> None:
+        """(Re)build the observations of the envs of the bool mask ``rows`` from their state and last noise."""
+        self._observe_rows(rows, self._X, self._Z, self._sigma, self._noisy, self._x_limit, self._ref, self._K,
+                           self.task.output_index, self._obs, self._y)
 
     def _reset_rows(self, rows: np.ndarray, seeds: list[int | None] | None, options: dict[str, Any] | None) -> None:
-        """Start new episodes in ``rows``: the single env's reset draws, from each env's generator."""
+        """Start new episodes in ``rows`` (indices): the single env's reset draws, from each env's generator (the
+        caller observes them)."""
         randomized = bool(self.single_env.randomize)
         for i in rows:
             s = None if seeds is None else seeds[i]
@@ -318,10 +329,6 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
                 self._Z[i] = rng.standard_normal(self.task.nx)
         self._cost[rows], self._sat[rows], self._div[rows], self._trunc[rows] = 0.0, False, False, False
         self._started[rows] = True
-        mask = np.zeros(self.num_envs, dtype=np.bool_)
-        mask[rows] = True
-        _observe(self._X, self._Z, self._sigma, self._noisy, self._x_limit, self._ref, self._K,
-                 self.task.output_index, mask, self._obs, self._y)
 
     def _env_info(self, i: int, reset: bool) -> dict[str, Any]:
         """Env i's info as the single env gives it (reset or step)."""
@@ -334,35 +341,12 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             info["reference_name"] = self._names[i]
         return info
 
-    def _step_infos(self, resetting: np.ndarray) -> dict[str, Any]:
-        """The per-step info arrays of every env (reset values where ``resetting``), with their masks."""
+    def _step_infos(self) -> dict[str, Any]:
+        """The per-step info arrays of every env (fresh), with their masks."""
         nx, ny = self.task.nx, self.task.ny
         infos = {"state": self._X.copy(), "output": self._y.copy(), "reference": self._obs[:, nx:nx + ny].copy(),
                  "time": self._K * self.dt, "stage_cost": self._cost.copy(), "saturated": self._sat.copy(),
                  "diverged": self._div.copy()}
-        for key in list(infos):
-            infos[f"_{key}"] = np.ones(self.num_envs, dtype=np.bool_)
+        mask = np.ones(self.num_envs, dtype=np.bool_)
+        infos.update({f"_{key}": mask.copy() for key in list(infos)})
         return infos
-
-
-@njit(cache=True)
-def _observe(X, Z, sigma, noisy, x_limit, ref, K, out_idx, rows, obs, y_meas):
-    """The observations of the envs in ``rows`` (a bool mask): the state, measured with noise ``sigma Z``
-    (clipped to the state limits) when ``noisy``, then the reference preview; ``y_meas``: the measured outputs."""
-    N, nx = X.shape
-    ny = out_idx.shape[0]
-    n_ref = obs.shape[1] - nx
-    for i in range(N):
-        if not rows[i]:
-            continue
-        for j in range(nx):
-            v = X[i, j]
-            if noisy:
-                v = v + sigma[j] * Z[i, j]
-                v = min(max(v, -x_limit[j]), x_limit[j])
-            obs[i, j] = v
-        for j in range(ny):
-            y_meas[i, j] = obs[i, out_idx[j]]
-        base = K[i] * ny
-        for j in range(n_ref):
-            obs[i, nx + j] = ref[i, base + j]
