@@ -247,6 +247,8 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0); several seeds "
                    "write <algo>_<Env>_seed<k>.zip each and run on the executor")
     p.add_argument("--n-envs", type=int, default=1, help="parallel training envs (default 1)")
+    p.add_argument("--vec-env", default="native", help="'native' (default: the n envs are one compiled batch, "
+                   "nmpc_gym.envs.vector) or 'dummy' (SB3's DummyVecEnv over single envs)")
     p.add_argument("--reward", default="env", help="training reward: 'env' (the env's stage cost, default) or "
                    "'rate' (the input rate penalised instead of the input size)")
     p.add_argument("--learning-rate", type=float, default=None, help="override the table's learning rate")
@@ -279,7 +281,7 @@ def train_main(argv: list[str] | None = None) -> int:
         executor = executor_of(args)
         hp = {"learning_rate": args.learning_rate} if args.learning_rate is not None else None
         run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=args.n_envs,
-                                reward=args.reward, hyperparameters=hp,
+                                vec_env=args.vec_env, reward=args.reward, hyperparameters=hp,
                                 out=args.out, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                                 tensorboard=args.tensorboard, progress_bar=not args.no_progress and not several,
                                 threads=args.threads, several=several)

@@ -13,6 +13,8 @@ observation):
 Every feature is clipped to +-FEATURE_CLIP. The integral and the previous action are state: a
 ``FeatureTracker`` holds them, the agent adapter and the training wrapper own one each and reset it with
 the episode, so act() stays a function of the observations of the episode so far and is deterministic.
+One tracker serves a whole batch of episode streams (``n`` of them: the native batched env's training
+adapter, ``agents.rl.vec_env``); the single-stream calls are the batch of one, so the two cannot differ.
 """
 
 from __future__ import annotations
@@ -77,15 +79,16 @@ class Features:
         return (task.nx + len(self.preview_steps) * task.ny + (task.ny if self.integral_time else 0)
                 + (task.nu if self.previous_action else 0))
 
-    def tracker(self, task: TrackingTask) -> FeatureTracker:
-        return FeatureTracker(self, task)
+    def tracker(self, task: TrackingTask, n: int = 1) -> FeatureTracker:
+        return FeatureTracker(self, task, n)
 
 
 class FeatureTracker:
-    """The stateful feature transform of one episode stream: call ``reset()`` at each episode start,
-    ``features(x, r_preview)`` once per step, then ``record(action)`` with the action in [-1, 1]."""
+    """The stateful feature transform of ``n`` episode streams: call ``reset()`` at each episode start,
+    ``features(x, r_preview)`` once per step, then ``record(action)`` with the action in [-1, 1]; the
+    ``batch_`` methods do the same for the rows of a batch (all n, or the streams listed in ``rows``)."""
 
-    def __init__(self, spec: Features, task: TrackingTask) -> None:
+    def __init__(self, spec: Features, task: TrackingTask, n: int = 1) -> None:
         if task.preview < max(spec.preview_steps):
             raise ValueError(f"these features need preview >= {max(spec.preview_steps)}, got {task.preview}")
         self.spec, self.task = spec, task
@@ -94,23 +97,39 @@ class FeatureTracker:
         if len(self._state_scale) != task.nx:
             raise ValueError(f"state_scale has {len(self._state_scale)} values, the task has {task.nx} states")
         self._gain = task.dt / (spec.error_scale * spec.integral_time) if spec.integral_time else 0.0
-        self.reset()
+        self.n = validation.integer("n", n, minimum=1)
+        self.integral = np.zeros((self.n, task.ny))
+        self.last_action = np.zeros((self.n, task.nu))
 
-    def reset(self) -> None:
-        self.integral = np.zeros(self.task.ny)
-        self.last_action = np.zeros(self.task.nu)
+    def reset(self, rows: np.ndarray | None = None) -> None:
+        """Start new episodes in every stream (or in the streams ``rows``, indices or a bool mask)."""
+        rows = slice(None) if rows is None else rows
+        self.integral[rows] = 0.0
+        self.last_action[rows] = 0.0
 
     def features(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
-        """Features at this step (advances the integral by this step's error)."""
-        e = r_preview[self._steps] - x[self.task.output_index]
-        parts = [x / self._state_scale, (e / self.spec.error_scale).reshape(-1)]
-        if self.spec.integral_time:
-            clip = self.spec.integral_clip
-            self.integral = np.clip(self.integral + self._gain * e[0], -clip, clip)
-            parts.append(self.integral)
-        if self.spec.previous_action:
-            parts.append(self.last_action)
-        return np.clip(np.concatenate(parts), -FEATURE_CLIP, FEATURE_CLIP).astype(np.float32)
+        """Features of stream 0 at this step from its state x and preview (preview + 1, ny) (advances the
+        integral by this step's error)."""
+        return self.batch_features(x[None], r_preview[None], np.zeros(1, dtype=np.int64))[0]
 
     def record(self, action: np.ndarray) -> None:
-        self.last_action = np.clip(np.asarray(action, float).reshape(-1), -1.0, 1.0)
+        self.batch_record(np.asarray(action, float).reshape(1, -1), np.zeros(1, dtype=np.int64))
+
+    def batch_features(self, X: np.ndarray, R: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Features (len(X), dim) of the streams ``rows`` (default: all n, in order) from their states X
+        (b, nx) and previews R (b, preview + 1, ny); advances their integrals."""
+        rows = slice(None) if rows is None else rows
+        e = R[:, self._steps] - X[:, self.task.output_index][:, None, :]
+        parts = [X / self._state_scale, (e / self.spec.error_scale).reshape(len(X), -1)]
+        if self.spec.integral_time:
+            clip = self.spec.integral_clip
+            integral = np.clip(self.integral[rows] + self._gain * e[:, 0], -clip, clip)
+            self.integral[rows] = integral
+            parts.append(integral)
+        if self.spec.previous_action:
+            parts.append(self.last_action[rows])
+        return np.clip(np.concatenate(parts, axis=1), -FEATURE_CLIP, FEATURE_CLIP).astype(np.float32)
+
+    def batch_record(self, A: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """The actions (b, nu) in [-1, 1] just taken by the streams ``rows`` (default: all)."""
+        self.last_action[slice(None) if rows is None else rows] = np.clip(A, -1.0, 1.0)

@@ -26,7 +26,8 @@ from nmpc_gym.envs.base import TrackingTask
 from nmpc_gym.references import BASE_REFERENCES, FAMILIES
 
 TRAIN_COST_CLIP = 10.0  # training reward = -min(stage cost, this): a bounded critic target
-REWARDS = ("env", "rate")  # the training reward: the env's stage cost, or with the input rate penalised instead
+REWARDS = ("env", "rate")
+VEC_ENVS = ("native", "dummy")  # how train() batches its n_envs envs (see train)  # the training reward: the env's stage cost, or with the input rate penalised instead
 RATE_WEIGHT = 10.0  # "rate": the weight on (u - u_prev)^2, times the env's input weights
 VALIDATION_SEED = 10_000  # validation episodes use seeds VALIDATION_SEED, VALIDATION_SEED + 1, ...
 VALIDATION_EPISODES = 2  # per family
@@ -177,23 +178,27 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
           out: Path = Path("runs/train"), eval_freq: int = 10_000, checkpoint_freq: int = 50_000,
           tensorboard: Path | None = None, progress_bar: bool = False, threads: int = 1,
           hyperparameters: dict[str, Any] | None = None, randomize: dict[str, tuple[float, float]] | None = None,
-          name: str | None = None, reward: str = "env") -> dict[str, Any]:
-    """Train an SB3 agent on an nmpc_gym env; writes ``<name>.zip`` and ``.json`` into ``out``.
+          name: str | None = None, reward: str = "env", vec_env: str = "native") -> dict[str, Any]:
+    """Train an SB3 agent on an nmpc_gym env (or your own plant's registered id); writes ``<name>.zip`` and
+    ``.json`` into ``out``.
 
     Args:
         hyperparameters: overrides of ``HYPERPARAMS[algo]`` (the tuner's trials).
         randomize: domain randomisation of the true plant during training (the env's ``randomize``).
         name: file stem (default ``<algo>_<Env>``).
         reward: the training reward, "env" or "rate" (``RLEnvWrapper``).
+        vec_env: "native": the ``n_envs`` envs are one native batch (``agents.rl.vec_env.RLVecEnv``; the arm
+            steps its compiled closed form there, which matches Pinocchio to 1e-9); "dummy": SB3's
+            ``DummyVecEnv`` over single envs (Python per env; the arm steps Pinocchio). For the same seed both
+            give the same observations and rewards (bit for bit where the dynamics are the same).
 
     The policy is validated every ``eval_freq`` steps (``Validator``), checkpointed every
     ``checkpoint_freq`` steps and, on KeyboardInterrupt, saved as ``<stem>_interrupted.zip``. The written
     model is the best validated one. Returns the metadata (also in the .json).
     """
-    import nmpc_gym
-
-    if env_id not in nmpc_gym.ENV_IDS:
-        raise ValueError(f"unknown env {env_id!r}; valid: {list(nmpc_gym.ENV_IDS)}")
+    check_env_id(env_id)
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"unknown vec_env {vec_env!r}; valid: {list(VEC_ENVS)}")
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; valid: {list(ALGOS)}")
     steps = DEFAULT_STEPS if steps is None else steps
@@ -218,8 +223,14 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     features = Features.for_task(gym.make(env_id).unwrapped.task)
     if reward not in REWARDS:
         raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
-    venv = make_vec_env(lambda: make_training_env(env_id, features=features, reward=reward, **env_kwargs),
-                        n_envs=n_envs, seed=seed)
+    if vec_env == "native":
+        from agents.rl.vec_env import make_rl_vec_env
+
+        venv = make_rl_vec_env(env_id, n_envs, features, TRAIN_COST_CLIP, reward, reference=mixture, **env_kwargs)
+        venv.seed(seed)
+    else:
+        venv = make_vec_env(lambda: make_training_env(env_id, features=features, reward=reward, **env_kwargs),
+                            n_envs=n_envs, seed=seed)
     hp = copy.deepcopy(HYPERPARAMS[algo])  # SB3 edits policy_kwargs in place
     if algo == "sac":
         hp["target_entropy"] = SAC_ENTROPY_PER_INPUT * venv.action_space.shape[0]
@@ -257,7 +268,7 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     from nmpc_gym.evaluation.provenance import git_commit, versions
 
     meta = {"algo": algo, "env_id": env_id, "name": stem, "steps": done, "requested_steps": steps, "seed": seed,
-            "n_envs": n_envs, "threads": threads, "train_cost_clip": TRAIN_COST_CLIP, "train_reward": reward,
+            "n_envs": n_envs, "vec_env": vec_env, "threads": threads, "train_cost_clip": TRAIN_COST_CLIP, "train_reward": reward,
             "rate_weight": RATE_WEIGHT if reward == "rate" else None,
             "hyperparameters": {k: v for k, v in hp.items() if k != "action_noise"},
             "features": asdict(features), "dt": features_task_dt(env_id), "training_references": mixture,
@@ -272,6 +283,19 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
     meta["model_path"] = str(path)
     return meta
+
+
+def check_env_id(env_id: str) -> None:
+    """A registered id whose env is a nmpc_gym tracking env (the shipped ones or your own plant's)."""
+    import nmpc_gym
+    from nmpc_gym.envs.base import TrackingEnv
+
+    if env_id not in gym.registry:
+        raise ValueError(f"unknown env {env_id!r}; valid: {list(nmpc_gym.ENV_IDS)} or an id registered with "
+                         "nmpc_gym.register_plant_env")
+    if not isinstance(gym.make(env_id).unwrapped, TrackingEnv):
+        raise ValueError(f"{env_id!r} is not a nmpc_gym tracking env; valid: {list(nmpc_gym.ENV_IDS)} or an id "
+                         "registered with nmpc_gym.register_plant_env")
 
 
 def features_task_dt(env_id: str) -> float:

@@ -1,0 +1,143 @@
+"""SB3 on the native batched env: a ``VecEnv`` whose every step is one batched env step plus one batched
+feature transform (no Python per env), and exactly what ``DummyVecEnv`` over ``RLEnvWrapper`` envs gives.
+
+``RLVecEnv`` is to ``TrackingVectorEnv`` what ``RLEnvWrapper`` + ``DummyVecEnv`` are to single envs: the same
+features (``FeatureTracker`` over all streams), the same training reward, actions in [-1, 1], SB3's
+conventions (done envs reset in the same step, their last observation in ``infos[i]["terminal_observation"]``,
+``"TimeLimit.truncated"``), and the same seeds (env i gets seed + i), so for one seed the two give the same
+observations, rewards and dones, bit for bit (tests/test_vector.py).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from agents.rl.features import FEATURE_CLIP, Features
+from nmpc_gym.envs.vector import TrackingVectorEnv
+
+
+def _vec_env_base() -> type:
+    from agents.rl.policy import sb3
+
+    sb3()  # the install hint if SB3 is missing
+    from stable_baselines3.common.vec_env import VecEnv
+
+    return VecEnv
+
+
+def make_rl_vec_env(env_id: str, n_envs: int, features: Features | None = None, cost_clip: float | None = None,
+                    reward: str = "env", **env_kwargs: Any) -> Any:
+    """``RLVecEnv`` over ``gym.make_vec(env_id, n_envs)`` (same-step autoreset, as SB3 expects), in a
+    ``VecMonitor`` (episode returns and lengths, as ``make_vec_env``'s ``Monitor``)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step",
+                        **env_kwargs)
+    return VecMonitor(RLVecEnv(venv.unwrapped, features or Features.for_task(venv.unwrapped.task), cost_clip,
+                               reward))
+
+
+class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
+    """SB3 ``VecEnv`` over a native batch (same-step autoreset): features, training reward, [-1, 1] actions.
+
+    Args:
+        venv: the batched env (``autoreset_mode="same_step"``).
+        features: the policy's features (``Features.for_task(venv.task)`` by default).
+        cost_clip: training reward ``-min(cost, cost_clip)`` (``RLEnvWrapper``); None: unclipped.
+        reward: "env" or "rate" (``RLEnvWrapper``).
+    """
+
+    def __init__(self, venv: TrackingVectorEnv, features: Features, cost_clip: float | None = None,
+                 reward: str = "env") -> None:
+        from agents.rl.training import RATE_WEIGHT, REWARDS
+
+        if not isinstance(venv, TrackingVectorEnv):
+            raise ValueError(f"venv must be a nmpc_gym TrackingVectorEnv, got {type(venv).__name__}")
+        if venv.autoreset_mode != gym.vector.AutoresetMode.SAME_STEP:
+            raise ValueError(f"SB3 resets done envs in the same step: make the batch with autoreset_mode='same_step', "
+                             f"got {venv.autoreset_mode.value!r}")
+        if reward not in REWARDS:
+            raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
+        self.venv, self.task = venv, venv.task
+        self.features, self.cost_clip, self.reward = features, cost_clip, reward
+        self._rate_weight = RATE_WEIGHT
+        self.tracker = features.tracker(self.task, venv.num_envs)
+        n = features.dim(self.task)
+        super().__init__(venv.num_envs, gym.spaces.Box(-FEATURE_CLIP, FEATURE_CLIP, (n,), np.float32),
+                         gym.spaces.Box(-1.0, 1.0, (self.task.nu,), np.float32))
+        self._u_prev = np.zeros((venv.num_envs, self.task.nu))
+        self._actions: np.ndarray | None = None
+        self._preview_shape = (self.task.preview + 1, self.task.ny)
+
+    def _features(self, obs: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        task = self.task
+        return self.tracker.batch_features(obs[:, task.state_slice],
+                                           obs[:, task.reference_slice].reshape(len(obs), *self._preview_shape), rows)
+
+    def reset(self) -> np.ndarray:
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        options = self._options[0] if any(self._options) else None
+        obs, _ = self.venv.reset(seed=seeds, options=options)
+        self._reset_seeds()
+        self._reset_options()
+        self.tracker.reset()
+        self._u_prev[:] = 0.0
+        return self._features(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        n = self.num_envs
+        a = np.clip(np.asarray(self._actions, np.float64).reshape(n, self.task.nu), -1.0, 1.0)
+        self.tracker.batch_record(a)
+        u = a * self.task.u_max
+        obs, env_reward, terminated, truncated, infos = self.venv.step(u)
+        cost = -env_reward  # the step's stage cost (infos hold the reset's where an env reset)
+        if self.reward == "rate":  # the input-rate penalty of the MPC agents instead of the input-size one
+            w = self.task.input_weights
+            cost = cost - np.sum(w * u ** 2, axis=1) + self._rate_weight * np.sum(w * (u - self._u_prev) ** 2, axis=1)
+        self._u_prev = u
+        if self.cost_clip is not None or self.reward != "env":
+            reward = -np.minimum(cost, self.cost_clip if self.cost_clip is not None else np.inf)
+        else:
+            reward = env_reward
+        done = terminated | truncated
+        infos_out: list[dict[str, Any]] = [{} for _ in range(n)]
+        if not done.any():
+            return self._features(obs), reward.astype(np.float32), done, infos_out
+        rows = np.flatnonzero(done)
+        last = obs.copy()
+        last[rows] = np.stack(infos["final_obs"][rows])
+        features = self._features(last)  # the last step of the ended episodes too (their integral, then reset)
+        for i in rows:
+            infos_out[i] = {"terminal_observation": features[i].copy(),
+                            "TimeLimit.truncated": bool(truncated[i] and not terminated[i])}
+        self.tracker.reset(rows)
+        self._u_prev[rows] = 0.0
+        features[rows] = self._features(obs[rows], rows)
+        return features, reward.astype(np.float32), done, infos_out
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def render(self, mode: str | None = None) -> Any:
+        return self.venv.render()
+
+    # SB3's per-env attribute access: one env object serves the whole batch
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        raise AttributeError(f"set_attr({attr_name!r}): the envs of a native batch share their settings; make a new "
+                             "batch with the value instead")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        raise AttributeError(f"env_method({method_name!r}): a native batch has no per-env objects; call "
+                             "venv methods on RLVecEnv.venv")
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False] * len(self._get_indices(indices))
