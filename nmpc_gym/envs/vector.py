@@ -141,11 +141,11 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         """The batch steps the compiled model: refuse where it is not the single env's plant of truth."""
         if dynamics not in (None, "truth", "compiled"):
             raise ValueError(f"dynamics must be one of [None, 'truth', 'compiled'], got {dynamics!r}")
-        truth = env._true_plant(env.dt, env.task.substeps)
-        if dynamics == "compiled" or isinstance(truth, Model):
+        if dynamics == "compiled":
             return
+        truth = env._true_plant(env.dt, env.task.substeps)
         name = type(truth).__name__
-        if dynamics == "truth":
+        if dynamics == "truth" and not isinstance(truth, Model):
             raise ValueError(f"the batched env steps compiled dynamics only; the plant of truth of {env.plant.name!r} "
                              f"is a {name}: pass dynamics=None to step its compiled counterpart (checked to "
                              f"{COUNTERPART_TOLERANCE:g}), or gym.make_vec(..., vectorization_mode='sync') to step "
