@@ -39,7 +39,19 @@ from nmpc_gym.evaluation.metrics import episode_metrics  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
 
 REFERENCE_ENV = "Pendulum-v1"
-TARGETS = {"nmpc_gym/InvertedPendulum-v0": 0.7, "nmpc_gym/VanDerPol-v0": 0.7, "nmpc_gym/TwoLinkArm-v0": 0.4}
+# single envs against Pendulum-v1 in the same run (issue 18: the batched env must not slow them down)
+TARGETS = {"nmpc_gym/InvertedPendulum-v0": 1.5, "nmpc_gym/VanDerPol-v0": 1.5, "nmpc_gym/TwoLinkArm-v0": 0.55}
+# the native batch (issue 18): env-steps/s at these sizes >= VECTOR_TARGET x gym.make_vec(id, 256, "sync"); the
+# pendulum at 1024 envs >= LIMIT_TARGET x a bare compiled batched RK4 step of the same plant (the limit line)
+VECTOR_SIZES = (256, 1024)
+VECTOR_TARGET = 100.0
+LIMIT_TARGET = 0.3
+MEMORY_ENVS, MEMORY_LIMIT_MB = 4096, 200.0
+PPO_SPEED_TARGET = 1.5  # SB3 PPO per env step, native batch over DummyVecEnv, same hyperparameters
+# the untuned PPO of issue 20's measurement: rollouts of 8192 env steps at every n_envs
+PPO_BENCH = {"learning_rate": 3e-4, "batch_size": 2048, "n_epochs": 5, "gamma": 0.99, "gae_lambda": 0.95,
+             "ent_coef": 0.0, "clip_range": 0.2, "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}}
+PPO_ROLLOUT = 8192
 # p50 act() targets [ms] (issue 3): nMPC and SnMPC 0.1 on the SISO plants and 0.2 on the arm, PIDnMPC 0.03
 # the CasADi real-time iteration rti 0.4 / 0.4 / 1.0 at N = 30 (issue 9), the compiled Gauss-Newton gnmpc
 # 0.1 / 0.1 / 0.2 at N = 30 (issue 12); nlmpc (IPOPT) has no target
@@ -154,6 +166,136 @@ def bench_training(steps: int) -> dict:
     ref = rows[REFERENCE_ENV]["train_steps_per_s"]
     for row in rows.values():
         row["ratio"] = row["train_steps_per_s"] / ref
+    return rows
+
+
+def bare_batched_rk4(env_id: str, n_envs: int, seconds: float) -> float:
+    """Env-steps/s of the plant's compiled RK4 alone over a batch (no saturation, cost, observation or reset):
+    the limit line of the native batch."""
+    from numba import njit
+
+    task = gym.make(env_id).unwrapped.task
+    rk4 = task.plant.kernels.rk4_inplace
+
+    @njit(cache=False)
+    def step_all(X, U, p, h, nsub):
+        n = X.shape[1]
+        k1, k2, k3, k4, tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        for i in range(X.shape[0]):
+            rk4(X[i], U[i], p, h, nsub, k1, k2, k3, k4, tmp)
+
+    X = np.tile(np.asarray(task.plant.nominal_state, float), (n_envs, 1)) + 0.01
+    U = np.full((n_envs, task.nu), 0.1) * task.u_max
+    p, h = task.params.to_array(), task.dt / task.substeps
+    step_all(X, U, p, h, task.substeps)
+    calls, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        step_all(X, U, p, h, task.substeps)
+        calls += 1
+    return calls * n_envs / (time.perf_counter() - t0)
+
+
+def batch_memory_mb(env_id: str, n_envs: int, preview: int = 50) -> float:
+    """Peak memory traced (numpy included) while making a batch, resetting it and stepping it 100 times."""
+    import tracemalloc
+
+    gym.make(env_id)  # imports and compiled kernels outside the measurement
+    tracemalloc.start()
+    env = gym.make_vec(env_id, num_envs=n_envs, preview=preview)
+    env.reset(seed=0)
+    a = np.zeros(env.action_space.shape)
+    for _ in range(100):
+        env.step(a)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 2**20
+
+
+def vector_steps_per_second(env: gym.vector.VectorEnv, seconds: float, seed: int = 0) -> float:
+    """Env-steps/s of a vector env (next-step autoreset: the steps that only reset an env are not counted, as in
+    Gymnasium's ``benchmark_vector_step``) under random actions drawn before the timing (Box.sample of a batched
+    space takes as long as the native batch's step)."""
+    pool = [np.random.default_rng(seed + k).uniform(-1, 1, env.action_space.shape) * env.single_action_space.high
+            for k in range(16)]
+    env.reset(seed=seed)
+    env.step(pool[0])
+    steps, k, done = 0, 0, np.zeros(env.num_envs, dtype=bool)
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, term, trunc, _ = env.step(pool[k % len(pool)])
+        steps += env.num_envs - int(done.sum())
+        done, k = term | trunc, k + 1
+    return steps / (time.perf_counter() - t0)
+
+
+def bench_vector(seconds: float) -> dict:
+    """The native batch against Gymnasium's SyncVectorEnv (random actions drawn in advance; Gymnasium's own
+    ``benchmark_vector_step`` too, which draws them with Box.sample inside the timing), the limit line and the
+    memory of a 4096-env batch. The envs run their default task (the "random" reference family)."""
+    from gymnasium.utils.performance import benchmark_vector_step
+
+    rows: dict = {}
+    for env_id in nmpc_gym.ENV_IDS:
+        sync_env = gym.make_vec(env_id, num_envs=256, vectorization_mode="sync")
+        sync = vector_steps_per_second(sync_env, seconds)
+        row = {"sync_256_steps_per_s": sync,
+               "gymnasium_helper_sync_256_steps_per_s": benchmark_vector_step(sync_env, seconds, seed=0)}
+        for n in VECTOR_SIZES:
+            env = gym.make_vec(env_id, num_envs=n)
+            native = vector_steps_per_second(env, seconds)
+            row[f"native_{n}_steps_per_s"] = native
+            row[f"native_{n}_over_sync"] = native / sync
+            row[f"gymnasium_helper_native_{n}_steps_per_s"] = benchmark_vector_step(env, seconds, seed=0)
+        row["ok"] = all(row[f"native_{n}_over_sync"] >= VECTOR_TARGET for n in VECTOR_SIZES)
+        rows[env_id] = row
+    pendulum = nmpc_gym.ENV_IDS[0]
+    limit = bare_batched_rk4(pendulum, 1024, seconds)
+    rows["limit_line"] = {"env": pendulum, "n_envs": 1024, "bare_rk4_steps_per_s": limit,
+                          "native_over_bare": rows[pendulum]["native_1024_steps_per_s"] / limit,
+                          "target": LIMIT_TARGET}
+    rows["limit_line"]["ok"] = rows["limit_line"]["native_over_bare"] >= LIMIT_TARGET
+    mem = {env_id: batch_memory_mb(env_id, MEMORY_ENVS) for env_id in nmpc_gym.ENV_IDS}
+    rows["memory"] = {"n_envs": MEMORY_ENVS, "preview": 50, "peak_mb": mem, "limit_mb": MEMORY_LIMIT_MB,
+                      "ok": max(mem.values()) <= MEMORY_LIMIT_MB}
+    return rows
+
+
+def ppo_steps_per_second(env_id: str, n_envs: int, vec_env: str, steps: int, seed: int = 0) -> float:
+    """SB3 PPO training env-steps/s (one torch thread) on the native batch or DummyVecEnv, same settings."""
+    import copy
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from agents.rl import Features, make_training_env, training_mixture
+    from agents.rl.training import TRAIN_COST_CLIP
+    from agents.rl.vec_env import make_rl_vec_env
+
+    torch.set_num_threads(1)
+    features = Features.for_task(gym.make(env_id).unwrapped.task)
+    if vec_env == "native":
+        venv = make_rl_vec_env(env_id, n_envs, features, TRAIN_COST_CLIP, "rate", reference=training_mixture(env_id))
+        venv.seed(seed)
+    else:
+        venv = make_vec_env(lambda: make_training_env(env_id, features=features, reward="rate"), n_envs=n_envs,
+                            seed=seed)
+    model = PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT // n_envs, seed=seed, device="cpu",
+                **copy.deepcopy(PPO_BENCH))
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    return model.num_timesteps / (time.perf_counter() - t0)
+
+
+def bench_ppo(steps: int) -> dict:
+    rows: dict = {}
+    env_id = "nmpc_gym/TwoLinkArm-v0"
+    for n in (32, 256):
+        native = ppo_steps_per_second(env_id, n, "native", steps)
+        dummy = ppo_steps_per_second(env_id, n, "dummy", steps)
+        rows[f"{env_id} {n} envs"] = {"native_steps_per_s": native, "dummy_steps_per_s": dummy,
+                                      "ratio": native / dummy, "target": PPO_SPEED_TARGET,
+                                      "ok": native / dummy >= PPO_SPEED_TARGET}
     return rows
 
 
@@ -310,10 +452,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
     parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
-    parser.add_argument("--only", choices=("envs", "agents", "qp", "cold", "training", "executors"), default=None,
+    parser.add_argument("--only", choices=("envs", "vector", "ppo", "agents", "qp", "cold", "training", "executors"),
+                        default=None,
                         help="run one part only")
     parser.add_argument("--cold-child", default=None, help=argparse.SUPPRESS)  # internal: one cold-start process
     parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
+    parser.add_argument("--vector-seconds", type=float, default=3.0,
+                        help="seconds per batched-env timing (default 3)")
+    parser.add_argument("--ppo-steps", type=int, default=65536, help="PPO steps per training timing (default 65536)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
     if args.cold_child is not None:
@@ -330,6 +476,28 @@ def main(argv: list[str] | None = None) -> int:
             target = f">={row['target_ratio']:.2f}" if "target_ratio" in row else ""
             flag = "" if row.get("ok", True) else "  BELOW TARGET"
             print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
+    if args.only in (None, "vector"):
+        results["vector"] = rows = bench_vector(args.vector_seconds)
+        print(f"\n{'batched env (benchmark_vector_step)':34s} {'sync 256':>10s} " +
+              " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES) + f"  target >={VECTOR_TARGET:.0f}x")
+        for env_id in nmpc_gym.ENV_IDS:
+            row = rows[env_id]
+            print(f"{env_id:34s} {row['sync_256_steps_per_s']:10.0f} " + " ".join(
+                f"{row[f'native_{n}_steps_per_s']:12.0f} {row[f'native_{n}_over_sync']:7.1f}" for n in VECTOR_SIZES)
+                + ("" if row["ok"] else "  BELOW TARGET"))
+        lim = rows["limit_line"]
+        print(f"limit line: bare batched RK4 of the pendulum at 1024 envs {lim['bare_rk4_steps_per_s']:.0f} steps/s; "
+              f"the native batch at {lim['native_over_bare']:.2f}x (target >= {LIMIT_TARGET})"
+              + ("" if lim["ok"] else "  BELOW TARGET"))
+        mem = rows["memory"]
+        print(f"memory of {mem['n_envs']} envs, preview 50 (traced peak): " + ", ".join(
+            f"{k.split('/')[1]} {v:.0f} MB" for k, v in mem["peak_mb"].items()) + f" (limit {MEMORY_LIMIT_MB:.0f} MB)")
+    if args.only in (None, "ppo"):
+        results["ppo"] = bench_ppo(args.ppo_steps)
+        print(f"\n{'SB3 PPO (arm, 1 thread)':34s} {'native/s':>10s} {'dummy/s':>10s} {'ratio':>7s}")
+        for key, row in results["ppo"].items():
+            print(f"{key:34s} {row['native_steps_per_s']:10.0f} {row['dummy_steps_per_s']:10.0f} {row['ratio']:7.2f}"
+                  + ("" if row["ok"] else "  BELOW TARGET"))
     if args.only in (None, "agents"):
         results["agents"] = bench_agents(args.episodes)
         print(f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s} {'>1 ms':>6s} "

@@ -209,7 +209,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         return BASE_REFERENCES + tuple(self._paths)
 
     def _times(self) -> np.ndarray:
-        return self.dt * np.arange(self.n_steps + self.task.preview + 1)
+        """The reference table's sample times (computed once: every reset samples the same times)."""
+        if getattr(self, "_t", None) is None:
+            self._t = self.dt * np.arange(self.n_steps + self.task.preview + 1)
+        return self._t
 
     @staticmethod
     def _check_randomize(plant: Plant, params: PlantParams,
@@ -319,7 +322,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             factors = {k: rng.uniform(lo, hi) for k, (lo, hi) in self.randomize.items()}
             params = dataclasses.replace(
                 self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()})
-        return np.array(x0, dtype=np.float64), name, r.reshape(-1).copy(), params
+        return np.array(x0, dtype=np.float64), name, np.ascontiguousarray(r).reshape(-1), params
 
     def step(self, action: np.ndarray):
         if self._done:

@@ -220,9 +220,8 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             self._observe(resetting)
         self._needs_reset = done if mode != AutoresetMode.SAME_STEP else np.zeros(self.num_envs, bool)
         infos.update(self._step_infos())
-        for i in np.flatnonzero(resetting):
-            infos = self._add_info(infos, {"params": dataclasses.asdict(self._params[i]),
-                                           "reference_name": self._names[i]}, int(i))
+        if resetting.any():
+            infos.update(self._reset_extras(resetting))
         return self._obs, rewards, terminated, truncated, infos
 
     def render(self) -> tuple[np.ndarray, ...] | None:
@@ -279,9 +278,8 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         if U.shape != shape:
             raise ValueError(f"actions must have shape {shape} (num_envs, inputs {inputs}), got shape {U.shape}")
         U = np.ascontiguousarray(U, dtype=np.float64)
-        finite = np.isfinite(U).all(axis=1)
-        if not finite.all():
-            bad = np.flatnonzero(~finite)
+        if not np.isfinite(U).all():
+            bad = np.flatnonzero(~np.isfinite(U).all(axis=1))
             raise ValueError(f"actions must be finite; env {int(bad[0])} got {U[bad[0]].tolist()} "
                              f"({len(bad)} env(s) with non-finite actions: {bad[:10].tolist()})")
         return U
@@ -344,9 +342,20 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     def _step_infos(self) -> dict[str, Any]:
         """The per-step info arrays of every env (fresh), with their masks."""
         nx, ny = self.task.nx, self.task.ny
-        infos = {"state": self._X.copy(), "output": self._y.copy(), "reference": self._obs[:, nx:nx + ny].copy(),
-                 "time": self._K * self.dt, "stage_cost": self._cost.copy(), "saturated": self._sat.copy(),
-                 "diverged": self._div.copy()}
+        infos = {"state": self._X.copy(), "output": self._y, "reference": self._obs[:, nx:nx + ny].copy(),
+                 "time": self._K * self.dt, "stage_cost": self._cost, "saturated": self._sat, "diverged": self._div}
         mask = np.ones(self.num_envs, dtype=np.bool_)
         infos.update({f"_{key}": mask.copy() for key in list(infos)})
         return infos
+
+    def _reset_extras(self, rows: np.ndarray) -> dict[str, Any]:
+        """The reset-only infos ("params", "reference_name") of the envs of the bool mask ``rows``, as
+        ``VectorEnv._add_info`` builds them (zeros / None and False masks elsewhere)."""
+        params: dict[str, Any] = {}
+        for j, name in enumerate(self.single_env.plant.params_type.field_names()):
+            params[name] = np.where(rows, self._P[:, j], 0.0)
+            params[f"_{name}"] = rows.copy()
+        names = np.full(self.num_envs, None, dtype=object)
+        for i in np.flatnonzero(rows):
+            names[i] = self._names[i]
+        return {"params": params, "_params": rows.copy(), "reference_name": names, "_reference_name": rows.copy()}
