@@ -33,6 +33,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 FAMILIES = ("step", "sine", "irregular", "random")
 FIXED = ("step_fixed", "sine_fixed", "irregular_fixed", "chirp")
@@ -109,14 +110,31 @@ def random_steps_and_segments(t: np.ndarray, centre: np.ndarray, half_range: np.
         starts.append(starts[-1] + rng.uniform(*segment))
         levels.append(rng.uniform(-1.0, 1.0, len(centre)))
         smooth.append(bool(rng.integers(2)))
-    starts_a, levels_a = np.array(starts), np.array(levels)
-    k = np.searchsorted(starts_a, t, side="right") - 1
-    seg_len = starts_a[k + 1] - starts_a[k]
-    w = np.clip((t - starts_a[k]) / (0.5 * seg_len), 0.0, 1.0)
-    w = np.where(np.array(smooth)[k], 0.5 - 0.5 * np.cos(np.pi * w), 1.0)
-    prev = levels_a[np.maximum(k - 1, 0)]
-    unit = prev + w[:, None] * (levels_a[k] - prev)
-    return centre + half_range * unit
+    return _hold_and_ramp(np.asarray(t, float), np.array(starts), np.array(levels), np.array(smooth), centre,
+                          half_range)
+
+
+@njit(cache=True)
+def _hold_and_ramp(t, starts, levels, smooth, centre, half_range):
+    """The table of ``random_steps_and_segments`` from its draws, compiled (a reset's largest cost otherwise):
+    at time t in segment k (starts[k] <= t < starts[k + 1]) the level moves from segment k - 1's to segment
+    k's by the weight w = clip((t - starts[k]) / (half the segment), 0, 1), eased by a half-cosine where
+    ``smooth[k]``, else 1 (a jump). The arithmetic of the numpy version it replaced, in its order (equal bit for
+    bit, tests/test_references.py)."""
+    n, ny = t.shape[0], levels.shape[1]
+    out = np.empty((n, ny))
+    k = 0
+    for i in range(n):
+        ti = t[i]
+        while starts[k + 1] <= ti:  # the last start lies beyond the last time
+            k += 1
+        w = min(max((ti - starts[k]) / (0.5 * (starts[k + 1] - starts[k])), 0.0), 1.0)
+        w = 0.5 - 0.5 * np.cos(np.pi * w) if smooth[k] else 1.0
+        kp = max(k - 1, 0)
+        for j in range(ny):
+            prev = levels[kp, j]
+            out[i, j] = centre[j] + half_range[j] * (prev + w * (levels[k, j] - prev))
+    return out
 
 
 def build_reference(reference: ReferenceSpec, t: np.ndarray, profile: ReferenceProfile,

@@ -1,8 +1,8 @@
 """Speed benchmarks: env steps/s (against Gymnasium's Pendulum-v1 in the same run) and agent act() times.
 
-    python scripts/benchmark.py [--only envs|agents|cold|training|executors] [--steps 20000] [--repeats 5]
-                                [--json out.json]
+    python scripts/benchmark.py [--only PART [PART ...]] [--steps 20000] [--repeats 5] [--json out.json]
 
+PART: envs, vector, ppo, ppo-curves, agents, qp, cold, training, executors (all but ppo-curves by default).
 Envs: each is stepped through ``gym.make`` with a fixed action and reset when an episode ends (resets
 count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: every MPC/PID agent with
 its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular_fixed"
@@ -16,6 +16,12 @@ Executors: episodes/s of a 540-episode sweep (PID and nMPC on the three envs, si
 1 s episodes, a 4-point mismatch sweep of nMPC) on the local executor with 1 and 2 workers and on a local
 Ray cluster with 2 CPUs (wall time from ray.init, which is reported apart with the shutdown: Ray's fixed
 overhead); each in a fresh run directory.
+Vector: the native batch (``gym.make_vec(id, N)``, N = 256 and 1024) against ``gym.make_vec(id, 256,
+vectorization_mode="sync")``, env-steps/s under the same pre-drawn random actions (and Gymnasium's own
+``benchmark_vector_step``), the pendulum against a bare compiled batched RK4 step of the same plant (the
+limit line), and the traced peak memory of 4096 envs with preview 50. PPO: SB3 PPO training env-steps/s on
+the arm with 32 and 256 envs, native batch against DummyVecEnv over single envs, same settings. PPO curves:
+PPO through ``train()`` on the arm, native vs DummyVecEnv, 3 seeds (``--curve-steps``), validation curves.
 """
 
 from __future__ import annotations
@@ -57,6 +63,7 @@ PPO_ROLLOUT = 8192
 # 0.1 / 0.1 / 0.2 at N = 30 (issue 12); nlmpc (IPOPT) has no target
 AGENT_TARGETS_MS = {"nmpc": (0.1, 0.1, 0.2), "snmpc": (0.1, 0.1, 0.2), "pidnmpc": (0.03, 0.03, 0.03),
                     "rti": (0.4, 0.4, 1.0), "gnmpc": (0.1, 0.1, 0.2)}
+PARTS = ("envs", "vector", "ppo", "ppo-curves", "agents", "qp", "cold", "training", "executors")
 BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "rti", "nlmpc")
 
 
@@ -299,6 +306,50 @@ def bench_ppo(steps: int) -> dict:
     return rows
 
 
+def bench_ppo_curves(steps: int, seeds: tuple[int, ...] = (0, 1, 2)) -> dict:
+    """PPO through ``train()`` on the arm with the native batch and with DummyVecEnv (same seeds and settings,
+    32 envs): the validation curves (every 20k steps) and the wall time; the arm's single envs step Pinocchio,
+    the batch its compiled closed form, so the two paths differ by round-off and then by chaos."""
+    import tempfile
+
+    from agents.rl import train
+
+    hp = {**PPO_BENCH, "n_steps": PPO_ROLLOUT // 32, "use_sde": False}
+    out: dict = {"env_id": "nmpc_gym/TwoLinkArm-v0", "n_envs": 32, "steps": steps, "hyperparameters": hp,
+                 "reward": "rate", "runs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for vec_env in ("native", "dummy"):
+            for seed in seeds:
+                meta = train(out["env_id"], algo="ppo", steps=steps, seed=seed, n_envs=32, eval_freq=20_000,
+                             out=Path(tmp) / f"{vec_env}{seed}", hyperparameters=hp, reward="rate", vec_env=vec_env)
+                out["runs"][f"{vec_env} seed {seed}"] = {
+                    "timesteps": meta["validation_timesteps"], "score": meta["validation_score"],
+                    "train_wall_s": meta["train_wall_s"], "steps_per_s": meta["steps_per_s"]}
+    return out
+
+
+def ppo_curves_figure(curves: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for label, run in curves["runs"].items():
+        ax.plot(run["timesteps"], run["score"], ls="-" if label.startswith("native") else "--", marker="o", ms=3,
+                color=f"C{label.split()[-1]}", label=f"{label} ({run['steps_per_s']:.0f} steps/s)")
+    ax.set_yscale("log")
+    ax.set_xlabel("training env steps")
+    ax.set_ylabel("validation RMSE / PID's (geo. mean)")
+    ax.set_title("PPO on the arm, 32 envs: native batch (solid) vs DummyVecEnv (dashed)", fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take longer (issue 8)
 # the numba-compiled agents and SAC; rti/nlmpc compile nothing at act time (CasADi builds its solver at
 # construction) and their solve times alone exceed 1 ms on the arm (see the agents part)
@@ -452,14 +503,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
     parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
-    parser.add_argument("--only", choices=("envs", "vector", "ppo", "agents", "qp", "cold", "training", "executors"),
-                        default=None,
-                        help="run one part only")
+    parser.add_argument("--only", nargs="+", choices=PARTS, default=None, help="run these parts only")
     parser.add_argument("--cold-child", default=None, help=argparse.SUPPRESS)  # internal: one cold-start process
     parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
     parser.add_argument("--vector-seconds", type=float, default=3.0,
                         help="seconds per batched-env timing (default 3)")
     parser.add_argument("--ppo-steps", type=int, default=65536, help="PPO steps per training timing (default 65536)")
+    parser.add_argument("--curve-steps", type=int, default=200_000,
+                        help="PPO steps per learning curve of --only ppo-curves (default 200000)")
+    parser.add_argument("--figure", type=Path, default=None, help="with ppo-curves: write the curves' figure here")
     parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
     if args.cold_child is not None:
@@ -467,16 +519,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
         parser.error("--steps, --repeats and --episodes must be >= 1")
+    def want(part: str) -> bool:
+        return args.only is None and part != "ppo-curves" or args.only is not None and part in args.only
+
     results: dict = {"versions": versions(), "git": git_commit(), "machine": platform.platform(),
                      "argv": sys.argv[1:]}
-    if args.only in (None, "envs"):
+    if want("envs"):
         results["envs"] = bench_envs(args.steps, args.repeats)
         print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")
         for env_id, row in results["envs"].items():
             target = f">={row['target_ratio']:.2f}" if "target_ratio" in row else ""
             flag = "" if row.get("ok", True) else "  BELOW TARGET"
             print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
-    if args.only in (None, "vector"):
+    if want("vector"):
         results["vector"] = rows = bench_vector(args.vector_seconds)
         print(f"\n{'batched env (benchmark_vector_step)':34s} {'sync 256':>10s} " +
               " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES) + f"  target >={VECTOR_TARGET:.0f}x")
@@ -492,13 +547,13 @@ def main(argv: list[str] | None = None) -> int:
         mem = rows["memory"]
         print(f"memory of {mem['n_envs']} envs, preview 50 (traced peak): " + ", ".join(
             f"{k.split('/')[1]} {v:.0f} MB" for k, v in mem["peak_mb"].items()) + f" (limit {MEMORY_LIMIT_MB:.0f} MB)")
-    if args.only in (None, "ppo"):
+    if want("ppo"):
         results["ppo"] = bench_ppo(args.ppo_steps)
         print(f"\n{'SB3 PPO (arm, 1 thread)':34s} {'native/s':>10s} {'dummy/s':>10s} {'ratio':>7s}")
         for key, row in results["ppo"].items():
             print(f"{key:34s} {row['native_steps_per_s']:10.0f} {row['dummy_steps_per_s']:10.0f} {row['ratio']:7.2f}"
                   + ("" if row["ok"] else "  BELOW TARGET"))
-    if args.only in (None, "agents"):
+    if want("agents"):
         results["agents"] = bench_agents(args.episodes)
         print(f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s} {'>1 ms':>6s} "
               f"{'probe max':>9s} {'probe >1 ms':>11s}")
@@ -512,13 +567,13 @@ def main(argv: list[str] | None = None) -> int:
             ratio = rows[f"rti {env}"]["p50_ms"] / rows[f"gnmpc {env}"]["p50_ms"]
             results.setdefault("rti_over_gnmpc_p50", {})[env] = ratio
             print(f"rti / gnmpc p50 on {env}: {ratio:.2f}x")
-    if args.only in (None, "qp"):
+    if want("qp"):
         results["qp_solvers"] = bench_qp_solvers()
         print(f"\n{'rti QP solver (arm)':20s} {'p50 ms':>8s} {'max ms':>8s} {'fallbacks':>10s} {'nRMSE':>8s}")
         for solver, row in results["qp_solvers"].items():
             print(f"{solver:20s} {row['p50_ms']:8.3f} {row['max_ms']:8.2f} {row['fallbacks']:5d}/{row['steps']:<4d} "
                   f"{row['nrmse']:8.4f}{'  terminated' if row['terminated'] else ''}")
-    if args.only in (None, "cold"):
+    if want("cold"):
         jitter = results["machine_jitter"] = machine_jitter()
         print(f"\nmachine: a fixed {jitter['p50_ms']:.3f} ms workload x {jitter['samples']}: p99.9 "
               f"{jitter['p999_ms']:.3f} ms, max {jitter['max_ms']:.2f} ms, {jitter['over_1ms']} above 1 ms")
@@ -529,7 +584,7 @@ def main(argv: list[str] | None = None) -> int:
             flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
             print(f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} {row['worst_at_step']:8d} "
                   f"{row['acts_over_limit']:11d} {row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}")
-    if args.only in (None, "training"):
+    if want("training"):
         results["rl_act"] = rl_act_times(args.episodes)
         for key, row in results["rl_act"].items():
             print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f}")  # no target
@@ -537,7 +592,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{'SAC training on':34s} {'steps/s':>10s} {'ratio':>7s} {'env share':>10s}")
         for env_id, row in results["training"].items():
             print(f"{env_id:34s} {row['train_steps_per_s']:10.1f} {row['ratio']:7.2f} {row['env_share']:10.2%}")
-    if args.only in (None, "executors"):
+    if want("executors"):
         results["executors"] = bench_executors()
         print(f"\n{'executor (' + str(results['executors']['episodes']) + ' episodes)':34s} {'wall s':>8s} "
               f"{'episodes/s':>11s}")
@@ -546,6 +601,13 @@ def main(argv: list[str] | None = None) -> int:
                 extra = (f"  (Ray start {row['ray_init_s']:.1f} s, shutdown {row['ray_shutdown_s']:.1f} s)"
                          if "ray_init_s" in row else "")
                 print(f"{label:34s} {row['wall_s']:8.1f} {row['episodes_per_s']:11.1f}{extra}")
+    if want("ppo-curves"):
+        results["ppo_curves"] = curves = bench_ppo_curves(args.curve_steps)
+        for label, run in curves["runs"].items():
+            print(f"{label:18s} {run['steps_per_s']:8.0f} steps/s  validation " +
+                  " ".join(f"{s:.3f}" for s in run["score"]))
+        if args.figure is not None:
+            ppo_curves_figure(curves, args.figure)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

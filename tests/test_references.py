@@ -127,3 +127,33 @@ def test_chirp_sweeps_from_f0_to_three_times_the_sine_frequency():
     expected = CHIRP_START + (CHIRP_END * 0.5 - CHIRP_START) * np.minimum(mid, CHIRP_TIME) / CHIRP_TIME
     np.testing.assert_allclose(freq[mid > 1.0], expected[mid > 1.0], rtol=0.05)
     assert freq[-1] == pytest.approx(1.5, rel=0.02)  # held at f1 after T
+
+
+def _numpy_random_steps_and_segments(t, centre, half_range, rng, segment=(0.5, 2.0)):
+    """The numpy implementation the compiled table replaced (the independent reference of the next test)."""
+    T = float(t[-1]) if len(t) else 0.0
+    starts, levels, smooth = [0.0], [rng.uniform(-1.0, 1.0, len(centre))], [False]
+    while starts[-1] <= T:
+        starts.append(starts[-1] + rng.uniform(*segment))
+        levels.append(rng.uniform(-1.0, 1.0, len(centre)))
+        smooth.append(bool(rng.integers(2)))
+    starts_a, levels_a = np.array(starts), np.array(levels)
+    k = np.searchsorted(starts_a, t, side="right") - 1
+    seg_len = starts_a[k + 1] - starts_a[k]
+    w = np.clip((t - starts_a[k]) / (0.5 * seg_len), 0.0, 1.0)
+    w = np.where(np.array(smooth)[k], 0.5 - 0.5 * np.cos(np.pi * w), 1.0)
+    prev = levels_a[np.maximum(k - 1, 0)]
+    unit = prev + w[:, None] * (levels_a[k] - prev)
+    return centre + half_range * unit
+
+
+def test_compiled_random_family_equals_the_numpy_version_bit_for_bit():
+    from nmpc_gym.references import random_steps_and_segments
+
+    for ny, dt in ((1, 0.01), (2, 0.01), (2, 0.003)):
+        t = dt * np.arange(int(6.5 / dt))
+        centre, half = np.linspace(-0.5, 0.5, ny), np.linspace(0.5, 1.0, ny)
+        for seed in range(300):
+            a = random_steps_and_segments(t, centre, half, np.random.default_rng(seed))
+            b = _numpy_random_steps_and_segments(t, centre, half, np.random.default_rng(seed))
+            assert np.array_equal(a, b), (ny, dt, seed)

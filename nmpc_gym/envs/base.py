@@ -16,7 +16,7 @@ from nmpc_gym import validation
 from nmpc_gym.dynamics import Model, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
 from nmpc_gym.plants.base import Plant, PlantParams
-from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference
+from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference, random_steps_and_segments
 
 DYNAMICS = (None, "truth", "compiled")  # None: the plant of truth (single env) / its compiled counterpart (batch)
 MAX_SAMPLES = 10_000_000  # longest reference table an env tabulates (duration / dt + preview + 1)
@@ -188,6 +188,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         _stage(self._x, np.zeros(nu), np.zeros(2 * ny), 1, self._out, self._output_w, self._input_w, self._x_limit)
         _saturate(np.zeros(nu), u_max)
         self._plant.step(self._x, np.zeros(nu))
+        random_steps_and_segments(np.zeros(2), np.zeros(ny), np.ones(ny), np.random.default_rng(0))  # its table too
 
     # -- plant-specific hooks ---------------------------------------------------------------------
     def _make_plant(self, dt: float | None = None, substeps: int | None = None) -> Any:
