@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: setup demo test test-slow benchmark train-rl results yardstick clean
+.PHONY: setup demo test test-slow benchmark benchmark-vector train-rl results yardstick clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,11 @@ test-slow: setup
 
 benchmark: setup
 	$(PY) scripts/benchmark.py
+
+# The batched envs and SB3 on them (docs/benchmark_vector.json, docs/ppo_native_vs_dummy.png; about 15 min)
+benchmark-vector: setup
+	$(PY) scripts/benchmark.py --only envs vector ppo ppo-curves --figure docs/ppo_native_vs_dummy.png \
+	    --json docs/benchmark_vector.json
 
 # Retrain the shipped SAC models (240k steps, 27-31 min per env on one core; two run side by side). The arm's
 # shipped model uses the input-rate training reward and lr 1e-3 (chosen on validation; README, RL baseline).

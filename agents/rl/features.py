@@ -100,6 +100,7 @@ class FeatureTracker:
         self.n = validation.integer("n", n, minimum=1)
         self.integral = np.zeros((self.n, task.ny))
         self.last_action = np.zeros((self.n, task.nu))
+        self._stream0 = None if self.n == 1 else np.zeros(1, dtype=np.int64)  # the rows of stream 0
 
     def reset(self, rows: np.ndarray | None = None) -> None:
         """Start new episodes in every stream (or in the streams ``rows``, indices or a bool mask)."""
@@ -110,10 +111,10 @@ class FeatureTracker:
     def features(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         """Features of stream 0 at this step from its state x and preview (preview + 1, ny) (advances the
         integral by this step's error)."""
-        return self.batch_features(x[None], r_preview[None], np.zeros(1, dtype=np.int64))[0]
+        return self.batch_features(x[None], r_preview[None], self._stream0)[0]
 
     def record(self, action: np.ndarray) -> None:
-        self.batch_record(np.asarray(action, float).reshape(1, -1), np.zeros(1, dtype=np.int64))
+        self.batch_record(np.asarray(action, float).reshape(1, -1), self._stream0)
 
     def batch_features(self, X: np.ndarray, R: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Features (len(X), dim) of the streams ``rows`` (default: all n, in order) from their states X
