@@ -335,13 +335,16 @@ def ppo_curves_figure(curves: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    for label, run in curves["runs"].items():
+    runs = curves["runs"]
+    same = all(runs[k]["score"] == runs[k.replace("native", "dummy")]["score"] for k in runs if k.startswith("native"))
+    for label, run in runs.items():
         ax.plot(run["timesteps"], run["score"], ls="-" if label.startswith("native") else "--", marker="o", ms=3,
-                color=f"C{label.split()[-1]}", label=f"{label} ({run['steps_per_s']:.0f} steps/s)")
+                color=f"C{label.split()[-1]}", label=f"{label} ({run['steps_per_s']:.0f} steps/s with validation)")
     ax.set_yscale("log")
     ax.set_xlabel("training env steps")
     ax.set_ylabel("validation RMSE / PID's (geo. mean)")
-    ax.set_title("PPO on the arm, 32 envs: native batch (solid) vs DummyVecEnv (dashed)", fontsize=9)
+    ax.set_title("PPO on the arm, 32 envs: native batch (solid) vs DummyVecEnv (dashed)"
+                 + (": equal scores" if same else ""), fontsize=9)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()
