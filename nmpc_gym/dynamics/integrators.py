@@ -419,9 +419,7 @@ def observe_row(i, X, Z, sigma, noisy, x_limit, ref, k, out_idx, obs, y):
         obs[i, j] = v
     for j in range(ny):
         y[i, j] = obs[i, out_idx[j]]
-    base = k * ny - nx
-    for j in range(nx, obs.shape[1]):
-        obs[i, j] = ref[i, base + j]
+    obs[i, nx:] = ref[i, k * ny:k * ny + obs.shape[1] - nx]
 
 
 def observe_rows(rows, X, Z, sigma, noisy, x_limit, ref, K, out_idx, obs, y):
