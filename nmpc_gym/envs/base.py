@@ -158,6 +158,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
+        self._t = self.dt * np.arange(self.n_steps + preview + 1)  # the reference table's sample times
         self.reference = reference
         self.reference_name: str | None = reference if isinstance(reference, str) else None
         self._mixture: tuple[tuple[str, ...], np.ndarray] | None = None
@@ -209,12 +210,6 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         """The named references this env accepts."""
         return BASE_REFERENCES + tuple(self._paths)
 
-    def _times(self) -> np.ndarray:
-        """The reference table's sample times (computed once: every reset samples the same times)."""
-        if getattr(self, "_t", None) is None:
-            self._t = self.dt * np.arange(self.n_steps + self.task.preview + 1)
-        return self._t
-
     @staticmethod
     def _check_randomize(plant: Plant, params: PlantParams,
                          randomize: Mapping[str, tuple[float, float]] | None) -> dict[str, tuple[float, float]]:
@@ -263,7 +258,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"unknown reference {reference!r}; valid names: {list(self.reference_names)}, "
                                  "a {name: weight} mixture, a callable r(t), or an array of samples")
             return None
-        r = build_reference(reference, self._times(), self.plant.references, np.random.default_rng(0), self._paths)
+        r = build_reference(reference, self._t, self.plant.references, np.random.default_rng(0), self._paths)
         self._check_reference_limits(r)
         return r
 
@@ -316,7 +311,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._fixed_ref is not None:
             r = self._fixed_ref
         else:
-            r = build_reference(reference, self._times(), self.plant.references, rng, self._paths)
+            r = build_reference(reference, self._t, self.plant.references, rng, self._paths)
             self._check_reference_limits(r)
         params = self.params if not self.randomize else self.nominal_params
         if self.randomize:  # the true plant, drawn last: a seed gives the same x0 and reference with or without

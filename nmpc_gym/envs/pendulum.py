@@ -40,7 +40,8 @@ class InvertedPendulumEnv(TrackingEnv):
     "irregular"; the fixed "step_fixed", "sine_fixed", "irregular_fixed"; a mixture; a callable r(t) or an
     array), ``preview`` (50), ``dt`` (0.01 s), ``substeps`` (2), ``duration`` (6 s),
     ``initial_state_range``, ``measurement_noise`` (std per state), ``input_disturbance`` (N m, added
-    from ``disturbance_start``), ``render_mode`` ("rgb_array" or "human").
+    from ``disturbance_start``), ``latency`` (s), ``randomize``, ``dynamics`` (None: the plant of truth;
+    "compiled": the compiled model, what the batched env steps), ``render_mode`` ("rgb_array" or "human").
     Fixed references: step 0 -> 0.5 rad at 0.2 s; sine 0.5 sin(2 pi 0.5 t); irregular with A = 0.5; the
     families draw sizes, times, frequencies and phases around them (``nmpc_gym.references``).
 

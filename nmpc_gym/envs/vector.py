@@ -127,6 +127,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._all = np.ones(n, dtype=np.bool_)
         self._started = np.zeros(n, dtype=np.bool_)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
+        self._all_started = False
         self._rngs: list[np.random.Generator | None] = [None] * n
         self._u_max, self._x_limit = task.u_max, proto._x_limit
         self._dist = proto.input_disturbance if proto._disturbed else np.zeros(task.nu)
@@ -193,34 +194,35 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     def step(self, actions: np.ndarray):
         """One period of every env (see the class docstring for autoreset)."""
         self._check_open()
-        if not self._started.all():
+        if not self._all_started:
             raise gym.error.ResetNeeded(f"envs {np.flatnonzero(~self._started)[:10].tolist()} were never reset: "
                                         "call reset() before step()")
         U = self._check_actions(actions)
         mode = self.autoreset_mode
         resetting = self._needs_reset.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
-        if mode == AutoresetMode.DISABLED and self._needs_reset.any():
+        if mode == AutoresetMode.DISABLED and np.count_nonzero(self._needs_reset):
             raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._needs_reset)[:10].tolist()} have ended; with "
                                         "autoreset_mode='disabled' reset them with reset(options={'reset_mask': mask})")
+        any_resetting = np.count_nonzero(resetting) > 0
         self._step_rows(U, ~resetting)
         rewards = -self._cost
         terminated, truncated = self._div.copy(), self._trunc.copy()
-        if resetting.any():  # not stepped: reward 0, not ended
+        if any_resetting:  # not stepped: reward 0, not ended
             rewards[resetting], terminated[resetting], truncated[resetting] = 0.0, False, False
         done = terminated | truncated
         infos: dict[str, Any] = {}
-        if mode == AutoresetMode.SAME_STEP and done.any():
+        if mode == AutoresetMode.SAME_STEP and np.count_nonzero(done):
             rows = np.flatnonzero(done)
             for i in rows:
                 final = {"final_obs": self._obs[i].copy(), "final_info": self._env_info(i, reset=False)}
                 infos = self._add_info(infos, final, int(i))
-            resetting = done
-        if resetting.any():
+            resetting, any_resetting = done, True
+        if any_resetting:
             self._reset_rows(np.flatnonzero(resetting), None, None)
             self._observe(resetting)
         self._needs_reset = done if mode != AutoresetMode.SAME_STEP else np.zeros(self.num_envs, bool)
         infos.update(self._step_infos())
-        if resetting.any():
+        if any_resetting:
             infos.update(self._reset_extras(resetting))
         return self._obs, rewards, terminated, truncated, infos
 
@@ -278,7 +280,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         if U.shape != shape:
             raise ValueError(f"actions must have shape {shape} (num_envs, inputs {inputs}), got shape {U.shape}")
         U = np.ascontiguousarray(U, dtype=np.float64)
-        if not np.isfinite(U).all():
+        if np.count_nonzero(np.isfinite(U)) != U.size:
             bad = np.flatnonzero(~np.isfinite(U).all(axis=1))
             raise ValueError(f"actions must be finite; env {int(bad[0])} got {U[bad[0]].tolist()} "
                              f"({len(bad)} env(s) with non-finite actions: {bad[:10].tolist()})")
@@ -301,8 +303,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         """New arrays for what the next call returns (observations, outputs, cost and flags)."""
         n = self.num_envs
         self._obs, self._y = np.empty((n, self.task.obs_dim)), np.empty((n, self.task.ny))
-        self._cost, self._sat = np.zeros(n), np.zeros(n, dtype=np.bool_)
-        self._div, self._trunc = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
+        # every row a call returns is written: by the kernel (stepped envs) or by _reset_rows (reset ones)
+        self._cost, self._sat = np.empty(n), np.empty(n, dtype=np.bool_)
+        self._div, self._trunc = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
 
     def _observe(self, rows: np.ndarray) -> None:
         """(Re)build the observations of the envs of the bool mask ``rows`` from their state and last noise."""
@@ -327,6 +330,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
                 self._Z[i] = rng.standard_normal(self.task.nx)
         self._cost[rows], self._sat[rows], self._div[rows], self._trunc[rows] = 0.0, False, False, False
         self._started[rows] = True
+        self._all_started = bool(self._started.all())
 
     def _env_info(self, i: int, reset: bool) -> dict[str, Any]:
         """Env i's info as the single env gives it (reset or step)."""
@@ -344,17 +348,16 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         nx, ny = self.task.nx, self.task.ny
         infos = {"state": self._X.copy(), "output": self._y, "reference": self._obs[:, nx:nx + ny].copy(),
                  "time": self._K * self.dt, "stage_cost": self._cost, "saturated": self._sat, "diverged": self._div}
-        mask = np.ones(self.num_envs, dtype=np.bool_)
-        infos.update({f"_{key}": mask.copy() for key in list(infos)})
+        infos.update({f"_{key}": self._all.copy() for key in list(infos)})
         return infos
 
     def _reset_extras(self, rows: np.ndarray) -> dict[str, Any]:
         """The reset-only infos ("params", "reference_name") of the envs of the bool mask ``rows``, as
         ``VectorEnv._add_info`` builds them (zeros / None and False masks elsewhere)."""
+        values = np.where(rows[:, None], self._P, 0.0).T.copy()  # one contiguous row per field
         params: dict[str, Any] = {}
         for j, name in enumerate(self.single_env.plant.params_type.field_names()):
-            params[name] = np.where(rows, self._P[:, j], 0.0)
-            params[f"_{name}"] = rows.copy()
+            params[name], params[f"_{name}"] = values[j], rows.copy()
         names = np.full(self.num_envs, None, dtype=object)
         for i in np.flatnonzero(rows):
             names[i] = self._names[i]
