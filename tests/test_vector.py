@@ -233,3 +233,22 @@ def test_bad_steps_and_seeds():
         env.step(np.zeros((3, 2), dtype=complex))
     with pytest.raises(ValueError, match="reset_mask"):
         env.reset(options={"reset_mask": np.zeros(3, dtype=bool)})
+
+
+def test_gymnasium_vector_wrappers():
+    """Gymnasium's own vector wrappers run on the batch and give what they give on SyncVectorEnv."""
+    from gymnasium.wrappers.vector import DictInfoToList, NormalizeObservation, RecordEpisodeStatistics
+
+    kw = {"duration": 0.2, "reference": "step"}
+    outs = []
+    for mode in ("vector_entry_point", "sync"):
+        env = gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=3, vectorization_mode=mode, **kw)
+        env = DictInfoToList(RecordEpisodeStatistics(NormalizeObservation(env)))
+        out = [env.reset(seed=2)]
+        out += [env.step(a) for a in actions(env, 45)]
+        for *_, infos in out[1:]:
+            for info in infos:
+                info.get("episode", {}).pop("t", None)  # the episode's wall time
+        outs.append(out)
+    assert data_equivalence(outs[0], outs[1], exact=True)
+    assert any("episode" in info for *_, infos in outs[0][1:] for info in infos)  # episodes ended and were counted
