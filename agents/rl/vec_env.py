@@ -79,7 +79,10 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
 
     def reset(self) -> np.ndarray:
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        options = self._options[0] if any(self._options) else None
+        if any(o != self._options[0] for o in self._options):
+            raise ValueError("a native batch resets every env with the same options; got different options per env: "
+                             f"{self._options}")
+        options = self._options[0] or None
         obs, _ = self.venv.reset(seed=seeds, options=options)
         self._reset_seeds()
         self._reset_options()
