@@ -14,6 +14,7 @@ adapter (``policy``), its features and training, ``base.py`` what every agent sh
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -103,6 +104,46 @@ def horizon_options(name: str, factor: float) -> dict[str, Any]:
     return out
 
 
+# the option that sets each agent's prediction horizon [control periods]: nMPC's and PIDnMPC's N, SnMPC's Nu,
+# and the full NMPCs' N (gnmpc, rti, nlmpc)
+HORIZON_OPTION = "horizon"
+
+
+def horizon_agents() -> tuple[str, ...]:
+    """The agents whose prediction horizon the ``horizon`` sweep sets (those with a ``horizon`` option)."""
+    return tuple(n for n, e in _AGENTS.items() if e.config is not None and HORIZON_OPTION in option_defaults(e.config))
+
+
+def default_horizon(name: str) -> int | None:
+    """Agent ``name``'s default prediction horizon [control periods]; None if it has none (PID, RL, zero)."""
+    entry = _entry(name)
+    if entry.config is None:
+        return None
+    return option_defaults(entry.config).get(HORIZON_OPTION)
+
+
+def horizon_at(name: str, seconds: float, dt: float) -> dict[str, Any]:
+    """Options that give agent ``name`` a prediction horizon of ``seconds`` at the control period ``dt``.
+
+    Raises:
+        ValueError: if the agent has no horizon, or ``seconds`` is not a whole number (>= 1) of periods.
+    """
+    if default_horizon(name) is None:
+        raise ValueError(f"agent {name!r} has no prediction horizon; the horizon applies to {list(horizon_agents())}")
+    if not isinstance(seconds, (int, float)) or isinstance(seconds, bool) or not seconds > 0 or \
+            not seconds < float("inf"):
+        raise ValueError(f"a horizon is a number of seconds > 0, got {seconds!r}")
+    n = round(seconds / dt)
+    if seconds < dt * (1 - 1e-6):
+        raise ValueError(f"a horizon of {seconds:g} s is shorter than one control period (dt = {dt:g} s); valid: "
+                         f"whole multiples of dt, at least {dt:g} s")
+    if abs(n * dt - seconds) > 1e-6 * max(dt, seconds):
+        lower, upper = max(1, math.floor(seconds / dt)) * dt, max(1, math.ceil(seconds / dt)) * dt
+        raise ValueError(f"a horizon of {seconds:g} s is not a whole number (>= 1) of control periods dt = {dt:g} s; "
+                         f"valid: multiples of dt, e.g. {lower:g} or {upper:g}")
+    return {HORIZON_OPTION: int(n)}
+
+
 def task_of(env: gym.Env | TrackingTask) -> TrackingTask:
     """The task description of an nmpc_gym env (wrapped or not), or the task itself."""
     if isinstance(env, TrackingTask):
@@ -167,5 +208,6 @@ def _make_rl(name: str, env: gym.Env | TrackingTask, task: TrackingTask, options
     return RLAgent(task, name, env_id, options.get("model_path"))
 
 
-__all__ = ["AGENT_NAMES", "AgentBase", "NonlinearDMC", "horizon_options", "is_learned", "is_model_based", "make",
+__all__ = ["AGENT_NAMES", "AgentBase", "NonlinearDMC", "default_horizon", "horizon_agents", "horizon_at",
+           "horizon_options", "is_learned", "is_model_based", "make",
            "options_of", "task_of"]

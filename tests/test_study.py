@@ -152,3 +152,64 @@ def test_results_page_pipeline_in_smoke_mode(tmp_path):
     assert page.startswith("# Results (SMOKE RUN") and "## 6. The SAC targets" in page
     for name in ("frontier.png", "TwoLinkArm-v0_plant.png", "VanDerPol-v0_dt.png", "InvertedPendulum-v0_irregular.png"):
         assert (tmp_path / "docs" / "results" / name).is_file() and f"results/{name}" in page
+
+
+def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the_preview():
+    study = Study(envs=(VDP,), agents=("nmpc", "pidnmpc", "gnmpc", "pid"), references=("sine",), seeds=(0,),
+                  sweeps=(Sweep("horizon", (0.1, 0.2, 0.5, 1.0)),))
+    specs = study.specs(agents)
+    by = {(s.agent, dict(s.options).get("horizon")): s for s in specs}
+    assert ("pid", None) in by and not any(s.agent == "pid" and s.options for s in specs)  # no horizon: nominal only
+    assert ("nmpc", 20) not in by and by[("nmpc", None)] == AgentSpec("nmpc")  # 0.2 s is nMPC's default: nominal
+    assert by[("nmpc", 10)].preview is None and by[("nmpc", 50)].preview is None  # the env's 50 covers 0.5 s
+    assert by[("gnmpc", 100)].preview == 100 and by[("pidnmpc", 100)].preview == 100  # 1 s needs a longer preview
+    assert ("pidnmpc", 50) not in by and ("gnmpc", 30) not in by  # 0.3 s is not swept here: gnmpc's default stays
+    sw = study.sweeps[0]
+    for s in specs:
+        x = coordinate(s, sw, 0.123, dt=0.01)
+        if s.options:
+            assert x == pytest.approx(dict(s.options)["horizon"] * 0.01)
+        else:
+            assert x == 0.123  # the nominal point: the caller gives each agent's own default
+    assert study.nominal_horizon("gnmpc", agents) == 0.3 and study.nominal_horizon("pid", agents) is None
+    # the horizon spec's env gets the preview, and the agent its horizon
+    from nmpc_gym.evaluation.runner import EvalConfig, make_env
+
+    spec = by[("gnmpc", 100)]
+    env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), agents=(spec,)))
+    assert env.unwrapped.task.preview == 100
+    assert agents.make("gnmpc", env, **dict(spec.options)).cfg.horizon == 100
+
+
+def test_horizon_values_are_validated_with_the_valid_choices():
+    with pytest.raises(ValueError, match=r"horizon values must be > 0, got \[0.0\]"):
+        Sweep("horizon", (0.0, 0.2))
+    bad = Study(envs=(VDP,), agents=("nmpc",), references=("sine",), seeds=(0,), sweeps=(Sweep("horizon", (0.255,)),))
+    with pytest.raises(ValueError, match=r"value 0.255 for agent 'nmpc'.*not a whole number.*e.g. 0.25 or 0.26"):
+        bad.specs(agents)
+    short = Study(envs=(VDP,), agents=("nmpc",), references=("sine",), seeds=(0,), sweeps=(Sweep("horizon", (0.004,)),))
+    with pytest.raises(ValueError, match=r"shorter than one control period \(dt = 0.01 s\)"):
+        short.specs(agents)
+    none = Study(envs=(VDP,), agents=("pid", "zero"), references=("sine",), seeds=(0,),
+                 sweeps=(Sweep("horizon", (0.5,)),))
+    with pytest.raises(ValueError, match=r"needs an agent with a prediction horizon; none of \['pid', 'zero'\]"):
+        none.specs(agents)
+    with pytest.raises(ValueError, match=r"agent 'pid' has no prediction horizon; the horizon applies to \['nmpc'"):
+        agents.horizon_at("pid", 0.5, 0.01)
+    assert agents.horizon_at("snmpc", 0.5, 0.01) == {"horizon": 50} and agents.default_horizon("rti") == 30
+    assert Sweep.parse("horizon=0.1,0.3").values == (0.1, 0.3)
+
+
+def test_horizon_sweep_runs_and_reports_tails_and_compute(tmp_path):
+    out = tmp_path / "h"
+    argv = ["--envs", VDP, "--agents", "nmpc", "pid", "--references", "sine_fixed", "--seeds", "0", "1",
+            "--sweep", "horizon=0.1,0.6", "--duration", "1", "--workers", "1", "--out", str(out)]
+    assert sweep_main(argv) == 0
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert len(rows) == (2 + 2) * 2  # nominal nmpc and pid, nmpc at 0.1 s and 0.6 s (preview 60), 2 seeds
+    assert {r["agent"] for r in rows} == {"nmpc", "pid", "nmpc horizon=10", "nmpc horizon=60 preview 60"}
+    curve, = json.loads((out / "sweeps.json").read_text())[VDP]["horizon"]["curves"]  # pid has no horizon
+    assert curve["agent"] == "nmpc" and curve["x"] == [0.1, 0.2, 0.6]
+    assert len(curve["median"]) == 3 and len(curve["share_above_3x_median"]) == 3 and all(curve["ct_p50_ms"])
+    text = (out / "sweeps.md").read_text()
+    assert "### horizon: prediction horizon [s]" in text and "act() p50 [ms]" in text and "share of episodes" in text

@@ -101,28 +101,61 @@ def compute_stats(ct: np.ndarray, dt: float) -> dict[str, float]:
             "ct_max_ms": float(ct.max() * 1e3), "deadline_misses": int(np.sum(ct > dt))}
 
 
-def bootstrap_ci(values: np.ndarray, confidence: float = 0.95) -> tuple[float, float, float]:
-    """(mean, low, high): the mean and its bootstrap confidence interval (scipy, BCa, 9999 resamples).
+def iqm(values: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle half, ``scipy.stats.trim_mean(values, 0.25)`` (a quarter of
+    the values, rounded down, cut from each end); non-finite values dropped, NaN for none."""
+    from scipy.stats import trim_mean
 
-    Non-finite values are dropped; NaNs for no values; the interval collapses to the mean for one value or
-    identical values. Deterministic (the resampling generator is seeded), so a summary is reproducible.
+    a = np.asarray(values, float)
+    a = a[np.isfinite(a)]
+    return float(trim_mean(a, 0.25)) if a.size else np.nan
+
+
+def _iqm_axis(a: np.ndarray, axis: int = -1) -> np.ndarray:
+    from scipy.stats import trim_mean
+
+    return trim_mean(a, 0.25, axis=axis)
+
+
+STATISTICS = {"mean": np.mean, "median": np.median, "iqm": _iqm_axis}
+
+
+def share_above(values: np.ndarray, factor: float = 3.0) -> float:
+    """Share of the (finite) values above ``factor`` times their median: the tail a mean hides. NaN for no
+    values."""
+    a = np.asarray(values, float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return np.nan
+    return float(np.mean(a > factor * np.median(a)))
+
+
+def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = "mean") -> tuple[float, float, float]:
+    """(estimate, low, high): a statistic and its bootstrap confidence interval (scipy, BCa, 9999 resamples).
+
+    ``statistic`` is "mean" (default), "median" or "iqm" (``iqm``). Non-finite values are dropped; NaNs for
+    no values; the interval collapses to the estimate for one value or identical values. Deterministic (the
+    resampling generator is seeded), so a summary is reproducible.
     """
     from scipy.stats import bootstrap
 
+    if statistic not in STATISTICS:
+        raise ValueError(f"unknown statistic {statistic!r}; valid: {list(STATISTICS)}")
+    func = STATISTICS[statistic]
     a = np.asarray(values, float)
     a = a[np.isfinite(a)]
     if a.size == 0:
         return np.nan, np.nan, np.nan
-    mean = float(a.mean())
-    if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(mean)):
-        return mean, mean, mean
+    est = float(func(a, axis=-1))
+    if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
+        return est, est, est
     with np.errstate(all="ignore"):
         for method in ("BCa", "percentile"):  # BCa can be undefined for tiny samples
-            ci = bootstrap((a,), np.mean, confidence_level=confidence, method=method,
+            ci = bootstrap((a,), func, confidence_level=confidence, method=method,
                            rng=np.random.default_rng(0)).confidence_interval
             if np.isfinite(ci.low) and np.isfinite(ci.high):
-                return mean, float(ci.low), float(ci.high)
-    return mean, float(a.min()), float(a.max())
+                return est, float(ci.low), float(ci.high)
+    return est, float(a.min()), float(a.max())
 
 
 OFFSET_WINDOW = 1.0  # [s] the steady offset of a step is the mean error over the episode's last second

@@ -67,6 +67,9 @@ class AgentSpec:
             come from ``options`` (the sweep fills them in, see ``agents.horizon_options``).
         latency: "0", "fixed:T" or "measured" for this spec; None: the run's ``EvalConfig.latency``.
         label: display name; default derived from the fields.
+        preview: the env's reference preview [samples]; None: the env's (the horizon sweep sets it where an
+            agent's horizon is longer than the env's preview). Left out of the spec's JSON when None, so
+            specs written before this field existed read and name the same.
     """
 
     agent: str
@@ -79,6 +82,7 @@ class AgentSpec:
     dt: float | None = None
     latency: str | None = None
     label: str | None = None
+    preview: int | None = None
 
     @property
     def name(self) -> str:
@@ -96,7 +100,17 @@ class AgentSpec:
             parts.append(f"dist {self.input_disturbance:g}")
         if self.measurement_noise:
             parts.append(f"noise {self.measurement_noise:g}")
+        if self.preview is not None:
+            parts.append(f"preview {self.preview}")
         return " ".join(parts)
+
+
+def spec_dict(spec: AgentSpec) -> dict[str, Any]:
+    """The spec as a dict for JSON, ``preview`` left out when None (the JSON of specs before that field)."""
+    d = dataclasses.asdict(spec)
+    if d["preview"] is None:
+        del d["preview"]
+    return d
 
 
 @dataclass(frozen=True)
@@ -113,7 +127,7 @@ class EvalConfig:
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d["agents"] = [dict(dataclasses.asdict(a), options=[list(o) for o in a.options]) for a in self.agents]
+        d["agents"] = [dict(spec_dict(a), options=[list(o) for o in a.options]) for a in self.agents]
         return json.loads(json.dumps(d))
 
     def jobs(self) -> list[tuple[str, str, int, AgentSpec]]:
@@ -210,6 +224,8 @@ def make_env(env_id: str, reference: str, spec: AgentSpec, config: EvalConfig) -
             raise ValueError(f"dt must be a number > 0 (seconds), got {spec.dt!r}")
         kwargs.update(dt=dt, preview=max(1, round(nominal.task.preview * nominal.dt / dt)),
                       substeps=max(1, int(np.ceil(nominal.task.substeps * dt / nominal.dt - 1e-9))))
+    if spec.preview is not None:
+        kwargs["preview"] = int(spec.preview)
     return gym.make(env_id, **kwargs)
 
 
@@ -225,7 +241,7 @@ def model_params(env: gym.Env, spec: AgentSpec) -> Any:
 def _row(job: tuple[str, str, int, AgentSpec]) -> dict[str, Any]:
     env_id, reference, seed, spec = job
     return {"agent": spec.name, "env": env_id, "reference": reference, "seed": seed,
-            "spec": json.dumps(dataclasses.asdict(spec), default=list), "failed": False, "error": ""}
+            "spec": json.dumps(spec_dict(spec), default=list), "failed": False, "error": ""}
 
 
 def run_job(job: tuple[str, str, int, AgentSpec], config: EvalConfig,

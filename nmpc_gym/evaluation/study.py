@@ -10,6 +10,12 @@ with the full set of envs x references x seeds. Variables:
   mismatch, so this is the axis on which they compare);
 - ``dt``: the control period [s], with horizons constant in seconds (``agents.horizon_options``), the
   env's preview constant in seconds; RL policies are trained for one period and are left out;
+- ``horizon``: the prediction horizon [s], mapped to each agent's own option in control periods of the
+  envs' nominal period (``agents.horizon_at``: nMPC's and PIDnMPC's N, SnMPC's Nu, the full NMPCs' N); every
+  value must be a whole number of periods. Each agent's nominal point is its own default horizon; where a
+  horizon is longer than the env's reference preview the preview is lengthened to cover it (every agent
+  sees the reference over its whole horizon). Agents without a horizon (PID, RL) run at the nominal point
+  only and are drawn flat;
 - ``noise`` (measurement noise std), ``disturbance`` (constant input disturbance), ``latency`` [s]
   (``fixed:T``).
 
@@ -47,11 +53,14 @@ import numpy as np
 from nmpc_gym.evaluation.report import number
 from nmpc_gym.evaluation.runner import ID_COLUMNS, AgentSpec, EvalConfig, parse_latency, spec_from_json, tracking_env
 
-VARIABLES = ("mismatch", "plant", "dt", "noise", "disturbance", "latency")
+VARIABLES = ("mismatch", "plant", "dt", "horizon", "noise", "disturbance", "latency")
 FACTOR_VARIABLES = ("mismatch", "plant")
 UNITS = {"mismatch": "model factor", "plant": "true-plant factor", "dt": "control period [s]",
+         "horizon": "prediction horizon [s]",
          "noise": "measurement noise std", "disturbance": "input disturbance", "latency": "latency [s]"}
-NOMINAL = {"mismatch": 1.0, "plant": 1.0, "noise": 0.0, "disturbance": 0.0}  # dt: the env's; latency: the study's
+NOMINAL = {"mismatch": 1.0, "plant": 1.0, "noise": 0.0, "disturbance": 0.0}  # dt: the env's; latency: the study's;
+# horizon: each agent's own default (``AgentCatalog.default_horizon``)
+POSITIVE_VARIABLES = (*FACTOR_VARIABLES, "dt", "horizon")
 
 
 class AgentCatalog(Protocol):
@@ -62,6 +71,10 @@ class AgentCatalog(Protocol):
     def is_learned(self, name: str) -> bool: ...
 
     def horizon_options(self, name: str, factor: float) -> dict[str, Any]: ...
+
+    def default_horizon(self, name: str) -> int | None: ...
+
+    def horizon_at(self, name: str, seconds: float, dt: float) -> dict[str, Any]: ...
 
 
 def parse_values(variable: str, values: Any) -> tuple[float, ...]:
@@ -106,9 +119,9 @@ class Sweep:
         object.__setattr__(self, "values", parse_values(self.variable, self.values))
         if self.field is not None and self.variable not in FACTOR_VARIABLES:
             raise ValueError(f"field= applies to {list(FACTOR_VARIABLES)}, not {self.variable!r}")
-        bad = [v for v in self.values if (v <= 0 if self.variable in (*FACTOR_VARIABLES, "dt") else v < 0)]
+        bad = [v for v in self.values if (v <= 0 if self.variable in POSITIVE_VARIABLES else v < 0)]
         if bad:
-            bound = "> 0" if self.variable in (*FACTOR_VARIABLES, "dt") else ">= 0"
+            bound = "> 0" if self.variable in POSITIVE_VARIABLES else ">= 0"
             raise ValueError(f"{self.variable} values must be {bound}, got {bad}")
 
     @property
@@ -173,6 +186,9 @@ class Study:
         """Every agent at the nominal point, then each sweep's other points (see the module docstring)."""
         out = [AgentSpec(a) for a in self.agents]
         for sw in self.sweeps:
+            if sw.variable == "horizon" and not any(catalog.default_horizon(a) is not None for a in self.agents):
+                raise ValueError(f"a horizon sweep needs an agent with a prediction horizon; none of "
+                                 f"{list(self.agents)} has one")
             for agent in self.agents:
                 for v in sw.values:
                     spec = self._spec(sw, agent, v, catalog)
@@ -186,6 +202,8 @@ class Study:
             if catalog.is_learned(agent) or math.isclose(v, dt0):
                 return None
             return AgentSpec(agent, options=tuple(sorted(catalog.horizon_options(agent, dt0 / v).items())), dt=v)
+        if sw.variable == "horizon":
+            return self._horizon_spec(agent, v, catalog)
         if v == self.nominal(sw.variable):
             return None
         if sw.variable == "mismatch":
@@ -197,6 +215,24 @@ class Study:
         if sw.variable == "disturbance":
             return AgentSpec(agent, input_disturbance=v)
         return AgentSpec(agent, latency=f"fixed:{v:g}")
+
+    def _horizon_spec(self, agent: str, seconds: float, catalog: AgentCatalog) -> AgentSpec | None:
+        """Agent at a horizon of ``seconds`` (None at its default, or if it has no horizon); the preview is
+        lengthened to the horizon where the envs' is shorter."""
+        default = catalog.default_horizon(agent)
+        if default is None:
+            return None
+        dt0 = self.nominal_dt()
+        try:
+            options = catalog.horizon_at(agent, seconds, dt0)
+        except ValueError as exc:
+            raise ValueError(f"horizon sweep, value {seconds!r} for agent {agent!r}: {exc}") from None
+        if options == catalog.horizon_at(agent, default * dt0, dt0):
+            return None
+        n = max(int(v) for v in options.values())
+        previews = [tracking_env(e).task.preview for e in self.envs]
+        preview = max(n, *previews) if n > min(previews) else None
+        return AgentSpec(agent, options=tuple(sorted(options.items())), preview=preview)
 
     def nominal_dt(self) -> float:
         dts = {tracking_env(e).dt for e in self.envs}
@@ -214,12 +250,20 @@ class Study:
         return config
 
     def nominal(self, variable: str) -> float:
-        """The value of ``variable`` at the nominal point."""
+        """The value of ``variable`` at the nominal point (NaN for the horizon: each agent's own default,
+        ``nominal_horizon``)."""
+        if variable == "horizon":
+            return math.nan
         if variable == "dt":
             return self.nominal_dt()
         if variable == "latency":
             return parse_latency(self.latency)[1]
         return NOMINAL[variable]
+
+    def nominal_horizon(self, agent: str, catalog: AgentCatalog) -> float | None:
+        """Agent ``agent``'s default prediction horizon [s] at the envs' nominal period (None: it has none)."""
+        n = catalog.default_horizon(agent)
+        return None if n is None else round(n * self.nominal_dt(), 9)
 
     # -- the file --------------------------------------------------------------------------------
     @classmethod
@@ -265,7 +309,9 @@ class Study:
 # -- analysis ------------------------------------------------------------------------------------------
 @dataclass
 class Curve:
-    """One agent's metric along one swept variable on one env: x, mean, CI, and p95 compute time."""
+    """One agent's metric along one swept variable on one env: x, mean and its CI, the tails (median and IQM
+    with their CIs, the maximum, the share of episodes above 3x the point's median), and the median p50 and
+    p95 compute times."""
 
     agent: str
     x: list[float] = field(default_factory=list)
@@ -274,16 +320,31 @@ class Curve:
     hi: list[float] = field(default_factory=list)
     ct_p95_ms: list[float] = field(default_factory=list)
     n: list[int] = field(default_factory=list)
+    median: list[float] = field(default_factory=list)
+    median_lo: list[float] = field(default_factory=list)
+    median_hi: list[float] = field(default_factory=list)
+    iqm: list[float] = field(default_factory=list)
+    iqm_lo: list[float] = field(default_factory=list)
+    iqm_hi: list[float] = field(default_factory=list)
+    max: list[float] = field(default_factory=list)
+    share_above_3x_median: list[float] = field(default_factory=list)
+    ct_p50_ms: list[float] = field(default_factory=list)
     diverged: list[int] = field(default_factory=list)
     flat: bool = False  # the agent does not depend on this variable (run at the nominal point only)
 
 
-def coordinate(spec: AgentSpec, sw: Sweep, nominal_value: float) -> float | None:
+def coordinate(spec: AgentSpec, sw: Sweep, nominal_value: float, dt: float | None = None) -> float | None:
     """The spec's value of ``sw`` if the spec lies on that sweep's axis (the nominal point, at
-    ``nominal_value``, lies on every axis), else None."""
+    ``nominal_value``, lies on every axis), else None. ``dt`` (the nominal period) converts a horizon spec's
+    ``horizon`` option from control periods to seconds."""
     nominal = AgentSpec(spec.agent)
     if spec == nominal:
         return nominal_value
+    if sw.variable == "horizon":
+        opts = dict(spec.options)
+        if dt is None or set(opts) != {"horizon"} or dataclasses.replace(spec, options=(), preview=None) != nominal:
+            return None
+        return round(opts["horizon"] * dt, 9)
     if sw.variable == "mismatch" and spec.mismatch_field == sw.field and spec.mismatch != 1.0 and \
             dataclasses.replace(spec, mismatch=1.0, mismatch_field=None) == nominal:
         return spec.mismatch
@@ -307,18 +368,24 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
            catalog: AgentCatalog) -> list[Curve]:
     """Mean and 95 % bootstrap CI of the study's metric over references x seeds at each point, per agent.
 
-    Agents without a model are flat on the mismatch axis (their nominal value); trained policies are left
-    out of the dt axis (they are not run there)."""
-    from nmpc_gym.evaluation.metrics import bootstrap_ci
+    Agents without a model are flat on the mismatch axis (their nominal value); agents without a prediction
+    horizon are left out of the horizon axis and trained policies out of the dt axis (they are not run
+    there)."""
+    from nmpc_gym.evaluation.metrics import bootstrap_ci, share_above
 
     nominal_value = study.nominal(sw.variable)
-    names = [a for a in study.agents if not (sw.variable == "dt" and catalog.is_learned(a))]
+    horizon = sw.variable == "horizon"
+    dt0 = study.nominal_dt() if horizon else None
+    names = [a for a in study.agents if not (sw.variable == "dt" and catalog.is_learned(a))
+             and not (horizon and catalog.default_horizon(a) is None)]
     points: dict[str, dict[float, list[dict[str, str]]]] = {a: {} for a in names}
     for r in rows:
         if r["env"] != env_id or r["failed"] == "True" or r["reference"] not in study.references:
             continue
         spec = spec_from_json(r["spec"])
-        x = coordinate(spec, sw, nominal_value)
+        if horizon and spec.agent in points:
+            nominal_value = study.nominal_horizon(spec.agent, catalog)  # each agent's own default
+        x = coordinate(spec, sw, nominal_value, dt0)
         if x is not None and spec.agent in points:
             points[spec.agent].setdefault(x, []).append(r)
     out = []
@@ -334,6 +401,15 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
             c.lo.append(lo)
             c.hi.append(hi)
             c.ct_p95_ms.append(float(np.median([number(r["ct_p95_ms"]) for r in by_x[x]])))
+            c.ct_p50_ms.append(float(np.median([number(r["ct_p50_ms"]) for r in by_x[x]])))
+            for name in ("median", "iqm"):
+                est, elo, ehi = bootstrap_ci(vals, statistic=name)
+                getattr(c, name).append(est)
+                getattr(c, f"{name}_lo").append(elo)
+                getattr(c, f"{name}_hi").append(ehi)
+            finite = vals[np.isfinite(vals)]
+            c.max.append(float(finite.max()) if finite.size else math.nan)
+            c.share_above_3x_median.append(share_above(vals, 3.0))
             c.n.append(int(np.isfinite(vals).sum()))
             c.diverged.append(sum(r.get("diverged") == "True" for r in by_x[x]))
         out.append(c)
@@ -370,6 +446,10 @@ def deadline_points(c: Curve) -> tuple[float | None, float | None]:
     fits = [x for x, ct in zip(c.x, c.ct_p95_ms, strict=True) if ct * 1e-3 <= x]
     misses = [x for x, ct in zip(c.x, c.ct_p95_ms, strict=True) if ct * 1e-3 > x]
     return (min(fits) if fits else None), (max(misses) if misses else None)
+
+
+def _pct(v: float) -> str:
+    return "n/a" if not math.isfinite(v) else f"{100 * v:.0f} %"
 
 
 def _fmt(v: float) -> str:
@@ -412,6 +492,26 @@ def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalo
                         cell = "—"
                     cells.append(cell)
                 lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
+            lines += ["", f"Tails at each point: median [95 % CI] / IQM [95 % CI] / max / share of episodes above 3x the "
+                      "point's median:", "",
+                      "| agent | " + " | ".join(_fmt(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+            for c in cs:
+                cells = []
+                for x in xs:
+                    if x not in c.x:
+                        cells.append("—")
+                        continue
+                    i = c.x.index(x)
+                    cells.append(f"{_fmt(c.median[i])} [{_fmt(c.median_lo[i])}, {_fmt(c.median_hi[i])}] / "
+                                 f"{_fmt(c.iqm[i])} [{_fmt(c.iqm_lo[i])}, {_fmt(c.iqm_hi[i])}] / {_fmt(c.max[i])} / "
+                                 f"{_pct(c.share_above_3x_median[i])}")
+                lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
+            if sw.variable == "horizon":
+                lines += ["", "act() p50 [ms] (median over episodes) at each horizon:", "",
+                          "| agent | " + " | ".join(_fmt(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+                for c in cs:
+                    cells = [f"{c.ct_p50_ms[c.x.index(x)]:.4f}" if x in c.x else "—" for x in xs]
+                    lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
             cross = [(x, text) for i, a in enumerate(cs) for b in cs[i + 1:]
                      for x, text in crossings(a, b, sw.variable in FACTOR_VARIABLES)]
             lines += [""]
@@ -457,7 +557,7 @@ def _sweep_figure(path: Path, cs: list[Curve], sw: Sweep, label: str, metric: st
         x = [c.x[i] for i in finite]
         line, = ax.plot(x, [c.mean[i] for i in finite], marker="o", ms=4, label=c.agent)
         ax.fill_between(x, [c.lo[i] for i in finite], [c.hi[i] for i in finite], color=line.get_color(), alpha=0.15)
-    if sw.variable in FACTOR_VARIABLES or sw.variable == "dt":
+    if sw.variable in (*FACTOR_VARIABLES, "dt", "horizon"):
         ax.set_xscale("log")
     if len(xs) > 1:
         ax.set_xlim(min(xs), max(xs))
