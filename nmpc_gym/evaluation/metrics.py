@@ -137,7 +137,9 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = 
     no values; the interval collapses to the estimate for one value or identical values. Deterministic (the
     resampling generator is seeded), so a summary is reproducible.
     """
-    from scipy.stats import bootstrap
+    import warnings
+
+    from scipy.stats import DegenerateDataWarning, bootstrap
 
     if statistic not in STATISTICS:
         raise ValueError(f"unknown statistic {statistic!r}; valid: {list(STATISTICS)}")
@@ -149,7 +151,8 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = 
     est = float(func(a, axis=-1))
     if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
         return est, est, est
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateDataWarning)  # ties (a median): the percentile interval below
         for method in ("BCa", "percentile"):  # BCa can be undefined for tiny samples
             ci = bootstrap((a,), func, confidence_level=confidence, method=method,
                            rng=np.random.default_rng(0)).confidence_interval

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
-from nmpc_gym.evaluation.metrics import bootstrap_ci
+from nmpc_gym.evaluation.metrics import bootstrap_ci, share_above
 from nmpc_gym.evaluation.runner import episode_key, spec_from_json
 from nmpc_gym.references import STEPS
 
@@ -44,13 +44,29 @@ def column_mean(rows: list[dict[str, str]], column: str) -> float:
     return float(np.mean(vals)) if vals else math.nan
 
 
-def mean_ci(values: list[float], fmt: str) -> str:
-    """'mean [low, high]' with the 95 % bootstrap interval of the mean; the mean alone for one value."""
+def mean_ci(values: list[float], fmt: str, statistic: str = "mean") -> str:
+    """'estimate [low, high]' with the 95 % bootstrap interval of the statistic ("mean", "median" or "iqm",
+    ``metrics.bootstrap_ci``); the estimate alone for one value."""
     finite = [v for v in values if math.isfinite(v)]
     if not finite:
         return "n/a"
-    mean, lo, hi = bootstrap_ci(np.array(finite))
-    return f"{fmt.format(mean)} [{fmt.format(lo)}, {fmt.format(hi)}]" if len(finite) > 1 else fmt.format(mean)
+    est, lo, hi = bootstrap_ci(np.array(finite), statistic=statistic)
+    return f"{fmt.format(est)} [{fmt.format(lo)}, {fmt.format(hi)}]" if len(finite) > 1 else fmt.format(est)
+
+
+TAIL_FACTOR = 3.0  # the tail column: share of episodes above this many times the group's median
+
+
+def tail_cells(values: list[float], fmt: str) -> list[str]:
+    """The tail columns of a group: median [95 % CI], IQM [95 % CI] and the share of episodes above
+    ``TAIL_FACTOR`` x the median ("k/n")."""
+    finite = np.array([v for v in values if math.isfinite(v)])
+    share = share_above(finite, TAIL_FACTOR)
+    tail = "n/a" if not finite.size else f"{int(round(share * finite.size))}/{finite.size}"
+    return [mean_ci(list(finite), fmt, "median"), mean_ci(list(finite), fmt, "iqm"), tail]
+
+
+TAIL_HEADERS = ("median [95 % CI]", "IQM [95 % CI]", f"> {TAIL_FACTOR:g}x median")
 
 
 def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str], str] | None = None,
@@ -67,8 +83,11 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
     refs = list(dict.fromkeys(r["reference"] for r in rows))
     agents = list(dict.fromkeys(r["agent"] for r in rows))
     lines = ["# Evaluation summary", "",
-             "Mean over seeds [95 % bootstrap confidence interval of the mean]. "
-             "nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
+             "Mean over seeds [95 % bootstrap confidence interval of the mean]. For the first metric of each "
+             "table (nRMSE; RMSE on steps) also the median and the interquartile mean (IQM, the mean of the "
+             "middle half: scipy.stats.trim_mean(x, 0.25)) with their 95 % bootstrap intervals, and the "
+             f"episodes above {TAIL_FACTOR:g}x the group's median (k of n): a mean far above the median and IQM "
+             "is set by a few episodes. nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
              "where r is constant then); tracking metrics use the true outputs.", ""]
     if figures:
         frontier = [f for f in figures if f.endswith("frontier.png")]
@@ -78,14 +97,16 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
         lines += [f"## {env}", ""]
         for ref in refs:
             cols = STEP if ref in STEPS else TRACKING
-            lines += [f"### {ref}", "", "| agent | " + " | ".join(c[1] for c in cols) + " | failed/diverged |",
-                      "|---" * (len(cols) + 2) + "|"]
+            headers = [cols[0][1], *TAIL_HEADERS, *(c[1] for c in cols[1:])]
+            lines += [f"### {ref}", "", "| agent | " + " | ".join(headers) + " | failed/diverged |",
+                      "|---" * (len(headers) + 2) + "|"]
             for agent in agents:
                 g = groups.get((env, ref, agent), [])
                 if not g:
                     continue
                 ok = [r for r in g if r["failed"] != "True"]
                 cells = [mean_ci([number(r[c]) for r in ok], f) for c, _, f in cols]
+                cells[1:1] = tail_cells([number(r[cols[0][0]]) for r in ok], cols[0][2])
                 bad = f"{sum(r['failed'] == 'True' for r in g)}/{sum(r.get('diverged') == 'True' for r in ok)}"
                 lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
             lines.append("")

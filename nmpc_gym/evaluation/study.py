@@ -492,8 +492,8 @@ def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalo
                         cell = "—"
                     cells.append(cell)
                 lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
-            lines += ["", f"Tails at each point: median [95 % CI] / IQM [95 % CI] / max / share of episodes above 3x the "
-                      "point's median:", "",
+            lines += ["", "Tails at each point: median [95 % CI] / IQM [95 % CI] / max / share of episodes above "
+                      "3x the point's median:", "",
                       "| agent | " + " | ".join(_fmt(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
             for c in cs:
                 cells = []
