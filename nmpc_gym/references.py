@@ -104,14 +104,32 @@ def random_steps_and_segments(t: np.ndarray, centre: np.ndarray, half_range: np.
     per output, and with probability 1/2 the level is reached by a half-cosine over the segment's
     first half instead of a jump.
     """
-    T = float(t[-1]) if len(t) else 0.0
-    starts, levels, smooth = [0.0], [rng.uniform(-1.0, 1.0, len(centre))], [False]
-    while starts[-1] <= T:
-        starts.append(starts[-1] + rng.uniform(*segment))
-        levels.append(rng.uniform(-1.0, 1.0, len(centre)))
-        smooth.append(bool(rng.integers(2)))
-    return _hold_and_ramp(np.asarray(t, float), np.array(starts), np.array(levels), np.array(smooth), centre,
-                          half_range)
+    t = np.asarray(t, float)
+    starts, levels, smooth = _random_segments(rng, float(t[-1]) if len(t) else 0.0, len(centre), float(segment[0]),
+                                              float(segment[1]))
+    return _hold_and_ramp(t, starts, levels, smooth, np.asarray(centre, float), np.asarray(half_range, float))
+
+
+@njit(cache=True)
+def _random_segments(rng, T, ny, low, high):
+    """The draws of ``random_steps_and_segments``, compiled, from the same generator in the same order (numba's
+    Generator methods are NumPy's algorithms on the generator's own state: the streams are equal, tested):
+    the first level, then per segment its duration U(low, high), its level U(-1, 1) per output and whether it
+    is entered smoothly (an integer in {0, 1}), until the segments pass T."""
+    n, cap = 1, 16
+    starts, levels, smooth = np.zeros(cap), np.zeros((cap, ny)), np.zeros(cap, dtype=np.bool_)
+    levels[0] = rng.uniform(-1.0, 1.0, ny)
+    while starts[n - 1] <= T:
+        if n == cap:  # grow
+            cap *= 2
+            s2, l2, m2 = np.zeros(cap), np.zeros((cap, ny)), np.zeros(cap, dtype=np.bool_)
+            s2[:n], l2[:n], m2[:n] = starts[:n], levels[:n], smooth[:n]
+            starts, levels, smooth = s2, l2, m2
+        starts[n] = starts[n - 1] + rng.uniform(low, high)
+        levels[n] = rng.uniform(-1.0, 1.0, ny)
+        smooth[n] = rng.integers(0, 2) != 0
+        n += 1
+    return starts[:n], levels[:n], smooth[:n]
 
 
 @njit(cache=True)
