@@ -14,8 +14,8 @@ __version__ = "0.1.0"
 ENV_IDS = ("nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0")
 _ENTRY_POINTS = ("nmpc_gym.envs.pendulum:InvertedPendulumEnv", "nmpc_gym.envs.vanderpol:VanDerPolEnv",
                  "nmpc_gym.envs.arm:TwoLinkArmEnv")
-_VECTOR_ENTRY_POINTS = ("nmpc_gym.envs.pendulum:InvertedPendulumVectorEnv", "nmpc_gym.envs.vanderpol:VanDerPolVectorEnv",
-                        "nmpc_gym.envs.arm:TwoLinkArmVectorEnv")
+_VECTOR_ENTRY_POINTS = ("nmpc_gym.envs.pendulum:InvertedPendulumVectorEnv",
+                        "nmpc_gym.envs.vanderpol:VanDerPolVectorEnv", "nmpc_gym.envs.arm:TwoLinkArmVectorEnv")
 
 for _id, _entry, _vector_entry in zip(ENV_IDS, _ENTRY_POINTS, _VECTOR_ENTRY_POINTS, strict=True):
     if _id not in registry:

@@ -537,7 +537,8 @@ def main(argv: list[str] | None = None) -> int:
     if want("vector"):
         results["vector"] = rows = bench_vector(args.vector_seconds)
         print(f"\n{'batched env (benchmark_vector_step)':34s} {'sync 256':>10s} " +
-              " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES) + f"  target >={VECTOR_TARGET:.0f}x")
+              " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES)
+              + f"  target >={VECTOR_TARGET:.0f}x")
         for env_id in nmpc_gym.ENV_IDS:
             row = rows[env_id]
             print(f"{env_id:34s} {row['sync_256_steps_per_s']:10.0f} " + " ".join(

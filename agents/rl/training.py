@@ -26,8 +26,8 @@ from nmpc_gym.envs.base import TrackingTask
 from nmpc_gym.references import BASE_REFERENCES, FAMILIES
 
 TRAIN_COST_CLIP = 10.0  # training reward = -min(stage cost, this): a bounded critic target
-REWARDS = ("env", "rate")
-VEC_ENVS = ("native", "dummy")  # how train() batches its n_envs envs (see train)  # the training reward: the env's stage cost, or with the input rate penalised instead
+REWARDS = ("env", "rate")  # the training reward: the env's stage cost, or with the input rate penalised instead
+VEC_ENVS = ("native", "dummy")  # how train() batches its n_envs envs (see train)
 RATE_WEIGHT = 10.0  # "rate": the weight on (u - u_prev)^2, times the env's input weights
 VALIDATION_SEED = 10_000  # validation episodes use seeds VALIDATION_SEED, VALIDATION_SEED + 1, ...
 VALIDATION_EPISODES = 2  # per family
@@ -268,7 +268,8 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     from nmpc_gym.evaluation.provenance import git_commit, versions
 
     meta = {"algo": algo, "env_id": env_id, "name": stem, "steps": done, "requested_steps": steps, "seed": seed,
-            "n_envs": n_envs, "vec_env": vec_env, "threads": threads, "train_cost_clip": TRAIN_COST_CLIP, "train_reward": reward,
+            "n_envs": n_envs, "vec_env": vec_env, "threads": threads, "train_cost_clip": TRAIN_COST_CLIP,
+            "train_reward": reward,
             "rate_weight": RATE_WEIGHT if reward == "rate" else None,
             "hyperparameters": {k: v for k, v in hp.items() if k != "action_noise"},
             "features": asdict(features), "dt": features_task_dt(env_id), "training_references": mixture,

@@ -53,6 +53,7 @@ class InvertedPendulumEnv(TrackingEnv):
 
 
 class InvertedPendulumVectorEnv(TrackingVectorEnv):
-    """nmpc_gym/InvertedPendulum-v0 batched: ``gym.make_vec("nmpc_gym/InvertedPendulum-v0", num_envs=N)`` (see ``TrackingVectorEnv``)."""
+    """nmpc_gym/InvertedPendulum-v0 batched: ``gym.make_vec("nmpc_gym/InvertedPendulum-v0", num_envs=N)``
+    (see ``TrackingVectorEnv``)."""
 
     SINGLE = InvertedPendulumEnv

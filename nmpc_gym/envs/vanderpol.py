@@ -44,6 +44,7 @@ class VanDerPolEnv(TrackingEnv):
 
 
 class VanDerPolVectorEnv(TrackingVectorEnv):
-    """nmpc_gym/VanDerPol-v0 batched: ``gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=N)`` (see ``TrackingVectorEnv``)."""
+    """nmpc_gym/VanDerPol-v0 batched: ``gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=N)`` (see
+    ``TrackingVectorEnv``)."""
 
     SINGLE = VanDerPolEnv

@@ -20,7 +20,7 @@ from gymnasium.vector.utils import batch_space
 
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.base import DYNAMICS, TrackingEnv
 from nmpc_gym.envs.rendering import Canvas
 
 # autoreset_mode: an AutoresetMode, its value ("NextStep") or its name in lower case ("next_step")
@@ -36,12 +36,13 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     The single env's task (``TrackingEnv``: the same plant, reference, preview, cost, limits, noise,
     disturbance, latency and randomisation), batched: one compiled call integrates every env's period
     (RK4 sub-steps, saturation, input disturbance, latency, stage cost, divergence) and builds its
-    observation (``integrators.batch_step``). References (families and mixtures) and randomised params are drawn per env and per reset
-    from that env's own generator, exactly as the single env draws them, so env i reset with ``seed`` is the
-    single env reset with ``seed + i``, bit for bit. The batch steps the plant's compiled dynamics; where the
-    single env's plant of truth is something else (the arm's Pinocchio model) the batch steps its compiled
-    closed-form counterpart, and checks at construction that the two agree to 1e-9 over a period from
-    random states (a plant or URDF without such a counterpart is refused, never replaced silently).
+    observation (``integrators.batch_step``). References (families and mixtures) and randomised params are
+    drawn per env and per reset from that env's own generator, exactly as the single env draws them, so env i
+    reset with ``seed`` is the single env reset with ``seed + i``, bit for bit. The batch steps the plant's
+    compiled dynamics; where the single env's plant of truth is something else (the arm's Pinocchio model)
+    the batch steps its compiled closed-form counterpart, and checks at construction that the two agree to
+    1e-9 over a period from random states (a plant or URDF without such a counterpart is refused, never
+    replaced silently).
 
     ## Action Space
     ``Box(-u_max, u_max, (num_envs, nu), float64)``: one input vector per env, saturated as in the single env.
@@ -140,8 +141,8 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     @staticmethod
     def _check_dynamics(env: TrackingEnv, dynamics: str | None) -> None:
         """The batch steps the compiled model: refuse where it is not the single env's plant of truth."""
-        if dynamics not in (None, "truth", "compiled"):
-            raise ValueError(f"dynamics must be one of [None, 'truth', 'compiled'], got {dynamics!r}")
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {list(DYNAMICS)}, got {dynamics!r}")
         if dynamics == "compiled":
             return
         truth = env._true_plant(env.dt, env.task.substeps)
