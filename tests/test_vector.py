@@ -252,3 +252,14 @@ def test_gymnasium_vector_wrappers():
         outs.append(out)
     assert data_equivalence(outs[0], outs[1], exact=True)
     assert any("episode" in info for *_, infos in outs[0][1:] for info in infos)  # episodes ended and were counted
+
+
+def test_reset_options_reach_every_env():
+    x0 = np.array([0.1, -0.2])
+    batch = gym.make_vec("nmpc_gym/InvertedPendulum-v0", num_envs=3)
+    single = gym.make("nmpc_gym/InvertedPendulum-v0")
+    obs, _ = batch.reset(seed=0, options={"initial_state": x0})
+    assert np.array_equal(obs[2], single.reset(seed=2, options={"initial_state": x0})[0])
+    assert np.array_equal(obs[:, :2], np.tile(x0, (3, 1)))
+    with pytest.raises(ValueError, match="unknown reset options"):
+        batch.reset(options={"initial_stat": x0})
