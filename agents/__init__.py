@@ -3,7 +3,8 @@
 Names: "nmpc", "pidnmpc", "snmpc" (Wilson, Charest & Dubay 2016), "pid", "dmc" (linear DMC), "zero",
 the full-NMPC yardsticks "nlmpc" (IPOPT) and "rti" (real-time iteration; both need the nlmpc extra,
 CasADi), "gnmpc" (the compiled Gauss-Newton NMPC grown from the DMC core), and the SB3 baselines "sac",
-"td3", "ppo" (trained models; see agents.rl).
+"td3", "ppo", "ppo_residual" (a bounded correction of PID) and "ppo_dr" (trained with the true plant
+randomised) (trained models; see agents.rl).
 Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
 
@@ -28,6 +29,7 @@ from agents.nlmpc import NLMPCConfig, RTIConfig, make_nlmpc, make_rti
 from agents.nmpc import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_snmpc
 from agents.pid import PIDAgent, PIDConfig
 from agents.pidnmpc import PIDnMPC, PIDnMPCConfig
+from agents.rl.policy import RL_AGENTS
 from nmpc_gym.envs.base import TrackingTask
 from nmpc_gym.plants.base import PlantParams
 
@@ -39,7 +41,6 @@ class _Entry:
     model_based: bool  # has a prediction model (model_params applies; the harness sweeps mismatch)
 
 
-RL_ALGOS = ("sac", "td3", "ppo")
 _AGENTS: dict[str, _Entry] = {
     "nmpc": _Entry(NMPCConfig, make_nmpc, True),
     "pidnmpc": _Entry(PIDnMPCConfig, PIDnMPC, True),
@@ -50,7 +51,7 @@ _AGENTS: dict[str, _Entry] = {
     "nlmpc": _Entry(NLMPCConfig, make_nlmpc, True),
     "rti": _Entry(RTIConfig, make_rti, True),
     "zero": _Entry(None, None, False),
-    **{algo: _Entry(None, None, False) for algo in RL_ALGOS},
+    **{algo: _Entry(None, None, False) for algo in RL_AGENTS},
 }
 AGENT_NAMES = tuple(_AGENTS)
 
@@ -69,13 +70,13 @@ def is_model_based(name: str) -> bool:
 def is_learned(name: str) -> bool:
     """Whether agent ``name`` is a trained policy (tied to the control period it was trained at)."""
     _entry(name)
-    return name in RL_ALGOS
+    return name in RL_AGENTS
 
 
 def options_of(name: str) -> list[str]:
     """The valid keyword options of agent ``name``."""
     entry = _entry(name)
-    if name in RL_ALGOS:
+    if name in RL_AGENTS:
         return ["model_path"]
     return option_names(entry.config) if entry.config is not None else []
 
@@ -181,7 +182,7 @@ def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | 
         raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
     cfg = build_config(entry.config, options, name) if entry.config is not None else None
     with compile_notice(name, task.plant.name):
-        if name in RL_ALGOS:
+        if name in RL_AGENTS:
             agent = _make_rl(name, env, task, options)
         elif name == "zero":
             agent = ZeroAgent(task)

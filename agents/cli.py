@@ -246,12 +246,32 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
     p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0); several seeds "
                    "write <algo>_<Env>_seed<k>.zip each and run on the executor")
-    p.add_argument("--n-envs", type=int, default=1, help="parallel training envs (default 1)")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel training envs (default: the algorithm's, "
+                   "agents.rl.DEFAULT_N_ENVS)")
     p.add_argument("--vec-env", default="native", help="'native' (default: the n envs are one compiled batch, "
                    "nmpc_gym.envs.vector) or 'dummy' (SB3's DummyVecEnv over single envs)")
     p.add_argument("--reward", default="env", help="training reward: 'env' (the env's stage cost, default) or "
                    "'rate' (the input rate penalised instead of the input size)")
     p.add_argument("--learning-rate", type=float, default=None, help="override the table's learning rate")
+    p.add_argument("--residual", default=None, help="train a bounded correction of a base controller: 'pid' "
+                   "(writes <algo>_residual_<Env>)")
+    p.add_argument("--residual-scale", type=float, default=0.3, help="the residual's bound, a fraction of the input "
+                   "limits (default 0.3)")
+    p.add_argument("--randomize", nargs="?", const=0.3, default=None, type=float, metavar="FRACTION",
+                   help="domain randomisation: the true plant's mismatch field drawn uniformly in 1 +- FRACTION "
+                   "per episode (default 0.3; writes <algo>_dr_<Env>)")
+    p.add_argument("--increment", type=float, default=None, help="incremental actions: the policy outputs its "
+                   "action's change per step, times this")
+    p.add_argument("--preview-steps", type=int, nargs="+", default=None, help="look-ahead samples of the error "
+                   "features (default 0 1 2 4 8 16 32)")
+    p.add_argument("--normalize", action="store_true", help="normalise observations (VecNormalize; saved with "
+                   "the model)")
+    p.add_argument("--tolerance", type=float, nargs=2, default=None, metavar=("START", "END"), help="add the "
+                   "tolerance reward, its width annealed from START to END error scales (native only)")
+    p.add_argument("--rate-weight", type=float, default=None, help="the input-rate weight of --reward rate")
+    p.add_argument("--lr-schedule", default="constant", help="'constant' (default) or 'linear' (decays to 0)")
+    p.add_argument("--utd", type=float, default=None, help="SAC/TD3 update-to-data ratio (gradient steps per env "
+                   "step; default: one gradient step per batch step)")
     p.add_argument("--eval-freq", type=int, default=10000, help="steps between validations (default 10000)")
     p.add_argument("--checkpoint-freq", type=int, default=50000, help="steps between checkpoints (default 50000)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for small MLPs)")
@@ -270,7 +290,9 @@ def train_main(argv: list[str] | None = None) -> int:
 
     import functools
 
+    from agents.rl import DEFAULT_N_ENVS, agent_name, randomize_mismatch
     from agents.rl.policy import model_stem
+    from agents.rl.residual import Residual
     from nmpc_gym.evaluation.executors import Lost
 
     args = train_parser().parse_args(argv)
@@ -280,12 +302,21 @@ def train_main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--seeds must be distinct (each writes its own model), got {args.seeds}")
         executor = executor_of(args)
         hp = {"learning_rate": args.learning_rate} if args.learning_rate is not None else None
-        run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=args.n_envs,
-                                vec_env=args.vec_env, reward=args.reward, hyperparameters=hp,
+        levers = {"residual": Residual(args.residual, args.residual_scale) if args.residual else None,
+                  "randomize": randomize_mismatch(args.env, args.randomize) if args.randomize is not None else None,
+                  "increment": args.increment, "normalize": args.normalize, "lr_schedule": args.lr_schedule,
+                  "tolerance": tuple(args.tolerance) if args.tolerance else None, "utd": args.utd}
+        if args.preview_steps is not None:
+            levers["preview_steps"] = tuple(args.preview_steps)
+        if args.rate_weight is not None:
+            levers["rate_weight"] = args.rate_weight
+        n_envs = DEFAULT_N_ENVS[args.algo] if args.n_envs is None and args.algo in DEFAULT_N_ENVS else args.n_envs
+        run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=n_envs or 1,
+                                vec_env=args.vec_env, reward=args.reward, hyperparameters=hp, **levers,
                                 out=args.out, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                                 tensorboard=args.tensorboard, progress_bar=not args.no_progress and not several,
                                 threads=args.threads, several=several)
-        stem = model_stem(args.algo, args.env)
+        stem = model_stem(agent_name(args.algo, levers["residual"], levers["randomize"]), args.env)
         outcomes = list(executor.map(run, [(f"{stem}_seed{s}" if several else stem, s) for s in args.seeds]))
     except (ValueError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -306,9 +337,10 @@ def train_main(argv: list[str] | None = None) -> int:
 
 def _train_seed(env_id: str, seed: int, *, several: bool, **kwargs) -> dict | str:
     """One training run; a failure is returned as its message, so the other seeds' results are kept."""
-    from agents.rl import model_stem, train
+    from agents.rl import agent_name, model_stem, train
 
-    name = f"{model_stem(kwargs['algo'], env_id)}_seed{seed}" if several else None
+    agent = agent_name(kwargs["algo"], kwargs.get("residual"), kwargs.get("randomize"))
+    name = f"{model_stem(agent, env_id)}_seed{seed}" if several else None
     try:
         return train(env_id, seed=seed, name=name, **kwargs)
     except (ValueError, ImportError):

@@ -6,6 +6,7 @@ import pytest
 
 import agents
 import nmpc_gym
+from agents.rl.policy import UNTUNED
 from nmpc_gym.plants import PendulumParams, VanDerPolParams
 from nmpc_gym.evaluation import Agent
 
@@ -67,7 +68,7 @@ def test_model_params_must_match_the_plant():
         agents.make("nmpc", gym.make(PEND), model_params=VanDerPolParams())
 
 
-@pytest.mark.parametrize("name", [n for n in agents.AGENT_NAMES if n not in ("td3", "ppo")])  # shipped models: sac
+@pytest.mark.parametrize("name", [n for n in agents.AGENT_NAMES if n not in UNTUNED])  # td3 ships no model
 def test_protocol_predict_and_bad_observations(name):
     env = gym.make(ARM)
     agent = agents.make(name, env)

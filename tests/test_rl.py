@@ -45,7 +45,7 @@ def test_integral_feature_integrates_clamps_and_resets():
     for _ in range(1000):
         f = tracker.features(x, R)
     assert f[-2] == pytest.approx(3.0)  # anti-windup clamp
-    tracker.record(np.array([0.7]))
+    tracker.action(np.array([0.7]))
     assert tracker.features(x, R)[-1] == pytest.approx(0.7)
     tracker.reset()
     f = tracker.features(x, R)
@@ -121,7 +121,7 @@ def test_pretrained_sac_loads_and_acts(env_id):
 
 
 def test_model_trained_for_another_env_is_refused():
-    with pytest.raises(ValueError, match="trained with sac on nmpc_gym/TwoLinkArm-v0"):
+    with pytest.raises(ValueError, match=r"trained as sac \(sac\) on nmpc_gym/TwoLinkArm-v0"):
         agents.make("sac", gym.make(IDS[0]), model_path=default_model_path("sac", IDS[2]))
 
 

@@ -53,10 +53,10 @@ def test_batched_features_equal_single_trackers():
         R = rng.normal(size=(3, task.preview + 1, task.ny))
         F = batch.batch_features(X, R)
         A = rng.uniform(-2, 2, (3, task.nu))
-        batch.batch_record(A)
+        batch.batch_action(A)
         for i, tr in enumerate(singles):
             assert np.array_equal(F[i], tr.features(X[i], R[i]))
-            tr.record(A[i])
+            tr.action(A[i])
         if t == 20:  # one stream restarts
             batch.reset(np.array([1]))
             singles[1].reset()

@@ -10,6 +10,10 @@ observation):
   integral_time)``, clamped to +-``integral_clip`` (anti-windup by clamping);
 - the previous action in [-1, 1] (the policy's own last output).
 
+With ``increment`` the policy outputs the *change* of its action: ``a = clip(a_prev + increment * out,
+-1, 1)``, so holding an input needs no particular output (integral action in the structure) and the
+input rate is bounded by ``increment`` per step.
+
 Every feature is clipped to +-FEATURE_CLIP. The integral and the previous action are state: a
 ``FeatureTracker`` holds them, the agent adapter and the training wrapper own one each and reset it with
 the episode, so act() stays a function of the observations of the episode so far and is deterministic.
@@ -42,6 +46,8 @@ class Features:
         integral_time: time constant tau of the error integral [s]; None: no integral feature.
         integral_clip: anti-windup bound of the (scaled) integral.
         previous_action: whether the previous action is a feature.
+        increment: None: the policy outputs its action; a number in (0, 2]: it outputs the action's change
+            per step, times this (``FeatureTracker.batch_action``).
     """
 
     state_scale: tuple[float, ...]
@@ -50,6 +56,7 @@ class Features:
     integral_time: float | None = None
     integral_clip: float = 3.0
     previous_action: bool = False
+    increment: float | None = None
 
     def __post_init__(self) -> None:
         if np.any(validation.real_array("state_scale", self.state_scale) <= 0):
@@ -63,13 +70,22 @@ class Features:
             validation.real("integral_time", self.integral_time, positive=True)
         validation.real("integral_clip", self.integral_clip, positive=True)
         validation.boolean("previous_action", self.previous_action)
+        if self.increment is not None:
+            validation.real("increment", self.increment, positive=True)
+            if self.increment > 2.0:
+                raise ValueError(f"increment must be in (0, 2] (a change of the [-1, 1] action per step), got "
+                                 f"{self.increment!r}")
+            if not self.previous_action:
+                raise ValueError("increment (the policy outputs the action's change) needs previous_action=True: "
+                                 "the policy must see the action it changes")
 
     @classmethod
-    def for_task(cls, task: TrackingTask, integral_time: float | None = 1.0, previous_action: bool = True) -> Features:
-        """The default features of a task (the plant's scales, every preview step the task offers)."""
-        steps = tuple(j for j in PREVIEW_STEPS if j <= task.preview)
+    def for_task(cls, task: TrackingTask, integral_time: float | None = 1.0, previous_action: bool = True,
+                 preview_steps: tuple[int, ...] = PREVIEW_STEPS, increment: float | None = None) -> Features:
+        """The default features of a task (the plant's scales, the ``preview_steps`` the task offers)."""
+        steps = tuple(j for j in preview_steps if j <= task.preview)
         return cls(tuple(task.plant.rl_state_scale), float(task.plant.rl_error_scale), steps,
-                   integral_time=integral_time, previous_action=previous_action)
+                   integral_time=integral_time, previous_action=previous_action, increment=increment)
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Features:
@@ -85,8 +101,9 @@ class Features:
 
 class FeatureTracker:
     """The stateful feature transform of ``n`` episode streams: call ``reset()`` at each episode start,
-    ``features(x, r_preview)`` once per step, then ``record(action)`` with the action in [-1, 1]; the
-    ``batch_`` methods do the same for the rows of a batch (all n, or the streams listed in ``rows``)."""
+    ``features(x, r_preview)`` once per step, then ``action(policy output)`` (which records the action in
+    [-1, 1] it returns); the ``batch_`` methods do the same for the rows of a batch (all n, or the streams
+    listed in ``rows``)."""
 
     def __init__(self, spec: Features, task: TrackingTask, n: int = 1) -> None:
         if task.preview < max(spec.preview_steps):
@@ -113,8 +130,9 @@ class FeatureTracker:
         integral by this step's error)."""
         return self.batch_features(x[None], r_preview[None], self._stream0)[0]
 
-    def record(self, action: np.ndarray) -> None:
-        self.batch_record(np.asarray(action, float).reshape(1, -1), self._stream0)
+    def action(self, out: np.ndarray) -> np.ndarray:
+        """Stream 0's action in [-1, 1] for the policy output ``out`` (recorded as its previous action)."""
+        return self.batch_action(np.asarray(out, float).reshape(1, -1), self._stream0)[0]
 
     def batch_features(self, X: np.ndarray, R: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Features (len(X), dim) of the streams ``rows`` (default: all n, in order) from their states X
@@ -131,6 +149,39 @@ class FeatureTracker:
             parts.append(self.last_action[rows])
         return np.clip(np.concatenate(parts, axis=1), -FEATURE_CLIP, FEATURE_CLIP).astype(np.float32)
 
-    def batch_record(self, A: np.ndarray, rows: np.ndarray | None = None) -> None:
-        """The actions (b, nu) in [-1, 1] just taken by the streams ``rows`` (default: all)."""
-        self.last_action[slice(None) if rows is None else rows] = np.clip(A, -1.0, 1.0)
+    def batch_action(self, out: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """The actions (b, nu) in [-1, 1] of the streams ``rows`` (default: all) for the policy outputs
+        ``out`` (b, nu): the outputs clipped, or with ``increment`` the previous actions plus increment x the
+        clipped outputs, clipped. Recorded as the streams' previous actions."""
+        rows = slice(None) if rows is None else rows
+        a = np.clip(np.asarray(out, np.float64), -1.0, 1.0)
+        if self.spec.increment is not None:
+            a = np.clip(self.last_action[rows] + self.spec.increment * a, -1.0, 1.0)
+        self.last_action[rows] = a
+        return a
+
+
+@dataclass(frozen=True)
+class ObsNormalization:
+    """A frozen copy of SB3's ``VecNormalize`` observation statistics (saved with a model trained with
+    ``normalize=True``): ``clip((f - mean) / sqrt(var + epsilon), -clip, clip)``, as float32, exactly as
+    ``VecNormalize.normalize_obs`` computes it."""
+
+    mean: tuple[float, ...]
+    var: tuple[float, ...]
+    clip: float
+    epsilon: float
+
+    @classmethod
+    def of(cls, vec_normalize: Any) -> ObsNormalization:
+        rms = vec_normalize.obs_rms
+        return cls(tuple(map(float, rms.mean)), tuple(map(float, rms.var)), float(vec_normalize.clip_obs),
+                   float(vec_normalize.epsilon))
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any] | None) -> ObsNormalization | None:
+        return None if data is None else cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        mean, var = np.asarray(self.mean), np.asarray(self.var)
+        return np.clip((f - mean) / np.sqrt(var + self.epsilon), -self.clip, self.clip).astype(np.float32)

@@ -16,12 +16,16 @@ import gymnasium as gym
 import numpy as np
 
 from agents.base import AgentBase
-from agents.rl.features import Features
+from agents.rl.features import Features, ObsNormalization
+from agents.rl.residual import Residual
 from nmpc_gym.envs.base import TrackingTask
 
 ALGOS = ("sac", "td3", "ppo")
+# the RL agents by name: a trained model family each, with its algorithm. "ppo_residual" corrects the PID
+# baseline (agents.rl.residual); "ppo_dr" is trained with the true plant randomised (domain randomisation)
+RL_AGENTS = {"sac": "sac", "td3": "td3", "ppo": "ppo", "ppo_residual": "ppo", "ppo_dr": "ppo"}
 MODEL_DIR = Path(__file__).resolve().parents[1] / "models"
-UNTUNED = ("td3", "ppo")  # no shipped model: trained only with the starting hyperparameters, never tuned
+UNTUNED = ("td3",)  # no shipped model: trained only with the starting hyperparameters, never tuned
 
 
 def sb3():
@@ -42,12 +46,12 @@ def algo_class(algo: str) -> type:
     return {"sac": lib.SAC, "td3": lib.TD3, "ppo": lib.PPO}[algo]
 
 
-def model_stem(algo: str, env_id: str) -> str:
-    return f"{algo}_{env_id.split('/')[-1]}"
+def model_stem(agent: str, env_id: str) -> str:
+    return f"{agent}_{env_id.split('/')[-1]}"
 
 
-def default_model_path(algo: str, env_id: str) -> Path:
-    return MODEL_DIR / f"{model_stem(algo, env_id)}.zip"
+def default_model_path(agent: str, env_id: str) -> Path:
+    return MODEL_DIR / f"{model_stem(agent, env_id)}.zip"
 
 
 def read_metadata(model_path: Path) -> dict[str, Any]:
@@ -60,54 +64,66 @@ def read_metadata(model_path: Path) -> dict[str, Any]:
 class RLAgent(AgentBase):
     """A trained SB3 policy behind the Agent protocol (deterministic actions from the observations).
 
-    The adapter owns the feature tracker (error integral, previous action) and resets it with the episode.
+    The adapter owns the feature tracker (error integral, previous action), the residual's base controller
+    and the observation normalisation a model was trained with (all read from its metadata), and resets
+    them with the episode.
 
     Args:
         task: the env's task; it must match the one the model was trained on.
-        algo: "sac", "td3" or "ppo".
+        name: the agent, one of ``RL_AGENTS`` ("sac", "td3", "ppo", "ppo_residual", "ppo_dr").
         env_id: the env id (to find the packaged model and check the metadata).
         model_path: a model .zip with its .json metadata; default: the packaged model for the env.
     """
 
-    def __init__(self, task: TrackingTask, algo: str, env_id: str, model_path: str | Path | None = None) -> None:
+    def __init__(self, task: TrackingTask, name: str, env_id: str, model_path: str | Path | None = None) -> None:
         super().__init__(task)
-        if algo not in ALGOS:
-            raise ValueError(f"unknown RL algorithm {algo!r}; valid: {list(ALGOS)}")
-        self.name = algo
-        path = Path(model_path) if model_path is not None else default_model_path(algo, env_id)
+        if name not in RL_AGENTS:
+            raise ValueError(f"unknown RL agent {name!r}; valid: {list(RL_AGENTS)}")
+        self.name, self.algo = name, RL_AGENTS[name]
+        path = Path(model_path) if model_path is not None else default_model_path(name, env_id)
         if not path.is_file():
-            hint = (f" ({algo.upper()} is untuned here: the project ships no {algo} model)" if algo in UNTUNED else "")
-            raise ValueError(f"no {algo.upper()} model for {env_id} at {path}{hint}; train one with: "
-                             f"python scripts/train_rl.py --env {env_id} --algo {algo}"
+            hint = (f" ({name.upper()} is untuned here: the project ships no {name} model)" if name in UNTUNED else "")
+            raise ValueError(f"no {name} model for {env_id} at {path}{hint}; train one with: "
+                             f"python scripts/train_rl.py --env {env_id} --algo {self.algo}"
+                             + (" --residual pid" if "residual" in name else "")
+                             + (" --randomize" if name.endswith("_dr") else "")
                              + (" --out agents/models" if model_path is None else ""))
         self.metadata = read_metadata(path)
-        if self.metadata.get("env_id") != env_id or self.metadata.get("algo") != algo:
-            raise ValueError(f"{path} was trained with {self.metadata.get('algo')} on {self.metadata.get('env_id')}, "
-                             f"not {algo} on {env_id}")
+        trained = self.metadata.get("agent", self.metadata.get("algo"))  # files before "agent": the algorithm
+        if self.metadata.get("env_id") != env_id or self.metadata.get("algo") != self.algo or \
+                (trained != name and model_path is None):
+            raise ValueError(f"{path} was trained as {trained} ({self.metadata.get('algo')}) on "
+                             f"{self.metadata.get('env_id')}, not as {name} on {env_id}")
         # files without "dt" were trained at the env's default period (built only for those files)
         trained_dt = self.metadata["dt"] if "dt" in self.metadata else gym.make(env_id).unwrapped.dt
         if abs(task.dt - trained_dt) > 1e-12:
             raise ValueError(f"{path} was trained at dt = {trained_dt} s; this env runs at dt = {task.dt} s (a policy "
                              "is tied to its period: train one for it)")
-        self.features = Features.from_json(self.metadata["features"])
-        self.tracker = self.features.tracker(task)
+        self._setup(Features.from_json(self.metadata["features"]), Residual.from_json(self.metadata.get("residual")),
+                    ObsNormalization.from_json(self.metadata.get("obs_normalization")))
         self.path = path
         self._load()
 
+    def _setup(self, features: Features, residual: Residual | None, normalization: Any) -> None:
+        self.features, self.tracker = features, features.tracker(self.task)
+        self.residual = residual.streams(self.task) if residual is not None else None
+        self.normalization = normalization  # None, an ObsNormalization, or a callable (a live VecNormalize's)
+
     @classmethod
-    def from_model(cls, task: TrackingTask, algo: str, model: Any, features: Features) -> RLAgent:
+    def from_model(cls, task: TrackingTask, algo: str, model: Any, features: Features,
+                   residual: Residual | None = None, normalization: Any = None) -> RLAgent:
         """An adapter around a live SB3 model (validation during training); not picklable."""
         agent = cls.__new__(cls)
         AgentBase.__init__(agent, task)
-        agent.name, agent.metadata, agent.features, agent.path = algo, {}, features, None
-        agent.tracker = features.tracker(task)
+        agent.name, agent.algo, agent.metadata, agent.path = algo, algo, {}, None
+        agent._setup(features, residual, normalization)
         agent.model, agent._torch = model, sb3()[1]
         return agent
 
     def _load(self) -> None:
         _, torch = sb3()
         torch.set_num_threads(1)
-        self.model = algo_class(self.name).load(str(self.path), device="cpu")  # unpickles: trusted files only
+        self.model = algo_class(self.algo).load(str(self.path), device="cpu")  # unpickles: trusted files only
         self._torch = torch
 
     def __getstate__(self) -> dict[str, Any]:
@@ -124,11 +140,16 @@ class RLAgent(AgentBase):
 
     def _reset(self) -> None:
         self.tracker.reset()
+        if self.residual is not None:
+            self.residual.reset()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
-        f = self._torch.as_tensor(self.tracker.features(x, r_preview)[None])
+        f = self.tracker.features(x, r_preview)[None]
+        if self.normalization is not None:
+            f = self.normalization(f)
         with self._torch.no_grad():  # the policy's deterministic action, as policy.predict, minus its overhead
-            a = self.model.policy._predict(f, deterministic=True).numpy()
-        a = np.clip(a.astype(np.float64).reshape(-1), -1.0, 1.0)
-        self.tracker.record(a)
-        return a * self.u_max
+            out = self.model.policy._predict(self._torch.as_tensor(f), deterministic=True).numpy()
+        a = self.tracker.action(out.astype(np.float64).reshape(-1))
+        if self.residual is None:
+            return a * self.u_max
+        return self.residual.inputs(x[None], r_preview[:1], a[None])[0]

@@ -1,4 +1,4 @@
-"""A recorded hyperparameter search for SAC with Optuna (the ``[tune]`` extra).
+"""A recorded hyperparameter search for SAC or PPO with Optuna (the ``[tune]`` extra).
 
 Each trial trains with ``training.train`` for a short budget and is scored by its best validation score
 (geometric mean of RMSE / PID's RMSE on the validation episodes, lower is better). The study lives in an
@@ -12,13 +12,28 @@ import json
 from pathlib import Path
 from typing import Any
 
-SEARCH_SPACE = {  # what matters for SAC on these tasks (rl-zoo3's SAC space, narrowed for 2 cores)
-    "gamma": (0.95, 0.98, 0.99),
-    "learning_rate": (3e-4, 3e-3),  # log-uniform
-    "net_width": (64, 128, 256),  # two hidden layers
-    "tau": (0.005, 0.02),
-    "target_entropy_per_input": (-2.0, -1.0, -0.5),  # SAC's target entropy = this x nu ("auto" is -1)
+SEARCH_SPACES: dict[str, dict[str, tuple]] = {
+    "sac": {  # what matters for SAC on these tasks (rl-zoo3's SAC space, narrowed for 2 cores)
+        "gamma": (0.95, 0.98, 0.99),
+        "learning_rate": (3e-4, 3e-3),  # log-uniform
+        "net_width": (64, 128, 256),  # two hidden layers
+        "tau": (0.005, 0.02),
+        "target_entropy_per_input": (-2.0, -1.0, -0.5),  # SAC's target entropy = this x nu ("auto" is -1)
+    },
+    "ppo": {  # rl-zoo3's PPO space, narrowed to the levers that matter at batch scale, and the reward weight
+        "learning_rate": (1e-4, 1.5e-3),  # log-uniform
+        "lr_schedule": ("constant", "linear"),
+        "n_envs": (32, 64, 128),
+        "n_steps": (64, 128, 256, 512),  # per env: the rollout is n_envs x n_steps
+        "batch_size": (1024, 2048, 4096),
+        "n_epochs": (3, 5, 10),
+        "gamma": (0.98, 0.99, 0.995),
+        "net_width": (64, 128, 256),
+        "log_std_init": (-2.0, -1.0, -0.5),
+        "rate_weight": (1.0, 10.0, 30.0),  # reward="rate"'s input-rate weight
+    },
 }
+TRAIN_KWARGS = ("n_envs", "lr_schedule", "rate_weight")  # trial parameters that are train() arguments
 
 
 def _optuna():
@@ -29,21 +44,32 @@ def _optuna():
     return optuna
 
 
-def trial_hyperparameters(trial: Any, nu: int) -> dict[str, Any]:
-    width = trial.suggest_categorical("net_width", list(SEARCH_SPACE["net_width"]))
-    return {"gamma": trial.suggest_categorical("gamma", list(SEARCH_SPACE["gamma"])),
-            "learning_rate": trial.suggest_float("learning_rate", *SEARCH_SPACE["learning_rate"], log=True),
-            "tau": trial.suggest_categorical("tau", list(SEARCH_SPACE["tau"])),
-            "target_entropy": nu * trial.suggest_categorical("target_entropy_per_input",
-                                                             list(SEARCH_SPACE["target_entropy_per_input"])),
-            "policy_kwargs": {"net_arch": [width, width]}}
+def trial_hyperparameters(trial: Any, nu: int, algo: str = "sac") -> dict[str, Any]:
+    """The SB3 hyperparameters of a trial, and (for PPO) the train() arguments listed in TRAIN_KWARGS."""
+    space = SEARCH_SPACES[algo]
+    width = trial.suggest_categorical("net_width", list(space["net_width"]))
+    lr = trial.suggest_float("learning_rate", *space["learning_rate"], log=True)
+    gamma = trial.suggest_categorical("gamma", list(space["gamma"]))
+    if algo == "sac":
+        return {"gamma": gamma, "learning_rate": lr,
+                "tau": trial.suggest_categorical("tau", list(space["tau"])),
+                "target_entropy": nu * trial.suggest_categorical("target_entropy_per_input",
+                                                                 list(space["target_entropy_per_input"])),
+                "policy_kwargs": {"net_arch": [width, width]}}
+    out = {"gamma": gamma, "learning_rate": lr,
+           "policy_kwargs": {"net_arch": [width, width],
+                             "log_std_init": trial.suggest_categorical("log_std_init", list(space["log_std_init"]))}}
+    for key in ("n_steps", "batch_size", "n_epochs", "n_envs", "lr_schedule", "rate_weight"):
+        out[key] = trial.suggest_categorical(key, list(space[key]))
+    return out
 
 
 def tune(env_id: str, *, storage: Path, trials: int, steps: int, seed: int = 0, sampler_seed: int = 0,
-         out: Path = Path("runs/tune"), eval_freq: int = 5_000) -> list[dict[str, Any]]:
+         out: Path = Path("runs/tune"), eval_freq: int = 5_000, algo: str = "sac") -> list[dict[str, Any]]:
     """Run ``trials`` more trials of the study in ``storage`` (created if missing); returns report(storage).
 
-    Every trial trains with ``seed``; ``sampler_seed`` seeds the TPE sampler (give each process its own)."""
+    Every trial trains with ``seed``; ``sampler_seed`` seeds the TPE sampler (give each process its own).
+    PPO trials train on the native batch with ``reward="rate"`` (the shipped PPO's reward)."""
     import gymnasium as gym
 
     from agents.rl.training import train
@@ -51,14 +77,19 @@ def tune(env_id: str, *, storage: Path, trials: int, steps: int, seed: int = 0, 
     optuna = _optuna()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     nu = gym.make(env_id).unwrapped.task.nu
-    study = optuna.create_study(study_name=f"sac_{env_id.split('/')[-1]}", storage=f"sqlite:///{storage}",
+    if algo not in SEARCH_SPACES:
+        raise ValueError(f"no search space for {algo!r}; valid: {list(SEARCH_SPACES)}")
+    study = optuna.create_study(study_name=f"{algo}_{env_id.split('/')[-1]}", storage=f"sqlite:///{storage}",
                                 direction="minimize", load_if_exists=True,
                                 sampler=optuna.samplers.TPESampler(seed=sampler_seed, n_startup_trials=4))
 
     def objective(trial: Any) -> float:
-        hp = trial_hyperparameters(trial, nu)
-        meta = train(env_id, algo="sac", steps=steps, seed=seed, out=Path(out) / f"trial{trial.number}",
-                     eval_freq=eval_freq, checkpoint_freq=steps, hyperparameters=hp)
+        hp = trial_hyperparameters(trial, nu, algo)
+        kwargs = {k: hp.pop(k) for k in TRAIN_KWARGS if k in hp}
+        if algo == "ppo":
+            kwargs["reward"] = "rate"
+        meta = train(env_id, algo=algo, steps=steps, seed=seed, out=Path(out) / f"trial{trial.number}",
+                     eval_freq=eval_freq, checkpoint_freq=steps, hyperparameters=hp, **kwargs)
         trial.set_user_attr("train_wall_s", meta["train_wall_s"])
         trial.set_user_attr("curve", list(zip(meta["validation_timesteps"], meta["validation_score"], strict=True)))
         return meta["chosen_score"]
@@ -81,18 +112,26 @@ def report(storage: Path) -> list[dict[str, Any]]:
 
 
 def report_markdown(rows: list[dict[str, Any]]) -> str:
-    lines = ["| study | trial | score | gamma | learning rate | width | tau | entropy / nu | wall [s] |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['study']} | {r['trial']} | {r['score']:.3f} | {r['gamma']} | {r['learning_rate']:.2e} | "
-                     f"{r['net_width']} | {r['tau']} | {r['target_entropy_per_input']} | {r['train_wall_s']:.0f} |")
-    return "\n".join(lines)
+    """One table per study: every trial's parameters, score and wall time."""
+    out = []
+    for study in sorted({r["study"] for r in rows}):
+        trials = [r for r in rows if r["study"] == study]
+        params = [k for k in trials[0] if k not in ("study", "trial", "score", "train_wall_s", "curve")]
+        lines = [f"### {study} ({len(trials)} trials)", "",
+                 "| trial | score | " + " | ".join(params) + " | wall [s] |", "|---" * (len(params) + 3) + "|"]
+        for r in trials:
+            vals = [f"{r[k]:.2e}" if isinstance(r[k], float) and k == "learning_rate" else str(r[k]) for k in params]
+            lines.append(f"| {r['trial']} | {r['score']:.3f} | " + " | ".join(vals) + f" | {r['train_wall_s']:.0f} |")
+        out.append("\n".join(lines))
+    return "\n\n".join(out)
 
 
-if __name__ == "__main__":  # python -m agents.rl.tuning ENV_ID STORAGE TRIALS STEPS [SAMPLER_SEED]
+if __name__ == "__main__":  # python -m agents.rl.tuning ENV_ID STORAGE TRIALS STEPS [SAMPLER_SEED [ALGO [EVAL_FREQ]]]
     import sys
 
     env_id, storage, trials, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
     rows = tune(env_id, storage=storage, trials=trials, steps=steps,
-                sampler_seed=int(sys.argv[5]) if len(sys.argv) > 5 else 0)
+                sampler_seed=int(sys.argv[5]) if len(sys.argv) > 5 else 0,
+                algo=sys.argv[6] if len(sys.argv) > 6 else "sac",
+                eval_freq=int(sys.argv[7]) if len(sys.argv) > 7 else 5_000)
     print(json.dumps(rows[:3], indent=1))

@@ -16,7 +16,10 @@ import gymnasium as gym
 import numpy as np
 
 from agents.rl.features import FEATURE_CLIP, Features
+from agents.rl.residual import Residual
 from nmpc_gym.envs.vector import TrackingVectorEnv
+
+TOLERANCE_BONUS = 1.0  # the tolerance reward's peak (RLVecEnv.tolerance), in the clipped cost's units
 
 
 def _vec_env_base() -> type:
@@ -29,7 +32,8 @@ def _vec_env_base() -> type:
 
 
 def make_rl_vec_env(env_id: str, n_envs: int, features: Features | None = None, cost_clip: float | None = None,
-                    reward: str = "env", **env_kwargs: Any) -> Any:
+                    reward: str = "env", residual: Residual | None = None, rate_weight: float | None = None,
+                    **env_kwargs: Any) -> Any:
     """``RLVecEnv`` over ``gym.make_vec(env_id, n_envs)`` (same-step autoreset, as SB3 expects), in a
     ``VecMonitor`` (episode returns and lengths, as ``make_vec_env``'s ``Monitor``)."""
     from stable_baselines3.common.vec_env import VecMonitor
@@ -37,7 +41,7 @@ def make_rl_vec_env(env_id: str, n_envs: int, features: Features | None = None, 
     venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step",
                         **env_kwargs)
     return VecMonitor(RLVecEnv(venv.unwrapped, features or Features.for_task(venv.unwrapped.task), cost_clip,
-                               reward))
+                               reward, residual, rate_weight))
 
 
 class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
@@ -48,10 +52,16 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
         features: the policy's features (``Features.for_task(venv.task)`` by default).
         cost_clip: training reward ``-min(cost, cost_clip)`` (``RLEnvWrapper``); None: unclipped.
         reward: "env" or "rate" (``RLEnvWrapper``).
+        residual: the policy corrects a base controller (``agents.rl.residual``); None: it sets the input.
+        rate_weight: the input-rate weight of ``reward="rate"`` (default ``training.RATE_WEIGHT``).
+
+    ``tolerance`` (None by default; set it between rollouts, e.g. annealed by ``train(tolerance=...)``) adds
+    the bonus ``TOLERANCE_BONUS * exp(-|e / (tolerance * error_scale)|^2)`` on the tracking error e after the
+    step: a reward sharp near zero error, which the clipped quadratic cost (flat there) is not.
     """
 
     def __init__(self, venv: TrackingVectorEnv, features: Features, cost_clip: float | None = None,
-                 reward: str = "env") -> None:
+                 reward: str = "env", residual: Residual | None = None, rate_weight: float | None = None) -> None:
         from agents.rl.training import RATE_WEIGHT, REWARDS
 
         if not isinstance(venv, TrackingVectorEnv):
@@ -63,7 +73,7 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
             raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
         self.venv, self.task = venv, venv.task
         self.features, self.cost_clip, self.reward = features, cost_clip, reward
-        self._rate_weight = RATE_WEIGHT
+        self._rate_weight = RATE_WEIGHT if rate_weight is None else rate_weight
         self.tracker = features.tracker(self.task, venv.num_envs)
         n = features.dim(self.task)
         super().__init__(venv.num_envs, gym.spaces.Box(-FEATURE_CLIP, FEATURE_CLIP, (n,), np.float32),
@@ -71,6 +81,10 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
         self._u_prev = np.zeros((venv.num_envs, self.task.nu))
         self._actions: np.ndarray | None = None
         self._preview_shape = (self.task.preview + 1, self.task.ny)
+        self.residual = residual.streams(self.task, venv.num_envs) if residual is not None else None
+        self._obs: np.ndarray | None = None  # the last observation (the residual's base acts on it)
+        self.tolerance: float | None = None
+        self._error_scale = features.error_scale
 
     def _features(self, obs: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         task = self.task
@@ -88,6 +102,9 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
         self._reset_options()
         self.tracker.reset()
         self._u_prev[:] = 0.0
+        if self.residual is not None:
+            self.residual.reset()
+        self._obs = obs
         return self._features(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -95,9 +112,12 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         n = self.num_envs
-        a = np.clip(np.asarray(self._actions, np.float64).reshape(n, self.task.nu), -1.0, 1.0)
-        self.tracker.batch_record(a)
-        u = a * self.task.u_max
+        a = self.tracker.batch_action(np.asarray(self._actions, np.float64).reshape(n, self.task.nu))
+        if self.residual is None:
+            u = a * self.task.u_max
+        else:
+            task = self.task
+            u = self.residual.inputs(self._obs[:, task.state_slice], self._obs[:, task.reference_slice][:, :task.ny], a)
         obs, env_reward, terminated, truncated, infos = self.venv.step(u)
         cost = -env_reward  # the step's stage cost (infos hold the reset's where an env reset)
         if self.reward == "rate":  # the input-rate penalty of the MPC agents instead of the input-size one
@@ -110,17 +130,26 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
             reward = env_reward
         done = terminated | truncated
         infos_out: list[dict[str, Any]] = [{} for _ in range(n)]
+        self._obs = obs
+        last = obs
+        if done.any():
+            rows = np.flatnonzero(done)
+            last = obs.copy()
+            last[rows] = np.stack(infos["final_obs"][rows])
+        if self.tolerance is not None:
+            task = self.task
+            e = last[:, task.reference_slice][:, :task.ny] - last[:, task.state_slice][:, task.output_index]
+            reward = reward + TOLERANCE_BONUS * np.exp(-np.sum((e / (self.tolerance * self._error_scale)) ** 2, axis=1))
         if not done.any():
             return self._features(obs), reward.astype(np.float32), done, infos_out
-        rows = np.flatnonzero(done)
-        last = obs.copy()
-        last[rows] = np.stack(infos["final_obs"][rows])
         features = self._features(last)  # the last step of the ended episodes too (their integral, then reset)
         for i in rows:
             infos_out[i] = {"terminal_observation": features[i].copy(),
                             "TimeLimit.truncated": bool(truncated[i] and not terminated[i])}
         self.tracker.reset(rows)
         self._u_prev[rows] = 0.0
+        if self.residual is not None:
+            self.residual.reset(rows)
         features[rows] = self._features(obs[rows], rows)
         return features, reward.astype(np.float32), done, infos_out
 
