@@ -3,7 +3,8 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: setup demo test test-slow benchmark benchmark-vector train-rl results yardstick clean
+.PHONY: setup demo test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning rl-ablation results \
+	yardstick clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -38,6 +39,19 @@ train-rl: setup
 	$(PY) scripts/train_rl.py --env nmpc_gym/TwoLinkArm-v0 --reward rate --learning-rate 1e-3 --out agents/models \
 	    --no-progress; wait
 	$(PY) scripts/train_rl.py --env nmpc_gym/VanDerPol-v0 --out agents/models --no-progress
+
+# Retrain the shipped PPO models (agents/models/ppo*_*.zip, agents/models/seeds): per plant 3 training seeds of
+# ppo, ppo_residual and ppo_dr, 8M steps each on the native batch, two side by side (agents.rl.ship; resumable)
+rl-models: setup
+	$(PY) -m agents.rl.ship --workers 2
+
+# The recorded PPO search (docs/rl_tuning.db, the ppo_TwoLinkArm-v0 study: 12 trials of 1.5M steps, one core)
+rl-tuning: setup
+	$(PY) -m agents.rl.tuning nmpc_gym/TwoLinkArm-v0 docs/rl_tuning.db 12 1500000 0 ppo 250000
+
+# The ablation of the RL objective's levers (docs/rl_ablation.md: 7 variants x 2 seeds x 1.5M steps, 2 workers)
+rl-ablation: setup
+	$(PY) -m agents.rl.ablation --workers 2
 
 # Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 11 min on 2 cores)
 results: setup

@@ -87,11 +87,11 @@ class Progress:
 
 def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
     """{(agent label, env): "N steps, S s on this machine"} for the RL agents of a run (from model metadata)."""
-    from agents.rl import ALGOS, default_model_path, read_metadata, training_cost
+    from agents.rl import RL_AGENTS, default_model_path, read_metadata, training_cost
 
     out = {}
     for spec in config.agents:
-        if spec.agent not in ALGOS:
+        if spec.agent not in RL_AGENTS:
             continue
         for env_id in config.envs:
             path = dict(spec.options).get("model_path") or default_model_path(spec.agent, env_id)
@@ -246,12 +246,13 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
     p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0); several seeds "
                    "write <algo>_<Env>_seed<k>.zip each and run on the executor")
-    p.add_argument("--n-envs", type=int, default=None, help="parallel training envs (default: the algorithm's, "
-                   "agents.rl.DEFAULT_N_ENVS)")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel training envs (default 64 for ppo, the "
+                   "shipped configuration; 1 otherwise)")
     p.add_argument("--vec-env", default="native", help="'native' (default: the n envs are one compiled batch, "
                    "nmpc_gym.envs.vector) or 'dummy' (SB3's DummyVecEnv over single envs)")
-    p.add_argument("--reward", default="env", help="training reward: 'env' (the env's stage cost, default) or "
-                   "'rate' (the input rate penalised instead of the input size)")
+    p.add_argument("--reward", default=None, help="training reward: 'env' (the env's stage cost) or 'rate' (the "
+                   "input rate penalised instead of the input size); default: 'rate' for ppo (the shipped "
+                   "configuration, agents.rl.training.SHIPPED), 'env' otherwise")
     p.add_argument("--learning-rate", type=float, default=None, help="override the table's learning rate")
     p.add_argument("--residual", default=None, help="train a bounded correction of a base controller: 'pid' "
                    "(writes <algo>_residual_<Env>)")
@@ -290,7 +291,8 @@ def train_main(argv: list[str] | None = None) -> int:
 
     import functools
 
-    from agents.rl import DEFAULT_N_ENVS, agent_name, randomize_mismatch
+    from agents.rl import agent_name, randomize_mismatch
+    from agents.rl.training import SHIPPED
     from agents.rl.policy import model_stem
     from agents.rl.residual import Residual
     from nmpc_gym.evaluation.executors import Lost
@@ -310,9 +312,11 @@ def train_main(argv: list[str] | None = None) -> int:
             levers["preview_steps"] = tuple(args.preview_steps)
         if args.rate_weight is not None:
             levers["rate_weight"] = args.rate_weight
-        n_envs = DEFAULT_N_ENVS[args.algo] if args.n_envs is None and args.algo in DEFAULT_N_ENVS else args.n_envs
-        run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=n_envs or 1,
-                                vec_env=args.vec_env, reward=args.reward, hyperparameters=hp, **levers,
+        ppo = args.algo == "ppo"  # PPO's defaults: the shipped configuration
+        n_envs = args.n_envs if args.n_envs is not None else (SHIPPED["n_envs"] if ppo else 1)
+        reward = args.reward or (SHIPPED["reward"] if ppo else "env")
+        run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=n_envs,
+                                vec_env=args.vec_env, reward=reward, hyperparameters=hp, **levers,
                                 out=args.out, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                                 tensorboard=args.tensorboard, progress_bar=not args.no_progress and not several,
                                 threads=args.threads, several=several)

@@ -21,6 +21,7 @@ from collections import defaultdict
 from datetime import datetime, timezone
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 import agents  # noqa: E402
 import nmpc_gym  # noqa: E402
 from agents.cli import sweep_main, training_costs  # noqa: E402
+from agents.rl.report import BOOTSTRAP_REPS  # noqa: E402
 from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
 from nmpc_gym.evaluation.report import column_mean, read_rows, summary_markdown, write_figures  # noqa: E402
@@ -37,61 +39,168 @@ from nmpc_gym.evaluation.study import Study, sweep_report  # noqa: E402
 
 STUDIES = ("results", "results_dt")
 ARM = "nmpc_gym/TwoLinkArm-v0"
-RL_CHECK_AGENTS = ("pid", "nmpc", "sac")
+RL_PURE = ("sac", "ppo", "ppo_dr")  # the pure-RL agents; the best per plant is held to the targets
+RL_RESIDUAL = "ppo_residual"
+RL_CHECK_AGENTS = ("pid", "nmpc", *RL_PURE, RL_RESIDUAL)
 RL_CHECK_SEEDS = tuple(range(10))
+DISTURBANCE = 0.1  # the held-out constant input disturbance, x the plant's (smallest) input limit
+DISTURBANCE_REFS = ("sine", "random")
+SEED_FAMILIES = ("step", "sine", "irregular", "random")
+DR_AGENTS = ("ppo_dr", "ppo", "nmpc", "gnmpc")  # the true-plant sweep's break-even table
 
 
 def nominal(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [r for r in rows if spec_from_json(r["spec"]) == AgentSpec(spec_from_json(r["spec"]).agent)]
 
 
+def disturbance_of(env_id: str) -> float:
+    return DISTURBANCE * float(min(gym.make(env_id).unwrapped.task.u_max))
+
+
 def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | None) -> list[dict[str, str]]:
-    """SAC, PID and nMPC on the chirp (every plant) and the arm's circle and figure8."""
+    """The RL agents, PID and nMPC on the held-out chirp (every plant), the arm's circle and figure8, and
+    with a constant input disturbance (every plant); rows carry ``check`` = "disturbance" for the latter."""
     rows = []
     for envs, refs in ((tuple(nmpc_gym.ENV_IDS), ("chirp",)), ((ARM,), ("circle", "figure8"))):
         config = EvalConfig(envs=envs, references=refs, seeds=seeds, duration=duration,
                             agents=tuple(AgentSpec(a) for a in RL_CHECK_AGENTS))
         rows += evaluate(config, run / f"rl_{'_'.join(refs)}", agents.make, executor=executor)
+    for env in nmpc_gym.ENV_IDS:
+        d = disturbance_of(env)
+        config = EvalConfig(envs=(env,), references=DISTURBANCE_REFS, seeds=seeds, duration=duration,
+                            agents=tuple(AgentSpec(a, input_disturbance=d, label=a) for a in RL_CHECK_AGENTS))
+        rows += [dict(r, check="disturbance") for r in
+                 evaluate(config, run / f"rl_disturbance_{env.split('/')[-1]}", agents.make, executor=executor)]
     return rows
 
 
-def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]) -> list[str]:
-    """The issue's SAC targets, each with the measured numbers and whether it holds."""
-    by = defaultdict(list)
-    ok_rows = [r for r in main_rows if r["failed"] != "True"]
-    for r in nominal(ok_rows) + [r for r in check_rows if r["failed"] != "True"]:
-        by[(r["env"], r["reference"], r["agent"])].append(r)
-    plant_rows = defaultdict(list)
-    for r in ok_rows:
-        spec = spec_from_json(r["spec"])
-        if spec.plant_factors and spec.plant_factors[0][1] in (0.7, 1.3):
-            plant_rows[(r["env"], spec.plant_factors[0][1], spec.agent)].append(r)
-    lines = ["| plant | target | SAC | reference value | holds |", "|---|---|---|---|---|"]
+def _stats(rows: list[dict[str, str]], col: str) -> tuple[float, float]:
+    vals = [v for v in (float(r[col]) if r[col] not in ("", "nan") else math.nan for r in rows) if math.isfinite(v)]
+    return (float(np.mean(vals)), float(np.median(vals))) if vals else (math.nan, math.nan)
 
-    def add(env: str, target: str, sac: float, ref: float, ok: bool) -> None:
-        lines.append(f"| {env.split('/')[-1]} | {target} | {sac:.4g} | {ref:.4g} | {'yes' if ok else '**no**'} |")
+
+def best_pure_rl(by: dict, env: str) -> str:
+    """The pure-RL agent with the lowest geometric-mean nRMSE over the tracking families (step: RMSE)."""
+    def score(agent: str) -> float:
+        vals = [_stats(by[(env, ref, agent)], "rmse_worst" if ref == "step" else "nrmse_worst")[0]
+                for ref in SEED_FAMILIES]
+        return math.exp(np.mean(np.log(vals))) if all(v > 0 and math.isfinite(v) for v in vals) else math.inf
+    return min((a for a in RL_PURE if by[(env, "sine", a)]), key=score, default="ppo")
+
+
+def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]) -> list[str]:
+    """Issue 20's targets for the best pure-RL agent of each plant and for the residual agent: each with the
+    measured means and medians and whether it holds on both."""
+    by = defaultdict(list)
+    for r in nominal([r for r in main_rows if r["failed"] != "True"]):
+        by[(r["env"], r["reference"], r["agent"])].append(r)
+    for r in check_rows:
+        if r["failed"] != "True":
+            key = f"{r['reference']}+dist" if r.get("check") == "disturbance" else r["reference"]
+            by[(r["env"], key, r["agent"])].append(r)
+    lines = ["| plant | agent | target | agent mean / median | reference mean / median | holds (mean, median) |",
+             "|---|---|---|---|---|---|"]
+
+    def add(env: str, agent: str, target: str, ref: str, other: str, col: str, factor: float,
+            strict: bool = False) -> None:
+        (am, amed), (om, omed) = _stats(by[(env, ref, agent)], col), _stats(by[(env, ref, other)], col)
+        div = sum(r["diverged"] == "True" for r in by[(env, ref, agent)])
+        cmp = (lambda x, y: x < factor * y) if strict else (lambda x, y: x <= factor * y)
+        ok = [cmp(am, om) and div == 0, cmp(amed, omed) and div == 0]
+        lines.append(f"| {env.split('/')[-1]} | {agent} | {target}{f' ({div} diverged)' if div else ''} | "
+                     f"{am:.4g} / {amed:.4g} | {other} {om:.4g} / {omed:.4g} | "
+                     + ", ".join("yes" if o else "**no**" for o in ok) + " |")
 
     for env in nmpc_gym.ENV_IDS:
+        rl = best_pure_rl(by, env)
         for ref in ("sine", "irregular"):
-            s, m = column_mean(by[(env, ref, "sac")], "nrmse_worst"), column_mean(by[(env, ref, "nmpc")], "nrmse_worst")
-            add(env, f"{ref}: nRMSE <= 3x nMPC's (ratio {s / m:.1f}x)", s, m, s <= 3 * m)
-        s = column_mean(by[(env, "random", "sac")], "nrmse_worst")
-        p = column_mean(by[(env, "random", "pid")], "nrmse_worst")
-        add(env, f"random: nRMSE <= 0.6x PID's (ratio {s / p:.2f}x)", s, p, s <= 0.6 * p)
+            add(env, rl, f"{ref}: nRMSE <= 3x nMPC's", ref, "nmpc", "nrmse_worst", 3.0)
+        add(env, rl, "random: nRMSE <= 0.5x PID's", "random", "pid", "nrmse_worst", 0.5)
         offsets = [max((float(r[c]) for c in r if c.startswith("steady_offset_pct_") and r[c] not in ("", "nan")),
-                       default=math.nan) for r in by[(env, "step", "sac")]]
-        off = float(np.mean(offsets)) if offsets else math.nan
-        add(env, "step: steady offset < 2 % of the step (worst output, last 1 s)", off, 2.0, off < 2.0)
-        refs = ["step", "sine", "irregular", "random", "chirp"] + (["circle", "figure8"] if env == ARM else [])
-        for ref in refs:
+                       default=math.nan) for r in by[(env, "step", rl)]]
+        off, off_med = (float(np.mean(offsets)), float(np.median(offsets))) if offsets else (math.nan, math.nan)
+        lines.append(f"| {env.split('/')[-1]} | {rl} | step: steady offset < 2 % (worst output, last 1 s) | "
+                     f"{off:.3g} / {off_med:.3g} | 2 | " + ", ".join("yes" if v < 2 else "**no**"
+                                                                    for v in (off, off_med)) + " |")
+        held = ["chirp"] + (["circle", "figure8"] if env == ARM else []) + [f"{r}+dist" for r in DISTURBANCE_REFS]
+        for ref in held:
+            add(env, rl, f"{ref}: no worse than PID", ref, "pid", "nrmse_worst", 1.0)
+        for ref in [*SEED_FAMILIES, *held]:
+            add(env, RL_RESIDUAL, f"{ref}: no worse than its base (PID)", ref, "pid",
+                "rmse_worst" if ref == "step" else "nrmse_worst", 1.0)
+        add(env, RL_RESIDUAL, "random: better than its base (PID)", "random", "pid", "nrmse_worst", 1.0, strict=True)
+    return lines
+
+
+def seed_models(env_id: str) -> list[Path]:
+    """The shipped PPO (training seed 0) and its sibling seeds (agents/models/seeds)."""
+    from agents.rl import MODEL_DIR, default_model_path
+
+    stem = default_model_path("ppo", env_id).stem
+    return [default_model_path("ppo", env_id)] + sorted((MODEL_DIR / "seeds").glob(f"{stem}_seed*.zip"))
+
+
+def rl_seed_report(run: Path, executor, seeds: tuple[int, ...], duration: float | None,
+                   figdir: Path) -> tuple[list[str], list[dict[str, str]], dict]:
+    """PPO across its training seeds: IQM / mean with stratified bootstrap CIs (rliable) over training
+    seeds x evaluation episodes per plant and family, and the learning curves with bands."""
+    from agents.rl import read_metadata
+    from agents.rl.report import learning_curves_figure, seed_statistics
+
+    lines = ["| plant | family | training seeds | IQM [95 % CI] | mean [95 % CI] | worst seed's mean | nMPC mean |",
+             "|---|---|---|---|---|---|---|"]
+    groups, all_rows, data = {}, [], {}
+    for env in nmpc_gym.ENV_IDS:
+        paths = [p for p in seed_models(env) if p.is_file()]
+        if not paths:
+            continue
+        metas = [read_metadata(p) for p in paths]
+        groups[f"ppo {env.split('/')[-1]}"] = metas
+        specs = [AgentSpec("ppo", options=(("model_path", str(p.relative_to(ROOT))),), label=f"ppo seed{m['seed']}")
+                 for p, m in zip(paths, metas, strict=True)] + [AgentSpec("nmpc")]
+        config = EvalConfig(envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, agents=tuple(specs))
+        rows = evaluate(config, run / f"rl_seeds_{env.split('/')[-1]}", agents.make, executor=executor)
+        all_rows += rows
+        for ref in SEED_FAMILIES:
             col = "rmse_worst" if ref == "step" else "nrmse_worst"
-            s, p = column_mean(by[(env, ref, "sac")], col), column_mean(by[(env, ref, "pid")], col)
-            div = sum(r["diverged"] == "True" for r in by[(env, ref, "sac")])
-            add(env, f"{ref}: no worse than PID ({col}), no divergence ({div} diverged)", s, p, s <= p and div == 0)
-        for f in (0.7, 1.3):
-            s = column_mean(plant_rows[(env, f, "sac")], "nrmse_worst")
-            p = column_mean(plant_rows[(env, f, "pid")], "nrmse_worst")
-            add(env, f"true plant x{f} (mismatch field): no worse than PID", s, p, s <= p)
+            mat = np.array([[float(r[col]) for r in sorted((r for r in rows if r["agent"] == sp.name and
+                                                            r["reference"] == ref), key=lambda r: int(r["seed"]))]
+                            for sp in specs[:-1]])
+            nmpc = column_mean([r for r in rows if r["agent"] == "nmpc" and r["reference"] == ref], col)
+            if mat.size == 0 or not np.isfinite(mat).all():
+                lines.append(f"| {env.split('/')[-1]} | {ref} | {len(paths)} | n/a (non-finite episodes) | | | |")
+                continue
+            st = seed_statistics({"ppo": mat})["ppo"]
+            data[f"{env}/{ref}"] = st
+            lines.append(f"| {env.split('/')[-1]} | {ref}{' (RMSE)' if ref == 'step' else ''} | {st['runs']} | "
+                         f"{st['iqm']:.4f} [{st['iqm_lo']:.4f}, {st['iqm_hi']:.4f}] | {st['mean']:.4f} "
+                         f"[{st['mean_lo']:.4f}, {st['mean_hi']:.4f}] | {st['worst_seed_mean']:.4f} | {nmpc:.4f} |")
+    if groups:
+        learning_curves_figure(groups, figdir / "rl_learning_curves.png")
+    return lines, all_rows, data
+
+
+def dr_break_even(main_rows: list[dict[str, str]]) -> list[str]:
+    """The true-plant sweep: ppo_dr (trained with the mismatch field randomised +-30 %) against PPO and the
+    MPCs with their nominal models, mean / median nRMSE over the sine, irregular and random families."""
+    by = defaultdict(list)
+    for r in main_rows:
+        spec = spec_from_json(r["spec"])
+        if r["failed"] == "True" or r["reference"] == "step" or spec.mismatch != 1.0:
+            continue
+        factor = spec.plant_factors[0][1] if spec.plant_factors else 1.0
+        by[(r["env"], factor, spec.agent)].append(r)
+    lines = ["| plant | true plant x | " + " | ".join(f"{a} mean / median" for a in DR_AGENTS)
+             + " | ppo_dr better than (mean and median) |", "|---" * (len(DR_AGENTS) + 3) + "|"]
+    for env in nmpc_gym.ENV_IDS:
+        for f in sorted({k[1] for k in by if k[0] == env}):
+            st = {a: _stats(by[(env, f, a)], "nrmse_worst") for a in DR_AGENTS}
+            if not by[(env, f, "ppo_dr")]:
+                continue
+            beats = [a for a in DR_AGENTS[1:] if st["ppo_dr"][0] < st[a][0] and st["ppo_dr"][1] < st[a][1]]
+            lines.append(f"| {env.split('/')[-1]} | {f:g} | " + " | ".join(f"{st[a][0]:.4f} / {st[a][1]:.4f}"
+                                                                           for a in DR_AGENTS)
+                         + f" | {', '.join(beats) or '-'} |")
     return lines
 
 
@@ -140,11 +249,13 @@ def main(argv: list[str] | None = None) -> int:
     executor = make_executor(args.executor, args.workers)
     check_seeds = (0,) if args.smoke else RL_CHECK_SEEDS
     check_rows = rl_checks(args.runs, executor, check_seeds, 1.0 if args.smoke else None)
-    wall = time.perf_counter() - t0
-
     figdir = args.docs / "results"
     if figdir.exists():
         shutil.rmtree(figdir)
+    seed_lines, seed_rows, seed_data = rl_seed_report(args.runs, executor, check_seeds,
+                                                      1.0 if args.smoke else None, figdir)
+    wall = time.perf_counter() - t0
+
     main_run, dt_run = args.runs / "results", args.runs / "results_dt"
     main_rows, dt_rows = read_rows(main_run), read_rows(dt_run)
     main_study, dt_study = Study.from_toml(main_run / "study.toml"), Study.from_toml(dt_run / "study.toml")
@@ -161,9 +272,10 @@ def main(argv: list[str] | None = None) -> int:
     copied = copy_figures([f for f in figs if "irregular" in f.name or f.name == "frontier.png"]
                           + sorted((main_run / "sweeps").glob("*.png")) + sorted((dt_run / "sweeps").glob("*.png")),
                           figdir)
+    copied += [p.name for p in figdir.glob("rl_*.png")]
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
-    n_main, n_dt, n_check = len(main_rows), len(dt_rows), len(check_rows)
-    failed = sum(r["failed"] == "True" for r in main_rows + dt_rows + check_rows)
+    n_main, n_dt, n_check = len(main_rows), len(dt_rows), len(check_rows) + len(seed_rows)
+    failed = sum(r["failed"] == "True" for r in main_rows + dt_rows + check_rows + seed_rows)
 
     def fig(name: str, alt: str) -> str:
         return f"![{alt}](results/{name})" if name in copied else f"*({name} missing)*"
@@ -196,15 +308,34 @@ def main(argv: list[str] | None = None) -> int:
         demote(dt_text.split("\n", 4)[4]), "",
         "## 5. One representative episode per plant (irregular, seed 0)", "",
         *[fig(f"{e}_irregular.png", f"{e} irregular") for e in env_names], "",
-        "## 6. The SAC targets (issue 11)", "",
-        f"Means over the seeds of the studies ({len(main_study.seeds)} at the nominal point and on the plant axis; "
-        f"{len(check_seeds)} on the chirp and the arm's paths, which are fixed references whose seeds move the "
-        "start). SAC, PID and nMPC all see the same episodes.", "",
+        "## 6. RL at scale: the targets (issue 20)", "",
+        "The RL agents: `sac` (the earlier baseline, 240k steps on one env), `ppo` (the tuned PPO on the native "
+        "batch, docs/rl_tuning.md), `ppo_dr` (the same, trained with the mismatch field of the true plant drawn "
+        "in 1 +- 0.3 per episode) and `ppo_residual` (a correction of at most 0.3 x the input limit added to "
+        "PID). The best pure-RL agent of each plant (lowest geometric-mean error over the four families) is held "
+        "to the targets; each claim is checked on the mean and on the median over the evaluation seeds "
+        f"({len(main_study.seeds)} at the nominal point; {len(check_seeds)} on the chirp, the arm's paths and "
+        f"with a constant input disturbance of {DISTURBANCE:g} x the input limit, '+dist'). Training cost of "
+        "each model: the compute table of section 1.", "",
         *rl_targets(main_rows, check_rows), "",
+        "### PPO across training seeds", "",
+        "The shipped PPO is training seed 0 (fixed in advance, not picked); seeds 1 and 2 are trained the same "
+        "way (agents/models/seeds). IQM and mean with 95 % stratified bootstrap intervals (rliable, "
+        f"{BOOTSTRAP_REPS} resamples) over training seeds x "
+        "evaluation episodes (seeds 0-9).", "",
+        *seed_lines, "",
+        fig("rl_learning_curves.png", "learning curves over seeds"), "",
+        "### Domain randomisation against MPC with a wrong model", "",
+        "The true-plant axis of section 3 (every model nominal): where `ppo_dr` is better than PPO or the MPCs on "
+        "both the mean and the median over the sine, irregular and random families.", "",
+        *dr_break_even(main_rows), "",
+        "The ablation of the training objective's levers: [rl_ablation.md](rl_ablation.md); the PPO search: "
+        "[rl_tuning.md](rl_tuning.md).", "",
     ]
     (args.docs / "results.md").write_text("\n".join(lines))
     (args.docs / "results.json").write_text(json.dumps(
         {"commit": info, "versions": versions(), "wall_s": wall, "sweeps": sweep_data, "dt": dt_data,
+         "rl_seeds": seed_data,
          "studies": [dataclasses.asdict(main_study), dataclasses.asdict(dt_study)]}, indent=1, default=float))
     print(f"wrote {args.docs / 'results.md'} and {len(copied)} figures in {figdir} ({wall / 60:.1f} min)")
     return 0

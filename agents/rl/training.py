@@ -52,7 +52,9 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
             "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}},
 }
 SAC_ENTROPY_PER_INPUT = -2.0  # SAC's target entropy is this x the number of inputs (SB3's "auto": -1 x)
-DEFAULT_N_ENVS = {"ppo": 64}  # train_rl's default batch per algorithm (SAC/TD3: one env, see train(utd=))
+# The shipped PPO (agents/models/ppo_*.zip, ppo_residual_*, ppo_dr_*): train() keywords on top of
+# HYPERPARAMS["ppo"]; chosen by the recorded search (docs/rl_tuning.md) and the ablation (docs/rl_ablation.md)
+SHIPPED: dict[str, Any] = {"reward": "rate", "n_envs": 64}
 DEFAULT_STEPS = 240_000  # about 28 min per model at 140 steps/s on one core (two trainings side by side)
 
 
@@ -418,9 +420,14 @@ def features_task_dt(env_id: str) -> float:
 
 
 def training_cost(meta: dict[str, Any]) -> str:
-    """'250k steps, 1420 s, 1 thread' from a model's metadata (the summary's training-cost column)."""
-    return (f"{meta['steps'] / 1000:.0f}k steps, {meta['train_wall_s']:.0f} s, {meta.get('threads', 1)} "
-            f"thread{'s' if meta.get('threads', 1) != 1 else ''}")
+    """'3.0M steps, 64 envs, 240 s (12.5k steps/s), 1 thread' from a model's metadata (the summary's
+    training-cost column)."""
+    steps = meta["steps"]
+    size = f"{steps / 1e6:.1f}M" if steps >= 1e6 else f"{steps / 1000:.0f}k"
+    threads = meta.get("threads", 1)
+    return (f"{size} steps, {meta.get('n_envs', 1)} env{'s' if meta.get('n_envs', 1) != 1 else ''}, "
+            f"{meta['train_wall_s']:.0f} s ({steps / meta['train_wall_s'] / 1000:.1f}k steps/s), {threads} "
+            f"thread{'s' if threads != 1 else ''}")
 
 
 def learning_curve_figure(model_paths: list[Path], out: Path) -> Path:

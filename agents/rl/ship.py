@@ -1,0 +1,95 @@
+"""Train the shipped PPO models (``make rl-models``): per plant ``ppo`` on training seeds 0, 1, 2 (seed 0 is
+the shipped ``agents/models/ppo_<Env>.zip``, seeds 1 and 2 go to ``agents/models/seeds`` for the across-seed
+statistics), ``ppo_residual`` (a correction of PID) and ``ppo_dr`` (the mismatch field of the true plant drawn
+in 1 +- 0.3 per episode), all with the shipped configuration (``training.SHIPPED``). The trainings run side by
+side on the executor (local processes or Ray), one torch thread each.
+
+    python -m agents.rl.ship [--envs ID ...] [--steps N] [--workers 2] [--executor local|ray] [--runs DIR]
+
+Finished models in ``--runs`` are not trained again (an interrupted run resumes); the models and their
+metadata are copied into ``agents/models`` at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+SHIPPED_STEPS = 8_000_000
+SEEDS = (0, 1, 2)
+
+
+def shipped_models(envs: tuple[str, ...], steps: int, runs: Path) -> list[tuple[str, dict[str, Any]]]:
+    """(model stem, train() keywords) of every shipped model, trained into ``runs``."""
+    from agents.rl.policy import model_stem
+    from agents.rl.residual import Residual
+    from agents.rl.training import SHIPPED, randomize_mismatch
+
+    out = []
+    for env in envs:
+        variants = [(f"{model_stem('ppo', env)}" + (f"_seed{s}" if s else ""), {"seed": s}) for s in SEEDS]
+        variants += [(model_stem("ppo_residual", env), {"seed": 0, "residual": Residual()}),
+                     (model_stem("ppo_dr", env), {"seed": 0, "randomize": randomize_mismatch(env)})]
+        out += [(stem, {"env_id": env, "name": stem, "steps": steps, "out": runs, **SHIPPED, **kw})
+                for stem, kw in variants]
+    return out
+
+
+def _train(kwargs: dict[str, Any]) -> dict[str, Any] | str:
+    from agents.rl.training import train
+
+    kwargs = dict(kwargs)
+    try:
+        return train(kwargs.pop("env_id"), algo="ppo", eval_freq=250_000, checkpoint_freq=1_000_000, **kwargs)
+    except Exception as exc:  # report it, keep the other trainings
+        return f"{type(exc).__name__}: {exc}"
+
+
+def install(runs: Path, stems: list[str], models: Path) -> list[Path]:
+    """Copy trained models (zip + json) into ``models`` (seed k > 0 into ``models/seeds``)."""
+    copied = []
+    for stem in stems:
+        dest = models / "seeds" if "_seed" in stem else models
+        dest.mkdir(parents=True, exist_ok=True)
+        for ext in (".zip", ".json"):
+            src = runs / f"{stem}{ext}"
+            if src.is_file():
+                shutil.copy(src, dest / src.name)
+                copied.append(dest / src.name)
+    return copied
+
+
+def main(argv: list[str] | None = None) -> int:
+    import nmpc_gym
+    from agents.rl.policy import MODEL_DIR
+    from nmpc_gym.evaluation.executors import Lost, make_executor
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--envs", nargs="+", default=list(nmpc_gym.ENV_IDS))
+    p.add_argument("--steps", type=int, default=SHIPPED_STEPS)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--executor", default="local")
+    p.add_argument("--runs", type=Path, default=Path("runs/rl_models"))
+    p.add_argument("--models", type=Path, default=MODEL_DIR)
+    args = p.parse_args(argv)
+    args.runs.mkdir(parents=True, exist_ok=True)
+    models = shipped_models(tuple(args.envs), args.steps, args.runs)
+    todo = [(stem, kw) for stem, kw in models if not (args.runs / f"{stem}.json").is_file()]
+    failed = False
+    for stem, meta in make_executor(args.executor, args.workers).map(_train, todo):
+        if isinstance(meta, (Lost, str)):
+            print(f"FAILED {stem}: {meta.message if isinstance(meta, Lost) else meta}", file=sys.stderr)
+            failed = True
+        else:
+            print(f"{stem}: {meta['steps']} steps in {meta['train_wall_s']:.0f} s ({meta['steps_per_s']:.0f} "
+                  f"steps/s), validation {meta['chosen_score']:.3f} at {meta['chosen_step']}", flush=True)
+    for path in install(args.runs, [stem for stem, _ in models], args.models):
+        print(f"installed {path}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

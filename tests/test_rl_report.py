@@ -1,0 +1,106 @@
+"""RL reporting across training seeds (agents.rl.report) against independent computations, and the shipped
+model set (agents.rl.ship)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import trim_mean
+
+import nmpc_gym
+from agents.rl.report import curve_bands, seed_statistics
+from agents.rl.ship import SEEDS, shipped_models
+
+
+def test_seed_statistics_iqm_is_scipys_trimmed_mean_and_reproducible():
+    rng = np.random.default_rng(0)
+    x = rng.lognormal(size=(3, 10))
+    st = seed_statistics({"a": x, "b": 2 * x})
+    assert st["a"]["iqm"] == pytest.approx(trim_mean(x.ravel(), 0.25), rel=1e-12)
+    assert st["a"]["mean"] == pytest.approx(x.mean(), rel=1e-12)
+    assert st["a"]["iqm_lo"] < st["a"]["iqm"] < st["a"]["iqm_hi"]
+    assert st["a"]["mean_lo"] < st["a"]["mean"] < st["a"]["mean_hi"]
+    assert st["a"]["worst_seed_mean"] == pytest.approx(x.mean(axis=1).max())
+    assert st["b"]["iqm"] == pytest.approx(2 * st["a"]["iqm"]) and st["a"]["runs"] == 3
+    assert seed_statistics({"a": x}) == seed_statistics({"a": x})  # the bootstrap is seeded
+    # an outlier seed moves the mean, hardly the IQM: the statistic does what it is for
+    y = x.copy()
+    y[0, :3] = 100.0
+    out = seed_statistics({"y": y})["y"]
+    assert out["mean"] > 5 * st["a"]["mean"] and out["iqm"] < 2 * st["a"]["iqm"]
+
+
+def test_seed_statistics_refuses_non_finite_or_flat_scores():
+    with pytest.raises(ValueError, match="finite \\(seeds, episodes\\) array"):
+        seed_statistics({"a": np.array([[1.0, np.nan]])})
+    with pytest.raises(ValueError, match="shape \\(4,\\)"):
+        seed_statistics({"a": np.ones(4)})
+
+
+def test_curve_bands_median_and_envelope():
+    metas = [{"validation_timesteps": [0, 100, 200], "validation_score": [s, s / 2, s / 4],
+              "validation_wall_s": [0.0, 10.0 * k, 20.0 * k]} for k, s in ((1, 1.0), (2, 2.0), (3, 4.0))]
+    x, med, lo, hi = curve_bands(metas, "steps")
+    assert x[0] == 0 and x[-1] == 200
+    assert np.allclose(med[[0, -1]], [2.0, 0.5]) and np.allclose(lo[[0, -1]], [1.0, 0.25])
+    assert np.allclose(hi[[0, -1]], [4.0, 1.0])
+    xw, *_ = curve_bands(metas, "wall")
+    assert xw[-1] == pytest.approx(20.0)  # the grid every seed covers
+    with pytest.raises(ValueError, match="validation_wall_s"):
+        curve_bands([{"validation_score": [1.0]}], "wall")
+
+
+def test_shipped_models_are_three_seeds_a_residual_and_a_randomised_one_per_plant():
+    models = shipped_models(tuple(nmpc_gym.ENV_IDS), 1000, Path("runs"))
+    assert len(models) == 3 * (len(SEEDS) + 2)
+    stems = [s for s, _ in models]
+    assert "ppo_TwoLinkArm-v0" in stems and "ppo_TwoLinkArm-v0_seed2" in stems
+    kw = dict(models)
+    assert kw["ppo_residual_VanDerPol-v0"]["residual"].base == "pid"
+    assert kw["ppo_dr_InvertedPendulum-v0"]["randomize"] == {"m": (0.7, 1.3)}
+    assert all(k["reward"] == "rate" and k["steps"] == 1000 for k in kw.values())
+
+
+def test_ppo_search_space_reaches_train_and_the_page(tmp_path):
+    """A PPO trial's parameters split into SB3 hyperparameters and train() arguments that train() accepts, and
+    a recorded study renders as a page (optuna's FixedTrial and an in-file study; no training)."""
+    import optuna
+
+    from agents.rl.training import HYPERPARAMS
+    from agents.rl.tuning import SEARCH_SPACES, TRAIN_KWARGS, trial_hyperparameters, write_page
+
+    params = {k: v[0] for k, v in SEARCH_SPACES["ppo"].items()}
+    hp = trial_hyperparameters(optuna.trial.FixedTrial(params), nu=2, algo="ppo")
+    train_kw = {k: hp.pop(k) for k in TRAIN_KWARGS}
+    assert set(hp) <= set(HYPERPARAMS["ppo"]) and hp["policy_kwargs"]["log_std_init"] == -2.0
+    assert train_kw == {"n_envs": 32, "lr_schedule": "constant", "rate_weight": 1.0}
+    storage = tmp_path / "s.db"
+    study = optuna.create_study(study_name="ppo_TwoLinkArm-v0", storage=f"sqlite:///{storage}")
+    for score in (0.5, 0.3):
+        t = study.ask()
+        trial_hyperparameters(t, 2, "ppo")
+        t.set_user_attr("train_wall_s", 60.0)
+        t.set_user_attr("curve", [[1000, score * 2], [2000, score]])
+        study.tell(t, score)
+    text = write_page(storage, "ppo", "nmpc_gym/TwoLinkArm-v0", tmp_path / "p.md", "cmd").read_text()
+    assert "2 trials, 2 min" in text and "Best: trial 1, score 0.300" in text and "| 1 | 0.300 |" in text
+
+
+@pytest.mark.slow
+def test_tiny_ablation_trains_every_variant_and_resumes(tmp_path, monkeypatch):
+    from agents.rl import ablation
+
+    monkeypatch.setattr(ablation, "EVAL_SEEDS", (0,))
+    monkeypatch.setattr(ablation, "VARIANTS", ablation.VARIANTS[:3])
+    monkeypatch.setitem(__import__("agents.rl.training", fromlist=["x"]).SHIPPED, "n_envs", 8)
+    env = "nmpc_gym/InvertedPendulum-v0"
+    data = ablation.run(env, 1024, (0,), tmp_path)
+    assert [r["variant"] for r in data["table"]] == ["shipped", "env reward", "incremental"]
+    assert all(r["trained_seeds"] == [0] and not r["failures"] for r in data["table"])
+    assert all(np.isfinite(list(r["nrmse_mean"].values())).all() for r in data["table"])
+    meta = (tmp_path / "incremental" / "ppo_seed0.json").stat().st_mtime
+    again = ablation.run(env, 1024, (0,), tmp_path)  # resumes: nothing retrained
+    assert (tmp_path / "incremental" / "ppo_seed0.json").stat().st_mtime == meta
+    assert again["table"][2]["nrmse_mean"] == data["table"][2]["nrmse_mean"]
+    text = ablation.markdown(data, "cmd", "here")
+    assert text.count("\n| ") == 4 and "| shipped |" in text and "| 1.00 |" in text
