@@ -45,11 +45,11 @@ train-rl: setup
 rl-models: setup
 	$(PY) -m agents.rl.ship --workers 2
 
-# The recorded PPO search (docs/rl_tuning.db, the ppo_TwoLinkArm-v0 study: 12 trials of 1.5M steps, one core)
+# The recorded PPO search (docs/rl_tuning.db, the ppo_TwoLinkArm-v0 study, and docs/rl_tuning_ppo.md: 10 trials of 1.5M steps)
 rl-tuning: setup
-	$(PY) -m agents.rl.tuning nmpc_gym/TwoLinkArm-v0 docs/rl_tuning.db 12 1500000 0 ppo 250000
+	$(PY) -m agents.rl.tuning nmpc_gym/TwoLinkArm-v0 docs/rl_tuning.db 10 1500000 0 ppo 250000
 
-# The ablation of the RL objective's levers (docs/rl_ablation.md: 7 variants x 2 seeds x 1.5M steps, 2 workers)
+# The ablation of the RL objective's levers (docs/rl_ablation.md: 7 variants x 2 seeds x 1.5M steps, 2 workers; about 30 min)
 rl-ablation: setup
 	$(PY) -m agents.rl.ablation --workers 2
 

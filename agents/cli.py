@@ -246,7 +246,7 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
     p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0); several seeds "
                    "write <algo>_<Env>_seed<k>.zip each and run on the executor")
-    p.add_argument("--n-envs", type=int, default=None, help="parallel training envs (default 64 for ppo, the "
+    p.add_argument("--n-envs", type=int, default=None, help="parallel training envs (default 128 for ppo, the "
                    "shipped configuration; 1 otherwise)")
     p.add_argument("--vec-env", default="native", help="'native' (default: the n envs are one compiled batch, "
                    "nmpc_gym.envs.vector) or 'dummy' (SB3's DummyVecEnv over single envs)")
@@ -270,7 +270,8 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance", type=float, nargs=2, default=None, metavar=("START", "END"), help="add the "
                    "tolerance reward, its width annealed from START to END error scales (native only)")
     p.add_argument("--rate-weight", type=float, default=None, help="the input-rate weight of --reward rate")
-    p.add_argument("--lr-schedule", default="constant", help="'constant' (default) or 'linear' (decays to 0)")
+    p.add_argument("--lr-schedule", default=None, help="'constant' or 'linear' (decays to 0); default: 'linear' for "
+                   "ppo (SHIPPED), 'constant' otherwise")
     p.add_argument("--utd", type=float, default=None, help="SAC/TD3 update-to-data ratio (gradient steps per env "
                    "step; default: one gradient step per batch step)")
     p.add_argument("--eval-freq", type=int, default=10000, help="steps between validations (default 10000)")
@@ -306,7 +307,8 @@ def train_main(argv: list[str] | None = None) -> int:
         hp = {"learning_rate": args.learning_rate} if args.learning_rate is not None else None
         levers = {"residual": Residual(args.residual, args.residual_scale) if args.residual else None,
                   "randomize": randomize_mismatch(args.env, args.randomize) if args.randomize is not None else None,
-                  "increment": args.increment, "normalize": args.normalize, "lr_schedule": args.lr_schedule,
+                  "increment": args.increment, "normalize": args.normalize,
+                  "lr_schedule": args.lr_schedule or (SHIPPED["lr_schedule"] if args.algo == "ppo" else "constant"),
                   "tolerance": tuple(args.tolerance) if args.tolerance else None, "utd": args.utd}
         if args.preview_steps is not None:
             levers["preview_steps"] = tuple(args.preview_steps)

@@ -40,21 +40,23 @@ DIVERGED_RATIO = 100.0  # the RMSE ratio a diverged validation episode counts as
 # (SAC: lr 1e-3; TD3: lr 1e-3, gamma 0.98, normal noise 0.1; PPO: gamma 0.9, n_steps 1024, gae_lambda
 # 0.95, lr 1e-3, use_sde) with smaller networks for speed on 2 CPU cores. SAC's gamma, learning rate,
 # width, tau and entropy target are the best of the recorded Optuna search (docs/rl_tuning.md: 6 trials
-# of 30k steps on Van der Pol). TD3 and PPO are untuned.
+# of 30k steps on Van der Pol). PPO's are the best of its recorded search on the native batch of the arm
+# (docs/rl_tuning_ppo.md: 10 trials of 1.5M steps; trial 9), with SHIPPED's n_envs, reward and schedule.
+# TD3 is untuned.
 HYPERPARAMS: dict[str, dict[str, Any]] = {
     "sac": {"learning_rate": 1.8e-3, "buffer_size": 300_000, "learning_starts": 1_000, "batch_size": 256,
             "gamma": 0.99, "tau": 0.02, "train_freq": 1, "gradient_steps": 1,
             "policy_kwargs": {"net_arch": [128, 128]}},
     "td3": {"learning_rate": 1e-3, "buffer_size": 200_000, "learning_starts": 1_000, "batch_size": 256,
             "gamma": 0.98, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [64, 64]}},
-    "ppo": {"learning_rate": 3e-4, "n_steps": 256, "batch_size": 2048, "gamma": 0.99, "gae_lambda": 0.95,
-            "n_epochs": 5, "ent_coef": 0.0, "clip_range": 0.2,
+    "ppo": {"learning_rate": 3.1e-4, "n_steps": 128, "batch_size": 1024, "gamma": 0.98, "gae_lambda": 0.95,
+            "n_epochs": 10, "ent_coef": 0.0, "clip_range": 0.2,
             "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}},
 }
 SAC_ENTROPY_PER_INPUT = -2.0  # SAC's target entropy is this x the number of inputs (SB3's "auto": -1 x)
 # The shipped PPO (agents/models/ppo_*.zip, ppo_residual_*, ppo_dr_*): train() keywords on top of
 # HYPERPARAMS["ppo"]; chosen by the recorded search (docs/rl_tuning.md) and the ablation (docs/rl_ablation.md)
-SHIPPED: dict[str, Any] = {"reward": "rate", "n_envs": 64}
+SHIPPED: dict[str, Any] = {"reward": "rate", "n_envs": 128, "rate_weight": 10.0, "lr_schedule": "linear"}
 DEFAULT_STEPS = 240_000  # about 28 min per model at 140 steps/s on one core (two trainings side by side)
 
 
