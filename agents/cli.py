@@ -13,7 +13,7 @@ from agents import AGENT_NAMES, is_model_based, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
 from nmpc_gym.evaluation.runner import EvalConfig, RunDirectoryError, evaluate, specs
 
-DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "gnmpc", "rti", "sac")
+DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "gnmpc", "rti", "sac", "ppo")
 DEFAULT_REFERENCES = ("step", "sine", "irregular")
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 
@@ -178,7 +178,7 @@ def sweep_parser() -> argparse.ArgumentParser:
     return p
 
 
-SWEEP_AGENTS = ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "pid", "sac")
+SWEEP_AGENTS = ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "pid", "sac", "ppo")
 
 
 def study_of(args: argparse.Namespace):
@@ -242,7 +242,7 @@ def train_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="nmpc-gym-train", description="Train an SB3 agent on an nmpc_gym env.")
     p.add_argument("--env", required=True, help=f"env id, one of {list(nmpc_gym.ENV_IDS)}")
-    p.add_argument("--algo", default="sac", help=f"algorithm, one of {list(ALGOS)} (default sac)")
+    p.add_argument("--algo", default="ppo", help=f"algorithm, one of {list(ALGOS)} (default ppo)")
     p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
     p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0); several seeds "
                    "write <algo>_<Env>_seed<k>.zip each and run on the executor")

@@ -33,7 +33,7 @@ from agents.cli import sweep_main, training_costs  # noqa: E402
 from agents.rl.report import BOOTSTRAP_REPS  # noqa: E402
 from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
-from nmpc_gym.evaluation.report import column_mean, read_rows, summary_markdown, write_figures  # noqa: E402
+from nmpc_gym.evaluation.report import column_mean, number, read_rows, summary_markdown, write_figures  # noqa: E402
 from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
 from nmpc_gym.evaluation.study import Study, sweep_report  # noqa: E402
 
@@ -163,12 +163,13 @@ def rl_seed_report(run: Path, executor, seeds: tuple[int, ...], duration: float 
         all_rows += rows
         for ref in SEED_FAMILIES:
             col = "rmse_worst" if ref == "step" else "nrmse_worst"
-            mat = np.array([[float(r[col]) for r in sorted((r for r in rows if r["agent"] == sp.name and
-                                                            r["reference"] == ref), key=lambda r: int(r["seed"]))]
-                            for sp in specs[:-1]])
+            cells = {(r["agent"], int(r["seed"])): number(r[col]) if r["failed"] != "True" else math.nan
+                     for r in rows if r["reference"] == ref}
+            mat = np.array([[cells.get((sp.name, s), math.nan) for s in seeds] for sp in specs[:-1]])
             nmpc = column_mean([r for r in rows if r["agent"] == "nmpc" and r["reference"] == ref], col)
-            if mat.size == 0 or not np.isfinite(mat).all():
-                lines.append(f"| {env.split('/')[-1]} | {ref} | {len(paths)} | n/a (non-finite episodes) | | | |")
+            if len(mat) < 2 or not np.isfinite(mat).all():
+                why = "one training seed" if len(mat) < 2 else "failed or non-finite episodes"
+                lines.append(f"| {env.split('/')[-1]} | {ref} | {len(paths)} | n/a ({why}) | | | {nmpc:.4f} |")
                 continue
             st = seed_statistics({"ppo": mat})["ppo"]
             data[f"{env}/{ref}"] = st
@@ -186,7 +187,8 @@ def dr_break_even(main_rows: list[dict[str, str]]) -> list[str]:
     by = defaultdict(list)
     for r in main_rows:
         spec = spec_from_json(r["spec"])
-        if r["failed"] == "True" or r["reference"] == "step" or spec.mismatch != 1.0:
+        if r["failed"] == "True" or r["reference"] == "step" or \
+                dataclasses.replace(spec, plant_factors=()) != AgentSpec(spec.agent):  # the true-plant axis only
             continue
         factor = spec.plant_factors[0][1] if spec.plant_factors else 1.0
         by[(r["env"], factor, spec.agent)].append(r)
@@ -310,10 +312,11 @@ def main(argv: list[str] | None = None) -> int:
         *[fig(f"{e}_irregular.png", f"{e} irregular") for e in env_names], "",
         "## 6. RL at scale: the targets (issue 20)", "",
         "The RL agents: `sac` (the earlier baseline, 240k steps on one env), `ppo` (the tuned PPO on the native "
-        "batch, docs/rl_tuning.md), `ppo_dr` (the same, trained with the mismatch field of the true plant drawn "
-        "in 1 +- 0.3 per episode) and `ppo_residual` (a correction of at most 0.3 x the input limit added to "
-        "PID). The best pure-RL agent of each plant (lowest geometric-mean error over the four families) is held "
-        "to the targets; each claim is checked on the mean and on the median over the evaluation seeds "
+        "batch, [rl_tuning_ppo.md](rl_tuning_ppo.md)), `ppo_dr` (the same, trained with the mismatch field of "
+        "the true plant drawn in 1 +- 0.3 per episode) and `ppo_residual` (a correction of at most 0.3 x the "
+        "input limit added to PID). The best pure-RL agent of each plant (lowest geometric-mean error over the "
+        "four families) is held to the targets; each claim is checked on the mean and on the median over the "
+        "evaluation seeds "
         f"({len(main_study.seeds)} at the nominal point; {len(check_seeds)} on the chirp, the arm's paths and "
         f"with a constant input disturbance of {DISTURBANCE:g} x the input limit, '+dist'). Training cost of "
         "each model: the compute table of section 1.", "",
@@ -330,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         "both the mean and the median over the sine, irregular and random families.", "",
         *dr_break_even(main_rows), "",
         "The ablation of the training objective's levers: [rl_ablation.md](rl_ablation.md); the PPO search: "
-        "[rl_tuning.md](rl_tuning.md).", "",
+        "[rl_tuning_ppo.md](rl_tuning_ppo.md).", "",
     ]
     (args.docs / "results.md").write_text("\n".join(lines))
     (args.docs / "results.json").write_text(json.dumps(

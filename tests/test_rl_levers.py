@@ -125,23 +125,53 @@ def test_acting_adapter_equals_the_training_env(lever):
 
 
 def test_tolerance_bonus_is_the_formula():
-    env = make_rl_vec_env(VDP, 3, cost_clip=TRAIN_COST_CLIP, reward="rate", reference="sine")
-    tol = make_rl_vec_env(VDP, 3, cost_clip=TRAIN_COST_CLIP, reward="rate", reference="sine")
+    """The bonus on the error after each step, episode ends included (there, on the episode's last observation,
+    not on the next episode's first); computed here from the raw batch's own step output."""
+    kw = {"cost_clip": TRAIN_COST_CLIP, "reward": "rate", "reference": "sine", "duration": 0.2}
+    env, tol = make_rl_vec_env(VDP, 3, **kw), make_rl_vec_env(VDP, 3, **kw)
     inner = tol.venv
     inner.tolerance = 0.5
+    raw_step, seen = inner.venv.step, {}
+
+    def step(u):
+        seen["out"] = raw_step(u)
+        return seen["out"]
+
+    inner.venv.step = step
     for v in (env, tol):
         v.seed(2)
         v.reset()
     task = inner.task
     rng = np.random.default_rng(0)
-    for _ in range(30):
+    n_done = 0
+    for _ in range(45):  # two episode ends per env
         a = rng.uniform(-1, 1, (3, task.nu)).astype(np.float32)
         _, r0, *_ = env.step(a)
-        _, r1, *_ = tol.step(a)
-        obs = inner._obs
-        e = obs[:, task.reference_slice][:, :task.ny] - obs[:, task.state_slice][:, task.output_index]
+        _, r1, done, _ = tol.step(a)
+        obs, _, term, trunc, infos = seen["out"]
+        last = obs.copy()
+        for i in np.flatnonzero(term | trunc):
+            last[i] = infos["final_obs"][i]
+        n_done += int(done.sum())
+        e = last[:, task.reference_slice][:, :task.ny] - last[:, task.state_slice][:, task.output_index]
         bonus = TOLERANCE_BONUS * np.exp(-np.sum((e / (0.5 * task.plant.rl_error_scale)) ** 2, axis=1))
         assert np.allclose(r1 - r0, bonus, atol=1e-6) and np.all(bonus > 0)
+    assert n_done == 6
+
+
+def test_tolerance_is_annealed_geometrically():
+    from agents.rl.training import _tolerance_callback
+
+    class Target:
+        tolerance = None
+
+    target = Target()
+    cb = _tolerance_callback(target, (1.0, 0.01), 1000)
+    assert target.tolerance == 1.0
+    for t, want in ((0, 1.0), (500, 0.1), (1000, 0.01), (2000, 0.01)):
+        cb.num_timesteps = t
+        cb._on_step()
+        assert target.tolerance == pytest.approx(want)
 
 
 def test_randomize_mismatch_is_the_plant_field():
@@ -188,6 +218,21 @@ def test_levers_keep_native_equal_to_dummy():
         a = rng.uniform(-1.5, 1.5, (3, 2)).astype(np.float32)
         (o1, r1, d1, _), (o2, r2, d2, _) = dummy.step(a), native.step(a)
         assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and np.array_equal(d1, d2)
+
+
+def test_linear_schedule_and_utd_reach_sb3(tmp_path):
+    """The linear schedule is the function SB3 trains with (saved in the model), utd sets gradient_steps."""
+    from stable_baselines3 import PPO
+
+    meta = train(PEND, algo="ppo", steps=256, n_envs=4, out=tmp_path, eval_freq=10**6, lr_schedule="linear",
+                 hyperparameters={"n_steps": 64, "batch_size": 64, "n_epochs": 1}, reward="rate")
+    model = PPO.load(meta["model_path"], device="cpu")
+    lr0 = meta["hyperparameters"]["learning_rate"]
+    assert model.lr_schedule(1.0) == pytest.approx(lr0) and model.lr_schedule(0.25) == pytest.approx(0.25 * lr0)
+    sac = train(PEND, algo="sac", steps=64, n_envs=8, utd=0.5, out=tmp_path, eval_freq=10**6)
+    assert sac["hyperparameters"]["gradient_steps"] == 4 and sac["utd"] == 0.5
+    with pytest.raises(ValueError, match="not both"):
+        train(PEND, algo="sac", steps=64, utd=0.5, hyperparameters={"gradient_steps": 2}, out=tmp_path)
 
 
 @pytest.mark.slow

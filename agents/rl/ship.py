@@ -6,8 +6,8 @@ side on the executor (local processes or Ray), one torch thread each.
 
     python -m agents.rl.ship [--envs ID ...] [--steps N] [--workers 2] [--executor local|ray] [--runs DIR]
 
-Finished models in ``--runs`` are not trained again (an interrupted run resumes); the models and their
-metadata are copied into ``agents/models`` at the end.
+Finished models in ``--runs`` are not trained again (rerunning after an interruption trains only the missing
+ones, each from scratch); the models and their metadata are copied into ``agents/models`` at the end.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-SHIPPED_STEPS = 8_000_000
+SHIPPED_STEPS = 2_000_000
 SEEDS = (0, 1, 2)
 
 

@@ -55,7 +55,8 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
 }
 SAC_ENTROPY_PER_INPUT = -2.0  # SAC's target entropy is this x the number of inputs (SB3's "auto": -1 x)
 # The shipped PPO (agents/models/ppo_*.zip, ppo_residual_*, ppo_dr_*): train() keywords on top of
-# HYPERPARAMS["ppo"]; chosen by the recorded search (docs/rl_tuning.md) and the ablation (docs/rl_ablation.md)
+# HYPERPARAMS["ppo"]; from the recorded search (docs/rl_tuning_ppo.md), checked lever by lever by the ablation
+# (docs/rl_ablation.md)
 SHIPPED: dict[str, Any] = {"reward": "rate", "n_envs": 128, "rate_weight": 10.0, "lr_schedule": "linear"}
 DEFAULT_STEPS = 240_000  # about 28 min per model at 140 steps/s on one core (two trainings side by side)
 
@@ -283,6 +284,8 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
         if len(tolerance) != 2 or not all(isinstance(t, (int, float)) and 0 < t < np.inf for t in tolerance):
             raise ValueError(f"tolerance must be (start, end), two widths > 0, got {tolerance!r}")
     if utd is not None:
+        if "gradient_steps" in (hyperparameters or {}):
+            raise ValueError("give utd or hyperparameters['gradient_steps'], not both (utd sets gradient_steps)")
         if algo == "ppo":
             raise ValueError("utd (update-to-data ratio) applies to the off-policy algorithms ['sac', 'td3'], not ppo")
         if not isinstance(utd, (int, float)) or not 0 < utd < np.inf:
@@ -361,6 +364,8 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
                 run.best_normalization = ObsNormalization.of(venv)
     if not best_path.is_file():  # every score was NaN: keep the final policy
         model.save(str(best_path))
+        if normalize:
+            run.best_normalization = ObsNormalization.of(venv)
     best_step, best_score, _ = min(log, key=lambda p: p[1])
     shutil.move(str(best_path), str(path))
     from nmpc_gym.evaluation.provenance import git_commit, versions

@@ -86,6 +86,8 @@ def tune(env_id: str, *, storage: Path, trials: int, steps: int, seed: int = 0, 
     def objective(trial: Any) -> float:
         hp = trial_hyperparameters(trial, nu, algo)
         kwargs = {k: hp.pop(k) for k in TRAIN_KWARGS if k in hp}
+        if algo == "ppo" and hp["batch_size"] > kwargs["n_envs"] * hp["n_steps"]:
+            raise optuna.TrialPruned("the minibatch is larger than the rollout")  # the same as batch = rollout
         if algo == "ppo":
             kwargs["reward"] = "rate"
         meta = train(env_id, algo=algo, steps=steps, seed=seed, out=Path(out) / f"trial{trial.number}",
