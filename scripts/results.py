@@ -3,9 +3,9 @@
     python scripts/results.py [--workers 2] [--executor local|ray] [--runs runs/results] [--docs docs]
 
 Runs (or resumes) the studies shipped in ``studies/`` (results.toml: the nominal comparison and the
-mismatch / true-plant sweeps; results_dt.toml: the control-period sweep) and the RL checks (SAC, PID and
-nMPC on the held-out chirp and the arm's Cartesian paths), then writes the page from their run
-directories. The page records the commit, the command and the versions that produced it.
+mismatch / true-plant sweeps; results_dt.toml: the control-period sweep), the RL checks (the RL agents, PID
+and nMPC on the held-out chirp, the arm's Cartesian paths and with a constant input disturbance) and PPO
+across its training seeds, then writes the page from their run directories. The page records the commit, the command and the versions that produced it.
 """
 
 from __future__ import annotations
@@ -228,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=Path, default=None, help="run directories (default runs/results, "
                    "runs/results_smoke with --smoke)")
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
-    p.add_argument("--smoke", action="store_true", help="one seed, 1 s episodes, PID/nMPC/SAC only: checks the "
+    p.add_argument("--smoke", action="store_true", help="one seed, 1 s episodes, PID/nMPC/RL only: checks the "
                    "pipeline in a minute (the page then says so); not for publishing")
     args = p.parse_args(argv)
     info = git_commit()  # before anything is written: the page's own files are not "uncommitted changes"
@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         "## 3. Robustness: model mismatch and true-plant changes", "",
         "`mismatch` scales the mismatch field (pendulum m, Van der Pol mu, arm m2) in the MPC agents' models "
         "with the plant nominal; `plant` scales it in the true plant with every model nominal (the axis on which "
-        "SAC, which has no model, compares).", "",
+        "the RL agents, which have no model, compare).", "",
         *[fig(f"{e}_{s}.png", f"{e} {s}") for e in env_names for s in ("mismatch", "plant")], "",
         demote(sweep_text.split("\n", 4)[4]), "",
         "## 4. Control period: where each agent stops fitting", "",

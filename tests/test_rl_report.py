@@ -58,7 +58,7 @@ def test_shipped_models_are_three_seeds_a_residual_and_a_randomised_one_per_plan
     kw = dict(models)
     assert kw["ppo_residual_VanDerPol-v0"]["residual"].base == "pid"
     assert kw["ppo_dr_InvertedPendulum-v0"]["randomize"] == {"m": (0.7, 1.3)}
-    assert all(k["reward"] == "rate" and k["steps"] == 1000 for k in kw.values())
+    assert all(k["reward"] == "rate" and k["steps"] == 1000 and k["tolerance"] == (1.0, 0.05) for k in kw.values())
 
 
 def test_ppo_search_space_reaches_train_and_the_page(tmp_path):
@@ -92,10 +92,10 @@ def test_tiny_ablation_trains_every_variant_and_resumes(tmp_path, monkeypatch):
 
     monkeypatch.setattr(ablation, "EVAL_SEEDS", (0,))
     monkeypatch.setattr(ablation, "VARIANTS", ablation.VARIANTS[:3])
-    monkeypatch.setitem(__import__("agents.rl.training", fromlist=["x"]).SHIPPED, "n_envs", 8)
+    monkeypatch.setitem(ablation.BASE, "n_envs", 8)
     env = "nmpc_gym/InvertedPendulum-v0"
     data = ablation.run(env, 1024, (0,), tmp_path)
-    assert [r["variant"] for r in data["table"]] == ["shipped", "env reward", "incremental"]
+    assert [r["variant"] for r in data["table"]] == ["search best", "env reward", "incremental"]
     assert all(r["trained_seeds"] == [0] and not r["failures"] for r in data["table"])
     assert all(np.isfinite(list(r["nrmse_mean"].values())).all() for r in data["table"])
     meta = (tmp_path / "incremental" / "ppo_seed0.json").stat().st_mtime
@@ -103,4 +103,4 @@ def test_tiny_ablation_trains_every_variant_and_resumes(tmp_path, monkeypatch):
     assert (tmp_path / "incremental" / "ppo_seed0.json").stat().st_mtime == meta
     assert again["table"][2]["nrmse_mean"] == data["table"][2]["nrmse_mean"]
     text = ablation.markdown(data, "cmd", "here")
-    assert text.count("\n| ") == 4 and "| shipped |" in text and "| 1.00 |" in text
+    assert text.count("\n| ") == 4 and "| search best |" in text and "| 1.00 |" in text

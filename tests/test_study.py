@@ -149,8 +149,11 @@ def test_results_page_pipeline_in_smoke_mode(tmp_path):
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     page = (tmp_path / "docs" / "results.md").read_text()
-    assert page.startswith("# Results (SMOKE RUN") and "## 6. The SAC targets" in page
-    for name in ("frontier.png", "TwoLinkArm-v0_plant.png", "VanDerPol-v0_dt.png", "InvertedPendulum-v0_irregular.png"):
+    assert page.startswith("# Results (SMOKE RUN") and "## 6. RL at scale: the targets" in page
+    assert "| TwoLinkArm-v0 | ppo_residual | random: better than its base (PID) |" in page
+    assert "### PPO across training seeds" in page and "| VanDerPol-v0 | sine | 3 |" in page
+    for name in ("frontier.png", "TwoLinkArm-v0_plant.png", "VanDerPol-v0_dt.png", "InvertedPendulum-v0_irregular.png",
+                 "rl_learning_curves.png"):
         assert (tmp_path / "docs" / "results" / name).is_file() and f"results/{name}" in page
 
 

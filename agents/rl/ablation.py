@@ -1,9 +1,10 @@
-"""The RL ablation: each lever of the training objective switched against the shipped PPO configuration, same
-seeds and budget, scored on the evaluation episodes (``make rl-ablation``, docs/rl_ablation.md).
+"""The RL ablation: each lever of the training objective switched against the PPO configuration of the recorded
+search, same seeds and budget, scored on the evaluation episodes (``make rl-ablation``, docs/rl_ablation.md).
+The shipped configuration (``training.SHIPPED``) is that base with the levers the ablation found to help.
 
     python -m agents.rl.ablation [--env ID] [--steps N] [--seeds 0 1] [--workers 1] [--runs DIR] [--docs DIR]
 
-Every variant is ``train(**SHIPPED, **lever)`` for each training seed; every model is evaluated by the
+Every variant is ``train(**BASE, **lever)`` for each training seed; every model is evaluated by the
 harness (``nmpc_gym.evaluation.runner.evaluate``) on the seeded families (evaluation seeds 0-9, never seen in
 training or validation). Models and run directories are kept in ``--runs``: an interrupted ablation resumes
 (finished trainings are not repeated, finished episodes are not re-run).
@@ -21,9 +22,14 @@ from typing import Any
 
 import numpy as np
 
-# (name, what it changes, train() keyword overrides of SHIPPED); "shipped" is the reference row
+from agents.rl.training import SHIPPED
+
+# the search's configuration (the reference row): HYPERPARAMS["ppo"] with the shipped train() keywords minus the
+# levers the ablation added (the tolerance reward)
+BASE: dict[str, Any] = {k: v for k, v in SHIPPED.items() if k != "tolerance"}
+# (name, what it changes, train() keyword overrides of BASE)
 VARIANTS: tuple[tuple[str, str, dict[str, Any]], ...] = (
-    ("shipped", "the shipped PPO configuration (agents.rl.training.SHIPPED)", {}),
+    ("search best", "the best of the recorded PPO search (docs/rl_tuning_ppo.md)", {}),
     ("env reward", "the env's reward (input size penalised) instead of the input-rate reward", {"reward": "env"}),
     ("incremental", "the policy outputs the action's change (0.1 of the range per step at most)", {"increment": 0.1}),
     ("tolerance", "+ the tolerance bonus, its width annealed from 1 to 0.05 error scales", {"tolerance": (1.0, 0.05)}),
@@ -37,10 +43,10 @@ EVAL_SEEDS = tuple(range(10))
 
 
 def _train_job(job: tuple[str, int, int, str, dict[str, Any]]) -> dict[str, Any] | str:
-    from agents.rl.training import SHIPPED, train
+    from agents.rl.training import train
 
     env_id, seed, steps, out, lever = job
-    kwargs = {**SHIPPED, **lever}
+    kwargs = {**BASE, **lever}
     try:
         return train(env_id, algo="ppo", steps=steps, seed=seed, out=Path(out), eval_freq=max(steps // 8, 1),
                      checkpoint_freq=steps, name=f"ppo_seed{seed}", **kwargs)
@@ -112,7 +118,7 @@ def markdown(data: dict[str, Any], command: str, provenance: str) -> str:
              f"PPO, {data['steps'] / 1e6:.1f}M steps per model, training seeds {data['seeds']} (every variant the "
              f"same seeds and budget), evaluated on the seeded families with evaluation seeds 0-9 "
              f"({len(data['seeds']) * 10} episodes per family and variant). nRMSE: worst output after 0.5 s, mean "
-             "over training seeds x episodes (lower is better); ratio: variant / shipped, geometric mean over the "
+             "over training seeds x episodes (lower is better); ratio: variant / search best, geometric mean over the "
              "four families; validation: the chosen checkpoint's score (RMSE / PID's on held-out validation "
              "episodes, mean over seeds).", "",
              "| variant | change | " + " | ".join(data["families"]) + " | ratio | step offset [%] | validation | "

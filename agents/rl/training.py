@@ -57,7 +57,8 @@ SAC_ENTROPY_PER_INPUT = -2.0  # SAC's target entropy is this x the number of inp
 # The shipped PPO (agents/models/ppo_*.zip, ppo_residual_*, ppo_dr_*): train() keywords on top of
 # HYPERPARAMS["ppo"]; from the recorded search (docs/rl_tuning_ppo.md), checked lever by lever by the ablation
 # (docs/rl_ablation.md)
-SHIPPED: dict[str, Any] = {"reward": "rate", "n_envs": 128, "rate_weight": 10.0, "lr_schedule": "linear"}
+SHIPPED: dict[str, Any] = {"reward": "rate", "n_envs": 128, "rate_weight": 10.0, "lr_schedule": "linear",
+                           "tolerance": (1.0, 0.05)}
 DEFAULT_STEPS = 240_000  # about 28 min per model at 140 steps/s on one core (two trainings side by side)
 
 
