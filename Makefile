@@ -55,7 +55,7 @@ rl-tuning: setup
 rl-ablation: setup
 	$(PY) -m agents.rl.ablation --workers 2
 
-# Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 11 min on 2 cores)
+# Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 25 min on 2 cores)
 results: setup
 	$(PY) scripts/results.py --workers 2
 

@@ -1,4 +1,4 @@
-"""Regenerate docs/results.md and its figures (``make results``; about 11 min on 2 cores).
+"""Regenerate docs/results.md and its figures (``make results``; about 25 min on 2 cores).
 
     python scripts/results.py [--workers 2] [--executor local|ray] [--runs runs/results] [--docs docs]
 

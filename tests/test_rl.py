@@ -147,18 +147,26 @@ def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
             np.testing.assert_array_equal(clone.act(obs), agent.act(obs))
 
 
+# the shipped PPO's mean nRMSE on sine seeds 0-4, measured at 0.0036, 0.043, 0.010: the bound is 1.5x that
+PPO_SINE_BOUND = {IDS[0]: 0.0055, IDS[1]: 0.065, IDS[2]: 0.015}
+
+
 @pytest.mark.parametrize("env_id", IDS)
-def test_pretrained_sac_beats_pid_on_its_training_distribution(env_id):
+def test_pretrained_rl_agents_beat_pid_on_their_training_distribution(env_id):
+    """Random family, seeds 0-4 (measured nRMSE pid / sac / ppo / ppo_residual: pendulum 0.73 / 0.51 / 0.15 /
+    0.45, Van der Pol 0.72 / 0.42 / 0.34 / 0.64, arm 0.55 / 0.38 / 0.18 / 0.34); and PPO on the sine family."""
     from nmpc_gym.evaluation.episode import rollout
     from nmpc_gym.evaluation.metrics import episode_metrics
 
-    env = gym.make(env_id, reference="random")
-    score = {}
-    for name in ("pid", "sac"):
+    def score(name, ref):
+        env = gym.make(env_id, reference=ref)
         agent = agents.make(name, env)
-        score[name] = np.mean([episode_metrics(rollout(env, agent, seed), step=False)["nrmse_worst"]
-                               for seed in (0, 1, 2, 3, 4)])
-    assert score["sac"] < score["pid"], score
+        return np.mean([episode_metrics(rollout(env, agent, seed), step=False)["nrmse_worst"] for seed in range(5)])
+
+    s = {name: score(name, "random") for name in ("pid", "sac", "ppo", "ppo_residual")}
+    assert s["sac"] < s["pid"] and s["ppo_residual"] < s["pid"], s  # the residual beats its own base
+    assert s["ppo"] < 0.6 * s["pid"] and s["ppo"] < s["sac"], s
+    assert score("ppo", "sine") < PPO_SINE_BOUND[env_id]
 
 
 def test_train_command_line_bad_input(tmp_path, capsys):
