@@ -5,7 +5,8 @@
 Runs (or resumes) the studies shipped in ``studies/`` (results.toml: the nominal comparison and the
 mismatch / true-plant sweeps; results_dt.toml: the control-period sweep), the RL checks (the RL agents, PID
 and nMPC on the held-out chirp, the arm's Cartesian paths and with a constant input disturbance) and PPO
-across its training seeds, then writes the page from their run directories. The page records the commit, the command and the versions that produced it.
+across its training seeds, then writes the page from their run directories. The page records the commit,
+the command and the versions that produced it.
 """
 
 from __future__ import annotations
