@@ -120,8 +120,8 @@ def markdown(data: dict[str, Any], command: str, provenance: str) -> str:
              f"same seeds and budget), evaluated on the seeded families with evaluation seeds 0-9 "
              f"({len(data['seeds']) * 10} episodes per family and variant). nRMSE (RMSE on steps): worst output "
              "after 0.5 s, mean over training seeds x episodes (lower is better); ratio: variant / search best, "
-             "geometric mean over the four families; validation: the chosen checkpoint's score (RMSE / PID's on held-out validation "
-             "episodes, mean over seeds).", "",
+             "geometric mean over the four families; validation: the chosen checkpoint's score (RMSE / PID's on "
+             "held-out validation episodes, mean over seeds).", "",
              "| variant | change | " + " | ".join(data["families"]) + " | ratio | step offset [%] | validation | "
              "train [min] |", "|---" * (len(data["families"]) + 6) + "|"]
     for row in data["table"]:
