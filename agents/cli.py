@@ -268,7 +268,9 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--normalize", action="store_true", help="normalise observations (VecNormalize; saved with "
                    "the model)")
     p.add_argument("--tolerance", type=float, nargs=2, default=None, metavar=("START", "END"), help="add the "
-                   "tolerance reward, its width annealed from START to END error scales (native only)")
+                   "tolerance reward, its width annealed from START to END error scales (native only; default: "
+                   "1.0 0.05 for ppo, the shipped configuration, none otherwise)")
+    p.add_argument("--no-tolerance", action="store_true", help="no tolerance reward (also for ppo)")
     p.add_argument("--rate-weight", type=float, default=None, help="the input-rate weight of --reward rate")
     p.add_argument("--lr-schedule", default=None, help="'constant' or 'linear' (decays to 0); default: 'linear' for "
                    "ppo (SHIPPED), 'constant' otherwise")
@@ -309,7 +311,9 @@ def train_main(argv: list[str] | None = None) -> int:
                   "randomize": randomize_mismatch(args.env, args.randomize) if args.randomize is not None else None,
                   "increment": args.increment, "normalize": args.normalize,
                   "lr_schedule": args.lr_schedule or (SHIPPED["lr_schedule"] if args.algo == "ppo" else "constant"),
-                  "tolerance": tuple(args.tolerance) if args.tolerance else None, "utd": args.utd}
+                  "tolerance": None if args.no_tolerance else tuple(args.tolerance) if args.tolerance else
+                  (SHIPPED["tolerance"] if args.algo == "ppo" and args.vec_env == "native" else None),
+                  "utd": args.utd}
         if args.preview_steps is not None:
             levers["preview_steps"] = tuple(args.preview_steps)
         if args.rate_weight is not None:

@@ -247,3 +247,18 @@ def test_tiny_residual_and_normalized_training_writes_loadable_models(tmp_path):
     assert agent.residual is not None and agent.normalization is not None
     ep = rollout(gym.make(PEND, reference="sine", duration=0.5), agent, seed=0)
     assert np.isfinite(ep.actions).all()
+
+
+def test_train_command_line_defaults_to_the_shipped_ppo(tmp_path):
+    import json
+
+    from agents.cli import train_main
+    from agents.rl.training import SHIPPED
+
+    base = ["--env", PEND, "--steps", "512", "--n-envs", "4", "--eval-freq", "256", "--no-progress"]
+    assert train_main([*base, "--out", str(tmp_path / "a")]) == 0
+    assert train_main([*base, "--out", str(tmp_path / "b"), "--no-tolerance", "--reward", "env"]) == 0
+    a, b = (json.loads((tmp_path / d / "ppo_InvertedPendulum-v0.json").read_text()) for d in "ab")
+    assert (a["algo"], a["train_reward"], a["lr_schedule"]) == ("ppo", SHIPPED["reward"], SHIPPED["lr_schedule"])
+    assert tuple(a["tolerance"]) == SHIPPED["tolerance"] and a["rate_weight"] == SHIPPED["rate_weight"]
+    assert b["tolerance"] is None and b["train_reward"] == "env"  # the shipped defaults can be switched off
