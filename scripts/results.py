@@ -34,7 +34,14 @@ from agents.cli import sweep_main, training_costs  # noqa: E402
 from agents.rl.report import BOOTSTRAP_REPS  # noqa: E402
 from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
-from nmpc_gym.evaluation.report import column_mean, number, read_rows, summary_markdown, write_figures  # noqa: E402
+from nmpc_gym.evaluation.report import (  # noqa: E402
+    column_mean,
+    number,
+    quality_column,
+    read_rows,
+    summary_markdown,
+    write_figures,
+)
 from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
 from nmpc_gym.evaluation.study import Study, sweep_report  # noqa: E402
 
@@ -83,7 +90,7 @@ def _stats(rows: list[dict[str, str]], col: str) -> tuple[float, float]:
 def best_pure_rl(by: dict, env: str) -> str:
     """The pure-RL agent with the lowest geometric-mean nRMSE over the tracking families (step: RMSE)."""
     def score(agent: str) -> float:
-        vals = [_stats(by[(env, ref, agent)], "rmse_worst" if ref == "step" else "nrmse_worst")[0]
+        vals = [_stats(by[(env, ref, agent)], quality_column(ref))[0]
                 for ref in SEED_FAMILIES]
         return math.exp(np.mean(np.log(vals))) if all(v > 0 and math.isfinite(v) for v in vals) else math.inf
     return min((a for a in RL_PURE if by[(env, "sine", a)]), key=score, default="ppo")
@@ -128,7 +135,7 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
             add(env, rl, f"{ref}: no worse than PID", ref, "pid", "nrmse_worst", 1.0)
         for ref in [*SEED_FAMILIES, *held]:
             add(env, RL_RESIDUAL, f"{ref}: no worse than its base (PID)", ref, "pid",
-                "rmse_worst" if ref == "step" else "nrmse_worst", 1.0)
+                quality_column(ref.removesuffix("+dist")), 1.0)
         add(env, RL_RESIDUAL, "random: better than its base (PID)", "random", "pid", "nrmse_worst", 1.0, strict=True)
     return lines
 
@@ -163,7 +170,7 @@ def rl_seed_report(run: Path, executor, seeds: tuple[int, ...], duration: float 
         rows = evaluate(config, run / f"rl_seeds_{env.split('/')[-1]}", agents.make, executor=executor)
         all_rows += rows
         for ref in SEED_FAMILIES:
-            col = "rmse_worst" if ref == "step" else "nrmse_worst"
+            col = quality_column(ref)
             cells = {(r["agent"], int(r["seed"])): number(r[col]) if r["failed"] != "True" else math.nan
                      for r in rows if r["reference"] == ref}
             mat = np.array([[cells.get((sp.name, s), math.nan) for s in seeds] for sp in specs[:-1]])

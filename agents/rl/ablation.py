@@ -62,6 +62,7 @@ def run(env_id: str, steps: int, seeds: tuple[int, ...], runs: Path, workers: in
     """Train (or reuse) every variant x seed, evaluate each model; returns the table's data."""
     import agents
     from nmpc_gym.evaluation.executors import Lost, make_executor
+    from nmpc_gym.evaluation.report import quality_column
     from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate
 
     runs = Path(runs)
@@ -90,8 +91,7 @@ def run(env_id: str, steps: int, seeds: tuple[int, ...], runs: Path, workers: in
     offsets: dict[str, list[float]] = defaultdict(list)
     for r in rows:
         name = r["agent"].split(" | ")[0]  # the spec's label
-        col = "rmse_worst" if r["reference"] == "step" else "nrmse_worst"  # nRMSE is undefined on steps
-        value = float(r[col]) if r["failed"] != "True" else math.nan
+        value = float(r[quality_column(r["reference"])]) if r["failed"] != "True" else math.nan
         scores[(name, r["reference"])].append(value)
         if r["reference"] == "step":
             offs = [float(r[c]) for c in r if c.startswith("steady_offset_pct_") and r[c] not in ("", "nan")]

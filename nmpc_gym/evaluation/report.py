@@ -25,6 +25,12 @@ COMPUTE = (("ct_p50_ms", "p50 [ms]", "{:.4f}"), ("ct_p95_ms", "p95 [ms]", "{:.4f
            ("ct_max_ms", "max [ms]", "{:.3f}"), ("deadline_misses", "deadline misses", "{:.1f}"))
 
 
+def quality_column(reference: str) -> str:
+    """The metrics.csv column that scores tracking quality on ``reference``: RMSE on steps (nRMSE is undefined
+    there, r being constant), nRMSE otherwise."""
+    return (STEP if reference in STEPS else TRACKING)[0][0]
+
+
 def read_rows(path: Path) -> list[dict[str, str]]:
     with open(Path(path) / "metrics.csv", newline="") as fh:
         return list(csv.DictReader(fh))
@@ -96,7 +102,7 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
     for env in envs:
         lines += [f"## {env}", ""]
         for ref in refs:
-            cols = STEP if ref in STEPS else TRACKING
+            cols = STEP if ref in STEPS else TRACKING  # quality_column(ref) is cols[0][0]
             headers = [cols[0][1], *TAIL_HEADERS, *(c[1] for c in cols[1:])]
             lines += [f"### {ref}", "", "| agent | " + " | ".join(headers) + " | failed/diverged |",
                       "|---" * (len(headers) + 2) + "|"]
