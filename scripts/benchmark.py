@@ -356,7 +356,7 @@ def ppo_curves_figure(curves: dict, path: Path) -> None:
 COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take longer (issue 8)
 # the numba-compiled agents and SAC; rti/nlmpc compile nothing at act time (CasADi builds its solver at
 # construction) and their solve times alone exceed 1 ms on the arm (see the agents part)
-COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "sac")
+COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "sac", "ppo", "ppo_residual")
 
 
 _PROBE = np.random.default_rng(0).normal(size=(64, 64)), np.ones(64)
