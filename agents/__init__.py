@@ -131,17 +131,25 @@ def horizon_at(name: str, seconds: float, dt: float) -> dict[str, Any]:
     """
     if default_horizon(name) is None:
         raise ValueError(f"agent {name!r} has no prediction horizon; the horizon applies to {list(horizon_agents())}")
-    if not isinstance(seconds, (int, float)) or isinstance(seconds, bool) or not seconds > 0 or \
-            not seconds < float("inf"):
+    if (
+        not isinstance(seconds, (int, float))
+        or isinstance(seconds, bool)
+        or not seconds > 0
+        or not seconds < float("inf")
+    ):
         raise ValueError(f"a horizon is a number of seconds > 0, got {seconds!r}")
     n = round(seconds / dt)
     if seconds < dt * (1 - 1e-6):
-        raise ValueError(f"a horizon of {seconds:g} s is shorter than one control period (dt = {dt:g} s); valid: "
-                         f"whole multiples of dt, at least {dt:g} s")
+        raise ValueError(
+            f"a horizon of {seconds:g} s is shorter than one control period (dt = {dt:g} s); valid: "
+            f"whole multiples of dt, at least {dt:g} s"
+        )
     if abs(n * dt - seconds) > 1e-6 * max(dt, seconds):
         lower, upper = max(1, math.floor(seconds / dt)) * dt, max(1, math.ceil(seconds / dt)) * dt
-        raise ValueError(f"a horizon of {seconds:g} s is not a whole number (>= 1) of control periods dt = {dt:g} s; "
-                         f"valid: multiples of dt, e.g. {lower:g} or {upper:g}")
+        raise ValueError(
+            f"a horizon of {seconds:g} s is not a whole number (>= 1) of control periods dt = {dt:g} s; "
+            f"valid: multiples of dt, e.g. {lower:g} or {upper:g}"
+        )
     return {HORIZON_OPTION: int(n)}
 
 
@@ -155,8 +163,9 @@ def task_of(env: gym.Env | TrackingTask) -> TrackingTask:
     return task
 
 
-def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | None = None,
-         **options: Any) -> AgentBase:
+def make(
+    name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | None = None, **options: Any
+) -> AgentBase:
     """Build an agent for an env, compiled and warmed up (no ``act`` ever compiles).
 
     Args:
@@ -173,11 +182,12 @@ def make(name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | 
     entry = _entry(name)
     task = task_of(env)
     if model_params is not None and not entry.model_based:
-        raise ValueError(f"agent {name!r} has no prediction model; model_params applies to "
-                         f"{[n for n in AGENT_NAMES if is_model_based(n)]}")
+        raise ValueError(
+            f"agent {name!r} has no prediction model; model_params applies to "
+            f"{[n for n in AGENT_NAMES if is_model_based(n)]}"
+        )
     if model_params is not None and type(model_params) is not task.plant.params_type:
-        raise ValueError(f"model_params must be a {task.plant.params_type.__name__}, got "
-                         f"{type(model_params).__name__}")
+        raise ValueError(f"model_params must be a {task.plant.params_type.__name__}, got {type(model_params).__name__}")
     if name == "zero" and options:
         raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
     cfg = build_config(entry.config, options, name) if entry.config is not None else None
@@ -202,13 +212,25 @@ def _make_rl(name: str, env: gym.Env | TrackingTask, task: TrackingTask, options
     unknown = sorted(set(options) - {"model_path"})
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for agent {name!r}; valid options: ['model_path']")
-    env_id = getattr(getattr(getattr(env, "unwrapped", None), "spec", None), "id", None) or \
-        getattr(getattr(env, "spec", None), "id", None)
+    env_id = getattr(getattr(getattr(env, "unwrapped", None), "spec", None), "id", None) or getattr(
+        getattr(env, "spec", None), "id", None
+    )
     if env_id is None:
         raise ValueError(f"agent {name!r} needs an env made with gym.make (to find its model), got {env!r}")
     return RLAgent(task, name, env_id, options.get("model_path"))
 
 
-__all__ = ["AGENT_NAMES", "AgentBase", "NonlinearDMC", "default_horizon", "horizon_agents", "horizon_at",
-           "horizon_options", "is_learned", "is_model_based", "make",
-           "options_of", "task_of"]
+__all__ = [
+    "AGENT_NAMES",
+    "AgentBase",
+    "NonlinearDMC",
+    "default_horizon",
+    "horizon_agents",
+    "horizon_at",
+    "horizon_options",
+    "is_learned",
+    "is_model_based",
+    "make",
+    "options_of",
+    "task_of",
+]

@@ -23,8 +23,11 @@ class NumericalTrouble(Exception):
 
 def _nested(cls: type) -> dict[str, type]:
     """Fields of a config dataclass whose values are themselves (tuning) dataclasses."""
-    return {f.name: type(f.default) for f in dataclasses.fields(cls)
-            if dataclasses.is_dataclass(f.default) and not isinstance(f.default, type)}
+    return {
+        f.name: type(f.default)
+        for f in dataclasses.fields(cls)
+        if dataclasses.is_dataclass(f.default) and not isinstance(f.default, type)
+    }
 
 
 def option_names(cls: type) -> list[str]:
@@ -154,8 +157,13 @@ class AgentBase:
                 self.act(obs)
         self.reset()
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
         """Stable-Baselines3's signature (one env: obs of shape (obs_dim,) or (1, obs_dim))."""
         obs = np.asarray(observation)
         batched = obs.ndim == 2
@@ -171,8 +179,10 @@ class AgentBase:
 def compile_notice(agent: str, plant: str, after_s: float = 1.0) -> Iterator[None]:
     """Print one line to stderr if the enclosed construction takes longer than ``after_s`` (typically numba
     compiling on first use; also a CasADi solver or torch policy build)."""
-    msg = (f"nmpc_gym: building the {agent} agent for the {plant} plant (on first use this compiles numba "
-           "kernels, cached on disk afterwards)...\n")
+    msg = (
+        f"nmpc_gym: building the {agent} agent for the {plant} plant (on first use this compiles numba "
+        "kernels, cached on disk afterwards)...\n"
+    )
     timer = threading.Timer(after_s, lambda: (sys.stderr.write(msg), sys.stderr.flush()))
     timer.daemon = True
     timer.start()

@@ -22,30 +22,49 @@ def evaluate_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="nmpc-gym-evaluate",
         description="Evaluate agents on nmpc_gym envs: metrics.csv, episodes/*.npz, summary.md, figures/ and "
-                    "run.json in --out. Rerunning the same command resumes an interrupted run.")
+        "run.json in --out. Rerunning the same command resumes an interrupted run.",
+    )
     p.add_argument("--envs", nargs="+", default=list(nmpc_gym.ENV_IDS), help="env ids (default: all three)")
     p.add_argument("--agents", nargs="+", default=list(DEFAULT_AGENTS), help=f"agents, from {list(AGENT_NAMES)}")
     p.add_argument("--references", nargs="+", default=list(DEFAULT_REFERENCES), help="reference names")
     p.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS), help="episode seeds")
-    p.add_argument("--mismatch", nargs="+", type=float, default=[1.0],
-                   help="factors on the model's mismatch parameter (pendulum m, Van der Pol mu, arm m2); each "
-                        "model-based agent is run once per factor (default 1.0: perfect model)")
+    p.add_argument(
+        "--mismatch",
+        nargs="+",
+        type=float,
+        default=[1.0],
+        help="factors on the model's mismatch parameter (pendulum m, Van der Pol mu, arm m2); each "
+        "model-based agent is run once per factor (default 1.0: perfect model)",
+    )
     p.add_argument("--disturbance", type=float, default=0.0, help="constant input disturbance on the plant")
     p.add_argument("--noise", type=float, default=0.0, help="std of the measurement noise on the state")
     p.add_argument("--duration", type=float, default=None, help="episode length [s] (default: the env's, 6 s)")
-    p.add_argument("--latency", default="0", help="'0' (default), 'fixed:T' (each input applied T seconds after "
-                   "its measurement) or 'measured' (after the agent's act() time; not bit-reproducible)")
+    p.add_argument(
+        "--latency",
+        default="0",
+        help="'0' (default), 'fixed:T' (each input applied T seconds after "
+        "its measurement) or 'measured' (after the agent's act() time; not bit-reproducible)",
+    )
     add_execution_arguments(p, "runs/evaluate")
     return p
 
 
 def add_execution_arguments(p: argparse.ArgumentParser, out: str) -> None:
-    p.add_argument("--workers", type=int, default=2, help="worker processes of the local executor, or the CPUs "
-                   "of a local Ray cluster (default 2)")
-    p.add_argument("--executor", default="local", help="'local' (default: a process pool, needs nothing) or "
-                   "'ray' (the ray extra)")
-    p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (e.g. 'auto' or "
-                   "'ray://head:10001'); without it --executor ray starts a local one")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="worker processes of the local executor, or the CPUs of a local Ray cluster (default 2)",
+    )
+    p.add_argument(
+        "--executor", default="local", help="'local' (default: a process pool, needs nothing) or 'ray' (the ray extra)"
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        help="address of an existing Ray cluster (e.g. 'auto' or "
+        "'ray://head:10001'); without it --executor ray starts a local one",
+    )
     p.add_argument("--out", type=Path, default=Path(out), help=f"run directory (default {out})")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -103,8 +122,9 @@ def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
     return out
 
 
-def _run(config: EvalConfig, args: argparse.Namespace,
-         before: Callable[[], None] | None = None) -> tuple[list[dict], Progress, float] | None:
+def _run(
+    config: EvalConfig, args: argparse.Namespace, before: Callable[[], None] | None = None
+) -> tuple[list[dict], Progress, float] | None:
     """Validate, call ``before`` (if given), then run (or resume) the matrix in ``args.out`` on the chosen
     executor; None after an error (printed)."""
     try:
@@ -129,8 +149,10 @@ def _run(config: EvalConfig, args: argparse.Namespace,
     wall = time.perf_counter() - t0
     for row in progress.failed:
         print(f"FAILED {row['agent']} on {row['env']} {row['reference']} seed {row['seed']}: {row['error']}")
-    print(f"{len(rows)} episodes in {args.out}/ ({len(config.jobs())} in the matrix, {wall:.1f} s this run, "
-          f"executor {args.executor}, {args.workers} worker(s))")
+    print(
+        f"{len(rows)} episodes in {args.out}/ ({len(config.jobs())} in the matrix, {wall:.1f} s this run, "
+        f"executor {args.executor}, {args.workers} worker(s))"
+    )
     return rows, progress, wall
 
 
@@ -140,9 +162,14 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"error: unknown agent(s) {unknown}; valid: {list(AGENT_NAMES)}", file=sys.stderr)
         return 2
-    config = EvalConfig(envs=tuple(args.envs), references=tuple(args.references), seeds=tuple(args.seeds),
-                        agents=specs(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
-                        duration=args.duration, latency=args.latency)
+    config = EvalConfig(
+        envs=tuple(args.envs),
+        references=tuple(args.references),
+        seeds=tuple(args.seeds),
+        agents=specs(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
+        duration=args.duration,
+        latency=args.latency,
+    )
     if _run(config, args) is None:
         return 2
     rows, training = read_rows(args.out), training_costs(config)
@@ -159,19 +186,26 @@ def sweep_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="nmpc-gym-sweep",
         description="Run a study: the evaluation matrix crossed with swept variables (one at a time), each "
-                    "point a full set of seeds. Writes the run directory of evaluate plus study.toml (enough to "
-                    "rerun it), sweeps.md, sweeps.json and sweeps/*.png. Rerunning resumes.")
-    p.add_argument("--study", type=Path, default=None, help="a study file (TOML); the options below then "
-                   "must not be given")
+        "point a full set of seeds. Writes the run directory of evaluate plus study.toml (enough to "
+        "rerun it), sweeps.md, sweeps.json and sweeps/*.png. Rerunning resumes.",
+    )
+    p.add_argument(
+        "--study", type=Path, default=None, help="a study file (TOML); the options below then must not be given"
+    )
     p.add_argument("--envs", nargs="+", default=None, help="env ids (default: all three)")
     p.add_argument("--agents", nargs="+", default=None, help=f"agents (default {list(SWEEP_AGENTS)})")
     p.add_argument("--references", nargs="+", default=None, help=f"references (default {list(DEFAULT_REFERENCES)})")
     p.add_argument("--seeds", nargs="+", type=int, default=None, help="seeds (default 0 1 2 3 4)")
-    p.add_argument("--sweep", nargs="+", default=None, metavar="VAR=VALUES",
-                   help="swept variables: mismatch=0.5:2:7 (the plant's mismatch field), m2=0.5:2:7 or "
-                        "mismatch.m2=... (a model field), plant.m2=0.7,1,1.3 (the true plant), "
-                        "dt=0.02,0.01,0.005, noise=0,0.01, disturbance=0,2, latency=0,0.005; lo:hi:n is "
-                        "geometric for factors, linear otherwise")
+    p.add_argument(
+        "--sweep",
+        nargs="+",
+        default=None,
+        metavar="VAR=VALUES",
+        help="swept variables: mismatch=0.5:2:7 (the plant's mismatch field), m2=0.5:2:7 or "
+        "mismatch.m2=... (a model field), plant.m2=0.7,1,1.3 (the true plant), "
+        "dt=0.02,0.01,0.005, noise=0,0.01, disturbance=0,2, latency=0,0.005; lo:hi:n is "
+        "geometric for factors, linear otherwise",
+    )
     p.add_argument("--duration", type=float, default=None, help="episode length [s] (default the env's)")
     p.add_argument("--metric", default=None, help="metrics.csv column to sweep (default nrmse_worst)")
     add_execution_arguments(p, "runs/sweep")
@@ -192,10 +226,15 @@ def study_of(args: argparse.Namespace):
         return Study.from_toml(args.study)
     if not args.sweep:
         raise ValueError("give --study FILE or at least one --sweep VAR=VALUES")
-    return Study(envs=tuple(args.envs or nmpc_gym.ENV_IDS), agents=tuple(args.agents or SWEEP_AGENTS),
-                 references=tuple(args.references or DEFAULT_REFERENCES), seeds=tuple(args.seeds or DEFAULT_SEEDS),
-                 sweeps=tuple(Sweep.parse(t) for t in args.sweep), duration=args.duration,
-                 metric=args.metric or "nrmse_worst")
+    return Study(
+        envs=tuple(args.envs or nmpc_gym.ENV_IDS),
+        agents=tuple(args.agents or SWEEP_AGENTS),
+        references=tuple(args.references or DEFAULT_REFERENCES),
+        seeds=tuple(args.seeds or DEFAULT_SEEDS),
+        sweeps=tuple(Sweep.parse(t) for t in args.sweep),
+        duration=args.duration,
+        metric=args.metric or "nrmse_worst",
+    )
 
 
 def sweep_main(argv: list[str] | None = None) -> int:
@@ -216,9 +255,12 @@ def sweep_main(argv: list[str] | None = None) -> int:
         return 2
     saved = args.out / "study.toml"
     if saved.is_file() and saved.read_text() != study.to_toml():
-        print(f"error: {args.out} holds another study ({saved}); rerun it with --study {saved}, or choose another "
-              "--out", file=sys.stderr)
+        print(
+            f"error: {args.out} holds another study ({saved}); rerun it with --study {saved}, or choose another --out",
+            file=sys.stderr,
+        )
         return 2
+
     def save_study() -> None:  # a fresh, validated run: the study file goes first
         if not saved.exists() and not (args.out / "run.json").exists():
             args.out.mkdir(parents=True, exist_ok=True)
@@ -232,8 +274,10 @@ def sweep_main(argv: list[str] | None = None) -> int:
     (args.out / "sweeps.json").write_text(json.dumps(data, indent=1, default=float))
     (args.out / "summary.md").write_text(summary_markdown(rows, training_costs(config)))
     print(text)
-    print(f"study: {saved}; sweeps: {args.out / 'sweeps.md'}"
-          + ("" if args.no_figures else f"; figures: {args.out / 'sweeps'}/"))
+    print(
+        f"study: {saved}; sweeps: {args.out / 'sweeps.md'}"
+        + ("" if args.no_figures else f"; figures: {args.out / 'sweeps'}/")
+    )
     return 0
 
 
@@ -244,46 +288,105 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", required=True, help=f"env id, one of {list(nmpc_gym.ENV_IDS)}")
     p.add_argument("--algo", default="ppo", help=f"algorithm, one of {list(ALGOS)} (default ppo)")
     p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
-    p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0); several seeds "
-                   "write <algo>_<Env>_seed<k>.zip each and run on the executor")
-    p.add_argument("--n-envs", type=int, default=None, help="parallel training envs (default 128 for ppo, the "
-                   "shipped configuration; 1 otherwise)")
-    p.add_argument("--vec-env", default="native", help="'native' (default: the n envs are one compiled batch, "
-                   "nmpc_gym.envs.vector) or 'dummy' (SB3's DummyVecEnv over single envs)")
-    p.add_argument("--reward", default=None, help="training reward: 'env' (the env's stage cost) or 'rate' (the "
-                   "input rate penalised instead of the input size); default: 'rate' for ppo (the shipped "
-                   "configuration, agents.rl.training.SHIPPED), 'env' otherwise")
+    p.add_argument(
+        "--seeds",
+        nargs="+",
+        type=int,
+        default=[0],
+        help="training seeds (default 0); several seeds write <algo>_<Env>_seed<k>.zip each and run on the executor",
+    )
+    p.add_argument(
+        "--n-envs",
+        type=int,
+        default=None,
+        help="parallel training envs (default 128 for ppo, the shipped configuration; 1 otherwise)",
+    )
+    p.add_argument(
+        "--vec-env",
+        default="native",
+        help="'native' (default: the n envs are one compiled batch, "
+        "nmpc_gym.envs.vector) or 'dummy' (SB3's DummyVecEnv over single envs)",
+    )
+    p.add_argument(
+        "--reward",
+        default=None,
+        help="training reward: 'env' (the env's stage cost) or 'rate' (the "
+        "input rate penalised instead of the input size); default: 'rate' for ppo (the shipped "
+        "configuration, agents.rl.training.SHIPPED), 'env' otherwise",
+    )
     p.add_argument("--learning-rate", type=float, default=None, help="override the table's learning rate")
-    p.add_argument("--residual", default=None, help="train a bounded correction of a base controller: 'pid' "
-                   "(writes <algo>_residual_<Env>)")
-    p.add_argument("--residual-scale", type=float, default=0.3, help="the residual's bound, a fraction of the input "
-                   "limits (default 0.3)")
-    p.add_argument("--randomize", nargs="?", const=0.3, default=None, type=float, metavar="FRACTION",
-                   help="domain randomisation: the true plant's mismatch field drawn uniformly in 1 +- FRACTION "
-                   "per episode (default 0.3; writes <algo>_dr_<Env>)")
-    p.add_argument("--increment", type=float, default=None, help="incremental actions: the policy outputs its "
-                   "action's change per step, times this")
-    p.add_argument("--preview-steps", type=int, nargs="+", default=None, help="look-ahead samples of the error "
-                   "features (default 0 1 2 4 8 16 32)")
-    p.add_argument("--normalize", action="store_true", help="normalise observations (VecNormalize; saved with "
-                   "the model)")
-    p.add_argument("--tolerance", type=float, nargs=2, default=None, metavar=("START", "END"), help="add the "
-                   "tolerance reward, its width annealed from START to END error scales (native only; default: "
-                   "1.0 0.05 for ppo, the shipped configuration, none otherwise)")
+    p.add_argument(
+        "--residual",
+        default=None,
+        help="train a bounded correction of a base controller: 'pid' (writes <algo>_residual_<Env>)",
+    )
+    p.add_argument(
+        "--residual-scale",
+        type=float,
+        default=0.3,
+        help="the residual's bound, a fraction of the input limits (default 0.3)",
+    )
+    p.add_argument(
+        "--randomize",
+        nargs="?",
+        const=0.3,
+        default=None,
+        type=float,
+        metavar="FRACTION",
+        help="domain randomisation: the true plant's mismatch field drawn uniformly in 1 +- FRACTION "
+        "per episode (default 0.3; writes <algo>_dr_<Env>)",
+    )
+    p.add_argument(
+        "--increment",
+        type=float,
+        default=None,
+        help="incremental actions: the policy outputs its action's change per step, times this",
+    )
+    p.add_argument(
+        "--preview-steps",
+        type=int,
+        nargs="+",
+        default=None,
+        help="look-ahead samples of the error features (default 0 1 2 4 8 16 32)",
+    )
+    p.add_argument(
+        "--normalize", action="store_true", help="normalise observations (VecNormalize; saved with the model)"
+    )
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("START", "END"),
+        help="add the "
+        "tolerance reward, its width annealed from START to END error scales (native only; default: "
+        "1.0 0.05 for ppo, the shipped configuration, none otherwise)",
+    )
     p.add_argument("--no-tolerance", action="store_true", help="no tolerance reward (also for ppo)")
     p.add_argument("--rate-weight", type=float, default=None, help="the input-rate weight of --reward rate")
-    p.add_argument("--lr-schedule", default=None, help="'constant' or 'linear' (decays to 0); default: 'linear' for "
-                   "ppo (SHIPPED), 'constant' otherwise")
-    p.add_argument("--utd", type=float, default=None, help="SAC/TD3 update-to-data ratio (gradient steps per env "
-                   "step; default: one gradient step per batch step)")
+    p.add_argument(
+        "--lr-schedule",
+        default=None,
+        help="'constant' or 'linear' (decays to 0); default: 'linear' for ppo (SHIPPED), 'constant' otherwise",
+    )
+    p.add_argument(
+        "--utd",
+        type=float,
+        default=None,
+        help="SAC/TD3 update-to-data ratio (gradient steps per env step; default: one gradient step per batch step)",
+    )
     p.add_argument("--eval-freq", type=int, default=10000, help="steps between validations (default 10000)")
     p.add_argument("--checkpoint-freq", type=int, default=50000, help="steps between checkpoints (default 50000)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for small MLPs)")
     p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory (needs tensorboard)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="output directory (default runs/train)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--workers", type=int, default=1, help="parallel training runs of the local executor, or the "
-                   "CPUs of a local Ray cluster (default 1)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="parallel training runs of the local executor, or the CPUs of a local Ray cluster (default 1)",
+    )
     p.add_argument("--executor", default="local", help="'local' (default) or 'ray' (one task per seed)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (with --executor ray)")
     return p
@@ -307,13 +410,19 @@ def train_main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--seeds must be distinct (each writes its own model), got {args.seeds}")
         executor = executor_of(args)
         hp = {"learning_rate": args.learning_rate} if args.learning_rate is not None else None
-        levers = {"residual": Residual(args.residual, args.residual_scale) if args.residual else None,
-                  "randomize": randomize_mismatch(args.env, args.randomize) if args.randomize is not None else None,
-                  "increment": args.increment, "normalize": args.normalize,
-                  "lr_schedule": args.lr_schedule or (SHIPPED["lr_schedule"] if args.algo == "ppo" else "constant"),
-                  "tolerance": None if args.no_tolerance else tuple(args.tolerance) if args.tolerance else
-                  (SHIPPED["tolerance"] if args.algo == "ppo" and args.vec_env == "native" else None),
-                  "utd": args.utd}
+        levers = {
+            "residual": Residual(args.residual, args.residual_scale) if args.residual else None,
+            "randomize": randomize_mismatch(args.env, args.randomize) if args.randomize is not None else None,
+            "increment": args.increment,
+            "normalize": args.normalize,
+            "lr_schedule": args.lr_schedule or (SHIPPED["lr_schedule"] if args.algo == "ppo" else "constant"),
+            "tolerance": None
+            if args.no_tolerance
+            else tuple(args.tolerance)
+            if args.tolerance
+            else (SHIPPED["tolerance"] if args.algo == "ppo" and args.vec_env == "native" else None),
+            "utd": args.utd,
+        }
         if args.preview_steps is not None:
             levers["preview_steps"] = tuple(args.preview_steps)
         if args.rate_weight is not None:
@@ -321,11 +430,24 @@ def train_main(argv: list[str] | None = None) -> int:
         ppo = args.algo == "ppo"  # PPO's defaults: the shipped configuration
         n_envs = args.n_envs if args.n_envs is not None else (SHIPPED["n_envs"] if ppo else 1)
         reward = args.reward or (SHIPPED["reward"] if ppo else "env")
-        run = functools.partial(_train_seed, args.env, algo=args.algo, steps=args.steps, n_envs=n_envs,
-                                vec_env=args.vec_env, reward=reward, hyperparameters=hp, **levers,
-                                out=args.out, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
-                                tensorboard=args.tensorboard, progress_bar=not args.no_progress and not several,
-                                threads=args.threads, several=several)
+        run = functools.partial(
+            _train_seed,
+            args.env,
+            algo=args.algo,
+            steps=args.steps,
+            n_envs=n_envs,
+            vec_env=args.vec_env,
+            reward=reward,
+            hyperparameters=hp,
+            **levers,
+            out=args.out,
+            eval_freq=args.eval_freq,
+            checkpoint_freq=args.checkpoint_freq,
+            tensorboard=args.tensorboard,
+            progress_bar=not args.no_progress and not several,
+            threads=args.threads,
+            several=several,
+        )
         stem = model_stem(agent_name(args.algo, levers["residual"], levers["randomize"]), args.env)
         outcomes = list(executor.map(run, [(f"{stem}_seed{s}" if several else stem, s) for s in args.seeds]))
     except (ValueError, ImportError) as exc:
@@ -338,10 +460,12 @@ def train_main(argv: list[str] | None = None) -> int:
             failed = True
             continue
         fig = learning_curve_figure([Path(meta["model_path"])], args.out / f"{Path(meta['model_path']).stem}_curve.png")
-        print(f"{meta['algo']} on {meta['env_id']} (seed {meta['seed']}): {meta['steps']} steps in "
-              f"{meta['train_wall_s']:.0f} s ({meta['steps_per_s']:.0f} steps/s)"
-              f"{' (interrupted)' if meta['interrupted'] else ''}; validation score {meta['chosen_score']:.3f} at "
-              f"{meta['chosen_step']} steps; model {meta['model_path']}; learning curve {fig}")
+        print(
+            f"{meta['algo']} on {meta['env_id']} (seed {meta['seed']}): {meta['steps']} steps in "
+            f"{meta['train_wall_s']:.0f} s ({meta['steps_per_s']:.0f} steps/s)"
+            f"{' (interrupted)' if meta['interrupted'] else ''}; validation score {meta['chosen_score']:.3f} at "
+            f"{meta['chosen_step']} steps; model {meta['model_path']}; learning curve {fig}"
+        )
     return 1 if failed else 0
 
 

@@ -29,8 +29,11 @@ MAX_CONDITION = 1e12  # beyond this the move is not trusted and the agent falls 
 DIVERGENCE_LIMIT = 1e6  # |predicted output| beyond this is treated as a diverging prediction
 # status codes of the compiled moves and their reasons in last_info["fallback"]
 OK, DIVERGING, ILL_CONDITIONED, QP_FAILED = 0, 1, 2, 3
-MOVE_TROUBLE = {DIVERGING: "diverging prediction", ILL_CONDITIONED: "ill-conditioned dynamic matrix",
-                QP_FAILED: "box-constrained QP did not converge"}
+MOVE_TROUBLE = {
+    DIVERGING: "diverging prediction",
+    ILL_CONDITIONED: "ill-conditioned dynamic matrix",
+    QP_FAILED: "box-constrained QP did not converge",
+}
 
 
 @njit(**_OPTS)
@@ -46,7 +49,7 @@ def dynamic_matrix(S, move_times):
     A = np.zeros((N * ny, n_u * nu))
     for j in range(n_u):
         for i in range(move_times[j], N):
-            A[i * ny:(i + 1) * ny, j * nu:(j + 1) * nu] = S[i - move_times[j]]
+            A[i * ny : (i + 1) * ny, j * nu : (j + 1) * nu] = S[i - move_times[j]]
     return A
 
 
@@ -346,7 +349,7 @@ def targets(r_preview: np.ndarray, N: int, use_preview: bool) -> np.ndarray:
     if not use_preview or r_preview.shape[0] == 1:
         return np.repeat(r_preview[:1], N, axis=0)
     if r_preview.shape[0] > N:
-        return r_preview[1:N + 1]
+        return r_preview[1 : N + 1]
     return np.concatenate([r_preview[1:], np.repeat(r_preview[-1:], N + 1 - r_preview.shape[0], axis=0)])
 
 
@@ -391,8 +394,9 @@ class FixedModelDMC:
             raise ValueError(f"model_horizon = {P - 1} must be >= the prediction horizon = {tuning.horizon}")
         self.a = np.ascontiguousarray(a)
         self.tuning = tuning
-        self.law = FixedMove(a[1:tuning.horizon + 1], tuning.control_horizon, np.tile(w, tuning.horizon),
-                             tuning.lam, tuning.lam_rel)
+        self.law = FixedMove(
+            a[1 : tuning.horizon + 1], tuning.control_horizon, np.tile(w, tuning.horizon), tuning.lam, tuning.lam_rel
+        )
         self.pred: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -408,7 +412,7 @@ class FixedModelDMC:
         else:
             _shift_and_correct(self.pred, y_m)
         N = self.tuning.horizon
-        E = (targets(r_preview, N, self.tuning.use_preview) - self.pred[1:N + 1]).reshape(-1)
+        E = (targets(r_preview, N, self.tuning.use_preview) - self.pred[1 : N + 1]).reshape(-1)
         return self.law.first_move(E, v_prev, v_max)
 
     def apply(self, dv: np.ndarray) -> None:

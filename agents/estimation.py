@@ -64,8 +64,16 @@ class DisturbanceEstimate:
     def update(self, x: np.ndarray) -> np.ndarray:
         """Integrate the one-step prediction error at the measured state x; returns d."""
         if self.gain > 0 and self.x_pred is not None:
-            self.d = _update_disturbance(self.d, self.model.input_gain(x), x - self.x_pred, self._out, self._vel,
-                                         self.model.dt, self.gain, self._limit)
+            self.d = _update_disturbance(
+                self.d,
+                self.model.input_gain(x),
+                x - self.x_pred,
+                self._out,
+                self._vel,
+                self.model.dt,
+                self.gain,
+                self._limit,
+            )
         return self.d
 
     def predict(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:

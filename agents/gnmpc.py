@@ -155,11 +155,23 @@ class GNMPC(AgentBase):
         else:  # shift by one sample, the last input repeated
             U = self.U
             U[:-1] = U[1:]
-        r_ahead = r_preview[1:N + 1]  # r(t+1..t+N)
+        r_ahead = r_preview[1 : N + 1]  # r(t+1..t+N)
         for _ in range(cfg.iterations):
             Y0, G = model.shooting_sensitivities(x, U, d)
-            v, status = gauss_newton_step(G, Y0, phi, r_ahead, U.reshape(-1), self.task.output_weights, self.w_du,
-                                          self.w_u, self.u_prev, self._lo, self._hi, cold)
+            v, status = gauss_newton_step(
+                G,
+                Y0,
+                phi,
+                r_ahead,
+                U.reshape(-1),
+                self.task.output_weights,
+                self.w_du,
+                self.w_u,
+                self.u_prev,
+                self._lo,
+                self._hi,
+                cold,
+            )
             if status != OK:
                 raise NumericalTrouble(MOVE_TROUBLE[status])
             U, cold = v.reshape(N, nu), False

@@ -44,8 +44,10 @@ def check_du_weight(du_weight: object, cost: str) -> None:
     if du_weight is None:
         return
     if cost != "tracking":
-        raise ValueError(f"du_weight={du_weight!r} weights the tracking cost's move rate; cost={cost!r} has none "
-                         "(it uses the task's input weights)")
+        raise ValueError(
+            f"du_weight={du_weight!r} weights the tracking cost's move rate; cost={cost!r} has none "
+            "(it uses the task's input weights)"
+        )
     weights = validation.real_array("du_weight", du_weight)
     if weights.ndim > 1 or np.any(weights < 0):
         raise ValueError(f"du_weight must be a number >= 0 or one per input, got {du_weight!r}")
@@ -54,9 +56,13 @@ def check_du_weight(du_weight: object, cost: str) -> None:
 def require_preview(task: TrackingTask, horizon: int, name: str) -> None:
     """Refuse an env whose reference preview does not cover the horizon, saying which preview to pass."""
     if task.preview < horizon:
-        raise ValueError(f"{name} needs the reference over its horizon: preview = {task.preview} < horizon = "
-                         f"{horizon}; make the env with gym.make(..., preview={horizon}) or more, or pass horizon <= "
-                         f"{task.preview}")
+        raise ValueError(
+            f"{name} needs the reference over its horizon: preview = {task.preview} < horizon = "
+            f"{horizon}; make the env with gym.make(..., preview={horizon}) or more, or pass horizon <= "
+            f"{task.preview}"
+        )
+
+
 DU_WEIGHT_FACTOR = 0.01  # default move-rate weight of the tracking cost, relative to the task's input weights
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -167,7 +173,7 @@ class ShootingOCP:
         for k in range(1, N + 1):
             y = ca.vertcat(*[X[k][i] for i in task.output_index])
             tw = np.sqrt(tuning.terminal_weight) if k == N else 1.0
-            res.append(tw * q * (y - r[(k - 1) * ny:k * ny]))
+            res.append(tw * q * (y - r[(k - 1) * ny : k * ny]))
             if tuning.cost == "tracking":
                 res.append(move_w * (U[k - 1] - (U[k - 2] if k > 1 else u_prev)))
             else:
@@ -179,8 +185,8 @@ class ShootingOCP:
         self.lbw = np.full(self.n_w, -np.inf)
         self.ubw = np.full(self.n_w, np.inf)
         for k in range(N):
-            self.lbw[k * stage + nx:(k + 1) * stage] = -task.u_max
-            self.ubw[k * stage + nx:(k + 1) * stage] = task.u_max
+            self.lbw[k * stage + nx : (k + 1) * stage] = -task.u_max
+            self.ubw[k * stage + nx : (k + 1) * stage] = task.u_max
         self.stage = stage
 
     def shift(self, v: np.ndarray) -> np.ndarray:
@@ -188,8 +194,8 @@ class ShootingOCP:
         the new last stage (x_N, u_{N-1}) and x_N repeated (the warm start)."""
         s, nx = self.stage, self.nx
         out = np.empty_like(v)
-        out[:-s - nx] = v[s:-nx]
-        out[-s - nx:-s] = v[-nx:]
+        out[: -s - nx] = v[s:-nx]
+        out[-s - nx : -s] = v[-nx:]
         out[-s:-nx] = v[-s:-nx]
         out[-nx:] = v[-nx:]
         return out
@@ -205,21 +211,31 @@ class ShootingOCP:
         w = np.empty(self.n_w)
         z = x.copy()
         for k in range(self.N):
-            w[k * self.stage:k * self.stage + self.nx] = z
-            w[k * self.stage + self.nx:(k + 1) * self.stage] = u
+            w[k * self.stage : k * self.stage + self.nx] = z
+            w[k * self.stage + self.nx : (k + 1) * self.stage] = u
             z = model.step(z, u + d)
-        w[-self.nx:] = z
+        w[-self.nx :] = z
         return w
 
 
 class FullNMPC(AgentBase):
     """Multiple-shooting NMPC on the plant's symbolic model (see the module docstring)."""
 
-    def __init__(self, model: Model, task: TrackingTask, tuning: OCPTuning, *, name: str, qp_solver: str = "piqp",
-                 max_iter: int = 200, tol: float = 1e-8) -> None:
+    def __init__(
+        self,
+        model: Model,
+        task: TrackingTask,
+        tuning: OCPTuning,
+        *,
+        name: str,
+        qp_solver: str = "piqp",
+        max_iter: int = 200,
+        tol: float = 1e-8,
+    ) -> None:
         if task.plant.symbolic is None:
-            raise ValueError(f"{name} needs the plant's symbolic model; plant {task.plant.name!r} has no "
-                             "Plant.symbolic")
+            raise ValueError(
+                f"{name} needs the plant's symbolic model; plant {task.plant.name!r} has no Plant.symbolic"
+            )
         super().__init__(task)
         require_preview(task, tuning.horizon, name)
         self.name = name
@@ -235,13 +251,21 @@ class FullNMPC(AgentBase):
         ca = casadi()
         ocp = self.ocp = ShootingOCP(self.task, self.tuning, self.model.substeps)
         if self.name == "nlmpc":
-            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": self.tol,
-                    "show_eval_warnings": False,
-                    "ipopt.max_iter": self.max_iter, "ipopt.warm_start_init_point": "yes",
-                    "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9,
-                    "ipopt.mu_init": 1e-4}
-            self.solver = ca.nlpsol("nlmpc", "ipopt", {"x": ocp.w, "p": ocp.P, "f": ca.sumsqr(ocp.res), "g": ocp.g},
-                                    opts)
+            opts = {
+                "ipopt.print_level": 0,
+                "print_time": False,
+                "ipopt.sb": "yes",
+                "ipopt.tol": self.tol,
+                "show_eval_warnings": False,
+                "ipopt.max_iter": self.max_iter,
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-9,
+                "ipopt.warm_start_mult_bound_push": 1e-9,
+                "ipopt.mu_init": 1e-4,
+            }
+            self.solver = ca.nlpsol(
+                "nlmpc", "ipopt", {"x": ocp.w, "p": ocp.P, "f": ca.sumsqr(ocp.res), "g": ocp.g}, opts
+            )
         else:
             J = ca.jacobian(ocp.res, ocp.w)
             H, h = ca.mtimes(J.T, J), ca.mtimes(J.T, ocp.res)
@@ -301,14 +325,17 @@ class FullNMPC(AgentBase):
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         ocp, model, gain = self.ocp, self.model, self.tuning.disturbance_gain
         d = self.estimate.update(x)
-        P = np.concatenate([x, r_preview[1:ocp.N + 1].reshape(-1), self.u_prev, d, model.p_array])
+        P = np.concatenate([x, r_preview[1 : ocp.N + 1].reshape(-1), self.u_prev, d, model.p_array])
         w0 = ocp.initial_guess(model, x, self.u_prev, d) if self.w is None else ocp.shift(self.w)
-        w0[:ocp.nx] = x
+        w0[: ocp.nx] = x
         t0 = time.perf_counter()
         try:
             if self.name == "nlmpc":
-                kw = {} if self.lam_g is None else {"lam_g0": ocp.shift_multipliers(self.lam_g),
-                                                    "lam_x0": ocp.shift(self.lam_x)}
+                kw = (
+                    {}
+                    if self.lam_g is None
+                    else {"lam_g0": ocp.shift_multipliers(self.lam_g), "lam_x0": ocp.shift(self.lam_x)}
+                )
                 sol = self.solver(x0=w0, p=P, lbx=ocp.lbw, ubx=ocp.ubw, lbg=0.0, ubg=0.0, **kw)
                 stats = self.solver.stats()
                 status, iterations = stats["return_status"], int(stats["iter_count"])

@@ -92,8 +92,10 @@ class LimitTuning:
             raise ValueError(f"limit_moves must be a sequence of samples, e.g. (0, 2, 6), got {self.limit_moves!r}")
         moves = tuple(validation.integer("limit_moves", m, minimum=0) for m in self.limit_moves)
         if not moves or moves[0] != 0 or any(b <= a for a, b in zip(moves, moves[1:], strict=False)) or moves[-1] >= N:
-            raise ValueError(f"limit_moves must be strictly increasing samples starting at 0 and below "
-                             f"limit_horizon = {N}, got {self.limit_moves!r}")
+            raise ValueError(
+                f"limit_moves must be strictly increasing samples starting at 0 and below "
+                f"limit_horizon = {N}, got {self.limit_moves!r}"
+            )
         object.__setattr__(self, "limit_moves", moves)
         validation.real("limit_lam_rel", self.limit_lam_rel, nonneg=True)
         share = validation.real("limit_share", self.limit_share, positive=True)
@@ -178,17 +180,36 @@ class _Plan:
     i2: np.ndarray  # 1/2 (i dt)^2, i = 1..N (analytic sensitivities)
 
     @classmethod
-    def make(cls, N: int, move_times: np.ndarray, w: np.ndarray, lam: float, lam_rel: float, use_preview: bool,
-             dt: float) -> _Plan:
-        return cls(N, np.asarray(move_times, dtype=np.int64), w, lam, lam_rel, use_preview,
-                   np.arange(1, N + 1, dtype=np.float64)[:, None], 0.5 * (dt * np.arange(1, N + 1)) ** 2)
+    def make(
+        cls, N: int, move_times: np.ndarray, w: np.ndarray, lam: float, lam_rel: float, use_preview: bool, dt: float
+    ) -> _Plan:
+        return cls(
+            N,
+            np.asarray(move_times, dtype=np.int64),
+            w,
+            lam,
+            lam_rel,
+            use_preview,
+            np.arange(1, N + 1, dtype=np.float64)[:, None],
+            0.5 * (dt * np.arange(1, N + 1)) ** 2,
+        )
 
 
 class NonlinearDMC(AgentBase):
     """The adaptive nonlinear DMC law shared by nMPC and SnMPC (they differ only in configuration)."""
 
-    def __init__(self, model: Model, task: TrackingTask, *, tuning: DMCTuning, alpha: np.ndarray, sensitivity: str,
-                 prediction: PredictionTuning, limits: LimitTuning, name: str) -> None:
+    def __init__(
+        self,
+        model: Model,
+        task: TrackingTask,
+        *,
+        tuning: DMCTuning,
+        alpha: np.ndarray,
+        sensitivity: str,
+        prediction: PredictionTuning,
+        limits: LimitTuning,
+        name: str,
+    ) -> None:
         super().__init__(task)
         self.name = name
         self.model = model
@@ -198,12 +219,26 @@ class NonlinearDMC(AgentBase):
         self.limits = limits
         nu, q = task.nu, task.output_weights
         # the agent's own plan: alpha_i per step (SnMPC) times the task's output weights
-        self.plan = _Plan.make(tuning.horizon, tuning.move_times, (alpha[:, None] * q[None, :]).reshape(-1),
-                               tuning.lam, tuning.lam_rel, tuning.use_preview, task.dt)
-        self.limits_plan = _Plan.make(limits.limit_horizon, np.array(limits.limit_moves),
-                                      np.tile(q, limits.limit_horizon), 0.0, limits.limit_lam_rel, True, task.dt)
+        self.plan = _Plan.make(
+            tuning.horizon,
+            tuning.move_times,
+            (alpha[:, None] * q[None, :]).reshape(-1),
+            tuning.lam,
+            tuning.lam_rel,
+            tuning.use_preview,
+            task.dt,
+        )
+        self.limits_plan = _Plan.make(
+            limits.limit_horizon,
+            np.array(limits.limit_moves),
+            np.tile(q, limits.limit_horizon),
+            0.0,
+            limits.limit_lam_rel,
+            True,
+            task.dt,
+        )
         # the check needs the state to be (outputs, velocities) and a preview beyond the current sample
-        self._check_limits = (limits.limit_mode and task.nx == 2 * task.ny and task.preview >= 3)
+        self._check_limits = limits.limit_mode and task.nx == 2 * task.ny and task.preview >= 3
         self._n_check = min(limits.limit_horizon, task.preview - 1)
         # rollout inputs: row 0 the free response, row 1 + k the step on input k
         self._U = np.zeros((1 + nu, nu))
@@ -223,8 +258,10 @@ class NonlinearDMC(AgentBase):
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         model, pr = self.model, self.prediction
-        beyond = self._check_limits and model.reference_input_excess(r_preview, self._n_check, self.u_max) \
-            > self.limits.limit_share
+        beyond = (
+            self._check_limits
+            and model.reference_input_excess(r_preview, self._n_check, self.u_max) > self.limits.limit_share
+        )
         plan = self.limits_plan if beyond else self.plan
         self.last_info["limits_plan"] = beyond
         N = plan.N
@@ -244,9 +281,18 @@ class NonlinearDMC(AgentBase):
         else:
             Y = model.rollout_outputs(x, self._U[:1], N)
             S = np.ascontiguousarray(plan.i2[:, None, None] * model.input_gain(x)[None])
-        u, self.y_pred, status = adaptive_move(Y[0], S, targets(r_preview, N, plan.use_preview), phi_h,
-                                               plan.move_times, plan.w, plan.lam, plan.lam_rel, self.u_prev,
-                                               self.u_max)
+        u, self.y_pred, status = adaptive_move(
+            Y[0],
+            S,
+            targets(r_preview, N, plan.use_preview),
+            phi_h,
+            plan.move_times,
+            plan.w,
+            plan.lam,
+            plan.lam_rel,
+            self.u_prev,
+            self.u_max,
+        )
         if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
         if pr.disturbance_gain > 0:
@@ -255,10 +301,26 @@ class NonlinearDMC(AgentBase):
 
 
 def make_nmpc(model: Model, task: TrackingTask, cfg: NMPCConfig) -> NonlinearDMC:
-    return NonlinearDMC(model, task, tuning=cfg.dmc, alpha=np.ones(cfg.dmc.horizon), sensitivity="fd",
-                        prediction=cfg.prediction, limits=cfg.limits, name="nmpc")
+    return NonlinearDMC(
+        model,
+        task,
+        tuning=cfg.dmc,
+        alpha=np.ones(cfg.dmc.horizon),
+        sensitivity="fd",
+        prediction=cfg.prediction,
+        limits=cfg.limits,
+        name="nmpc",
+    )
 
 
 def make_snmpc(model: Model, task: TrackingTask, cfg: SnMPCConfig) -> NonlinearDMC:
-    return NonlinearDMC(model, task, tuning=cfg.dmc, alpha=validation.vector("alpha", cfg.alpha, cfg.horizon),
-                        sensitivity=cfg.sensitivity, prediction=cfg.prediction, limits=cfg.limits, name="snmpc")
+    return NonlinearDMC(
+        model,
+        task,
+        tuning=cfg.dmc,
+        alpha=validation.vector("alpha", cfg.alpha, cfg.horizon),
+        sensitivity=cfg.sensitivity,
+        prediction=cfg.prediction,
+        limits=cfg.limits,
+        name="snmpc",
+    )

@@ -31,9 +31,12 @@ class PIDGains:
 
     def resolve(self, task: TrackingTask) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(kp, ki, kd) arrays for the task's channels, validated (>= 0)."""
-        return tuple(validation.vector(name, default if given is None else given, task.nu, nonneg=True)
-                     for name, given, default in zip(("kp", "ki", "kd"), (self.kp, self.ki, self.kd),
-                                                     task.plant.pid_gains, strict=True))  # type: ignore[return-value]
+        return tuple(
+            validation.vector(name, default if given is None else given, task.nu, nonneg=True)
+            for name, given, default in zip(
+                ("kp", "ki", "kd"), (self.kp, self.ki, self.kd), task.plant.pid_gains, strict=True
+            )
+        )  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)

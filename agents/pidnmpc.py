@@ -102,10 +102,18 @@ class PIDnMPC(AgentBase):
         V = self.setpoint[None, :] + np.vstack([np.zeros(self.task.ny), self.step * np.eye(self.task.ny)])
         Y = self.model.closed_loop_rollouts(x, self.pid.integral, V, N, self.pid.gains, self.pid.u_max)
         phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
-        v, self.y_pred, status = adaptive_move(Y[0], fd_step_responses(Y, self.step),
-                                               targets(r_preview, N, t.use_preview),
-                                               np.broadcast_to(phi, (N, phi.shape[0])), t.move_times, self._w,
-                                               t.lam, t.lam_rel, self.setpoint, self._no_limit)
+        v, self.y_pred, status = adaptive_move(
+            Y[0],
+            fd_step_responses(Y, self.step),
+            targets(r_preview, N, t.use_preview),
+            np.broadcast_to(phi, (N, phi.shape[0])),
+            t.move_times,
+            self._w,
+            t.lam,
+            t.lam_rel,
+            self.setpoint,
+            self._no_limit,
+        )
         if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
         return v

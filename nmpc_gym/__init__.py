@@ -12,18 +12,22 @@ from gymnasium.envs.registration import register, registry
 __version__ = "0.1.0"
 
 ENV_IDS = ("nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0")
-_ENTRY_POINTS = ("nmpc_gym.envs.pendulum:InvertedPendulumEnv", "nmpc_gym.envs.vanderpol:VanDerPolEnv",
-                 "nmpc_gym.envs.arm:TwoLinkArmEnv")
-_VECTOR_ENTRY_POINTS = ("nmpc_gym.envs.pendulum:InvertedPendulumVectorEnv",
-                        "nmpc_gym.envs.vanderpol:VanDerPolVectorEnv", "nmpc_gym.envs.arm:TwoLinkArmVectorEnv")
+_ENTRY_POINTS = (
+    "nmpc_gym.envs.pendulum:InvertedPendulumEnv",
+    "nmpc_gym.envs.vanderpol:VanDerPolEnv",
+    "nmpc_gym.envs.arm:TwoLinkArmEnv",
+)
+_VECTOR_ENTRY_POINTS = (
+    "nmpc_gym.envs.pendulum:InvertedPendulumVectorEnv",
+    "nmpc_gym.envs.vanderpol:VanDerPolVectorEnv",
+    "nmpc_gym.envs.arm:TwoLinkArmVectorEnv",
+)
 
 for _id, _entry, _vector_entry in zip(ENV_IDS, _ENTRY_POINTS, _VECTOR_ENTRY_POINTS, strict=True):
     if _id not in registry:
         # Episode length is the env's own ``duration`` (the reference is tabulated for it), so no TimeLimit.
         # gym.make_vec(id, num_envs=N) builds the native batch (nmpc_gym.envs.vector.TrackingVectorEnv).
-        register(id=_id, entry_point=_entry, vector_entry_point=_vector_entry,
-                 max_episode_steps=None)
-
+        register(id=_id, entry_point=_entry, vector_entry_point=_vector_entry, max_episode_steps=None)
 
 
 def register_plant_env(env_id: str, plant) -> None:

@@ -71,14 +71,19 @@ class ReferenceProfile:
     sine_frequency: float = 0.5
 
 
-def irregular(t: np.ndarray, weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
-              phases: tuple[float, float, float] = (0.0, 1.0, 0.0)) -> np.ndarray:
+def irregular(
+    t: np.ndarray,
+    weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    phases: tuple[float, float, float] = (0.0, 1.0, 0.0),
+) -> np.ndarray:
     """The unit 'irregular' signal, by default 0.6 sin(2 pi 0.3 t) + 0.3 sin(2 pi 0.9 t + 1)
     + 0.1 sign(sin(2 pi 0.2 t)); ``weights`` scale and ``phases`` shift the three terms."""
     (a1, f1), (a2, f2), (a3, f3) = IRREGULAR_COMPONENTS
-    return (weights[0] * a1 * np.sin(2 * np.pi * f1 * t + phases[0])
-            + weights[1] * a2 * np.sin(2 * np.pi * f2 * t + phases[1])
-            + weights[2] * a3 * np.sign(np.sin(2 * np.pi * f3 * t + phases[2])))
+    return (
+        weights[0] * a1 * np.sin(2 * np.pi * f1 * t + phases[0])
+        + weights[1] * a2 * np.sin(2 * np.pi * f2 * t + phases[1])
+        + weights[2] * a3 * np.sign(np.sin(2 * np.pi * f3 * t + phases[2]))
+    )
 
 
 def _family(name: str, t: np.ndarray, profile: ReferenceProfile, rng: np.random.Generator) -> np.ndarray:
@@ -86,8 +91,10 @@ def _family(name: str, t: np.ndarray, profile: ReferenceProfile, rng: np.random.
     op, amp = np.array(profile.operating_point, float), np.array(profile.amplitude, float)
     ny = len(op)
     if name == "step":
-        level = np.add(profile.start, rng.choice((-1.0, 1.0), ny) * rng.uniform(*STEP_LEVEL, ny)
-                       * np.array(profile.step_size, float))
+        level = np.add(
+            profile.start,
+            rng.choice((-1.0, 1.0), ny) * rng.uniform(*STEP_LEVEL, ny) * np.array(profile.step_size, float),
+        )
         return np.where((t >= rng.uniform(*STEP_TIME))[:, None], level, np.array(profile.start, float))
     if name == "sine":
         f = profile.sine_frequency * rng.uniform(*SINE_FREQUENCY, ny)
@@ -96,8 +103,13 @@ def _family(name: str, t: np.ndarray, profile: ReferenceProfile, rng: np.random.
     return op + amp * np.stack([irregular(t, weights[i], phases[i]) for i in range(ny)], axis=1)
 
 
-def random_steps_and_segments(t: np.ndarray, centre: np.ndarray, half_range: np.ndarray,
-                              rng: np.random.Generator, segment: tuple[float, float] = (0.5, 2.0)) -> np.ndarray:
+def random_steps_and_segments(
+    t: np.ndarray,
+    centre: np.ndarray,
+    half_range: np.ndarray,
+    rng: np.random.Generator,
+    segment: tuple[float, float] = (0.5, 2.0),
+) -> np.ndarray:
     """Random levels held for random durations, entered either by a jump or a smooth cosine ramp.
 
     Each segment lasts U(segment) seconds; its level is U(centre - half_range, centre + half_range)
@@ -105,8 +117,9 @@ def random_steps_and_segments(t: np.ndarray, centre: np.ndarray, half_range: np.
     first half instead of a jump.
     """
     t = np.asarray(t, float)
-    starts, levels, smooth = _random_segments(rng, float(t[-1]) if len(t) else 0.0, len(centre), float(segment[0]),
-                                              float(segment[1]))
+    starts, levels, smooth = _random_segments(
+        rng, float(t[-1]) if len(t) else 0.0, len(centre), float(segment[0]), float(segment[1])
+    )
     return _hold_and_ramp(t, starts, levels, smooth, np.asarray(centre, float), np.asarray(half_range, float))
 
 
@@ -155,9 +168,13 @@ def _hold_and_ramp(t, starts, levels, smooth, centre, half_range):
     return out
 
 
-def build_reference(reference: ReferenceSpec, t: np.ndarray, profile: ReferenceProfile,
-                    rng: np.random.Generator,
-                    paths: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None) -> np.ndarray:
+def build_reference(
+    reference: ReferenceSpec,
+    t: np.ndarray,
+    profile: ReferenceProfile,
+    rng: np.random.Generator,
+    paths: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None,
+) -> np.ndarray:
     """Sample a reference at times ``t``; returns a fresh float64 array (len(t), ny).
 
     Args:
@@ -180,23 +197,28 @@ def build_reference(reference: ReferenceSpec, t: np.ndarray, profile: ReferenceP
         if reference in ("step", "sine", "irregular"):
             r = _family(reference, t, profile, rng)
         elif reference == "step_fixed":
-            r = np.where((t >= profile.step_time)[:, None], np.add(profile.start, profile.step_size),
-                         np.array(profile.start, float))
+            r = np.where(
+                (t >= profile.step_time)[:, None],
+                np.add(profile.start, profile.step_size),
+                np.array(profile.start, float),
+            )
         elif reference == "sine_fixed":
             r = op + amp * np.sin(2 * np.pi * profile.sine_frequency * t)[:, None]
         elif reference == "irregular_fixed":
             r = op + amp * irregular(t)[:, None]
         elif reference == "chirp":
             f1, tc = CHIRP_END * profile.sine_frequency, np.minimum(t, CHIRP_TIME)
-            phase = CHIRP_START * tc + (f1 - CHIRP_START) * tc ** 2 / (2 * CHIRP_TIME) + f1 * (t - tc)
+            phase = CHIRP_START * tc + (f1 - CHIRP_START) * tc**2 / (2 * CHIRP_TIME) + f1 * (t - tc)
             r = op + amp * np.sin(2 * np.pi * phase)[:, None]
         elif reference == "random":
             r = random_steps_and_segments(t, op, amp, rng)
         elif reference in paths:
             r = paths[reference](t)
         else:
-            raise ValueError(f"unknown reference {reference!r}; valid names: {list(BASE_REFERENCES) + list(paths)}, "
-                             "or a callable r(t), or an array of samples")
+            raise ValueError(
+                f"unknown reference {reference!r}; valid names: {list(BASE_REFERENCES) + list(paths)}, "
+                "or a callable r(t), or an array of samples"
+            )
     elif callable(reference):
         r = np.array([np.asarray(reference(float(ti)), float).reshape(-1) for ti in t])
     else:

@@ -55,14 +55,27 @@ LIMIT_TARGET = 0.3
 MEMORY_ENVS, MEMORY_LIMIT_MB = 4096, 200.0
 PPO_SPEED_TARGET = 1.5  # SB3 PPO per env step, native batch over DummyVecEnv, same hyperparameters
 # the untuned PPO of issue 20's measurement: rollouts of 8192 env steps at every n_envs
-PPO_BENCH = {"learning_rate": 3e-4, "batch_size": 2048, "n_epochs": 5, "gamma": 0.99, "gae_lambda": 0.95,
-             "ent_coef": 0.0, "clip_range": 0.2, "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}}
+PPO_BENCH = {
+    "learning_rate": 3e-4,
+    "batch_size": 2048,
+    "n_epochs": 5,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "ent_coef": 0.0,
+    "clip_range": 0.2,
+    "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0},
+}
 PPO_ROLLOUT = 8192
 # p50 act() targets [ms] (issue 3): nMPC and SnMPC 0.1 on the SISO plants and 0.2 on the arm, PIDnMPC 0.03
 # the CasADi real-time iteration rti 0.4 / 0.4 / 1.0 at N = 30 (issue 9), the compiled Gauss-Newton gnmpc
 # 0.1 / 0.1 / 0.2 at N = 30 (issue 12); nlmpc (IPOPT) has no target
-AGENT_TARGETS_MS = {"nmpc": (0.1, 0.1, 0.2), "snmpc": (0.1, 0.1, 0.2), "pidnmpc": (0.03, 0.03, 0.03),
-                    "rti": (0.4, 0.4, 1.0), "gnmpc": (0.1, 0.1, 0.2)}
+AGENT_TARGETS_MS = {
+    "nmpc": (0.1, 0.1, 0.2),
+    "snmpc": (0.1, 0.1, 0.2),
+    "pidnmpc": (0.03, 0.03, 0.03),
+    "rti": (0.4, 0.4, 1.0),
+    "gnmpc": (0.1, 0.1, 0.2),
+}
 PARTS = ("envs", "vector", "ppo", "ppo-curves", "agents", "qp", "cold", "training", "executors")
 BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "rti", "nlmpc")
 
@@ -120,9 +133,16 @@ def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> np.
 def act_summary(times_s: np.ndarray, probes_s: np.ndarray) -> dict:
     """p50 / p95 / max of the act() times, acts above 1 ms, and the same for the probe timed beside them."""
     t, q = times_s * 1e3, probes_s * 1e3
-    return {"p50_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max()),
-            "over_1ms": int(np.sum(t > 1.0)), "acts": int(t.size), "probe_p50_ms": float(np.median(q)),
-            "probe_max_ms": float(q.max()), "probe_over_1ms": int(np.sum(q > 1.0))}
+    return {
+        "p50_ms": float(np.median(t)),
+        "p95_ms": float(np.percentile(t, 95)),
+        "max_ms": float(t.max()),
+        "over_1ms": int(np.sum(t > 1.0)),
+        "acts": int(t.size),
+        "probe_p50_ms": float(np.median(q)),
+        "probe_max_ms": float(q.max()),
+        "probe_over_1ms": int(np.sum(q > 1.0)),
+    }
 
 
 def bench_agents(episodes: int) -> dict:
@@ -150,11 +170,14 @@ def bench_training(steps: int) -> dict:
     rows = {}
     for env_id in (REFERENCE_ENV,) + tuple(nmpc_gym.ENV_IDS):
         if env_id == REFERENCE_ENV:
+
             def make():
                 return RescaleAction(gym.make(REFERENCE_ENV), np.float32(-1), np.float32(1))
         else:
+
             def make(e=env_id):
                 return make_training_env(e)
+
         env = make()
         model = SAC("MlpPolicy", env, seed=0, device="cpu", **HYPERPARAMS["sac"])
         t0 = time.perf_counter()
@@ -222,8 +245,10 @@ def vector_steps_per_second(env: gym.vector.VectorEnv, seconds: float, seed: int
     """Env-steps/s of a vector env (next-step autoreset: the steps that only reset an env are not counted, as in
     Gymnasium's ``benchmark_vector_step``) under random actions drawn before the timing (Box.sample of a batched
     space takes as long as the native batch's step)."""
-    pool = [np.random.default_rng(seed + k).uniform(-1, 1, env.action_space.shape) * env.single_action_space.high
-            for k in range(16)]
+    pool = [
+        np.random.default_rng(seed + k).uniform(-1, 1, env.action_space.shape) * env.single_action_space.high
+        for k in range(16)
+    ]
     env.reset(seed=seed)
     env.step(pool[0])
     steps, k, done = 0, 0, np.zeros(env.num_envs, dtype=bool)
@@ -245,8 +270,10 @@ def bench_vector(seconds: float) -> dict:
     for env_id in nmpc_gym.ENV_IDS:
         sync_env = gym.make_vec(env_id, num_envs=256, vectorization_mode="sync")
         sync = vector_steps_per_second(sync_env, seconds)
-        row = {"sync_256_steps_per_s": sync,
-               "gymnasium_helper_sync_256_steps_per_s": benchmark_vector_step(sync_env, seconds, seed=0)}
+        row = {
+            "sync_256_steps_per_s": sync,
+            "gymnasium_helper_sync_256_steps_per_s": benchmark_vector_step(sync_env, seconds, seed=0),
+        }
         for n in VECTOR_SIZES:
             env = gym.make_vec(env_id, num_envs=n)
             native = vector_steps_per_second(env, seconds)
@@ -257,13 +284,22 @@ def bench_vector(seconds: float) -> dict:
         rows[env_id] = row
     pendulum = nmpc_gym.ENV_IDS[0]
     limit = bare_batched_rk4(pendulum, 1024, seconds)
-    rows["limit_line"] = {"env": pendulum, "n_envs": 1024, "bare_rk4_steps_per_s": limit,
-                          "native_over_bare": rows[pendulum]["native_1024_steps_per_s"] / limit,
-                          "target": LIMIT_TARGET}
+    rows["limit_line"] = {
+        "env": pendulum,
+        "n_envs": 1024,
+        "bare_rk4_steps_per_s": limit,
+        "native_over_bare": rows[pendulum]["native_1024_steps_per_s"] / limit,
+        "target": LIMIT_TARGET,
+    }
     rows["limit_line"]["ok"] = rows["limit_line"]["native_over_bare"] >= LIMIT_TARGET
     mem = {env_id: batch_memory_mb(env_id, MEMORY_ENVS) for env_id in nmpc_gym.ENV_IDS}
-    rows["memory"] = {"n_envs": MEMORY_ENVS, "preview": 50, "peak_mb": mem, "limit_mb": MEMORY_LIMIT_MB,
-                      "ok": max(mem.values()) <= MEMORY_LIMIT_MB}
+    rows["memory"] = {
+        "n_envs": MEMORY_ENVS,
+        "preview": 50,
+        "peak_mb": mem,
+        "limit_mb": MEMORY_LIMIT_MB,
+        "ok": max(mem.values()) <= MEMORY_LIMIT_MB,
+    }
     return rows
 
 
@@ -285,10 +321,10 @@ def ppo_steps_per_second(env_id: str, n_envs: int, vec_env: str, steps: int, see
         venv = make_rl_vec_env(env_id, n_envs, features, TRAIN_COST_CLIP, "rate", reference=training_mixture(env_id))
         venv.seed(seed)
     else:
-        venv = make_vec_env(lambda: make_training_env(env_id, features=features, reward="rate"), n_envs=n_envs,
-                            seed=seed)
-    model = PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT // n_envs, seed=seed, device="cpu",
-                **copy.deepcopy(PPO_BENCH))
+        venv = make_vec_env(
+            lambda: make_training_env(env_id, features=features, reward="rate"), n_envs=n_envs, seed=seed
+        )
+    model = PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT // n_envs, seed=seed, device="cpu", **copy.deepcopy(PPO_BENCH))
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     return model.num_timesteps / (time.perf_counter() - t0)
@@ -300,9 +336,13 @@ def bench_ppo(steps: int) -> dict:
     for n in (32, 256):
         native = ppo_steps_per_second(env_id, n, "native", steps)
         dummy = ppo_steps_per_second(env_id, n, "dummy", steps)
-        rows[f"{env_id} {n} envs"] = {"native_steps_per_s": native, "dummy_steps_per_s": dummy,
-                                      "ratio": native / dummy, "target": PPO_SPEED_TARGET,
-                                      "ok": native / dummy >= PPO_SPEED_TARGET}
+        rows[f"{env_id} {n} envs"] = {
+            "native_steps_per_s": native,
+            "dummy_steps_per_s": dummy,
+            "ratio": native / dummy,
+            "target": PPO_SPEED_TARGET,
+            "ok": native / dummy >= PPO_SPEED_TARGET,
+        }
     return rows
 
 
@@ -315,16 +355,35 @@ def bench_ppo_curves(steps: int, seeds: tuple[int, ...] = (0, 1, 2)) -> dict:
     from agents.rl import train
 
     hp = {**PPO_BENCH, "n_steps": PPO_ROLLOUT // 32, "use_sde": False}
-    out: dict = {"env_id": "nmpc_gym/TwoLinkArm-v0", "n_envs": 32, "steps": steps, "hyperparameters": hp,
-                 "reward": "rate", "runs": {}}
+    out: dict = {
+        "env_id": "nmpc_gym/TwoLinkArm-v0",
+        "n_envs": 32,
+        "steps": steps,
+        "hyperparameters": hp,
+        "reward": "rate",
+        "runs": {},
+    }
     with tempfile.TemporaryDirectory() as tmp:
         for vec_env in ("native", "dummy"):
             for seed in seeds:
-                meta = train(out["env_id"], algo="ppo", steps=steps, seed=seed, n_envs=32, eval_freq=20_000,
-                             out=Path(tmp) / f"{vec_env}{seed}", hyperparameters=hp, reward="rate", vec_env=vec_env)
+                meta = train(
+                    out["env_id"],
+                    algo="ppo",
+                    steps=steps,
+                    seed=seed,
+                    n_envs=32,
+                    eval_freq=20_000,
+                    out=Path(tmp) / f"{vec_env}{seed}",
+                    hyperparameters=hp,
+                    reward="rate",
+                    vec_env=vec_env,
+                )
                 out["runs"][f"{vec_env} seed {seed}"] = {
-                    "timesteps": meta["validation_timesteps"], "score": meta["validation_score"],
-                    "train_wall_s": meta["train_wall_s"], "steps_per_s": meta["steps_per_s"]}
+                    "timesteps": meta["validation_timesteps"],
+                    "score": meta["validation_score"],
+                    "train_wall_s": meta["train_wall_s"],
+                    "steps_per_s": meta["steps_per_s"],
+                }
     return out
 
 
@@ -338,13 +397,22 @@ def ppo_curves_figure(curves: dict, path: Path) -> None:
     runs = curves["runs"]
     same = all(runs[k]["score"] == runs[k.replace("native", "dummy")]["score"] for k in runs if k.startswith("native"))
     for label, run in runs.items():
-        ax.plot(run["timesteps"], run["score"], ls="-" if label.startswith("native") else "--", marker="o", ms=3,
-                color=f"C{label.split()[-1]}", label=f"{label} ({run['steps_per_s']:.0f} steps/s with validation)")
+        ax.plot(
+            run["timesteps"],
+            run["score"],
+            ls="-" if label.startswith("native") else "--",
+            marker="o",
+            ms=3,
+            color=f"C{label.split()[-1]}",
+            label=f"{label} ({run['steps_per_s']:.0f} steps/s with validation)",
+        )
     ax.set_yscale("log")
     ax.set_xlabel("training env steps")
     ax.set_ylabel("validation RMSE / PID's (geo. mean)")
-    ax.set_title("PPO on the arm, 32 envs: native batch (solid) vs DummyVecEnv (dashed)"
-                 + (": equal scores" if same else ""), fontsize=9)
+    ax.set_title(
+        "PPO on the arm, 32 envs: native batch (solid) vs DummyVecEnv (dashed)" + (": equal scores" if same else ""),
+        fontsize=9,
+    )
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -383,8 +451,13 @@ def machine_jitter(samples: int = 30000) -> dict:
             x = x / np.abs(x).max()
         times[i] = time.perf_counter() - t0
     t = times * 1e3
-    return {"samples": samples, "p50_ms": float(np.median(t)), "p999_ms": float(np.percentile(t, 99.9)),
-            "max_ms": float(t.max()), "over_1ms": int(np.sum(t > 1.0))}
+    return {
+        "samples": samples,
+        "p50_ms": float(np.median(t)),
+        "p999_ms": float(np.percentile(t, 99.9)),
+        "max_ms": float(t.max()),
+        "over_1ms": int(np.sum(t > 1.0)),
+    }
 
 
 def cold_child(name: str) -> dict:
@@ -398,8 +471,9 @@ def cold_child(name: str) -> dict:
             else:  # 4x the irregular amplitude at 1.5 Hz: the constrained move runs from the first samples
                 task = gym.make(env_id).unwrapped.task
                 amp = 4.0 * np.asarray(task.plant.references.amplitude)
-                env = gym.make(env_id, reference=lambda t, op=task.operating_point, a=amp:
-                               op + a * np.sin(2 * np.pi * 1.5 * t))
+                env = gym.make(
+                    env_id, reference=lambda t, op=task.operating_point, a=amp: op + a * np.sin(2 * np.pi * 1.5 * t)
+                )
             t0 = time.perf_counter()
             agent = agents.make(name, env)
             build = time.perf_counter() - t0
@@ -418,10 +492,14 @@ def cold_child(name: str) -> dict:
                 worst_step = max(worst_step, time.perf_counter() - t1)
                 worst_probe = max(worst_probe, probe())
                 done = term or trunc
-            rows[f"{name} {env_id} {reference}"] = {"construct_s": build, "first_episode_max_ms": worst * 1e3,
-                                                    "env_step_max_ms": worst_step * 1e3,
-                                                    "probe_max_ms": worst_probe * 1e3, "worst_at_step": at,
-                                                    "acts_over_limit": over}
+            rows[f"{name} {env_id} {reference}"] = {
+                "construct_s": build,
+                "first_episode_max_ms": worst * 1e3,
+                "env_step_max_ms": worst_step * 1e3,
+                "probe_max_ms": worst_probe * 1e3,
+                "worst_at_step": at,
+                "acts_over_limit": over,
+            }
     return rows
 
 
@@ -434,8 +512,13 @@ def cold_start() -> dict:
     rows = {}
     for name in COLD_AGENTS:
         with tempfile.TemporaryDirectory() as cache:
-            out = subprocess.run([sys.executable, __file__, "--cold-child", name], capture_output=True, text=True,
-                                 env={**os.environ, "NUMBA_CACHE_DIR": cache}, check=True)
+            out = subprocess.run(
+                [sys.executable, __file__, "--cold-child", name],
+                capture_output=True,
+                text=True,
+                env={**os.environ, "NUMBA_CACHE_DIR": cache},
+                check=True,
+            )
         for key, row in json.loads(out.stdout.strip().splitlines()[-1]).items():
             row["ok"] = row["first_episode_max_ms"] < COLD_LIMIT_MS
             rows[key] = row
@@ -456,8 +539,14 @@ def bench_qp_solvers() -> dict:
             ep = rollout(gym.make(env_id, reference="irregular_fixed", duration=duration), agent, seed=0)
         t, fallbacks, term = ep.compute_times * 1e3, int(ep.fallbacks.sum()), ep.terminated
         nrmse = episode_metrics(ep, step=False)["nrmse_worst"]
-        rows[solver] = {"p50_ms": float(np.median(t)), "max_ms": float(t.max()), "fallbacks": fallbacks,
-                        "steps": len(t), "nrmse": float(nrmse), "terminated": bool(term)}
+        rows[solver] = {
+            "p50_ms": float(np.median(t)),
+            "max_ms": float(t.max()),
+            "fallbacks": fallbacks,
+            "steps": len(t),
+            "nrmse": float(nrmse),
+            "terminated": bool(term),
+        }
     return rows
 
 
@@ -476,13 +565,22 @@ def bench_executors() -> dict:
     from nmpc_gym.evaluation.runner import evaluate
     from nmpc_gym.evaluation.study import Study, Sweep
 
-    study = Study(envs=tuple(nmpc_gym.ENV_IDS), agents=("nmpc", "pid"), references=("sine", "random"),
-                  seeds=tuple(range(15)), sweeps=(Sweep("mismatch", (0.5, 0.8, 1.25, 2.0)),), duration=1.0)
+    study = Study(
+        envs=tuple(nmpc_gym.ENV_IDS),
+        agents=("nmpc", "pid"),
+        references=("sine", "random"),
+        seeds=tuple(range(15)),
+        sweeps=(Sweep("mismatch", (0.5, 0.8, 1.25, 2.0)),),
+        duration=1.0,
+    )
     config = study.config(agents)
     n = len(config.jobs())
     out: dict = {"episodes": n}
-    for label, kind, workers in (("local, 1 worker", "local", 1), ("local, 2 workers", "local", 2),
-                                 ("ray, 2 CPUs", "ray", 2)):
+    for label, kind, workers in (
+        ("local, 1 worker", "local", 1),
+        ("local, 2 workers", "local", 2),
+        ("ray, 2 CPUs", "ray", 2),
+    ):
         tmp = Path(tempfile.mkdtemp())
         t0 = time.perf_counter()
         executor = make_executor(kind, workers)
@@ -509,11 +607,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="+", choices=PARTS, default=None, help="run these parts only")
     parser.add_argument("--cold-child", default=None, help=argparse.SUPPRESS)  # internal: one cold-start process
     parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
-    parser.add_argument("--vector-seconds", type=float, default=3.0,
-                        help="seconds per batched-env timing (default 3)")
+    parser.add_argument("--vector-seconds", type=float, default=3.0, help="seconds per batched-env timing (default 3)")
     parser.add_argument("--ppo-steps", type=int, default=65536, help="PPO steps per training timing (default 65536)")
-    parser.add_argument("--curve-steps", type=int, default=200_000,
-                        help="PPO steps per learning curve of --only ppo-curves (default 200000)")
+    parser.add_argument(
+        "--curve-steps",
+        type=int,
+        default=200_000,
+        help="PPO steps per learning curve of --only ppo-curves (default 200000)",
+    )
     parser.add_argument("--figure", type=Path, default=None, help="with ppo-curves: write the curves' figure here")
     parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
@@ -522,11 +623,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
         parser.error("--steps, --repeats and --episodes must be >= 1")
+
     def want(part: str) -> bool:
         return args.only is None and part != "ppo-curves" or args.only is not None and part in args.only
 
-    results: dict = {"versions": versions(), "git": git_commit(), "machine": platform.platform(),
-                     "argv": sys.argv[1:]}
+    results: dict = {"versions": versions(), "git": git_commit(), "machine": platform.platform(), "argv": sys.argv[1:]}
     if want("envs"):
         results["envs"] = bench_envs(args.steps, args.repeats)
         print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")
@@ -536,36 +637,53 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
     if want("vector"):
         results["vector"] = rows = bench_vector(args.vector_seconds)
-        print(f"\n{'batched env (benchmark_vector_step)':34s} {'sync 256':>10s} " +
-              " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES)
-              + f"  target >={VECTOR_TARGET:.0f}x")
+        print(
+            f"\n{'batched env (benchmark_vector_step)':34s} {'sync 256':>10s} "
+            + " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES)
+            + f"  target >={VECTOR_TARGET:.0f}x"
+        )
         for env_id in nmpc_gym.ENV_IDS:
             row = rows[env_id]
-            print(f"{env_id:34s} {row['sync_256_steps_per_s']:10.0f} " + " ".join(
-                f"{row[f'native_{n}_steps_per_s']:12.0f} {row[f'native_{n}_over_sync']:7.1f}" for n in VECTOR_SIZES)
-                + ("" if row["ok"] else "  BELOW TARGET"))
+            print(
+                f"{env_id:34s} {row['sync_256_steps_per_s']:10.0f} "
+                + " ".join(
+                    f"{row[f'native_{n}_steps_per_s']:12.0f} {row[f'native_{n}_over_sync']:7.1f}" for n in VECTOR_SIZES
+                )
+                + ("" if row["ok"] else "  BELOW TARGET")
+            )
         lim = rows["limit_line"]
-        print(f"limit line: bare batched RK4 of the pendulum at 1024 envs {lim['bare_rk4_steps_per_s']:.0f} steps/s; "
-              f"the native batch at {lim['native_over_bare']:.2f}x (target >= {LIMIT_TARGET})"
-              + ("" if lim["ok"] else "  BELOW TARGET"))
+        print(
+            f"limit line: bare batched RK4 of the pendulum at 1024 envs {lim['bare_rk4_steps_per_s']:.0f} steps/s; "
+            f"the native batch at {lim['native_over_bare']:.2f}x (target >= {LIMIT_TARGET})"
+            + ("" if lim["ok"] else "  BELOW TARGET")
+        )
         mem = rows["memory"]
-        print(f"memory of {mem['n_envs']} envs, preview 50 (traced peak): " + ", ".join(
-            f"{k.split('/')[1]} {v:.0f} MB" for k, v in mem["peak_mb"].items()) + f" (limit {MEMORY_LIMIT_MB:.0f} MB)")
+        print(
+            f"memory of {mem['n_envs']} envs, preview 50 (traced peak): "
+            + ", ".join(f"{k.split('/')[1]} {v:.0f} MB" for k, v in mem["peak_mb"].items())
+            + f" (limit {MEMORY_LIMIT_MB:.0f} MB)"
+        )
     if want("ppo"):
         results["ppo"] = bench_ppo(args.ppo_steps)
         print(f"\n{'SB3 PPO (arm, 1 thread)':34s} {'native/s':>10s} {'dummy/s':>10s} {'ratio':>7s}")
         for key, row in results["ppo"].items():
-            print(f"{key:34s} {row['native_steps_per_s']:10.0f} {row['dummy_steps_per_s']:10.0f} {row['ratio']:7.2f}"
-                  + ("" if row["ok"] else "  BELOW TARGET"))
+            print(
+                f"{key:34s} {row['native_steps_per_s']:10.0f} {row['dummy_steps_per_s']:10.0f} {row['ratio']:7.2f}"
+                + ("" if row["ok"] else "  BELOW TARGET")
+            )
     if want("agents"):
         results["agents"] = bench_agents(args.episodes)
-        print(f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s} {'>1 ms':>6s} "
-              f"{'probe max':>9s} {'probe >1 ms':>11s}")
+        print(
+            f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s} {'>1 ms':>6s} "
+            f"{'probe max':>9s} {'probe >1 ms':>11s}"
+        )
         for key, row in results["agents"].items():
             target = f"<={row['target_p50_ms']:.2f}" if "target_p50_ms" in row else ""
             flag = "" if row.get("ok", True) else "  ABOVE TARGET"
-            print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s} "
-                  f"{row['over_1ms']:6d} {row['probe_max_ms']:9.3f} {row['probe_over_1ms']:11d}{flag}")
+            print(
+                f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s} "
+                f"{row['over_1ms']:6d} {row['probe_max_ms']:9.3f} {row['probe_over_1ms']:11d}{flag}"
+            )
         rows = results["agents"]
         for env in nmpc_gym.ENV_IDS:  # issue 12: gnmpc at least 4x faster than the CasADi RTI in the same run
             ratio = rows[f"rti {env}"]["p50_ms"] / rows[f"gnmpc {env}"]["p50_ms"]
@@ -575,19 +693,27 @@ def main(argv: list[str] | None = None) -> int:
         results["qp_solvers"] = bench_qp_solvers()
         print(f"\n{'rti QP solver (arm)':20s} {'p50 ms':>8s} {'max ms':>8s} {'fallbacks':>10s} {'nRMSE':>8s}")
         for solver, row in results["qp_solvers"].items():
-            print(f"{solver:20s} {row['p50_ms']:8.3f} {row['max_ms']:8.2f} {row['fallbacks']:5d}/{row['steps']:<4d} "
-                  f"{row['nrmse']:8.4f}{'  terminated' if row['terminated'] else ''}")
+            print(
+                f"{solver:20s} {row['p50_ms']:8.3f} {row['max_ms']:8.2f} {row['fallbacks']:5d}/{row['steps']:<4d} "
+                f"{row['nrmse']:8.4f}{'  terminated' if row['terminated'] else ''}"
+            )
     if want("cold"):
         jitter = results["machine_jitter"] = machine_jitter()
-        print(f"\nmachine: a fixed {jitter['p50_ms']:.3f} ms workload x {jitter['samples']}: p99.9 "
-              f"{jitter['p999_ms']:.3f} ms, max {jitter['max_ms']:.2f} ms, {jitter['over_1ms']} above 1 ms")
+        print(
+            f"\nmachine: a fixed {jitter['p50_ms']:.3f} ms workload x {jitter['samples']}: p99.9 "
+            f"{jitter['p999_ms']:.3f} ms, max {jitter['max_ms']:.2f} ms, {jitter['over_1ms']} above 1 ms"
+        )
         results["cold_start"] = cold_start()
-        print(f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'at step':>8s} "
-              f"{'acts > 1 ms':>11s} {'max step ms':>12s} {'max probe ms':>12s}")
+        print(
+            f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'at step':>8s} "
+            f"{'acts > 1 ms':>11s} {'max step ms':>12s} {'max probe ms':>12s}"
+        )
         for key, row in results["cold_start"].items():
             flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
-            print(f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} {row['worst_at_step']:8d} "
-                  f"{row['acts_over_limit']:11d} {row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}")
+            print(
+                f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} {row['worst_at_step']:8d} "
+                f"{row['acts_over_limit']:11d} {row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}"
+            )
     if want("training"):
         results["rl_act"] = rl_act_times(args.episodes)
         for key, row in results["rl_act"].items():
@@ -598,18 +724,25 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{env_id:34s} {row['train_steps_per_s']:10.1f} {row['ratio']:7.2f} {row['env_share']:10.2%}")
     if want("executors"):
         results["executors"] = bench_executors()
-        print(f"\n{'executor (' + str(results['executors']['episodes']) + ' episodes)':34s} {'wall s':>8s} "
-              f"{'episodes/s':>11s}")
+        print(
+            f"\n{'executor (' + str(results['executors']['episodes']) + ' episodes)':34s} {'wall s':>8s} "
+            f"{'episodes/s':>11s}"
+        )
         for label, row in results["executors"].items():
             if isinstance(row, dict):
-                extra = (f"  (Ray start {row['ray_init_s']:.1f} s, shutdown {row['ray_shutdown_s']:.1f} s)"
-                         if "ray_init_s" in row else "")
+                extra = (
+                    f"  (Ray start {row['ray_init_s']:.1f} s, shutdown {row['ray_shutdown_s']:.1f} s)"
+                    if "ray_init_s" in row
+                    else ""
+                )
                 print(f"{label:34s} {row['wall_s']:8.1f} {row['episodes_per_s']:11.1f}{extra}")
     if want("ppo-curves"):
         results["ppo_curves"] = curves = bench_ppo_curves(args.curve_steps)
         for label, run in curves["runs"].items():
-            print(f"{label:18s} {run['steps_per_s']:8.0f} steps/s  validation " +
-                  " ".join(f"{s:.3f}" for s in run["score"]))
+            print(
+                f"{label:18s} {run['steps_per_s']:8.0f} steps/s  validation "
+                + " ".join(f"{s:.3f}" for s in run["score"])
+            )
         if args.figure is not None:
             ppo_curves_figure(curves, args.figure)
     if args.json is not None:

@@ -85,15 +85,27 @@ def group_stats(rs: list[dict[str, str]], reference: str) -> dict[str, float]:
     mean, mlo, mhi = bootstrap_ci(vals)
     med, dlo, dhi = bootstrap_ci(vals, statistic="median")
     q, qlo, qhi = bootstrap_ci(vals, statistic="iqm")
-    return {"n": len(rs), "failed": len(rs) - len(ok), "diverged": sum(r["diverged"] == "True" for r in ok),
-            "non_finite": int(vals.size - finite.size),
-            "mean": mean, "mean_lo": mlo, "mean_hi": mhi, "median": med, "median_lo": dlo, "median_hi": dhi,
-            "iqm": q, "iqm_lo": qlo, "iqm_hi": qhi, "max": float(finite.max()) if finite.size else math.nan,
-            "n_above": int((finite > max(TAIL * np.median(finite), FLOOR)).sum()) if finite.size else 0,
-            "n_above_literal": int((finite > TAIL * np.median(finite)).sum()) if finite.size else 0,
-            "share_above": share_above(vals, TAIL),
-            "ct_p50_ms": float(np.median([number(r["ct_p50_ms"]) for r in ok])) if ok else math.nan,
-            "ct_p95_ms": float(np.median([number(r["ct_p95_ms"]) for r in ok])) if ok else math.nan}
+    return {
+        "n": len(rs),
+        "failed": len(rs) - len(ok),
+        "diverged": sum(r["diverged"] == "True" for r in ok),
+        "non_finite": int(vals.size - finite.size),
+        "mean": mean,
+        "mean_lo": mlo,
+        "mean_hi": mhi,
+        "median": med,
+        "median_lo": dlo,
+        "median_hi": dhi,
+        "iqm": q,
+        "iqm_lo": qlo,
+        "iqm_hi": qhi,
+        "max": float(finite.max()) if finite.size else math.nan,
+        "n_above": int((finite > max(TAIL * np.median(finite), FLOOR)).sum()) if finite.size else 0,
+        "n_above_literal": int((finite > TAIL * np.median(finite)).sum()) if finite.size else 0,
+        "share_above": share_above(vals, TAIL),
+        "ct_p50_ms": float(np.median([number(r["ct_p50_ms"]) for r in ok])) if ok else math.nan,
+        "ct_p95_ms": float(np.median([number(r["ct_p95_ms"]) for r in ok])) if ok else math.nan,
+    }
 
 
 def f3(v: float) -> str:
@@ -109,8 +121,9 @@ def literal(s: dict[str, float]) -> str:
 def holds(stats: dict[str, dict[str, float]]) -> bool:
     """No episode above TAIL x its family's median (and FLOOR) on any family, every episode finished and
     finite."""
-    return all(s["n_above"] == 0 and s["failed"] == 0 and s["non_finite"] == 0 for s in stats.values()) and \
-        len(stats) == len(FAMILIES)
+    return all(s["n_above"] == 0 and s["failed"] == 0 and s["non_finite"] == 0 for s in stats.values()) and len(
+        stats
+    ) == len(FAMILIES)
 
 
 def run_ablation(run: Path, workers: int) -> list[dict[str, str]]:
@@ -139,12 +152,19 @@ def episode_features(run: Path, r: dict[str, str]) -> dict[str, float]:
     t, y, ref, u = ep.times, ep.outputs[:, 0], ep.references[:, 0], ep.actions[:, 0]
     late = t[:-1] >= 2.0
     v = ep.states[:, 1]
-    return {"sat": number(r["saturation_0"]), "sat_late": float(np.mean(np.abs(u[late]) >= U_LIMIT - 1e-9)),
-            "jump": float(abs(ref[0] - y[0])), "f_ref": dominant_frequency(t, ref), "f_y": dominant_frequency(t, y),
-            "amp_y": float(np.ptp(y[t >= 2.0]) / 2), "amp_r": float(np.ptp(ref[t >= 2.0]) / 2),
-            "v_y": float(np.abs(v[t >= 2.0]).max()), "v_r": float(np.abs(np.gradient(ref, t)[t >= 2.0]).max()),
-            "err": number(r["nrmse_worst"]),
-            "err_2s": episode_metrics(ep, step=False, transient=2.0)["nrmse_worst"]}
+    return {
+        "sat": number(r["saturation_0"]),
+        "sat_late": float(np.mean(np.abs(u[late]) >= U_LIMIT - 1e-9)),
+        "jump": float(abs(ref[0] - y[0])),
+        "f_ref": dominant_frequency(t, ref),
+        "f_y": dominant_frequency(t, y),
+        "amp_y": float(np.ptp(y[t >= 2.0]) / 2),
+        "amp_r": float(np.ptp(ref[t >= 2.0]) / 2),
+        "v_y": float(np.abs(v[t >= 2.0]).max()),
+        "v_r": float(np.abs(np.gradient(ref, t)[t >= 2.0]).max()),
+        "err": number(r["nrmse_worst"]),
+        "err_2s": episode_metrics(ep, step=False, transient=2.0)["nrmse_worst"],
+    }
 
 
 def matched_start(runs: Path) -> dict:
@@ -178,8 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "horizons")
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
     p.add_argument("--no-run", action="store_true", help="only write the page from the run directories")
-    p.add_argument("--only", nargs="+", default=None, help="parts to run (default all: ablation "
-                   f"{' '.join(STUDIES)} matched)")
+    p.add_argument(
+        "--only", nargs="+", default=None, help=f"parts to run (default all: ablation {' '.join(STUDIES)} matched)"
+    )
     args = p.parse_args(argv)
     info = git_commit()
     args.runs.mkdir(parents=True, exist_ok=True)
@@ -192,8 +213,17 @@ def main(argv: list[str] | None = None) -> int:
             elif name == "matched":
                 matched_start(args.runs)
             else:
-                code = sweep_main(["--study", str(ROOT / "studies" / f"{name}.toml"), "--out", str(args.runs / name),
-                                   "--workers", str(args.workers), "--no-figures"])
+                code = sweep_main(
+                    [
+                        "--study",
+                        str(ROOT / "studies" / f"{name}.toml"),
+                        "--out",
+                        str(args.runs / name),
+                        "--workers",
+                        str(args.workers),
+                        "--no-figures",
+                    ]
+                )
                 if code != 0:
                     return code
             walls[name] = walls.get(name, 0.0) + time.perf_counter() - t0  # a resumed run adds its part
@@ -224,12 +254,16 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
     n_eps = sum(len(rs) for rs in groups.values())
     lines = [
-        "# Prediction horizons: tracking and compute against the horizon in seconds", "",
+        "# Prediction horizons: tracking and compute against the horizon in seconds",
+        "",
         f"Generated by `python scripts/horizons.py` on {datetime.now(timezone.utc).date()} from commit `{commit}`, "
         f"from the run directories of {', '.join(f'`studies/{n}.toml`' for n in present)} "
         f"({n_eps} episodes; wall time of the runs, one worker: "
-        + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items()) + "); versions: "
-        + ", ".join(f"{k} {v}" for k, v in versions().items() if v) + ".", "",
+        + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items())
+        + "); versions: "
+        + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
+        + ".",
+        "",
         "Every plant, every seeded family (a seed draws the reference), 10 seeds per point; the horizon is "
         f"the agent's prediction horizon in seconds at dt = {DT:g} s (`agents.horizon_at`: nMPC's and PIDnMPC's N, "
         "SnMPC's Nu, the full NMPCs' N), everything else at its default. Error: nRMSE of the worst output after "
@@ -238,7 +272,9 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
         "agent, horizon, family; in brackets the count without the floor, where it differs: at medians of 1e-4 "
         f"{TAIL:g}x the median is no lost reference). "
         "act(): the median over episodes of each episode's p50, measured in this run (one worker beside "
-        "another job on the second core). A horizon **holds** on a plant when no family has a tail episode.", ""]
+        "another job on the second core). A horizon **holds** on a plant when no family has a tail episode.",
+        "",
+    ]
     data: dict = {"commit": info, "groups": {f"{k[0]}|{k[1]}|{k[2]}|{k[3]}": v for k, v in stats.items()}}
     recs: dict[str, dict[str, dict]] = defaultdict(dict)
     for env in envs:
@@ -248,52 +284,73 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
             if not hs:
                 continue
             default = round(agents.default_horizon(agent) * DT, 9)
-            lines += [f"### {agent} (default {default:g} s)", "",
-                      "| horizon [s] | family | mean [95 % CI] | median [95 % CI] | IQM [95 % CI] | max | tail | "
-                      "act() p50 [ms] |", "|---|---|---|---|---|---|---|---|"]
+            lines += [
+                f"### {agent} (default {default:g} s)",
+                "",
+                "| horizon [s] | family | mean [95 % CI] | median [95 % CI] | IQM [95 % CI] | max | tail | "
+                "act() p50 [ms] |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
             summary = []
             for h in hs:
                 fam = {f: stats[(env, agent, h, f)] for f in FAMILIES if (env, agent, h, f) in stats}
                 for f, s in fam.items():
                     bad = f" ({s['failed']} failed)" if s["failed"] else ""
-                    lines.append(f"| {h:g}{' (default)' if h == default else ''} | {f} | {f3(s['mean'])} "
-                                 f"[{f3(s['mean_lo'])}, {f3(s['mean_hi'])}] | {f3(s['median'])} [{f3(s['median_lo'])}, "
-                                 f"{f3(s['median_hi'])}] | {f3(s['iqm'])} [{f3(s['iqm_lo'])}, {f3(s['iqm_hi'])}] | "
-                                 f"{f3(s['max'])} | {s['n_above']}/{s['n'] - s['failed']}{literal(s)}{bad} | "
-                                 f"{s['ct_p50_ms']:.4f} |")
+                    lines.append(
+                        f"| {h:g}{' (default)' if h == default else ''} | {f} | {f3(s['mean'])} "
+                        f"[{f3(s['mean_lo'])}, {f3(s['mean_hi'])}] | {f3(s['median'])} [{f3(s['median_lo'])}, "
+                        f"{f3(s['median_hi'])}] | {f3(s['iqm'])} [{f3(s['iqm_lo'])}, {f3(s['iqm_hi'])}] | "
+                        f"{f3(s['max'])} | {s['n_above']}/{s['n'] - s['failed']}{literal(s)}{bad} | "
+                        f"{s['ct_p50_ms']:.4f} |"
+                    )
                 ct = float(np.median([s["ct_p50_ms"] for s in fam.values()]))
                 summary.append((h, holds(fam), sum(s["n_above"] for s in fam.values()), ct, fam))
             lines.append("")
             good, choice = choose(summary)
-            lines.append("Holds (no tail episode on any family) at: "
-                         + (", ".join(f"{h:g} s" for h, ok, *_ in summary if ok) or "**no horizon**")
-                         + f"; of those, with every family's median within {QUALITY:g}x its lowest over the horizons: "
-                         + (", ".join(f"{x[0]:g} s" for x in good) or "**none**")
-                         + ". Tail episodes per horizon: "
-                         + ", ".join(f"{h:g} s: {n}" for h, _, n, *_ in summary) + ".")
+            lines.append(
+                "Holds (no tail episode on any family) at: "
+                + (", ".join(f"{h:g} s" for h, ok, *_ in summary if ok) or "**no horizon**")
+                + f"; of those, with every family's median within {QUALITY:g}x its lowest over the horizons: "
+                + (", ".join(f"{x[0]:g} s" for x in good) or "**none**")
+                + ". Tail episodes per horizon: "
+                + ", ".join(f"{h:g} s: {n}" for h, _, n, *_ in summary)
+                + "."
+            )
             if choice:
                 ct_default = next((x[3] for x in summary if x[0] == default), math.nan)
                 costs = median_costs(summary, choice)
-                lines.append(f"Chosen: **{choice[0]:g} s** (act() p50 {choice[3]:.4f} ms; the default's "
-                             f"{ct_default:.4f} ms)" + ("." if not costs else ", no horizon holds without it: **at a "
-                             "cost in median**: " + ", ".join(f"{f} {v:.1f}x its lowest" for f, v in costs.items())
-                             + "."))
+                lines.append(
+                    f"Chosen: **{choice[0]:g} s** (act() p50 {choice[3]:.4f} ms; the default's "
+                    f"{ct_default:.4f} ms)"
+                    + (
+                        "."
+                        if not costs
+                        else ", no horizon holds without it: **at a "
+                        "cost in median**: " + ", ".join(f"{f} {v:.1f}x its lowest" for f, v in costs.items()) + "."
+                    )
+                )
             lines.append("")
-            recs[env][agent] = {"default_s": default, "holds_at": [h for h, ok, *_ in summary if ok],
-                                "holds_with_quality": [x[0] for x in good],
-                                "recommended_s": choice[0] if choice else None,
-                                "median_costs": median_costs(summary, choice) if choice else {},
-                                "tails": {str(h): n for h, _, n, *_ in summary},
-                                "act_p50_ms": {str(x[0]): x[3] for x in summary}}
+            recs[env][agent] = {
+                "default_s": default,
+                "holds_at": [h for h, ok, *_ in summary if ok],
+                "holds_with_quality": [x[0] for x in good],
+                "recommended_s": choice[0] if choice else None,
+                "median_costs": median_costs(summary, choice) if choice else {},
+                "tails": {str(h): n for h, _, n, *_ in summary},
+                "act_p50_ms": {str(x[0]): x[3] for x in summary},
+            }
     data["recommendation_inputs"] = recs
-    lines[lines.index("## " + envs[0].split("/")[-1]):lines.index("## " + envs[0].split("/")[-1])] = \
+    lines[lines.index("## " + envs[0].split("/")[-1]) : lines.index("## " + envs[0].split("/")[-1])] = (
         recommendation_table(recs, stats, envs)
+    )
     fig = figure(stats, envs, agent_names, runs / "horizons.png")
     if fig is not None:
         (docs / "horizons").mkdir(parents=True, exist_ok=True)
         (docs / "horizons" / "horizons.png").write_bytes(fig.read_bytes())
-        lines[lines.index("## " + envs[0].split("/")[-1]):lines.index("## " + envs[0].split("/")[-1])] = [
-            "![error and act() time against the horizon](horizons/horizons.png)", ""]
+        lines[lines.index("## " + envs[0].split("/")[-1]) : lines.index("## " + envs[0].split("/")[-1])] = [
+            "![error and act() time against the horizon](horizons/horizons.png)",
+            "",
+        ]
     lines += trapped_section(groups, run_of, runs, stats)
     return "\n".join(lines) + "\n", data
 
@@ -328,17 +385,22 @@ def choose(summary: list[tuple]) -> tuple[list[tuple], tuple | None]:
 
 def recommendation_table(recs, stats, envs) -> list[str]:
     """The chosen horizon per plant and agent with its evidence, against today's default."""
-    lines = ["## Recommended horizons", "",
-             f"Rule: the shortest horizon (act() time grows with it) at which no family has an episode above {TAIL:g}x "
-             f"its median and {FLOOR:g}, and every family's median is within {QUALITY:g}x its lowest over the swept "
-             "horizons; if no "
-             f"horizon that holds keeps the medians, the one that holds with the smallest cost in median (stated), if "
-             f"that cost is at most {MAX_COST:g}x (without "
-             "the median condition a horizon at which an agent tracks uniformly badly would pass: nMPC and SnMPC "
-             "get worse with every step past their default on the pendulum and show no tail there). Per family: "
-             "mean / median / max of the error; act() p50: the median over the families.", "",
-             "| plant | agent | default [s] | recommended [s] | " + " | ".join(FAMILIES) + " | act() p50 [ms] default "
-             "→ recommended |", "|---" * (5 + len(FAMILIES)) + "|"]
+    lines = [
+        "## Recommended horizons",
+        "",
+        f"Rule: the shortest horizon (act() time grows with it) at which no family has an episode above {TAIL:g}x "
+        f"its median and {FLOOR:g}, and every family's median is within {QUALITY:g}x its lowest over the swept "
+        "horizons; if no "
+        f"horizon that holds keeps the medians, the one that holds with the smallest cost in median (stated), if "
+        f"that cost is at most {MAX_COST:g}x (without "
+        "the median condition a horizon at which an agent tracks uniformly badly would pass: nMPC and SnMPC "
+        "get worse with every step past their default on the pendulum and show no tail there). Per family: "
+        "mean / median / max of the error; act() p50: the median over the families.",
+        "",
+        "| plant | agent | default [s] | recommended [s] | " + " | ".join(FAMILIES) + " | act() p50 [ms] default "
+        "→ recommended |",
+        "|---" * (5 + len(FAMILIES)) + "|",
+    ]
     for env in envs:
         for agent, rec in recs[env].items():
             h = rec["recommended_s"]
@@ -350,11 +412,15 @@ def recommendation_table(recs, stats, envs) -> list[str]:
                 cells.append(fmt(d) if h is None or h == rec["default_s"] else f"{fmt(d)} → {fmt(c)}")
             ct = rec["act_p50_ms"]
             ct_text = f"{ct.get(str(rec['default_s']), math.nan):.4f}" + (
-                f" → {ct[str(h)]:.4f}" if h is not None and h != rec["default_s"] else "")
+                f" → {ct[str(h)]:.4f}" if h is not None and h != rec["default_s"] else ""
+            )
             cost = "".join(f" ({f} median {v:.1f}x)" for f, v in rec["median_costs"].items())
             chosen = "**none holds**" if h is None else f"{h:g}{cost}"
-            lines.append(f"| {env.split('/')[-1]} | {agent} | {rec['default_s']:g} | {chosen} | "
-                         + " | ".join(cells) + f" | {ct_text} |")
+            lines.append(
+                f"| {env.split('/')[-1]} | {agent} | {rec['default_s']:g} | {chosen} | "
+                + " | ".join(cells)
+                + f" | {ct_text} |"
+            )
     return lines + [""]
 
 
@@ -362,8 +428,10 @@ def pooled_summary(feats) -> list[str]:
     """Trapped against tracking Van der Pol sine episodes, pooled over the MPCs (PIDnMPC, which fails on
     its fixed linear model, left out) at horizons <= 0.3 s and at >= 0.5 s."""
     lines = []
-    for label, sel in (("0.2 and 0.3 s (the defaults)", lambda h: 0.2 - 1e-9 <= h <= 0.3 + 1e-9),
-                       (">= 0.5 s", lambda h: h >= 0.5 - 1e-9)):
+    for label, sel in (
+        ("0.2 and 0.3 s (the defaults)", lambda h: 0.2 - 1e-9 <= h <= 0.3 + 1e-9),
+        (">= 0.5 s", lambda h: h >= 0.5 - 1e-9),
+    ):
         kinds: dict[bool, list[dict[str, float]]] = {True: [], False: []}
         for (agent, h, fam), items in feats.items():
             if fam == "sine" and agent != "pidnmpc" and sel(h):
@@ -372,29 +440,36 @@ def pooled_summary(feats) -> list[str]:
         n_t, n_ok = len(kinds[True]), len(kinds[False])
         if not n_t + n_ok:
             continue
-        lines.append(f"- Sine family, every MPC but PIDnMPC, horizons {label}: {n_t} of {n_t + n_ok} episodes "
-                     "in the tail.")
+        lines.append(
+            f"- Sine family, every MPC but PIDnMPC, horizons {label}: {n_t} of {n_t + n_ok} episodes in the tail."
+        )
         for kind, fs in ((True, kinds[True]), (False, kinds[False])):
             if not fs:
                 continue
             m = {k: float(np.mean([f[k] for f in fs])) for k in fs[0]}
             held = float(np.mean([f["sat_late"] > 0.9 for f in fs]))
-            lines.append(f"  {'tail' if kind else 'the rest'}: input at the limit {m['sat']:.2f} of the episode and "
-                         f"{m['sat_late']:.2f} after 2 s ({100 * held:.0f} % of them > 0.9 after 2 s);"
-                         f" output amplitude {m['amp_y']:.2f} against the reference's {m['amp_r']:.2f}, peak "
-                         f"velocity {m['v_y']:.2f} against {m['v_r']:.2f}; frequency {m['f_y']:.2f} Hz against the "
-                         "reference's "
-                         f"{m['f_ref']:.2f} Hz; initial jump |r(0) - y(0)| {m['jump']:.2f}; nRMSE after 2 s "
-                         f"{m['err_2s']:.3f}.")
+            lines.append(
+                f"  {'tail' if kind else 'the rest'}: input at the limit {m['sat']:.2f} of the episode and "
+                f"{m['sat_late']:.2f} after 2 s ({100 * held:.0f} % of them > 0.9 after 2 s);"
+                f" output amplitude {m['amp_y']:.2f} against the reference's {m['amp_r']:.2f}, peak "
+                f"velocity {m['v_y']:.2f} against {m['v_r']:.2f}; frequency {m['f_y']:.2f} Hz against the "
+                "reference's "
+                f"{m['f_ref']:.2f} Hz; initial jump |r(0) - y(0)| {m['jump']:.2f}; nRMSE after 2 s "
+                f"{m['err_2s']:.3f}."
+            )
     return lines + [""] if lines else []
 
 
 def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
     """The Van der Pol episodes that lose the reference, against those that do not."""
-    lines = ["## Van der Pol: the episodes that lose the reference", "",
-             "A tail episode that is still at the input limit after 2 s, with the output oscillating far beyond the "
-             "reference, has lost it for good (trapped); one that is back on the reference after 2 s was a slow, "
-             "input-limited start. The numbers:", ""]
+    lines = [
+        "## Van der Pol: the episodes that lose the reference",
+        "",
+        "A tail episode that is still at the input limit after 2 s, with the output oscillating far beyond the "
+        "reference, has lost it for good (trapped); one that is back on the reference after 2 s was a slow, "
+        "input-limited start. The numbers:",
+        "",
+    ]
     feats: dict[tuple[str, float, str], list[tuple[bool, dict[str, float], dict[str, str]]]] = defaultdict(list)
     for (env, agent, h, fam), rs in groups.items():
         if env != VDP or fam == "step":
@@ -406,13 +481,17 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
             f = episode_features(run_of[(env, agent)], r)
             feats[(agent, h, fam)].append((f["err"] > max(TAIL * med, FLOOR), f, r))
     lines += pooled_summary(feats)
-    lines += ["Per agent at its default horizon and at 1 s, sine and irregular families: tail = above "
-              f"{TAIL:g}x the group's median and above {FLOOR:g}. sat: share of the whole episode with |u| at the "
-              "limit (10); sat after 2 s; jump: |r(0) - y(0)|; f_ref, f_y: dominant frequency of the reference and "
-              "of the output after 2 s [Hz]; amp: half the peak-to-peak of y and r after 2 s; peak |velocity| of y "
-              "and r after 2 s. Means over the episodes of each kind.", "",
-              "| agent | horizon [s] | family | kind | n | nRMSE | sat | sat after 2 s | jump | f_ref | f_y | "
-              "amp y / r | peak velocity y / r |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "Per agent at its default horizon and at 1 s, sine and irregular families: tail = above "
+        f"{TAIL:g}x the group's median and above {FLOOR:g}. sat: share of the whole episode with |u| at the "
+        "limit (10); sat after 2 s; jump: |r(0) - y(0)|; f_ref, f_y: dominant frequency of the reference and "
+        "of the output after 2 s [Hz]; amp: half the peak-to-peak of y and r after 2 s; peak |velocity| of y "
+        "and r after 2 s. Means over the episodes of each kind.",
+        "",
+        "| agent | horizon [s] | family | kind | n | nRMSE | sat | sat after 2 s | jump | f_ref | f_y | "
+        "amp y / r | peak velocity y / r |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for (agent, h, fam), items in sorted(feats.items()):
         default = round(agents.default_horizon(agent) * DT, 9)
         if h not in (default, 1.0) or fam not in ("sine", "irregular"):
@@ -423,17 +502,23 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
                 continue
             m = {k: float(np.mean([f[k] for f in sel])) for k in sel[0]}
             kind_name = "tail" if kind else "rest"
-            lines.append(f"| {agent} | {h:g} | {fam} | {kind_name} | {len(sel)} | {f3(m['err'])} | {m['sat']:.2f} | "
-                         f"{m['sat_late']:.2f} | {m['jump']:.2f} | {m['f_ref']:.2f} | {m['f_y']:.2f} | "
-                         f"{m['amp_y']:.2f} / {m['amp_r']:.2f} | {m['v_y']:.2f} / {m['v_r']:.2f} |")
+            lines.append(
+                f"| {agent} | {h:g} | {fam} | {kind_name} | {len(sel)} | {f3(m['err'])} | {m['sat']:.2f} | "
+                f"{m['sat_late']:.2f} | {m['jump']:.2f} | {m['f_ref']:.2f} | {m['f_y']:.2f} | "
+                f"{m['amp_y']:.2f} / {m['amp_r']:.2f} | {m['v_y']:.2f} / {m['v_r']:.2f} |"
+            )
     lines.append("")
     # the transient or a lost reference? the same tail count with the error measured after 2 s
-    lines += [f"Tail episodes (above {TAIL:g}x the group's median and {FLOOR:g}) with the error measured after 0.5 s "
-              "(the study's "
-              "metric) and after 2 s, per agent and horizon (sine / irregular / random); an episode that has lost "
-              "the reference stays in the tail after 2 s, a slow initial transient leaves it:", "",
-              "| agent | horizon [s] | tail after 0.5 s | tail after 2 s | median after 0.5 s | median after 2 s | "
-              "max after 2 s |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        f"Tail episodes (above {TAIL:g}x the group's median and {FLOOR:g}) with the error measured after 0.5 s "
+        "(the study's "
+        "metric) and after 2 s, per agent and horizon (sine / irregular / random); an episode that has lost "
+        "the reference stays in the tail after 2 s, a slow initial transient leaves it:",
+        "",
+        "| agent | horizon [s] | tail after 0.5 s | tail after 2 s | median after 0.5 s | median after 2 s | "
+        "max after 2 s |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for agent in dict.fromkeys(k[0] for k in feats):
         for h in sorted({k[1] for k in feats if k[0] == agent}):
             t05, t2, m05, m2, x2 = [], [], [], [], []
@@ -449,8 +534,10 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
                 m05.append(f3(float(np.median(e05))))
                 m2.append(f3(float(np.median(e2))))
                 x2.append(f3(float(e2.max())))
-            lines.append(f"| {agent} | {h:g} | {' / '.join(t05)} | {' / '.join(t2)} | {' / '.join(m05)} | "
-                         f"{' / '.join(m2)} | {' / '.join(x2)} |")
+            lines.append(
+                f"| {agent} | {h:g} | {' / '.join(t05)} | {' / '.join(t2)} | {' / '.join(m05)} | "
+                f"{' / '.join(m2)} | {' / '.join(x2)} |"
+            )
     lines.append("")
     # which seeds are trapped, per agent (default horizon), to see whether they share the reference
     lines += ["Tail seeds at the default horizon (sine, irregular):", ""]
@@ -463,9 +550,13 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
     abl = runs / "ablation"
     if (abl / "metrics.csv").is_file():
         rows = read_rows(abl)
-        lines += ["Disturbance estimate off (`disturbance_gain=0`) at the default horizon, against on "
-                  "(the study's nominal point), 10 seeds:", "",
-                  "| agent | family | gain | mean | median | max | tail |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            "Disturbance estimate off (`disturbance_gain=0`) at the default horizon, against on "
+            "(the study's nominal point), 10 seeds:",
+            "",
+            "| agent | family | gain | mean | median | max | tail |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for agent in ABLATION_AGENTS:
             for fam in ABLATION_FAMILIES:
                 on = groups.get((VDP, agent, round(agents.default_horizon(agent) * DT, 9), fam), [])
@@ -474,8 +565,10 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
                     if not rs:
                         continue
                     s = group_stats(rs, fam)
-                    lines.append(f"| {agent} | {fam} | {gain} | {f3(s['mean'])} | {f3(s['median'])} | {f3(s['max'])} | "
-                                 f"{s['n_above']}/{s['n'] - s['failed']}{literal(s)} |")
+                    lines.append(
+                        f"| {agent} | {fam} | {gain} | {f3(s['mean'])} | {f3(s['median'])} | {f3(s['max'])} | "
+                        f"{s['n_above']}/{s['n'] - s['failed']}{literal(s)} |"
+                    )
                 by_seed = {r["seed"]: number(r["nrmse_worst"]) for r in on}
                 diffs = [abs(number(r["nrmse_worst"]) - by_seed[r["seed"]]) for r in off if r["seed"] in by_seed]
                 if diffs:
@@ -484,10 +577,14 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
     matched = runs / "matched.json"
     if matched.is_file():
         m = json.loads(matched.read_text())
-        lines += ["Started on the reference (x0 = (r(0), r'(0)), the same reference samples as the seed's episode) "
-                  "instead of the seeded start, default horizons, sine family:", "",
-                  "| agent | seed | nRMSE seeded start | nRMSE started on the reference | saturation seeded / on the "
-                  "reference |", "|---|---|---|---|---|"]
+        lines += [
+            "Started on the reference (x0 = (r(0), r'(0)), the same reference samples as the seed's episode) "
+            "instead of the seeded start, default horizons, sine family:",
+            "",
+            "| agent | seed | nRMSE seeded start | nRMSE started on the reference | saturation seeded / on the "
+            "reference |",
+            "|---|---|---|---|---|",
+        ]
         for agent in ABLATION_AGENTS:
             h = round(agents.default_horizon(agent) * DT, 9)
             seeded = {r["seed"]: r for r in groups.get((VDP, agent, h, "sine"), [])}
@@ -496,15 +593,19 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
                 if k not in m or str(seed) not in seeded:
                     continue
                 r = seeded[str(seed)]
-                lines.append(f"| {agent} | {seed} | {f3(number(r['nrmse_worst']))} | {f3(m[k]['nrmse_worst'])} | "
-                             f"{number(r['saturation_0']):.2f} / {m[k]['saturation_0']:.2f} |")
+                lines.append(
+                    f"| {agent} | {seed} | {f3(number(r['nrmse_worst']))} | {f3(m[k]['nrmse_worst'])} | "
+                    f"{number(r['saturation_0']):.2f} / {m[k]['saturation_0']:.2f} |"
+                )
             seeded_vals = np.array([number(r["nrmse_worst"]) for r in seeded.values()])
             matched_vals = np.array([m[f"{agent}|{sd}"]["nrmse_worst"] for sd in range(10) if f"{agent}|{sd}" in m])
             if seeded_vals.size and matched_vals.size:
                 limit = max(TAIL * float(np.median(seeded_vals)), FLOOR)
-                lines.append(f"| {agent} | above {limit:.3f} ({TAIL:g}x the seeded median, or {FLOOR:g}) | "
-                             f"{int((seeded_vals > limit).sum())} of {seeded_vals.size} | "
-                             f"{int((matched_vals > limit).sum())} of {matched_vals.size} | |")
+                lines.append(
+                    f"| {agent} | above {limit:.3f} ({TAIL:g}x the seeded median, or {FLOOR:g}) | "
+                    f"{int((seeded_vals > limit).sum())} of {seeded_vals.size} | "
+                    f"{int((matched_vals > limit).sum())} of {matched_vals.size} | |"
+                )
         lines.append("")
     return lines
 
@@ -519,8 +620,9 @@ def figure(stats, envs, agent_names, path: Path) -> Path | None:
         import matplotlib.pyplot as plt
     except ImportError:
         return None
-    fig, axes = plt.subplots(len(envs), len(FAMILIES) + 1, figsize=(3.2 * (len(FAMILIES) + 1), 2.8 * len(envs)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(envs), len(FAMILIES) + 1, figsize=(3.2 * (len(FAMILIES) + 1), 2.8 * len(envs)), squeeze=False
+    )
     colors = dict(zip(agent_names, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
     for i, env in enumerate(envs):
         for j, fam in enumerate((*FAMILIES, "act")):
@@ -530,13 +632,23 @@ def figure(stats, envs, agent_names, path: Path) -> Path | None:
                 if not hs:
                     continue
                 if fam == "act":
-                    ct = [np.median([stats[(env, agent, h, f)]["ct_p50_ms"] for f in FAMILIES
-                                     if (env, agent, h, f) in stats]) for h in hs]
+                    ct = [
+                        np.median(
+                            [stats[(env, agent, h, f)]["ct_p50_ms"] for f in FAMILIES if (env, agent, h, f) in stats]
+                        )
+                        for h in hs
+                    ]
                     ax.plot(hs, ct, "o-", ms=3, color=colors[agent], label=agent)
                     continue
                 hs = [h for h in hs if (env, agent, h, fam) in stats]
-                ax.plot(hs, [stats[(env, agent, h, fam)]["median"] for h in hs], "o-", ms=3, color=colors[agent],
-                        label=agent)
+                ax.plot(
+                    hs,
+                    [stats[(env, agent, h, fam)]["median"] for h in hs],
+                    "o-",
+                    ms=3,
+                    color=colors[agent],
+                    label=agent,
+                )
                 ax.plot(hs, [stats[(env, agent, h, fam)]["mean"] for h in hs], "--", lw=1, color=colors[agent])
             ax.set_xscale("log")
             ax.set_yscale("log")

@@ -1,7 +1,7 @@
 """Run a study: the evaluation matrix crossed with swept variables (see ``--help``).
 
-    python scripts/sweep.py --envs nmpc_gym/VanDerPol-v0 --agents nmpc pid sac --sweep mu=0.5:2.0:5 --out runs/mu
-    python scripts/sweep.py --study studies/results.toml --out runs/results
+python scripts/sweep.py --envs nmpc_gym/VanDerPol-v0 --agents nmpc pid sac --sweep mu=0.5:2.0:5 --out runs/mu
+python scripts/sweep.py --study studies/results.toml --out runs/results
 """
 
 from __future__ import annotations

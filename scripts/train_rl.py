@@ -1,6 +1,6 @@
 """Train SAC (default), TD3 or PPO on an nmpc_gym env (see ``--help``).
 
-    python scripts/train_rl.py --env nmpc_gym/TwoLinkArm-v0 --algo sac --seed 0 --out agents/models
+python scripts/train_rl.py --env nmpc_gym/TwoLinkArm-v0 --algo sac --seed 0 --out agents/models
 """
 
 from __future__ import annotations

@@ -87,16 +87,25 @@ def _arm_14(t):
     return HANGING + np.array([0.7 * np.sin(2 * np.pi * t), 0.5 * np.sin(2 * np.pi * 1.4 * t)])
 
 
-INFEASIBLE = ((PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
-              (PEND, "pendulum 0.4 sin(2π·1.3 t)", _pend_13),
-              (PEND, "pendulum 0.35 sin(2π·1.5 t)", _pend_15),
-              (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", _vdp_15),
-              (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
-              (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14))
-INFEASIBLE_AGENTS = (("PID", "pid", {}), ("PIDnMPC", "pidnmpc", {}),
-                     ("SnMPC, no limits plan", "snmpc", {"limit_mode": False}), ("SnMPC", "snmpc", {}),
-                     ("nMPC, no limits plan", "nmpc", {"limit_mode": False}), ("nMPC", "nmpc", {}),
-                     ("gnmpc", "gnmpc", {}), ("rti", "rti", {}), ("nlmpc", "nlmpc", {}))
+INFEASIBLE = (
+    (PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
+    (PEND, "pendulum 0.4 sin(2π·1.3 t)", _pend_13),
+    (PEND, "pendulum 0.35 sin(2π·1.5 t)", _pend_15),
+    (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", _vdp_15),
+    (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
+    (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14),
+)
+INFEASIBLE_AGENTS = (
+    ("PID", "pid", {}),
+    ("PIDnMPC", "pidnmpc", {}),
+    ("SnMPC, no limits plan", "snmpc", {"limit_mode": False}),
+    ("SnMPC", "snmpc", {}),
+    ("nMPC, no limits plan", "nmpc", {"limit_mode": False}),
+    ("nMPC", "nmpc", {}),
+    ("gnmpc", "gnmpc", {}),
+    ("rti", "rti", {}),
+    ("nlmpc", "nlmpc", {}),
+)
 
 
 def cost(rows: list[dict[str, str]]) -> float:
@@ -160,16 +169,28 @@ def infeasible_rows(duration: float | None, cache: Cache) -> list[dict]:
         env = gym.make(env_id, reference=ref, **({} if duration is None else {"duration": duration}))
         row = {"env": env_id, "reference": label}
         for col, name, options in INFEASIBLE_AGENTS:
-            recipe = {"part": "infeasible", "env": env_id, "reference": ref.__name__, "agent": name,
-                      "options": options, "seed": 0, "duration": duration}
-            row[col] = cache.get(recipe, lambda e=env, n=name, o=options: episode_metrics(
-                rollout(e, agents.make(n, e, **o), seed=0), step=False)["nrmse_worst"])
+            recipe = {
+                "part": "infeasible",
+                "env": env_id,
+                "reference": ref.__name__,
+                "agent": name,
+                "options": options,
+                "seed": 0,
+                "duration": duration,
+            }
+            row[col] = cache.get(
+                recipe,
+                lambda e=env, n=name, o=options: episode_metrics(
+                    rollout(e, agents.make(n, e, **o), seed=0), step=False
+                )["nrmse_worst"],
+            )
         out.append(row)
     return out
 
 
-def horizon_rows(cases: list[tuple[str, str]], seeds: tuple[int, ...], duration: float | None,
-                 cache: Cache) -> list[dict]:
+def horizon_rows(
+    cases: list[tuple[str, str]], seeds: tuple[int, ...], duration: float | None, cache: Cache
+) -> list[dict]:
     """nlmpc with the task cost at N = 100 (preview 100) on ``cases``, where at N = 30 it is not the lowest
     cost: horizon truncation. gnmpc at N = 30 in the same envs checks that the episodes are those of part 3."""
     out = []
@@ -177,14 +198,28 @@ def horizon_rows(cases: list[tuple[str, str]], seeds: tuple[int, ...], duration:
         env_kw = {"reference": ref, "preview": 100, **({} if duration is None else {"duration": duration})}
         env = gym.make(env_id, **env_kw)
         row = {"env": env_id, "reference": ref}
-        for col, name, options in (("nlmpc N=100", "nlmpc", {"cost": "task", "horizon": 100}),
-                                   ("gnmpc N=30", "gnmpc", {"cost": "task"})):
+        for col, name, options in (
+            ("nlmpc N=100", "nlmpc", {"cost": "task", "horizon": 100}),
+            ("gnmpc N=30", "gnmpc", {"cost": "task"}),
+        ):
             costs = []
             for seed in seeds:
-                recipe = {"part": "horizon", "env": env_id, "env_options": env_kw, "agent": name, "options": options,
-                          "seed": seed}
-                costs.append(cache.get(recipe, lambda s=seed, e=env, n=name, o=options: -float(
-                    rollout(e, agents.make(n, e, **o), seed=s).rewards.sum())))
+                recipe = {
+                    "part": "horizon",
+                    "env": env_id,
+                    "env_options": env_kw,
+                    "agent": name,
+                    "options": options,
+                    "seed": seed,
+                }
+                costs.append(
+                    cache.get(
+                        recipe,
+                        lambda s=seed, e=env, n=name, o=options: (
+                            -float(rollout(e, agents.make(n, e, **o), seed=s).rewards.sum())
+                        ),
+                    )
+                )
             row[col] = float(np.mean(costs))
         out.append(row)
     return out
@@ -200,12 +235,23 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--executor", default="local")
-    p.add_argument("--runs", type=Path, default=None, help="run directories (default runs/yardstick, "
-                   "runs/yardstick_smoke with --smoke)")
-    p.add_argument("--docs", type=Path, default=None, help="where the page goes (default docs, "
-                   "runs/yardstick_smoke/docs with --smoke)")
-    p.add_argument("--smoke", action="store_true", help="seed 0 and 1 s episodes: checks the pipeline in a "
-                   "minute; not for publishing")
+    p.add_argument(
+        "--runs",
+        type=Path,
+        default=None,
+        help="run directories (default runs/yardstick, runs/yardstick_smoke with --smoke)",
+    )
+    p.add_argument(
+        "--docs",
+        type=Path,
+        default=None,
+        help="where the page goes (default docs, runs/yardstick_smoke/docs with --smoke)",
+    )
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="seed 0 and 1 s episodes: checks the pipeline in a minute; not for publishing",
+    )
     args = p.parse_args(argv)
     smoke_dir = ROOT / "runs" / "yardstick_smoke"
     args.runs = args.runs or (smoke_dir if args.smoke else ROOT / "runs" / "yardstick")
@@ -242,48 +288,71 @@ def main(argv: list[str] | None = None) -> int:
     cache = Cache(args.runs / "in_process.json", resumed, info)
     infeasible = infeasible_rows(duration, cache)
     by = group([r for rs in rows.values() for r in rs])
-    truncated = [(env, ref) for env in ENVS for ref in FAMILIES
-                 if cost(by[(env, ref, "nlmpc cost=task")]) > min(cost(by[(env, ref, a)]) for a in QUALITY_AGENTS)]
+    truncated = [
+        (env, ref)
+        for env in ENVS
+        for ref in FAMILIES
+        if cost(by[(env, ref, "nlmpc cost=task")]) > min(cost(by[(env, ref, a)]) for a in QUALITY_AGENTS)
+    ]
     print(f"horizon truncation: {truncated}", flush=True)
     horizon = horizon_rows(truncated, family_seeds, duration, cache)
     wall = time.perf_counter() - t0
     failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
-    data: dict = {"commit": info, "versions": versions(), "seeds": seeds, "family_seeds": family_seeds,
-                  "smoke": args.smoke, "wall_s": wall,
-                  "failed": failed, "resumed": len(resumed)}
+    data: dict = {
+        "commit": info,
+        "versions": versions(),
+        "seeds": seeds,
+        "family_seeds": family_seeds,
+        "smoke": args.smoke,
+        "wall_s": wall,
+        "failed": failed,
+        "resumed": len(resumed),
+    }
 
     def m(env: str, ref: str, variant: str, column: str = "nrmse_worst") -> float:
         return column_mean(by[(env, ref, variant)], column)
 
     # 1. quality (issue 9: nlmpc <= 0.2x nMPC on sine and irregular)
-    lines = ["| plant | reference | " + " | ".join(QUALITY_AGENTS) + " | nlmpc / nMPC | ≤ 0.2× |",
-             "|---|---|" + "---|" * (len(QUALITY_AGENTS) + 2)]
+    lines = [
+        "| plant | reference | " + " | ".join(QUALITY_AGENTS) + " | nlmpc / nMPC | ≤ 0.2× |",
+        "|---|---|" + "---|" * (len(QUALITY_AGENTS) + 2),
+    ]
     data["quality"] = {}
     for env in ENVS:
         for ref in FIXED + FAMILIES:
-            vals = {a: m(env, ref, a, "rmse_worst" if ref.startswith("step") else "nrmse_worst")
-                    for a in QUALITY_AGENTS}
+            vals = {
+                a: m(env, ref, a, "rmse_worst" if ref.startswith("step") else "nrmse_worst") for a in QUALITY_AGENTS
+            }
             ratio = vals["nlmpc"] / vals["nmpc"]
             target = yes(ratio <= 0.2) if ref.startswith(("sine", "irregular")) else ""
             data["quality"][f"{short(env)} {ref}"] = vals
-            lines.append(f"| {short(env)} | {ref} | " + " | ".join(g(vals[a]) for a in QUALITY_AGENTS)
-                         + f" | {g(ratio)} | {target} |")
+            lines.append(
+                f"| {short(env)} | {ref} | "
+                + " | ".join(g(vals[a]) for a in QUALITY_AGENTS)
+                + f" | {g(ratio)} | {target} |"
+            )
     quality = lines
 
     # 2. rti against nlmpc: episode cost on the smooth references, nRMSE everywhere
-    lines = ["| plant | reference | rti cost | nlmpc cost | rti / nlmpc − 1 | within 10 % |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| plant | reference | rti cost | nlmpc cost | rti / nlmpc − 1 | within 10 % |",
+        "|---|---|---|---|---|---|",
+    ]
     for env in ENVS:
         for ref in SMOOTH:
             a, b = cost(by[(env, ref, "rti")]), cost(by[(env, ref, "nlmpc")])
-            lines.append(f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {100 * (a / b - 1):+.2f} % | "
-                         f"{yes(a <= 1.1 * b)} |")
+            lines.append(
+                f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {100 * (a / b - 1):+.2f} % | {yes(a <= 1.1 * b)} |"
+            )
     rti_vs_nlmpc = lines
 
     # 3. the task cost: nlmpc(task) against every other agent; rti and gnmpc solving the same problem
     long = {(r["env"], r["reference"]): r for r in horizon}
-    lines = ["| plant | family | nlmpc task, N = 30 | lowest other agent | at or below | nlmpc task, N = 100 | "
-             "at or below | rti task vs nlmpc task | gnmpc task vs nlmpc task |", "|---" * 9 + "|"]
+    lines = [
+        "| plant | family | nlmpc task, N = 30 | lowest other agent | at or below | nlmpc task, N = 100 | "
+        "at or below | rti task vs nlmpc task | gnmpc task vs nlmpc task |",
+        "|---" * 9 + "|",
+    ]
     data["task"] = {}
     for env in ENVS:
         for ref in FAMILIES:
@@ -292,52 +361,74 @@ def main(argv: list[str] | None = None) -> int:
             best = min((v, a) for a, v in others.items() if math.isfinite(v))
             rt, gn = cost(by[(env, ref, "rti cost=task")]), cost(by[(env, ref, "gnmpc cost=task")])
             n100 = long[(env, ref)]["nlmpc N=100"] if (env, ref) in long else math.nan
-            data["task"][f"{short(env)} {ref}"] = {"nlmpc cost=task": own, "nlmpc cost=task N=100": n100,
-                                                   "rti cost=task": rt, "gnmpc cost=task": gn, **others}
-            lines.append(f"| {short(env)} | {ref} | {g(own)} | {g(best[0])} ({best[1]}) | {yes(own <= best[0])} | "
-                         f"{g(n100)} | {yes(n100 <= best[0]) if math.isfinite(n100) else ''} | "
-                         f"{100 * (rt / own - 1):+.2f} % | {100 * (gn / own - 1):+.2f} % |")
+            data["task"][f"{short(env)} {ref}"] = {
+                "nlmpc cost=task": own,
+                "nlmpc cost=task N=100": n100,
+                "rti cost=task": rt,
+                "gnmpc cost=task": gn,
+                **others,
+            }
+            lines.append(
+                f"| {short(env)} | {ref} | {g(own)} | {g(best[0])} ({best[1]}) | {yes(own <= best[0])} | "
+                f"{g(n100)} | {yes(n100 <= best[0]) if math.isfinite(n100) else ''} | "
+                f"{100 * (rt / own - 1):+.2f} % | {100 * (gn / own - 1):+.2f} % |"
+            )
     task = lines
 
     # 4. gnmpc against nlmpc (issue 12: within 2x, true model and +20 %)
-    lines = ["| plant | reference | gnmpc | nlmpc | ratio | gnmpc +20 % | nlmpc +20 % | ratio | within 2× |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| plant | reference | gnmpc | nlmpc | ratio | gnmpc +20 % | nlmpc +20 % | ratio | within 2× |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for env in ENVS:
         for ref in MISMATCH_REFS:
             a, b = m(env, ref, "gnmpc"), m(env, ref, "nlmpc")
             c, d = m(env, ref, "gnmpc +20%"), m(env, ref, "nlmpc +20%")
-            lines.append(f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {a / b:.2f} | {g(c)} | {g(d)} | {c / d:.2f} | "
-                         f"{yes(a <= 2 * b and c <= 2 * d)} |")
+            lines.append(
+                f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {a / b:.2f} | {g(c)} | {g(d)} | {c / d:.2f} | "
+                f"{yes(a <= 2 * b and c <= 2 * d)} |"
+            )
     mism = lines
     lines = ["| plant | reference | nMPC | nMPC +20 % | nlmpc | nlmpc +20 % |", "|---|---|---|---|---|---|"]
     for env in ENVS:
         for ref in MISMATCH_REFS:
-            lines.append(f"| {short(env)} | {ref} | {g(m(env, ref, 'nmpc'))} | {g(m(env, ref, 'nmpc +20%'))} | "
-                         f"{g(m(env, ref, 'nlmpc'))} | {g(m(env, ref, 'nlmpc +20%'))} |")
+            lines.append(
+                f"| {short(env)} | {ref} | {g(m(env, ref, 'nmpc'))} | {g(m(env, ref, 'nmpc +20%'))} | "
+                f"{g(m(env, ref, 'nlmpc'))} | {g(m(env, ref, 'nlmpc +20%'))} |"
+            )
     mism_nmpc = lines
 
     # 5. compute in the same run
-    lines = ["| plant | agent | act() p50 [ms] | p95 (worst episode) | max | steps over dt | rti p50 / this p50 |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| plant | agent | act() p50 [ms] | p95 (worst episode) | max | steps over dt | rti p50 / this p50 |",
+        "|---|---|---|---|---|---|---|",
+    ]
     data["compute"] = {}
     for env in ENVS:
-        rti_p50 = float(np.median([number(r["ct_p50_ms"]) for ref in FIXED + FAMILIES
-                                   for r in by[(env, ref, "rti")]]))
+        rti_p50 = float(np.median([number(r["ct_p50_ms"]) for ref in FIXED + FAMILIES for r in by[(env, ref, "rti")]]))
         for a in QUALITY_AGENTS:
             rs = [r for ref in FIXED + FAMILIES for r in by[(env, ref, a)]]
             p50 = float(np.median([number(r["ct_p50_ms"]) for r in rs]))
             p95 = max(number(r["ct_p95_ms"]) for r in rs)
             mx = max(number(r["ct_max_ms"]) for r in rs)
             miss, steps = sum(int(number(r["deadline_misses"])) for r in rs), sum(int(number(r["steps"])) for r in rs)
-            data["compute"][f"{short(env)} {a}"] = {"p50_ms": p50, "p95_ms": p95, "max_ms": mx, "misses": miss,
-                                                    "steps": steps}
-            lines.append(f"| {short(env)} | {a} | {p50:.4f} | {p95:.3f} | {mx:.2f} | {miss} of {steps} | "
-                         f"{rti_p50 / p50:.1f} |")
+            data["compute"][f"{short(env)} {a}"] = {
+                "p50_ms": p50,
+                "p95_ms": p95,
+                "max_ms": mx,
+                "misses": miss,
+                "steps": steps,
+            }
+            lines.append(
+                f"| {short(env)} | {a} | {p50:.4f} | {p95:.3f} | {mx:.2f} | {miss} of {steps} | {rti_p50 / p50:.1f} |"
+            )
     compute = lines
 
     # the limits plan on references the limits can follow (issue 13: at most 5 % worse)
-    lines = ["| plant | reference | nMPC without → with the limits plan | change | SnMPC without → with | change |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| plant | reference | nMPC without → with the limits plan | change | SnMPC without → with | change |",
+        "|---|---|---|---|---|---|",
+    ]
     data["limits_plan_feasible"] = {}
     worst_change = 0.0
     for env in ENVS:
@@ -354,63 +445,113 @@ def main(argv: list[str] | None = None) -> int:
     limits_feasible = lines + ["", f"Largest loss: {worst_change:+.1f} % (target: at most +5 %)."]
 
     cols = [c for c, _, _ in INFEASIBLE_AGENTS]
-    lines = ["| reference | " + " | ".join(cols) + " | nMPC / nlmpc | SnMPC / nlmpc |",
-             "|---|" + "---|" * (len(cols) + 2)]
+    lines = [
+        "| reference | " + " | ".join(cols) + " | nMPC / nlmpc | SnMPC / nlmpc |",
+        "|---|" + "---|" * (len(cols) + 2),
+    ]
     for row in infeasible:
-        lines.append(f"| {row['reference']} | " + " | ".join(g(row[c]) for c in cols)
-                     + f" | {row['nMPC'] / row['nlmpc']:.2f} | {row['SnMPC'] / row['nlmpc']:.2f} |")
+        lines.append(
+            f"| {row['reference']} | "
+            + " | ".join(g(row[c]) for c in cols)
+            + f" | {row['nMPC'] / row['nlmpc']:.2f} | {row['SnMPC'] / row['nlmpc']:.2f} |"
+        )
     data["infeasible"], data["horizon"] = infeasible, horizon
 
     args.docs.mkdir(parents=True, exist_ok=True)
     created = sorted({made_at(args.runs / name) for name in parts})
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
-    n = (sum(len(rs) for rs in rows.values()) + len(infeasible) * len(INFEASIBLE_AGENTS)
-         + 2 * len(horizon) * len(family_seeds))
+    n = (
+        sum(len(rs) for rs in rows.values())
+        + len(infeasible) * len(INFEASIBLE_AGENTS)
+        + 2 * len(horizon) * len(family_seeds)
+    )
     page = [
-        "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if args.smoke else ""), "",
+        "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if args.smoke else ""),
+        "",
         f"Generated by `make yardstick` (`python scripts/yardstick.py --workers {args.workers} --executor "
         f"{args.executor}`) on {datetime.now(timezone.utc).date()} from commit `{commit}`: {n} episodes "
         f"({failed} failed), {n - len(resumed)} of them run by this invocation in {wall / 60:.1f} min on this "
         f"machine{f' ({len(resumed)} resumed from the run directories of an earlier one)' if resumed else ''}; "
         f"run directories created at {', '.join(f'`{c}`' for c in created)}; seeds {list(family_seeds)} "
         f"on the families, {list(seeds)} on the fixed trajectories; versions "
-        + ", ".join(f"{k} {v}" for k, v in versions().items() if v) + ". Run directories (metrics.csv, "
+        + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
+        + ". Run directories (metrics.csv, "
         f"episodes, run.json) in `{args.runs.relative_to(ROOT) if args.runs.is_relative_to(ROOT) else args.runs}/`"
-        ", rows computed in this process in its `in_process.json`.", "",
+        ", rows computed in this process in its `in_process.json`.",
+        "",
         "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
         "the step, the RMSE); cost: minus the return (the env's summed stage cost Σ Q (y − r)² + R u²); means "
         "over the seeds. `*_fixed` are the fixed trajectories, `step`, `sine`, `irregular` and `random` the "
         "seeded families (a seed draws the member). Default options everywhere (nlmpc, rti and gnmpc: N = 30, "
-        "tracking cost).", "",
-        "## 1. Tracking quality, perfect models", "", *quality, "",
-        "## 2. `rti` (one SQP iteration) against `nlmpc` (IPOPT to convergence): episode cost", "", *rti_vs_nlmpc, "",
-        "## 3. `cost=\"task\"`: the exact episode cost over the horizon", "",
-        "nlmpc with `cost=\"task\"` (the env's stage cost summed over its horizon) against the lowest mean episode "
+        "tracking cost).",
+        "",
+        "## 1. Tracking quality, perfect models",
+        "",
+        *quality,
+        "",
+        "## 2. `rti` (one SQP iteration) against `nlmpc` (IPOPT to convergence): episode cost",
+        "",
+        *rti_vs_nlmpc,
+        "",
+        '## 3. `cost="task"`: the exact episode cost over the horizon',
+        "",
+        'nlmpc with `cost="task"` (the env\'s stage cost summed over its horizon) against the lowest mean episode '
         "cost of every agent of section 1; N = 100 (with `preview=100`) on every case where N = 30 is not the "
         "lowest, to show horizon truncation; last columns rti and gnmpc with the task cost against nlmpc's (the same "
-        "problem solved by one iteration).", "", *task, "",
+        "problem solved by one iteration).",
+        "",
+        *task,
+        "",
         "Check: gnmpc with the task cost in the preview-100 envs (same episodes?) against section 3's: "
-        + ", ".join(f"{short(h['env'])} {h['reference']} {g(h['gnmpc N=30'])} vs "
-                    f"{g(cost(by[(h['env'], h['reference'], 'gnmpc cost=task')]))}" for h in horizon) + ".", "",
-        "## 4. `gnmpc` against `nlmpc`, perfect model and the mismatch field 20 % too large", "",
-        "The mismatch field: pendulum m, Van der Pol mu, arm m2, in every model-based agent's model.", "",
-        *mism, "", *mism_nmpc, "",
-        "## 5. Compute in the same run", "",
+        + ", ".join(
+            f"{short(h['env'])} {h['reference']} {g(h['gnmpc N=30'])} vs "
+            f"{g(cost(by[(h['env'], h['reference'], 'gnmpc cost=task')]))}"
+            for h in horizon
+        )
+        + ".",
+        "",
+        "## 4. `gnmpc` against `nlmpc`, perfect model and the mismatch field 20 % too large",
+        "",
+        "The mismatch field: pendulum m, Van der Pol mu, arm m2, in every model-based agent's model.",
+        "",
+        *mism,
+        "",
+        *mism_nmpc,
+        "",
+        "## 5. Compute in the same run",
+        "",
         f"act() times of section 1's episodes ({args.workers} worker processes side by side on this 2-core "
-        "machine, so p95 and max include the other worker's interference); dt = 10 ms.", "", *compute, "",
-        "## 6. References the input limits cannot follow", "",
-        "Seed 0, 6 s, nRMSE of the worst output after 0.5 s; \"no limits plan\" is `limit_mode=False`, the "
-        "paper's behaviour.", "", *lines, "",
-        "## 7. The limits plan on the references the limits can follow", "",
+        "machine, so p95 and max include the other worker's interference); dt = 10 ms.",
+        "",
+        *compute,
+        "",
+        "## 6. References the input limits cannot follow",
+        "",
+        'Seed 0, 6 s, nRMSE of the worst output after 0.5 s; "no limits plan" is `limit_mode=False`, the '
+        "paper's behaviour.",
+        "",
+        *lines,
+        "",
+        "## 7. The limits plan on the references the limits can follow",
+        "",
         "nMPC and SnMPC with `limit_mode=False` (the paper's behaviour) and with the default limits plan, on "
         "the references of section 1 (on steps the RMSE). The Van der Pol families start most members with a "
-        "saturated jump, which triggers the plan.", "", *limits_feasible, "",
-        "## Quality against compute", "", "![quality-compute frontier](frontier.png)", "",
+        "saturated jump, which triggers the plan.",
+        "",
+        *limits_feasible,
+        "",
+        "## Quality against compute",
+        "",
+        "![quality-compute frontier](frontier.png)",
+        "",
     ]
     (args.docs / "yardstick.md").write_text("\n".join(page))
     (args.docs / "yardstick.json").write_text(json.dumps(data, indent=1, default=float))
-    frontier_figure([r for r in rows["quality_families"] + rows["quality_fixed"] if r["failed"] != "True"],
-                    args.runs / "quality_families" / "episodes", args.docs / "frontier.png")
+    frontier_figure(
+        [r for r in rows["quality_families"] + rows["quality_fixed"] if r["failed"] != "True"],
+        args.runs / "quality_families" / "episodes",
+        args.docs / "frontier.png",
+    )
     print(f"wrote {args.docs / 'yardstick.md'} ({wall / 60:.1f} min)")
     return 0
 

@@ -49,15 +49,23 @@ def test_unknown_names_and_options_list_the_valid_ones():
         agents.make("zero", env, horizon=3)
 
 
-@pytest.mark.parametrize("name,options,match", [
-    ("nmpc", dict(horizon=0), "horizon"), ("nmpc", dict(control_horizon=30), "must not exceed"),
-    ("nmpc", dict(lam=-1.0), "lam must be"), ("nmpc", dict(lam_rel=float("nan")), "lam_rel"),
-    ("nmpc", dict(delta=0.0), "delta"),
-    ("nmpc", dict(disturbance_gain=2.0), "disturbance_gain"), ("snmpc", dict(sensitivity="exact"), "fd"),
-    ("snmpc", dict(alpha=0.0), "alpha"), ("snmpc", dict(alpha=[1.0, 2.0]), "alpha"),
-    ("pid", dict(kp=[1.0, 2.0]), "kp"), ("pidnmpc", dict(step=-0.1), "step"),
-    ("dmc", dict(model_horizon=10), "model_horizon"),
-])
+@pytest.mark.parametrize(
+    "name,options,match",
+    [
+        ("nmpc", dict(horizon=0), "horizon"),
+        ("nmpc", dict(control_horizon=30), "must not exceed"),
+        ("nmpc", dict(lam=-1.0), "lam must be"),
+        ("nmpc", dict(lam_rel=float("nan")), "lam_rel"),
+        ("nmpc", dict(delta=0.0), "delta"),
+        ("nmpc", dict(disturbance_gain=2.0), "disturbance_gain"),
+        ("snmpc", dict(sensitivity="exact"), "fd"),
+        ("snmpc", dict(alpha=0.0), "alpha"),
+        ("snmpc", dict(alpha=[1.0, 2.0]), "alpha"),
+        ("pid", dict(kp=[1.0, 2.0]), "kp"),
+        ("pidnmpc", dict(step=-0.1), "step"),
+        ("dmc", dict(model_horizon=10), "model_horizon"),
+    ],
+)
 def test_bad_option_values(name, options, match):
     with pytest.raises(ValueError, match=match):
         agents.make(name, gym.make(PEND), **options)
@@ -162,9 +170,11 @@ def test_pidnmpc_closed_loop_model_settles():
 
 # -- closed-loop quality (numbers in the README) --------------------------------------------------
 # Worst-output nRMSE on "irregular_fixed", seed 0, perfect model, measured; thresholds are measured x 1.1.
-IRREGULAR = {PEND: {"pid": 0.759, "pidnmpc": 0.0798, "nmpc": 0.0329, "snmpc": 0.0802},
-             VDP: {"pid": 0.716, "pidnmpc": 0.112, "nmpc": 0.0474, "snmpc": 0.0648},  # limits plan on jumps
-             ARM: {"pid": 0.994, "pidnmpc": 0.147, "nmpc": 0.0509, "snmpc": 0.0661}}
+IRREGULAR = {
+    PEND: {"pid": 0.759, "pidnmpc": 0.0798, "nmpc": 0.0329, "snmpc": 0.0802},
+    VDP: {"pid": 0.716, "pidnmpc": 0.112, "nmpc": 0.0474, "snmpc": 0.0648},  # limits plan on jumps
+    ARM: {"pid": 0.994, "pidnmpc": 0.147, "nmpc": 0.0509, "snmpc": 0.0661},
+}
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -183,25 +193,65 @@ def test_tracking_quality_on_irregular_with_a_perfect_model(env_id):
 # The reconstruction's prototype (controllers-reconstruction.md, table 7.3), an independent implementation:
 # RMSE per output over the whole 6 s, +20 % model mismatch (pendulum m, Van der Pol mu, arm m2).
 PROTOTYPE = {
-    (PEND, "irregular_fixed"): {"pid": [0.17], "pidnmpc": [0.054], "nmpc": [0.029], "snmpc": [0.031],
-                                "snmpc_an": [0.031]},
-    (VDP, "irregular_fixed"): {"pid": [0.31], "pidnmpc": [0.16], "nmpc": [0.032], "snmpc": [0.036],
-                               "snmpc_an": [0.036]},
-    (ARM, "step_fixed"): {"pid": [0.13, 0.13], "pidnmpc": [0.063, 0.056], "nmpc": [0.066, 0.040],
-                    "snmpc": [0.069, 0.111], "snmpc_an": [0.069, 0.124]},
-    (ARM, "irregular_fixed"): {"pid": [0.21, 0.26], "pidnmpc": [0.11, 0.064], "nmpc": [0.069, 0.028],
-                         "snmpc": [0.096, 0.104], "snmpc_an": [0.088, 0.076]},
+    (PEND, "irregular_fixed"): {
+        "pid": [0.17],
+        "pidnmpc": [0.054],
+        "nmpc": [0.029],
+        "snmpc": [0.031],
+        "snmpc_an": [0.031],
+    },
+    (VDP, "irregular_fixed"): {
+        "pid": [0.31],
+        "pidnmpc": [0.16],
+        "nmpc": [0.032],
+        "snmpc": [0.036],
+        "snmpc_an": [0.036],
+    },
+    (ARM, "step_fixed"): {
+        "pid": [0.13, 0.13],
+        "pidnmpc": [0.063, 0.056],
+        "nmpc": [0.066, 0.040],
+        "snmpc": [0.069, 0.111],
+        "snmpc_an": [0.069, 0.124],
+    },
+    (ARM, "irregular_fixed"): {
+        "pid": [0.21, 0.26],
+        "pidnmpc": [0.11, 0.064],
+        "nmpc": [0.069, 0.028],
+        "snmpc": [0.096, 0.104],
+        "snmpc_an": [0.088, 0.076],
+    },
 }
 # Ours, measured in the same terms (seed 0).
 OURS = {
-    (PEND, "irregular_fixed"): {"pid": [0.1715], "pidnmpc": [0.0381], "nmpc": [0.0259], "snmpc": [0.0359],
-                          "snmpc_an": [0.0358]},
-    (VDP, "irregular_fixed"): {"pid": [0.3158], "pidnmpc": [0.0491], "nmpc": [0.0246], "snmpc": [0.0315],
-                         "snmpc_an": [0.0319]},
-    (ARM, "step_fixed"): {"pid": [0.1344, 0.1335], "pidnmpc": [0.0617, 0.0481], "nmpc": [0.0593, 0.0309],
-                    "snmpc": [0.0610, 0.0342], "snmpc_an": [0.0613, 0.0333]},
-    (ARM, "irregular_fixed"): {"pid": [0.2156, 0.2730], "pidnmpc": [0.0745, 0.0674], "nmpc": [0.0627, 0.0320],
-                         "snmpc": [0.0641, 0.0397], "snmpc_an": [0.0635, 0.0416]},
+    (PEND, "irregular_fixed"): {
+        "pid": [0.1715],
+        "pidnmpc": [0.0381],
+        "nmpc": [0.0259],
+        "snmpc": [0.0359],
+        "snmpc_an": [0.0358],
+    },
+    (VDP, "irregular_fixed"): {
+        "pid": [0.3158],
+        "pidnmpc": [0.0491],
+        "nmpc": [0.0246],
+        "snmpc": [0.0315],
+        "snmpc_an": [0.0319],
+    },
+    (ARM, "step_fixed"): {
+        "pid": [0.1344, 0.1335],
+        "pidnmpc": [0.0617, 0.0481],
+        "nmpc": [0.0593, 0.0309],
+        "snmpc": [0.0610, 0.0342],
+        "snmpc_an": [0.0613, 0.0333],
+    },
+    (ARM, "irregular_fixed"): {
+        "pid": [0.2156, 0.2730],
+        "pidnmpc": [0.0745, 0.0674],
+        "nmpc": [0.0627, 0.0320],
+        "snmpc": [0.0641, 0.0397],
+        "snmpc_an": [0.0635, 0.0416],
+    },
 }
 
 
@@ -216,8 +266,7 @@ def test_against_the_prototype(case):
     wrong = gym.make(env_id).unwrapped.plant.scaled_params(params, 1.2)
     for key, proto in PROTOTYPE[case].items():
         name, options = ("snmpc", {"sensitivity": "analytic"}) if key == "snmpc_an" else (key, {})
-        y, r, *_ = episode(env_id, name, reference=reference, model_params=None if name == "pid" else wrong,
-                           **options)
+        y, r, *_ = episode(env_id, name, reference=reference, model_params=None if name == "pid" else wrong, **options)
         rmse = np.sqrt(np.mean((y - r) ** 2, axis=0))
         if key == "pid":
             np.testing.assert_allclose(rmse, proto, rtol=0.06, err_msg=key)
@@ -256,9 +305,11 @@ def test_pidnmpc_is_offset_free_with_a_wrong_model(env_id):
 
 
 # Worst-output nRMSE on "irregular_fixed" with the 20 % wrong model (the harness's mismatch field), measured.
-IRREGULAR_MISMATCH = {PEND: {"nmpc": 0.0341, "snmpc": 0.0835, "pidnmpc": 0.1154},
-                      VDP: {"nmpc": 0.0475, "snmpc": 0.0646, "pidnmpc": 0.1117},
-                      ARM: {"nmpc": 0.0522, "snmpc": 0.0719, "pidnmpc": 0.1927}}
+IRREGULAR_MISMATCH = {
+    PEND: {"nmpc": 0.0341, "snmpc": 0.0835, "pidnmpc": 0.1154},
+    VDP: {"nmpc": 0.0475, "snmpc": 0.0646, "pidnmpc": 0.1117},
+    ARM: {"nmpc": 0.0522, "snmpc": 0.0719, "pidnmpc": 0.1927},
+}
 
 
 @pytest.mark.parametrize("env_id", IDS)

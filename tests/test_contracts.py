@@ -54,8 +54,17 @@ def test_step_after_termination_asks_for_reset():
         env.step(np.zeros(1))
 
 
-@pytest.mark.parametrize("action", [np.array([1 + 2j]), np.array(["1.0"]), np.array([b"1"]),
-                                    np.array([np.datetime64("2026-01-01")]), ["a"], np.array([None])])
+@pytest.mark.parametrize(
+    "action",
+    [
+        np.array([1 + 2j]),
+        np.array(["1.0"]),
+        np.array([b"1"]),
+        np.array([np.datetime64("2026-01-01")]),
+        ["a"],
+        np.array([None]),
+    ],
+)
 def test_actions_that_are_not_real_numbers_are_refused(action):
     env = gym.make(PEND)
     env.reset(seed=0)
@@ -70,9 +79,15 @@ def test_real_actions_of_any_numeric_dtype_are_accepted():
         env.step(a)
 
 
-@pytest.mark.parametrize("kwargs", [dict(dt=np.float32(0.02)), dict(duration=np.float32(2.0)),
-                                    dict(disturbance_start=np.float64(0.5), input_disturbance=np.float32(1.0)),
-                                    dict(preview=np.int64(10), substeps=np.int32(3))])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(dt=np.float32(0.02)),
+        dict(duration=np.float32(2.0)),
+        dict(disturbance_start=np.float64(0.5), input_disturbance=np.float32(1.0)),
+        dict(preview=np.int64(10), substeps=np.int32(3)),
+    ],
+)
 def test_numpy_scalars_are_accepted(kwargs):
     """A numpy scalar gives the same env as the Python number it holds (same episode, bit for bit)."""
     plain = {k: v.item() for k, v in kwargs.items()}
@@ -106,11 +121,17 @@ def test_a_duration_that_cannot_be_tabulated_is_refused_at_make():
         gym.make(PEND, duration=1e9)
 
 
-@pytest.mark.parametrize("reference,match", [
-    (np.array([0.0, np.nan, 0.1]), "non-finite"), (np.array([0.0, np.inf]), "non-finite"),
-    (np.zeros((10, 3)), r"shape \(n, 1\)"), (lambda t: np.array([np.nan]), "non-finite"),
-    (lambda t: np.zeros(2), "1 value"), (lambda t: np.array([1e3]), "leaves the output limits"),
-])
+@pytest.mark.parametrize(
+    "reference,match",
+    [
+        (np.array([0.0, np.nan, 0.1]), "non-finite"),
+        (np.array([0.0, np.inf]), "non-finite"),
+        (np.zeros((10, 3)), r"shape \(n, 1\)"),
+        (lambda t: np.array([np.nan]), "non-finite"),
+        (lambda t: np.zeros(2), "1 value"),
+        (lambda t: np.array([1e3]), "leaves the output limits"),
+    ],
+)
 def test_bad_array_and_callable_references_are_refused_at_make(reference, match):
     with pytest.raises(ValueError, match=match):
         gym.make(PEND, reference=reference)  # not only at reset
@@ -126,31 +147,37 @@ def test_observations_that_are_not_real_numbers_are_refused(bad):
         agent.act(bad(obs))
 
 
-@pytest.mark.parametrize("name,options,match", [
-    ("nmpc", dict(use_preview="no"), "use_preview must be True or False"),
-    ("snmpc", dict(phi_trend=1), "phi_trend must be True or False"),
-    ("pidnmpc", dict(adaptive="yes"), "adaptive must be True or False"),
-    ("pid", dict(use_preview=None), "use_preview"),
-    ("nmpc", dict(horizon=2.5), "horizon must be an integer"),
-    ("nmpc", dict(substeps=0), "substeps"),
-    ("dmc", dict(delta=-1.0), "delta must be > 0"),
-    ("nmpc", dict(dmc=3), "dmc must be a DMCTuning"),
-    ("nmpc", dict(dmc=agents.dmc.DMCTuning(), horizon=3), "not both"),
-])
+@pytest.mark.parametrize(
+    "name,options,match",
+    [
+        ("nmpc", dict(use_preview="no"), "use_preview must be True or False"),
+        ("snmpc", dict(phi_trend=1), "phi_trend must be True or False"),
+        ("pidnmpc", dict(adaptive="yes"), "adaptive must be True or False"),
+        ("pid", dict(use_preview=None), "use_preview"),
+        ("nmpc", dict(horizon=2.5), "horizon must be an integer"),
+        ("nmpc", dict(substeps=0), "substeps"),
+        ("dmc", dict(delta=-1.0), "delta must be > 0"),
+        ("nmpc", dict(dmc=3), "dmc must be a DMCTuning"),
+        ("nmpc", dict(dmc=agents.dmc.DMCTuning(), horizon=3), "not both"),
+    ],
+)
 def test_every_config_is_validated(name, options, match):
     with pytest.raises(ValueError, match=match):
         agents.make(name, gym.make(PEND), **options)
 
 
-@pytest.mark.parametrize("build,match", [
-    (lambda: agents.pid.PIDGains(kp=-1.0), r"kp must be a number >= 0"),
-    (lambda: agents.pid.PIDGains(ki="a"), "ki must hold real numbers"),
-    (lambda: agents.pid.PIDGains(kd=[[1.0]]), "kd must be a number >= 0 or one per channel"),
-    (lambda: agents.nmpc.NMPCConfig(dmc=3), "dmc must be a DMCTuning"),
-    (lambda: agents.nmpc.SnMPCConfig(limits=agents.dmc.DMCTuning()), "limits must be a LimitTuning"),
-    (lambda: agents.pidnmpc.PIDnMPCConfig(pid=(1, 2, 3)), "pid must be a PIDGains"),
-    (lambda: agents.nlmpc.RTIConfig(ocp=None), "ocp must be a OCPTuning"),
-])
+@pytest.mark.parametrize(
+    "build,match",
+    [
+        (lambda: agents.pid.PIDGains(kp=-1.0), r"kp must be a number >= 0"),
+        (lambda: agents.pid.PIDGains(ki="a"), "ki must hold real numbers"),
+        (lambda: agents.pid.PIDGains(kd=[[1.0]]), "kd must be a number >= 0 or one per channel"),
+        (lambda: agents.nmpc.NMPCConfig(dmc=3), "dmc must be a DMCTuning"),
+        (lambda: agents.nmpc.SnMPCConfig(limits=agents.dmc.DMCTuning()), "limits must be a LimitTuning"),
+        (lambda: agents.pidnmpc.PIDnMPCConfig(pid=(1, 2, 3)), "pid must be a PIDGains"),
+        (lambda: agents.nlmpc.RTIConfig(ocp=None), "ocp must be a OCPTuning"),
+    ],
+)
 def test_configs_built_directly_are_validated_too(build, match):
     with pytest.raises(ValueError, match=match):
         build()
@@ -159,8 +186,9 @@ def test_configs_built_directly_are_validated_too(build, match):
 def test_nested_tunings_can_be_given_whole_or_by_field():
     env = gym.make(PEND)
     a = agents.make("nmpc", env, horizon=30, disturbance_gain=0.0)
-    b = agents.make("nmpc", env, dmc=agents.dmc.DMCTuning(horizon=30),
-                    prediction=agents.nmpc.PredictionTuning(disturbance_gain=0.0))
+    b = agents.make(
+        "nmpc", env, dmc=agents.dmc.DMCTuning(horizon=30), prediction=agents.nmpc.PredictionTuning(disturbance_gain=0.0)
+    )
     assert a.tuning == b.tuning and a.prediction == b.prediction and a.tuning.horizon == 30
     assert "horizon" in agents.options_of("nmpc") and "kp" in agents.options_of("pidnmpc")
 
@@ -201,8 +229,7 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
     agent.act(obs)
     assert agent.last_info["fallback"] == "box-constrained QP did not converge"
     H = np.full((2, 2), np.nan)
-    _, status = agents.dmc.constrained_first_move(H, np.ones(2), np.array([1e3, 1e3]), np.zeros(1),
-                                                  np.ones(1), 2)
+    _, status = agents.dmc.constrained_first_move(H, np.ones(2), np.array([1e3, 1e3]), np.zeros(1), np.ones(1), 2)
     assert status == agents.dmc.QP_FAILED
 
 
@@ -241,8 +268,9 @@ def test_negative_control_an_agent_built_without_warm_up_compiles_in_its_first_a
     from nmpc_gym.envs.base import TrackingEnv
     from nmpc_gym.plants.base import Plant
 
-    fresh = njit(cache=False)(SPRING.deriv.py_func.__wrapped__ if hasattr(SPRING.deriv.py_func, "__wrapped__")
-                              else SPRING.deriv.py_func)
+    fresh = njit(cache=False)(
+        SPRING.deriv.py_func.__wrapped__ if hasattr(SPRING.deriv.py_func, "__wrapped__") else SPRING.deriv.py_func
+    )
     plant = Plant(**{**{f: getattr(SPRING, f) for f in SPRING.__dataclass_fields__}, "deriv": fresh})
     env = TrackingEnv(plant, reference="sine_fixed")
     task = env.task
@@ -268,8 +296,10 @@ def test_a_rerun_retries_failed_episodes(tmp_path):
     def factory(name, env, model_params=None, **options):
         agent = agents.make(name, env, model_params=model_params, **options)
         if calls["fail"]:
+
             def act(obs):
                 raise RuntimeError("boom")
+
             agent.act = act
         return agent
 
@@ -309,12 +339,15 @@ def test_datetime_is_not_mistaken_for_a_number():
         validation.real("dt", datetime.timedelta(seconds=1))
 
 
-@pytest.mark.parametrize("name,kwargs,options,match", [
-    ("gnmpc", {}, dict(cost="task", du_weight=0.5), "du_weight=0.5 weights the tracking cost"),
-    ("rti", {}, dict(du_weight="abc"), "du_weight must hold real numbers"),
-    ("nmpc", {}, dict(limit_moves=5), "limit_moves must be a sequence"),
-    ("pid", dict(preview=0), dict(use_preview=True), "needs preview >= 1"),
-])
+@pytest.mark.parametrize(
+    "name,kwargs,options,match",
+    [
+        ("gnmpc", {}, dict(cost="task", du_weight=0.5), "du_weight=0.5 weights the tracking cost"),
+        ("rti", {}, dict(du_weight="abc"), "du_weight must hold real numbers"),
+        ("nmpc", {}, dict(limit_moves=5), "limit_moves must be a sequence"),
+        ("pid", dict(preview=0), dict(use_preview=True), "needs preview >= 1"),
+    ],
+)
 def test_more_option_holes(name, kwargs, options, match):
     with pytest.raises(ValueError, match=match):
         agents.make(name, gym.make(PEND, **kwargs), **options)
@@ -328,7 +361,12 @@ def test_a_shipped_env_refuses_another_plant():
 
 
 def test_agent_labels_that_collide_in_file_names_are_refused(tmp_path):
-    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), duration=0.1,
-                     agents=(AgentSpec("pid", label="a b"), AgentSpec("pid", label="a_b")))
+    cfg = EvalConfig(
+        envs=(VDP,),
+        references=("step_fixed",),
+        seeds=(0,),
+        duration=0.1,
+        agents=(AgentSpec("pid", label="a b"), AgentSpec("pid", label="a_b")),
+    )
     with pytest.raises(ValueError, match="collide in the episode file names"):
         evaluate(cfg, tmp_path / "run", agents.make)

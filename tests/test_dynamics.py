@@ -5,8 +5,17 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from nmpc_gym.dynamics import Model, PinocchioArm, arm_urdf
-from nmpc_gym.plants import (ARM, PENDULUM, VANDERPOL, ArmParams, PendulumParams, VanDerPolParams, arm_params_from_urdf,
-                             forward_kinematics, inverse_kinematics)
+from nmpc_gym.plants import (
+    ARM,
+    PENDULUM,
+    VANDERPOL,
+    ArmParams,
+    PendulumParams,
+    VanDerPolParams,
+    arm_params_from_urdf,
+    forward_kinematics,
+    inverse_kinematics,
+)
 from nmpc_gym.plants.arm import arm_mcg
 
 NOMINAL_ARM = ArmParams()
@@ -124,24 +133,37 @@ def test_kernels_read_every_parameter_by_name(seed):
     """The compiled dynamics against by-name references for random params: the pendulum and Van der Pol
     equations written here, Pinocchio (reading ArmParams by attribute) for the arm; every field is drawn."""
     rng = np.random.default_rng(seed)
-    pend = PendulumParams(m=rng.uniform(0.5, 2), l=rng.uniform(0.5, 2), b=rng.uniform(0, 1), g=rng.uniform(5, 15),
-                          u_limit=rng.uniform(5, 30))
+    pend = PendulumParams(
+        m=rng.uniform(0.5, 2),
+        l=rng.uniform(0.5, 2),
+        b=rng.uniform(0, 1),
+        g=rng.uniform(5, 15),
+        u_limit=rng.uniform(5, 30),
+    )
     vdp = VanDerPolParams(mu=rng.uniform(0, 3), u_limit=rng.uniform(1, 20), k=rng.uniform(0.5, 3))
     arm = ArmParams(**{f: rng.uniform(0.05, 1.0) for f in ArmParams.field_names()})
     for _ in range(20):
         x, u = rng.uniform(-2, 2, 2), rng.uniform(-5, 5, 1)
         th, w = x
-        np.testing.assert_allclose(Model(PENDULUM, pend, 0.01).f(x, u)[1],
-                                   (u[0] + pend.m * pend.g * pend.l * np.sin(th) - pend.b * w) / (pend.m * pend.l**2),
-                                   rtol=1e-12)
-        np.testing.assert_allclose(Model(VANDERPOL, vdp, 0.01).f(x, u)[1],
-                                   vdp.mu * (1 - th**2) * w - vdp.k * th + u[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            Model(PENDULUM, pend, 0.01).f(x, u)[1],
+            (u[0] + pend.m * pend.g * pend.l * np.sin(th) - pend.b * w) / (pend.m * pend.l**2),
+            rtol=1e-12,
+        )
+        np.testing.assert_allclose(
+            Model(VANDERPOL, vdp, 0.01).f(x, u)[1], vdp.mu * (1 - th**2) * w - vdp.k * th + u[0], rtol=1e-12, atol=1e-12
+        )
         q, dq, tau = rng.uniform(-3, 3, 2), rng.uniform(-3, 3, 2), rng.uniform(-5, 5, 2)
-        np.testing.assert_allclose(Model(ARM, arm, 0.01).f(np.concatenate([q, dq]), tau)[2:],
-                                   PinocchioArm(arm, 0.01, 2).acceleration(q, dq, tau), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(
+            Model(ARM, arm, 0.01).f(np.concatenate([q, dq]), tau)[2:],
+            PinocchioArm(arm, 0.01, 2).acceleration(q, dq, tau),
+            rtol=1e-9,
+            atol=1e-9,
+        )
     assert PendulumParams.index().g == PendulumParams.field_names().index("g")  # generated from the fields
-    np.testing.assert_array_equal(pend.to_array()[list(PendulumParams.index())],
-                                  [getattr(pend, f) for f in PendulumParams.index()._fields])
+    np.testing.assert_array_equal(
+        pend.to_array()[list(PendulumParams.index())], [getattr(pend, f) for f in PendulumParams.index()._fields]
+    )
 
 
 def test_input_gain_and_static_input():
@@ -158,11 +180,20 @@ def test_input_gain_and_static_input():
     np.testing.assert_allclose(pend.step(x, pend.static_input(x[:1])), x, atol=1e-12)
 
 
-@pytest.mark.parametrize("cls,field,value", [
-    (PendulumParams, "m", -1.0), (PendulumParams, "l", 0.0), (PendulumParams, "b", -0.1),
-    (VanDerPolParams, "u_limit", 0.0), (VanDerPolParams, "mu", float("nan")),
-    (ArmParams, "m2", -1.0), (ArmParams, "I1", 0.0), (ArmParams, "fc1", -1.0), (ArmParams, "l1", "1"),
-])
+@pytest.mark.parametrize(
+    "cls,field,value",
+    [
+        (PendulumParams, "m", -1.0),
+        (PendulumParams, "l", 0.0),
+        (PendulumParams, "b", -0.1),
+        (VanDerPolParams, "u_limit", 0.0),
+        (VanDerPolParams, "mu", float("nan")),
+        (ArmParams, "m2", -1.0),
+        (ArmParams, "I1", 0.0),
+        (ArmParams, "fc1", -1.0),
+        (ArmParams, "l1", "1"),
+    ],
+)
 def test_bad_params_raise_naming_the_field(cls, field, value):
     with pytest.raises(ValueError, match=field):
         cls(**{field: value})

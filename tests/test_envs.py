@@ -107,13 +107,22 @@ def test_bad_actions(env_id):
 
 
 @pytest.mark.filterwarnings("ignore:.*render_mode='ascii'")  # Gymnasium's own warning before our error
-@pytest.mark.parametrize("kwargs,match", [
-    (dict(reference="nope"), "valid names"), (dict(dt=0.0), "dt"), (dict(dt=-0.01), "dt"),
-    (dict(preview=-1), "preview"), (dict(duration=0.0), "duration"), (dict(render_mode="ascii"), "render_mode"),
-    (dict(measurement_noise=-1.0), "measurement_noise"), (dict(initial_state_range=[1.0]), "initial_state_range"),
-    (dict(params=ArmParams()), "PendulumParams"), (dict(substeps=0), "substeps"),
-    (dict(input_disturbance=[1.0, 2.0]), "input_disturbance"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(reference="nope"), "valid names"),
+        (dict(dt=0.0), "dt"),
+        (dict(dt=-0.01), "dt"),
+        (dict(preview=-1), "preview"),
+        (dict(duration=0.0), "duration"),
+        (dict(render_mode="ascii"), "render_mode"),
+        (dict(measurement_noise=-1.0), "measurement_noise"),
+        (dict(initial_state_range=[1.0]), "initial_state_range"),
+        (dict(params=ArmParams()), "PendulumParams"),
+        (dict(substeps=0), "substeps"),
+        (dict(input_disturbance=[1.0, 2.0]), "input_disturbance"),
+    ],
+)
 def test_bad_kwargs(kwargs, match):
     with pytest.raises(ValueError, match=match):
         env = gym.make("nmpc_gym/InvertedPendulum-v0", **kwargs)
@@ -121,8 +130,10 @@ def test_bad_kwargs(kwargs, match):
 
 
 def test_unknown_reference_fails_at_make():
-    valid = (r"valid names: \['step', 'sine', 'irregular', 'random', 'step_fixed', 'sine_fixed', 'irregular_fixed', "
-             r"'chirp', 'circle', 'figure8'\]")
+    valid = (
+        r"valid names: \['step', 'sine', 'irregular', 'random', 'step_fixed', 'sine_fixed', 'irregular_fixed', "
+        r"'chirp', 'circle', 'figure8'\]"
+    )
     with pytest.raises(ValueError, match=valid):
         gym.make("nmpc_gym/TwoLinkArm-v0", reference="spiral")
 
@@ -252,19 +263,26 @@ def test_randomisation_works_with_a_user_urdf(tmp_path):
     env.step(np.zeros(2))
 
 
-@pytest.mark.parametrize("randomize,match", [
-    ({"mass": (0.9, 1.1)}, r"unknown PendulumParams field 'mass'; valid: \['m', 'l'"),
-    ({"u_limit": (0.9, 1.1)}, "action space"), ({"m": (1.2, 0.8)}, "low <= high"), ({"m": (0.0, 1.0)}, "> 0"),
-    ({"m": 1.1}, r"\(low, high\)"), (["m"], "must map params fields"),
-])
+@pytest.mark.parametrize(
+    "randomize,match",
+    [
+        ({"mass": (0.9, 1.1)}, r"unknown PendulumParams field 'mass'; valid: \['m', 'l'"),
+        ({"u_limit": (0.9, 1.1)}, "action space"),
+        ({"m": (1.2, 0.8)}, "low <= high"),
+        ({"m": (0.0, 1.0)}, "> 0"),
+        ({"m": 1.1}, r"\(low, high\)"),
+        (["m"], "must map params fields"),
+    ],
+)
 def test_bad_randomize_arguments(randomize, match):
     with pytest.raises(ValueError, match=match):
         gym.make("nmpc_gym/InvertedPendulum-v0", randomize=randomize)
 
 
 def test_reference_mixture_draws_named_references_with_their_weights():
-    env = gym.make("nmpc_gym/TwoLinkArm-v0", reference={"step_fixed": 1.0, "sine_fixed": 0.0, "figure8": 3.0},
-                   duration=0.05)
+    env = gym.make(
+        "nmpc_gym/TwoLinkArm-v0", reference={"step_fixed": 1.0, "sine_fixed": 0.0, "figure8": 3.0}, duration=0.05
+    )
     names = [env.reset(seed=s)[1]["reference_name"] for s in range(200)]
     assert set(names) == {"step_fixed", "figure8"} and 0.65 < names.count("figure8") / 200 < 0.85
     assert names[:5] == [env.reset(seed=s)[1]["reference_name"] for s in range(5)]  # from the seed

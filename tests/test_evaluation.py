@@ -17,8 +17,13 @@ VDP, ARM = "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0"
 
 
 def small_config(**kw):
-    base = dict(envs=(VDP,), references=("step_fixed",), seeds=(0, 1), agents=(AgentSpec("pid"), AgentSpec("snmpc")),
-                duration=0.3)
+    base = dict(
+        envs=(VDP,),
+        references=("step_fixed",),
+        seeds=(0, 1),
+        agents=(AgentSpec("pid"), AgentSpec("snmpc")),
+        duration=0.3,
+    )
     base.update(kw)
     return EvalConfig(**base)
 
@@ -91,11 +96,16 @@ def test_failing_episode_is_recorded_and_others_go_on(tmp_path):
     assert failed[0]["agent"] == "zero" and failed[0]["seed"] == "1"
 
 
-@pytest.mark.parametrize("kw,match", [
-    (dict(envs=("nmpc_gym/Nope-v0",)), "unknown env"), (dict(references=("spiral",)), "unknown reference"),
-    (dict(agents=(AgentSpec("nmpc", options=(("horizn", 3),)),)), "unknown option"),
-    (dict(agents=(AgentSpec("mpc"),)), "unknown agent"), (dict(seeds=()), "at least one"),
-])
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        (dict(envs=("nmpc_gym/Nope-v0",)), "unknown env"),
+        (dict(references=("spiral",)), "unknown reference"),
+        (dict(agents=(AgentSpec("nmpc", options=(("horizn", 3),)),)), "unknown option"),
+        (dict(agents=(AgentSpec("mpc"),)), "unknown agent"),
+        (dict(seeds=()), "at least one"),
+    ],
+)
 def test_bad_names_fail_before_anything_is_written(tmp_path, kw, match):
     with pytest.raises(ValueError, match=match):
         evaluate(small_config(**kw), tmp_path / "run", agents.make)
@@ -135,8 +145,28 @@ def test_unwritable_out_gives_a_clear_error(tmp_path):
 
 def test_command_line_runs_the_matrix_and_reports(tmp_path, capsys):
     out = tmp_path / "cli"
-    argv = ["--envs", VDP, ARM, "--agents", "nmpc", "pid", "--references", "step_fixed", "irregular_fixed",
-            "--seeds", "0", "--mismatch", "1.0", "1.2", "--duration", "0.6", "--workers", "1", "--out", str(out)]
+    argv = [
+        "--envs",
+        VDP,
+        ARM,
+        "--agents",
+        "nmpc",
+        "pid",
+        "--references",
+        "step_fixed",
+        "irregular_fixed",
+        "--seeds",
+        "0",
+        "--mismatch",
+        "1.0",
+        "1.2",
+        "--duration",
+        "0.6",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
     assert evaluate_main(argv) == 0
     text = capsys.readouterr().out
     assert "nmpc model x1.2" in text and "Compute time" in text
@@ -173,8 +203,13 @@ def test_frontier_points_average_seeds_then_references_geometrically_and_take_th
     def row(agent, ref, nrmse, ct):
         return {"env": VDP, "agent": agent, "reference": ref, "nrmse_worst": str(nrmse), "ct_p50_ms": str(ct)}
 
-    rows = [row("a", "sine_fixed", 0.1, 1.0), row("a", "sine_fixed", 0.3, 3.0), row("a", "irregular_fixed", 0.4, 2.0),
-            row("a", "step_fixed", "nan", 5.0), row("b", "sine_fixed", 1.0, 0.1)]
+    rows = [
+        row("a", "sine_fixed", 0.1, 1.0),
+        row("a", "sine_fixed", 0.3, 3.0),
+        row("a", "irregular_fixed", 0.4, 2.0),
+        row("a", "step_fixed", "nan", 5.0),
+        row("b", "sine_fixed", 1.0, 0.1),
+    ]
     pts = frontier_points(rows)[VDP]
     ct, mean, lo, hi = pts["a"]
     assert ct == 2.5 and mean == pytest.approx(np.sqrt(0.2 * 0.4)) and (lo, hi) == (pytest.approx(0.2), 0.4)
@@ -183,8 +218,10 @@ def test_frontier_points_average_seeds_then_references_geometrically_and_take_th
 
 def test_latency_in_the_harness(tmp_path):
     base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), agents=(AgentSpec("nmpc"),), duration=1.0)
-    rows = {lat: evaluate(EvalConfig(latency=lat, **base), tmp_path / lat.replace(":", "_"), agents.make)[0]
-            for lat in ("0", "fixed:0.02", "measured")}
+    rows = {
+        lat: evaluate(EvalConfig(latency=lat, **base), tmp_path / lat.replace(":", "_"), agents.make)[0]
+        for lat in ("0", "fixed:0.02", "measured")
+    }
     assert float(rows["fixed:0.02"]["nrmse_worst"]) > 1.2 * float(rows["0"]["nrmse_worst"])  # 2 periods late
     assert json.loads((tmp_path / "measured" / "run.json").read_text())["bit_reproducible"] is False
     assert json.loads((tmp_path / "0" / "run.json").read_text())["bit_reproducible"] is True
@@ -196,10 +233,24 @@ def test_latency_in_the_harness(tmp_path):
 def test_summary_reports_bootstrap_confidence_intervals():
     from nmpc_gym.evaluation.report import summary_markdown
 
-    rows = [{"env": VDP, "agent": "a", "reference": "sine", "failed": "False", "diverged": "False",
-             "nrmse_worst": str(v), "rmse_worst": "0.1", "max_error_0": "0.2", "effort_0": "1.0",
-             "ct_p50_ms": "0.1", "ct_p95_ms": "0.2", "ct_max_ms": "0.3", "deadline_misses": "0"}
-            for v in (0.10, 0.20, 0.40, 0.35, 0.15)]
+    rows = [
+        {
+            "env": VDP,
+            "agent": "a",
+            "reference": "sine",
+            "failed": "False",
+            "diverged": "False",
+            "nrmse_worst": str(v),
+            "rmse_worst": "0.1",
+            "max_error_0": "0.2",
+            "effort_0": "1.0",
+            "ct_p50_ms": "0.1",
+            "ct_p95_ms": "0.2",
+            "ct_max_ms": "0.3",
+            "deadline_misses": "0",
+        }
+        for v in (0.10, 0.20, 0.40, 0.35, 0.15)
+    ]
     text = summary_markdown(rows)
     line = next(x for x in text.splitlines() if x.startswith("| a |"))
     mean, lo, hi = re.match(r"\| a \| ([\d.]+) \[([\d.]+), ([\d.]+)\]", line).groups()

@@ -16,8 +16,13 @@ TIMING = ("ct_p50_ms", "ct_p95_ms", "ct_max_ms", "deadline_misses")  # measured:
 
 
 def small_config(seeds=(0, 1, 2)):
-    return EvalConfig(envs=(VDP,), references=("sine", "random"), seeds=seeds,
-                      agents=(AgentSpec("pid"), AgentSpec("nmpc"), AgentSpec("nmpc", mismatch=1.5)), duration=1.0)
+    return EvalConfig(
+        envs=(VDP,),
+        references=("sine", "random"),
+        seeds=seeds,
+        agents=(AgentSpec("pid"), AgentSpec("nmpc"), AgentSpec("nmpc", mismatch=1.5)),
+        duration=1.0,
+    )
 
 
 def results(run: Path) -> dict:
@@ -78,8 +83,9 @@ class DyingFactory:
 
 def episodes_with_a_dying_worker(tmp_path: Path, executor, always: bool) -> dict:
     factory = DyingFactory(None if always else tmp_path / "marker")
-    config = EvalConfig(envs=(VDP,), references=("sine",), seeds=(0, 1, 2),
-                        agents=(AgentSpec("pid"), AgentSpec("nmpc")), duration=1.0)
+    config = EvalConfig(
+        envs=(VDP,), references=("sine",), seeds=(0, 1, 2), agents=(AgentSpec("pid"), AgentSpec("nmpc")), duration=1.0
+    )
     rows = evaluate(config, tmp_path / "run", factory, executor=executor)
     return {(r["agent"], r["seed"]): r for r in rows}
 

@@ -95,10 +95,15 @@ def test_contract_pickling_determinism_and_fallback():
     assert agent.last_info["fallback"] == "diverging prediction"
 
 
-@pytest.mark.parametrize("options,match", [
-    (dict(horizon=60), r"preview = 50 < horizon = 60"), (dict(iterations=0), "iterations"),
-    (dict(cost="lqr"), "cost must be one of"), (dict(du_weight=-1.0), "du_weight"),
-])
+@pytest.mark.parametrize(
+    "options,match",
+    [
+        (dict(horizon=60), r"preview = 50 < horizon = 60"),
+        (dict(iterations=0), "iterations"),
+        (dict(cost="lqr"), "cost must be one of"),
+        (dict(du_weight=-1.0), "du_weight"),
+    ],
+)
 def test_bad_options(options, match):
     with pytest.raises(ValueError, match=match):
         agents.make("gnmpc", gym.make(PEND), **options)
@@ -106,9 +111,15 @@ def test_bad_options(options, match):
 
 # measured nRMSE, seed 0: gnmpc equals rti/nlmpc to the digits shown (pendulum sine < 1e-5, irregular 0.0222;
 # Van der Pol 0.0024, 0.0361; arm 6e-5, 0.0285)
-@pytest.mark.parametrize("env_id,reference,measured", [
-    (PEND, "irregular_fixed", 0.0222), (VDP, "sine_fixed", 0.00237),
-    (VDP, "irregular_fixed", 0.0361), (ARM, "irregular_fixed", 0.0285)])
+@pytest.mark.parametrize(
+    "env_id,reference,measured",
+    [
+        (PEND, "irregular_fixed", 0.0222),
+        (VDP, "sine_fixed", 0.00237),
+        (VDP, "irregular_fixed", 0.0361),
+        (ARM, "irregular_fixed", 0.0285),
+    ],
+)
 def test_gnmpc_tracks_as_the_full_nmpc(env_id, reference, measured):
     pytest.importorskip("casadi")
     y, r, _, terminated, flags = episode(env_id, "gnmpc", reference=reference)

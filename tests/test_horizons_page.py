@@ -6,15 +6,25 @@ from pathlib import Path
 import pytest
 
 
-spec = importlib.util.spec_from_file_location("horizons_script", Path(__file__).resolve().parents[1] / "scripts" /
-                                              "horizons.py")
+spec = importlib.util.spec_from_file_location(
+    "horizons_script", Path(__file__).resolve().parents[1] / "scripts" / "horizons.py"
+)
 horizons = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(horizons)
 
 
 def rows(values, reference="sine"):
-    return [{"failed": "False", "diverged": "False", "nrmse_worst": repr(v), "rmse_worst": repr(v),
-             "ct_p50_ms": "0.1", "ct_p95_ms": "0.2"} for v in values]
+    return [
+        {
+            "failed": "False",
+            "diverged": "False",
+            "nrmse_worst": repr(v),
+            "rmse_worst": repr(v),
+            "ct_p50_ms": "0.1",
+            "ct_p95_ms": "0.2",
+        }
+        for v in values
+    ]
 
 
 def entry(h, per_family):
@@ -27,10 +37,12 @@ def test_the_rule_needs_no_tail_a_kept_median_and_then_takes_the_shortest():
     trapped = typical[:9] + [1.5]  # one seed loses the reference
     sluggish = [5 * v for v in typical]  # no tail, but five times worse everywhere
     fams = horizons.FAMILIES
-    summary = [entry(0.2, {f: (trapped if f == "sine" else typical) for f in fams}),
-               entry(0.3, {f: sluggish for f in fams}),
-               entry(0.5, {f: typical for f in fams}),
-               entry(1.0, {f: typical for f in fams})]
+    summary = [
+        entry(0.2, {f: (trapped if f == "sine" else typical) for f in fams}),
+        entry(0.3, {f: sluggish for f in fams}),
+        entry(0.5, {f: typical for f in fams}),
+        entry(1.0, {f: typical for f in fams}),
+    ]
     assert [x[1] for x in summary] == [False, True, True, True]  # the trapped seed fails 0.2 s
     assert summary[0][2] == 1 and summary[0][4]["sine"]["share_above"] == 0.1
     good, choice = horizons.choose(summary)
@@ -45,9 +57,23 @@ def test_the_rule_needs_no_tail_a_kept_median_and_then_takes_the_shortest():
     none, nothing = horizons.choose([summary[0]])
     assert none == [] and nothing is None
     # a failed episode does not hold either
-    fam = {f: horizons.group_stats(rows(typical) + [{"failed": "True", "diverged": "False", "nrmse_worst": "",
-                                                      "rmse_worst": "", "ct_p50_ms": "", "ct_p95_ms": ""}], f)
-           for f in fams}
+    fam = {
+        f: horizons.group_stats(
+            rows(typical)
+            + [
+                {
+                    "failed": "True",
+                    "diverged": "False",
+                    "nrmse_worst": "",
+                    "rmse_worst": "",
+                    "ct_p50_ms": "",
+                    "ct_p95_ms": "",
+                }
+            ],
+            f,
+        )
+        for f in fams
+    }
     assert not horizons.holds(fam)
     # near-perfect tracking: 3x a median of 1e-4 is no lost reference (the floor), but the literal count sees it
     dust = horizons.group_stats(rows([1e-3] * 9 + [0.02]), "sine")

@@ -16,15 +16,34 @@ PEND, VDP, ARM = nmpc_gym.ENV_IDS
 HANGING = np.array([-np.pi / 2, 0.0])
 # (env, reference, measured with the limits plan: nmpc, snmpc; measured without it: nmpc)
 CASES = {
-    "pendulum 0.35 sin(2 pi 1.5 t)": (PEND, lambda t: np.array([0.35 * np.sin(2 * np.pi * 1.5 * t)]),
-                                      0.3416, 0.3416, 0.9364),
-    "pendulum 0.4 sin(2 pi 1.3 t)": (PEND, lambda t: np.array([0.4 * np.sin(2 * np.pi * 1.3 * t)]),
-                                     0.2541, 0.2541, 1.0474),
-    "Van der Pol 1.5 sin(2 pi 1.5 t)": (VDP, lambda t: np.array([1.5 * np.sin(2 * np.pi * 1.5 * t)]),
-                                        0.9823, 0.9823, 1.1958),
+    "pendulum 0.35 sin(2 pi 1.5 t)": (
+        PEND,
+        lambda t: np.array([0.35 * np.sin(2 * np.pi * 1.5 * t)]),
+        0.3416,
+        0.3416,
+        0.9364,
+    ),
+    "pendulum 0.4 sin(2 pi 1.3 t)": (
+        PEND,
+        lambda t: np.array([0.4 * np.sin(2 * np.pi * 1.3 * t)]),
+        0.2541,
+        0.2541,
+        1.0474,
+    ),
+    "Van der Pol 1.5 sin(2 pi 1.5 t)": (
+        VDP,
+        lambda t: np.array([1.5 * np.sin(2 * np.pi * 1.5 * t)]),
+        0.9823,
+        0.9823,
+        1.1958,
+    ),
     "arm hanging + (0.7 sin(2 pi t), 0.5 sin(2 pi 1.4 t))": (
-        ARM, lambda t: HANGING + np.array([0.7 * np.sin(2 * np.pi * t), 0.5 * np.sin(2 * np.pi * 1.4 * t)]),
-        0.2458, 0.2567, 0.5693),
+        ARM,
+        lambda t: HANGING + np.array([0.7 * np.sin(2 * np.pi * t), 0.5 * np.sin(2 * np.pi * 1.4 * t)]),
+        0.2458,
+        0.2567,
+        0.5693,
+    ),
 }
 
 
@@ -83,10 +102,15 @@ def test_the_feed_forward_check_against_an_analytic_pendulum_input():
     assert 0.2 < expected < 0.8
 
 
-@pytest.mark.parametrize("options,match", [
-    (dict(limit_moves=(1, 2)), "starting at 0"), (dict(limit_moves=(0, 50)), "below limit_horizon"),
-    (dict(limit_share=0.0), "limit_share"), (dict(limit_mode="on"), "limit_mode must be True or False"),
-])
+@pytest.mark.parametrize(
+    "options,match",
+    [
+        (dict(limit_moves=(1, 2)), "starting at 0"),
+        (dict(limit_moves=(0, 50)), "below limit_horizon"),
+        (dict(limit_share=0.0), "limit_share"),
+        (dict(limit_mode="on"), "limit_mode must be True or False"),
+    ],
+)
 def test_limit_options_are_validated(options, match):
     with pytest.raises(ValueError, match=match):
         agents.make("nmpc", gym.make(PEND), **options)

@@ -115,13 +115,16 @@ def test_ipopt_status_is_checked():
     assert agent.last_info["status"] == "Maximum_Iterations_Exceeded" and agent.last_info["iterations"] == 1
 
 
-@pytest.mark.parametrize("kwargs,options,match", [
-    (dict(preview=10), {}, r"preview = 10 < horizon = 30.*preview=30"),
-    ({}, dict(cost="energy"), r"cost must be one of \['tracking', 'task'\]"),
-    ({}, dict(qp_solver="gurobi"), "qp_solver must be one of"),
-    ({}, dict(terminal_weight=-1.0), "terminal_weight"),
-    ({}, dict(du_weight=[1.0, 2.0]), "du_weight"),
-])
+@pytest.mark.parametrize(
+    "kwargs,options,match",
+    [
+        (dict(preview=10), {}, r"preview = 10 < horizon = 30.*preview=30"),
+        ({}, dict(cost="energy"), r"cost must be one of \['tracking', 'task'\]"),
+        ({}, dict(qp_solver="gurobi"), "qp_solver must be one of"),
+        ({}, dict(terminal_weight=-1.0), "terminal_weight"),
+        ({}, dict(du_weight=[1.0, 2.0]), "du_weight"),
+    ],
+)
 def test_bad_options_and_short_previews_are_refused(kwargs, options, match):
     with pytest.raises(ValueError, match=match):
         agents.make("rti", gym.make(PEND, **kwargs), **options)

@@ -46,10 +46,13 @@ def test_registered_env_passes_the_checker_and_knows_its_plant():
 
 # Measured (seed 0): sine PID 0.695, nMPC 0.0019, SnMPC 0.0138, PIDnMPC 0.0464;
 # irregular PID 0.606, nMPC 0.031, SnMPC 0.063, PIDnMPC 0.079. Thresholds: measured x 1.25.
-@pytest.mark.parametrize("reference,expected", [
-    ("sine_fixed", {"pid": 0.695, "nmpc": 0.0019, "snmpc": 0.0138, "pidnmpc": 0.0464}),
-    ("irregular_fixed", {"pid": 0.606, "nmpc": 0.031, "snmpc": 0.063, "pidnmpc": 0.079}),
-])
+@pytest.mark.parametrize(
+    "reference,expected",
+    [
+        ("sine_fixed", {"pid": 0.695, "nmpc": 0.0019, "snmpc": 0.0138, "pidnmpc": 0.0464}),
+        ("irregular_fixed", {"pid": 0.606, "nmpc": 0.031, "snmpc": 0.063, "pidnmpc": 0.079}),
+    ],
+)
 def test_every_mpc_agent_tracks_the_new_plant_far_better_than_pid(reference, expected):
     got = {name: nrmse(name, reference) for name in expected}
     for name, value in expected.items():
@@ -59,8 +62,13 @@ def test_every_mpc_agent_tracks_the_new_plant_far_better_than_pid(reference, exp
 
 
 def test_the_harness_runs_the_new_plant_with_mismatch(tmp_path):
-    config = EvalConfig(envs=(ENV_ID,), references=("sine_fixed",), seeds=(0, 1),
-                        agents=(AgentSpec("pid"), AgentSpec("nmpc"), AgentSpec("nmpc", mismatch=1.3)), duration=2.0)
+    config = EvalConfig(
+        envs=(ENV_ID,),
+        references=("sine_fixed",),
+        seeds=(0, 1),
+        agents=(AgentSpec("pid"), AgentSpec("nmpc"), AgentSpec("nmpc", mismatch=1.3)),
+        duration=2.0,
+    )
     rows = evaluate(config, tmp_path / "run", agents.make, workers=2)
     assert len(rows) == 6 and not any(r["failed"] == "True" for r in rows)
     score = {(r["agent"], r["seed"]): float(r["nrmse_worst"]) for r in rows}
@@ -94,8 +102,9 @@ def test_the_readme_example_is_this_plant(tmp_path, monkeypatch):
     for f in dataclasses.fields(SPRING):
         if f.name not in ("params_type", "deriv", "draw", "canvas_extent"):
             assert getattr(theirs, f.name) == getattr(SPRING, f.name), f.name
-    assert [(f.name, f.default) for f in dataclasses.fields(theirs.params_type)] == \
-        [(f.name, f.default) for f in dataclasses.fields(SpringParams)]
+    assert [(f.name, f.default) for f in dataclasses.fields(theirs.params_type)] == [
+        (f.name, f.default) for f in dataclasses.fields(SpringParams)
+    ]
     rng = np.random.default_rng(0)
     p = SpringParams().to_array()
     for _ in range(20):

@@ -22,9 +22,30 @@ def test_readme_quickstart_is_two_make_targets_and_ci_runs_the_test_one():
 
 
 def test_evaluate_script_is_importable_and_thin(tmp_path):
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--envs", "nmpc_gym/VanDerPol-v0",
-                          "--agents", "pid", "--references", "sine_fixed", "--seeds", "0", "--duration", "1",
-                          "--workers", "1", "--no-figures", "--out", str(tmp_path / "run")],
-                         capture_output=True, text=True, timeout=300, check=False)
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "evaluate.py"),
+            "--envs",
+            "nmpc_gym/VanDerPol-v0",
+            "--agents",
+            "pid",
+            "--references",
+            "sine_fixed",
+            "--seeds",
+            "0",
+            "--duration",
+            "1",
+            "--workers",
+            "1",
+            "--no-figures",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert out.returncode == 0, out.stderr
     assert "Evaluation summary" in out.stdout and (tmp_path / "run" / "metrics.csv").is_file()

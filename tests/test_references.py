@@ -16,8 +16,11 @@ def rng(seed=0):
 
 def test_irregular_formula():
     t = np.array([0.0, 0.5, 1.7, 3.3])
-    expected = 0.1 + 0.5 * (0.6 * np.sin(2 * np.pi * 0.3 * t) + 0.3 * np.sin(2 * np.pi * 0.9 * t + 1)
-                            + 0.1 * np.sign(np.sin(2 * np.pi * 0.2 * t)))
+    expected = 0.1 + 0.5 * (
+        0.6 * np.sin(2 * np.pi * 0.3 * t)
+        + 0.3 * np.sin(2 * np.pi * 0.9 * t + 1)
+        + 0.1 * np.sign(np.sin(2 * np.pi * 0.2 * t))
+    )
     np.testing.assert_allclose(build_reference("irregular_fixed", t, PROFILE, rng())[:, 0], expected)
     assert irregular(np.zeros(1))[0] == pytest.approx(0.3 * np.sin(1.0))
 
@@ -99,10 +102,15 @@ def test_callable_and_array_references():
     np.testing.assert_array_equal(arr[:, 0], [1.0, 2.0, 2.0, 2.0])  # holds the last sample
 
 
-@pytest.mark.parametrize("bad,match", [
-    ("circle", "unknown reference 'circle'"), (np.ones((3, 2)), r"shape \(n, 1\)"),
-    (lambda t: np.array([np.nan]), "non-finite"), (lambda t: np.ones(2), "1 value"),
-])
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ("circle", "unknown reference 'circle'"),
+        (np.ones((3, 2)), r"shape \(n, 1\)"),
+        (lambda t: np.array([np.nan]), "non-finite"),
+        (lambda t: np.ones(2), "1 value"),
+    ],
+)
 def test_bad_references(bad, match):
     with pytest.raises(ValueError, match=match):
         build_reference(bad, T[:3], PROFILE, rng())

@@ -41,7 +41,16 @@ def test_closed_loop_regression(case):
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     values = {case: measure(case) for case in CASES}
-    DATA.write_text(json.dumps({"about": "worst-output nRMSE after 0.5 s, 'irregular_fixed' reference, seed 0, perfect "
-                                         "model (tests/test_regression.py)", "tolerance_rel": 0.02,
-                                "values": values}, indent=1) + "\n")
+    DATA.write_text(
+        json.dumps(
+            {
+                "about": "worst-output nRMSE after 0.5 s, 'irregular_fixed' reference, seed 0, perfect "
+                "model (tests/test_regression.py)",
+                "tolerance_rel": 0.02,
+                "values": values,
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     print(f"wrote {DATA}: {np.round([v['nrmse_worst'] for v in values.values()], 3).tolist()}")

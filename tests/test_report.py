@@ -14,10 +14,28 @@ TYPICAL = [0.050, 0.060, 0.055, 0.070, 0.065, 0.045, 0.058, 0.062, 0.052]
 
 
 def rows(agent, values, reference="sine"):
-    return [{"env": VDP, "agent": agent, "reference": reference, "failed": "False", "diverged": "False",
-             "nrmse_worst": repr(v), "rmse_worst": repr(v), "max_error_0": "0.2", "effort_0": "1.0",
-             "overshoot_pct_0": "1", "settling_time_0": "0.5", "rise_time_0": "0.1", "steady_offset_pct_0": "0.0",
-             "ct_p50_ms": "0.1", "ct_p95_ms": "0.2", "ct_max_ms": "0.3", "deadline_misses": "0"} for v in values]
+    return [
+        {
+            "env": VDP,
+            "agent": agent,
+            "reference": reference,
+            "failed": "False",
+            "diverged": "False",
+            "nrmse_worst": repr(v),
+            "rmse_worst": repr(v),
+            "max_error_0": "0.2",
+            "effort_0": "1.0",
+            "overshoot_pct_0": "1",
+            "settling_time_0": "0.5",
+            "rise_time_0": "0.1",
+            "steady_offset_pct_0": "0.0",
+            "ct_p50_ms": "0.1",
+            "ct_p95_ms": "0.2",
+            "ct_max_ms": "0.3",
+            "deadline_misses": "0",
+        }
+        for v in values
+    ]
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
@@ -54,8 +72,9 @@ def test_the_mean_interval_is_unchanged():
 
 
 def test_summary_shows_median_iqm_and_the_tail_next_to_the_mean():
-    text = summary_markdown(rows("trapped", TYPICAL + [2.0]) + rows("clean", TYPICAL)
-                            + rows("trapped", [0.1, 0.12, 0.5], reference="step"))
+    text = summary_markdown(
+        rows("trapped", TYPICAL + [2.0]) + rows("clean", TYPICAL) + rows("trapped", [0.1, 0.12, 0.5], reference="step")
+    )
     header = next(x for x in text.splitlines() if x.startswith("| agent | nRMSE"))
     assert header.startswith("| agent | nRMSE (worst output) | median [95 % CI] | IQM [95 % CI] | > 3x median |")
     cells = {}

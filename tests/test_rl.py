@@ -128,8 +128,15 @@ def test_model_trained_for_another_env_is_refused():
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
 def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
-    meta = train(IDS[1], algo=algo, steps=300 if algo != "ppo" else 1024, out=tmp_path, eval_freq=150,
-                 checkpoint_freq=150, progress_bar=False)
+    meta = train(
+        IDS[1],
+        algo=algo,
+        steps=300 if algo != "ppo" else 1024,
+        out=tmp_path,
+        eval_freq=150,
+        checkpoint_freq=150,
+        progress_bar=False,
+    )
     assert meta["steps"] >= 300 and (tmp_path / f"{algo}_VanDerPol-v0.json").is_file()
     stored = json.loads((tmp_path / f"{algo}_VanDerPol-v0.json").read_text())
     from agents.rl import HYPERPARAMS
@@ -183,8 +190,22 @@ def test_train_command_line_bad_input(tmp_path, capsys):
 def test_training_several_seeds_writes_one_model_each(tmp_path):
     from agents.cli import train_main
 
-    argv = ["--env", IDS[1], "--steps", "400", "--eval-freq", "200", "--seeds", "0", "1", "--workers", "2",
-            "--out", str(tmp_path), "--no-progress"]
+    argv = [
+        "--env",
+        IDS[1],
+        "--steps",
+        "400",
+        "--eval-freq",
+        "200",
+        "--seeds",
+        "0",
+        "1",
+        "--workers",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+    ]
     assert train_main(argv) == 0
     for seed in (0, 1):
         meta = json.loads((tmp_path / f"sac_VanDerPol-v0_seed{seed}.json").read_text())
@@ -238,10 +259,10 @@ def test_rate_reward_penalises_input_changes_not_the_input():
     _, r1, *_, info = env.step(a)
     _, r_env, *_ = plain.step(a)
     u = a * env.task.u_max
-    tracking = info["stage_cost"] - np.sum(w * u ** 2)
+    tracking = info["stage_cost"] - np.sum(w * u**2)
     assert r_env == pytest.approx(-info["stage_cost"])
-    assert r1 == pytest.approx(-(tracking + RATE_WEIGHT * np.sum(w * u ** 2)))  # from u_prev = 0
+    assert r1 == pytest.approx(-(tracking + RATE_WEIGHT * np.sum(w * u**2)))  # from u_prev = 0
     _, r2, *_, info2 = env.step(a)  # the same input again: no rate penalty, no size penalty
-    assert r2 == pytest.approx(-(info2["stage_cost"] - np.sum(w * u ** 2)))
+    assert r2 == pytest.approx(-(info2["stage_cost"] - np.sum(w * u**2)))
     with pytest.raises(ValueError, match=r"unknown training reward 'size'; valid: \['env', 'rate'\]"):
         make_training_env(IDS[0], reward="size")

@@ -77,8 +77,9 @@ def test_residual_spec_refuses_bad_values():
 def test_obs_normalization_equals_vec_normalize():
     from stable_baselines3.common.vec_env import VecNormalize
 
-    venv = VecNormalize(make_rl_vec_env(ARM, 4, cost_clip=TRAIN_COST_CLIP, reward="rate"), norm_reward=False,
-                        clip_obs=10.0)
+    venv = VecNormalize(
+        make_rl_vec_env(ARM, 4, cost_clip=TRAIN_COST_CLIP, reward="rate"), norm_reward=False, clip_obs=10.0
+    )
     venv.seed(0)
     obs = venv.reset()
     rng = np.random.default_rng(0)
@@ -153,7 +154,7 @@ def test_tolerance_bonus_is_the_formula():
         for i in np.flatnonzero(term | trunc):
             last[i] = infos["final_obs"][i]
         n_done += int(done.sum())
-        e = last[:, task.reference_slice][:, :task.ny] - last[:, task.state_slice][:, task.output_index]
+        e = last[:, task.reference_slice][:, : task.ny] - last[:, task.state_slice][:, task.output_index]
         bonus = TOLERANCE_BONUS * np.exp(-np.sum((e / (0.5 * task.plant.rl_error_scale)) ** 2, axis=1))
         assert np.allclose(r1 - r0, bonus, atol=1e-6) and np.all(bonus > 0)
     assert n_done == 6
@@ -183,12 +184,14 @@ def test_randomize_mismatch_is_the_plant_field():
 
 
 def test_train_refuses_bad_levers(tmp_path):
-    cases = [({"tolerance": (1.0, 0.1), "vec_env": "dummy"}, "runs on the native batch"),
-             ({"tolerance": (1.0,)}, "tolerance must be"),
-             ({"utd": 0.5}, "utd .* not ppo"),
-             ({"lr_schedule": "cosine"}, "unknown lr_schedule 'cosine'; valid: \\['constant', 'linear'\\]"),
-             ({"rate_weight": 0.0}, "rate_weight"),
-             ({"residual": "pid"}, "residual must be an agents.rl.residual.Residual")]
+    cases = [
+        ({"tolerance": (1.0, 0.1), "vec_env": "dummy"}, "runs on the native batch"),
+        ({"tolerance": (1.0,)}, "tolerance must be"),
+        ({"utd": 0.5}, "utd .* not ppo"),
+        ({"lr_schedule": "cosine"}, "unknown lr_schedule 'cosine'; valid: \\['constant', 'linear'\\]"),
+        ({"rate_weight": 0.0}, "rate_weight"),
+        ({"residual": "pid"}, "residual must be an agents.rl.residual.Residual"),
+    ]
     for kwargs, match in cases:
         with pytest.raises(ValueError, match=match):
             train(PEND, algo="ppo", steps=64, out=tmp_path, **kwargs)
@@ -207,10 +210,12 @@ def test_levers_keep_native_equal_to_dummy():
 
     features = Features.for_task(gym.make(ARM).unwrapped.task, increment=0.2)
     kw = {"duration": 0.5, "dynamics": "compiled"}
-    dummy = make_vec_env(lambda: make_training_env(ARM, features=features, reward="rate", residual=Residual(),
-                                                   **kw), n_envs=3, seed=4)
-    native = make_rl_vec_env(ARM, 3, features, TRAIN_COST_CLIP, "rate", Residual(), reference=training_mixture(ARM),
-                             **kw)
+    dummy = make_vec_env(
+        lambda: make_training_env(ARM, features=features, reward="rate", residual=Residual(), **kw), n_envs=3, seed=4
+    )
+    native = make_rl_vec_env(
+        ARM, 3, features, TRAIN_COST_CLIP, "rate", Residual(), reference=training_mixture(ARM), **kw
+    )
     native.seed(4)
     assert np.array_equal(dummy.reset(), native.reset())
     rng = np.random.default_rng(0)
@@ -224,8 +229,17 @@ def test_linear_schedule_and_utd_reach_sb3(tmp_path):
     """The linear schedule is the function SB3 trains with (saved in the model), utd sets gradient_steps."""
     from stable_baselines3 import PPO
 
-    meta = train(PEND, algo="ppo", steps=256, n_envs=4, out=tmp_path, eval_freq=10**6, lr_schedule="linear",
-                 hyperparameters={"n_steps": 64, "batch_size": 64, "n_epochs": 1}, reward="rate")
+    meta = train(
+        PEND,
+        algo="ppo",
+        steps=256,
+        n_envs=4,
+        out=tmp_path,
+        eval_freq=10**6,
+        lr_schedule="linear",
+        hyperparameters={"n_steps": 64, "batch_size": 64, "n_epochs": 1},
+        reward="rate",
+    )
     model = PPO.load(meta["model_path"], device="cpu")
     lr0 = meta["hyperparameters"]["learning_rate"]
     assert model.lr_schedule(1.0) == pytest.approx(lr0) and model.lr_schedule(0.25) == pytest.approx(0.25 * lr0)
@@ -237,9 +251,20 @@ def test_linear_schedule_and_utd_reach_sb3(tmp_path):
 
 @pytest.mark.slow
 def test_tiny_residual_and_normalized_training_writes_loadable_models(tmp_path):
-    meta = train(PEND, algo="ppo", steps=4096, n_envs=16, out=tmp_path, eval_freq=2048, residual=Residual(),
-                 normalize=True, increment=0.2, tolerance=(1.0, 0.2), reward="rate",
-                 hyperparameters={"n_steps": 128, "batch_size": 512})
+    meta = train(
+        PEND,
+        algo="ppo",
+        steps=4096,
+        n_envs=16,
+        out=tmp_path,
+        eval_freq=2048,
+        residual=Residual(),
+        normalize=True,
+        increment=0.2,
+        tolerance=(1.0, 0.2),
+        reward="rate",
+        hyperparameters={"n_steps": 128, "batch_size": 512},
+    )
     assert meta["agent"] == "ppo_residual" and meta["residual"] == {"base": "pid", "scale": 0.3}
     assert meta["obs_normalization"] is not None and meta["features"]["increment"] == 0.2
     assert len(meta["validation_wall_s"]) == len(meta["validation_score"]) >= 2

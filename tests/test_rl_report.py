@@ -38,8 +38,14 @@ def test_seed_statistics_refuses_non_finite_or_flat_scores():
 
 
 def test_curve_bands_median_and_envelope():
-    metas = [{"validation_timesteps": [0, 100, 200], "validation_score": [s, s / 2, s / 4],
-              "validation_wall_s": [0.0, 10.0 * k, 20.0 * k]} for k, s in ((1, 1.0), (2, 2.0), (3, 4.0))]
+    metas = [
+        {
+            "validation_timesteps": [0, 100, 200],
+            "validation_score": [s, s / 2, s / 4],
+            "validation_wall_s": [0.0, 10.0 * k, 20.0 * k],
+        }
+        for k, s in ((1, 1.0), (2, 2.0), (3, 4.0))
+    ]
     x, med, lo, hi = curve_bands(metas, "steps")
     assert x[0] == 0 and x[-1] == 200
     assert np.allclose(med[[0, -1]], [2.0, 0.5]) and np.allclose(lo[[0, -1]], [1.0, 0.25])

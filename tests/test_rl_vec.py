@@ -23,8 +23,7 @@ def test_native_batch_equals_dummy_vec_env(env_id, reward):
 
     kw = {"duration": 0.5, **({"dynamics": "compiled"} if "Arm" in env_id else {})}
     features = Features.for_task(gym.make(env_id).unwrapped.task)
-    dummy = make_vec_env(lambda: make_training_env(env_id, features=features, reward=reward, **kw), n_envs=3,
-                         seed=7)
+    dummy = make_vec_env(lambda: make_training_env(env_id, features=features, reward=reward, **kw), n_envs=3, seed=7)
     native = make_rl_vec_env(env_id, 3, features, TRAIN_COST_CLIP, reward, reference=training_mixture(env_id), **kw)
     native.seed(7)
     assert np.array_equal(dummy.reset(), native.reset())
@@ -81,8 +80,16 @@ def test_native_and_dummy_training_agree(tmp_path):
     """PPO through train(): the native batch and DummyVecEnv give the same validation curve (same seed)."""
     scores = {}
     for vec_env in ("native", "dummy"):
-        meta = train("nmpc_gym/InvertedPendulum-v0", algo="ppo", steps=2048, n_envs=4, eval_freq=1024,
-                     out=tmp_path / vec_env, vec_env=vec_env, hyperparameters={"n_steps": 256, "batch_size": 256})
+        meta = train(
+            "nmpc_gym/InvertedPendulum-v0",
+            algo="ppo",
+            steps=2048,
+            n_envs=4,
+            eval_freq=1024,
+            out=tmp_path / vec_env,
+            vec_env=vec_env,
+            hyperparameters={"n_steps": 256, "batch_size": 256},
+        )
         scores[vec_env] = meta["validation_score"]
         assert meta["vec_env"] == vec_env
     assert scores["native"] == scores["dummy"] and len(scores["native"]) == 2
@@ -90,6 +97,13 @@ def test_native_and_dummy_training_agree(tmp_path):
 
 @pytest.mark.slow
 def test_training_on_an_own_plant(tmp_path):
-    meta = train(OWN_ID, algo="ppo", steps=1024, n_envs=8, eval_freq=1024, out=tmp_path,
-                 hyperparameters={"n_steps": 128, "batch_size": 256})
+    meta = train(
+        OWN_ID,
+        algo="ppo",
+        steps=1024,
+        n_envs=8,
+        eval_freq=1024,
+        out=tmp_path,
+        hyperparameters={"n_steps": 128, "batch_size": 256},
+    )
     assert meta["env_id"] == OWN_ID and np.isfinite(meta["chosen_score"])

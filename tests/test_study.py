@@ -46,8 +46,14 @@ def test_sweep_arguments_name_the_valid_choices():
 
 
 def test_study_file_round_trips_and_refuses_unknown_keys(tmp_path):
-    study = Study(envs=(VDP,), agents=("nmpc", "pid"), references=("sine",), seeds=(0, 1),
-                  sweeps=(Sweep("mismatch", "0.5:2:3", "mu"), Sweep("latency", (0.0, 0.01))), duration=2.0)
+    study = Study(
+        envs=(VDP,),
+        agents=("nmpc", "pid"),
+        references=("sine",),
+        seeds=(0, 1),
+        sweeps=(Sweep("mismatch", "0.5:2:3", "mu"), Sweep("latency", (0.0, 0.01))),
+        duration=2.0,
+    )
     path = tmp_path / "s.toml"
     path.write_text(study.to_toml())
     assert Study.from_toml(path) == study
@@ -55,14 +61,23 @@ def test_study_file_round_trips_and_refuses_unknown_keys(tmp_path):
     with pytest.raises(ValueError, match=r"unknown study key\(s\) \['speed'\]"):
         Study.from_toml(path)
     with pytest.raises(ValueError, match="each variable is swept once"):
-        Study(envs=(VDP,), agents=("pid",), references=("sine",), seeds=(0,),
-              sweeps=(Sweep("noise", (0.0,)), Sweep("noise", (0.1,))))
+        Study(
+            envs=(VDP,),
+            agents=("pid",),
+            references=("sine",),
+            seeds=(0,),
+            sweeps=(Sweep("noise", (0.0,)), Sweep("noise", (0.1,))),
+        )
 
 
 def test_specs_follow_what_each_agent_is():
-    study = Study(envs=(VDP,), agents=("nmpc", "pid", "sac"), references=("sine",), seeds=(0,),
-                  sweeps=(Sweep("mismatch", (0.5, 1.0, 2.0)), Sweep("plant", (0.7, 1.0)),
-                          Sweep("dt", (0.01, 0.005))))
+    study = Study(
+        envs=(VDP,),
+        agents=("nmpc", "pid", "sac"),
+        references=("sine",),
+        seeds=(0,),
+        sweeps=(Sweep("mismatch", (0.5, 1.0, 2.0)), Sweep("plant", (0.7, 1.0)), Sweep("dt", (0.01, 0.005))),
+    )
     specs = study.specs(agents)
     names = [s.name for s in specs]
     assert names[:3] == ["nmpc", "pid", "sac"]  # the shared nominal point
@@ -81,12 +96,12 @@ def test_specs_follow_what_each_agent_is():
 def test_crossings_and_deadlines_on_hand_made_curves():
     a = Curve("a", x=[1.0, 2.0, 4.0], mean=[1.0, 2.0, 3.0])
     b = Curve("b", x=[1.0, 2.0, 4.0], mean=[2.0, 2.5, 2.0])
-    (x, text), = crossings(a, b, log_x=False)
+    ((x, text),) = crossings(a, b, log_x=False)
     assert text == "b overtakes a" and x == pytest.approx(2 + 2 * 0.5 / 1.5)  # a - b: -0.5 at 2, +1 at 4
-    (xl, _), = crossings(a, b, log_x=True)
+    ((xl, _),) = crossings(a, b, log_x=True)
     assert xl == pytest.approx(np.exp(np.log(2) + np.log(2) / 3))
     flat = Curve("pid", x=[1.0], mean=[1.5], flat=True)
-    (xf, tf), = crossings(a, flat, log_x=False)
+    ((xf, tf),) = crossings(a, flat, log_x=False)
     assert xf == pytest.approx(1.5) and tf == "pid overtakes a"
     assert crossings(Curve("c", x=[1.0, 2.0], mean=[1.0, 1.0]), Curve("d", x=[1.0, 2.0], mean=[2.0, 3.0]), False) == []
     dt = Curve("mpc", x=[0.001, 0.002, 0.01], ct_p95_ms=[1.5, 1.2, 1.0])
@@ -95,9 +110,29 @@ def test_crossings_and_deadlines_on_hand_made_curves():
 
 def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys):
     out = tmp_path / "sweep"
-    argv = ["--envs", VDP, "--agents", "nmpc", "pid", "--references", "sine_fixed", "--seeds", "0", "1",
-            "--sweep", "mu=0.5,2.0", "plant.mu=0.7,1.3", "latency=0,0.03", "dt=0.02,0.01", "--duration", "2",
-            "--workers", "1", "--out", str(out)]
+    argv = [
+        "--envs",
+        VDP,
+        "--agents",
+        "nmpc",
+        "pid",
+        "--references",
+        "sine_fixed",
+        "--seeds",
+        "0",
+        "1",
+        "--sweep",
+        "mu=0.5,2.0",
+        "plant.mu=0.7,1.3",
+        "latency=0,0.03",
+        "dt=0.02,0.01",
+        "--duration",
+        "2",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
     assert sweep_main(argv) == 0
     text = capsys.readouterr().out
     rows = list(csv.DictReader(open(out / "metrics.csv")))
@@ -144,22 +179,45 @@ def test_results_page_pipeline_in_smoke_mode(tmp_path):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    out = subprocess.run([sys.executable, str(root / "scripts" / "results.py"), "--smoke", "--workers", "2",
-                          "--runs", str(tmp_path / "runs"), "--docs", str(tmp_path / "docs")],
-                         capture_output=True, text=True, timeout=900)
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(root / "scripts" / "results.py"),
+            "--smoke",
+            "--workers",
+            "2",
+            "--runs",
+            str(tmp_path / "runs"),
+            "--docs",
+            str(tmp_path / "docs"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     page = (tmp_path / "docs" / "results.md").read_text()
     assert page.startswith("# Results (SMOKE RUN") and "## 6. RL at scale: the targets" in page
     assert "| TwoLinkArm-v0 | ppo_residual | random: better than its base (PID) |" in page
     assert "### PPO across training seeds" in page and "| VanDerPol-v0 | sine | 3 |" in page
-    for name in ("frontier.png", "TwoLinkArm-v0_plant.png", "VanDerPol-v0_dt.png", "InvertedPendulum-v0_irregular.png",
-                 "rl_learning_curves.png"):
+    for name in (
+        "frontier.png",
+        "TwoLinkArm-v0_plant.png",
+        "VanDerPol-v0_dt.png",
+        "InvertedPendulum-v0_irregular.png",
+        "rl_learning_curves.png",
+    ):
         assert (tmp_path / "docs" / "results" / name).is_file() and f"results/{name}" in page
 
 
 def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the_preview():
-    study = Study(envs=(VDP,), agents=("nmpc", "pidnmpc", "gnmpc", "pid"), references=("sine",), seeds=(0,),
-                  sweeps=(Sweep("horizon", (0.1, 0.2, 0.5, 1.0)),))
+    study = Study(
+        envs=(VDP,),
+        agents=("nmpc", "pidnmpc", "gnmpc", "pid"),
+        references=("sine",),
+        seeds=(0,),
+        sweeps=(Sweep("horizon", (0.1, 0.2, 0.5, 1.0)),),
+    )
     specs = study.specs(agents)
     by = {(s.agent, dict(s.options).get("horizon")): s for s in specs}
     assert ("pid", None) in by and not any(s.agent == "pid" and s.options for s in specs)  # no horizon: nominal only
@@ -193,8 +251,9 @@ def test_horizon_values_are_validated_with_the_valid_choices():
     short = Study(envs=(VDP,), agents=("nmpc",), references=("sine",), seeds=(0,), sweeps=(Sweep("horizon", (0.004,)),))
     with pytest.raises(ValueError, match=r"shorter than one control period \(dt = 0.01 s\)"):
         short.specs(agents)
-    none = Study(envs=(VDP,), agents=("pid", "zero"), references=("sine",), seeds=(0,),
-                 sweeps=(Sweep("horizon", (0.5,)),))
+    none = Study(
+        envs=(VDP,), agents=("pid", "zero"), references=("sine",), seeds=(0,), sweeps=(Sweep("horizon", (0.5,)),)
+    )
     with pytest.raises(ValueError, match=r"needs an agent with a prediction horizon; none of \['pid', 'zero'\]"):
         none.specs(agents)
     with pytest.raises(ValueError, match=r"agent 'pid' has no prediction horizon; the horizon applies to \['nmpc'"):
@@ -205,13 +264,31 @@ def test_horizon_values_are_validated_with_the_valid_choices():
 
 def test_horizon_sweep_runs_and_reports_tails_and_compute(tmp_path):
     out = tmp_path / "h"
-    argv = ["--envs", VDP, "--agents", "nmpc", "pid", "--references", "sine_fixed", "--seeds", "0", "1",
-            "--sweep", "horizon=0.1,0.6", "--duration", "1", "--workers", "1", "--out", str(out)]
+    argv = [
+        "--envs",
+        VDP,
+        "--agents",
+        "nmpc",
+        "pid",
+        "--references",
+        "sine_fixed",
+        "--seeds",
+        "0",
+        "1",
+        "--sweep",
+        "horizon=0.1,0.6",
+        "--duration",
+        "1",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
     assert sweep_main(argv) == 0
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert len(rows) == (2 + 2) * 2  # nominal nmpc and pid, nmpc at 0.1 s and 0.6 s (preview 60), 2 seeds
     assert {r["agent"] for r in rows} == {"nmpc", "pid", "nmpc horizon=10", "nmpc horizon=60 preview 60"}
-    curve, = json.loads((out / "sweeps.json").read_text())[VDP]["horizon"]["curves"]  # pid has no horizon
+    (curve,) = json.loads((out / "sweeps.json").read_text())[VDP]["horizon"]["curves"]  # pid has no horizon
     assert curve["agent"] == "nmpc" and curve["x"] == [0.1, 0.2, 0.6]
     assert len(curve["median"]) == 3 and len(curve["share_above_3x_median"]) == 3 and all(curve["ct_p50_ms"])
     text = (out / "sweeps.md").read_text()

@@ -38,8 +38,13 @@ def actions(env, n_steps, seed=0, scale=1.3):
 def compare_with_sync(env_id, n_envs=3, n_steps=90, mode="next_step", seed=11, **kw):
     """Step the native batch and SyncVectorEnv over single envs with the same actions: everything equal."""
     native = gym.make_vec(env_id, num_envs=n_envs, autoreset_mode=mode, **kw)
-    sync = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="sync",
-                        vector_kwargs={"autoreset_mode": AutoresetMode[mode.upper()]}, **kw)
+    sync = gym.make_vec(
+        env_id,
+        num_envs=n_envs,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode[mode.upper()]},
+        **kw,
+    )
     assert isinstance(native.unwrapped, TrackingVectorEnv)
     assert data_equivalence(native.reset(seed=seed), sync.reset(seed=seed), exact=True)
     ended = 0
@@ -53,8 +58,12 @@ def compare_with_sync(env_id, n_envs=3, n_steps=90, mode="next_step", seed=11, *
 CASES = {
     "family": {"reference": "sine"},
     "mixture": {"reference": {"step": 1.0, "random": 2.0, "irregular": 1.0}},
-    "noise_disturbance": {"reference": "random", "measurement_noise": 0.02, "input_disturbance": 0.3,
-                          "disturbance_start": 0.1},
+    "noise_disturbance": {
+        "reference": "random",
+        "measurement_noise": 0.02,
+        "input_disturbance": 0.3,
+        "disturbance_start": 0.1,
+    },
     "latency": {"reference": "step", "latency": 0.013},
     "randomize": {"reference": "irregular", "randomize": "mismatch"},
 }
@@ -119,8 +128,13 @@ def test_env_i_is_the_single_env_seeded_seed_plus_i(env_id):
 def test_disabled_autoreset_and_reset_mask():
     kw = {"duration": 0.1}
     env = gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=3, autoreset_mode="disabled", **kw)
-    ref = gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=3, vectorization_mode="sync",
-                       vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED}, **kw)
+    ref = gym.make_vec(
+        "nmpc_gym/VanDerPol-v0",
+        num_envs=3,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
+        **kw,
+    )
     assert data_equivalence(env.reset(seed=1), ref.reset(seed=1), exact=True)
     a = np.zeros((3, 1))
     for _ in range(10):
@@ -128,8 +142,9 @@ def test_disabled_autoreset_and_reset_mask():
     with pytest.raises(gym.error.ResetNeeded, match="reset_mask"):
         env.step(a)
     mask = np.array([True, False, True])
-    assert data_equivalence(env.reset(options={"reset_mask": mask}), ref.reset(options={"reset_mask": mask}),
-                            exact=True)
+    assert data_equivalence(
+        env.reset(options={"reset_mask": mask}), ref.reset(options={"reset_mask": mask}), exact=True
+    )
 
 
 def test_arm_batch_against_pinocchio():
@@ -202,13 +217,16 @@ def test_seeds_as_list_and_none():
     env.reset()  # fresh entropy: runs
 
 
-@pytest.mark.parametrize("bad, match", [
-    ({"num_envs": 0}, "num_envs"),
-    ({"autoreset_mode": "sometimes"}, "autoreset_mode must be"),
-    ({"render_mode": "human"}, "render_mode of a batch"),
-    ({"reference": "squiggle"}, "unknown reference"),  # the single env's own validation
-    ({"preview": -1}, "preview"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ({"num_envs": 0}, "num_envs"),
+        ({"autoreset_mode": "sometimes"}, "autoreset_mode must be"),
+        ({"render_mode": "human"}, "render_mode of a batch"),
+        ({"reference": "squiggle"}, "unknown reference"),  # the single env's own validation
+        ({"preview": -1}, "preview"),
+    ],
+)
 def test_bad_construction(bad, match):
     kw = {"num_envs": 2, **bad}
     with pytest.raises(ValueError, match=match):

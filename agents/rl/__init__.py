@@ -30,7 +30,29 @@ from agents.rl.training import (
     training_mixture,
 )
 
-__all__ = ["ALGOS", "DEFAULT_STEPS", "FEATURE_CLIP", "HYPERPARAMS", "MODEL_DIR", "PREVIEW_STEPS",
-           "RL_AGENTS", "UNTUNED", "FeatureTracker", "Features", "RLAgent", "RLEnvWrapper", "Residual", "Validator",
-           "agent_name", "default_model_path", "learning_curve_figure", "make_training_env", "model_stem",
-           "randomize_mismatch", "read_metadata", "train", "training_cost", "training_mixture"]
+__all__ = [
+    "ALGOS",
+    "DEFAULT_STEPS",
+    "FEATURE_CLIP",
+    "HYPERPARAMS",
+    "MODEL_DIR",
+    "PREVIEW_STEPS",
+    "RL_AGENTS",
+    "UNTUNED",
+    "FeatureTracker",
+    "Features",
+    "RLAgent",
+    "RLEnvWrapper",
+    "Residual",
+    "Validator",
+    "agent_name",
+    "default_model_path",
+    "learning_curve_figure",
+    "make_training_env",
+    "model_stem",
+    "randomize_mismatch",
+    "read_metadata",
+    "train",
+    "training_cost",
+    "training_mixture",
+]

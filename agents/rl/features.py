@@ -62,10 +62,14 @@ class Features:
         if np.any(validation.real_array("state_scale", self.state_scale) <= 0):
             raise ValueError(f"state_scale must be > 0, got {self.state_scale!r}")
         validation.real("error_scale", self.error_scale, positive=True)
-        if not self.preview_steps or self.preview_steps[0] != 0 or \
-                any(not isinstance(j, int) or j < 0 for j in self.preview_steps):
-            raise ValueError(f"preview_steps must be integers >= 0 starting with 0 (the current error), "
-                             f"got {self.preview_steps!r}")
+        if (
+            not self.preview_steps
+            or self.preview_steps[0] != 0
+            or any(not isinstance(j, int) or j < 0 for j in self.preview_steps)
+        ):
+            raise ValueError(
+                f"preview_steps must be integers >= 0 starting with 0 (the current error), got {self.preview_steps!r}"
+            )
         if self.integral_time is not None:
             validation.real("integral_time", self.integral_time, positive=True)
         validation.real("integral_clip", self.integral_clip, positive=True)
@@ -73,27 +77,46 @@ class Features:
         if self.increment is not None:
             validation.real("increment", self.increment, positive=True)
             if self.increment > 2.0:
-                raise ValueError(f"increment must be in (0, 2] (a change of the [-1, 1] action per step), got "
-                                 f"{self.increment!r}")
+                raise ValueError(
+                    f"increment must be in (0, 2] (a change of the [-1, 1] action per step), got {self.increment!r}"
+                )
             if not self.previous_action:
-                raise ValueError("increment (the policy outputs the action's change) needs previous_action=True: "
-                                 "the policy must see the action it changes")
+                raise ValueError(
+                    "increment (the policy outputs the action's change) needs previous_action=True: "
+                    "the policy must see the action it changes"
+                )
 
     @classmethod
-    def for_task(cls, task: TrackingTask, integral_time: float | None = 1.0, previous_action: bool = True,
-                 preview_steps: tuple[int, ...] = PREVIEW_STEPS, increment: float | None = None) -> Features:
+    def for_task(
+        cls,
+        task: TrackingTask,
+        integral_time: float | None = 1.0,
+        previous_action: bool = True,
+        preview_steps: tuple[int, ...] = PREVIEW_STEPS,
+        increment: float | None = None,
+    ) -> Features:
         """The default features of a task (the plant's scales, the ``preview_steps`` the task offers)."""
         steps = tuple(j for j in preview_steps if j <= task.preview)
-        return cls(tuple(task.plant.rl_state_scale), float(task.plant.rl_error_scale), steps,
-                   integral_time=integral_time, previous_action=previous_action, increment=increment)
+        return cls(
+            tuple(task.plant.rl_state_scale),
+            float(task.plant.rl_error_scale),
+            steps,
+            integral_time=integral_time,
+            previous_action=previous_action,
+            increment=increment,
+        )
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Features:
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
 
     def dim(self, task: TrackingTask) -> int:
-        return (task.nx + len(self.preview_steps) * task.ny + (task.ny if self.integral_time else 0)
-                + (task.nu if self.previous_action else 0))
+        return (
+            task.nx
+            + len(self.preview_steps) * task.ny
+            + (task.ny if self.integral_time else 0)
+            + (task.nu if self.previous_action else 0)
+        )
 
     def tracker(self, task: TrackingTask, n: int = 1) -> FeatureTracker:
         return FeatureTracker(self, task, n)
@@ -175,8 +198,12 @@ class ObsNormalization:
     @classmethod
     def of(cls, vec_normalize: Any) -> ObsNormalization:
         rms = vec_normalize.obs_rms
-        return cls(tuple(map(float, rms.mean)), tuple(map(float, rms.var)), float(vec_normalize.clip_obs),
-                   float(vec_normalize.epsilon))
+        return cls(
+            tuple(map(float, rms.mean)),
+            tuple(map(float, rms.var)),
+            float(vec_normalize.clip_obs),
+            float(vec_normalize.epsilon),
+        )
 
     @classmethod
     def from_json(cls, data: dict[str, Any] | None) -> ObsNormalization | None:

@@ -34,8 +34,9 @@ def sb3():
         import stable_baselines3
         import torch
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError('the RL agents need stable-baselines3 and torch: pip install "torch==2.13.0" '
-                          '"nmpc_gym[rl]"') from exc
+        raise ImportError(
+            'the RL agents need stable-baselines3 and torch: pip install "torch==2.13.0" "nmpc_gym[rl]"'
+        ) from exc
     return stable_baselines3, torch
 
 
@@ -82,25 +83,37 @@ class RLAgent(AgentBase):
         self.name, self.algo = name, RL_AGENTS[name]
         path = Path(model_path) if model_path is not None else default_model_path(name, env_id)
         if not path.is_file():
-            hint = (f" ({name.upper()} is untuned here: the project ships no {name} model)" if name in UNTUNED else "")
-            raise ValueError(f"no {name} model for {env_id} at {path}{hint}; train one with: "
-                             f"python scripts/train_rl.py --env {env_id} --algo {self.algo}"
-                             + (" --residual pid" if "residual" in name else "")
-                             + (" --randomize" if name.endswith("_dr") else "")
-                             + (" --out agents/models" if model_path is None else ""))
+            hint = f" ({name.upper()} is untuned here: the project ships no {name} model)" if name in UNTUNED else ""
+            raise ValueError(
+                f"no {name} model for {env_id} at {path}{hint}; train one with: "
+                f"python scripts/train_rl.py --env {env_id} --algo {self.algo}"
+                + (" --residual pid" if "residual" in name else "")
+                + (" --randomize" if name.endswith("_dr") else "")
+                + (" --out agents/models" if model_path is None else "")
+            )
         self.metadata = read_metadata(path)
         trained = self.metadata.get("agent", self.metadata.get("algo"))  # files before "agent": the algorithm
-        if self.metadata.get("env_id") != env_id or self.metadata.get("algo") != self.algo or \
-                (trained != name and model_path is None):
-            raise ValueError(f"{path} was trained as {trained} ({self.metadata.get('algo')}) on "
-                             f"{self.metadata.get('env_id')}, not as {name} on {env_id}")
+        if (
+            self.metadata.get("env_id") != env_id
+            or self.metadata.get("algo") != self.algo
+            or (trained != name and model_path is None)
+        ):
+            raise ValueError(
+                f"{path} was trained as {trained} ({self.metadata.get('algo')}) on "
+                f"{self.metadata.get('env_id')}, not as {name} on {env_id}"
+            )
         # files without "dt" were trained at the env's default period (built only for those files)
         trained_dt = self.metadata["dt"] if "dt" in self.metadata else gym.make(env_id).unwrapped.dt
         if abs(task.dt - trained_dt) > 1e-12:
-            raise ValueError(f"{path} was trained at dt = {trained_dt} s; this env runs at dt = {task.dt} s (a policy "
-                             "is tied to its period: train one for it)")
-        self._setup(Features.from_json(self.metadata["features"]), Residual.from_json(self.metadata.get("residual")),
-                    ObsNormalization.from_json(self.metadata.get("obs_normalization")))
+            raise ValueError(
+                f"{path} was trained at dt = {trained_dt} s; this env runs at dt = {task.dt} s (a policy "
+                "is tied to its period: train one for it)"
+            )
+        self._setup(
+            Features.from_json(self.metadata["features"]),
+            Residual.from_json(self.metadata.get("residual")),
+            ObsNormalization.from_json(self.metadata.get("obs_normalization")),
+        )
         self.path = path
         self._load()
 
@@ -110,8 +123,15 @@ class RLAgent(AgentBase):
         self.normalization = normalization  # None, an ObsNormalization, or a callable (a live VecNormalize's)
 
     @classmethod
-    def from_model(cls, task: TrackingTask, algo: str, model: Any, features: Features,
-                   residual: Residual | None = None, normalization: Any = None) -> RLAgent:
+    def from_model(
+        cls,
+        task: TrackingTask,
+        algo: str,
+        model: Any,
+        features: Features,
+        residual: Residual | None = None,
+        normalization: Any = None,
+    ) -> RLAgent:
         """An adapter around a live SB3 model (validation during training); not picklable."""
         agent = cls.__new__(cls)
         AgentBase.__init__(agent, task)

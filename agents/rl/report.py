@@ -49,26 +49,39 @@ def seed_statistics(scores: dict[str, np.ndarray], seed: int = 0) -> dict[str, d
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # arch: random_state is deprecated
-            point, interval = library.get_interval_estimates(clean, aggregate, reps=BOOTSTRAP_REPS,
-                                                             confidence_interval_size=CI,
-                                                             random_state=np.random.RandomState(seed))
+            point, interval = library.get_interval_estimates(
+                clean,
+                aggregate,
+                reps=BOOTSTRAP_REPS,
+                confidence_interval_size=CI,
+                random_state=np.random.RandomState(seed),
+            )
     finally:
         np.random.set_state(state)
-    return {k: {"iqm": float(point[k][0]), "iqm_lo": float(interval[k][0, 0]), "iqm_hi": float(interval[k][1, 0]),
-                "mean": float(point[k][1]), "mean_lo": float(interval[k][0, 1]), "mean_hi": float(interval[k][1, 1]),
-                "worst_seed_mean": float(np.max(clean[k].mean(axis=1))), "runs": int(clean[k].shape[0])}
-            for k in clean}
+    return {
+        k: {
+            "iqm": float(point[k][0]),
+            "iqm_lo": float(interval[k][0, 0]),
+            "iqm_hi": float(interval[k][1, 0]),
+            "mean": float(point[k][1]),
+            "mean_lo": float(interval[k][0, 1]),
+            "mean_hi": float(interval[k][1, 1]),
+            "worst_seed_mean": float(np.max(clean[k].mean(axis=1))),
+            "runs": int(clean[k].shape[0]),
+        }
+        for k in clean
+    }
 
 
-def curve_bands(metas: list[dict[str, Any]], x: str = "steps") -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                                       np.ndarray]:
+def curve_bands(metas: list[dict[str, Any]], x: str = "steps") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(x, median, min, max) of the validation score over seeds' metadata, on a common grid.
 
     ``x`` is "steps" (the validations' env steps) or "wall" (their wall-clock seconds since the training
     started); each seed's curve is interpolated (in log score) onto the grid shared by all seeds."""
     key = {"steps": "validation_timesteps", "wall": "validation_wall_s"}[x]
-    curves = [(np.asarray(m[key], float), np.log(np.asarray(m["validation_score"], float))) for m in metas
-              if m.get(key)]
+    curves = [
+        (np.asarray(m[key], float), np.log(np.asarray(m["validation_score"], float))) for m in metas if m.get(key)
+    ]
     if not curves:
         raise ValueError(f"no seed has {key!r} in its metadata")
     lo, hi = max(c[0][0] for c in curves), min(c[0][-1] for c in curves)
@@ -89,7 +102,7 @@ def learning_curves_figure(groups: dict[str, list[dict[str, Any]]], out: Path) -
     for label, metas in groups.items():
         for ax, x, scale in ((axes[0], "steps", 1e6), (axes[1], "wall", 60.0)):
             grid, med, lo, hi = curve_bands(metas, x)
-            line, = ax.plot(grid / scale, med, label=f"{label} ({len(metas)} seeds)")
+            (line,) = ax.plot(grid / scale, med, label=f"{label} ({len(metas)} seeds)")
             ax.fill_between(grid / scale, lo, hi, color=line.get_color(), alpha=0.2)
     axes[0].set_xlabel("env steps [millions]")
     axes[1].set_xlabel("wall-clock [min] (one core per training)")

@@ -31,10 +31,13 @@ def shipped_models(envs: tuple[str, ...], steps: int, runs: Path) -> list[tuple[
     out = []
     for env in envs:
         variants = [(f"{model_stem('ppo', env)}" + (f"_seed{s}" if s else ""), {"seed": s}) for s in SEEDS]
-        variants += [(model_stem("ppo_residual", env), {"seed": 0, "residual": Residual()}),
-                     (model_stem("ppo_dr", env), {"seed": 0, "randomize": randomize_mismatch(env)})]
-        out += [(stem, {"env_id": env, "name": stem, "steps": steps, "out": runs, **SHIPPED, **kw})
-                for stem, kw in variants]
+        variants += [
+            (model_stem("ppo_residual", env), {"seed": 0, "residual": Residual()}),
+            (model_stem("ppo_dr", env), {"seed": 0, "randomize": randomize_mismatch(env)}),
+        ]
+        out += [
+            (stem, {"env_id": env, "name": stem, "steps": steps, "out": runs, **SHIPPED, **kw}) for stem, kw in variants
+        ]
     return out
 
 
@@ -84,8 +87,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"FAILED {stem}: {meta.message if isinstance(meta, Lost) else meta}", file=sys.stderr)
             failed = True
         else:
-            print(f"{stem}: {meta['steps']} steps in {meta['train_wall_s']:.0f} s ({meta['steps_per_s']:.0f} "
-                  f"steps/s), validation {meta['chosen_score']:.3f} at {meta['chosen_step']}", flush=True)
+            print(
+                f"{stem}: {meta['steps']} steps in {meta['train_wall_s']:.0f} s ({meta['steps_per_s']:.0f} "
+                f"steps/s), validation {meta['chosen_score']:.3f} at {meta['chosen_step']}",
+                flush=True,
+            )
     for path in install(args.runs, [stem for stem, _ in models], args.models):
         print(f"installed {path}")
     return 1 if failed else 0

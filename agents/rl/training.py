@@ -44,21 +44,50 @@ DIVERGED_RATIO = 100.0  # the RMSE ratio a diverged validation episode counts as
 # (docs/rl_tuning_ppo.md: 10 trials of 1.5M steps; trial 9), with SHIPPED's n_envs, reward and schedule.
 # TD3 is untuned.
 HYPERPARAMS: dict[str, dict[str, Any]] = {
-    "sac": {"learning_rate": 1.8e-3, "buffer_size": 300_000, "learning_starts": 1_000, "batch_size": 256,
-            "gamma": 0.99, "tau": 0.02, "train_freq": 1, "gradient_steps": 1,
-            "policy_kwargs": {"net_arch": [128, 128]}},
-    "td3": {"learning_rate": 1e-3, "buffer_size": 200_000, "learning_starts": 1_000, "batch_size": 256,
-            "gamma": 0.98, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [64, 64]}},
-    "ppo": {"learning_rate": 3.1e-4, "n_steps": 128, "batch_size": 1024, "gamma": 0.98, "gae_lambda": 0.95,
-            "n_epochs": 10, "ent_coef": 0.0, "clip_range": 0.2,
-            "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}},
+    "sac": {
+        "learning_rate": 1.8e-3,
+        "buffer_size": 300_000,
+        "learning_starts": 1_000,
+        "batch_size": 256,
+        "gamma": 0.99,
+        "tau": 0.02,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "policy_kwargs": {"net_arch": [128, 128]},
+    },
+    "td3": {
+        "learning_rate": 1e-3,
+        "buffer_size": 200_000,
+        "learning_starts": 1_000,
+        "batch_size": 256,
+        "gamma": 0.98,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+    "ppo": {
+        "learning_rate": 3.1e-4,
+        "n_steps": 128,
+        "batch_size": 1024,
+        "gamma": 0.98,
+        "gae_lambda": 0.95,
+        "n_epochs": 10,
+        "ent_coef": 0.0,
+        "clip_range": 0.2,
+        "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0},
+    },
 }
 SAC_ENTROPY_PER_INPUT = -2.0  # SAC's target entropy is this x the number of inputs (SB3's "auto": -1 x)
 # The shipped PPO (agents/models/ppo_*.zip, ppo_residual_*, ppo_dr_*): train() keywords on top of
 # HYPERPARAMS["ppo"]; from the recorded search (docs/rl_tuning_ppo.md), checked lever by lever by the ablation
 # (docs/rl_ablation.md)
-SHIPPED: dict[str, Any] = {"reward": "rate", "n_envs": 128, "rate_weight": 10.0, "lr_schedule": "linear",
-                           "tolerance": (1.0, 0.05)}
+SHIPPED: dict[str, Any] = {
+    "reward": "rate",
+    "n_envs": 128,
+    "rate_weight": 10.0,
+    "lr_schedule": "linear",
+    "tolerance": (1.0, 0.05),
+}
 DEFAULT_STEPS = 240_000  # about 28 min per model at 140 steps/s on one core (two trainings side by side)
 
 
@@ -76,10 +105,18 @@ class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     the reference) the objective is unchanged. ``info["stage_cost"]`` keeps the env's own cost.
     """
 
-    def __init__(self, env: gym.Env, features: Features, cost_clip: float | None = None,
-                 reward: str = "env", residual: Residual | None = None, rate_weight: float = RATE_WEIGHT) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, features=features, cost_clip=cost_clip, reward=reward,
-                                                 residual=residual, rate_weight=rate_weight)
+    def __init__(
+        self,
+        env: gym.Env,
+        features: Features,
+        cost_clip: float | None = None,
+        reward: str = "env",
+        residual: Residual | None = None,
+        rate_weight: float = RATE_WEIGHT,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, features=features, cost_clip=cost_clip, reward=reward, residual=residual, rate_weight=rate_weight
+        )
         gym.Wrapper.__init__(self, env)
         if reward not in REWARDS:
             raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
@@ -112,7 +149,7 @@ class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         cost = info["stage_cost"]
         if self.reward == "rate":  # the input-rate penalty of the MPC agents instead of the input-size one
             w = self.task.input_weights
-            cost = cost - float(np.sum(w * u ** 2)) + self.rate_weight * float(np.sum(w * (u - self._u_prev) ** 2))
+            cost = cost - float(np.sum(w * u**2)) + self.rate_weight * float(np.sum(w * (u - self._u_prev) ** 2))
         self._u_prev = u
         self._obs = obs
         if self.cost_clip is not None or self.reward != "env":
@@ -129,20 +166,29 @@ def training_mixture(env_id: str) -> dict[str, float]:
     return mixture
 
 
-def make_training_env(env_id: str, reference: Any = None, cost_clip: float | None = TRAIN_COST_CLIP,
-                      features: Features | None = None, reward: str = "env", residual: Residual | None = None,
-                      rate_weight: float = RATE_WEIGHT, **env_kwargs: Any) -> RLEnvWrapper:
+def make_training_env(
+    env_id: str,
+    reference: Any = None,
+    cost_clip: float | None = TRAIN_COST_CLIP,
+    features: Features | None = None,
+    reward: str = "env",
+    residual: Residual | None = None,
+    rate_weight: float = RATE_WEIGHT,
+    **env_kwargs: Any,
+) -> RLEnvWrapper:
     """The wrapped training env (default reference: ``training_mixture(env_id)``)."""
     env = gym.make(env_id, reference=training_mixture(env_id) if reference is None else reference, **env_kwargs)
-    return RLEnvWrapper(env, features or Features.for_task(env.unwrapped.task), cost_clip, reward, residual,
-                        rate_weight)
+    return RLEnvWrapper(
+        env, features or Features.for_task(env.unwrapped.task), cost_clip, reward, residual, rate_weight
+    )
 
 
 class Validator:
     """Scores a policy on the validation episodes against PID (see the module docstring)."""
 
-    def __init__(self, env_id: str, references: tuple[str, ...] = FAMILIES,
-                 episodes: int = VALIDATION_EPISODES) -> None:
+    def __init__(
+        self, env_id: str, references: tuple[str, ...] = FAMILIES, episodes: int = VALIDATION_EPISODES
+    ) -> None:
         import agents
         from nmpc_gym.evaluation.episode import rollout
         from nmpc_gym.evaluation.metrics import episode_metrics
@@ -185,8 +231,9 @@ class _Run:
         return RLAgent.from_model(task, algo, model, self.features, self.residual, norm)
 
 
-def _validation_callback(validator: Validator, algo: str, run: _Run, eval_freq: int, best_path: Path,
-                         t0: list[float]) -> Any:
+def _validation_callback(
+    validator: Validator, algo: str, run: _Run, eval_freq: int, best_path: Path, t0: list[float]
+) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
     class ValidationCallback(BaseCallback):
@@ -225,14 +272,33 @@ def _tolerance_callback(rl_vec: Any, tolerance: tuple[float, float], steps: int)
     return ToleranceCallback()
 
 
-def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int = 0, n_envs: int = 1,
-          out: Path = Path("runs/train"), eval_freq: int = 10_000, checkpoint_freq: int = 50_000,
-          tensorboard: Path | None = None, progress_bar: bool = False, threads: int = 1,
-          hyperparameters: dict[str, Any] | None = None, randomize: dict[str, tuple[float, float]] | None = None,
-          name: str | None = None, reward: str = "env", vec_env: str = "native", residual: Residual | None = None,
-          increment: float | None = None, preview_steps: tuple[int, ...] = PREVIEW_STEPS, normalize: bool = False,
-          tolerance: tuple[float, float] | None = None, utd: float | None = None, rate_weight: float = RATE_WEIGHT,
-          lr_schedule: str = "constant") -> dict[str, Any]:
+def train(
+    env_id: str,
+    *,
+    algo: str = "sac",
+    steps: int | None = None,
+    seed: int = 0,
+    n_envs: int = 1,
+    out: Path = Path("runs/train"),
+    eval_freq: int = 10_000,
+    checkpoint_freq: int = 50_000,
+    tensorboard: Path | None = None,
+    progress_bar: bool = False,
+    threads: int = 1,
+    hyperparameters: dict[str, Any] | None = None,
+    randomize: dict[str, tuple[float, float]] | None = None,
+    name: str | None = None,
+    reward: str = "env",
+    vec_env: str = "native",
+    residual: Residual | None = None,
+    increment: float | None = None,
+    preview_steps: tuple[int, ...] = PREVIEW_STEPS,
+    normalize: bool = False,
+    tolerance: tuple[float, float] | None = None,
+    utd: float | None = None,
+    rate_weight: float = RATE_WEIGHT,
+    lr_schedule: str = "constant",
+) -> dict[str, Any]:
     """Train an SB3 agent on an nmpc_gym env (or your own plant's registered id); writes ``<name>.zip`` and
     ``.json`` into ``out``.
 
@@ -270,8 +336,13 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     if reward not in REWARDS:
         raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
     steps = DEFAULT_STEPS if steps is None else steps
-    for key, v in (("steps", steps), ("n_envs", n_envs), ("eval_freq", eval_freq),
-                   ("checkpoint_freq", checkpoint_freq), ("threads", threads)):
+    for key, v in (
+        ("steps", steps),
+        ("n_envs", n_envs),
+        ("eval_freq", eval_freq),
+        ("checkpoint_freq", checkpoint_freq),
+        ("threads", threads),
+    ):
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{key} must be an integer >= 1, got {v!r}")
     if lr_schedule not in LR_SCHEDULES:
@@ -312,13 +383,19 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     if vec_env == "native":
         from agents.rl.vec_env import make_rl_vec_env
 
-        venv = make_rl_vec_env(env_id, n_envs, features, TRAIN_COST_CLIP, reward, residual, rate_weight,
-                               reference=mixture, **env_kwargs)
+        venv = make_rl_vec_env(
+            env_id, n_envs, features, TRAIN_COST_CLIP, reward, residual, rate_weight, reference=mixture, **env_kwargs
+        )
         venv.seed(seed)
         rl_vec = venv.venv
     else:
-        venv = make_vec_env(lambda: make_training_env(env_id, features=features, reward=reward, residual=residual,
-                                                      rate_weight=rate_weight, **env_kwargs), n_envs=n_envs, seed=seed)
+        venv = make_vec_env(
+            lambda: make_training_env(
+                env_id, features=features, reward=reward, residual=residual, rate_weight=rate_weight, **env_kwargs
+            ),
+            n_envs=n_envs,
+            seed=seed,
+        )
     if normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=FEATURE_CLIP)
     hp = copy.deepcopy(HYPERPARAMS[algo])  # SB3 edits policy_kwargs in place
@@ -336,15 +413,25 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
 
         nu = venv.action_space.shape[0]
         sb3_hp["action_noise"] = NormalActionNoise(np.zeros(nu), 0.1 * np.ones(nu))
-    model = algo_class(algo)("MlpPolicy", venv, seed=seed, verbose=0, device="cpu",
-                             tensorboard_log=str(tensorboard) if tensorboard else None, **sb3_hp)
+    model = algo_class(algo)(
+        "MlpPolicy",
+        venv,
+        seed=seed,
+        verbose=0,
+        device="cpu",
+        tensorboard_log=str(tensorboard) if tensorboard else None,
+        **sb3_hp,
+    )
     validator = Validator(env_id)
     run = _Run(features, residual, venv if normalize else None)
     best_path = out / f"{stem}_best.zip"
     t0 = [time.perf_counter()]
-    callbacks = [_validation_callback(validator, algo, run, eval_freq, best_path, t0),
-                 CheckpointCallback(save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(out / f"{stem}_ckpt"),
-                                    name_prefix=stem)]
+    callbacks = [
+        _validation_callback(validator, algo, run, eval_freq, best_path, t0),
+        CheckpointCallback(
+            save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(out / f"{stem}_ckpt"), name_prefix=stem
+        ),
+    ]
     if tolerance is not None:
         callbacks.append(_tolerance_callback(rl_vec, tolerance, steps))
     t0[0] = time.perf_counter()
@@ -371,23 +458,47 @@ def train(env_id: str, *, algo: str = "sac", steps: int | None = None, seed: int
     shutil.move(str(best_path), str(path))
     from nmpc_gym.evaluation.provenance import git_commit, versions
 
-    meta = {"algo": algo, "agent": agent, "env_id": env_id, "name": stem, "steps": done,
-            "requested_steps": steps, "seed": seed, "n_envs": n_envs, "vec_env": vec_env, "threads": threads,
-            "train_cost_clip": TRAIN_COST_CLIP, "train_reward": reward,
-            "rate_weight": rate_weight if reward == "rate" else None, "lr_schedule": lr_schedule,
-            "hyperparameters": hp,
-            "features": asdict(features), "residual": asdict(residual) if residual is not None else None,
-            "obs_normalization": asdict(run.best_normalization) if run.best_normalization is not None else None,
-            "tolerance": list(tolerance) if tolerance is not None else None, "utd": utd,
-            "dt": features_task_dt(env_id), "training_references": mixture, "randomize": randomize,
-            "train_wall_s": wall, "steps_per_s": done / wall if wall > 0 else None, "interrupted": interrupted,
-            "validation": {"references": list(FAMILIES), "seeds": sorted({s for _, s in validator.cases}),
-                           "score": "geometric mean of RMSE(agent) / RMSE(PID), worst output, after 0.5 s",
-                           "pid_rmse": validator.pid_rmse},
-            "validation_timesteps": [t for t, _, _ in log], "validation_score": [s for _, s, _ in log],
-            "validation_wall_s": [w for _, _, w in log],
-            "chosen_step": best_step, "chosen_score": best_score,
-            "versions": versions(), "git": git_commit()}
+    meta = {
+        "algo": algo,
+        "agent": agent,
+        "env_id": env_id,
+        "name": stem,
+        "steps": done,
+        "requested_steps": steps,
+        "seed": seed,
+        "n_envs": n_envs,
+        "vec_env": vec_env,
+        "threads": threads,
+        "train_cost_clip": TRAIN_COST_CLIP,
+        "train_reward": reward,
+        "rate_weight": rate_weight if reward == "rate" else None,
+        "lr_schedule": lr_schedule,
+        "hyperparameters": hp,
+        "features": asdict(features),
+        "residual": asdict(residual) if residual is not None else None,
+        "obs_normalization": asdict(run.best_normalization) if run.best_normalization is not None else None,
+        "tolerance": list(tolerance) if tolerance is not None else None,
+        "utd": utd,
+        "dt": features_task_dt(env_id),
+        "training_references": mixture,
+        "randomize": randomize,
+        "train_wall_s": wall,
+        "steps_per_s": done / wall if wall > 0 else None,
+        "interrupted": interrupted,
+        "validation": {
+            "references": list(FAMILIES),
+            "seeds": sorted({s for _, s in validator.cases}),
+            "score": "geometric mean of RMSE(agent) / RMSE(PID), worst output, after 0.5 s",
+            "pid_rmse": validator.pid_rmse,
+        },
+        "validation_timesteps": [t for t, _, _ in log],
+        "validation_score": [s for _, s, _ in log],
+        "validation_wall_s": [w for _, _, w in log],
+        "chosen_step": best_step,
+        "chosen_score": best_score,
+        "versions": versions(),
+        "git": git_commit(),
+    }
     path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
     meta["model_path"] = str(path)
     return meta
@@ -415,11 +526,15 @@ def check_env_id(env_id: str) -> None:
     from nmpc_gym.envs.base import TrackingEnv
 
     if env_id not in gym.registry:
-        raise ValueError(f"unknown env {env_id!r}; valid: {list(nmpc_gym.ENV_IDS)} or an id registered with "
-                         "nmpc_gym.register_plant_env")
+        raise ValueError(
+            f"unknown env {env_id!r}; valid: {list(nmpc_gym.ENV_IDS)} or an id registered with "
+            "nmpc_gym.register_plant_env"
+        )
     if not isinstance(gym.make(env_id).unwrapped, TrackingEnv):
-        raise ValueError(f"{env_id!r} is not a nmpc_gym tracking env; valid: {list(nmpc_gym.ENV_IDS)} or an id "
-                         "registered with nmpc_gym.register_plant_env")
+        raise ValueError(
+            f"{env_id!r} is not a nmpc_gym tracking env; valid: {list(nmpc_gym.ENV_IDS)} or an id "
+            "registered with nmpc_gym.register_plant_env"
+        )
 
 
 def features_task_dt(env_id: str) -> float:
@@ -433,9 +548,11 @@ def training_cost(meta: dict[str, Any]) -> str:
     steps = meta["steps"]
     size = f"{steps / 1e6:.1f}M" if steps >= 1e6 else f"{steps / 1000:.0f}k"
     threads = meta.get("threads", 1)
-    return (f"{size} steps, {meta.get('n_envs', 1)} env{'s' if meta.get('n_envs', 1) != 1 else ''}, "
-            f"{meta['train_wall_s']:.0f} s ({steps / meta['train_wall_s'] / 1000:.1f}k steps/s), {threads} "
-            f"thread{'s' if threads != 1 else ''}")
+    return (
+        f"{size} steps, {meta.get('n_envs', 1)} env{'s' if meta.get('n_envs', 1) != 1 else ''}, "
+        f"{meta['train_wall_s']:.0f} s ({steps / meta['train_wall_s'] / 1000:.1f}k steps/s), {threads} "
+        f"thread{'s' if threads != 1 else ''}"
+    )
 
 
 def learning_curve_figure(model_paths: list[Path], out: Path) -> Path:
@@ -452,8 +569,13 @@ def learning_curve_figure(model_paths: list[Path], out: Path) -> Path:
         if "validation_score" not in meta:
             continue
         refs.update(meta["validation"]["references"])
-        line, = ax.plot(meta["validation_timesteps"], meta["validation_score"], marker="o", ms=3,
-                        label=f"{meta['name']} ({meta['train_wall_s'] / 60:.0f} min)")
+        (line,) = ax.plot(
+            meta["validation_timesteps"],
+            meta["validation_score"],
+            marker="o",
+            ms=3,
+            label=f"{meta['name']} ({meta['train_wall_s'] / 60:.0f} min)",
+        )
         ax.plot([meta["chosen_step"]], [meta["chosen_score"]], "*", ms=10, color=line.get_color())
     ax.axhline(1.0, color="k", lw=0.8, ls="--")
     ax.set_xlabel("training steps")

@@ -51,21 +51,39 @@ def trial_hyperparameters(trial: Any, nu: int, algo: str = "sac") -> dict[str, A
     lr = trial.suggest_float("learning_rate", *space["learning_rate"], log=True)
     gamma = trial.suggest_categorical("gamma", list(space["gamma"]))
     if algo == "sac":
-        return {"gamma": gamma, "learning_rate": lr,
-                "tau": trial.suggest_categorical("tau", list(space["tau"])),
-                "target_entropy": nu * trial.suggest_categorical("target_entropy_per_input",
-                                                                 list(space["target_entropy_per_input"])),
-                "policy_kwargs": {"net_arch": [width, width]}}
-    out = {"gamma": gamma, "learning_rate": lr,
-           "policy_kwargs": {"net_arch": [width, width],
-                             "log_std_init": trial.suggest_categorical("log_std_init", list(space["log_std_init"]))}}
+        return {
+            "gamma": gamma,
+            "learning_rate": lr,
+            "tau": trial.suggest_categorical("tau", list(space["tau"])),
+            "target_entropy": nu
+            * trial.suggest_categorical("target_entropy_per_input", list(space["target_entropy_per_input"])),
+            "policy_kwargs": {"net_arch": [width, width]},
+        }
+    out = {
+        "gamma": gamma,
+        "learning_rate": lr,
+        "policy_kwargs": {
+            "net_arch": [width, width],
+            "log_std_init": trial.suggest_categorical("log_std_init", list(space["log_std_init"])),
+        },
+    }
     for key in ("n_steps", "batch_size", "n_epochs", "n_envs", "lr_schedule", "rate_weight"):
         out[key] = trial.suggest_categorical(key, list(space[key]))
     return out
 
 
-def tune(env_id: str, *, storage: Path, trials: int, steps: int, seed: int = 0, sampler_seed: int = 0,
-         out: Path = Path("runs/tune"), eval_freq: int = 5_000, algo: str = "sac") -> list[dict[str, Any]]:
+def tune(
+    env_id: str,
+    *,
+    storage: Path,
+    trials: int,
+    steps: int,
+    seed: int = 0,
+    sampler_seed: int = 0,
+    out: Path = Path("runs/tune"),
+    eval_freq: int = 5_000,
+    algo: str = "sac",
+) -> list[dict[str, Any]]:
     """Run ``trials`` more trials of the study in ``storage`` (created if missing); returns report(storage).
 
     Every trial trains with ``seed``; ``sampler_seed`` seeds the TPE sampler (give each process its own).
@@ -79,9 +97,13 @@ def tune(env_id: str, *, storage: Path, trials: int, steps: int, seed: int = 0, 
     nu = gym.make(env_id).unwrapped.task.nu
     if algo not in SEARCH_SPACES:
         raise ValueError(f"no search space for {algo!r}; valid: {list(SEARCH_SPACES)}")
-    study = optuna.create_study(study_name=f"{algo}_{env_id.split('/')[-1]}", storage=f"sqlite:///{storage}",
-                                direction="minimize", load_if_exists=True,
-                                sampler=optuna.samplers.TPESampler(seed=sampler_seed, n_startup_trials=4))
+    study = optuna.create_study(
+        study_name=f"{algo}_{env_id.split('/')[-1]}",
+        storage=f"sqlite:///{storage}",
+        direction="minimize",
+        load_if_exists=True,
+        sampler=optuna.samplers.TPESampler(seed=sampler_seed, n_startup_trials=4),
+    )
 
     def objective(trial: Any) -> float:
         hp = trial_hyperparameters(trial, nu, algo)
@@ -90,8 +112,17 @@ def tune(env_id: str, *, storage: Path, trials: int, steps: int, seed: int = 0, 
             raise optuna.TrialPruned("the minibatch is larger than the rollout")  # the same as batch = rollout
         if algo == "ppo":
             kwargs["reward"] = "rate"
-        meta = train(env_id, algo=algo, steps=steps, seed=seed, out=Path(out) / f"trial{trial.number}",
-                     eval_freq=eval_freq, checkpoint_freq=steps, hyperparameters=hp, **kwargs)
+        meta = train(
+            env_id,
+            algo=algo,
+            steps=steps,
+            seed=seed,
+            out=Path(out) / f"trial{trial.number}",
+            eval_freq=eval_freq,
+            checkpoint_freq=steps,
+            hyperparameters=hp,
+            **kwargs,
+        )
         trial.set_user_attr("train_wall_s", meta["train_wall_s"])
         trial.set_user_attr("curve", list(zip(meta["validation_timesteps"], meta["validation_score"], strict=True)))
         return meta["chosen_score"]
@@ -108,8 +139,16 @@ def report(storage: Path) -> list[dict[str, Any]]:
         study = optuna.load_study(study_name=summary.study_name, storage=f"sqlite:///{storage}")
         for t in study.trials:
             if t.value is not None:
-                rows.append({"study": summary.study_name, "trial": t.number, "score": t.value, **t.params,
-                             "train_wall_s": t.user_attrs.get("train_wall_s"), "curve": t.user_attrs.get("curve")})
+                rows.append(
+                    {
+                        "study": summary.study_name,
+                        "trial": t.number,
+                        "score": t.value,
+                        **t.params,
+                        "train_wall_s": t.user_attrs.get("train_wall_s"),
+                        "curve": t.user_attrs.get("curve"),
+                    }
+                )
     return sorted(rows, key=lambda r: r["score"])
 
 
@@ -119,8 +158,12 @@ def report_markdown(rows: list[dict[str, Any]]) -> str:
     for study in sorted({r["study"] for r in rows}):
         trials = [r for r in rows if r["study"] == study]
         params = [k for k in trials[0] if k not in ("study", "trial", "score", "train_wall_s", "curve")]
-        lines = [f"### {study} ({len(trials)} trials)", "",
-                 "| trial | score | " + " | ".join(params) + " | wall [s] |", "|---" * (len(params) + 3) + "|"]
+        lines = [
+            f"### {study} ({len(trials)} trials)",
+            "",
+            "| trial | score | " + " | ".join(params) + " | wall [s] |",
+            "|---" * (len(params) + 3) + "|",
+        ]
         for r in trials:
             vals = [f"{r[k]:.2e}" if isinstance(r[k], float) and k == "learning_rate" else str(r[k]) for k in params]
             lines.append(f"| {r['trial']} | {r['score']:.3f} | " + " | ".join(vals) + f" | {r['train_wall_s']:.0f} |")
@@ -136,16 +179,24 @@ def write_page(storage: Path, algo: str, env_id: str, out: Path, command: str) -
         raise ValueError(f"no finished trial of study {study!r} in {storage}")
     best = rows[0]
     total = sum(r["train_wall_s"] or 0 for r in rows)
-    lines = [f"# {algo.upper()} hyperparameter search on {env_id.split('/')[-1]} (recorded)", "",
-             f"Generated by `{command}` from the Optuna study `{study}` in `{storage}` (TPE sampler, 4 random "
-             "start-up trials, training seed 0, one torch thread). Each trial trains on the native batch with "
-             "the input-rate reward and is scored by its best validation score (geometric mean of RMSE / PID's "
-             "RMSE on the validation episodes, seeds >= 10000; lower is better).", "",
-             f"Search space: {SEARCH_SPACES[algo]}.", "",
-             f"Budget: {len(rows)} trials, {total / 60:.0f} min of one core in all.", "",
-             report_markdown(rows).split("\n", 2)[2], "",
-             f"Best: trial {best['trial']}, score {best['score']:.3f}; its validation curve (steps: score): "
-             + ", ".join(f"{t / 1e6:.2f}M: {v:.3f}" for t, v in (best["curve"] or [])), ""]
+    lines = [
+        f"# {algo.upper()} hyperparameter search on {env_id.split('/')[-1]} (recorded)",
+        "",
+        f"Generated by `{command}` from the Optuna study `{study}` in `{storage}` (TPE sampler, 4 random "
+        "start-up trials, training seed 0, one torch thread). Each trial trains on the native batch with "
+        "the input-rate reward and is scored by its best validation score (geometric mean of RMSE / PID's "
+        "RMSE on the validation episodes, seeds >= 10000; lower is better).",
+        "",
+        f"Search space: {SEARCH_SPACES[algo]}.",
+        "",
+        f"Budget: {len(rows)} trials, {total / 60:.0f} min of one core in all.",
+        "",
+        report_markdown(rows).split("\n", 2)[2],
+        "",
+        f"Best: trial {best['trial']}, score {best['score']:.3f}; its validation curve (steps: score): "
+        + ", ".join(f"{t / 1e6:.2f}M: {v:.3f}" for t, v in (best["curve"] or [])),
+        "",
+    ]
     Path(out).write_text("\n".join(lines))
     return Path(out)
 
@@ -156,10 +207,23 @@ if __name__ == "__main__":  # python -m agents.rl.tuning ENV_ID STORAGE TRIALS S
     env_id, storage, trials, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
     algo = sys.argv[6] if len(sys.argv) > 6 else "sac"
     if trials > 0:
-        rows = tune(env_id, storage=storage, trials=trials, steps=steps,
-                    sampler_seed=int(sys.argv[5]) if len(sys.argv) > 5 else 0, algo=algo,
-                    eval_freq=int(sys.argv[7]) if len(sys.argv) > 7 else 5_000)
+        rows = tune(
+            env_id,
+            storage=storage,
+            trials=trials,
+            steps=steps,
+            sampler_seed=int(sys.argv[5]) if len(sys.argv) > 5 else 0,
+            algo=algo,
+            eval_freq=int(sys.argv[7]) if len(sys.argv) > 7 else 5_000,
+        )
         print(json.dumps(rows[:3], indent=1))
     if algo == "ppo":
-        print(write_page(storage, algo, env_id, storage.with_name(f"rl_tuning_{algo}.md"),
-                         "python -m agents.rl.tuning " + " ".join(sys.argv[1:])))
+        print(
+            write_page(
+                storage,
+                algo,
+                env_id,
+                storage.with_name(f"rl_tuning_{algo}.md"),
+                "python -m agents.rl.tuning " + " ".join(sys.argv[1:]),
+            )
+        )

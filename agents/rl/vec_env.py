@@ -31,17 +31,28 @@ def _vec_env_base() -> type:
     return VecEnv
 
 
-def make_rl_vec_env(env_id: str, n_envs: int, features: Features | None = None, cost_clip: float | None = None,
-                    reward: str = "env", residual: Residual | None = None, rate_weight: float | None = None,
-                    **env_kwargs: Any) -> Any:
+def make_rl_vec_env(
+    env_id: str,
+    n_envs: int,
+    features: Features | None = None,
+    cost_clip: float | None = None,
+    reward: str = "env",
+    residual: Residual | None = None,
+    rate_weight: float | None = None,
+    **env_kwargs: Any,
+) -> Any:
     """``RLVecEnv`` over ``gym.make_vec(env_id, n_envs)`` (same-step autoreset, as SB3 expects), in a
     ``VecMonitor`` (episode returns and lengths, as ``make_vec_env``'s ``Monitor``)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step",
-                        **env_kwargs)
-    return VecMonitor(RLVecEnv(venv.unwrapped, features or Features.for_task(venv.unwrapped.task), cost_clip,
-                               reward, residual, rate_weight))
+    venv = gym.make_vec(
+        env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step", **env_kwargs
+    )
+    return VecMonitor(
+        RLVecEnv(
+            venv.unwrapped, features or Features.for_task(venv.unwrapped.task), cost_clip, reward, residual, rate_weight
+        )
+    )
 
 
 class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
@@ -60,15 +71,24 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
     step: a reward sharp near zero error, which the clipped quadratic cost (flat there) is not.
     """
 
-    def __init__(self, venv: TrackingVectorEnv, features: Features, cost_clip: float | None = None,
-                 reward: str = "env", residual: Residual | None = None, rate_weight: float | None = None) -> None:
+    def __init__(
+        self,
+        venv: TrackingVectorEnv,
+        features: Features,
+        cost_clip: float | None = None,
+        reward: str = "env",
+        residual: Residual | None = None,
+        rate_weight: float | None = None,
+    ) -> None:
         from agents.rl.training import RATE_WEIGHT, REWARDS
 
         if not isinstance(venv, TrackingVectorEnv):
             raise ValueError(f"venv must be a nmpc_gym TrackingVectorEnv, got {type(venv).__name__}")
         if venv.autoreset_mode != gym.vector.AutoresetMode.SAME_STEP:
-            raise ValueError(f"SB3 resets done envs in the same step: make the batch with autoreset_mode='same_step', "
-                             f"got {venv.autoreset_mode.value!r}")
+            raise ValueError(
+                f"SB3 resets done envs in the same step: make the batch with autoreset_mode='same_step', "
+                f"got {venv.autoreset_mode.value!r}"
+            )
         if reward not in REWARDS:
             raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
         self.venv, self.task = venv, venv.task
@@ -76,8 +96,11 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
         self._rate_weight = RATE_WEIGHT if rate_weight is None else rate_weight
         self.tracker = features.tracker(self.task, venv.num_envs)
         n = features.dim(self.task)
-        super().__init__(venv.num_envs, gym.spaces.Box(-FEATURE_CLIP, FEATURE_CLIP, (n,), np.float32),
-                         gym.spaces.Box(-1.0, 1.0, (self.task.nu,), np.float32))
+        super().__init__(
+            venv.num_envs,
+            gym.spaces.Box(-FEATURE_CLIP, FEATURE_CLIP, (n,), np.float32),
+            gym.spaces.Box(-1.0, 1.0, (self.task.nu,), np.float32),
+        )
         self._u_prev = np.zeros((venv.num_envs, self.task.nu))
         self._actions: np.ndarray | None = None
         self._preview_shape = (self.task.preview + 1, self.task.ny)
@@ -88,14 +111,16 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
 
     def _features(self, obs: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         task = self.task
-        return self.tracker.batch_features(obs[:, task.state_slice],
-                                           obs[:, task.reference_slice].reshape(len(obs), *self._preview_shape), rows)
+        return self.tracker.batch_features(
+            obs[:, task.state_slice], obs[:, task.reference_slice].reshape(len(obs), *self._preview_shape), rows
+        )
 
     def reset(self) -> np.ndarray:
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         if any(o != self._options[0] for o in self._options):
-            raise ValueError("a native batch resets every env with the same options; got different options per env: "
-                             f"{self._options}")
+            raise ValueError(
+                f"a native batch resets every env with the same options; got different options per env: {self._options}"
+            )
         options = self._options[0] or None
         obs, _ = self.venv.reset(seed=seeds, options=options)
         self._reset_seeds()
@@ -117,12 +142,14 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
             u = a * self.task.u_max
         else:
             task = self.task
-            u = self.residual.inputs(self._obs[:, task.state_slice], self._obs[:, task.reference_slice][:, :task.ny], a)
+            u = self.residual.inputs(
+                self._obs[:, task.state_slice], self._obs[:, task.reference_slice][:, : task.ny], a
+            )
         obs, env_reward, terminated, truncated, infos = self.venv.step(u)
         cost = -env_reward  # the step's stage cost (infos hold the reset's where an env reset)
         if self.reward == "rate":  # the input-rate penalty of the MPC agents instead of the input-size one
             w = self.task.input_weights
-            cost = cost - np.sum(w * u ** 2, axis=1) + self._rate_weight * np.sum(w * (u - self._u_prev) ** 2, axis=1)
+            cost = cost - np.sum(w * u**2, axis=1) + self._rate_weight * np.sum(w * (u - self._u_prev) ** 2, axis=1)
         self._u_prev = u
         if self.cost_clip is not None or self.reward != "env":
             reward = -np.minimum(cost, self.cost_clip if self.cost_clip is not None else np.inf)
@@ -138,14 +165,16 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
             last[rows] = np.stack(infos["final_obs"][rows])
         if self.tolerance is not None:
             task = self.task
-            e = last[:, task.reference_slice][:, :task.ny] - last[:, task.state_slice][:, task.output_index]
+            e = last[:, task.reference_slice][:, : task.ny] - last[:, task.state_slice][:, task.output_index]
             reward = reward + TOLERANCE_BONUS * np.exp(-np.sum((e / (self.tolerance * self._error_scale)) ** 2, axis=1))
         if not done.any():
             return self._features(obs), reward.astype(np.float32), done, infos_out
         features = self._features(last)  # the last step of the ended episodes too (their integral, then reset)
         for i in rows:
-            infos_out[i] = {"terminal_observation": features[i].copy(),
-                            "TimeLimit.truncated": bool(truncated[i] and not terminated[i])}
+            infos_out[i] = {
+                "terminal_observation": features[i].copy(),
+                "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
+            }
         self.tracker.reset(rows)
         self._u_prev[rows] = 0.0
         if self.residual is not None:
@@ -164,12 +193,15 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
         return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        raise AttributeError(f"set_attr({attr_name!r}): the envs of a native batch share their settings; make a new "
-                             "batch with the value instead")
+        raise AttributeError(
+            f"set_attr({attr_name!r}): the envs of a native batch share their settings; make a new "
+            "batch with the value instead"
+        )
 
     def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
-        raise AttributeError(f"env_method({method_name!r}): a native batch has no per-env objects; call "
-                             "venv methods on RLVecEnv.venv")
+        raise AttributeError(
+            f"env_method({method_name!r}): a native batch has no per-env objects; call venv methods on RLVecEnv.venv"
+        )
 
     def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
         return [False] * len(self._get_indices(indices))

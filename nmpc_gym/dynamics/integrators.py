@@ -23,8 +23,19 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-KERNELS = ("rk4_inplace", "rk4", "rollout_outputs", "pid_step", "closed_loop_rollouts", "input_gain",
-           "reference_input_excess", "shooting_sensitivities", "observe_row", "batch_step", "observe_rows")
+KERNELS = (
+    "rk4_inplace",
+    "rk4",
+    "rollout_outputs",
+    "pid_step",
+    "closed_loop_rollouts",
+    "input_gain",
+    "reference_input_excess",
+    "shooting_sensitivities",
+    "observe_row",
+    "batch_step",
+    "observe_rows",
+)
 INLINED = ("rk4_inplace", "observe_row")
 
 
@@ -323,9 +334,35 @@ def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
     return Y, G
 
 
-
-def batch_step(X, U, P, h, nsub, K, n_steps, ref, out_idx, Q, R, x_limit, u_max, dist, k_dist, delay, U_hist,
-               active, Z, sigma, noisy, obs, y, cost, sat, div, trunc):
+def batch_step(
+    X,
+    U,
+    P,
+    h,
+    nsub,
+    K,
+    n_steps,
+    ref,
+    out_idx,
+    Q,
+    R,
+    x_limit,
+    u_max,
+    dist,
+    k_dist,
+    delay,
+    U_hist,
+    active,
+    Z,
+    sigma,
+    noisy,
+    obs,
+    y,
+    cost,
+    sat,
+    div,
+    trunc,
+):
     """One control period of every active env of a batch: the tracking env's step and observation, compiled.
 
     Per env i (rows of X, P, ref, U_hist, Z, obs, y; entries of K and the flags): the action ``U[i]``
@@ -419,7 +456,7 @@ def observe_row(i, X, Z, sigma, noisy, x_limit, ref, k, out_idx, obs, y):
         obs[i, j] = v
     for j in range(ny):
         y[i, j] = obs[i, out_idx[j]]
-    obs[i, nx:] = ref[i, k * ny:k * ny + obs.shape[1] - nx]
+    obs[i, nx:] = ref[i, k * ny : k * ny + obs.shape[1] - nx]
 
 
 def observe_rows(rows, X, Z, sigma, noisy, x_limit, ref, K, out_idx, obs, y):
@@ -427,6 +464,7 @@ def observe_rows(rows, X, Z, sigma, noisy, x_limit, ref, K, out_idx, obs, y):
     for i in range(X.shape[0]):
         if rows[i]:
             observe_row(i, X, Z, sigma, noisy, x_limit, ref, K[i], out_idx, obs, y)
+
 
 _CACHE: dict[Any, types.SimpleNamespace] = {}
 

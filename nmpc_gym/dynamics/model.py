@@ -32,8 +32,9 @@ class Model:
 
     def __init__(self, plant: Plant, params: PlantParams, dt: float, substeps: int = 2) -> None:
         if not isinstance(params, plant.params_type):
-            raise ValueError(f"params must be a {plant.params_type.__name__} for plant {plant.name!r}, "
-                             f"got {type(params).__name__}")
+            raise ValueError(
+                f"params must be a {plant.params_type.__name__} for plant {plant.name!r}, got {type(params).__name__}"
+            )
         self.plant = plant
         self.params = params
         self.dt, self.substeps = check_integration(dt, substeps)
@@ -68,15 +69,36 @@ class Model:
         """Outputs of constant-input rollouts, shape (len(U), nsteps, ny); ``U`` is (B, nu)."""
         return self._k.rollout_outputs(x0, U, self.p_array, self.rk4_step, self.substeps, nsteps, self.output_index)
 
-    def closed_loop_rollouts(self, x0: np.ndarray, integral0: np.ndarray, V: np.ndarray, nsteps: int,
-                             gains: tuple[np.ndarray, np.ndarray, np.ndarray], u_max: np.ndarray) -> np.ndarray:
+    def closed_loop_rollouts(
+        self,
+        x0: np.ndarray,
+        integral0: np.ndarray,
+        V: np.ndarray,
+        nsteps: int,
+        gains: tuple[np.ndarray, np.ndarray, np.ndarray],
+        u_max: np.ndarray,
+    ) -> np.ndarray:
         """Outputs (len(V), nsteps, ny) of the plant under the PID loop (gains kp, ki, kd per channel).
 
         The PID starts from ``integral0`` and tracks setpoint ``V[b]``, held, in rollout b.
         """
         kp, ki, kd = gains
-        return self._k.closed_loop_rollouts(x0, integral0, V, self.p_array, self.rk4_step, self.substeps, nsteps,
-                                            self.output_index, self.velocity_index, kp, ki, kd, self.dt, u_max)
+        return self._k.closed_loop_rollouts(
+            x0,
+            integral0,
+            V,
+            self.p_array,
+            self.rk4_step,
+            self.substeps,
+            nsteps,
+            self.output_index,
+            self.velocity_index,
+            kp,
+            ki,
+            kd,
+            self.dt,
+            u_max,
+        )
 
     def input_gain(self, x: np.ndarray) -> np.ndarray:
         """B(x) with y'' = a(x) + B(x) u, shape (ny, nu)."""
@@ -89,14 +111,17 @@ class Model:
         ``r_preview`` is (>= n + 2, ny), row 0 the current time. Meaningful for plants whose state is
         (outputs, their velocities), as all shipped plants.
         """
-        return self._k.reference_input_excess(r_preview, self.dt, self.p_array, self.output_index,
-                                              self.velocity_index, self.nx, self.nu, u_max, n)
+        return self._k.reference_input_excess(
+            r_preview, self.dt, self.p_array, self.output_index, self.velocity_index, self.nx, self.nu, u_max, n
+        )
 
-    def shooting_sensitivities(self, x0: np.ndarray, U: np.ndarray, d: np.ndarray,
-                               eps: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+    def shooting_sensitivities(
+        self, x0: np.ndarray, U: np.ndarray, d: np.ndarray, eps: float = 1e-7
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Outputs Y (N, ny) along the inputs U (N, nu) + d from x0, and G = dY/dU (N ny, N nu)."""
-        return self._k.shooting_sensitivities(x0, U, d, self.p_array, self.rk4_step, self.substeps,
-                                              self.output_index, eps)
+        return self._k.shooting_sensitivities(
+            x0, U, d, self.p_array, self.rk4_step, self.substeps, self.output_index, eps
+        )
 
     def static_input(self, y: np.ndarray) -> np.ndarray:
         """The input holding the plant at rest at output ``y`` (``plant.rest_state(y)``).
@@ -113,8 +138,10 @@ class Model:
             u = u - np.linalg.solve(self.input_gain(x), acc)
         if np.abs(self.f(x, u)[self.velocity_index]).max() <= 1e-9 * (1.0 + np.abs(u).max()):
             return u
-        raise ValueError(f"no input holds plant {self.plant.name!r} at rest at output y = {np.asarray(y).tolist()} "
-                         "(Newton's method did not converge)")
+        raise ValueError(
+            f"no input holds plant {self.plant.name!r} at rest at output y = {np.asarray(y).tolist()} "
+            "(Newton's method did not converge)"
+        )
 
     def warm_up(self) -> None:
         """Call every compiled kernel once, so that no later call compiles (or loads the disk cache)."""

@@ -22,23 +22,30 @@ def arm_urdf(params: Any) -> str:
     """A URDF (as a string) of the planar 2-link arm described by ``params`` (an ``ArmParams``)."""
 
     def link(name: str, m: float, lc: float, inertia: float) -> str:
-        return (f'  <link name="{name}"><inertial><origin xyz="{lc!r} 0 0" rpy="0 0 0"/>'
-                f'<mass value="{m!r}"/><inertia ixx="{inertia!r}" iyy="{inertia!r}" izz="{inertia!r}"'
-                ' ixy="0" ixz="0" iyz="0"/></inertial></link>\n')
+        return (
+            f'  <link name="{name}"><inertial><origin xyz="{lc!r} 0 0" rpy="0 0 0"/>'
+            f'<mass value="{m!r}"/><inertia ixx="{inertia!r}" iyy="{inertia!r}" izz="{inertia!r}"'
+            ' ixy="0" ixz="0" iyz="0"/></inertial></link>\n'
+        )
 
     def joint(name: str, parent: str, child: str, x: float, effort: float) -> str:
-        return (f'  <joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
-                f'<origin xyz="{x!r} 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>'
-                f'<limit lower="-1e6" upper="1e6" effort="{effort!r}" velocity="1e6"/></joint>\n')
+        return (
+            f'  <joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="{x!r} 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>'
+            f'<limit lower="-1e6" upper="1e6" effort="{effort!r}" velocity="1e6"/></joint>\n'
+        )
 
     p = params
-    return ('<?xml version="1.0"?>\n<robot name="two_link_vertical_arm">\n  <link name="base"/>\n'
-            + link("link1", p.m1, p.lc1, p.I1) + link("link2", p.m2, p.lc2, p.I2)
-            + '  <link name="ee"/>\n'
-            + joint("joint1", "base", "link1", 0.0, p.u_limit1)
-            + joint("joint2", "link1", "link2", p.l1, p.u_limit2)
-            + f'  <joint name="ee_fixed" type="fixed"><parent link="link2"/><child link="ee"/>'
-              f'<origin xyz="{p.l2!r} 0 0" rpy="0 0 0"/></joint>\n</robot>\n')
+    return (
+        '<?xml version="1.0"?>\n<robot name="two_link_vertical_arm">\n  <link name="base"/>\n'
+        + link("link1", p.m1, p.lc1, p.I1)
+        + link("link2", p.m2, p.lc2, p.I2)
+        + '  <link name="ee"/>\n'
+        + joint("joint1", "base", "link1", 0.0, p.u_limit1)
+        + joint("joint2", "link1", "link2", p.l1, p.u_limit2)
+        + f'  <joint name="ee_fixed" type="fixed"><parent link="link2"/><child link="ee"/>'
+        f'<origin xyz="{p.l2!r} 0 0" rpy="0 0 0"/></joint>\n</robot>\n'
+    )
 
 
 def _build(urdf: str | Path | None, params: Any) -> pin.Model:
@@ -51,8 +58,7 @@ def _build(urdf: str | Path | None, params: Any) -> pin.Model:
 
 
 def _planar_2dof(model: pin.Model, source: str) -> None:
-    ok = model.nq == 2 and model.nv == 2 and all(model.joints[i].shortname() == "JointModelRZ"
-                                                 for i in (1, 2))
+    ok = model.nq == 2 and model.nv == 2 and all(model.joints[i].shortname() == "JointModelRZ" for i in (1, 2))
     if not ok:
         kinds = [model.joints[i].shortname() for i in range(1, model.njoints)]
         raise ValueError(f"{source}: expected two revolute joints about z (JointModelRZ, nq = 2), got {kinds}")
@@ -61,8 +67,12 @@ def _planar_2dof(model: pin.Model, source: str) -> None:
         c = model.inertias[i].lever
         if abs(c[1]) > _TOL or abs(c[2]) > _TOL:
             raise ValueError(f"{source}: the centre of mass of link {i} must lie on its x axis, got {c}")
-    if (not np.allclose(M2.rotation, np.eye(3), atol=_TOL) or abs(M2.translation[1]) > _TOL
-            or abs(M2.translation[2]) > _TOL or not np.allclose(model.jointPlacements[1].rotation, np.eye(3))):
+    if (
+        not np.allclose(M2.rotation, np.eye(3), atol=_TOL)
+        or abs(M2.translation[1]) > _TOL
+        or abs(M2.translation[2]) > _TOL
+        or not np.allclose(model.jointPlacements[1].rotation, np.eye(3))
+    ):
         raise ValueError(f"{source}: joint 2 must sit on link 1's x axis with no rotation")
 
 
@@ -80,9 +90,15 @@ def inertial_from_urdf(urdf: str | Path) -> dict[str, float]:
         if fr.parentJoint == 2 and fr.type == pin.FrameType.FIXED_JOINT and abs(fr.placement.translation[0]) > _TOL:
             l2 = float(fr.placement.translation[0])
     I = model.inertias
-    values = dict(m1=float(I[1].mass), m2=float(I[2].mass), l1=float(model.jointPlacements[2].translation[0]),
-                  lc1=float(I[1].lever[0]), lc2=float(I[2].lever[0]),
-                  I1=float(I[1].inertia[2, 2]), I2=float(I[2].inertia[2, 2]))
+    values = dict(
+        m1=float(I[1].mass),
+        m2=float(I[2].mass),
+        l1=float(model.jointPlacements[2].translation[0]),
+        lc1=float(I[1].lever[0]),
+        lc2=float(I[2].lever[0]),
+        I1=float(I[1].inertia[2, 2]),
+        I2=float(I[2].inertia[2, 2]),
+    )
     values["l2"] = l2 if l2 is not None else 2.0 * values["lc2"]
     return values
 
@@ -104,11 +120,16 @@ class PinocchioArm:
         _planar_2dof(self.model, str(urdf) if urdf is not None else "generated URDF")
         if urdf is not None:
             from_file = inertial_from_urdf(urdf)
-            bad = {k: (v, getattr(params, k)) for k, v in from_file.items()
-                   if k != "l2" and not math.isclose(v, getattr(params, k), rel_tol=1e-9, abs_tol=1e-12)}
+            bad = {
+                k: (v, getattr(params, k))
+                for k, v in from_file.items()
+                if k != "l2" and not math.isclose(v, getattr(params, k), rel_tol=1e-9, abs_tol=1e-12)
+            }
             if bad:
-                raise ValueError(f"params disagree with the URDF {str(urdf)!r} on {bad} (file, params); "
-                                 "build params with nmpc_gym.plants.arm_params_from_urdf(urdf, ...)")
+                raise ValueError(
+                    f"params disagree with the URDF {str(urdf)!r} on {bad} (file, params); "
+                    "build params with nmpc_gym.plants.arm_params_from_urdf(urdf, ...)"
+                )
         self.model.gravity.linear = np.array([0.0, -params.g, 0.0])
         self.data = self.model.createData()
         self.dt, self.substeps = float(dt), int(substeps)
@@ -119,8 +140,12 @@ class PinocchioArm:
     def acceleration(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """ddq from Pinocchio's ABA with our friction torque subtracted from ``tau``."""
         p = self.params
-        fr = np.array([p.b1 * dq[0] + p.fc1 * math.tanh(dq[0] / p.coulomb_eps),
-                       p.b2 * dq[1] + p.fc2 * math.tanh(dq[1] / p.coulomb_eps)])
+        fr = np.array(
+            [
+                p.b1 * dq[0] + p.fc1 * math.tanh(dq[0] / p.coulomb_eps),
+                p.b2 * dq[1] + p.fc2 * math.tanh(dq[1] / p.coulomb_eps),
+            ]
+        )
         return pin.aba(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), tau - fr).copy()
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:

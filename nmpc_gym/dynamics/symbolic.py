@@ -23,8 +23,9 @@ def casadi() -> Any:
     try:
         import casadi as ca
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError('symbolic models and the full-NMPC agents need CasADi: pip install "nmpc_gym[nlmpc]"') \
-            from exc
+        raise ImportError(
+            'symbolic models and the full-NMPC agents need CasADi: pip install "nmpc_gym[nlmpc]"'
+        ) from exc
     return ca
 
 
@@ -40,15 +41,15 @@ class SymbolicModel:
     def __init__(self, plant: Plant) -> None:
         ca = casadi()
         if plant.symbolic is None:
-            raise ValueError(f"plant {plant.name!r} has no symbolic model (Plant.symbolic); the CasADi agents need "
-                             "one")
+            raise ValueError(f"plant {plant.name!r} has no symbolic model (Plant.symbolic); the CasADi agents need one")
         self.plant = plant
         self.nx, self.nu, self.n_params = plant.nx, plant.nu, len(plant.params_type.field_names())
         x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("p", self.n_params)
         xdot = ca.vertcat(*plant.symbolic(x, u, p))
         if xdot.shape != (self.nx, 1):
-            raise ValueError(f"plant {plant.name!r}: symbolic(x, u, p) must give {self.nx} expressions, "
-                             f"got shape {xdot.shape}")
+            raise ValueError(
+                f"plant {plant.name!r}: symbolic(x, u, p) must give {self.nx} expressions, got shape {xdot.shape}"
+            )
         self.f = ca.Function("f", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
 
     def discretise(self, dt: float, substeps: int) -> Any:

@@ -6,5 +6,15 @@ from nmpc_gym.envs.pendulum import InvertedPendulumEnv, InvertedPendulumVectorEn
 from nmpc_gym.envs.vanderpol import VanDerPolEnv, VanDerPolVectorEnv
 from nmpc_gym.envs.vector import TrackingVectorEnv
 
-__all__ = ["InvertedPendulumEnv", "InvertedPendulumVectorEnv", "TrackingEnv", "TrackingTask", "TrackingVectorEnv",
-           "TwoLinkArmEnv", "TwoLinkArmVectorEnv", "VanDerPolEnv", "VanDerPolVectorEnv", "register_plant_env"]
+__all__ = [
+    "InvertedPendulumEnv",
+    "InvertedPendulumVectorEnv",
+    "TrackingEnv",
+    "TrackingTask",
+    "TrackingVectorEnv",
+    "TwoLinkArmEnv",
+    "TwoLinkArmVectorEnv",
+    "VanDerPolEnv",
+    "VanDerPolVectorEnv",
+    "register_plant_env",
+]

@@ -72,8 +72,12 @@ class TrackingTask:
 
     def make_model(self, params: PlantParams | None = None, substeps: int | None = None) -> Model:
         """A compiled prediction model of this task (optionally with other params or sub-steps)."""
-        return Model(self.plant, self.params if params is None else params, self.dt,
-                     self.substeps if substeps is None else substeps)
+        return Model(
+            self.plant,
+            self.params if params is None else params,
+            self.dt,
+            self.substeps if substeps is None else substeps,
+        )
 
 
 class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -108,8 +112,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
     ) -> None:
         if plant is not None and self.PLANT is not None and plant is not self.PLANT:
-            raise ValueError(f"{type(self).__name__} simulates the {self.PLANT.name!r} plant; for another plant use "
-                             "TrackingEnv(plant, ...) or nmpc_gym.register_plant_env, not plant=")
+            raise ValueError(
+                f"{type(self).__name__} simulates the {self.PLANT.name!r} plant; for another plant use "
+                "TrackingEnv(plant, ...) or nmpc_gym.register_plant_env, not plant="
+            )
         plant = self.PLANT if plant is None else plant
         if not isinstance(plant, Plant):
             raise ValueError(f"plant must be a nmpc_gym.plants.Plant, got {plant!r}")
@@ -123,8 +129,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"duration must be a number of seconds >= dt = {dt}, got {duration!r}")
         n_steps = int(round(duration / dt))
         if n_steps + preview + 1 > MAX_SAMPLES:
-            raise ValueError(f"duration = {duration!r} s at dt = {dt} s is {n_steps} samples: more than the "
-                             f"{MAX_SAMPLES} this env can tabulate; shorten the episode or raise dt")
+            raise ValueError(
+                f"duration = {duration!r} s at dt = {dt} s is {n_steps} samples: more than the "
+                f"{MAX_SAMPLES} this env can tabulate; shorten the episode or raise dt"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         if dynamics not in DYNAMICS:
@@ -141,18 +149,31 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}  # real time in "human" mode
         nx, nu, ny = plant.nx, plant.nu, plant.ny
         self.initial_state_range = validation.vector(
-            "initial_state_range", plant.initial_state_range if initial_state_range is None else initial_state_range,
-            nx, nonneg=True)
+            "initial_state_range",
+            plant.initial_state_range if initial_state_range is None else initial_state_range,
+            nx,
+            nonneg=True,
+        )
         self.measurement_noise = validation.vector("measurement_noise", measurement_noise, nx, nonneg=True)
         self.input_disturbance = validation.vector("input_disturbance", input_disturbance, nu)
         self.disturbance_start = validation.real("disturbance_start", disturbance_start)
         self.latency = validation.real("latency", latency, nonneg=True)
         u_max = plant.u_max(params)
         self.task = TrackingTask(
-            plant=plant, params=params, dt=self.dt, substeps=substeps, preview=preview, u_max=u_max,
-            output_weights=np.array(plant.output_weights), input_weights=np.array(plant.input_weights),
-            operating_point=np.array(plant.references.operating_point, float), nx=nx, ny=ny, nu=nu,
-            output_index=np.array(plant.output_index, dtype=np.int64))
+            plant=plant,
+            params=params,
+            dt=self.dt,
+            substeps=substeps,
+            preview=preview,
+            u_max=u_max,
+            output_weights=np.array(plant.output_weights),
+            input_weights=np.array(plant.input_weights),
+            operating_point=np.array(plant.references.operating_point, float),
+            nx=nx,
+            ny=ny,
+            nu=nu,
+            output_index=np.array(plant.output_index, dtype=np.int64),
+        )
         self._plant = self._make_plant()
         self._plant_sub: Any = None  # built on first use by a latency
         self._x_limit = np.array(plant.state_limit, float)
@@ -211,23 +232,28 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         return BASE_REFERENCES + tuple(self._paths)
 
     @staticmethod
-    def _check_randomize(plant: Plant, params: PlantParams,
-                         randomize: Mapping[str, tuple[float, float]] | None) -> dict[str, tuple[float, float]]:
+    def _check_randomize(
+        plant: Plant, params: PlantParams, randomize: Mapping[str, tuple[float, float]] | None
+    ) -> dict[str, tuple[float, float]]:
         """{field: (low, high)} factors on the nominal params, validated (every draw must be valid params)."""
         if randomize is None:
             return {}
         if not isinstance(randomize, Mapping):
-            raise ValueError(f"randomize must map params fields to (low, high) factors, e.g. {{'m': (0.7, 1.3)}}, "
-                             f"got {randomize!r}")
+            raise ValueError(
+                f"randomize must map params fields to (low, high) factors, e.g. {{'m': (0.7, 1.3)}}, got {randomize!r}"
+            )
         fields = plant.params_type.field_names()
         out = {}
         for name, bounds in randomize.items():
             if name not in fields:
-                raise ValueError(f"randomize: unknown {plant.params_type.__name__} field {name!r}; "
-                                 f"valid: {list(fields)}")
+                raise ValueError(
+                    f"randomize: unknown {plant.params_type.__name__} field {name!r}; valid: {list(fields)}"
+                )
             if name in plant.limit_fields:
-                raise ValueError(f"randomize: {name!r} sets the action space's limits, which cannot change between "
-                                 f"episodes; randomizable: {[f for f in fields if f not in plant.limit_fields]}")
+                raise ValueError(
+                    f"randomize: {name!r} sets the action space's limits, which cannot change between "
+                    f"episodes; randomizable: {[f for f in fields if f not in plant.limit_fields]}"
+                )
             try:
                 low, high = (validation.real(f"randomize[{name!r}]", v, positive=True) for v in bounds)
             except (TypeError, ValueError):
@@ -245,18 +271,23 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             names = tuple(reference)
             bad = [n for n in names if not isinstance(n, str) or n not in self.reference_names]
             if not names or bad:
-                raise ValueError(f"a reference mixture maps names to weights; unknown names {bad}; valid: "
-                                 f"{list(self.reference_names)}")
-            weights = np.array([validation.real(f"reference weight of {n!r}", reference[n], nonneg=True)
-                                for n in names])
+                raise ValueError(
+                    f"a reference mixture maps names to weights; unknown names {bad}; valid: "
+                    f"{list(self.reference_names)}"
+                )
+            weights = np.array(
+                [validation.real(f"reference weight of {n!r}", reference[n], nonneg=True) for n in names]
+            )
             if weights.sum() <= 0:
                 raise ValueError(f"a reference mixture needs a weight > 0, got {dict(reference)}")
             self._mixture = (names, weights / weights.sum())
             return None
         if isinstance(reference, str):
             if reference not in self.reference_names:
-                raise ValueError(f"unknown reference {reference!r}; valid names: {list(self.reference_names)}, "
-                                 "a {name: weight} mixture, a callable r(t), or an array of samples")
+                raise ValueError(
+                    f"unknown reference {reference!r}; valid names: {list(self.reference_names)}, "
+                    "a {name: weight} mixture, a callable r(t), or an array of samples"
+                )
             return None
         r = build_reference(reference, self._t, self.plant.references, np.random.default_rng(0), self._paths)
         self._check_reference_limits(r)
@@ -264,8 +295,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _check_reference_limits(self, r: np.ndarray) -> None:
         if np.any(np.abs(r) > self._r_limit):
-            raise ValueError(f"the reference leaves the output limits +-{self._r_limit.tolist()} "
-                             f"(max |r| = {np.abs(r).max(axis=0).tolist()})")
+            raise ValueError(
+                f"the reference leaves the output limits +-{self._r_limit.tolist()} "
+                f"(max |r| = {np.abs(r).max(axis=0).tolist()})"
+            )
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -288,8 +321,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             self.render()
         return obs, info
 
-    def sample_episode(self, rng: np.random.Generator, options: dict[str, Any] | None = None
-                       ) -> tuple[np.ndarray, str | None, np.ndarray, PlantParams]:
+    def sample_episode(
+        self, rng: np.random.Generator, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, str | None, np.ndarray, PlantParams]:
         """What a reset draws from ``rng``, in this order: (initial state, reference name, flattened reference
         table, true params). The single env and its batch (``TrackingVectorEnv``, one generator per env) both
         call it, so a seed gives the same episode in both. Changes no state of the env."""
@@ -317,21 +351,27 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.randomize:  # the true plant, drawn last: a seed gives the same x0 and reference with or without
             factors = {k: rng.uniform(lo, hi) for k, (lo, hi) in self.randomize.items()}
             params = dataclasses.replace(
-                self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()})
+                self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()}
+            )
         return np.array(x0, dtype=np.float64), name, np.ascontiguousarray(r).reshape(-1), params
 
     def step(self, action: np.ndarray):
         if self._done:
             raise gym.error.ResetNeeded(
                 "the episode has ended (truncated after duration or terminated); call reset() before step()"
-                if self._ref.size else "call reset() before step()")
+                if self._ref.size
+                else "call reset() before step()"
+            )
         u = np.asarray(action)
         if u.dtype.kind not in validation.REAL_KINDS:
-            raise ValueError(f"action must hold real numbers (inputs {list(self.plant.input_names)}), got dtype "
-                             f"{u.dtype}: {action!r}")
+            raise ValueError(
+                f"action must hold real numbers (inputs {list(self.plant.input_names)}), got dtype "
+                f"{u.dtype}: {action!r}"
+            )
         if u.shape != self._u_shape:
-            raise ValueError(f"action must have shape {self._u_shape} (inputs {list(self.plant.input_names)}), "
-                             f"got shape {u.shape}")
+            raise ValueError(
+                f"action must have shape {self._u_shape} (inputs {list(self.plant.input_names)}), got shape {u.shape}"
+            )
         u_sat, finite, saturated = _saturate(u.astype(np.float64, copy=False), self._u_max)
         if not finite:
             raise ValueError(f"action must be finite, got {u.tolist()}")
@@ -386,12 +426,19 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             x = np.clip(x, -self._x_limit, self._x_limit)
         self._y_meas = x[self._out]
         k = self._k * self._ny
-        return np.concatenate((x, self._ref[k:k + self._n_ref]))
+        return np.concatenate((x, self._ref[k : k + self._n_ref]))
 
     def _info(self, cost: float, saturated: bool, diverged: bool) -> dict[str, Any]:
         k = self._k * self._ny
-        return {"state": self._x.copy(), "output": self._y_meas, "reference": self._ref[k:k + self._ny].copy(),
-                "time": self._k * self.dt, "stage_cost": cost, "saturated": saturated, "diverged": diverged}
+        return {
+            "state": self._x.copy(),
+            "output": self._y_meas,
+            "reference": self._ref[k : k + self._ny].copy(),
+            "time": self._k * self.dt,
+            "stage_cost": cost,
+            "saturated": saturated,
+            "diverged": diverged,
+        }
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -399,7 +446,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             return None
         canvas = Canvas(extent=self.plant.canvas_extent(self.params))
         k = min(self._k, max(len(self._ref) // self._ny - 1, 0)) * self._ny
-        r = self._ref[k:k + self._ny] if len(self._ref) else self._x[self._out]
+        r = self._ref[k : k + self._ny] if len(self._ref) else self._x[self._out]
         self.plant.draw(canvas, self._x, r, self.params)
         frame = canvas.image
         if self.render_mode == "human":
@@ -428,8 +475,12 @@ def register_plant_env(env_id: str, plant: Plant) -> None:
     from nmpc_gym.envs.vector import TrackingVectorEnv
 
     single = functools.partial(TrackingEnv, plant)
-    gym.register(id=env_id, entry_point=single, vector_entry_point=functools.partial(TrackingVectorEnv, single=single),
-                 max_episode_steps=None)
+    gym.register(
+        id=env_id,
+        entry_point=single,
+        vector_entry_point=functools.partial(TrackingVectorEnv, single=single),
+        max_episode_steps=None,
+    )
 
 
 @njit(cache=True)

@@ -82,17 +82,27 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     * v0: initial version.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"],
-                                          "render_fps": 50}
+    metadata: ClassVar[dict[str, Any]] = {
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array"],
+        "render_fps": 50,
+    }
     SINGLE: ClassVar[Callable[..., TrackingEnv]] = TrackingEnv
 
-    def __init__(self, num_envs: int, *, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
-                 single: Callable[..., TrackingEnv] | None = None, **env_kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        *,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        single: Callable[..., TrackingEnv] | None = None,
+        **env_kwargs: Any,
+    ) -> None:
         self.num_envs = validation.integer("num_envs", num_envs, minimum=1)
         mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AUTORESET_MODES.get(autoreset_mode)
         if mode is None:
-            raise ValueError(f"autoreset_mode must be an AutoresetMode or one of {list(AUTORESET_MODES)}, got "
-                             f"{autoreset_mode!r}")
+            raise ValueError(
+                f"autoreset_mode must be an AutoresetMode or one of {list(AUTORESET_MODES)}, got {autoreset_mode!r}"
+            )
         if env_kwargs.get("render_mode") not in (None, "rgb_array"):
             raise ValueError(f"render_mode of a batch must be None or 'rgb_array', got {env_kwargs['render_mode']!r}")
         dynamics = env_kwargs.pop("dynamics", None)
@@ -148,10 +158,12 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         truth = env._true_plant(env.dt, env.task.substeps)
         name = type(truth).__name__
         if dynamics == "truth" and not isinstance(truth, Model):
-            raise ValueError(f"the batched env steps compiled dynamics only; the plant of truth of {env.plant.name!r} "
-                             f"is a {name}: pass dynamics=None to step its compiled counterpart (checked to "
-                             f"{COUNTERPART_TOLERANCE:g}), or gym.make_vec(..., vectorization_mode='sync') to step "
-                             f"the {name} per env")
+            raise ValueError(
+                f"the batched env steps compiled dynamics only; the plant of truth of {env.plant.name!r} "
+                f"is a {name}: pass dynamics=None to step its compiled counterpart (checked to "
+                f"{COUNTERPART_TOLERANCE:g}), or gym.make_vec(..., vectorization_mode='sync') to step "
+                f"the {name} per env"
+            )
         model = Model(env.plant, env.params, env.dt, env.task.substeps)
         rng = np.random.default_rng(0)
         span = np.maximum(np.asarray(env.initial_state_range), 0.05 * env._x_limit)
@@ -162,10 +174,12 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             a, b = truth.step(x, u), model.step(x, u)
             worst = max(worst, float(np.max(np.abs(a - b) / (1.0 + np.abs(a)))))
         if not worst <= COUNTERPART_TOLERANCE:
-            raise ValueError(f"the batched env steps the compiled dynamics of {env.plant.name!r}, but they differ from "
-                             f"its plant of truth (a {name}) by {worst:.3g} (relative, over one period; tolerance "
-                             f"{COUNTERPART_TOLERANCE:g}): this model has no compiled counterpart. Use "
-                             "gym.make_vec(..., vectorization_mode='sync') to step it per env")
+            raise ValueError(
+                f"the batched env steps the compiled dynamics of {env.plant.name!r}, but they differ from "
+                f"its plant of truth (a {name}) by {worst:.3g} (relative, over one period; tolerance "
+                f"{COUNTERPART_TOLERANCE:g}): this model has no compiled counterpart. Use "
+                "gym.make_vec(..., vectorization_mode='sync') to step it per env"
+            )
 
     # -- Gymnasium VectorEnv API -------------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -177,8 +191,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         if mask is None:
             mask = self._all
         elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
-            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) with a True entry, got "
-                             f"{mask!r}")
+            raise ValueError(
+                f"options['reset_mask'] must be a bool array of shape ({n},) with a True entry, got {mask!r}"
+            )
         seeds = self._seeds(seed)
         if isinstance(seed, int) and not isinstance(seed, bool):
             super().reset(seed=seed)
@@ -196,14 +211,17 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         """One period of every env (see the class docstring for autoreset)."""
         self._check_open()
         if not self._all_started:
-            raise gym.error.ResetNeeded(f"envs {np.flatnonzero(~self._started)[:10].tolist()} were never reset: "
-                                        "call reset() before step()")
+            raise gym.error.ResetNeeded(
+                f"envs {np.flatnonzero(~self._started)[:10].tolist()} were never reset: call reset() before step()"
+            )
         U = self._check_actions(actions)
         mode = self.autoreset_mode
         resetting = self._needs_reset.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         if mode == AutoresetMode.DISABLED and np.count_nonzero(self._needs_reset):
-            raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._needs_reset)[:10].tolist()} have ended; with "
-                                        "autoreset_mode='disabled' reset them with reset(options={'reset_mask': mask})")
+            raise gym.error.ResetNeeded(
+                f"envs {np.flatnonzero(self._needs_reset)[:10].tolist()} have ended; with "
+                "autoreset_mode='disabled' reset them with reset(options={'reset_mask': mask})"
+            )
         any_resetting = np.count_nonzero(resetting) > 0
         self._step_rows(U, ~resetting)
         rewards = -self._cost
@@ -236,7 +254,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         for i in range(self.num_envs):
             canvas = Canvas(extent=plant.canvas_extent(self._params[i]))
             k = min(int(self._K[i]), self._ref.shape[1] // ny - 1) * ny
-            plant.draw(canvas, self._X[i], self._ref[i, k:k + ny], self._params[i])
+            plant.draw(canvas, self._X[i], self._ref[i, k : k + ny], self._params[i])
             frames.append(canvas.image)
         return tuple(frames)
 
@@ -259,8 +277,10 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             return [None] * n
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             if seed < 0:
-                raise ValueError(f"seed must be an integer >= 0 (env i gets seed + i), a list of {n} such seeds or "
-                                 f"None, got {seed!r}")
+                raise ValueError(
+                    f"seed must be an integer >= 0 (env i gets seed + i), a list of {n} such seeds or "
+                    f"None, got {seed!r}"
+                )
             return [int(seed) + i for i in range(n)]
         if isinstance(seed, (str, bytes)) or not isinstance(seed, Sequence):
             raise ValueError(f"seed must be an integer >= 0, a list of {n} seeds or None, got {seed!r}")
@@ -276,15 +296,18 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         shape = (self.num_envs, self.task.nu)
         inputs = list(self.single_env.plant.input_names)
         if U.dtype.kind not in validation.REAL_KINDS:
-            raise ValueError(f"actions must hold real numbers, shape {shape} (num_envs, inputs {inputs}), got dtype "
-                             f"{U.dtype}")
+            raise ValueError(
+                f"actions must hold real numbers, shape {shape} (num_envs, inputs {inputs}), got dtype {U.dtype}"
+            )
         if U.shape != shape:
             raise ValueError(f"actions must have shape {shape} (num_envs, inputs {inputs}), got shape {U.shape}")
         U = np.ascontiguousarray(U, dtype=np.float64)
         if np.count_nonzero(np.isfinite(U)) != U.size:
             bad = np.flatnonzero(~np.isfinite(U).all(axis=1))
-            raise ValueError(f"actions must be finite; env {int(bad[0])} got {U[bad[0]].tolist()} "
-                             f"({len(bad)} env(s) with non-finite actions: {bad[:10].tolist()})")
+            raise ValueError(
+                f"actions must be finite; env {int(bad[0])} got {U[bad[0]].tolist()} "
+                f"({len(bad)} env(s) with non-finite actions: {bad[:10].tolist()})"
+            )
         return U
 
     def _step_rows(self, U: np.ndarray, active: np.ndarray) -> None:
@@ -295,10 +318,35 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             for i in np.flatnonzero(active):
                 self._Z[i] = self._rngs[i].standard_normal(task.nx)
         self._fresh_outputs()
-        self._kernel(self._X, U, self._P, self._h, task.substeps, self._K, self.n_steps, self._ref, task.output_index,
-                     task.output_weights, task.input_weights, self._x_limit, self._u_max, self._dist, self._k_dist,
-                     self._delay, self._U_hist, active, self._Z, self._sigma, self._noisy, self._obs, self._y,
-                     self._cost, self._sat, self._div, self._trunc)
+        self._kernel(
+            self._X,
+            U,
+            self._P,
+            self._h,
+            task.substeps,
+            self._K,
+            self.n_steps,
+            self._ref,
+            task.output_index,
+            task.output_weights,
+            task.input_weights,
+            self._x_limit,
+            self._u_max,
+            self._dist,
+            self._k_dist,
+            self._delay,
+            self._U_hist,
+            active,
+            self._Z,
+            self._sigma,
+            self._noisy,
+            self._obs,
+            self._y,
+            self._cost,
+            self._sat,
+            self._div,
+            self._trunc,
+        )
 
     def _fresh_outputs(self) -> None:
         """New arrays for what the next call returns (observations, outputs, cost and flags)."""
@@ -310,8 +358,19 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
 
     def _observe(self, rows: np.ndarray) -> None:
         """(Re)build the observations of the envs of the bool mask ``rows`` from their state and last noise."""
-        self._observe_rows(rows, self._X, self._Z, self._sigma, self._noisy, self._x_limit, self._ref, self._K,
-                           self.task.output_index, self._obs, self._y)
+        self._observe_rows(
+            rows,
+            self._X,
+            self._Z,
+            self._sigma,
+            self._noisy,
+            self._x_limit,
+            self._ref,
+            self._K,
+            self.task.output_index,
+            self._obs,
+            self._y,
+        )
 
     def _reset_rows(self, rows: np.ndarray, seeds: list[int | None] | None, options: dict[str, Any] | None) -> None:
         """Start new episodes in ``rows`` (indices): the single env's reset draws, from each env's generator (the
@@ -336,9 +395,15 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     def _env_info(self, i: int, reset: bool) -> dict[str, Any]:
         """Env i's info as the single env gives it (reset or step)."""
         ny, nx = self.task.ny, self.task.nx
-        info = {"state": self._X[i].copy(), "output": self._y[i].copy(), "reference": self._obs[i, nx:nx + ny].copy(),
-                "time": int(self._K[i]) * self.dt, "stage_cost": float(self._cost[i]),
-                "saturated": bool(self._sat[i]), "diverged": bool(self._div[i])}
+        info = {
+            "state": self._X[i].copy(),
+            "output": self._y[i].copy(),
+            "reference": self._obs[i, nx : nx + ny].copy(),
+            "time": int(self._K[i]) * self.dt,
+            "stage_cost": float(self._cost[i]),
+            "saturated": bool(self._sat[i]),
+            "diverged": bool(self._div[i]),
+        }
         if reset:
             info["params"] = dataclasses.asdict(self._params[i])
             info["reference_name"] = self._names[i]
@@ -347,8 +412,15 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     def _step_infos(self) -> dict[str, Any]:
         """The per-step info arrays of every env (fresh), with their masks."""
         nx, ny = self.task.nx, self.task.ny
-        infos = {"state": self._X.copy(), "output": self._y, "reference": self._obs[:, nx:nx + ny].copy(),
-                 "time": self._K * self.dt, "stage_cost": self._cost, "saturated": self._sat, "diverged": self._div}
+        infos = {
+            "state": self._X.copy(),
+            "output": self._y,
+            "reference": self._obs[:, nx : nx + ny].copy(),
+            "time": self._K * self.dt,
+            "stage_cost": self._cost,
+            "saturated": self._sat,
+            "diverged": self._div,
+        }
         infos.update({f"_{key}": self._all.copy() for key in list(infos)})
         return infos
 

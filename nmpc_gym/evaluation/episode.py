@@ -56,8 +56,9 @@ class Episode:
         return cls(**values)
 
 
-def rollout(env: gym.Env, agent: Agent, seed: int, options: dict[str, Any] | None = None, *,
-            measured_latency: bool = False) -> Episode:
+def rollout(
+    env: gym.Env, agent: Agent, seed: int, options: dict[str, Any] | None = None, *, measured_latency: bool = False
+) -> Episode:
     """Run one episode of ``agent`` on ``env`` from ``env.reset(seed=seed)``.
 
     The agent sees only the observations; the record keeps the true states from ``info``. With
@@ -87,8 +88,17 @@ def rollout(env: gym.Env, agent: Agent, seed: int, options: dict[str, Any] | Non
         refs.append(info["reference"])
         times.append(info["time"])
     states_a = np.array(states)
-    return Episode(times=np.array(times), states=states_a, outputs=states_a[:, task.output_index],
-                   references=np.array(refs), actions=np.array(actions), rewards=np.array(rewards),
-                   compute_times=np.array(cts), fallbacks=np.array(fbs, dtype=bool),
-                   saturated=np.array(sats, dtype=bool), terminated=bool(terminated), dt=float(task.dt),
-                   u_max=np.asarray(task.u_max, float))
+    return Episode(
+        times=np.array(times),
+        states=states_a,
+        outputs=states_a[:, task.output_index],
+        references=np.array(refs),
+        actions=np.array(actions),
+        rewards=np.array(rewards),
+        compute_times=np.array(cts),
+        fallbacks=np.array(fbs, dtype=bool),
+        saturated=np.array(sats, dtype=bool),
+        terminated=bool(terminated),
+        dt=float(task.dt),
+        u_max=np.asarray(task.u_max, float),
+    )

@@ -131,8 +131,12 @@ class RayExecutor:
                 key = refs.pop(ref)
                 try:
                     yield key, ray.get(ref)
-                except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
-                        ray.exceptions.OutOfMemoryError, ray.exceptions.TaskCancelledError) as exc:
+                except (
+                    ray.exceptions.WorkerCrashedError,
+                    ray.exceptions.NodeDiedError,
+                    ray.exceptions.OutOfMemoryError,
+                    ray.exceptions.TaskCancelledError,
+                ) as exc:
                     yield key, Lost(f"Ray worker lost twice: {type(exc).__name__}: {str(exc)[:300]}")
 
 

@@ -97,8 +97,12 @@ def compute_stats(ct: np.ndarray, dt: float) -> dict[str, float]:
     ct = np.asarray(ct, float)
     if ct.size == 0:
         return {"ct_p50_ms": np.nan, "ct_p95_ms": np.nan, "ct_max_ms": np.nan, "deadline_misses": 0}
-    return {"ct_p50_ms": float(np.median(ct) * 1e3), "ct_p95_ms": float(np.percentile(ct, 95) * 1e3),
-            "ct_max_ms": float(ct.max() * 1e3), "deadline_misses": int(np.sum(ct > dt))}
+    return {
+        "ct_p50_ms": float(np.median(ct) * 1e3),
+        "ct_p95_ms": float(np.percentile(ct, 95) * 1e3),
+        "ct_max_ms": float(ct.max() * 1e3),
+        "deadline_misses": int(np.sum(ct > dt)),
+    }
 
 
 def iqm(values: np.ndarray) -> float:
@@ -154,8 +158,9 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = 
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", DegenerateDataWarning)  # ties (a median): the percentile interval below
         for method in ("BCa", "percentile"):  # BCa can be undefined for tiny samples
-            ci = bootstrap((a,), func, confidence_level=confidence, method=method,
-                           rng=np.random.default_rng(0)).confidence_interval
+            ci = bootstrap(
+                (a,), func, confidence_level=confidence, method=method, rng=np.random.default_rng(0)
+            ).confidence_interval
             if np.isfinite(ci.low) and np.isfinite(ci.high):
                 return est, float(ci.low), float(ci.high)
     return est, float(a.min()), float(a.max())
@@ -164,8 +169,9 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = 
 OFFSET_WINDOW = 1.0  # [s] the steady offset of a step is the mean error over the episode's last second
 
 
-def steady_offset(y: np.ndarray, r: np.ndarray, t: np.ndarray, size: np.ndarray,
-                  window: float = OFFSET_WINDOW) -> np.ndarray:
+def steady_offset(
+    y: np.ndarray, r: np.ndarray, t: np.ndarray, size: np.ndarray, window: float = OFFSET_WINDOW
+) -> np.ndarray:
     """|mean(y - r)| over the last ``window`` seconds in % of the step size (NaN for a zero step)."""
     last = np.asarray(t) >= np.asarray(t)[-1] - window + 1e-12
     err = np.abs(np.mean((_2d(y) - _2d(r))[last], axis=0))
@@ -174,8 +180,18 @@ def steady_offset(y: np.ndarray, r: np.ndarray, t: np.ndarray, size: np.ndarray,
         return np.where(size > 1e-12, 100.0 * err / np.where(size > 1e-12, size, 1.0), np.nan)
 
 
-PER_OUTPUT = ("rmse", "nrmse", "iae", "ise", "itae", "max_error", "overshoot_pct", "rise_time", "settling_time",
-              "steady_offset_pct")
+PER_OUTPUT = (
+    "rmse",
+    "nrmse",
+    "iae",
+    "ise",
+    "itae",
+    "max_error",
+    "overshoot_pct",
+    "rise_time",
+    "settling_time",
+    "steady_offset_pct",
+)
 PER_INPUT = ("effort", "total_variation", "saturation")
 
 
@@ -193,8 +209,13 @@ def episode_metrics(ep: Any, step: bool, transient: float = TRANSIENT_TIME) -> d
     nan = np.full(n, np.nan)
     if e.size:
         vals: dict[str, np.ndarray] = {
-            "rmse": rmse(e), "nrmse": normalized_rmse(e, r[keep]), "iae": iae(e, ep.dt), "ise": ise(e, ep.dt),
-            "itae": itae(e, t[keep], ep.dt), "max_error": max_abs(e)}
+            "rmse": rmse(e),
+            "nrmse": normalized_rmse(e, r[keep]),
+            "iae": iae(e, ep.dt),
+            "ise": ise(e, ep.dt),
+            "itae": itae(e, t[keep], ep.dt),
+            "max_error": max_abs(e),
+        }
     else:  # the episode ended within the transient
         vals = {k: nan for k in ("rmse", "nrmse", "iae", "ise", "itae", "max_error")}
     sr = {"overshoot_pct": nan, "rise_time": nan, "settling_time": nan, "steady_offset_pct": nan}
@@ -207,8 +228,13 @@ def episode_metrics(ep: Any, step: bool, transient: float = TRANSIENT_TIME) -> d
     vals.update(sr)
     u = _2d(ep.actions) if len(ep.actions) else np.zeros((0, len(ep.u_max)))
     u_applied = np.clip(u, -ep.u_max, ep.u_max)
-    vals.update({"effort": control_effort(u_applied, ep.dt), "total_variation": total_variation(u_applied),
-                 "saturation": saturation_fraction(u_applied, ep.u_max)})
+    vals.update(
+        {
+            "effort": control_effort(u_applied, ep.dt),
+            "total_variation": total_variation(u_applied),
+            "saturation": saturation_fraction(u_applied, ep.u_max),
+        }
+    )
     out: dict[str, float] = {}
     for key, arr in vals.items():
         for i, v in enumerate(np.atleast_1d(arr)):

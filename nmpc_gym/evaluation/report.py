@@ -16,13 +16,25 @@ from nmpc_gym.evaluation.runner import episode_key, spec_from_json
 from nmpc_gym.references import STEPS
 
 # (column, header, format) of the summary tables
-TRACKING = (("nrmse_worst", "nRMSE (worst output)", "{:.3f}"), ("rmse_worst", "RMSE (worst)", "{:.4f}"),
-            ("max_error_0", "max abs error y0", "{:.3f}"), ("effort_0", "effort u0", "{:.3g}"))
-STEP = (("rmse_worst", "RMSE (worst)", "{:.4f}"), ("overshoot_pct_0", "overshoot y0 %", "{:.1f}"),
-        ("settling_time_0", "2% settling y0 [s]", "{:.2f}"), ("rise_time_0", "rise y0 [s]", "{:.3f}"),
-        ("steady_offset_pct_0", "offset y0 % (last 1 s)", "{:.2f}"))
-COMPUTE = (("ct_p50_ms", "p50 [ms]", "{:.4f}"), ("ct_p95_ms", "p95 [ms]", "{:.4f}"),
-           ("ct_max_ms", "max [ms]", "{:.3f}"), ("deadline_misses", "deadline misses", "{:.1f}"))
+TRACKING = (
+    ("nrmse_worst", "nRMSE (worst output)", "{:.3f}"),
+    ("rmse_worst", "RMSE (worst)", "{:.4f}"),
+    ("max_error_0", "max abs error y0", "{:.3f}"),
+    ("effort_0", "effort u0", "{:.3g}"),
+)
+STEP = (
+    ("rmse_worst", "RMSE (worst)", "{:.4f}"),
+    ("overshoot_pct_0", "overshoot y0 %", "{:.1f}"),
+    ("settling_time_0", "2% settling y0 [s]", "{:.2f}"),
+    ("rise_time_0", "rise y0 [s]", "{:.3f}"),
+    ("steady_offset_pct_0", "offset y0 % (last 1 s)", "{:.2f}"),
+)
+COMPUTE = (
+    ("ct_p50_ms", "p50 [ms]", "{:.4f}"),
+    ("ct_p95_ms", "p95 [ms]", "{:.4f}"),
+    ("ct_max_ms", "max [ms]", "{:.3f}"),
+    ("deadline_misses", "deadline misses", "{:.1f}"),
+)
 
 
 def quality_column(reference: str) -> str:
@@ -75,8 +87,9 @@ def tail_cells(values: list[float], fmt: str) -> list[str]:
 TAIL_HEADERS = ("median [95 % CI]", "IQM [95 % CI]", f"> {TAIL_FACTOR:g}x median")
 
 
-def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str], str] | None = None,
-                     figures: list[str] | None = None) -> str:
+def summary_markdown(
+    rows: list[dict[str, str]], training: dict[tuple[str, str], str] | None = None, figures: list[str] | None = None
+) -> str:
     """Mean [95 % CI] over seeds per agent x env x reference, compute cost per agent x env.
 
     ``training`` adds a "training cost" column to the compute table: {(agent, env): text}. ``figures``
@@ -88,24 +101,38 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
     envs = list(dict.fromkeys(r["env"] for r in rows))
     refs = list(dict.fromkeys(r["reference"] for r in rows))
     agents = list(dict.fromkeys(r["agent"] for r in rows))
-    lines = ["# Evaluation summary", "",
-             "Mean over seeds [95 % bootstrap confidence interval of the mean]. For the first metric of each "
-             "table (nRMSE; RMSE on steps) also the median and the interquartile mean (IQM, the mean of the "
-             "middle half: scipy.stats.trim_mean(x, 0.25)) with their 95 % bootstrap intervals, and the "
-             f"episodes above {TAIL_FACTOR:g}x the group's median (k of n): a mean far above the median and IQM "
-             "is set by a few episodes. nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
-             "where r is constant then); tracking metrics use the true outputs.", ""]
+    lines = [
+        "# Evaluation summary",
+        "",
+        "Mean over seeds [95 % bootstrap confidence interval of the mean]. For the first metric of each "
+        "table (nRMSE; RMSE on steps) also the median and the interquartile mean (IQM, the mean of the "
+        "middle half: scipy.stats.trim_mean(x, 0.25)) with their 95 % bootstrap intervals, and the "
+        f"episodes above {TAIL_FACTOR:g}x the group's median (k of n): a mean far above the median and IQM "
+        "is set by a few episodes. nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
+        "where r is constant then); tracking metrics use the true outputs.",
+        "",
+    ]
     if figures:
         frontier = [f for f in figures if f.endswith("frontier.png")]
-        lines += ["## Quality against compute", "", *[f"![quality-compute frontier]({f})" for f in frontier], "",
-                  "Figures: " + ", ".join(f"[{Path(f).stem}]({f})" for f in figures if f not in frontier), ""]
+        lines += [
+            "## Quality against compute",
+            "",
+            *[f"![quality-compute frontier]({f})" for f in frontier],
+            "",
+            "Figures: " + ", ".join(f"[{Path(f).stem}]({f})" for f in figures if f not in frontier),
+            "",
+        ]
     for env in envs:
         lines += [f"## {env}", ""]
         for ref in refs:
             cols = STEP if ref in STEPS else TRACKING  # quality_column(ref) is cols[0][0]
             headers = [cols[0][1], *TAIL_HEADERS, *(c[1] for c in cols[1:])]
-            lines += [f"### {ref}", "", "| agent | " + " | ".join(headers) + " | failed/diverged |",
-                      "|---" * (len(headers) + 2) + "|"]
+            lines += [
+                f"### {ref}",
+                "",
+                "| agent | " + " | ".join(headers) + " | failed/diverged |",
+                "|---" * (len(headers) + 2) + "|",
+            ]
             for agent in agents:
                 g = groups.get((env, ref, agent), [])
                 if not g:
@@ -117,9 +144,12 @@ def summary_markdown(rows: list[dict[str, str]], training: dict[tuple[str, str],
                 lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
             lines.append("")
     training = training or {}
-    lines += ["## Compute time per control step (act), all references and seeds", "",
-              "| agent | env | " + " | ".join(c[1] for c in COMPUTE) + " | training cost |",
-              "|---" * (len(COMPUTE) + 3) + "|"]
+    lines += [
+        "## Compute time per control step (act), all references and seeds",
+        "",
+        "| agent | env | " + " | ".join(c[1] for c in COMPUTE) + " | training cost |",
+        "|---" * (len(COMPUTE) + 3) + "|",
+    ]
     for agent in agents:
         for env in envs:
             g = [r for ref in refs for r in groups.get((env, ref, agent), []) if r["failed"] != "True"]
@@ -136,8 +166,10 @@ def signal_names(env_id: str, ny: int, nu: int) -> tuple[list[str], list[str]]:
         plant = gym.make(env_id).unwrapped.plant
     except (gym.error.Error, AttributeError):
         return [f"y{i}" for i in range(ny)], [f"u{j}" for j in range(nu)]
-    return ([f"{n} [{u}]" for n, u in zip(plant.output_names, plant.output_units, strict=True)],
-            [f"{n} [{u}]" for n, u in zip(plant.input_names, plant.input_units, strict=True)])
+    return (
+        [f"{n} [{u}]" for n, u in zip(plant.output_names, plant.output_units, strict=True)],
+        [f"{n} [{u}]" for n, u in zip(plant.input_names, plant.input_units, strict=True)],
+    )
 
 
 def load_episode(episodes: Path, row: dict[str, str]) -> Episode:
@@ -271,8 +303,11 @@ def frontier_figure(rows: list[dict[str, str]], episodes: Path, path: Path) -> P
         ax.set_title(env.split("/")[-1], fontsize=9)
         ax.grid(alpha=0.3, which="both")
     axes[0][0].legend(fontsize=7, loc="best")
-    fig.suptitle("Tracking quality against compute: geometric mean over references of the mean over seeds, bars the "
-                 "range over references; lower left is better, right of dt misses the control period", fontsize=9)
+    fig.suptitle(
+        "Tracking quality against compute: geometric mean over references of the mean over seeds, bars the "
+        "range over references; lower left is better, right of dt misses the control period",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

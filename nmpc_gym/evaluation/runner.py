@@ -31,14 +31,29 @@ from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.references import STEPS
 
 ID_COLUMNS = ("agent", "env", "reference", "seed", "spec", "failed", "error")
-SCALAR_COLUMNS = ("nrmse_worst", "rmse_worst", "return", "steps", "fallbacks", "diverged", "ct_p50_ms", "ct_p95_ms",
-                  "ct_max_ms", "deadline_misses")
+SCALAR_COLUMNS = (
+    "nrmse_worst",
+    "rmse_worst",
+    "return",
+    "steps",
+    "fallbacks",
+    "diverged",
+    "ct_p50_ms",
+    "ct_p95_ms",
+    "ct_max_ms",
+    "deadline_misses",
+)
 
 
 def columns(ny: int, nu: int) -> tuple[str, ...]:
     """metrics.csv columns for plants with up to ny outputs and nu inputs (per-signal metrics suffixed _i)."""
-    return (ID_COLUMNS + tuple(f"{m}_{i}" for m in PER_OUTPUT for i in range(ny))
-            + tuple(f"{m}_{i}" for m in PER_INPUT for i in range(nu)) + SCALAR_COLUMNS)
+    return (
+        ID_COLUMNS
+        + tuple(f"{m}_{i}" for m in PER_OUTPUT for i in range(ny))
+        + tuple(f"{m}_{i}" for m in PER_INPUT for i in range(nu))
+        + SCALAR_COLUMNS
+    )
+
 
 AgentFactory = Callable[..., Any]  # (name, env, model_params=..., **options) -> Agent
 
@@ -172,8 +187,10 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
         raise ValueError(f"agent specs must have distinct names, got {[a.name for a in config.agents]}")
     keys = [episode_key("e", "r", 0, a) for a in config.agents]
     if len(set(keys)) != len(keys):
-        raise ValueError(f"agent names {[a.name for a in config.agents]} collide in the episode file names "
-                         "(characters other than letters, digits, '-', '_' and '.' become '_'); rename a label")
+        raise ValueError(
+            f"agent names {[a.name for a in config.agents]} collide in the episode file names "
+            "(characters other than letters, digits, '-', '_' and '.' become '_'); rename a label"
+        )
     for env_id in config.envs:
         env = make_env(env_id, "step", NOMINAL, config)
         valid = list(env.unwrapped.reference_names)
@@ -199,8 +216,9 @@ def parse_latency(text: str) -> tuple[str, float]:
     except ValueError:
         T = -1.0
     if text != "0" and not text.startswith("fixed:") or not T >= 0 or T == float("inf"):
-        raise ValueError(f"latency must be '0', 'fixed:T' with T >= 0 seconds (e.g. 'fixed:0.003') or 'measured', "
-                         f"got {text!r}")
+        raise ValueError(
+            f"latency must be '0', 'fixed:T' with T >= 0 seconds (e.g. 'fixed:0.003') or 'measured', got {text!r}"
+        )
     return "fixed", T
 
 
@@ -209,21 +227,29 @@ def spec_latency(spec: AgentSpec, config: EvalConfig) -> tuple[str, float]:
 
 
 def make_env(env_id: str, reference: str, spec: AgentSpec, config: EvalConfig) -> gym.Env:
-    kwargs: dict[str, Any] = {"reference": reference, "input_disturbance": spec.input_disturbance,
-                              "measurement_noise": spec.measurement_noise, "latency": spec_latency(spec, config)[1]}
+    kwargs: dict[str, Any] = {
+        "reference": reference,
+        "input_disturbance": spec.input_disturbance,
+        "measurement_noise": spec.measurement_noise,
+        "latency": spec_latency(spec, config)[1],
+    }
     if config.duration is not None:
         kwargs["duration"] = config.duration
     if spec.plant_factors:  # the true plant changes, the task (what agents build models from) stays nominal
         plant = tracking_env(env_id).plant
-        kwargs["randomize"] = {plant.mismatch_field if name is None else name: (float(f), float(f))
-                               for name, f in spec.plant_factors}
+        kwargs["randomize"] = {
+            plant.mismatch_field if name is None else name: (float(f), float(f)) for name, f in spec.plant_factors
+        }
     if spec.dt is not None:  # preview constant in seconds, integration sub-steps no longer than the env's
         nominal = tracking_env(env_id)
         dt = float(spec.dt)
         if not np.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt must be a number > 0 (seconds), got {spec.dt!r}")
-        kwargs.update(dt=dt, preview=max(1, round(nominal.task.preview * nominal.dt / dt)),
-                      substeps=max(1, int(np.ceil(nominal.task.substeps * dt / nominal.dt - 1e-9))))
+        kwargs.update(
+            dt=dt,
+            preview=max(1, round(nominal.task.preview * nominal.dt / dt)),
+            substeps=max(1, int(np.ceil(nominal.task.substeps * dt / nominal.dt - 1e-9))),
+        )
     if spec.preview is not None:
         kwargs["preview"] = int(spec.preview)
     return gym.make(env_id, **kwargs)
@@ -240,12 +266,20 @@ def model_params(env: gym.Env, spec: AgentSpec) -> Any:
 
 def _row(job: tuple[str, str, int, AgentSpec]) -> dict[str, Any]:
     env_id, reference, seed, spec = job
-    return {"agent": spec.name, "env": env_id, "reference": reference, "seed": seed,
-            "spec": json.dumps(spec_dict(spec), default=list), "failed": False, "error": ""}
+    return {
+        "agent": spec.name,
+        "env": env_id,
+        "reference": reference,
+        "seed": seed,
+        "spec": json.dumps(spec_dict(spec), default=list),
+        "failed": False,
+        "error": "",
+    }
 
 
-def run_job(job: tuple[str, str, int, AgentSpec], config: EvalConfig,
-            agent_factory: AgentFactory) -> tuple[dict[str, Any], Episode | None]:
+def run_job(
+    job: tuple[str, str, int, AgentSpec], config: EvalConfig, agent_factory: AgentFactory
+) -> tuple[dict[str, Any], Episode | None]:
     """One episode -> (metrics row, Episode); an exception gives a failed row and no Episode."""
     env_id, reference, seed, spec = job
     row = _row(job)
@@ -299,16 +333,23 @@ class RunDirectory:
             probe.unlink()
         except OSError as exc:
             raise RunDirectoryError(f"cannot write to the output directory {str(path)!r}: {exc}") from None
-        existing = [p.name for p in path.iterdir() if p.name not in ("episodes", "study.toml")] + \
-            [p.name for p in rd.episodes.iterdir()]  # a sweep writes its study file first
+        existing = [p.name for p in path.iterdir() if p.name not in ("episodes", "study.toml")] + [
+            p.name for p in rd.episodes.iterdir()
+        ]  # a sweep writes its study file first
         if not meta_path.exists():
             if existing:
-                raise RunDirectoryError(f"{str(path)!r} is not empty but has no run.json: it is not a run directory "
-                                        "of this tool (or a corrupted one); choose another --out")
-            meta = {"config": config.to_json(), "versions": versions(), "git": git_commit(),
-                    # with the measured latency the applied inputs depend on this machine's act() times
-                    "bit_reproducible": all(spec_latency(s, config)[0] != "measured" for s in config.agents),
-                    "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+                raise RunDirectoryError(
+                    f"{str(path)!r} is not empty but has no run.json: it is not a run directory "
+                    "of this tool (or a corrupted one); choose another --out"
+                )
+            meta = {
+                "config": config.to_json(),
+                "versions": versions(),
+                "git": git_commit(),
+                # with the measured latency the applied inputs depend on this machine's act() times
+                "bit_reproducible": all(spec_latency(s, config)[0] != "measured" for s in config.agents),
+                "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            }
             meta_path.write_text(json.dumps(meta, indent=2))
             with open(rd.csv_path, "w", newline="") as fh:
                 csv.writer(fh).writerow(rd.columns)
@@ -317,13 +358,17 @@ class RunDirectory:
             meta = json.loads(meta_path.read_text())
             stored = meta["config"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise RunDirectoryError(f"{meta_path} is corrupted ({exc}); nothing was changed; choose another --out") \
-                from None
+            raise RunDirectoryError(
+                f"{meta_path} is corrupted ({exc}); nothing was changed; choose another --out"
+            ) from None
         if stored != config.to_json():
-            diff = sorted(k for k in stored.keys() | config.to_json().keys()
-                          if stored.get(k) != config.to_json().get(k))
-            raise RunDirectoryError(f"{str(path)!r} holds a run with another configuration (differs in {diff}); "
-                                    "rerun the same command to resume it, or choose another --out")
+            diff = sorted(
+                k for k in stored.keys() | config.to_json().keys() if stored.get(k) != config.to_json().get(k)
+            )
+            raise RunDirectoryError(
+                f"{str(path)!r} holds a run with another configuration (differs in {diff}); "
+                "rerun the same command to resume it, or choose another --out"
+            )
         rd._read_rows()
         return rd
 
@@ -333,12 +378,16 @@ class RunDirectory:
         except OSError as exc:
             raise RunDirectoryError(f"{self.csv_path} is missing or unreadable ({exc}); nothing was changed") from None
         if text and not text.endswith("\n"):
-            raise RunDirectoryError(f"{self.csv_path} ends in a partial line (an interrupted write?); "
-                                    "remove that last line to resume; nothing was changed")
+            raise RunDirectoryError(
+                f"{self.csv_path} ends in a partial line (an interrupted write?); "
+                "remove that last line to resume; nothing was changed"
+            )
         reader = csv.DictReader(text.splitlines())
         if tuple(reader.fieldnames or ()) != self.columns:
-            raise RunDirectoryError(f"{self.csv_path} has unexpected columns; it was written by another version or "
-                                    "edited; nothing was changed")
+            raise RunDirectoryError(
+                f"{self.csv_path} has unexpected columns; it was written by another version or "
+                "edited; nothing was changed"
+            )
         failed = 0
         for n, row in enumerate(reader, start=2):
             if None in row or any(row[c] is None for c in self.columns):
@@ -348,8 +397,9 @@ class RunDirectory:
                 failed += 1
                 continue
             if not (self.episodes / f"{key}.npz").is_file():
-                raise RunDirectoryError(f"{self.csv_path} line {n} refers to a missing episode file {key}.npz; "
-                                        "nothing was changed")
+                raise RunDirectoryError(
+                    f"{self.csv_path} line {n} refers to a missing episode file {key}.npz; nothing was changed"
+                )
             self.done[key] = row
         if failed:  # forget failed episodes so that they run again
             tmp = self.csv_path.with_name("metrics.csv.tmp")
@@ -387,9 +437,16 @@ def spec_from_json(text: str) -> AgentSpec:
     return AgentSpec(**d)
 
 
-def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, workers: int = 1,
-             executor: Any = None, progress: Callable[[dict[str, Any]], None] | None = None,
-             validated: bool = False) -> list[dict[str, str]]:
+def evaluate(
+    config: EvalConfig,
+    out: Path,
+    agent_factory: AgentFactory,
+    *,
+    workers: int = 1,
+    executor: Any = None,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+    validated: bool = False,
+) -> list[dict[str, str]]:
     """Run every episode of ``config`` not yet in ``out``; returns all rows of the run.
 
     Failed episodes of an earlier run in ``out`` are retried.
@@ -426,8 +483,9 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
             try:
                 ep = Episode.load(orphan)
             except Exception as exc:
-                raise RunDirectoryError(f"episode file {orphan} is corrupted ({exc}); move it away to resume; "
-                                        "nothing was changed") from None
+                raise RunDirectoryError(
+                    f"episode file {orphan} is corrupted ({exc}); move it away to resume; nothing was changed"
+                ) from None
             row = _row(job)
             row.update(episode_metrics(ep, step=job[1] in STEPS))
             rd.write(key, row, None)
@@ -450,13 +508,21 @@ def evaluate(config: EvalConfig, out: Path, agent_factory: AgentFactory, *, work
     return list(rd.done.values()) + list(rd.failed.values())
 
 
-def specs(names: Iterable[str], model_based: Callable[[str], bool], mismatches: Sequence[float] = (1.0,),
-          input_disturbance: float = 0.0, measurement_noise: float = 0.0) -> tuple[AgentSpec, ...]:
+def specs(
+    names: Iterable[str],
+    model_based: Callable[[str], bool],
+    mismatches: Sequence[float] = (1.0,),
+    input_disturbance: float = 0.0,
+    measurement_noise: float = 0.0,
+) -> tuple[AgentSpec, ...]:
     """Agent specs for names x mismatch factors; mismatch applies to the agents ``model_based(name)`` says
     have a prediction model (e.g. ``agents.is_model_based``)."""
     out = []
     for name in names:
         for m in mismatches if model_based(name) else (1.0,):
-            out.append(AgentSpec(name, mismatch=float(m), input_disturbance=input_disturbance,
-                                 measurement_noise=measurement_noise))
+            out.append(
+                AgentSpec(
+                    name, mismatch=float(m), input_disturbance=input_disturbance, measurement_noise=measurement_noise
+                )
+            )
     return tuple(out)

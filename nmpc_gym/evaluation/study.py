@@ -55,9 +55,15 @@ from nmpc_gym.evaluation.runner import ID_COLUMNS, AgentSpec, EvalConfig, parse_
 
 VARIABLES = ("mismatch", "plant", "dt", "horizon", "noise", "disturbance", "latency")
 FACTOR_VARIABLES = ("mismatch", "plant")
-UNITS = {"mismatch": "model factor", "plant": "true-plant factor", "dt": "control period [s]",
-         "horizon": "prediction horizon [s]",
-         "noise": "measurement noise std", "disturbance": "input disturbance", "latency": "latency [s]"}
+UNITS = {
+    "mismatch": "model factor",
+    "plant": "true-plant factor",
+    "dt": "control period [s]",
+    "horizon": "prediction horizon [s]",
+    "noise": "measurement noise std",
+    "disturbance": "input disturbance",
+    "latency": "latency [s]",
+}
 NOMINAL = {"mismatch": 1.0, "plant": 1.0, "noise": 0.0, "disturbance": 0.0}  # dt: the env's; latency: the study's;
 # horizon: each agent's own default (``AgentCatalog.default_horizon``)
 POSITIVE_VARIABLES = (*FACTOR_VARIABLES, "dt", "horizon")
@@ -86,8 +92,9 @@ def parse_values(variable: str, values: Any) -> tuple[float, ...]:
             if len(parts) != 3 or n < 2 or not (math.isfinite(lo) and math.isfinite(hi)):
                 raise ValueError
         except (ValueError, IndexError):
-            raise ValueError(f"sweep values must be a list of numbers or 'lo:hi:n' with n >= 2, got {values!r}") \
-                from None
+            raise ValueError(
+                f"sweep values must be a list of numbers or 'lo:hi:n' with n >= 2, got {values!r}"
+            ) from None
         if variable in FACTOR_VARIABLES:
             if lo <= 0 or hi <= 0:
                 raise ValueError(f"{variable} factors must be > 0, got {values!r}")
@@ -138,8 +145,10 @@ class Sweep:
         variable, _, fld = key.partition(".")
         if variable not in VARIABLES:  # a bare field name: model mismatch of that field
             if "." in key or not key.isidentifier():
-                raise ValueError(f"unknown sweep variable {key!r}; valid: {list(VARIABLES)}, "
-                                 "or a params field name for a model mismatch (e.g. m2=0.5:2:5)")
+                raise ValueError(
+                    f"unknown sweep variable {key!r}; valid: {list(VARIABLES)}, "
+                    "or a params field name for a model mismatch (e.g. m2=0.5:2:5)"
+                )
             variable, fld = "mismatch", key
         parsed: Any = values if values.count(":") == 2 else _floats(values)
         return cls(variable, parsed, fld or None)
@@ -169,8 +178,11 @@ class Study:
         kinds = {"envs": str, "agents": str, "references": str, "seeds": int, "sweeps": Sweep}
         for name, kind in kinds.items():
             value = getattr(self, name)
-            if not isinstance(value, (list, tuple)) or not value or \
-                    any(not isinstance(v, kind) or isinstance(v, bool) for v in value):
+            if (
+                not isinstance(value, (list, tuple))
+                or not value
+                or any(not isinstance(v, kind) or isinstance(v, bool) for v in value)
+            ):
                 raise ValueError(f"a study's {name} must be a non-empty list of {kind.__name__}, got {value!r}")
             object.__setattr__(self, name, tuple(value))
         if not isinstance(self.metric, str) or not isinstance(self.latency, str):
@@ -187,8 +199,9 @@ class Study:
         out = [AgentSpec(a) for a in self.agents]
         for sw in self.sweeps:
             if sw.variable == "horizon" and not any(catalog.default_horizon(a) is not None for a in self.agents):
-                raise ValueError(f"a horizon sweep needs an agent with a prediction horizon; none of "
-                                 f"{list(self.agents)} has one")
+                raise ValueError(
+                    f"a horizon sweep needs an agent with a prediction horizon; none of {list(self.agents)} has one"
+                )
             for agent in self.agents:
                 for v in sw.values:
                     spec = self._spec(sw, agent, v, catalog)
@@ -242,8 +255,14 @@ class Study:
 
     def config(self, catalog: AgentCatalog) -> EvalConfig:
         """The evaluation matrix; raises ValueError if ``metric`` is not a numeric metrics.csv column."""
-        config = EvalConfig(envs=self.envs, references=self.references, seeds=self.seeds,
-                            agents=self.specs(catalog), duration=self.duration, latency=self.latency)
+        config = EvalConfig(
+            envs=self.envs,
+            references=self.references,
+            seeds=self.seeds,
+            agents=self.specs(catalog),
+            duration=self.duration,
+            latency=self.latency,
+        )
         numeric = [c for c in config.columns() if c not in ID_COLUMNS + ("diverged",)]
         if self.metric not in numeric:
             raise ValueError(f"unknown metric {self.metric!r}; valid: metrics.csv columns {numeric}")
@@ -295,8 +314,9 @@ class Study:
                 return "[" + ", ".join(val(x) for x in v) + "]"
             return json.dumps(v)  # strings, ints and floats are valid TOML in JSON form
 
-        lines = [f"{k} = {val(getattr(self, k))}" for k in ("envs", "agents", "references", "seeds", "metric",
-                                                             "latency")]
+        lines = [
+            f"{k} = {val(getattr(self, k))}" for k in ("envs", "agents", "references", "seeds", "metric", "latency")
+        ]
         if self.duration is not None:
             lines.append(f"duration = {val(self.duration)}")
         for sw in self.sweeps:
@@ -345,27 +365,40 @@ def coordinate(spec: AgentSpec, sw: Sweep, nominal_value: float, dt: float | Non
         if dt is None or set(opts) != {"horizon"} or dataclasses.replace(spec, options=(), preview=None) != nominal:
             return None
         return round(opts["horizon"] * dt, 9)
-    if sw.variable == "mismatch" and spec.mismatch_field == sw.field and spec.mismatch != 1.0 and \
-            dataclasses.replace(spec, mismatch=1.0, mismatch_field=None) == nominal:
+    if (
+        sw.variable == "mismatch"
+        and spec.mismatch_field == sw.field
+        and spec.mismatch != 1.0
+        and dataclasses.replace(spec, mismatch=1.0, mismatch_field=None) == nominal
+    ):
         return spec.mismatch
-    if sw.variable == "plant" and len(spec.plant_factors) == 1 and spec.plant_factors[0][0] == sw.field and \
-            dataclasses.replace(spec, plant_factors=()) == nominal:
+    if (
+        sw.variable == "plant"
+        and len(spec.plant_factors) == 1
+        and spec.plant_factors[0][0] == sw.field
+        and dataclasses.replace(spec, plant_factors=()) == nominal
+    ):
         return float(spec.plant_factors[0][1])
     if sw.variable == "dt" and spec.dt is not None and dataclasses.replace(spec, dt=None, options=()) == nominal:
         return spec.dt
-    if sw.variable == "noise" and spec.measurement_noise and \
-            dataclasses.replace(spec, measurement_noise=0.0) == nominal:
+    if (
+        sw.variable == "noise"
+        and spec.measurement_noise
+        and dataclasses.replace(spec, measurement_noise=0.0) == nominal
+    ):
         return spec.measurement_noise
-    if sw.variable == "disturbance" and spec.input_disturbance and \
-            dataclasses.replace(spec, input_disturbance=0.0) == nominal:
+    if (
+        sw.variable == "disturbance"
+        and spec.input_disturbance
+        and dataclasses.replace(spec, input_disturbance=0.0) == nominal
+    ):
         return spec.input_disturbance
     if sw.variable == "latency" and spec.latency and dataclasses.replace(spec, latency=None) == nominal:
         return float(spec.latency.split(":", 1)[1])
     return None
 
 
-def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
-           catalog: AgentCatalog) -> list[Curve]:
+def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str, catalog: AgentCatalog) -> list[Curve]:
     """Mean and 95 % bootstrap CI of the study's metric over references x seeds at each point, per agent.
 
     Agents without a model are flat on the mismatch axis (their nominal value); agents without a prediction
@@ -376,8 +409,11 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
     nominal_value = study.nominal(sw.variable)
     horizon = sw.variable == "horizon"
     dt0 = study.nominal_dt() if horizon else None
-    names = [a for a in study.agents if not (sw.variable == "dt" and catalog.is_learned(a))
-             and not (horizon and catalog.default_horizon(a) is None)]
+    names = [
+        a
+        for a in study.agents
+        if not (sw.variable == "dt" and catalog.is_learned(a)) and not (horizon and catalog.default_horizon(a) is None)
+    ]
     points: dict[str, dict[float, list[dict[str, str]]]] = {a: {} for a in names}
     for r in rows:
         if r["env"] != env_id or r["failed"] == "True" or r["reference"] not in study.references:
@@ -456,8 +492,9 @@ def _fmt(v: float) -> str:
     return "n/a" if not math.isfinite(v) else (f"{v:.3g}" if abs(v) < 1e4 else f"{v:.2e}")
 
 
-def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalog: AgentCatalog,
-                 figures: bool = True) -> tuple[str, dict]:
+def sweep_report(
+    run: Path, study: Study, rows: Sequence[dict[str, str]], catalog: AgentCatalog, figures: bool = True
+) -> tuple[str, dict]:
     """``sweeps.md`` text and the numbers behind it ({env: {sweep: [curve dicts], crossings, deadlines}}).
 
     Per env and swept variable: a table of mean [95 % CI] of the metric per agent and point, the
@@ -466,10 +503,14 @@ def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalo
     ``sweeps/<env>_<variable>.png`` (metric vs variable, one line and CI band per agent).
     """
     run = Path(run)
-    lines = [f"# Sweeps: {study.metric}", "",
-             f"Mean over {len(study.references)} reference(s) ({', '.join(study.references)}) x {len(study.seeds)} "
-             "seed(s) [95 % bootstrap CI]; one variable at a time, the others nominal. Flat agents (no model) "
-             "were run at the nominal point only. Lower is better.", ""]
+    lines = [
+        f"# Sweeps: {study.metric}",
+        "",
+        f"Mean over {len(study.references)} reference(s) ({', '.join(study.references)}) x {len(study.seeds)} "
+        "seed(s) [95 % bootstrap CI]; one variable at a time, the others nominal. Flat agents (no model) "
+        "were run at the nominal point only. Lower is better.",
+        "",
+    ]
     data: dict[str, Any] = {}
     for env_id in study.envs:
         env_name = env_id.split("/")[-1]
@@ -479,8 +520,12 @@ def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalo
             cs = curves(rows, study, sw, env_id, catalog)
             label = f"{sw.variable}" + (f" ({sw.field})" if sw.field else "")
             xs = sorted({x for c in cs for x in c.x})
-            lines += [f"### {label}: {UNITS[sw.variable]}", "",
-                      "| agent | " + " | ".join(_fmt(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+            lines += [
+                f"### {label}: {UNITS[sw.variable]}",
+                "",
+                "| agent | " + " | ".join(_fmt(x) for x in xs) + " |",
+                "|---" * (len(xs) + 1) + "|",
+            ]
             for c in cs:
                 cells = []
                 for x in xs:
@@ -492,9 +537,14 @@ def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalo
                         cell = "—"
                     cells.append(cell)
                 lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
-            lines += ["", "Tails at each point: median [95 % CI] / IQM [95 % CI] / max / share of episodes above "
-                      "3x the point's median:", "",
-                      "| agent | " + " | ".join(_fmt(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+            lines += [
+                "",
+                "Tails at each point: median [95 % CI] / IQM [95 % CI] / max / share of episodes above "
+                "3x the point's median:",
+                "",
+                "| agent | " + " | ".join(_fmt(x) for x in xs) + " |",
+                "|---" * (len(xs) + 1) + "|",
+            ]
             for c in cs:
                 cells = []
                 for x in xs:
@@ -502,26 +552,39 @@ def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalo
                         cells.append("—")
                         continue
                     i = c.x.index(x)
-                    cells.append(f"{_fmt(c.median[i])} [{_fmt(c.median_lo[i])}, {_fmt(c.median_hi[i])}] / "
-                                 f"{_fmt(c.iqm[i])} [{_fmt(c.iqm_lo[i])}, {_fmt(c.iqm_hi[i])}] / {_fmt(c.max[i])} / "
-                                 f"{_pct(c.share_above_3x_median[i])}")
+                    cells.append(
+                        f"{_fmt(c.median[i])} [{_fmt(c.median_lo[i])}, {_fmt(c.median_hi[i])}] / "
+                        f"{_fmt(c.iqm[i])} [{_fmt(c.iqm_lo[i])}, {_fmt(c.iqm_hi[i])}] / {_fmt(c.max[i])} / "
+                        f"{_pct(c.share_above_3x_median[i])}"
+                    )
                 lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
             if sw.variable == "horizon":
-                lines += ["", "act() p50 [ms] (median over episodes) at each horizon:", "",
-                          "| agent | " + " | ".join(_fmt(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+                lines += [
+                    "",
+                    "act() p50 [ms] (median over episodes) at each horizon:",
+                    "",
+                    "| agent | " + " | ".join(_fmt(x) for x in xs) + " |",
+                    "|---" * (len(xs) + 1) + "|",
+                ]
                 for c in cs:
                     cells = [f"{c.ct_p50_ms[c.x.index(x)]:.4f}" if x in c.x else "—" for x in xs]
                     lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
-            cross = [(x, text) for i, a in enumerate(cs) for b in cs[i + 1:]
-                     for x, text in crossings(a, b, sw.variable in FACTOR_VARIABLES)]
+            cross = [
+                (x, text)
+                for i, a in enumerate(cs)
+                for b in cs[i + 1 :]
+                for x, text in crossings(a, b, sw.variable in FACTOR_VARIABLES)
+            ]
             lines += [""]
             if cross:
                 lines += ["Break-even points (linear interpolation between sweep points):", ""]
                 lines += [f"- {text} at {label} ≈ {_fmt(x)}" for x, text in sorted(cross)]
             else:
                 lines += ["No curves cross within the swept range."]
-            entry: dict[str, Any] = {"curves": [dataclasses.asdict(c) for c in cs],
-                                     "crossings": [{"x": x, "event": t} for x, t in cross]}
+            entry: dict[str, Any] = {
+                "curves": [dataclasses.asdict(c) for c in cs],
+                "crossings": [{"x": x, "event": t} for x, t in cross],
+            }
             if sw.variable == "dt":
                 lines += ["", "| agent | p95 act() [ms] per dt | fits down to dt | misses at dt |", "|---|---|---|---|"]
                 entry["deadlines"] = {}
@@ -529,8 +592,9 @@ def sweep_report(run: Path, study: Study, rows: Sequence[dict[str, str]], catalo
                     fit, miss = deadline_points(c)
                     entry["deadlines"][c.agent] = {"fits_down_to": fit, "misses_at": miss}
                     per = ", ".join(f"{_fmt(x * 1e3)} ms: {ct:.3f}" for x, ct in zip(c.x, c.ct_p95_ms, strict=True))
-                    lines.append(f"| {c.agent} | {per} | {_fmt(fit) if fit else 'none'} | "
-                                 f"{_fmt(miss) if miss else 'none'} |")
+                    lines.append(
+                        f"| {c.agent} | {per} | {_fmt(fit) if fit else 'none'} | {_fmt(miss) if miss else 'none'} |"
+                    )
             lines.append("")
             data[env_id][sw.name] = entry
             if figures:
@@ -555,7 +619,7 @@ def _sweep_figure(path: Path, cs: list[Curve], sw: Sweep, label: str, metric: st
             ax.axhline(c.mean[0], ls="--", lw=1.2, label=f"{c.agent} (no model: nominal)", color=None)
             continue
         x = [c.x[i] for i in finite]
-        line, = ax.plot(x, [c.mean[i] for i in finite], marker="o", ms=4, label=c.agent)
+        (line,) = ax.plot(x, [c.mean[i] for i in finite], marker="o", ms=4, label=c.agent)
         ax.fill_between(x, [c.lo[i] for i in finite], [c.hi[i] for i in finite], color=line.get_color(), alpha=0.15)
     if sw.variable in (*FACTOR_VARIABLES, "dt", "horizon"):
         ax.set_xscale("log")

@@ -8,5 +8,17 @@ from nmpc_gym.plants.vanderpol import VANDERPOL, VanDerPolParams
 
 PLANTS = (PENDULUM, VANDERPOL, ARM)
 
-__all__ = ["ARM", "PENDULUM", "PLANTS", "VANDERPOL", "ArmParams", "PendulumParams", "Plant", "PlantParams",
-           "VanDerPolParams", "arm_params_from_urdf", "forward_kinematics", "inverse_kinematics"]
+__all__ = [
+    "ARM",
+    "PENDULUM",
+    "PLANTS",
+    "VANDERPOL",
+    "ArmParams",
+    "PendulumParams",
+    "Plant",
+    "PlantParams",
+    "VanDerPolParams",
+    "arm_params_from_urdf",
+    "forward_kinematics",
+    "inverse_kinematics",
+]

@@ -44,8 +44,9 @@ class PlantParams:
         cls = type(self).__name__
         names = {f.name for f in dataclasses.fields(self)}
         for f in dataclasses.fields(self):
-            value = validation.real(f"{cls}.{f.name}", getattr(self, f.name), positive=f.name in self.POSITIVE,
-                                    nonneg=f.name in self.NONNEG)
+            value = validation.real(
+                f"{cls}.{f.name}", getattr(self, f.name), positive=f.name in self.POSITIVE, nonneg=f.name in self.NONNEG
+            )
             object.__setattr__(self, f.name, value)  # np.float32(1) -> 1.0: one type for the kernels
         unknown = (set(self.POSITIVE) | set(self.NONNEG)) - names
         if unknown:
@@ -146,20 +147,31 @@ class Plant:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.params_type, type) and issubclass(self.params_type, PlantParams)):
-            raise ValueError(f"plant {self.name!r}: params_type must be a PlantParams subclass, "
-                             f"got {self.params_type!r}")
+            raise ValueError(
+                f"plant {self.name!r}: params_type must be a PlantParams subclass, got {self.params_type!r}"
+            )
         if getattr(self.deriv, "py_func", None) is None:
             raise ValueError(f"plant {self.name!r}: deriv must be a numba.njit function, got {self.deriv!r}")
         nx, nu, ny = len(self.state_names), len(self.input_names), len(self.output_index)
-        sizes = {"state_units": nx, "input_units": nu, "velocity_index": ny, "limit_fields": nu,
-                 "nominal_state": nx, "initial_state_range": nx, "state_limit": nx, "output_weights": ny,
-                 "input_weights": nu, "rl_state_scale": nx}
+        sizes = {
+            "state_units": nx,
+            "input_units": nu,
+            "velocity_index": ny,
+            "limit_fields": nu,
+            "nominal_state": nx,
+            "initial_state_range": nx,
+            "state_limit": nx,
+            "output_weights": ny,
+            "input_weights": nu,
+            "rl_state_scale": nx,
+        }
         for attr, n in sizes.items():
             if len(getattr(self, attr)) != n:
                 raise ValueError(f"plant {self.name!r}: {attr} needs {n} entries, got {getattr(self, attr)!r}")
         if ny != nu:
-            raise ValueError(f"plant {self.name!r}: the DMC agents pair outputs and inputs, got {ny} outputs "
-                             f"and {nu} inputs")
+            raise ValueError(
+                f"plant {self.name!r}: the DMC agents pair outputs and inputs, got {ny} outputs and {nu} inputs"
+            )
         for attr in ("output_index", "velocity_index"):
             if any(not 0 <= i < nx for i in getattr(self, attr)):
                 raise ValueError(f"plant {self.name!r}: {attr} {getattr(self, attr)} must index the {nx} states")
@@ -168,23 +180,42 @@ class Plant:
             names = getattr(self, attr)
             for f in (names,) if isinstance(names, str) else names:
                 if f not in fields:
-                    raise ValueError(f"plant {self.name!r}: {attr} names {f!r}, not a field of "
-                                     f"{self.params_type.__name__} {list(fields)}")
+                    raise ValueError(
+                        f"plant {self.name!r}: {attr} names {f!r}, not a field of "
+                        f"{self.params_type.__name__} {list(fields)}"
+                    )
         if len(self.pid_gains) != 3 or any(len(g) != nu for g in self.pid_gains):
             raise ValueError(f"plant {self.name!r}: pid_gains must be (kp, ki, kd) with {nu} values each")
-        for attr, positive, nonneg in (("nominal_state", False, False), ("initial_state_range", False, True),
-                                       ("state_limit", True, False), ("output_weights", False, True),
-                                       ("input_weights", False, True), ("rl_state_scale", True, False)):
-            object.__setattr__(self, attr, tuple(validation.vector(
-                f"plant {self.name!r} {attr}", getattr(self, attr), len(getattr(self, attr)), positive=positive,
-                nonneg=nonneg)))
+        for attr, positive, nonneg in (
+            ("nominal_state", False, False),
+            ("initial_state_range", False, True),
+            ("state_limit", True, False),
+            ("output_weights", False, True),
+            ("input_weights", False, True),
+            ("rl_state_scale", True, False),
+        ):
+            object.__setattr__(
+                self,
+                attr,
+                tuple(
+                    validation.vector(
+                        f"plant {self.name!r} {attr}",
+                        getattr(self, attr),
+                        len(getattr(self, attr)),
+                        positive=positive,
+                        nonneg=nonneg,
+                    )
+                ),
+            )
         validation.real(f"plant {self.name!r} rl_error_scale", self.rl_error_scale, positive=True)
         for g in self.pid_gains:
             validation.vector(f"plant {self.name!r} pid_gains", g, nu, nonneg=True)
         ref = self.references
         if any(len(v) != ny for v in (ref.operating_point, ref.amplitude, ref.start, ref.step_size)):
-            raise ValueError(f"plant {self.name!r}: references need {ny} values per output in operating_point, "
-                             "amplitude, start and step_size")
+            raise ValueError(
+                f"plant {self.name!r}: references need {ny} values per output in operating_point, "
+                "amplitude, start and step_size"
+            )
         validation.integer(f"plant {self.name!r} substeps", self.substeps, minimum=1)
 
     def __reduce__(self) -> Any:
@@ -194,9 +225,11 @@ class Plant:
         for name, value in vars(module).items() if module is not None else ():
             if value is self:
                 return _plant_by_name, (module.__name__, name)
-        raise pickle.PicklingError(f"plant {self.name!r} is not a module-level name of "
-                                   f"{self.deriv.py_func.__module__}; define it at module level next to its deriv "
-                                   "to pickle it (process pools, Ray)")
+        raise pickle.PicklingError(
+            f"plant {self.name!r} is not a module-level name of "
+            f"{self.deriv.py_func.__module__}; define it at module level next to its deriv "
+            "to pickle it (process pools, Ray)"
+        )
 
     # -- sizes and names --------------------------------------------------------------------------
     @property
@@ -231,8 +264,9 @@ class Plant:
 
     def model(self, params: PlantParams | None = None, dt: float = 0.01, substeps: int | None = None) -> Model:
         """A compiled prediction model of this plant (nominal params and sub-steps by default)."""
-        return Model(self, self.params_type() if params is None else params, dt,
-                     self.substeps if substeps is None else substeps)
+        return Model(
+            self, self.params_type() if params is None else params, dt, self.substeps if substeps is None else substeps
+        )
 
     def plant_of_truth(self, params: PlantParams, dt: float, substeps: int) -> Any:
         """What an env integrates: ``true_dynamics`` if given, else the compiled model."""
@@ -252,6 +286,7 @@ class Plant:
         """``params`` with one field (default ``mismatch_field``) multiplied by ``factor``."""
         name = self.mismatch_field if field_name is None else field_name
         if name not in self.params_type.field_names():
-            raise ValueError(f"unknown {self.params_type.__name__} field {name!r}; valid: "
-                             f"{list(self.params_type.field_names())}")
+            raise ValueError(
+                f"unknown {self.params_type.__name__} field {name!r}; valid: {list(self.params_type.field_names())}"
+            )
         return dataclasses.replace(params, **{name: factor * getattr(params, name)})
