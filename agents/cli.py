@@ -11,7 +11,9 @@ from pathlib import Path
 import nmpc_gym
 from agents import AGENT_NAMES, is_model_based, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
-from nmpc_gym.evaluation.runner import EvalConfig, RunDirectoryError, evaluate, specs
+from nmpc_gym.evaluation.spec import EvalConfig
+from nmpc_gym.evaluation.runner import evaluate, variants
+from nmpc_gym.evaluation.run_directory import RunDirectoryError
 
 DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "gnmpc", "rti", "sac", "ppo")
 DEFAULT_REFERENCES = ("step", "sine", "irregular")
@@ -166,7 +168,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
         envs=tuple(args.envs),
         references=tuple(args.references),
         seeds=tuple(args.seeds),
-        agents=specs(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
+        agents=variants(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
         duration=args.duration,
         latency=args.latency,
     )
@@ -241,7 +243,7 @@ def sweep_main(argv: list[str] | None = None) -> int:
     import json
 
     import agents
-    from nmpc_gym.evaluation.study import sweep_report
+    from nmpc_gym.evaluation.study_report import sweep_report
 
     args = sweep_parser().parse_args(argv)
     try:

@@ -35,7 +35,8 @@ from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
 from nmpc_gym.evaluation.metrics import bootstrap_ci, episode_metrics, share_above  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
 from nmpc_gym.evaluation.report import load_episode, number, read_rows  # noqa: E402
-from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
+from nmpc_gym.evaluation.spec import EvalConfig, Variant  # noqa: E402
+from nmpc_gym.evaluation.runner import evaluate  # noqa: E402
 
 STUDIES = ("horizons", "horizons_rti", "horizons_nlmpc")
 U_LIMIT = 10.0  # Van der Pol's input limit
@@ -56,7 +57,7 @@ def error_column(reference: str) -> str:
     return "rmse_worst" if reference == "step" else "nrmse_worst"
 
 
-def horizon_of(spec: AgentSpec) -> float | None:
+def horizon_of(spec: Variant) -> float | None:
     """The spec's prediction horizon [s] (its option, or the agent's default); None for other sweeps."""
     opts = dict(spec.options)
     if set(opts) - {"horizon", "disturbance_gain"}:
@@ -69,7 +70,7 @@ def collect(rows: list[dict[str, str]]) -> dict[tuple[str, str, float, str], lis
     """{(env, agent, horizon [s], family): rows} of the study's episodes (failed ones included)."""
     out: dict[tuple[str, str, float, str], list[dict[str, str]]] = defaultdict(list)
     for r in rows:
-        spec = spec_from_json(r["spec"])
+        spec = Variant.from_json(r["spec"])
         if dict(spec.options).get("disturbance_gain") is not None:
             continue
         h = horizon_of(spec)
@@ -128,7 +129,7 @@ def holds(stats: dict[str, dict[str, float]]) -> bool:
 
 def run_ablation(run: Path, workers: int) -> list[dict[str, str]]:
     """Van der Pol sine and irregular at the default horizons, with and without the disturbance estimate."""
-    specs = tuple(AgentSpec(a, options=(("disturbance_gain", 0.0),)) for a in ABLATION_AGENTS)
+    specs = tuple(Variant(a, options=(("disturbance_gain", 0.0),)) for a in ABLATION_AGENTS)
     config = EvalConfig(envs=(VDP,), references=ABLATION_FAMILIES, seeds=tuple(range(10)), agents=specs)
     return evaluate(config, run, agents.make, executor=make_executor("local", workers))
 
@@ -174,12 +175,12 @@ def matched_start(runs: Path) -> dict:
     import gymnasium as gym
 
     from nmpc_gym.evaluation.episode import rollout
-    from nmpc_gym.evaluation.runner import episode_key
+    from nmpc_gym.evaluation.run_directory import episode_key
 
     out: dict = {}
     for agent in ABLATION_AGENTS:
         for seed in range(10):
-            key = episode_key(VDP, "sine", seed, AgentSpec(agent))
+            key = episode_key(VDP, "sine", seed, Variant(agent))
             saved = Episode.load(runs / "horizons" / "episodes" / f"{key}.npz")
             ref = saved.references.copy()  # r(t) at every sample of the seeded episode
             dt = saved.dt
@@ -560,7 +561,7 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
         for agent in ABLATION_AGENTS:
             for fam in ABLATION_FAMILIES:
                 on = groups.get((VDP, agent, round(agents.default_horizon(agent) * DT, 9), fam), [])
-                off = [r for r in rows if spec_from_json(r["spec"]).agent == agent and r["reference"] == fam]
+                off = [r for r in rows if Variant.from_json(r["spec"]).agent == agent and r["reference"] == fam]
                 for gain, rs in (("0.5 (default)", on), ("0", off)):
                     if not rs:
                         continue

@@ -42,8 +42,10 @@ from nmpc_gym.evaluation.report import (  # noqa: E402
     summary_markdown,
     write_figures,
 )
-from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
-from nmpc_gym.evaluation.study import Study, sweep_report  # noqa: E402
+from nmpc_gym.evaluation.spec import EvalConfig, Variant  # noqa: E402
+from nmpc_gym.evaluation.runner import evaluate  # noqa: E402
+from nmpc_gym.evaluation.study import Study  # noqa: E402
+from nmpc_gym.evaluation.study_report import sweep_report  # noqa: E402
 
 STUDIES = ("results", "results_dt")
 ARM = "nmpc_gym/TwoLinkArm-v0"
@@ -58,7 +60,7 @@ DR_AGENTS = ("ppo_dr", "ppo", "nmpc", "gnmpc")  # the true-plant sweep's break-e
 
 
 def nominal(rows: list[dict[str, str]]) -> list[dict[str, str]]:
-    return [r for r in rows if spec_from_json(r["spec"]) == AgentSpec(spec_from_json(r["spec"]).agent)]
+    return [r for r in rows if Variant.from_json(r["spec"]) == Variant(Variant.from_json(r["spec"]).agent)]
 
 
 def disturbance_of(env_id: str) -> float:
@@ -75,7 +77,7 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
             references=refs,
             seeds=seeds,
             duration=duration,
-            agents=tuple(AgentSpec(a) for a in RL_CHECK_AGENTS),
+            agents=tuple(Variant(a) for a in RL_CHECK_AGENTS),
         )
         rows += evaluate(config, run / f"rl_{'_'.join(refs)}", agents.make, executor=executor)
     for env in nmpc_gym.ENV_IDS:
@@ -85,7 +87,7 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
             references=DISTURBANCE_REFS,
             seeds=seeds,
             duration=duration,
-            agents=tuple(AgentSpec(a, input_disturbance=d, label=a) for a in RL_CHECK_AGENTS),
+            agents=tuple(Variant(a, input_disturbance=d, label=a) for a in RL_CHECK_AGENTS),
         )
         rows += [
             dict(r, check="disturbance")
@@ -200,9 +202,9 @@ def rl_seed_report(
         metas = [read_metadata(p) for p in paths]
         groups[f"ppo {env.split('/')[-1]}"] = metas
         specs = [
-            AgentSpec("ppo", options=(("model_path", str(p.relative_to(ROOT))),), label=f"ppo seed{m['seed']}")
+            Variant("ppo", options=(("model_path", str(p.relative_to(ROOT))),), label=f"ppo seed{m['seed']}")
             for p, m in zip(paths, metas, strict=True)
-        ] + [AgentSpec("nmpc")]
+        ] + [Variant("nmpc")]
         config = EvalConfig(envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, agents=tuple(specs))
         rows = evaluate(config, run / f"rl_seeds_{env.split('/')[-1]}", agents.make, executor=executor)
         all_rows += rows
@@ -236,11 +238,11 @@ def dr_break_even(main_rows: list[dict[str, str]]) -> list[str]:
     MPCs with their nominal models, mean / median nRMSE over the sine, irregular and random families."""
     by = defaultdict(list)
     for r in main_rows:
-        spec = spec_from_json(r["spec"])
+        spec = Variant.from_json(r["spec"])
         if (
             r["failed"] == "True"
             or r["reference"] == "step"
-            or dataclasses.replace(spec, plant_factors=()) != AgentSpec(spec.agent)
+            or dataclasses.replace(spec, plant_factors=()) != Variant(spec.agent)
         ):  # the true-plant axis only
             continue
         factor = spec.plant_factors[0][1] if spec.plant_factors else 1.0

@@ -43,7 +43,8 @@ from nmpc_gym.evaluation.executors import make_executor  # noqa: E402
 from nmpc_gym.evaluation.metrics import episode_metrics  # noqa: E402
 from nmpc_gym.evaluation.provenance import git_commit, versions  # noqa: E402
 from nmpc_gym.evaluation.report import column_mean, frontier_figure, number  # noqa: E402
-from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate, spec_from_json  # noqa: E402
+from nmpc_gym.evaluation.spec import EvalConfig, Variant  # noqa: E402
+from nmpc_gym.evaluation.runner import evaluate  # noqa: E402
 
 ENVS = tuple(nmpc_gym.ENV_IDS)
 SEEDS = (0, 1, 2)  # the fixed trajectories: a seed only moves the initial state
@@ -119,7 +120,7 @@ def group(rows: list[dict[str, str]]) -> dict[tuple[str, str, str], list[dict[st
     for r in rows:
         if r["failed"] == "True":
             continue
-        spec = spec_from_json(r["spec"])
+        spec = Variant.from_json(r["spec"])
         variant = spec.agent + (" +20%" if spec.mismatch != 1.0 else "") + "".join(f" {k}={v}" for k, v in spec.options)
         out[(r["env"], r["reference"], variant)].append(r)
     return out
@@ -261,9 +262,9 @@ def main(argv: list[str] | None = None) -> int:
     seeds, family_seeds, duration = ((0,), (0,), 1.0) if args.smoke else (SEEDS, FAMILY_SEEDS, None)
     fixed_mismatch = tuple(r for r in MISMATCH_REFS if r in FIXED)
     family_mismatch = tuple(r for r in MISMATCH_REFS if r not in FIXED)
-    quality = tuple(AgentSpec(a) for a in QUALITY_AGENTS)
-    wrong = tuple(AgentSpec(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS)
-    no_plan = tuple(AgentSpec(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc"))
+    quality = tuple(Variant(a) for a in QUALITY_AGENTS)
+    wrong = tuple(Variant(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS)
+    no_plan = tuple(Variant(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc"))
     t0 = time.perf_counter()
     executor = make_executor(args.executor, args.workers)
     parts = {
@@ -271,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         "quality_fixed": EvalConfig(ENVS, FIXED, seeds, quality, duration),
         "mismatch_families": EvalConfig(ENVS, family_mismatch, family_seeds, wrong, duration),
         "mismatch_fixed": EvalConfig(ENVS, fixed_mismatch, seeds, wrong, duration),
-        "task": EvalConfig(ENVS, FAMILIES, family_seeds, tuple(AgentSpec(a, options=TASK) for a in FULL), duration),
+        "task": EvalConfig(ENVS, FAMILIES, family_seeds, tuple(Variant(a, options=TASK) for a in FULL), duration),
         "limits_families": EvalConfig(ENVS, FAMILIES, family_seeds, no_plan, duration),
         "limits_fixed": EvalConfig(ENVS, FIXED, seeds, no_plan, duration),
     }

@@ -11,7 +11,9 @@ from agents.cli import evaluate_main
 from nmpc_gym.evaluation import Agent
 from nmpc_gym.evaluation.episode import Episode, rollout
 from nmpc_gym.evaluation.report import read_rows
-from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, RunDirectoryError, evaluate
+from nmpc_gym.evaluation.spec import EvalConfig, Variant
+from nmpc_gym.evaluation.runner import evaluate
+from nmpc_gym.evaluation.run_directory import RunDirectoryError
 
 VDP, ARM = "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0"
 
@@ -21,7 +23,7 @@ def small_config(**kw):
         envs=(VDP,),
         references=("step_fixed",),
         seeds=(0, 1),
-        agents=(AgentSpec("pid"), AgentSpec("snmpc")),
+        agents=(Variant("pid"), Variant("snmpc")),
         duration=0.3,
     )
     base.update(kw)
@@ -89,7 +91,7 @@ def test_evaluate_writes_results_and_resumes(tmp_path):
 
 
 def test_failing_episode_is_recorded_and_others_go_on(tmp_path):
-    cfg = small_config(agents=(AgentSpec("zero"), AgentSpec("pid")))
+    cfg = small_config(agents=(Variant("zero"), Variant("pid")))
     rows = evaluate(cfg, tmp_path / "run", flaky_factory, workers=2)
     failed = [r for r in rows if r["failed"] == "True"]
     assert len(rows) == 4 and len(failed) == 1 and "boom" in failed[0]["error"]
@@ -101,8 +103,8 @@ def test_failing_episode_is_recorded_and_others_go_on(tmp_path):
     [
         (dict(envs=("nmpc_gym/Nope-v0",)), "unknown env"),
         (dict(references=("spiral",)), "unknown reference"),
-        (dict(agents=(AgentSpec("nmpc", options=(("horizn", 3),)),)), "unknown option"),
-        (dict(agents=(AgentSpec("mpc"),)), "unknown agent"),
+        (dict(agents=(Variant("nmpc", options=(("horizn", 3),)),)), "unknown option"),
+        (dict(agents=(Variant("mpc"),)), "unknown agent"),
         (dict(seeds=()), "at least one"),
     ],
 )
@@ -189,7 +191,7 @@ def test_command_line_bad_input(tmp_path, capsys):
 
 
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
-    cfg = small_config(envs=(VDP, ARM), agents=(AgentSpec("nmpc"), AgentSpec("pidnmpc")), duration=1.0)
+    cfg = small_config(envs=(VDP, ARM), agents=(Variant("nmpc"), Variant("pidnmpc")), duration=1.0)
     one = {(r["agent"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "a", agents.make, workers=1)}
     two = {(r["agent"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "b", agents.make, workers=2)}
     cols = [c for c in next(iter(one.values())) if not c.startswith("ct_") and c != "deadline_misses"]
@@ -217,7 +219,7 @@ def test_frontier_points_average_seeds_then_references_geometrically_and_take_th
 
 
 def test_latency_in_the_harness(tmp_path):
-    base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), agents=(AgentSpec("nmpc"),), duration=1.0)
+    base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), agents=(Variant("nmpc"),), duration=1.0)
     rows = {
         lat: evaluate(EvalConfig(latency=lat, **base), tmp_path / lat.replace(":", "_"), agents.make)[0]
         for lat in ("0", "fixed:0.02", "measured")

@@ -9,7 +9,8 @@ import pytest
 
 import agents
 from nmpc_gym.evaluation.executors import InlineExecutor, LocalPoolExecutor, make_executor
-from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate
+from nmpc_gym.evaluation.spec import EvalConfig, Variant
+from nmpc_gym.evaluation.runner import evaluate
 
 VDP = "nmpc_gym/VanDerPol-v0"
 TIMING = ("ct_p50_ms", "ct_p95_ms", "ct_max_ms", "deadline_misses")  # measured: differ run to run
@@ -20,7 +21,7 @@ def small_config(seeds=(0, 1, 2)):
         envs=(VDP,),
         references=("sine", "random"),
         seeds=seeds,
-        agents=(AgentSpec("pid"), AgentSpec("nmpc"), AgentSpec("nmpc", mismatch=1.5)),
+        agents=(Variant("pid"), Variant("nmpc"), Variant("nmpc", mismatch=1.5)),
         duration=1.0,
     )
 
@@ -84,7 +85,7 @@ class DyingFactory:
 def episodes_with_a_dying_worker(tmp_path: Path, executor, always: bool) -> dict:
     factory = DyingFactory(None if always else tmp_path / "marker")
     config = EvalConfig(
-        envs=(VDP,), references=("sine",), seeds=(0, 1, 2), agents=(AgentSpec("pid"), AgentSpec("nmpc")), duration=1.0
+        envs=(VDP,), references=("sine",), seeds=(0, 1, 2), agents=(Variant("pid"), Variant("nmpc")), duration=1.0
     )
     rows = evaluate(config, tmp_path / "run", factory, executor=executor)
     return {(r["agent"], r["seed"]): r for r in rows}

@@ -11,7 +11,8 @@ from gymnasium.utils.env_checker import check_env
 import agents
 import nmpc_gym
 from example_plant import SPRING, SpringParams
-from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate
+from nmpc_gym.evaluation.spec import EvalConfig, Variant
+from nmpc_gym.evaluation.runner import evaluate
 
 ENV_ID = "example/CubicSpring-v0"
 if ENV_ID not in gym.registry:
@@ -66,7 +67,7 @@ def test_the_harness_runs_the_new_plant_with_mismatch(tmp_path):
         envs=(ENV_ID,),
         references=("sine_fixed",),
         seeds=(0, 1),
-        agents=(AgentSpec("pid"), AgentSpec("nmpc"), AgentSpec("nmpc", mismatch=1.3)),
+        agents=(Variant("pid"), Variant("nmpc"), Variant("nmpc", mismatch=1.3)),
         duration=2.0,
     )
     rows = evaluate(config, tmp_path / "run", agents.make, workers=2)

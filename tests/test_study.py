@@ -6,16 +6,9 @@ import pytest
 
 import agents
 from agents.cli import sweep_main
-from nmpc_gym.evaluation.runner import AgentSpec
-from nmpc_gym.evaluation.study import (
-    Curve,
-    Study,
-    Sweep,
-    coordinate,
-    crossings,
-    deadline_points,
-    parse_values,
-)
+from nmpc_gym.evaluation.spec import Variant
+from nmpc_gym.evaluation.study import Study, Sweep, parse_values
+from nmpc_gym.evaluation.study_report import Curve, coordinate, crossings, deadline_points
 
 VDP = "nmpc_gym/VanDerPol-v0"
 
@@ -78,7 +71,7 @@ def test_specs_follow_what_each_agent_is():
         seeds=(0,),
         sweeps=(Sweep("mismatch", (0.5, 1.0, 2.0)), Sweep("plant", (0.7, 1.0)), Sweep("dt", (0.01, 0.005))),
     )
-    specs = study.specs(agents)
+    specs = study.variants(agents)
     names = [s.name for s in specs]
     assert names[:3] == ["nmpc", "pid", "sac"]  # the shared nominal point
     assert "nmpc model x0.5" in names and not any(n.startswith(("pid model", "sac model")) for n in names)
@@ -89,7 +82,7 @@ def test_specs_follow_what_each_agent_is():
     assert dict(nmpc_fast.options)["horizon"] == 2 * 20  # the default 0.2 s at 5 ms
     for s in specs:  # every spec lies on exactly its own sweep's axis (the nominal on all of them)
         on = [sw.variable for sw in study.sweeps if coordinate(s, sw, study.nominal(sw.variable)) is not None]
-        expected = 3 if s == AgentSpec(s.agent) else 1
+        expected = 3 if s == Variant(s.agent) else 1
         assert len(on) == expected, (s, on)
 
 
@@ -162,9 +155,10 @@ def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys):
 
 
 def test_dt_sweep_runs_each_agent_at_its_period_with_horizons_in_seconds(tmp_path):
-    from nmpc_gym.evaluation.runner import make_env, EvalConfig
+    from nmpc_gym.evaluation.spec import EvalConfig
+    from nmpc_gym.evaluation.scenario import make_env
 
-    spec = AgentSpec("nmpc", options=tuple(agents.horizon_options("nmpc", 2.0).items()), dt=0.005)
+    spec = Variant("nmpc", options=tuple(agents.horizon_options("nmpc", 2.0).items()), dt=0.005)
     env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), agents=(spec,)))
     u = env.unwrapped
     assert u.dt == 0.005 and u.task.preview == 100 and u.task.substeps == 1  # 0.5 s preview, 5 ms sub-steps
@@ -218,10 +212,10 @@ def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the
         seeds=(0,),
         sweeps=(Sweep("horizon", (0.1, 0.2, 0.5, 1.0)),),
     )
-    specs = study.specs(agents)
+    specs = study.variants(agents)
     by = {(s.agent, dict(s.options).get("horizon")): s for s in specs}
     assert ("pid", None) in by and not any(s.agent == "pid" and s.options for s in specs)  # no horizon: nominal only
-    assert ("nmpc", 20) not in by and by[("nmpc", None)] == AgentSpec("nmpc")  # 0.2 s is nMPC's default: nominal
+    assert ("nmpc", 20) not in by and by[("nmpc", None)] == Variant("nmpc")  # 0.2 s is nMPC's default: nominal
     assert by[("nmpc", 10)].preview is None and by[("nmpc", 50)].preview is None  # the env's 50 covers 0.5 s
     assert by[("gnmpc", 100)].preview == 100 and by[("pidnmpc", 100)].preview == 100  # 1 s needs a longer preview
     assert ("pidnmpc", 50) not in by and ("gnmpc", 30) not in by  # 0.3 s is not swept here: gnmpc's default stays
@@ -234,7 +228,8 @@ def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the
             assert x == 0.123  # the nominal point: the caller gives each agent's own default
     assert study.nominal_horizon("gnmpc", agents) == 0.3 and study.nominal_horizon("pid", agents) is None
     # the horizon spec's env gets the preview, and the agent its horizon
-    from nmpc_gym.evaluation.runner import EvalConfig, make_env
+    from nmpc_gym.evaluation.spec import EvalConfig
+    from nmpc_gym.evaluation.scenario import make_env
 
     spec = by[("gnmpc", 100)]
     env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), agents=(spec,)))
@@ -247,15 +242,15 @@ def test_horizon_values_are_validated_with_the_valid_choices():
         Sweep("horizon", (0.0, 0.2))
     bad = Study(envs=(VDP,), agents=("nmpc",), references=("sine",), seeds=(0,), sweeps=(Sweep("horizon", (0.255,)),))
     with pytest.raises(ValueError, match=r"value 0.255 for agent 'nmpc'.*not a whole number.*e.g. 0.25 or 0.26"):
-        bad.specs(agents)
+        bad.variants(agents)
     short = Study(envs=(VDP,), agents=("nmpc",), references=("sine",), seeds=(0,), sweeps=(Sweep("horizon", (0.004,)),))
     with pytest.raises(ValueError, match=r"shorter than one control period \(dt = 0.01 s\)"):
-        short.specs(agents)
+        short.variants(agents)
     none = Study(
         envs=(VDP,), agents=("pid", "zero"), references=("sine",), seeds=(0,), sweeps=(Sweep("horizon", (0.5,)),)
     )
     with pytest.raises(ValueError, match=r"needs an agent with a prediction horizon; none of \['pid', 'zero'\]"):
-        none.specs(agents)
+        none.variants(agents)
     with pytest.raises(ValueError, match=r"agent 'pid' has no prediction horizon; the horizon applies to \['nmpc'"):
         agents.horizon_at("pid", 0.5, 0.01)
     assert agents.horizon_at("snmpc", 0.5, 0.01) == {"horizon": 50} and agents.default_horizon("rti") == 30

@@ -75,7 +75,8 @@ def run(env_id: str, steps: int, seeds: tuple[int, ...], runs: Path, workers: in
     import agents
     from nmpc_gym.evaluation.executors import Lost, make_executor
     from nmpc_gym.evaluation.report import quality_column
-    from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate
+    from nmpc_gym.evaluation.spec import EvalConfig, Variant
+    from nmpc_gym.evaluation.runner import evaluate
 
     runs = Path(runs)
     executor = make_executor("local", workers)
@@ -96,7 +97,7 @@ def run(env_id: str, steps: int, seeds: tuple[int, ...], runs: Path, workers: in
             path = runs / slug(name) / f"ppo_seed{seed}.zip"
             if path.is_file():
                 metas[(name, seed)] = json.loads(path.with_suffix(".json").read_text())
-                specs.append(AgentSpec("ppo", options=(("model_path", str(path)),), label=f"{name} | {seed}"))
+                specs.append(Variant("ppo", options=(("model_path", str(path)),), label=f"{name} | {seed}"))
     config = EvalConfig(envs=(env_id,), references=FAMILIES, seeds=EVAL_SEEDS, agents=tuple(specs))
     rows = evaluate(config, runs / "eval", agents.make, executor=executor)
     scores: dict[tuple[str, str], list[float]] = defaultdict(list)

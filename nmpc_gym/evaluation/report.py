@@ -12,7 +12,7 @@ import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
 from nmpc_gym.evaluation.metrics import bootstrap_ci, share_above
-from nmpc_gym.evaluation.runner import episode_key, spec_from_json
+from nmpc_gym.evaluation.run_directory import RunDirectoryError, row_key
 from nmpc_gym.references import STEPS
 
 # (column, header, format) of the summary tables
@@ -44,8 +44,23 @@ def quality_column(reference: str) -> str:
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a run directory's metrics.csv.
+
+    Raises:
+        RunDirectoryError: two rows are the same episode (a summary of them would count it twice).
+    """
     with open(Path(path) / "metrics.csv", newline="") as fh:
-        return list(csv.DictReader(fh))
+        rows = list(csv.DictReader(fh))
+    seen: dict[str, int] = {}
+    for n, row in enumerate(rows, start=2):
+        key = row_key(row)
+        if key in seen:
+            raise RunDirectoryError(
+                f"{Path(path) / 'metrics.csv'} line {n} repeats the episode {key} of line {seen[key]}; "
+                "it is not summarised"
+            )
+        seen[key] = n
+    return rows
 
 
 def number(v: str) -> float:
@@ -174,8 +189,7 @@ def signal_names(env_id: str, ny: int, nu: int) -> tuple[list[str], list[str]]:
 
 def load_episode(episodes: Path, row: dict[str, str]) -> Episode:
     """The Episode of a metrics.csv row from a run's episodes/ directory."""
-    key = episode_key(row["env"], row["reference"], int(row["seed"]), spec_from_json(row["spec"]))
-    return Episode.load(Path(episodes) / f"{key}.npz")
+    return Episode.load(Path(episodes) / f"{row_key(row)}.npz")
 
 
 def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None) -> list[Path]:

@@ -1,0 +1,377 @@
+"""Run directories: the files of one evaluation, safe to resume and guarded against concurrent use.
+
+A run directory holds ``run.json`` (configuration, versions, git commit), ``metrics.csv`` (one row per
+finished episode, appended and flushed as each finishes), ``episodes/*.npz`` (the Episode data, written
+atomically before its row), ``failures/*.txt`` (the traceback of each failed episode) and ``.lock``.
+
+- Rerunning the same configuration on the same directory skips finished episodes; an episode file
+  without its row (an interrupted write) is recovered from the file by the runner.
+- One process at a time: ``open`` takes an exclusive lock (``RunLock``) and a second process refuses at
+  once, naming the holder's pid and host. The operating system releases the lock when its holder dies,
+  so the lock of a crashed or killed run is taken over (with a ``StaleLockWarning`` naming it).
+- Reopening refuses rows that do not belong to the configuration or repeat an episode: a summary is never
+  built from them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import warnings
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from nmpc_gym.evaluation.episode import Episode
+from nmpc_gym.evaluation.metrics import PER_INPUT, PER_OUTPUT
+from nmpc_gym.evaluation.provenance import git_commit, versions
+from nmpc_gym.evaluation.scenario import is_callable_reference, tracking_env
+from nmpc_gym.evaluation.spec import EvalConfig, Variant, latency_of
+
+ID_COLUMNS = ("agent", "env", "reference", "seed", "spec", "failed", "error")
+SCALAR_COLUMNS = (
+    "nrmse_worst",
+    "rmse_worst",
+    "return",
+    "steps",
+    "fallbacks",
+    "diverged",
+    "ct_p50_ms",
+    "ct_p95_ms",
+    "ct_max_ms",
+    "deadline_misses",
+)
+LOCK_NAME = ".lock"
+# files a directory may hold before its run.json: a sweep writes its study file first
+_BEFORE_RUN = ("episodes", "study.toml", LOCK_NAME)
+
+
+def columns(ny: int, nu: int) -> tuple[str, ...]:
+    """metrics.csv columns for plants with up to ny outputs and nu inputs (per-signal metrics suffixed _i)."""
+    return (
+        ID_COLUMNS
+        + tuple(f"{m}_{i}" for m in PER_OUTPUT for i in range(ny))
+        + tuple(f"{m}_{i}" for m in PER_INPUT for i in range(nu))
+        + SCALAR_COLUMNS
+    )
+
+
+def config_columns(config: EvalConfig) -> tuple[str, ...]:
+    """metrics.csv columns for the plants of ``config``."""
+    plants = [tracking_env(env_id).plant for env_id in config.envs]
+    return columns(max(p.ny for p in plants), max(p.nu for p in plants))
+
+
+def _safe(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
+
+
+def episode_key(env_id: str, reference: str, seed: int, variant: Variant) -> str:
+    """The episode's file name stem (and its identity in a run directory)."""
+    ref = _safe(reference) if is_callable_reference(reference) else reference
+    return f"{env_id.split('/')[-1]}__{ref}__s{seed}__{_safe(variant.name)}"
+
+
+def job_row(job: tuple[str, str, int, Variant]) -> dict[str, Any]:
+    """The identity columns of an episode's metrics.csv row."""
+    env_id, reference, seed, variant = job
+    return {
+        "agent": variant.name,
+        "env": env_id,
+        "reference": reference,
+        "seed": seed,
+        "spec": variant.to_json(),
+        "failed": False,
+        "error": "",
+    }
+
+
+def row_key(row: dict[str, str]) -> str:
+    """The episode key of a metrics.csv row."""
+    return episode_key(row["env"], row["reference"], int(row["seed"]), Variant.from_json(row["spec"]))
+
+
+class RunDirectoryError(RuntimeError):
+    """The output directory cannot be used (corrupted, another configuration, unwritable, in use)."""
+
+
+class StaleLockWarning(UserWarning):
+    """A run directory's lock was left by a process that is no longer running and has been taken over."""
+
+
+class RunLock:
+    """An exclusive, advisory lock on a run directory (``flock`` on its ``.lock`` file, POSIX).
+
+    The file names the holder (pid, host, start time) for the refusal message; the lock itself is the
+    kernel's, so it ends with its holder however that ends, and a file still naming a holder when the lock
+    is free was left by a process that died: it is taken over with a ``StaleLockWarning``.
+    """
+
+    def __init__(self, directory: Path) -> None:
+        import fcntl
+
+        self._fcntl = fcntl
+        self.path = Path(directory) / LOCK_NAME
+        self._fd: int | None = None
+
+    @staticmethod
+    def holder_text(info: dict[str, Any]) -> str:
+        return f"pid {info.get('pid')} on host {info.get('host')} (since {info.get('started')})"
+
+    def _read(self, fd: int) -> dict[str, Any]:
+        os.lseek(fd, 0, os.SEEK_SET)
+        data = os.read(fd, 4096)
+        try:
+            return json.loads(data) if data.strip() else {}
+        except ValueError:
+            return {"pid": "?", "host": "?", "started": "?"}
+
+    def _try(self, fd: int) -> bool:
+        try:
+            self._fcntl.flock(fd, self._fcntl.LOCK_EX | self._fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
+
+    def check_free(self) -> None:
+        """Raise ``RunDirectoryError`` naming the holder if another process holds the lock (changes nothing)."""
+        if self._fd is not None or not self.path.is_file():
+            return
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            if not self._try(fd):
+                raise RunDirectoryError(self._busy(self._read(fd)))
+            self._fcntl.flock(fd, self._fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+    def _busy(self, info: dict[str, Any]) -> str:
+        return (
+            f"{str(self.path.parent)!r} is in use by another run: {self.holder_text(info)}; nothing was changed. "
+            "Wait for it to finish, or choose another --out"
+        )
+
+    def acquire(self) -> None:
+        """Take the lock or raise ``RunDirectoryError`` naming its holder."""
+        if self._fd is not None:
+            return
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        if not self._try(fd):
+            info = self._read(fd)
+            os.close(fd)
+            raise RunDirectoryError(self._busy(info))
+        stale = self._read(fd)
+        if stale:
+            warnings.warn(
+                f"{str(self.path.parent)!r}: taking over the lock of {self.holder_text(stale)}, which is no longer "
+                "running (it ended without releasing it); episodes it finished are kept",
+                StaleLockWarning,
+                stacklevel=3,
+            )
+        me = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        }
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, json.dumps(me).encode())
+        os.fsync(fd)
+        self._fd = fd
+
+    def release(self) -> None:
+        """Empty the file (a clean end leaves no holder named) and release the lock."""
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        os.ftruncate(fd, 0)
+        self._fcntl.flock(fd, self._fcntl.LOCK_UN)
+        os.close(fd)
+
+
+@dataclass
+class RunDirectory:
+    """The files of one run; ``open`` creates it or checks it for a resume, holding its lock until ``close``.
+
+    ``done`` holds the finished (not failed) episodes by key. Failed episodes are not done: opening a
+    run again drops their rows (metrics.csv is rewritten atomically) so that the rerun retries them.
+    Use it as a context manager (or call ``close``) to release the lock.
+    """
+
+    path: Path
+    columns: tuple[str, ...]
+    keys: frozenset[str] = frozenset()
+    done: dict[str, dict[str, str]] = field(default_factory=dict)
+    failed: dict[str, dict[str, str]] = field(default_factory=dict)  # failed in this session
+    lock: RunLock | None = None
+
+    @property
+    def csv_path(self) -> Path:
+        return self.path / "metrics.csv"
+
+    @property
+    def episodes(self) -> Path:
+        return self.path / "episodes"
+
+    @property
+    def failures(self) -> Path:
+        return self.path / "failures"
+
+    def __enter__(self) -> RunDirectory:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the lock."""
+        if self.lock is not None:
+            self.lock.release()
+
+    @staticmethod
+    def check_free(path: Path) -> None:
+        """Raise ``RunDirectoryError`` at once if another process holds ``path``'s lock (changes nothing)."""
+        if Path(path).is_dir():
+            RunLock(Path(path)).check_free()
+
+    @classmethod
+    def open(cls, path: Path, config: EvalConfig) -> RunDirectory:
+        """Create the run directory of ``config`` at ``path`` or reopen it to resume, and lock it.
+
+        Raises:
+            RunDirectoryError: in use by another process, not a run directory, unwritable, corrupted, holding
+                another configuration, or holding rows that repeat an episode or belong to no episode of
+                ``config``. Nothing is changed then (except an empty ``.lock`` file when the lock was free).
+        """
+        path = Path(path)
+        meta_path = path / "run.json"
+        if path.is_dir() and not meta_path.exists():
+            episodes = path / "episodes"
+            existing = [p.name for p in path.iterdir() if p.name not in _BEFORE_RUN]
+            existing += [p.name for p in episodes.iterdir()] if episodes.is_dir() else []
+            if existing:
+                raise RunDirectoryError(
+                    f"{str(path)!r} is not empty but has no run.json: it is not a run directory "
+                    "of this tool (or a corrupted one); choose another --out"
+                )
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            lock = RunLock(path)
+            lock.acquire()
+        except OSError as exc:
+            raise RunDirectoryError(f"cannot write to the output directory {str(path)!r}: {exc}") from None
+        rd = cls(path, config_columns(config), frozenset(episode_key(*job) for job in config.jobs()), lock=lock)
+        try:
+            rd._open(config, meta_path)
+        except BaseException:
+            lock.release()
+            raise
+        return rd
+
+    def _open(self, config: EvalConfig, meta_path: Path) -> None:
+        try:
+            self.episodes.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise RunDirectoryError(f"cannot write to the output directory {str(self.path)!r}: {exc}") from None
+        if not meta_path.exists():
+            meta = {
+                "config": config.to_json(),
+                "versions": versions(),
+                "git": git_commit(),
+                # with the measured latency the applied inputs depend on this machine's act() times
+                "bit_reproducible": all(latency_of(s, config)[0] != "measured" for s in config.agents),
+                "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            }
+            meta_path.write_text(json.dumps(meta, indent=2))
+            with open(self.csv_path, "w", newline="") as fh:
+                csv.writer(fh).writerow(self.columns)
+            return
+        try:
+            meta = json.loads(meta_path.read_text())
+            stored = meta["config"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise RunDirectoryError(
+                f"{meta_path} is corrupted ({exc}); nothing was changed; choose another --out"
+            ) from None
+        if stored != config.to_json():
+            diff = sorted(
+                k for k in stored.keys() | config.to_json().keys() if stored.get(k) != config.to_json().get(k)
+            )
+            raise RunDirectoryError(
+                f"{str(self.path)!r} holds a run with another configuration (differs in {diff}); "
+                "rerun the same command to resume it, or choose another --out"
+            )
+        self._read_rows()
+
+    def _read_rows(self) -> None:
+        try:
+            text = self.csv_path.read_text()
+        except OSError as exc:
+            raise RunDirectoryError(f"{self.csv_path} is missing or unreadable ({exc}); nothing was changed") from None
+        if text and not text.endswith("\n"):
+            raise RunDirectoryError(
+                f"{self.csv_path} ends in a partial line (an interrupted write?); "
+                "remove that last line to resume; nothing was changed"
+            )
+        reader = csv.DictReader(text.splitlines())
+        if tuple(reader.fieldnames or ()) != self.columns:
+            raise RunDirectoryError(
+                f"{self.csv_path} has unexpected columns; it was written by another version or edited; "
+                "nothing was changed"
+            )
+        failed = 0
+        seen: dict[str, int] = {}
+        for n, row in enumerate(reader, start=2):
+            if None in row or any(row[c] is None for c in self.columns):
+                raise RunDirectoryError(f"{self.csv_path} line {n} is malformed; nothing was changed")
+            key = row_key(row)
+            if key not in self.keys:
+                raise RunDirectoryError(
+                    f"{self.csv_path} line {n} is an episode ({key}) that is not in this run's configuration "
+                    "(edited, or copied from another run?); nothing was changed"
+                )
+            if key in seen:
+                raise RunDirectoryError(
+                    f"{self.csv_path} line {n} repeats the episode {key} of line {seen[key]} (two runs wrote to "
+                    "this directory at once?); nothing was changed; remove the repeated rows, or choose another "
+                    "--out"
+                )
+            seen[key] = n
+            if row["failed"] == "True":
+                failed += 1
+                continue
+            if not (self.episodes / f"{key}.npz").is_file():
+                raise RunDirectoryError(
+                    f"{self.csv_path} line {n} refers to a missing episode file {key}.npz; nothing was changed"
+                )
+            self.done[key] = row
+        if failed:  # forget failed episodes so that they run again
+            tmp = self.csv_path.with_name("metrics.csv.tmp")
+            with open(tmp, "w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=self.columns)
+                writer.writeheader()
+                writer.writerows(self.done.values())
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.csv_path)
+
+    def write(self, key: str, row: dict[str, Any], ep: Episode | None) -> None:
+        """Episode file first (atomic), then its row, flushed to disk; a failure's traceback to failures/."""
+        row = dict(row)
+        trace = row.pop("trace", None)
+        unknown = sorted(set(row) - set(self.columns))
+        if unknown:
+            raise RunDirectoryError(f"row for {key} has values for columns this run does not have: {unknown}")
+        if ep is not None:
+            ep.save(self.episodes / f"{key}.npz")
+        if trace:
+            self.failures.mkdir(exist_ok=True)
+            (self.failures / f"{key}.txt").write_text(trace)
+        with open(self.csv_path, "a", newline="") as fh:
+            csv.DictWriter(fh, fieldnames=self.columns).writerow(row)
+            fh.flush()
+            os.fsync(fh.fileno())
+        (self.failed if row.get("failed") is True else self.done)[key] = {k: str(row.get(k, "")) for k in self.columns}
