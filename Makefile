@@ -42,18 +42,18 @@ train-rl: setup
 
 # Retrain the shipped PPO models (agents/models/ppo*_*.zip, agents/models/seeds): per plant ppo on training
 # seeds 0, 1, 2, ppo_residual and ppo_dr (seed 0), 2M steps each on the native batch, two side by side
-# (agents.rl.ship; resumable; about 40 min)
+# (experiments.rl.ship; resumable; about 40 min)
 rl-models: setup
-	$(PY) -m agents.rl.ship --workers 2
+	$(PY) -m experiments.rl.ship --workers 2
 
 # The PPO search as recorded in docs/rl_tuning.db (study ppo_TwoLinkArm-v0) and docs/rl_tuning_ppo.md, repeated into
 # runs/ (10 trials of 1.5M steps, about 30 min on one core; a rerun adds trials to runs/rl_tuning.db's study)
 rl-tuning: setup
-	mkdir -p runs && $(PY) -m agents.rl.tuning nmpc_gym/TwoLinkArm-v0 runs/rl_tuning.db 10 1500000 0 ppo 250000
+	mkdir -p runs && $(PY) -m experiments.rl.tuning nmpc_gym/TwoLinkArm-v0 runs/rl_tuning.db 10 1500000 0 ppo 250000
 
 # The ablation of the RL objective's levers (docs/rl_ablation.md: 7 variants x 2 seeds x 1.5M steps, 2 workers; about 30 min)
 rl-ablation: setup
-	$(PY) -m agents.rl.ablation --workers 2
+	$(PY) -m experiments.rl.ablation --workers 2
 
 # Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 25 min on 2 cores)
 results: setup

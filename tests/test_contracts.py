@@ -20,7 +20,7 @@ import agents.pid
 import agents.pidnmpc
 import nmpc_gym
 import nmpc_gym.envs.base
-from agents.cli import evaluate_main
+from experiments.cli import evaluate_main
 from nmpc_gym.dynamics import integrators
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.runner import evaluate

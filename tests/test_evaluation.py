@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import agents
-from agents.cli import evaluate_main
+from experiments.cli import evaluate_main
 from nmpc_gym.evaluation import Agent
 from nmpc_gym.evaluation.episode import Episode, rollout
 from nmpc_gym.evaluation.report import read_rows

@@ -1,16 +1,8 @@
-"""The horizon page's rule (scripts/horizons.py): hold on every family, keep the median, then the shortest."""
-
-import importlib.util
-from pathlib import Path
+"""The horizon page's rule (experiments.horizons): hold on every family, keep the median, then the shortest."""
 
 import pytest
 
-
-spec = importlib.util.spec_from_file_location(
-    "horizons_script", Path(__file__).resolve().parents[1] / "scripts" / "horizons.py"
-)
-horizons = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(horizons)
+from experiments import horizons
 
 
 def rows(values, reference="sine"):

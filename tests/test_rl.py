@@ -177,7 +177,7 @@ def test_pretrained_rl_agents_beat_pid_on_their_training_distribution(env_id):
 
 
 def test_train_command_line_bad_input(tmp_path, capsys):
-    from agents.cli import train_main
+    from experiments.cli import train_main
 
     assert train_main(["--env", "nmpc_gym/Nope-v0", "--out", str(tmp_path)]) == 2
     assert "valid" in capsys.readouterr().err
@@ -188,7 +188,7 @@ def test_train_command_line_bad_input(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_training_several_seeds_writes_one_model_each(tmp_path):
-    from agents.cli import train_main
+    from experiments.cli import train_main
 
     argv = [
         "--env",
@@ -213,7 +213,7 @@ def test_training_several_seeds_writes_one_model_each(tmp_path):
 
 
 def test_train_command_line_refuses_an_unknown_executor(tmp_path, capsys):
-    from agents.cli import train_main
+    from experiments.cli import train_main
 
     assert train_main(["--env", IDS[0], "--executor", "dask", "--out", str(tmp_path)]) == 2
     assert "valid: ['local', 'ray']" in capsys.readouterr().err

@@ -277,7 +277,7 @@ def test_tiny_residual_and_normalized_training_writes_loadable_models(tmp_path):
 def test_train_command_line_defaults_to_the_shipped_ppo(tmp_path):
     import json
 
-    from agents.cli import train_main
+    from experiments.cli import train_main
     from agents.rl.training import SHIPPED
 
     base = ["--env", PEND, "--steps", "512", "--n-envs", "4", "--eval-freq", "256", "--no-progress"]

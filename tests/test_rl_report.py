@@ -1,5 +1,5 @@
-"""RL reporting across training seeds (agents.rl.report) against independent computations, and the shipped
-model set (agents.rl.ship)."""
+"""RL reporting across training seeds (experiments.rl.report) against independent computations, and the shipped
+model set (experiments.rl.ship)."""
 
 from pathlib import Path
 
@@ -8,8 +8,8 @@ import pytest
 from scipy.stats import trim_mean
 
 import nmpc_gym
-from agents.rl.report import curve_bands, seed_statistics
-from agents.rl.ship import SEEDS, shipped_models
+from experiments.rl.report import curve_bands, seed_statistics
+from experiments.rl.ship import SEEDS, shipped_models
 
 
 def test_seed_statistics_iqm_is_scipys_trimmed_mean_and_reproducible():
@@ -73,7 +73,7 @@ def test_ppo_search_space_reaches_train_and_the_page(tmp_path):
     import optuna
 
     from agents.rl.training import HYPERPARAMS
-    from agents.rl.tuning import SEARCH_SPACES, TRAIN_KWARGS, trial_hyperparameters, write_page
+    from experiments.rl.tuning import SEARCH_SPACES, TRAIN_KWARGS, trial_hyperparameters, write_page
 
     params = {k: v[0] for k, v in SEARCH_SPACES["ppo"].items()}
     hp = trial_hyperparameters(optuna.trial.FixedTrial(params), nu=2, algo="ppo")
@@ -94,7 +94,7 @@ def test_ppo_search_space_reaches_train_and_the_page(tmp_path):
 
 @pytest.mark.slow
 def test_tiny_ablation_trains_every_variant_and_resumes(tmp_path, monkeypatch):
-    from agents.rl import ablation
+    from experiments.rl import ablation
 
     monkeypatch.setattr(ablation, "EVAL_SEEDS", (0,))
     monkeypatch.setattr(ablation, "VARIANTS", ablation.VARIANTS[:3])

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import agents
-from agents.cli import sweep_main
+from experiments.cli import sweep_main
 from nmpc_gym.evaluation.spec import Variant
 from nmpc_gym.evaluation.study import Study, Sweep, parse_values
 from nmpc_gym.evaluation.study_report import Curve, coordinate, crossings, deadline_points

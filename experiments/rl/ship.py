@@ -4,7 +4,7 @@ statistics), ``ppo_residual`` (a correction of PID) and ``ppo_dr`` (the mismatch
 in 1 +- 0.3 per episode), all with the shipped configuration (``training.SHIPPED``). The trainings run side by
 side on the executor (local processes or Ray), one torch thread each.
 
-    python -m agents.rl.ship [--envs ID ...] [--steps N] [--workers 2] [--executor local|ray] [--runs DIR]
+    python -m experiments.rl.ship [--envs ID ...] [--steps N] [--workers 2] [--executor local|ray] [--runs DIR]
 
 Finished models in ``--runs`` are not trained again (rerunning after an interruption trains only the missing
 ones, each from scratch); the models and their metadata are copied into ``agents/models`` at the end.

@@ -2,7 +2,7 @@
 search, same seeds and budget, scored on the evaluation episodes (``make rl-ablation``, docs/rl_ablation.md).
 The shipped configuration (``training.SHIPPED``) is that base with the levers the ablation found to help.
 
-    python -m agents.rl.ablation [--env ID] [--steps N] [--seeds 0 1] [--workers 1] [--runs DIR] [--docs DIR]
+    python -m experiments.rl.ablation [--env ID] [--steps N] [--seeds 0 1] [--workers 1] [--runs DIR] [--docs DIR]
 
 Every variant is ``train(**BASE, **lever)`` for each training seed; every model is evaluated by the
 harness (``nmpc_gym.evaluation.runner.evaluate``) on the seeded families (evaluation seeds 0-9, never seen in
@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     data = run(args.env, args.steps, tuple(args.seeds), args.runs, args.workers)
     data["git"], data["versions"] = info, versions()
     command = (
-        f"python -m agents.rl.ablation --env {args.env} --steps {args.steps} --seeds "
+        f"python -m experiments.rl.ablation --env {args.env} --steps {args.steps} --seeds "
         f"{' '.join(map(str, args.seeds))} --workers {args.workers}"
     )
     commit = f"commit `{str(info.get('commit'))[:10]}`" + (" + uncommitted changes" if info.get("dirty") else "")

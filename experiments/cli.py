@@ -12,8 +12,8 @@ import nmpc_gym
 from agents import AGENT_NAMES, is_model_based, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
 from nmpc_gym.evaluation.spec import EvalConfig
-from nmpc_gym.evaluation.runner import evaluate, variants
-from nmpc_gym.evaluation.run_directory import RunDirectoryError
+from nmpc_gym.evaluation.runner import evaluate, validate, variants
+from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError
 
 DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "gnmpc", "rti", "sac", "ppo")
 DEFAULT_REFERENCES = ("step", "sine", "irregular")
@@ -130,13 +130,12 @@ def _run(
     """Validate, call ``before`` (if given), then run (or resume) the matrix in ``args.out`` on the chosen
     executor; None after an error (printed)."""
     try:
-        from nmpc_gym.evaluation.runner import validate
-
+        RunDirectory.check_free(args.out)  # a directory in use refuses at once, before the agents are built
         validate(config, make)
         executor = executor_of(args)
         if before is not None:
             before()
-    except (ValueError, ImportError) as exc:  # ImportError: an optional extra is not installed
+    except (ValueError, ImportError, RunDirectoryError) as exc:  # ImportError: an optional extra is not installed
         print(f"error: {exc}", file=sys.stderr)
         return None
     progress = Progress(len(config.jobs()))

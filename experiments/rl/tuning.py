@@ -201,7 +201,8 @@ def write_page(storage: Path, algo: str, env_id: str, out: Path, command: str) -
     return Path(out)
 
 
-if __name__ == "__main__":  # python -m agents.rl.tuning ENV_ID STORAGE TRIALS STEPS [SAMPLER_SEED [ALGO [EVAL_FREQ]]]
+# python -m experiments.rl.tuning ENV_ID STORAGE TRIALS STEPS [SAMPLER_SEED [ALGO [EVAL_FREQ]]]
+if __name__ == "__main__":
     import sys
 
     env_id, storage, trials, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
@@ -224,6 +225,6 @@ if __name__ == "__main__":  # python -m agents.rl.tuning ENV_ID STORAGE TRIALS S
                 algo,
                 env_id,
                 storage.with_name(f"rl_tuning_{algo}.md"),
-                "python -m agents.rl.tuning " + " ".join(sys.argv[1:]),
+                "python -m experiments.rl.tuning " + " ".join(sys.argv[1:]),
             )
         )

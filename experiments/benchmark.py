@@ -1,0 +1,754 @@
+"""Speed benchmarks: env steps/s (against Gymnasium's Pendulum-v1 in the same run) and agent act() times.
+
+    python scripts/benchmark.py [--only PART [PART ...]] [--steps 20000] [--repeats 5] [--json out.json]
+
+PART: envs, vector, ppo, ppo-curves, agents, qp, cold, training, executors (all but ppo-curves by default).
+Envs: each is stepped through ``gym.make`` with a fixed action and reset when an episode ends (resets
+count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: every MPC/PID agent with
+its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular_fixed"
+reference (after one warm-up episode for the JIT); act() times are reported as p50 / p95 / max.
+Cold start: each agent in a fresh process with an empty numba cache (``NUMBA_CACHE_DIR``): its construction
+time (compilation happens there) and the worst act() of its first episode, which must stay below 1 ms,
+next to the worst env.step() of that episode (the env compiles its kernels when it is made).
+Training: act() times of the pretrained SAC agents, and SAC training steps/s with the package's
+hyperparameters on each env next to SAC on Pendulum-v1, with the env's share of the training time.
+Executors: episodes/s of a 540-episode sweep (PID and nMPC on the three envs, sine and random, seeds 0-14,
+1 s episodes, a 4-point mismatch sweep of nMPC) on the local executor with 1 and 2 workers and on a local
+Ray cluster with 2 CPUs (wall time from ray.init, which is reported apart with the shutdown: Ray's fixed
+overhead); each in a fresh run directory.
+Vector: the native batch (``gym.make_vec(id, N)``, N = 256 and 1024) against ``gym.make_vec(id, 256,
+vectorization_mode="sync")``, env-steps/s under the same pre-drawn random actions (and Gymnasium's own
+``benchmark_vector_step``), the pendulum against a bare compiled batched RK4 step of the same plant (the
+limit line), and the traced peak memory of 4096 envs with preview 50. PPO: SB3 PPO training env-steps/s on
+the arm with 32 and 256 envs, native batch against DummyVecEnv over single envs, same settings. PPO curves:
+PPO through ``train()`` on the arm, native vs DummyVecEnv, 3 seeds (``--curve-steps``), validation curves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+
+import agents
+import nmpc_gym
+from nmpc_gym.evaluation.episode import rollout
+from nmpc_gym.evaluation.metrics import episode_metrics
+from nmpc_gym.evaluation.provenance import git_commit, versions
+
+REFERENCE_ENV = "Pendulum-v1"
+# single envs against Pendulum-v1 in the same run (issue 18: the batched env must not slow them down)
+TARGETS = {"nmpc_gym/InvertedPendulum-v0": 1.5, "nmpc_gym/VanDerPol-v0": 1.5, "nmpc_gym/TwoLinkArm-v0": 0.55}
+# the native batch (issue 18): env-steps/s at these sizes >= VECTOR_TARGET x gym.make_vec(id, 256, "sync"); the
+# pendulum at 1024 envs >= LIMIT_TARGET x a bare compiled batched RK4 step of the same plant (the limit line)
+VECTOR_SIZES = (256, 1024)
+VECTOR_TARGET = 100.0
+LIMIT_TARGET = 0.3
+MEMORY_ENVS, MEMORY_LIMIT_MB = 4096, 200.0
+PPO_SPEED_TARGET = 1.5  # SB3 PPO per env step, native batch over DummyVecEnv, same hyperparameters
+# the untuned PPO of issue 20's measurement: rollouts of 8192 env steps at every n_envs
+PPO_BENCH = {
+    "learning_rate": 3e-4,
+    "batch_size": 2048,
+    "n_epochs": 5,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "ent_coef": 0.0,
+    "clip_range": 0.2,
+    "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0},
+}
+PPO_ROLLOUT = 8192
+# p50 act() targets [ms] (issue 3): nMPC and SnMPC 0.1 on the SISO plants and 0.2 on the arm, PIDnMPC 0.03
+# the CasADi real-time iteration rti 0.4 / 0.4 / 1.0 at N = 30 (issue 9), the compiled Gauss-Newton gnmpc
+# 0.1 / 0.1 / 0.2 at N = 30 (issue 12); nlmpc (IPOPT) has no target
+AGENT_TARGETS_MS = {
+    "nmpc": (0.1, 0.1, 0.2),
+    "snmpc": (0.1, 0.1, 0.2),
+    "pidnmpc": (0.03, 0.03, 0.03),
+    "rti": (0.4, 0.4, 1.0),
+    "gnmpc": (0.1, 0.1, 0.2),
+}
+PARTS = ("envs", "vector", "ppo", "ppo-curves", "agents", "qp", "cold", "training", "executors")
+BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "rti", "nlmpc")
+
+
+def env_steps_per_second(env_id: str, steps: int, repeats: int, seed: int = 0) -> float:
+    """Best-of-``repeats`` steps/s of one env through gym.make, resets included."""
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    action = np.asarray(0.1 * env.action_space.high, dtype=env.action_space.dtype)
+    for _ in range(200):  # warm-up (JIT, caches)
+        _, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            env.reset()
+    best = 0.0
+    for _ in range(repeats):
+        env.reset(seed=seed)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(action)
+            if term or trunc:
+                env.reset()
+        best = max(best, steps / (time.perf_counter() - t0))
+    env.close()
+    return best
+
+
+def bench_envs(steps: int, repeats: int) -> dict:
+    ref = env_steps_per_second(REFERENCE_ENV, steps, repeats)
+    rows = {REFERENCE_ENV: {"steps_per_s": ref, "ratio": 1.0}}
+    for env_id, target in TARGETS.items():
+        sps = env_steps_per_second(env_id, steps, repeats)
+        rows[env_id] = {"steps_per_s": sps, "ratio": sps / ref, "target_ratio": target, "ok": sps / ref >= target}
+    return rows
+
+
+def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> np.ndarray:
+    """act() wall times [s] of one agent over ``episodes`` closed-loop episodes (after a warm-up one)."""
+    env = gym.make(env_id, reference="irregular_fixed")
+    agent = agents.make(name, env)
+    times, probes = [], []
+    for ep in range(episodes + 1):
+        obs, _ = env.reset(seed=seed + ep)
+        agent.reset(seed=seed + ep)
+        done = False
+        while not done:
+            u = agent.act(obs)
+            if ep:
+                times.append(agent.last_info["compute_time"])
+                probes.append(probe())
+            obs, _, term, trunc, _ = env.step(u)
+            done = term or trunc
+    return np.array(times), np.array(probes)
+
+
+def act_summary(times_s: np.ndarray, probes_s: np.ndarray) -> dict:
+    """p50 / p95 / max of the act() times, acts above 1 ms, and the same for the probe timed beside them."""
+    t, q = times_s * 1e3, probes_s * 1e3
+    return {
+        "p50_ms": float(np.median(t)),
+        "p95_ms": float(np.percentile(t, 95)),
+        "max_ms": float(t.max()),
+        "over_1ms": int(np.sum(t > 1.0)),
+        "acts": int(t.size),
+        "probe_p50_ms": float(np.median(q)),
+        "probe_max_ms": float(q.max()),
+        "probe_over_1ms": int(np.sum(q > 1.0)),
+    }
+
+
+def bench_agents(episodes: int) -> dict:
+    rows = {}
+    for name in BENCH_AGENTS:
+        for i, env_id in enumerate(nmpc_gym.ENV_IDS):
+            row = act_summary(*agent_act_times(env_id, name, episodes))
+            if name in AGENT_TARGETS_MS:
+                row["target_p50_ms"] = AGENT_TARGETS_MS[name][i]
+                row["ok"] = row["p50_ms"] <= row["target_p50_ms"]
+            rows[f"{name} {env_id}"] = row
+    return rows
+
+
+def bench_training(steps: int) -> dict:
+    """SAC training steps/s on each env (through the RL wrapper) next to SAC on Pendulum-v1, same settings,
+    and the share of the training time the env itself takes (env-only stepping of the same wrapper)."""
+    import torch
+    from gymnasium.wrappers import RescaleAction
+    from stable_baselines3 import SAC
+
+    from agents.rl import HYPERPARAMS, make_training_env
+
+    torch.set_num_threads(1)
+    rows = {}
+    for env_id in (REFERENCE_ENV,) + tuple(nmpc_gym.ENV_IDS):
+        if env_id == REFERENCE_ENV:
+
+            def make():
+                return RescaleAction(gym.make(REFERENCE_ENV), np.float32(-1), np.float32(1))
+        else:
+
+            def make(e=env_id):
+                return make_training_env(e)
+
+        env = make()
+        model = SAC("MlpPolicy", env, seed=0, device="cpu", **HYPERPARAMS["sac"])
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=steps)
+        train_s = time.perf_counter() - t0
+        env = make()
+        env.reset(seed=0)
+        a = env.action_space.sample() * 0.1
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+        env_s = time.perf_counter() - t0
+        rows[env_id] = {"train_steps_per_s": steps / train_s, "env_share": env_s / train_s}
+    ref = rows[REFERENCE_ENV]["train_steps_per_s"]
+    for row in rows.values():
+        row["ratio"] = row["train_steps_per_s"] / ref
+    return rows
+
+
+def bare_batched_rk4(env_id: str, n_envs: int, seconds: float) -> float:
+    """Env-steps/s of the plant's compiled RK4 alone over a batch (no saturation, cost, observation or reset):
+    the limit line of the native batch."""
+    from numba import njit
+
+    task = gym.make(env_id).unwrapped.task
+    rk4 = task.plant.kernels.rk4_inplace
+
+    @njit(cache=False)
+    def step_all(X, U, p, h, nsub):
+        n = X.shape[1]
+        k1, k2, k3, k4, tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        for i in range(X.shape[0]):
+            rk4(X[i], U[i], p, h, nsub, k1, k2, k3, k4, tmp)
+
+    X = np.tile(np.asarray(task.plant.nominal_state, float), (n_envs, 1)) + 0.01
+    U = np.full((n_envs, task.nu), 0.1) * task.u_max
+    p, h = task.params.to_array(), task.dt / task.substeps
+    step_all(X, U, p, h, task.substeps)
+    calls, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        step_all(X, U, p, h, task.substeps)
+        calls += 1
+    return calls * n_envs / (time.perf_counter() - t0)
+
+
+def batch_memory_mb(env_id: str, n_envs: int, preview: int = 50) -> float:
+    """Peak memory traced (numpy included) while making a batch, resetting it and stepping it 100 times."""
+    import tracemalloc
+
+    gym.make(env_id)  # imports and compiled kernels outside the measurement
+    tracemalloc.start()
+    env = gym.make_vec(env_id, num_envs=n_envs, preview=preview)
+    env.reset(seed=0)
+    a = np.zeros(env.action_space.shape)
+    for _ in range(100):
+        env.step(a)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 2**20
+
+
+def vector_steps_per_second(env: gym.vector.VectorEnv, seconds: float, seed: int = 0) -> float:
+    """Env-steps/s of a vector env (next-step autoreset: the steps that only reset an env are not counted, as in
+    Gymnasium's ``benchmark_vector_step``) under random actions drawn before the timing (Box.sample of a batched
+    space takes as long as the native batch's step)."""
+    pool = [
+        np.random.default_rng(seed + k).uniform(-1, 1, env.action_space.shape) * env.single_action_space.high
+        for k in range(16)
+    ]
+    env.reset(seed=seed)
+    env.step(pool[0])
+    steps, k, done = 0, 0, np.zeros(env.num_envs, dtype=bool)
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, term, trunc, _ = env.step(pool[k % len(pool)])
+        steps += env.num_envs - int(done.sum())
+        done, k = term | trunc, k + 1
+    return steps / (time.perf_counter() - t0)
+
+
+def bench_vector(seconds: float) -> dict:
+    """The native batch against Gymnasium's SyncVectorEnv (random actions drawn in advance; Gymnasium's own
+    ``benchmark_vector_step`` too, which draws them with Box.sample inside the timing), the limit line and the
+    memory of a 4096-env batch. The envs run their default task (the "random" reference family)."""
+    from gymnasium.utils.performance import benchmark_vector_step
+
+    rows: dict = {}
+    for env_id in nmpc_gym.ENV_IDS:
+        sync_env = gym.make_vec(env_id, num_envs=256, vectorization_mode="sync")
+        sync = vector_steps_per_second(sync_env, seconds)
+        row = {
+            "sync_256_steps_per_s": sync,
+            "gymnasium_helper_sync_256_steps_per_s": benchmark_vector_step(sync_env, seconds, seed=0),
+        }
+        for n in VECTOR_SIZES:
+            env = gym.make_vec(env_id, num_envs=n)
+            native = vector_steps_per_second(env, seconds)
+            row[f"native_{n}_steps_per_s"] = native
+            row[f"native_{n}_over_sync"] = native / sync
+            row[f"gymnasium_helper_native_{n}_steps_per_s"] = benchmark_vector_step(env, seconds, seed=0)
+        row["ok"] = all(row[f"native_{n}_over_sync"] >= VECTOR_TARGET for n in VECTOR_SIZES)
+        rows[env_id] = row
+    pendulum = nmpc_gym.ENV_IDS[0]
+    limit = bare_batched_rk4(pendulum, 1024, seconds)
+    rows["limit_line"] = {
+        "env": pendulum,
+        "n_envs": 1024,
+        "bare_rk4_steps_per_s": limit,
+        "native_over_bare": rows[pendulum]["native_1024_steps_per_s"] / limit,
+        "target": LIMIT_TARGET,
+    }
+    rows["limit_line"]["ok"] = rows["limit_line"]["native_over_bare"] >= LIMIT_TARGET
+    mem = {env_id: batch_memory_mb(env_id, MEMORY_ENVS) for env_id in nmpc_gym.ENV_IDS}
+    rows["memory"] = {
+        "n_envs": MEMORY_ENVS,
+        "preview": 50,
+        "peak_mb": mem,
+        "limit_mb": MEMORY_LIMIT_MB,
+        "ok": max(mem.values()) <= MEMORY_LIMIT_MB,
+    }
+    return rows
+
+
+def ppo_steps_per_second(env_id: str, n_envs: int, vec_env: str, steps: int, seed: int = 0) -> float:
+    """SB3 PPO training env-steps/s (one torch thread) on the native batch or DummyVecEnv, same settings."""
+    import copy
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from agents.rl import Features, make_training_env, training_mixture
+    from agents.rl.training import TRAIN_COST_CLIP
+    from agents.rl.vec_env import make_rl_vec_env
+
+    torch.set_num_threads(1)
+    features = Features.for_task(gym.make(env_id).unwrapped.task)
+    if vec_env == "native":
+        venv = make_rl_vec_env(env_id, n_envs, features, TRAIN_COST_CLIP, "rate", reference=training_mixture(env_id))
+        venv.seed(seed)
+    else:
+        venv = make_vec_env(
+            lambda: make_training_env(env_id, features=features, reward="rate"), n_envs=n_envs, seed=seed
+        )
+    model = PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT // n_envs, seed=seed, device="cpu", **copy.deepcopy(PPO_BENCH))
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    return model.num_timesteps / (time.perf_counter() - t0)
+
+
+def bench_ppo(steps: int) -> dict:
+    rows: dict = {}
+    env_id = "nmpc_gym/TwoLinkArm-v0"
+    for n in (32, 256):
+        native = ppo_steps_per_second(env_id, n, "native", steps)
+        dummy = ppo_steps_per_second(env_id, n, "dummy", steps)
+        rows[f"{env_id} {n} envs"] = {
+            "native_steps_per_s": native,
+            "dummy_steps_per_s": dummy,
+            "ratio": native / dummy,
+            "target": PPO_SPEED_TARGET,
+            "ok": native / dummy >= PPO_SPEED_TARGET,
+        }
+    return rows
+
+
+def bench_ppo_curves(steps: int, seeds: tuple[int, ...] = (0, 1, 2)) -> dict:
+    """PPO through ``train()`` on the arm with the native batch and with DummyVecEnv (same seeds and settings,
+    32 envs): the validation curves (every 20k steps) and the wall time; the arm's single envs step Pinocchio,
+    the batch its compiled closed form, so the two paths differ by round-off and then by chaos."""
+    import tempfile
+
+    from agents.rl import train
+
+    hp = {**PPO_BENCH, "n_steps": PPO_ROLLOUT // 32, "use_sde": False}
+    out: dict = {
+        "env_id": "nmpc_gym/TwoLinkArm-v0",
+        "n_envs": 32,
+        "steps": steps,
+        "hyperparameters": hp,
+        "reward": "rate",
+        "runs": {},
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        for vec_env in ("native", "dummy"):
+            for seed in seeds:
+                meta = train(
+                    out["env_id"],
+                    algo="ppo",
+                    steps=steps,
+                    seed=seed,
+                    n_envs=32,
+                    eval_freq=20_000,
+                    out=Path(tmp) / f"{vec_env}{seed}",
+                    hyperparameters=hp,
+                    reward="rate",
+                    vec_env=vec_env,
+                )
+                out["runs"][f"{vec_env} seed {seed}"] = {
+                    "timesteps": meta["validation_timesteps"],
+                    "score": meta["validation_score"],
+                    "train_wall_s": meta["train_wall_s"],
+                    "steps_per_s": meta["steps_per_s"],
+                }
+    return out
+
+
+def ppo_curves_figure(curves: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    runs = curves["runs"]
+    same = all(runs[k]["score"] == runs[k.replace("native", "dummy")]["score"] for k in runs if k.startswith("native"))
+    for label, run in runs.items():
+        ax.plot(
+            run["timesteps"],
+            run["score"],
+            ls="-" if label.startswith("native") else "--",
+            marker="o",
+            ms=3,
+            color=f"C{label.split()[-1]}",
+            label=f"{label} ({run['steps_per_s']:.0f} steps/s with validation)",
+        )
+    ax.set_yscale("log")
+    ax.set_xlabel("training env steps")
+    ax.set_ylabel("validation RMSE / PID's (geo. mean)")
+    ax.set_title(
+        "PPO on the arm, 32 envs: native batch (solid) vs DummyVecEnv (dashed)" + (": equal scores" if same else ""),
+        fontsize=9,
+    )
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take longer (issue 8)
+# the numba-compiled agents and SAC; rti/nlmpc compile nothing at act time (CasADi builds its solver at
+# construction) and their solve times alone exceed 1 ms on the arm (see the agents part)
+COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "sac", "ppo", "ppo_residual")
+
+
+_PROBE = np.random.default_rng(0).normal(size=(64, 64)), np.ones(64)
+
+
+def probe() -> float:
+    """Wall time [s] of a fixed few-microsecond workload (a 64 x 64 matrix-vector product and a sum), timed
+    in the same loop as the agents: an outlier here is the machine's (scheduling, interrupts), not an agent's."""
+    t0 = time.perf_counter()
+    float(np.sum(_PROBE[0] @ _PROBE[1]))
+    return time.perf_counter() - t0
+
+
+def machine_jitter(samples: int = 30000) -> dict:
+    """The machine's own outliers: a fixed ~0.1 ms numpy workload (20 products with a 120 x 120 matrix),
+    timed ``samples`` times in this process; what an act of that size sees with no agent code at all."""
+    M, v = np.random.default_rng(0).normal(size=(120, 120)), np.ones(120)
+    times = np.empty(samples)
+    for i in range(samples):
+        t0 = time.perf_counter()
+        x = v
+        for _ in range(20):
+            x = M @ x
+            x = x / np.abs(x).max()
+        times[i] = time.perf_counter() - t0
+    t = times * 1e3
+    return {
+        "samples": samples,
+        "p50_ms": float(np.median(t)),
+        "p999_ms": float(np.percentile(t, 99.9)),
+        "max_ms": float(t.max()),
+        "over_1ms": int(np.sum(t > 1.0)),
+    }
+
+
+def cold_child(name: str) -> dict:
+    """In a process with an empty numba cache: construction time and the worst act() of the first
+    episode of agent ``name`` on every env (the "irregular" reference and a reference beyond the limits)."""
+    rows = {}
+    for env_id in nmpc_gym.ENV_IDS:
+        for reference in ("irregular_fixed", "beyond limits"):
+            if reference == "irregular_fixed":
+                env = gym.make(env_id, reference=reference)
+            else:  # 4x the irregular amplitude at 1.5 Hz: the constrained move runs from the first samples
+                task = gym.make(env_id).unwrapped.task
+                amp = 4.0 * np.asarray(task.plant.references.amplitude)
+                env = gym.make(
+                    env_id, reference=lambda t, op=task.operating_point, a=amp: op + a * np.sin(2 * np.pi * 1.5 * t)
+                )
+            t0 = time.perf_counter()
+            agent = agents.make(name, env)
+            build = time.perf_counter() - t0
+            obs, _ = env.reset(seed=0)
+            agent.reset(seed=0)
+            worst, worst_step, worst_probe, done, k, at, over = 0.0, 0.0, 0.0, False, 0, 0, 0
+            while not done:
+                u = agent.act(obs)
+                ct = agent.last_info["compute_time"]
+                if ct > worst:
+                    worst, at = ct, k
+                over += ct > COLD_LIMIT_MS * 1e-3
+                k += 1
+                t1 = time.perf_counter()
+                obs, _, term, trunc, _ = env.step(u)
+                worst_step = max(worst_step, time.perf_counter() - t1)
+                worst_probe = max(worst_probe, probe())
+                done = term or trunc
+            rows[f"{name} {env_id} {reference}"] = {
+                "construct_s": build,
+                "first_episode_max_ms": worst * 1e3,
+                "env_step_max_ms": worst_step * 1e3,
+                "probe_max_ms": worst_probe * 1e3,
+                "worst_at_step": at,
+                "acts_over_limit": over,
+            }
+    return rows
+
+
+def cold_start() -> dict:
+    """``cold_child`` for every agent, each in a fresh process with its own empty NUMBA_CACHE_DIR."""
+    import os
+    import subprocess
+    import tempfile
+
+    rows = {}
+    for name in COLD_AGENTS:
+        with tempfile.TemporaryDirectory() as cache:
+            out = subprocess.run(
+                [sys.executable, "-m", "experiments.benchmark", "--cold-child", name],
+                cwd=Path(__file__).resolve().parents[1],
+                capture_output=True,
+                text=True,
+                env={**os.environ, "NUMBA_CACHE_DIR": cache},
+                check=True,
+            )
+        for key, row in json.loads(out.stdout.strip().splitlines()[-1]).items():
+            row["ok"] = row["first_episode_max_ms"] < COLD_LIMIT_MS
+            rows[key] = row
+    return rows
+
+
+def bench_qp_solvers() -> dict:
+    """rti's act() on the arm ("irregular_fixed", a 3 s episode after a 1 s warm-up one) with each QP solver
+    CasADi ships that rti offers: p50 / max, fallbacks (failed QPs) and the episode's nRMSE (a failing
+    solver shows up there)."""
+    from agents.nlmpc import QP_SOLVERS
+
+    rows = {}
+    env_id = nmpc_gym.ENV_IDS[2]
+    for solver in QP_SOLVERS:
+        agent = agents.make("rti", gym.make(env_id), qp_solver=solver)
+        for duration in (1.0, 3.0):  # a warm-up episode, then the timed one
+            ep = rollout(gym.make(env_id, reference="irregular_fixed", duration=duration), agent, seed=0)
+        t, fallbacks, term = ep.compute_times * 1e3, int(ep.fallbacks.sum()), ep.terminated
+        nrmse = episode_metrics(ep, step=False)["nrmse_worst"]
+        rows[solver] = {
+            "p50_ms": float(np.median(t)),
+            "max_ms": float(t.max()),
+            "fallbacks": fallbacks,
+            "steps": len(t),
+            "nrmse": float(nrmse),
+            "terminated": bool(term),
+        }
+    return rows
+
+
+def rl_act_times(episodes: int) -> dict:
+    rows = {}
+    for env_id in nmpc_gym.ENV_IDS:
+        rows[f"sac {env_id}"] = act_summary(*agent_act_times(env_id, "sac", episodes))
+    return rows
+
+
+def bench_executors() -> dict:
+    import shutil
+    import tempfile
+
+    from nmpc_gym.evaluation.executors import make_executor
+    from nmpc_gym.evaluation.runner import evaluate
+    from nmpc_gym.evaluation.study import Study, Sweep
+
+    study = Study(
+        envs=tuple(nmpc_gym.ENV_IDS),
+        agents=("nmpc", "pid"),
+        references=("sine", "random"),
+        seeds=tuple(range(15)),
+        sweeps=(Sweep("mismatch", (0.5, 0.8, 1.25, 2.0)),),
+        duration=1.0,
+    )
+    config = study.config(agents)
+    n = len(config.jobs())
+    out: dict = {"episodes": n}
+    for label, kind, workers in (
+        ("local, 1 worker", "local", 1),
+        ("local, 2 workers", "local", 2),
+        ("ray, 2 CPUs", "ray", 2),
+    ):
+        tmp = Path(tempfile.mkdtemp())
+        t0 = time.perf_counter()
+        executor = make_executor(kind, workers)
+        t_start = time.perf_counter() - t0
+        evaluate(config, tmp / "run", agents.make, executor=executor)
+        wall = time.perf_counter() - t0
+        row = {"wall_s": wall, "episodes_per_s": n / wall}
+        if kind == "ray":
+            import ray
+
+            t1 = time.perf_counter()
+            ray.shutdown()
+            row.update(ray_init_s=t_start, ray_shutdown_s=time.perf_counter() - t1)
+        out[label] = row
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
+    parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
+    parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
+    parser.add_argument("--only", nargs="+", choices=PARTS, default=None, help="run these parts only")
+    parser.add_argument("--cold-child", default=None, help=argparse.SUPPRESS)  # internal: one cold-start process
+    parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
+    parser.add_argument("--vector-seconds", type=float, default=3.0, help="seconds per batched-env timing (default 3)")
+    parser.add_argument("--ppo-steps", type=int, default=65536, help="PPO steps per training timing (default 65536)")
+    parser.add_argument(
+        "--curve-steps",
+        type=int,
+        default=200_000,
+        help="PPO steps per learning curve of --only ppo-curves (default 200000)",
+    )
+    parser.add_argument("--figure", type=Path, default=None, help="with ppo-curves: write the curves' figure here")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
+    args = parser.parse_args(argv)
+    if args.cold_child is not None:
+        print(json.dumps(cold_child(args.cold_child)))
+        return 0
+    if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
+        parser.error("--steps, --repeats and --episodes must be >= 1")
+
+    def want(part: str) -> bool:
+        return args.only is None and part != "ppo-curves" or args.only is not None and part in args.only
+
+    results: dict = {"versions": versions(), "git": git_commit(), "machine": platform.platform(), "argv": sys.argv[1:]}
+    if want("envs"):
+        results["envs"] = bench_envs(args.steps, args.repeats)
+        print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")
+        for env_id, row in results["envs"].items():
+            target = f">={row['target_ratio']:.2f}" if "target_ratio" in row else ""
+            flag = "" if row.get("ok", True) else "  BELOW TARGET"
+            print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
+    if want("vector"):
+        results["vector"] = rows = bench_vector(args.vector_seconds)
+        print(
+            f"\n{'batched env (benchmark_vector_step)':34s} {'sync 256':>10s} "
+            + " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES)
+            + f"  target >={VECTOR_TARGET:.0f}x"
+        )
+        for env_id in nmpc_gym.ENV_IDS:
+            row = rows[env_id]
+            print(
+                f"{env_id:34s} {row['sync_256_steps_per_s']:10.0f} "
+                + " ".join(
+                    f"{row[f'native_{n}_steps_per_s']:12.0f} {row[f'native_{n}_over_sync']:7.1f}" for n in VECTOR_SIZES
+                )
+                + ("" if row["ok"] else "  BELOW TARGET")
+            )
+        lim = rows["limit_line"]
+        print(
+            f"limit line: bare batched RK4 of the pendulum at 1024 envs {lim['bare_rk4_steps_per_s']:.0f} steps/s; "
+            f"the native batch at {lim['native_over_bare']:.2f}x (target >= {LIMIT_TARGET})"
+            + ("" if lim["ok"] else "  BELOW TARGET")
+        )
+        mem = rows["memory"]
+        print(
+            f"memory of {mem['n_envs']} envs, preview 50 (traced peak): "
+            + ", ".join(f"{k.split('/')[1]} {v:.0f} MB" for k, v in mem["peak_mb"].items())
+            + f" (limit {MEMORY_LIMIT_MB:.0f} MB)"
+        )
+    if want("ppo"):
+        results["ppo"] = bench_ppo(args.ppo_steps)
+        print(f"\n{'SB3 PPO (arm, 1 thread)':34s} {'native/s':>10s} {'dummy/s':>10s} {'ratio':>7s}")
+        for key, row in results["ppo"].items():
+            print(
+                f"{key:34s} {row['native_steps_per_s']:10.0f} {row['dummy_steps_per_s']:10.0f} {row['ratio']:7.2f}"
+                + ("" if row["ok"] else "  BELOW TARGET")
+            )
+    if want("agents"):
+        results["agents"] = bench_agents(args.episodes)
+        print(
+            f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s} {'>1 ms':>6s} "
+            f"{'probe max':>9s} {'probe >1 ms':>11s}"
+        )
+        for key, row in results["agents"].items():
+            target = f"<={row['target_p50_ms']:.2f}" if "target_p50_ms" in row else ""
+            flag = "" if row.get("ok", True) else "  ABOVE TARGET"
+            print(
+                f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s} "
+                f"{row['over_1ms']:6d} {row['probe_max_ms']:9.3f} {row['probe_over_1ms']:11d}{flag}"
+            )
+        rows = results["agents"]
+        for env in nmpc_gym.ENV_IDS:  # issue 12: gnmpc at least 4x faster than the CasADi RTI in the same run
+            ratio = rows[f"rti {env}"]["p50_ms"] / rows[f"gnmpc {env}"]["p50_ms"]
+            results.setdefault("rti_over_gnmpc_p50", {})[env] = ratio
+            print(f"rti / gnmpc p50 on {env}: {ratio:.2f}x")
+    if want("qp"):
+        results["qp_solvers"] = bench_qp_solvers()
+        print(f"\n{'rti QP solver (arm)':20s} {'p50 ms':>8s} {'max ms':>8s} {'fallbacks':>10s} {'nRMSE':>8s}")
+        for solver, row in results["qp_solvers"].items():
+            print(
+                f"{solver:20s} {row['p50_ms']:8.3f} {row['max_ms']:8.2f} {row['fallbacks']:5d}/{row['steps']:<4d} "
+                f"{row['nrmse']:8.4f}{'  terminated' if row['terminated'] else ''}"
+            )
+    if want("cold"):
+        jitter = results["machine_jitter"] = machine_jitter()
+        print(
+            f"\nmachine: a fixed {jitter['p50_ms']:.3f} ms workload x {jitter['samples']}: p99.9 "
+            f"{jitter['p999_ms']:.3f} ms, max {jitter['max_ms']:.2f} ms, {jitter['over_1ms']} above 1 ms"
+        )
+        results["cold_start"] = cold_start()
+        print(
+            f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'at step':>8s} "
+            f"{'acts > 1 ms':>11s} {'max step ms':>12s} {'max probe ms':>12s}"
+        )
+        for key, row in results["cold_start"].items():
+            flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
+            print(
+                f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} {row['worst_at_step']:8d} "
+                f"{row['acts_over_limit']:11d} {row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}"
+            )
+    if want("training"):
+        results["rl_act"] = rl_act_times(args.episodes)
+        for key, row in results["rl_act"].items():
+            print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f}")  # no target
+        results["training"] = bench_training(args.train_steps)
+        print(f"\n{'SAC training on':34s} {'steps/s':>10s} {'ratio':>7s} {'env share':>10s}")
+        for env_id, row in results["training"].items():
+            print(f"{env_id:34s} {row['train_steps_per_s']:10.1f} {row['ratio']:7.2f} {row['env_share']:10.2%}")
+    if want("executors"):
+        results["executors"] = bench_executors()
+        print(
+            f"\n{'executor (' + str(results['executors']['episodes']) + ' episodes)':34s} {'wall s':>8s} "
+            f"{'episodes/s':>11s}"
+        )
+        for label, row in results["executors"].items():
+            if isinstance(row, dict):
+                extra = (
+                    f"  (Ray start {row['ray_init_s']:.1f} s, shutdown {row['ray_shutdown_s']:.1f} s)"
+                    if "ray_init_s" in row
+                    else ""
+                )
+                print(f"{label:34s} {row['wall_s']:8.1f} {row['episodes_per_s']:11.1f}{extra}")
+    if want("ppo-curves"):
+        results["ppo_curves"] = curves = bench_ppo_curves(args.curve_steps)
+        for label, run in curves["runs"].items():
+            print(
+                f"{label:18s} {run['steps_per_s']:8.0f} steps/s  validation "
+                + " ".join(f"{s:.3f}" for s in run["score"])
+            )
+        if args.figure is not None:
+            ppo_curves_figure(curves, args.figure)
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

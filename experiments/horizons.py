@@ -1,0 +1,674 @@
+"""Run (or resume) the horizon study and write docs/horizons.md from its saved data (issue 19).
+
+    python scripts/horizons.py [--workers 1] [--runs runs/horizons] [--docs docs] [--no-run]
+
+Runs studies/horizons.toml (nMPC, SnMPC, PIDnMPC, gnmpc), studies/horizons_rti.toml (rti) and
+studies/horizons_nlmpc.toml (nlmpc, Van der Pol) into ``<runs>/<name>``, and the disturbance-estimate
+ablation (``<runs>/ablation``: the Van der Pol sine and irregular families at the default horizons with
+``disturbance_gain=0``), then writes the page: per plant, agent, horizon and family the mean, median, IQM
+and max of the tracking error (nRMSE of the worst output; RMSE on steps, where nRMSE is undefined), the
+share of episodes above 3x the group's median, act() p50, the horizons that hold on every family, and
+the analysis of the Van der Pol episodes that lose the reference. Everything is read from the run
+directories (metrics.csv, episodes/*.npz); nothing is re-run to make the page.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections import defaultdict
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+
+import agents
+from experiments.cli import sweep_main
+from nmpc_gym.evaluation.episode import Episode
+from nmpc_gym.evaluation.executors import make_executor
+from nmpc_gym.evaluation.metrics import bootstrap_ci, episode_metrics, share_above
+from nmpc_gym.evaluation.provenance import git_commit, versions
+from nmpc_gym.evaluation.report import load_episode, number, read_rows
+from nmpc_gym.evaluation.spec import EvalConfig, Variant
+from nmpc_gym.evaluation.runner import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+STUDIES = ("horizons", "horizons_rti", "horizons_nlmpc")
+U_LIMIT = 10.0  # Van der Pol's input limit
+FAMILIES = ("step", "sine", "irregular", "random")
+VDP = "nmpc_gym/VanDerPol-v0"
+DT = 0.01
+TAIL = 3.0  # an episode "loses the reference" when its error is above TAIL x its group's median ...
+FLOOR = 0.05  # ... and above this error (5 % of the reference's std in nRMSE; in output units on steps): at
+# medians of 1e-4 to 1e-2 "3x the median" is still close tracking, not a lost reference (the literal count is
+# shown too)
+QUALITY = 2.0  # a candidate default keeps every family's median within QUALITY x the best over the horizons
+MAX_COST = 10.0  # if none does, a horizon that holds only at a larger cost than this in median is no default
+ABLATION_AGENTS = ("nmpc", "gnmpc")
+ABLATION_FAMILIES = ("sine", "irregular")
+
+
+def error_column(reference: str) -> str:
+    return "rmse_worst" if reference == "step" else "nrmse_worst"
+
+
+def horizon_of(spec: Variant) -> float | None:
+    """The spec's prediction horizon [s] (its option, or the agent's default); None for other sweeps."""
+    opts = dict(spec.options)
+    if set(opts) - {"horizon", "disturbance_gain"}:
+        return None
+    n = opts.get("horizon", agents.default_horizon(spec.agent))
+    return None if n is None else round(n * DT, 9)
+
+
+def collect(rows: list[dict[str, str]]) -> dict[tuple[str, str, float, str], list[dict[str, str]]]:
+    """{(env, agent, horizon [s], family): rows} of the study's episodes (failed ones included)."""
+    out: dict[tuple[str, str, float, str], list[dict[str, str]]] = defaultdict(list)
+    for r in rows:
+        spec = Variant.from_json(r["spec"])
+        if dict(spec.options).get("disturbance_gain") is not None:
+            continue
+        h = horizon_of(spec)
+        if h is not None:
+            out[(r["env"], spec.agent, h, r["reference"])].append(r)
+    return out
+
+
+def group_stats(rs: list[dict[str, str]], reference: str) -> dict[str, float]:
+    ok = [r for r in rs if r["failed"] != "True"]
+    vals = np.array([number(r[error_column(reference)]) for r in ok])
+    finite = vals[np.isfinite(vals)]
+    mean, mlo, mhi = bootstrap_ci(vals)
+    med, dlo, dhi = bootstrap_ci(vals, statistic="median")
+    q, qlo, qhi = bootstrap_ci(vals, statistic="iqm")
+    return {
+        "n": len(rs),
+        "failed": len(rs) - len(ok),
+        "diverged": sum(r["diverged"] == "True" for r in ok),
+        "non_finite": int(vals.size - finite.size),
+        "mean": mean,
+        "mean_lo": mlo,
+        "mean_hi": mhi,
+        "median": med,
+        "median_lo": dlo,
+        "median_hi": dhi,
+        "iqm": q,
+        "iqm_lo": qlo,
+        "iqm_hi": qhi,
+        "max": float(finite.max()) if finite.size else math.nan,
+        "n_above": int((finite > max(TAIL * np.median(finite), FLOOR)).sum()) if finite.size else 0,
+        "n_above_literal": int((finite > TAIL * np.median(finite)).sum()) if finite.size else 0,
+        "share_above": share_above(vals, TAIL),
+        "ct_p50_ms": float(np.median([number(r["ct_p50_ms"]) for r in ok])) if ok else math.nan,
+        "ct_p95_ms": float(np.median([number(r["ct_p95_ms"]) for r in ok])) if ok else math.nan,
+    }
+
+
+def f3(v: float) -> str:
+    if not math.isfinite(v):
+        return "n/a"
+    return f"{v:.3f}" if 1e-3 <= abs(v) < 100 else f"{v:.2e}"
+
+
+def literal(s: dict[str, float]) -> str:
+    return f" ({s['n_above_literal']})" if s["n_above_literal"] != s["n_above"] else ""
+
+
+def holds(stats: dict[str, dict[str, float]]) -> bool:
+    """No episode above TAIL x its family's median (and FLOOR) on any family, every episode finished and
+    finite."""
+    return all(s["n_above"] == 0 and s["failed"] == 0 and s["non_finite"] == 0 for s in stats.values()) and len(
+        stats
+    ) == len(FAMILIES)
+
+
+def run_ablation(run: Path, workers: int) -> list[dict[str, str]]:
+    """Van der Pol sine and irregular at the default horizons, with and without the disturbance estimate."""
+    specs = tuple(Variant(a, options=(("disturbance_gain", 0.0),)) for a in ABLATION_AGENTS)
+    config = EvalConfig(envs=(VDP,), references=ABLATION_FAMILIES, seeds=tuple(range(10)), agents=specs)
+    return evaluate(config, run, agents.make, executor=make_executor("local", workers))
+
+
+def dominant_frequency(t: np.ndarray, y: np.ndarray, t0: float = 2.0) -> float:
+    """Frequency [Hz] of the largest peak of y's spectrum after t0 (the mean removed)."""
+    sel = t >= t0
+    yy = y[sel] - y[sel].mean()
+    if yy.size < 8:
+        return math.nan
+    n = 8 * yy.size  # zero-padded for resolution
+    spec = np.abs(np.fft.rfft(yy * np.hanning(yy.size), n))
+    freqs = np.fft.rfftfreq(n, t[1] - t[0])
+    return float(freqs[1:][np.argmax(spec[1:])])
+
+
+def episode_features(run: Path, r: dict[str, str]) -> dict[str, float]:
+    """What a Van der Pol episode's loss of the reference could have in common: saturation, the jump at
+    the start, the reference's frequency and the output's (the limit cycle?), the energy of the output."""
+    ep = load_episode(run / "episodes", r)
+    t, y, ref, u = ep.times, ep.outputs[:, 0], ep.references[:, 0], ep.actions[:, 0]
+    late = t[:-1] >= 2.0
+    v = ep.states[:, 1]
+    return {
+        "sat": number(r["saturation_0"]),
+        "sat_late": float(np.mean(np.abs(u[late]) >= U_LIMIT - 1e-9)),
+        "jump": float(abs(ref[0] - y[0])),
+        "f_ref": dominant_frequency(t, ref),
+        "f_y": dominant_frequency(t, y),
+        "amp_y": float(np.ptp(y[t >= 2.0]) / 2),
+        "amp_r": float(np.ptp(ref[t >= 2.0]) / 2),
+        "v_y": float(np.abs(v[t >= 2.0]).max()),
+        "v_r": float(np.abs(np.gradient(ref, t)[t >= 2.0]).max()),
+        "err": number(r["nrmse_worst"]),
+        "err_2s": episode_metrics(ep, step=False, transient=2.0)["nrmse_worst"],
+    }
+
+
+def matched_start(runs: Path) -> dict:
+    """The Van der Pol sine family at the default horizons, each seed's reference (read from the study's
+    nominal episode) started on the reference, x0 = (r(0), r'(0)), instead of the seeded start: is the loss
+    of the reference entered from the initial transient? Saved to ``<runs>/matched.json`` for the page."""
+    import gymnasium as gym
+
+    from nmpc_gym.evaluation.episode import rollout
+    from nmpc_gym.evaluation.run_directory import episode_key
+
+    out: dict = {}
+    for agent in ABLATION_AGENTS:
+        for seed in range(10):
+            key = episode_key(VDP, "sine", seed, Variant(agent))
+            saved = Episode.load(runs / "horizons" / "episodes" / f"{key}.npz")
+            ref = saved.references.copy()  # r(t) at every sample of the seeded episode
+            dt = saved.dt
+            env = gym.make(VDP, reference=ref)
+            x0 = [float(ref[0, 0]), float((ref[1, 0] - ref[0, 0]) / dt)]
+            ep = rollout(env, agents.make(agent, env), seed, options={"initial_state": x0})
+            m = episode_metrics(ep, step=False)
+            out[f"{agent}|{seed}"] = {"nrmse_worst": m["nrmse_worst"], "saturation_0": m["saturation_0"]}
+    (runs / "matched.json").write_text(json.dumps(out, indent=1))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "horizons")
+    p.add_argument("--docs", type=Path, default=ROOT / "docs")
+    p.add_argument("--no-run", action="store_true", help="only write the page from the run directories")
+    p.add_argument(
+        "--only", nargs="+", default=None, help=f"parts to run (default all: ablation {' '.join(STUDIES)} matched)"
+    )
+    args = p.parse_args(argv)
+    info = git_commit()
+    args.runs.mkdir(parents=True, exist_ok=True)
+    walls = json.loads((args.runs / "walls.json").read_text()) if (args.runs / "walls.json").is_file() else {}
+    if not args.no_run:
+        for name in args.only or ("ablation", *STUDIES, "matched"):
+            t0 = time.perf_counter()
+            if name == "ablation":
+                run_ablation(args.runs / "ablation", args.workers)
+            elif name == "matched":
+                matched_start(args.runs)
+            else:
+                code = sweep_main(
+                    [
+                        "--study",
+                        str(ROOT / "studies" / f"{name}.toml"),
+                        "--out",
+                        str(args.runs / name),
+                        "--workers",
+                        str(args.workers),
+                        "--no-figures",
+                    ]
+                )
+                if code != 0:
+                    return code
+            walls[name] = walls.get(name, 0.0) + time.perf_counter() - t0  # a resumed run adds its part
+            (args.runs / "walls.json").write_text(json.dumps(walls, indent=1))
+    page, data = write_page(args.runs, info, walls, args.docs)
+    (args.docs / "horizons.md").write_text(page)
+    (args.docs / "horizons.json").write_text(json.dumps(data, indent=1, default=float))
+    print(f"wrote {args.docs / 'horizons.md'}")
+    return 0
+
+
+def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> tuple[str, dict]:
+    groups: dict[tuple[str, str, float, str], list[dict[str, str]]] = {}
+    run_of: dict[tuple[str, str], Path] = {}
+    present = []
+    for name in STUDIES:
+        run = runs / name
+        if not (run / "metrics.csv").is_file():
+            continue
+        present.append(name)
+        rows = read_rows(run)
+        for key, rs in collect(rows).items():
+            groups.setdefault(key, []).extend(rs)
+            run_of[(key[0], key[1])] = run
+    stats = {k: group_stats(rs, k[3]) for k, rs in groups.items()}
+    envs = list(dict.fromkeys(k[0] for k in stats))
+    agent_names = [a for a in ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "nlmpc") if any(k[1] == a for k in stats)]
+    commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
+    n_eps = sum(len(rs) for rs in groups.values())
+    lines = [
+        "# Prediction horizons: tracking and compute against the horizon in seconds",
+        "",
+        f"Generated by `python scripts/horizons.py` on {datetime.now(timezone.utc).date()} from commit `{commit}`, "
+        f"from the run directories of {', '.join(f'`studies/{n}.toml`' for n in present)} "
+        f"({n_eps} episodes; wall time of the runs, one worker: "
+        + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items())
+        + "); versions: "
+        + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
+        + ".",
+        "",
+        "Every plant, every seeded family (a seed draws the reference), 10 seeds per point; the horizon is "
+        f"the agent's prediction horizon in seconds at dt = {DT:g} s (`agents.horizon_at`: nMPC's and PIDnMPC's N, "
+        "SnMPC's Nu, the full NMPCs' N), everything else at its default. Error: nRMSE of the worst output after "
+        "0.5 s (RMSE [output units] on steps, where the reference is constant after the transient and nRMSE is "
+        f"undefined). **tail**: episodes above {TAIL:g}x their group's median and above {FLOOR:g} (the group: plant, "
+        "agent, horizon, family; in brackets the count without the floor, where it differs: at medians of 1e-4 "
+        f"{TAIL:g}x the median is no lost reference). "
+        "act(): the median over episodes of each episode's p50, measured in this run (one worker beside "
+        "another job on the second core). A horizon **holds** on a plant when no family has a tail episode.",
+        "",
+    ]
+    data: dict = {"commit": info, "groups": {f"{k[0]}|{k[1]}|{k[2]}|{k[3]}": v for k, v in stats.items()}}
+    recs: dict[str, dict[str, dict]] = defaultdict(dict)
+    for env in envs:
+        lines += [f"## {env.split('/')[-1]}", ""]
+        for agent in agent_names:
+            hs = sorted({k[2] for k in stats if k[0] == env and k[1] == agent})
+            if not hs:
+                continue
+            default = round(agents.default_horizon(agent) * DT, 9)
+            lines += [
+                f"### {agent} (default {default:g} s)",
+                "",
+                "| horizon [s] | family | mean [95 % CI] | median [95 % CI] | IQM [95 % CI] | max | tail | "
+                "act() p50 [ms] |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+            summary = []
+            for h in hs:
+                fam = {f: stats[(env, agent, h, f)] for f in FAMILIES if (env, agent, h, f) in stats}
+                for f, s in fam.items():
+                    bad = f" ({s['failed']} failed)" if s["failed"] else ""
+                    lines.append(
+                        f"| {h:g}{' (default)' if h == default else ''} | {f} | {f3(s['mean'])} "
+                        f"[{f3(s['mean_lo'])}, {f3(s['mean_hi'])}] | {f3(s['median'])} [{f3(s['median_lo'])}, "
+                        f"{f3(s['median_hi'])}] | {f3(s['iqm'])} [{f3(s['iqm_lo'])}, {f3(s['iqm_hi'])}] | "
+                        f"{f3(s['max'])} | {s['n_above']}/{s['n'] - s['failed']}{literal(s)}{bad} | "
+                        f"{s['ct_p50_ms']:.4f} |"
+                    )
+                ct = float(np.median([s["ct_p50_ms"] for s in fam.values()]))
+                summary.append((h, holds(fam), sum(s["n_above"] for s in fam.values()), ct, fam))
+            lines.append("")
+            good, choice = choose(summary)
+            lines.append(
+                "Holds (no tail episode on any family) at: "
+                + (", ".join(f"{h:g} s" for h, ok, *_ in summary if ok) or "**no horizon**")
+                + f"; of those, with every family's median within {QUALITY:g}x its lowest over the horizons: "
+                + (", ".join(f"{x[0]:g} s" for x in good) or "**none**")
+                + ". Tail episodes per horizon: "
+                + ", ".join(f"{h:g} s: {n}" for h, _, n, *_ in summary)
+                + "."
+            )
+            if choice:
+                ct_default = next((x[3] for x in summary if x[0] == default), math.nan)
+                costs = median_costs(summary, choice)
+                lines.append(
+                    f"Chosen: **{choice[0]:g} s** (act() p50 {choice[3]:.4f} ms; the default's "
+                    f"{ct_default:.4f} ms)"
+                    + (
+                        "."
+                        if not costs
+                        else ", no horizon holds without it: **at a "
+                        "cost in median**: " + ", ".join(f"{f} {v:.1f}x its lowest" for f, v in costs.items()) + "."
+                    )
+                )
+            lines.append("")
+            recs[env][agent] = {
+                "default_s": default,
+                "holds_at": [h for h, ok, *_ in summary if ok],
+                "holds_with_quality": [x[0] for x in good],
+                "recommended_s": choice[0] if choice else None,
+                "median_costs": median_costs(summary, choice) if choice else {},
+                "tails": {str(h): n for h, _, n, *_ in summary},
+                "act_p50_ms": {str(x[0]): x[3] for x in summary},
+            }
+    data["recommendation_inputs"] = recs
+    lines[lines.index("## " + envs[0].split("/")[-1]) : lines.index("## " + envs[0].split("/")[-1])] = (
+        recommendation_table(recs, stats, envs)
+    )
+    fig = figure(stats, envs, agent_names, runs / "horizons.png")
+    if fig is not None:
+        (docs / "horizons").mkdir(parents=True, exist_ok=True)
+        (docs / "horizons" / "horizons.png").write_bytes(fig.read_bytes())
+        lines[lines.index("## " + envs[0].split("/")[-1]) : lines.index("## " + envs[0].split("/")[-1])] = [
+            "![error and act() time against the horizon](horizons/horizons.png)",
+            "",
+        ]
+    lines += trapped_section(groups, run_of, runs, stats)
+    return "\n".join(lines) + "\n", data
+
+
+def median_costs(summary: list[tuple], x: tuple) -> dict[str, float]:
+    """The families on which candidate ``x``'s median is above QUALITY x the lowest over the horizons:
+    {family: ratio}."""
+    best = {f: min(y[4][f]["median"] for y in summary if f in y[4]) for f in FAMILIES}
+    return {f: s["median"] / best[f] for f, s in x[4].items() if s["median"] > QUALITY * best[f]}
+
+
+def choose(summary: list[tuple]) -> tuple[list[tuple], tuple | None]:
+    """(candidates, choice) from [(horizon, holds, n_tail, act p50, {family: stats})].
+
+    The candidates hold (no tail episode on any family) and keep every family's median within QUALITY x its
+    lowest over the horizons; the choice is the shortest candidate (act() time grows with the horizon). If
+    no horizon that holds keeps the medians, the choice is the one that holds with the smallest largest
+    ratio of its family medians to their lowest (the shortest of equals; its cost is shown with it,
+    ``median_costs``), if that ratio is at most MAX_COST; None otherwise."""
+    holding = [x for x in summary if x[1]]
+    good = [x for x in holding if not median_costs(summary, x)]
+    if good:
+        return good, min(good, key=lambda x: x[0])
+    best = {f: min(y[4][f]["median"] for y in summary if f in y[4]) for f in FAMILIES}
+
+    def worst_ratio(x: tuple) -> float:
+        return max(s["median"] / best[f] if best[f] > 0 else math.inf for f, s in x[4].items())
+
+    pool = [x for x in holding if worst_ratio(x) <= MAX_COST]
+    return good, (min(pool, key=lambda x: (worst_ratio(x), x[0])) if pool else None)
+
+
+def recommendation_table(recs, stats, envs) -> list[str]:
+    """The chosen horizon per plant and agent with its evidence, against today's default."""
+    lines = [
+        "## Recommended horizons",
+        "",
+        f"Rule: the shortest horizon (act() time grows with it) at which no family has an episode above {TAIL:g}x "
+        f"its median and {FLOOR:g}, and every family's median is within {QUALITY:g}x its lowest over the swept "
+        "horizons; if no "
+        f"horizon that holds keeps the medians, the one that holds with the smallest cost in median (stated), if "
+        f"that cost is at most {MAX_COST:g}x (without "
+        "the median condition a horizon at which an agent tracks uniformly badly would pass: nMPC and SnMPC "
+        "get worse with every step past their default on the pendulum and show no tail there). Per family: "
+        "mean / median / max of the error; act() p50: the median over the families.",
+        "",
+        "| plant | agent | default [s] | recommended [s] | " + " | ".join(FAMILIES) + " | act() p50 [ms] default "
+        "→ recommended |",
+        "|---" * (5 + len(FAMILIES)) + "|",
+    ]
+    for env in envs:
+        for agent, rec in recs[env].items():
+            h = rec["recommended_s"]
+            cells = []
+            for f in FAMILIES:
+                d = stats.get((env, agent, rec["default_s"], f))
+                c = stats.get((env, agent, h, f)) if h is not None else None
+                fmt = lambda s: f"{f3(s['mean'])} / {f3(s['median'])} / {f3(s['max'])}" if s else "—"  # noqa: E731
+                cells.append(fmt(d) if h is None or h == rec["default_s"] else f"{fmt(d)} → {fmt(c)}")
+            ct = rec["act_p50_ms"]
+            ct_text = f"{ct.get(str(rec['default_s']), math.nan):.4f}" + (
+                f" → {ct[str(h)]:.4f}" if h is not None and h != rec["default_s"] else ""
+            )
+            cost = "".join(f" ({f} median {v:.1f}x)" for f, v in rec["median_costs"].items())
+            chosen = "**none holds**" if h is None else f"{h:g}{cost}"
+            lines.append(
+                f"| {env.split('/')[-1]} | {agent} | {rec['default_s']:g} | {chosen} | "
+                + " | ".join(cells)
+                + f" | {ct_text} |"
+            )
+    return lines + [""]
+
+
+def pooled_summary(feats) -> list[str]:
+    """Trapped against tracking Van der Pol sine episodes, pooled over the MPCs (PIDnMPC, which fails on
+    its fixed linear model, left out) at horizons <= 0.3 s and at >= 0.5 s."""
+    lines = []
+    for label, sel in (
+        ("0.2 and 0.3 s (the defaults)", lambda h: 0.2 - 1e-9 <= h <= 0.3 + 1e-9),
+        (">= 0.5 s", lambda h: h >= 0.5 - 1e-9),
+    ):
+        kinds: dict[bool, list[dict[str, float]]] = {True: [], False: []}
+        for (agent, h, fam), items in feats.items():
+            if fam == "sine" and agent != "pidnmpc" and sel(h):
+                for trapped, f, _ in items:
+                    kinds[trapped].append(f)
+        n_t, n_ok = len(kinds[True]), len(kinds[False])
+        if not n_t + n_ok:
+            continue
+        lines.append(
+            f"- Sine family, every MPC but PIDnMPC, horizons {label}: {n_t} of {n_t + n_ok} episodes in the tail."
+        )
+        for kind, fs in ((True, kinds[True]), (False, kinds[False])):
+            if not fs:
+                continue
+            m = {k: float(np.mean([f[k] for f in fs])) for k in fs[0]}
+            held = float(np.mean([f["sat_late"] > 0.9 for f in fs]))
+            lines.append(
+                f"  {'tail' if kind else 'the rest'}: input at the limit {m['sat']:.2f} of the episode and "
+                f"{m['sat_late']:.2f} after 2 s ({100 * held:.0f} % of them > 0.9 after 2 s);"
+                f" output amplitude {m['amp_y']:.2f} against the reference's {m['amp_r']:.2f}, peak "
+                f"velocity {m['v_y']:.2f} against {m['v_r']:.2f}; frequency {m['f_y']:.2f} Hz against the "
+                "reference's "
+                f"{m['f_ref']:.2f} Hz; initial jump |r(0) - y(0)| {m['jump']:.2f}; nRMSE after 2 s "
+                f"{m['err_2s']:.3f}."
+            )
+    return lines + [""] if lines else []
+
+
+def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
+    """The Van der Pol episodes that lose the reference, against those that do not."""
+    lines = [
+        "## Van der Pol: the episodes that lose the reference",
+        "",
+        "A tail episode that is still at the input limit after 2 s, with the output oscillating far beyond the "
+        "reference, has lost it for good (trapped); one that is back on the reference after 2 s was a slow, "
+        "input-limited start. The numbers:",
+        "",
+    ]
+    feats: dict[tuple[str, float, str], list[tuple[bool, dict[str, float], dict[str, str]]]] = defaultdict(list)
+    for (env, agent, h, fam), rs in groups.items():
+        if env != VDP or fam == "step":
+            continue
+        med = stats[(env, agent, h, fam)]["median"]
+        for r in rs:
+            if r["failed"] == "True":
+                continue
+            f = episode_features(run_of[(env, agent)], r)
+            feats[(agent, h, fam)].append((f["err"] > max(TAIL * med, FLOOR), f, r))
+    lines += pooled_summary(feats)
+    lines += [
+        "Per agent at its default horizon and at 1 s, sine and irregular families: tail = above "
+        f"{TAIL:g}x the group's median and above {FLOOR:g}. sat: share of the whole episode with |u| at the "
+        "limit (10); sat after 2 s; jump: |r(0) - y(0)|; f_ref, f_y: dominant frequency of the reference and "
+        "of the output after 2 s [Hz]; amp: half the peak-to-peak of y and r after 2 s; peak |velocity| of y "
+        "and r after 2 s. Means over the episodes of each kind.",
+        "",
+        "| agent | horizon [s] | family | kind | n | nRMSE | sat | sat after 2 s | jump | f_ref | f_y | "
+        "amp y / r | peak velocity y / r |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (agent, h, fam), items in sorted(feats.items()):
+        default = round(agents.default_horizon(agent) * DT, 9)
+        if h not in (default, 1.0) or fam not in ("sine", "irregular"):
+            continue
+        for kind in (True, False):
+            sel = [f for t, f, _ in items if t == kind]
+            if not sel:
+                continue
+            m = {k: float(np.mean([f[k] for f in sel])) for k in sel[0]}
+            kind_name = "tail" if kind else "rest"
+            lines.append(
+                f"| {agent} | {h:g} | {fam} | {kind_name} | {len(sel)} | {f3(m['err'])} | {m['sat']:.2f} | "
+                f"{m['sat_late']:.2f} | {m['jump']:.2f} | {m['f_ref']:.2f} | {m['f_y']:.2f} | "
+                f"{m['amp_y']:.2f} / {m['amp_r']:.2f} | {m['v_y']:.2f} / {m['v_r']:.2f} |"
+            )
+    lines.append("")
+    # the transient or a lost reference? the same tail count with the error measured after 2 s
+    lines += [
+        f"Tail episodes (above {TAIL:g}x the group's median and {FLOOR:g}) with the error measured after 0.5 s "
+        "(the study's "
+        "metric) and after 2 s, per agent and horizon (sine / irregular / random); an episode that has lost "
+        "the reference stays in the tail after 2 s, a slow initial transient leaves it:",
+        "",
+        "| agent | horizon [s] | tail after 0.5 s | tail after 2 s | median after 0.5 s | median after 2 s | "
+        "max after 2 s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for agent in dict.fromkeys(k[0] for k in feats):
+        for h in sorted({k[1] for k in feats if k[0] == agent}):
+            t05, t2, m05, m2, x2 = [], [], [], [], []
+            for fam in ("sine", "irregular", "random"):
+                items = feats.get((agent, h, fam), [])
+                if not items:
+                    t05.append("—"), t2.append("—"), m05.append("—"), m2.append("—"), x2.append("—")
+                    continue
+                e05 = np.array([f["err"] for _, f, _ in items])
+                e2 = np.array([f["err_2s"] for _, f, _ in items])
+                t05.append(str(int((e05 > max(TAIL * np.median(e05), FLOOR)).sum())))
+                t2.append(str(int((e2 > max(TAIL * np.median(e2), FLOOR)).sum())))
+                m05.append(f3(float(np.median(e05))))
+                m2.append(f3(float(np.median(e2))))
+                x2.append(f3(float(e2.max())))
+            lines.append(
+                f"| {agent} | {h:g} | {' / '.join(t05)} | {' / '.join(t2)} | {' / '.join(m05)} | "
+                f"{' / '.join(m2)} | {' / '.join(x2)} |"
+            )
+    lines.append("")
+    # which seeds are trapped, per agent (default horizon), to see whether they share the reference
+    lines += ["Tail seeds at the default horizon (sine, irregular):", ""]
+    for (agent, h, fam), items in sorted(feats.items()):
+        if h != round(agents.default_horizon(agent) * DT, 9) or fam not in ("sine", "irregular"):
+            continue
+        seeds = [r["seed"] for t, _, r in items if t]
+        lines.append(f"- {agent} {fam}: seeds {', '.join(seeds) if seeds else 'none'}")
+    lines.append("")
+    abl = runs / "ablation"
+    if (abl / "metrics.csv").is_file():
+        rows = read_rows(abl)
+        lines += [
+            "Disturbance estimate off (`disturbance_gain=0`) at the default horizon, against on "
+            "(the study's nominal point), 10 seeds:",
+            "",
+            "| agent | family | gain | mean | median | max | tail |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for agent in ABLATION_AGENTS:
+            for fam in ABLATION_FAMILIES:
+                on = groups.get((VDP, agent, round(agents.default_horizon(agent) * DT, 9), fam), [])
+                off = [r for r in rows if Variant.from_json(r["spec"]).agent == agent and r["reference"] == fam]
+                for gain, rs in (("0.5 (default)", on), ("0", off)):
+                    if not rs:
+                        continue
+                    s = group_stats(rs, fam)
+                    lines.append(
+                        f"| {agent} | {fam} | {gain} | {f3(s['mean'])} | {f3(s['median'])} | {f3(s['max'])} | "
+                        f"{s['n_above']}/{s['n'] - s['failed']}{literal(s)} |"
+                    )
+                by_seed = {r["seed"]: number(r["nrmse_worst"]) for r in on}
+                diffs = [abs(number(r["nrmse_worst"]) - by_seed[r["seed"]]) for r in off if r["seed"] in by_seed]
+                if diffs:
+                    lines.append(f"| {agent} | {fam} | largest change of one seed's nRMSE | {max(diffs):.2e} | | | |")
+        lines.append("")
+    matched = runs / "matched.json"
+    if matched.is_file():
+        m = json.loads(matched.read_text())
+        lines += [
+            "Started on the reference (x0 = (r(0), r'(0)), the same reference samples as the seed's episode) "
+            "instead of the seeded start, default horizons, sine family:",
+            "",
+            "| agent | seed | nRMSE seeded start | nRMSE started on the reference | saturation seeded / on the "
+            "reference |",
+            "|---|---|---|---|---|",
+        ]
+        for agent in ABLATION_AGENTS:
+            h = round(agents.default_horizon(agent) * DT, 9)
+            seeded = {r["seed"]: r for r in groups.get((VDP, agent, h, "sine"), [])}
+            for seed in range(10):
+                k = f"{agent}|{seed}"
+                if k not in m or str(seed) not in seeded:
+                    continue
+                r = seeded[str(seed)]
+                lines.append(
+                    f"| {agent} | {seed} | {f3(number(r['nrmse_worst']))} | {f3(m[k]['nrmse_worst'])} | "
+                    f"{number(r['saturation_0']):.2f} / {m[k]['saturation_0']:.2f} |"
+                )
+            seeded_vals = np.array([number(r["nrmse_worst"]) for r in seeded.values()])
+            matched_vals = np.array([m[f"{agent}|{sd}"]["nrmse_worst"] for sd in range(10) if f"{agent}|{sd}" in m])
+            if seeded_vals.size and matched_vals.size:
+                limit = max(TAIL * float(np.median(seeded_vals)), FLOOR)
+                lines.append(
+                    f"| {agent} | above {limit:.3f} ({TAIL:g}x the seeded median, or {FLOOR:g}) | "
+                    f"{int((seeded_vals > limit).sum())} of {seeded_vals.size} | "
+                    f"{int((matched_vals > limit).sum())} of {matched_vals.size} | |"
+                )
+        lines.append("")
+    return lines
+
+
+def figure(stats, envs, agent_names, path: Path) -> Path | None:
+    """Per plant: median (solid) and mean (dashed) error against the horizon per agent and family, and
+    act() p50 against the horizon."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    fig, axes = plt.subplots(
+        len(envs), len(FAMILIES) + 1, figsize=(3.2 * (len(FAMILIES) + 1), 2.8 * len(envs)), squeeze=False
+    )
+    colors = dict(zip(agent_names, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
+    for i, env in enumerate(envs):
+        for j, fam in enumerate((*FAMILIES, "act")):
+            ax = axes[i][j]
+            for agent in agent_names:
+                hs = sorted({k[2] for k in stats if k[0] == env and k[1] == agent and k[3] == "sine"})
+                if not hs:
+                    continue
+                if fam == "act":
+                    ct = [
+                        np.median(
+                            [stats[(env, agent, h, f)]["ct_p50_ms"] for f in FAMILIES if (env, agent, h, f) in stats]
+                        )
+                        for h in hs
+                    ]
+                    ax.plot(hs, ct, "o-", ms=3, color=colors[agent], label=agent)
+                    continue
+                hs = [h for h in hs if (env, agent, h, fam) in stats]
+                ax.plot(
+                    hs,
+                    [stats[(env, agent, h, fam)]["median"] for h in hs],
+                    "o-",
+                    ms=3,
+                    color=colors[agent],
+                    label=agent,
+                )
+                ax.plot(hs, [stats[(env, agent, h, fam)]["mean"] for h in hs], "--", lw=1, color=colors[agent])
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3, which="both")
+            ax.set_title(f"{env.split('/')[-1]} {fam}", fontsize=8)
+            if i == len(envs) - 1:
+                ax.set_xlabel("horizon [s]")
+            ax.set_ylabel("act() p50 [ms]" if fam == "act" else ("RMSE" if fam == "step" else "nRMSE"), fontsize=8)
+    handles = {}
+    for ax in axes[:, -1]:
+        for hd, lb in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lb, hd)
+    axes[0][-1].legend(list(handles.values()), list(handles), fontsize=7)
+    fig.suptitle("Error against the prediction horizon: median (solid) and mean (dashed) over 10 seeds", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,560 @@
+"""Regenerate docs/yardstick.md: the paper's schemes against the full NMPC (``make yardstick``).
+
+    python scripts/yardstick.py [--workers 2] [--executor local|ray] [--runs runs/yardstick] [--docs docs]
+
+One run of every comparison the full-NMPC issues ask for, so that each README number about ``nlmpc``,
+``rti`` and ``gnmpc`` comes out of the project with its seeds, commit and versions:
+
+1. quality: PID, PIDnMPC, SnMPC, nMPC, SAC, gnmpc, rti and nlmpc (default options: the tracking cost)
+   on the fixed references and the seeded families, perfect models;
+2. model error: nMPC, gnmpc, rti and nlmpc with the mismatch field 20 % too large;
+3. the task cost: gnmpc, rti and nlmpc with ``cost="task"`` on the families, against every agent of 1,
+   and nlmpc at N = 100 where N = 30 is not the lowest (horizon truncation);
+4. compute: act() times of the agents of 1 in the same run (with ``--workers`` processes side by side);
+5. references the input limits cannot follow (callables, seed 0): nMPC and SnMPC with and without their
+   limits plan, against PID, PIDnMPC and the full NMPC;
+6. the limits plan on the references of 1 (nMPC and SnMPC with ``limit_mode=False``): what it costs there.
+
+Rerunning resumes the run directories. It also redraws docs/frontier.png (the README's figure) from part 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections import defaultdict
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+
+import agents
+import nmpc_gym
+from nmpc_gym.evaluation.episode import rollout
+from nmpc_gym.evaluation.executors import make_executor
+from nmpc_gym.evaluation.metrics import episode_metrics
+from nmpc_gym.evaluation.provenance import git_commit, versions
+from nmpc_gym.evaluation.report import column_mean, frontier_figure, number
+from nmpc_gym.evaluation.spec import EvalConfig, Variant
+from nmpc_gym.evaluation.runner import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ENVS = tuple(nmpc_gym.ENV_IDS)
+SEEDS = (0, 1, 2)  # the fixed trajectories: a seed only moves the initial state
+FAMILY_SEEDS = tuple(range(10))  # the seeded families: a seed draws the member (3 were too few: VdP sine)
+FIXED = ("step_fixed", "sine_fixed", "irregular_fixed")
+FAMILIES = ("step", "sine", "irregular", "random")
+QUALITY_AGENTS = ("pid", "pidnmpc", "snmpc", "nmpc", "sac", "gnmpc", "rti", "nlmpc")
+FULL = ("gnmpc", "rti", "nlmpc")
+MISMATCH = 1.2
+MISMATCH_AGENTS = ("nmpc", "gnmpc", "rti", "nlmpc")
+MISMATCH_REFS = ("sine_fixed", "irregular_fixed", "sine", "irregular", "random")
+SMOOTH = ("sine_fixed", "sine")
+TASK = (("cost", "task"),)
+NO_LIMITS_PLAN = (("limit_mode", False),)
+HANGING = np.array([-np.pi / 2, 0.0])
+PEND, VDP, ARM = ENVS
+
+
+# references the limits cannot follow: (env, label, r(t)); module-level functions so that they pickle
+def _pend_10(t):
+    return np.array([0.4 * np.sin(2 * np.pi * 1.0 * t)])
+
+
+def _pend_13(t):
+    return np.array([0.4 * np.sin(2 * np.pi * 1.3 * t)])
+
+
+def _pend_15(t):
+    return np.array([0.35 * np.sin(2 * np.pi * 1.5 * t)])
+
+
+def _vdp_15(t):
+    return np.array([1.5 * np.sin(2 * np.pi * 1.5 * t)])
+
+
+def _arm_12(t):
+    return HANGING + 0.6 * np.array([np.sin(2 * np.pi * 1.2 * t), np.sin(2 * np.pi * 1.2 * t + 1.0)])
+
+
+def _arm_14(t):
+    return HANGING + np.array([0.7 * np.sin(2 * np.pi * t), 0.5 * np.sin(2 * np.pi * 1.4 * t)])
+
+
+INFEASIBLE = (
+    (PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
+    (PEND, "pendulum 0.4 sin(2π·1.3 t)", _pend_13),
+    (PEND, "pendulum 0.35 sin(2π·1.5 t)", _pend_15),
+    (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", _vdp_15),
+    (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
+    (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14),
+)
+INFEASIBLE_AGENTS = (
+    ("PID", "pid", {}),
+    ("PIDnMPC", "pidnmpc", {}),
+    ("SnMPC, no limits plan", "snmpc", {"limit_mode": False}),
+    ("SnMPC", "snmpc", {}),
+    ("nMPC, no limits plan", "nmpc", {"limit_mode": False}),
+    ("nMPC", "nmpc", {}),
+    ("gnmpc", "gnmpc", {}),
+    ("rti", "rti", {}),
+    ("nlmpc", "nlmpc", {}),
+)
+
+
+def cost(rows: list[dict[str, str]]) -> float:
+    """Mean episode cost: minus the return (the env's summed stage cost)."""
+    return -column_mean(rows, "return")
+
+
+def group(rows: list[dict[str, str]]) -> dict[tuple[str, str, str], list[dict[str, str]]]:
+    """{(env, reference, variant): rows}; variant: the agent, then " +20%" (model error) and its options."""
+    out = defaultdict(list)
+    for r in rows:
+        if r["failed"] == "True":
+            continue
+        spec = Variant.from_json(r["spec"])
+        variant = spec.agent + (" +20%" if spec.mismatch != 1.0 else "") + "".join(f" {k}={v}" for k, v in spec.options)
+        out[(r["env"], r["reference"], variant)].append(r)
+    return out
+
+
+def g(x: float) -> str:
+    return "–" if not math.isfinite(x) else f"{x:.3g}"
+
+
+def yes(ok: bool) -> str:
+    return "yes" if ok else "**no**"
+
+
+def short(env: str) -> str:
+    return env.split("/")[-1].removesuffix("-v0")
+
+
+class Cache:
+    """Rows computed in this process (parts 5 and 6: callables and env options that do not go into a run
+    directory), kept in ``path`` as they finish, so that a rerun resumes them like the run directories.
+
+    A key is the whole recipe (agent, options, env options, seed, duration); the file records the commit of
+    the code that computed its rows, and a cache written by other code is discarded, not reused.
+    """
+
+    def __init__(self, path: Path, resumed: list, commit: dict) -> None:
+        self.path, self.resumed, self.commit = path, resumed, commit
+        stored = json.loads(path.read_text()) if path.is_file() else {}
+        self.rows = stored.get("rows", {}) if stored.get("commit") == commit else {}
+
+    def get(self, recipe: dict, compute) -> Any:
+        key = json.dumps(recipe, sort_keys=True, default=str)
+        if key in self.rows:
+            self.resumed.append(1)
+        else:
+            self.rows[key] = compute()
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            tmp.write_text(json.dumps({"commit": self.commit, "rows": self.rows}, indent=1))
+            tmp.replace(self.path)
+        return self.rows[key]
+
+
+def infeasible_rows(duration: float | None, cache: Cache) -> list[dict]:
+    """Part 5, in this process (callable references do not go into a run directory)."""
+    out = []
+    for env_id, label, ref in INFEASIBLE:
+        env = gym.make(env_id, reference=ref, **({} if duration is None else {"duration": duration}))
+        row = {"env": env_id, "reference": label}
+        for col, name, options in INFEASIBLE_AGENTS:
+            recipe = {
+                "part": "infeasible",
+                "env": env_id,
+                "reference": ref.__name__,
+                "agent": name,
+                "options": options,
+                "seed": 0,
+                "duration": duration,
+            }
+            row[col] = cache.get(
+                recipe,
+                lambda e=env, n=name, o=options: episode_metrics(
+                    rollout(e, agents.make(n, e, **o), seed=0), step=False
+                )["nrmse_worst"],
+            )
+        out.append(row)
+    return out
+
+
+def horizon_rows(
+    cases: list[tuple[str, str]], seeds: tuple[int, ...], duration: float | None, cache: Cache
+) -> list[dict]:
+    """nlmpc with the task cost at N = 100 (preview 100) on ``cases``, where at N = 30 it is not the lowest
+    cost: horizon truncation. gnmpc at N = 30 in the same envs checks that the episodes are those of part 3."""
+    out = []
+    for env_id, ref in cases:
+        env_kw = {"reference": ref, "preview": 100, **({} if duration is None else {"duration": duration})}
+        env = gym.make(env_id, **env_kw)
+        row = {"env": env_id, "reference": ref}
+        for col, name, options in (
+            ("nlmpc N=100", "nlmpc", {"cost": "task", "horizon": 100}),
+            ("gnmpc N=30", "gnmpc", {"cost": "task"}),
+        ):
+            costs = []
+            for seed in seeds:
+                recipe = {
+                    "part": "horizon",
+                    "env": env_id,
+                    "env_options": env_kw,
+                    "agent": name,
+                    "options": options,
+                    "seed": seed,
+                }
+                costs.append(
+                    cache.get(
+                        recipe,
+                        lambda s=seed, e=env, n=name, o=options: (
+                            -float(rollout(e, agents.make(n, e, **o), seed=s).rewards.sum())
+                        ),
+                    )
+                )
+            row[col] = float(np.mean(costs))
+        out.append(row)
+    return out
+
+
+def made_at(path: Path) -> str:
+    """The commit a run directory was created at, as the page shows it."""
+    git = json.loads((path / "run.json").read_text()).get("git") or {}
+    return f"{str(git.get('commit'))[:10]}" + (" + uncommitted changes" if git.get("dirty") else "")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--executor", default="local")
+    p.add_argument(
+        "--runs",
+        type=Path,
+        default=None,
+        help="run directories (default runs/yardstick, runs/yardstick_smoke with --smoke)",
+    )
+    p.add_argument(
+        "--docs",
+        type=Path,
+        default=None,
+        help="where the page goes (default docs, runs/yardstick_smoke/docs with --smoke)",
+    )
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="seed 0 and 1 s episodes: checks the pipeline in a minute; not for publishing",
+    )
+    args = p.parse_args(argv)
+    smoke_dir = ROOT / "runs" / "yardstick_smoke"
+    args.runs = args.runs or (smoke_dir if args.smoke else ROOT / "runs" / "yardstick")
+    args.docs = args.docs or (smoke_dir / "docs" if args.smoke else ROOT / "docs")
+    args.runs.mkdir(parents=True, exist_ok=True)
+    info = git_commit()
+    seeds, family_seeds, duration = ((0,), (0,), 1.0) if args.smoke else (SEEDS, FAMILY_SEEDS, None)
+    fixed_mismatch = tuple(r for r in MISMATCH_REFS if r in FIXED)
+    family_mismatch = tuple(r for r in MISMATCH_REFS if r not in FIXED)
+    quality = tuple(Variant(a) for a in QUALITY_AGENTS)
+    wrong = tuple(Variant(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS)
+    no_plan = tuple(Variant(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc"))
+    t0 = time.perf_counter()
+    executor = make_executor(args.executor, args.workers)
+    parts = {
+        "quality_families": EvalConfig(ENVS, FAMILIES, family_seeds, quality, duration),
+        "quality_fixed": EvalConfig(ENVS, FIXED, seeds, quality, duration),
+        "mismatch_families": EvalConfig(ENVS, family_mismatch, family_seeds, wrong, duration),
+        "mismatch_fixed": EvalConfig(ENVS, fixed_mismatch, seeds, wrong, duration),
+        "task": EvalConfig(ENVS, FAMILIES, family_seeds, tuple(Variant(a, options=TASK) for a in FULL), duration),
+        "limits_families": EvalConfig(ENVS, FAMILIES, family_seeds, no_plan, duration),
+        "limits_fixed": EvalConfig(ENVS, FIXED, seeds, no_plan, duration),
+    }
+    rows, resumed = {}, []
+
+    def progress(row: dict) -> None:
+        if row.get("skipped"):
+            resumed.append(1)
+
+    for name, config in parts.items():
+        print(f"{name}: {len(config.jobs())} episodes", flush=True)
+        rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
+    print("infeasible references", flush=True)
+    cache = Cache(args.runs / "in_process.json", resumed, info)
+    infeasible = infeasible_rows(duration, cache)
+    by = group([r for rs in rows.values() for r in rs])
+    truncated = [
+        (env, ref)
+        for env in ENVS
+        for ref in FAMILIES
+        if cost(by[(env, ref, "nlmpc cost=task")]) > min(cost(by[(env, ref, a)]) for a in QUALITY_AGENTS)
+    ]
+    print(f"horizon truncation: {truncated}", flush=True)
+    horizon = horizon_rows(truncated, family_seeds, duration, cache)
+    wall = time.perf_counter() - t0
+    failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
+    data: dict = {
+        "commit": info,
+        "versions": versions(),
+        "seeds": seeds,
+        "family_seeds": family_seeds,
+        "smoke": args.smoke,
+        "wall_s": wall,
+        "failed": failed,
+        "resumed": len(resumed),
+    }
+
+    def m(env: str, ref: str, variant: str, column: str = "nrmse_worst") -> float:
+        return column_mean(by[(env, ref, variant)], column)
+
+    # 1. quality (issue 9: nlmpc <= 0.2x nMPC on sine and irregular)
+    lines = [
+        "| plant | reference | " + " | ".join(QUALITY_AGENTS) + " | nlmpc / nMPC | ≤ 0.2× |",
+        "|---|---|" + "---|" * (len(QUALITY_AGENTS) + 2),
+    ]
+    data["quality"] = {}
+    for env in ENVS:
+        for ref in FIXED + FAMILIES:
+            vals = {
+                a: m(env, ref, a, "rmse_worst" if ref.startswith("step") else "nrmse_worst") for a in QUALITY_AGENTS
+            }
+            ratio = vals["nlmpc"] / vals["nmpc"]
+            target = yes(ratio <= 0.2) if ref.startswith(("sine", "irregular")) else ""
+            data["quality"][f"{short(env)} {ref}"] = vals
+            lines.append(
+                f"| {short(env)} | {ref} | "
+                + " | ".join(g(vals[a]) for a in QUALITY_AGENTS)
+                + f" | {g(ratio)} | {target} |"
+            )
+    quality = lines
+
+    # 2. rti against nlmpc: episode cost on the smooth references, nRMSE everywhere
+    lines = [
+        "| plant | reference | rti cost | nlmpc cost | rti / nlmpc − 1 | within 10 % |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env in ENVS:
+        for ref in SMOOTH:
+            a, b = cost(by[(env, ref, "rti")]), cost(by[(env, ref, "nlmpc")])
+            lines.append(
+                f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {100 * (a / b - 1):+.2f} % | {yes(a <= 1.1 * b)} |"
+            )
+    rti_vs_nlmpc = lines
+
+    # 3. the task cost: nlmpc(task) against every other agent; rti and gnmpc solving the same problem
+    long = {(r["env"], r["reference"]): r for r in horizon}
+    lines = [
+        "| plant | family | nlmpc task, N = 30 | lowest other agent | at or below | nlmpc task, N = 100 | "
+        "at or below | rti task vs nlmpc task | gnmpc task vs nlmpc task |",
+        "|---" * 9 + "|",
+    ]
+    data["task"] = {}
+    for env in ENVS:
+        for ref in FAMILIES:
+            own = cost(by[(env, ref, "nlmpc cost=task")])
+            others = {a: cost(by[(env, ref, a)]) for a in QUALITY_AGENTS}
+            best = min((v, a) for a, v in others.items() if math.isfinite(v))
+            rt, gn = cost(by[(env, ref, "rti cost=task")]), cost(by[(env, ref, "gnmpc cost=task")])
+            n100 = long[(env, ref)]["nlmpc N=100"] if (env, ref) in long else math.nan
+            data["task"][f"{short(env)} {ref}"] = {
+                "nlmpc cost=task": own,
+                "nlmpc cost=task N=100": n100,
+                "rti cost=task": rt,
+                "gnmpc cost=task": gn,
+                **others,
+            }
+            lines.append(
+                f"| {short(env)} | {ref} | {g(own)} | {g(best[0])} ({best[1]}) | {yes(own <= best[0])} | "
+                f"{g(n100)} | {yes(n100 <= best[0]) if math.isfinite(n100) else ''} | "
+                f"{100 * (rt / own - 1):+.2f} % | {100 * (gn / own - 1):+.2f} % |"
+            )
+    task = lines
+
+    # 4. gnmpc against nlmpc (issue 12: within 2x, true model and +20 %)
+    lines = [
+        "| plant | reference | gnmpc | nlmpc | ratio | gnmpc +20 % | nlmpc +20 % | ratio | within 2× |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env in ENVS:
+        for ref in MISMATCH_REFS:
+            a, b = m(env, ref, "gnmpc"), m(env, ref, "nlmpc")
+            c, d = m(env, ref, "gnmpc +20%"), m(env, ref, "nlmpc +20%")
+            lines.append(
+                f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {a / b:.2f} | {g(c)} | {g(d)} | {c / d:.2f} | "
+                f"{yes(a <= 2 * b and c <= 2 * d)} |"
+            )
+    mism = lines
+    lines = ["| plant | reference | nMPC | nMPC +20 % | nlmpc | nlmpc +20 % |", "|---|---|---|---|---|---|"]
+    for env in ENVS:
+        for ref in MISMATCH_REFS:
+            lines.append(
+                f"| {short(env)} | {ref} | {g(m(env, ref, 'nmpc'))} | {g(m(env, ref, 'nmpc +20%'))} | "
+                f"{g(m(env, ref, 'nlmpc'))} | {g(m(env, ref, 'nlmpc +20%'))} |"
+            )
+    mism_nmpc = lines
+
+    # 5. compute in the same run
+    lines = [
+        "| plant | agent | act() p50 [ms] | p95 (worst episode) | max | steps over dt | rti p50 / this p50 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    data["compute"] = {}
+    for env in ENVS:
+        rti_p50 = float(np.median([number(r["ct_p50_ms"]) for ref in FIXED + FAMILIES for r in by[(env, ref, "rti")]]))
+        for a in QUALITY_AGENTS:
+            rs = [r for ref in FIXED + FAMILIES for r in by[(env, ref, a)]]
+            p50 = float(np.median([number(r["ct_p50_ms"]) for r in rs]))
+            p95 = max(number(r["ct_p95_ms"]) for r in rs)
+            mx = max(number(r["ct_max_ms"]) for r in rs)
+            miss, steps = sum(int(number(r["deadline_misses"])) for r in rs), sum(int(number(r["steps"])) for r in rs)
+            data["compute"][f"{short(env)} {a}"] = {
+                "p50_ms": p50,
+                "p95_ms": p95,
+                "max_ms": mx,
+                "misses": miss,
+                "steps": steps,
+            }
+            lines.append(
+                f"| {short(env)} | {a} | {p50:.4f} | {p95:.3f} | {mx:.2f} | {miss} of {steps} | {rti_p50 / p50:.1f} |"
+            )
+    compute = lines
+
+    # the limits plan on references the limits can follow (issue 13: at most 5 % worse)
+    lines = [
+        "| plant | reference | nMPC without → with the limits plan | change | SnMPC without → with | change |",
+        "|---|---|---|---|---|---|",
+    ]
+    data["limits_plan_feasible"] = {}
+    worst_change = 0.0
+    for env in ENVS:
+        for ref in FIXED + FAMILIES:
+            col = "rmse_worst" if ref.startswith("step") else "nrmse_worst"
+            cells = []
+            for a in ("nmpc", "snmpc"):
+                off, on = m(env, ref, f"{a} limit_mode=False", col), m(env, ref, a, col)
+                change = 100 * (on / off - 1)
+                worst_change = max(worst_change, change)
+                data["limits_plan_feasible"][f"{short(env)} {ref} {a}"] = {"off": off, "on": on}
+                cells.append(f"{g(off)} → {g(on)} | {change:+.1f} %")
+            lines.append(f"| {short(env)} | {ref} | " + " | ".join(cells) + " |")
+    limits_feasible = lines + ["", f"Largest loss: {worst_change:+.1f} % (target: at most +5 %)."]
+
+    cols = [c for c, _, _ in INFEASIBLE_AGENTS]
+    lines = [
+        "| reference | " + " | ".join(cols) + " | nMPC / nlmpc | SnMPC / nlmpc |",
+        "|---|" + "---|" * (len(cols) + 2),
+    ]
+    for row in infeasible:
+        lines.append(
+            f"| {row['reference']} | "
+            + " | ".join(g(row[c]) for c in cols)
+            + f" | {row['nMPC'] / row['nlmpc']:.2f} | {row['SnMPC'] / row['nlmpc']:.2f} |"
+        )
+    data["infeasible"], data["horizon"] = infeasible, horizon
+
+    args.docs.mkdir(parents=True, exist_ok=True)
+    created = sorted({made_at(args.runs / name) for name in parts})
+    commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
+    n = (
+        sum(len(rs) for rs in rows.values())
+        + len(infeasible) * len(INFEASIBLE_AGENTS)
+        + 2 * len(horizon) * len(family_seeds)
+    )
+    page = [
+        "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if args.smoke else ""),
+        "",
+        f"Generated by `make yardstick` (`python scripts/yardstick.py --workers {args.workers} --executor "
+        f"{args.executor}`) on {datetime.now(timezone.utc).date()} from commit `{commit}`: {n} episodes "
+        f"({failed} failed), {n - len(resumed)} of them run by this invocation in {wall / 60:.1f} min on this "
+        f"machine{f' ({len(resumed)} resumed from the run directories of an earlier one)' if resumed else ''}; "
+        f"run directories created at {', '.join(f'`{c}`' for c in created)}; seeds {list(family_seeds)} "
+        f"on the families, {list(seeds)} on the fixed trajectories; versions "
+        + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
+        + ". Run directories (metrics.csv, "
+        f"episodes, run.json) in `{args.runs.relative_to(ROOT) if args.runs.is_relative_to(ROOT) else args.runs}/`"
+        ", rows computed in this process in its `in_process.json`.",
+        "",
+        "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
+        "the step, the RMSE); cost: minus the return (the env's summed stage cost Σ Q (y − r)² + R u²); means "
+        "over the seeds. `*_fixed` are the fixed trajectories, `step`, `sine`, `irregular` and `random` the "
+        "seeded families (a seed draws the member). Default options everywhere (nlmpc, rti and gnmpc: N = 30, "
+        "tracking cost).",
+        "",
+        "## 1. Tracking quality, perfect models",
+        "",
+        *quality,
+        "",
+        "## 2. `rti` (one SQP iteration) against `nlmpc` (IPOPT to convergence): episode cost",
+        "",
+        *rti_vs_nlmpc,
+        "",
+        '## 3. `cost="task"`: the exact episode cost over the horizon',
+        "",
+        'nlmpc with `cost="task"` (the env\'s stage cost summed over its horizon) against the lowest mean episode '
+        "cost of every agent of section 1; N = 100 (with `preview=100`) on every case where N = 30 is not the "
+        "lowest, to show horizon truncation; last columns rti and gnmpc with the task cost against nlmpc's (the same "
+        "problem solved by one iteration).",
+        "",
+        *task,
+        "",
+        "Check: gnmpc with the task cost in the preview-100 envs (same episodes?) against section 3's: "
+        + ", ".join(
+            f"{short(h['env'])} {h['reference']} {g(h['gnmpc N=30'])} vs "
+            f"{g(cost(by[(h['env'], h['reference'], 'gnmpc cost=task')]))}"
+            for h in horizon
+        )
+        + ".",
+        "",
+        "## 4. `gnmpc` against `nlmpc`, perfect model and the mismatch field 20 % too large",
+        "",
+        "The mismatch field: pendulum m, Van der Pol mu, arm m2, in every model-based agent's model.",
+        "",
+        *mism,
+        "",
+        *mism_nmpc,
+        "",
+        "## 5. Compute in the same run",
+        "",
+        f"act() times of section 1's episodes ({args.workers} worker processes side by side on this 2-core "
+        "machine, so p95 and max include the other worker's interference); dt = 10 ms.",
+        "",
+        *compute,
+        "",
+        "## 6. References the input limits cannot follow",
+        "",
+        'Seed 0, 6 s, nRMSE of the worst output after 0.5 s; "no limits plan" is `limit_mode=False`, the '
+        "paper's behaviour.",
+        "",
+        *lines,
+        "",
+        "## 7. The limits plan on the references the limits can follow",
+        "",
+        "nMPC and SnMPC with `limit_mode=False` (the paper's behaviour) and with the default limits plan, on "
+        "the references of section 1 (on steps the RMSE). The Van der Pol families start most members with a "
+        "saturated jump, which triggers the plan.",
+        "",
+        *limits_feasible,
+        "",
+        "## Quality against compute",
+        "",
+        "![quality-compute frontier](frontier.png)",
+        "",
+    ]
+    (args.docs / "yardstick.md").write_text("\n".join(page))
+    (args.docs / "yardstick.json").write_text(json.dumps(data, indent=1, default=float))
+    frontier_figure(
+        [r for r in rows["quality_families"] + rows["quality_fixed"] if r["failed"] != "True"],
+        args.runs / "quality_families" / "episodes",
+        args.docs / "frontier.png",
+    )
+    print(f"wrote {args.docs / 'yardstick.md'} ({wall / 60:.1f} min)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
