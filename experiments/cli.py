@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import nmpc_gym
 from agents import AGENT_NAMES, is_model_based, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
 from nmpc_gym.evaluation.spec import EvalConfig
+from nmpc_gym.evaluation.study import Study, Sweep
 from nmpc_gym.evaluation.runner import evaluate, validate, variants
 from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError
 
@@ -125,7 +128,7 @@ def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
 
 
 def _run(
-    config: EvalConfig, args: argparse.Namespace, before: Callable[[], None] | None = None
+    config: EvalConfig, args: Execution | argparse.Namespace, before: Callable[[], None] | None = None
 ) -> tuple[list[dict], Progress, float] | None:
     """Validate, call ``before`` (if given), then run (or resume) the matrix in ``args.out`` on the chosen
     executor; None after an error (printed)."""
@@ -216,9 +219,7 @@ def sweep_parser() -> argparse.ArgumentParser:
 SWEEP_AGENTS = ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "pid", "sac", "ppo")
 
 
-def study_of(args: argparse.Namespace):
-    from nmpc_gym.evaluation.study import Study, Sweep
-
+def study_of(args: argparse.Namespace) -> Study:
     matrix = {k: getattr(args, k) for k in ("envs", "agents", "references", "seeds", "sweep", "duration", "metric")}
     if args.study is not None:
         given = sorted(k for k, v in matrix.items() if v is not None)
@@ -238,15 +239,33 @@ def study_of(args: argparse.Namespace):
     )
 
 
+@dataclass(frozen=True)
+class Execution:
+    """Where and how a run goes, as the CLI's execution arguments give it (``add_execution_arguments``)."""
+
+    out: Path
+    workers: int = 2
+    executor: str = "local"
+    ray_address: str | None = None
+    no_figures: bool = False
+
+
 def sweep_main(argv: list[str] | None = None) -> int:
-    import json
-
-    import agents
-    from nmpc_gym.evaluation.study_report import sweep_report
-
     args = sweep_parser().parse_args(argv)
     try:
         study = study_of(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return run_study(study, args)
+
+
+def run_study(study: Study, run: Execution | argparse.Namespace) -> int:
+    """Run (or resume) ``study`` into ``run.out`` and write its report there; the exit code (0: done)."""
+    import agents
+    from nmpc_gym.evaluation.study_report import sweep_report
+
+    try:
         unknown = [a for a in study.agents if a not in AGENT_NAMES]
         if unknown:
             raise ValueError(f"unknown agent(s) {unknown}; valid: {list(AGENT_NAMES)}")
@@ -254,31 +273,29 @@ def sweep_main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    saved = args.out / "study.toml"
+    out = Path(run.out)
+    saved = out / "study.toml"
     if saved.is_file() and saved.read_text() != study.to_toml():
         print(
-            f"error: {args.out} holds another study ({saved}); rerun it with --study {saved}, or choose another --out",
+            f"error: {out} holds another study ({saved}); rerun it with --study {saved}, or choose another --out",
             file=sys.stderr,
         )
         return 2
 
     def save_study() -> None:  # a fresh, validated run: the study file goes first
-        if not saved.exists() and not (args.out / "run.json").exists():
-            args.out.mkdir(parents=True, exist_ok=True)
+        if not saved.exists() and not (out / "run.json").exists():
+            out.mkdir(parents=True, exist_ok=True)
             saved.write_text(study.to_toml())
 
-    if _run(config, args, before=save_study) is None:
+    if _run(config, run, before=save_study) is None:
         return 2
-    rows = read_rows(args.out)
-    text, data = sweep_report(args.out, study, rows, agents, figures=not args.no_figures)
-    (args.out / "sweeps.md").write_text(text)
-    (args.out / "sweeps.json").write_text(json.dumps(data, indent=1, default=float))
-    (args.out / "summary.md").write_text(summary_markdown(rows, training_costs(config)))
+    rows = read_rows(out)
+    text, data = sweep_report(out, study, rows, agents, figures=not run.no_figures)
+    (out / "sweeps.md").write_text(text)
+    (out / "sweeps.json").write_text(json.dumps(data, indent=1, default=float))
+    (out / "summary.md").write_text(summary_markdown(rows, training_costs(config)))
     print(text)
-    print(
-        f"study: {saved}; sweeps: {args.out / 'sweeps.md'}"
-        + ("" if args.no_figures else f"; figures: {args.out / 'sweeps'}/")
-    )
+    print(f"study: {saved}; sweeps: {out / 'sweeps.md'}" + ("" if run.no_figures else f"; figures: {out / 'sweeps'}/"))
     return 0
 
 

@@ -26,13 +26,14 @@ import numpy as np
 
 
 import agents
-from experiments.cli import sweep_main
+from experiments.cli import Execution, run_study
 from nmpc_gym.evaluation.episode import Episode
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.metrics import bootstrap_ci, episode_metrics, share_above
 from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.report import load_episode, number, read_rows
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
+from nmpc_gym.evaluation.study import Study
 from nmpc_gym.evaluation.runner import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -213,17 +214,8 @@ def main(argv: list[str] | None = None) -> int:
             elif name == "matched":
                 matched_start(args.runs)
             else:
-                code = sweep_main(
-                    [
-                        "--study",
-                        str(ROOT / "studies" / f"{name}.toml"),
-                        "--out",
-                        str(args.runs / name),
-                        "--workers",
-                        str(args.workers),
-                        "--no-figures",
-                    ]
-                )
+                study = Study.from_toml(ROOT / "studies" / f"{name}.toml")
+                code = run_study(study, Execution(args.runs / name, workers=args.workers, no_figures=True))
                 if code != 0:
                     return code
             walls[name] = walls.get(name, 0.0) + time.perf_counter() - t0  # a resumed run adds its part

@@ -27,7 +27,7 @@ import numpy as np
 
 import agents
 import nmpc_gym
-from experiments.cli import sweep_main, training_costs
+from experiments.cli import Execution, run_study, training_costs
 from experiments.rl.report import BOOTSTRAP_REPS
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.provenance import git_commit, versions
@@ -305,26 +305,12 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     args.runs.mkdir(parents=True, exist_ok=True)
     for name in STUDIES:
-        path = ROOT / "studies" / f"{name}.toml"
+        study = Study.from_toml(ROOT / "studies" / f"{name}.toml")
         if args.smoke:
-            study = Study.from_toml(path)
-            small = dataclasses.replace(
+            study = dataclasses.replace(
                 study, seeds=(0,), duration=1.0, agents=tuple(a for a in study.agents if a in RL_CHECK_AGENTS)
             )
-            path = args.runs / f"smoke_{name}.toml"
-            path.write_text(small.to_toml())
-        code = sweep_main(
-            [
-                "--study",
-                str(path),
-                "--out",
-                str(args.runs / name),
-                "--workers",
-                str(args.workers),
-                "--executor",
-                args.executor,
-            ]
-        )
+        code = run_study(study, Execution(args.runs / name, workers=args.workers, executor=args.executor))
         if code != 0:
             return code
     executor = make_executor(args.executor, args.workers)

@@ -11,11 +11,13 @@ One run of every comparison the full-NMPC issues ask for, so that each README nu
 3. the task cost: gnmpc, rti and nlmpc with ``cost="task"`` on the families, against every agent of 1,
    and nlmpc at N = 100 where N = 30 is not the lowest (horizon truncation);
 4. compute: act() times of the agents of 1 in the same run (with ``--workers`` processes side by side);
-5. references the input limits cannot follow (callables, seed 0): nMPC and SnMPC with and without their
-   limits plan, against PID, PIDnMPC and the full NMPC;
+5. references the input limits cannot follow (functions of this module, named in the run directories as
+   ``experiments.yardstick:pendulum_sine_1_0`` etc., seed 0): nMPC and SnMPC with and without their limits
+   plan, against PID, PIDnMPC and the full NMPC;
 6. the limits plan on the references of 1 (nMPC and SnMPC with ``limit_mode=False``): what it costs there.
 
-Rerunning resumes the run directories. It also redraws docs/frontier.png (the README's figure) from part 1.
+Every part is a run directory of ``nmpc_gym.evaluation.runner.evaluate``; rerunning resumes them. It also
+redraws docs/frontier.png (the README's figure) from part 1.
 """
 
 from __future__ import annotations
@@ -27,17 +29,13 @@ import time
 from collections import defaultdict
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 
 import agents
 import nmpc_gym
-from nmpc_gym.evaluation.episode import rollout
 from nmpc_gym.evaluation.executors import make_executor
-from nmpc_gym.evaluation.metrics import episode_metrics
 from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.report import column_mean, frontier_figure, number
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
@@ -62,38 +60,39 @@ HANGING = np.array([-np.pi / 2, 0.0])
 PEND, VDP, ARM = ENVS
 
 
-# references the limits cannot follow: (env, label, r(t)); module-level functions so that they pickle
-def _pend_10(t):
+# references the limits cannot follow: (env, label, r(t)); module-level functions, so that a run directory names
+# them ("experiments.yardstick:pendulum_sine_1_0") and every worker imports them
+def pendulum_sine_1_0(t):
     return np.array([0.4 * np.sin(2 * np.pi * 1.0 * t)])
 
 
-def _pend_13(t):
+def pendulum_sine_1_3(t):
     return np.array([0.4 * np.sin(2 * np.pi * 1.3 * t)])
 
 
-def _pend_15(t):
+def pendulum_sine_1_5(t):
     return np.array([0.35 * np.sin(2 * np.pi * 1.5 * t)])
 
 
-def _vdp_15(t):
+def vanderpol_sine_1_5(t):
     return np.array([1.5 * np.sin(2 * np.pi * 1.5 * t)])
 
 
-def _arm_12(t):
+def arm_sines_1_2(t):
     return HANGING + 0.6 * np.array([np.sin(2 * np.pi * 1.2 * t), np.sin(2 * np.pi * 1.2 * t + 1.0)])
 
 
-def _arm_14(t):
+def arm_sines_1_4(t):
     return HANGING + np.array([0.7 * np.sin(2 * np.pi * t), 0.5 * np.sin(2 * np.pi * 1.4 * t)])
 
 
 INFEASIBLE = (
-    (PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", _pend_10),
-    (PEND, "pendulum 0.4 sin(2π·1.3 t)", _pend_13),
-    (PEND, "pendulum 0.35 sin(2π·1.5 t)", _pend_15),
-    (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", _vdp_15),
-    (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", _arm_12),
-    (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", _arm_14),
+    (PEND, "pendulum 0.4 sin(2π·1.0 t) (just feasible)", pendulum_sine_1_0),
+    (PEND, "pendulum 0.4 sin(2π·1.3 t)", pendulum_sine_1_3),
+    (PEND, "pendulum 0.35 sin(2π·1.5 t)", pendulum_sine_1_5),
+    (VDP, "Van der Pol 1.5 sin(2π·1.5 t)", vanderpol_sine_1_5),
+    (ARM, "arm hanging + 0.6 (sin 2π·1.2 t, sin(2π·1.2 t + 1))", arm_sines_1_2),
+    (ARM, "arm hanging + (0.7 sin 2π t, 0.5 sin 2π·1.4 t)", arm_sines_1_4),
 )
 INFEASIBLE_AGENTS = (
     ("PID", "pid", {}),
@@ -119,10 +118,14 @@ def group(rows: list[dict[str, str]]) -> dict[tuple[str, str, str], list[dict[st
     for r in rows:
         if r["failed"] == "True":
             continue
-        spec = Variant.from_json(r["spec"])
-        variant = spec.agent + (" +20%" if spec.mismatch != 1.0 else "") + "".join(f" {k}={v}" for k, v in spec.options)
-        out[(r["env"], r["reference"], variant)].append(r)
+        out[(r["env"], r["reference"], variant_key(Variant.from_json(r["spec"])))].append(r)
     return out
+
+
+def variant_key(variant: Variant) -> str:
+    """The agent, then " +20%" (model error) and its options; the preview is not part of it."""
+    options = "".join(f" {k}={v}" for k, v in variant.options)
+    return variant.agent + (" +20%" if variant.mismatch != 1.0 else "") + options
 
 
 def g(x: float) -> str:
@@ -137,92 +140,61 @@ def short(env: str) -> str:
     return env.split("/")[-1].removesuffix("-v0")
 
 
-class Cache:
-    """Rows computed in this process (parts 5 and 6: callables and env options that do not go into a run
-    directory), kept in ``path`` as they finish, so that a rerun resumes them like the run directories.
-
-    A key is the whole recipe (agent, options, env options, seed, duration); the file records the commit of
-    the code that computed its rows, and a cache written by other code is discarded, not reused.
-    """
-
-    def __init__(self, path: Path, resumed: list, commit: dict) -> None:
-        self.path, self.resumed, self.commit = path, resumed, commit
-        stored = json.loads(path.read_text()) if path.is_file() else {}
-        self.rows = stored.get("rows", {}) if stored.get("commit") == commit else {}
-
-    def get(self, recipe: dict, compute) -> Any:
-        key = json.dumps(recipe, sort_keys=True, default=str)
-        if key in self.rows:
-            self.resumed.append(1)
-        else:
-            self.rows[key] = compute()
-            tmp = self.path.with_name(self.path.name + ".tmp")
-            tmp.write_text(json.dumps({"commit": self.commit, "rows": self.rows}, indent=1))
-            tmp.replace(self.path)
-        return self.rows[key]
+def reference_name(fn) -> str:
+    """The name a run directory stores for a reference function of this module."""
+    return f"{__name__}:{fn.__name__}"
 
 
-def infeasible_rows(duration: float | None, cache: Cache) -> list[dict]:
-    """Part 5, in this process (callable references do not go into a run directory)."""
+def infeasible_configs(duration: float | None) -> dict[str, EvalConfig]:
+    """Part 5: one run per plant, its references (callables by name) x the agents of INFEASIBLE_AGENTS, seed 0."""
+    variants = tuple(
+        Variant(name, options=tuple(options.items()), label=col) for col, name, options in INFEASIBLE_AGENTS
+    )
+    return {
+        f"infeasible_{short(env)}": EvalConfig(
+            (env,), tuple(reference_name(fn) for e, _, fn in INFEASIBLE if e == env), (0,), variants, duration
+        )
+        for env in ENVS
+    }
+
+
+def infeasible_rows(rows: list[dict[str, str]]) -> list[dict]:
+    """Part 5's table rows: per reference, each agent's nRMSE (the worst output)."""
+    by = {(r["reference"], r["agent"]): number(r["nrmse_worst"]) for r in rows if r["failed"] != "True"}
     out = []
-    for env_id, label, ref in INFEASIBLE:
-        env = gym.make(env_id, reference=ref, **({} if duration is None else {"duration": duration}))
-        row = {"env": env_id, "reference": label}
-        for col, name, options in INFEASIBLE_AGENTS:
-            recipe = {
-                "part": "infeasible",
-                "env": env_id,
-                "reference": ref.__name__,
-                "agent": name,
-                "options": options,
-                "seed": 0,
-                "duration": duration,
-            }
-            row[col] = cache.get(
-                recipe,
-                lambda e=env, n=name, o=options: episode_metrics(
-                    rollout(e, agents.make(n, e, **o), seed=0), step=False
-                )["nrmse_worst"],
-            )
+    for env_id, label, fn in INFEASIBLE:
+        row: dict = {"env": env_id, "reference": label}
+        row.update({col: by.get((reference_name(fn), col), math.nan) for col, _, _ in INFEASIBLE_AGENTS})
         out.append(row)
     return out
 
 
-def horizon_rows(
-    cases: list[tuple[str, str]], seeds: tuple[int, ...], duration: float | None, cache: Cache
-) -> list[dict]:
+HORIZON_VARIANTS = (  # (column, variant); the preview covers nlmpc's 100 samples for both
+    ("nlmpc N=100", Variant("nlmpc", options=(("cost", "task"), ("horizon", 100)), preview=100)),
+    ("gnmpc N=30", Variant("gnmpc", options=TASK, preview=100)),
+)
+
+
+def horizon_configs(
+    cases: list[tuple[str, str]], seeds: tuple[int, ...], duration: float | None
+) -> dict[str, EvalConfig]:
     """nlmpc with the task cost at N = 100 (preview 100) on ``cases``, where at N = 30 it is not the lowest
     cost: horizon truncation. gnmpc at N = 30 in the same envs checks that the episodes are those of part 3."""
-    out = []
-    for env_id, ref in cases:
-        env_kw = {"reference": ref, "preview": 100, **({} if duration is None else {"duration": duration})}
-        env = gym.make(env_id, **env_kw)
-        row = {"env": env_id, "reference": ref}
-        for col, name, options in (
-            ("nlmpc N=100", "nlmpc", {"cost": "task", "horizon": 100}),
-            ("gnmpc N=30", "gnmpc", {"cost": "task"}),
-        ):
-            costs = []
-            for seed in seeds:
-                recipe = {
-                    "part": "horizon",
-                    "env": env_id,
-                    "env_options": env_kw,
-                    "agent": name,
-                    "options": options,
-                    "seed": seed,
-                }
-                costs.append(
-                    cache.get(
-                        recipe,
-                        lambda s=seed, e=env, n=name, o=options: (
-                            -float(rollout(e, agents.make(n, e, **o), seed=s).rewards.sum())
-                        ),
-                    )
-                )
-            row[col] = float(np.mean(costs))
-        out.append(row)
-    return out
+    variants = tuple(v for _, v in HORIZON_VARIANTS)
+    return {
+        f"horizon_{short(env)}": EvalConfig((env,), tuple(r for e, r in cases if e == env), seeds, variants, duration)
+        for env in ENVS
+        if any(e == env for e, _ in cases)
+    }
+
+
+def horizon_rows(cases: list[tuple[str, str]], rows: list[dict[str, str]]) -> list[dict]:
+    """Per case, the mean episode cost of each variant of HORIZON_VARIANTS."""
+    by = group(rows)
+    return [
+        {"env": env, "reference": ref, **{col: cost(by[(env, ref, variant_key(v))]) for col, v in HORIZON_VARIANTS}}
+        for env, ref in cases
+    ]
 
 
 def made_at(path: Path) -> str:
@@ -284,9 +256,10 @@ def main(argv: list[str] | None = None) -> int:
     for name, config in parts.items():
         print(f"{name}: {len(config.jobs())} episodes", flush=True)
         rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
-    print("infeasible references", flush=True)
-    cache = Cache(args.runs / "in_process.json", resumed, info)
-    infeasible = infeasible_rows(duration, cache)
+    for name, config in infeasible_configs(duration).items():
+        print(f"{name}: {len(config.jobs())} episodes (references the limits cannot follow)", flush=True)
+        rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
+    infeasible = infeasible_rows([r for name, rs in rows.items() if name.startswith("infeasible_") for r in rs])
     by = group([r for rs in rows.values() for r in rs])
     truncated = [
         (env, ref)
@@ -295,7 +268,10 @@ def main(argv: list[str] | None = None) -> int:
         if cost(by[(env, ref, "nlmpc cost=task")]) > min(cost(by[(env, ref, a)]) for a in QUALITY_AGENTS)
     ]
     print(f"horizon truncation: {truncated}", flush=True)
-    horizon = horizon_rows(truncated, family_seeds, duration, cache)
+    for name, config in horizon_configs(truncated, family_seeds, duration).items():
+        print(f"{name}: {len(config.jobs())} episodes", flush=True)
+        rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
+    horizon = horizon_rows(truncated, [r for name, rs in rows.items() if name.startswith("horizon_") for r in rs])
     wall = time.perf_counter() - t0
     failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
     data: dict = {
@@ -458,13 +434,9 @@ def main(argv: list[str] | None = None) -> int:
     data["infeasible"], data["horizon"] = infeasible, horizon
 
     args.docs.mkdir(parents=True, exist_ok=True)
-    created = sorted({made_at(args.runs / name) for name in parts})
+    created = sorted({made_at(args.runs / name) for name in rows})
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
-    n = (
-        sum(len(rs) for rs in rows.values())
-        + len(infeasible) * len(INFEASIBLE_AGENTS)
-        + 2 * len(horizon) * len(family_seeds)
-    )
+    n = sum(len(rs) for rs in rows.values())
     page = [
         "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if args.smoke else ""),
         "",
@@ -476,8 +448,7 @@ def main(argv: list[str] | None = None) -> int:
         f"on the families, {list(seeds)} on the fixed trajectories; versions "
         + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
         + ". Run directories (metrics.csv, "
-        f"episodes, run.json) in `{args.runs.relative_to(ROOT) if args.runs.is_relative_to(ROOT) else args.runs}/`"
-        ", rows computed in this process in its `in_process.json`.",
+        f"episodes, run.json) in `{args.runs.relative_to(ROOT) if args.runs.is_relative_to(ROOT) else args.runs}/`.",
         "",
         "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
         "the step, the RMSE); cost: minus the return (the env's summed stage cost Σ Q (y − r)² + R u²); means "

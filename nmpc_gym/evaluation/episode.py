@@ -44,7 +44,8 @@ class Episode:
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **{f.name: np.asarray(getattr(self, f.name)) for f in fields(self)})
+            arrays: dict[str, Any] = {f.name: np.asarray(getattr(self, f.name)) for f in fields(self)}
+            np.savez_compressed(fh, **arrays)
         os.replace(tmp, path)
 
     @classmethod
@@ -65,7 +66,8 @@ def rollout(
     ``measured_latency`` each input is applied after the agent's measured act() time of that step
     (``TrackingEnv.set_latency``; not bit-reproducible); the env's own ``latency`` otherwise.
     """
-    task = env.unwrapped.task
+    tracking: Any = env.unwrapped  # a TrackingEnv (its task and set_latency)
+    task = tracking.task
     obs, info = env.reset(seed=seed, options=options)
     agent.reset(seed=seed)
     states, refs, times = [info["state"]], [info["reference"]], [info["time"]]
@@ -79,7 +81,7 @@ def rollout(
         cts.append(float(last.get("compute_time", wall)))
         fbs.append(last.get("fallback") is not None)
         if measured_latency:
-            env.unwrapped.set_latency(cts[-1])
+            tracking.set_latency(cts[-1])
         obs, reward, terminated, truncated, info = env.step(u)
         actions.append(u)
         rewards.append(reward)

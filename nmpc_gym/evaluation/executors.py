@@ -54,7 +54,8 @@ class LocalPoolExecutor:
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context(method))
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[tuple[str, Any]]) -> Iterator[tuple[str, Any]]:
-        queue, retry = deque(items), deque()
+        queue: deque[tuple[str, Any]] = deque(items)
+        retry: deque[tuple[str, Any]] = deque()
         inflight: dict[Any, tuple[str, Any]] = {}
         pool = self._pool()
         try:
@@ -81,12 +82,12 @@ class LocalPoolExecutor:
                     done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                     for fut in done:
                         key, job = inflight.pop(fut)
-                        exc = fut.exception()
-                        if isinstance(exc, BrokenProcessPool):
+                        error = fut.exception()
+                        if isinstance(error, BrokenProcessPool):
                             retry.append((key, job))
                             broken = True
-                        elif exc is not None:  # e.g. a result that cannot be pickled: that job fails alone
-                            yield key, Lost(f"{type(exc).__name__}: {exc}")
+                        elif error is not None:  # e.g. a result that cannot be pickled: that job fails alone
+                            yield key, Lost(f"{type(error).__name__}: {error}")
                         else:
                             yield key, fut.result()
                 if broken:  # the pool is unusable: every job still in flight died with it

@@ -6,6 +6,7 @@ value per column. ``t`` is in seconds and ``dt`` is the sampling period.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -121,7 +122,7 @@ def _iqm_axis(a: np.ndarray, axis: int = -1) -> np.ndarray:
     return trim_mean(a, 0.25, axis=axis)
 
 
-STATISTICS = {"mean": np.mean, "median": np.median, "iqm": _iqm_axis}
+STATISTICS: dict[str, Callable[..., Any]] = {"mean": np.mean, "median": np.median, "iqm": _iqm_axis}
 
 
 def share_above(values: np.ndarray, factor: float = 3.0) -> float:

@@ -6,6 +6,7 @@ import csv
 import math
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -178,7 +179,8 @@ def summary_markdown(
 def signal_names(env_id: str, ny: int, nu: int) -> tuple[list[str], list[str]]:
     """Output and input names with units of a registered env's plant (y0.., u0.. when it is not registered)."""
     try:
-        plant = gym.make(env_id).unwrapped.plant
+        unwrapped: Any = gym.make(env_id).unwrapped
+        plant = unwrapped.plant
     except (gym.error.Error, AttributeError):
         return [f"y{i}" for i in range(ny)], [f"u{j}" for j in range(nu)]
     return (

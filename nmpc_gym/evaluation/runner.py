@@ -52,7 +52,8 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
         )
     for env_id in config.envs:
         env = make_env(env_id, "step", NOMINAL_CONDITIONS, config)
-        valid = list(env.unwrapped.reference_names)
+        nominal: Any = env.unwrapped  # a TrackingEnv (validated above)
+        valid = list(nominal.reference_names)
         for ref in config.references:
             if is_callable_reference(ref):
                 resolve_reference(ref)
@@ -134,6 +135,7 @@ def _run(
     executor: Any,
     progress: Callable[[dict[str, Any]], None] | None,
 ) -> list[dict[str, str]]:
+    ep: Episode | None
     todo = []
     for job in config.jobs():
         key = episode_key(job[0], job[1], job[2], job[3])

@@ -94,5 +94,5 @@ def model_params(env: gym.Env, variant: Variant) -> Any:
     ``variant.mismatch``; None (the task's own) for a perfect model."""
     if variant.mismatch == 1.0:
         return None
-    u = env.unwrapped
+    u: Any = env.unwrapped  # a TrackingEnv
     return u.plant.scaled_params(u.task.params, variant.mismatch, variant.mismatch_field)

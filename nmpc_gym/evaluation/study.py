@@ -105,12 +105,12 @@ def parse_values(variable: str, values: Any) -> tuple[float, ...]:
         return tuple(float(f"{v:.6g}") for v in out)
     if not isinstance(values, (list, tuple)) or not values:
         raise ValueError(f"sweep values must be a non-empty list of numbers or 'lo:hi:n', got {values!r}")
-    out = []
+    numbers: list[float] = []
     for v in values:
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
             raise ValueError(f"sweep values must be finite numbers, got {v!r} in {values!r}")
-        out.append(float(v))
-    return tuple(out)
+        numbers.append(float(v))
+    return tuple(numbers)
 
 
 @dataclass(frozen=True)
@@ -299,7 +299,8 @@ class Study:
             if bad or "variable" not in s or "values" not in s:
                 raise ValueError(f"each [[sweep]] needs variable and values (and field for mismatch/plant), got {s}")
             sweeps.append(Sweep(s["variable"], s["values"], s.get("field")))
-        return cls(sweeps=tuple(sweeps), **{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(sweeps=tuple(sweeps), **fields)
 
     @classmethod
     def from_toml(cls, path: Path) -> Study:

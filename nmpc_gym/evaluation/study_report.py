@@ -49,7 +49,7 @@ class Curve:
     flat: bool = False  # the agent does not depend on this variable (run at the nominal point only)
 
 
-def coordinate(spec: Variant, sw: Sweep, nominal_value: float, dt: float | None = None) -> float | None:
+def coordinate(spec: Variant, sw: Sweep, nominal_value: float | None, dt: float | None = None) -> float | None:
     """The spec's value of ``sw`` if the spec lies on that sweep's axis (the nominal point, at
     ``nominal_value``, lies on every axis), else None. ``dt`` (the nominal period) converts a horizon spec's
     ``horizon`` option from control periods to seconds."""
@@ -102,7 +102,7 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
     there)."""
     from nmpc_gym.evaluation.metrics import bootstrap_ci, share_above
 
-    nominal_value = study.nominal(sw.variable)
+    nominal_value: float | None = study.nominal(sw.variable)
     horizon = sw.variable == "horizon"
     dt0 = study.nominal_dt() if horizon else None
     names = [
