@@ -142,14 +142,22 @@ def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys):
         assert (out / "sweeps" / f"VanDerPol-v0_{name}.png").is_file()
     data = json.loads((out / "sweeps.json").read_text())[VDP]
     lat = {c["agent"]: c for c in data["latency"]["curves"]}
-    assert lat["nmpc"]["mean"][1] > 1.5 * lat["nmpc"]["mean"][0]  # 3 periods late hurts the MPC
+    # 3 periods late hurts the MPC: measured nRMSE 0.0797 -> 1.134 (x 14.2), threshold x 10; PID barely moves
+    # (0.768 -> 0.750: within 5 %)
+    assert lat["nmpc"]["mean"][1] > 10 * lat["nmpc"]["mean"][0], lat["nmpc"]["mean"]
+    assert lat["pid"]["mean"][1] == pytest.approx(lat["pid"]["mean"][0], rel=0.05), lat["pid"]["mean"]
     plant = {c["agent"]: c for c in data["plant_mu"]["curves"]}
     assert plant["pid"]["x"] == [0.7, 1.0, 1.3] and not plant["pid"]["flat"]
     assert {c["agent"]: c["flat"] for c in data["mismatch_mu"]["curves"]} == {"nmpc": False, "pid": True}
     assert set(data["dt"]["deadlines"]) == {"nmpc", "pid"}
     assert "No curves cross within the swept range" in text  # mismatch: nMPC beats PID everywhere
-    cross = data["latency"]["crossings"]  # 30 ms of latency costs nMPC more than PID on a 0.5 Hz sine?
-    assert all(c["event"] in ("pid overtakes nmpc", "nmpc overtakes pid") for c in cross)
+    # 30 ms of latency costs nMPC more than PID: exactly one break-even, PID overtaking nMPC; linear
+    # interpolation of the two points puts it at latency 0.0192 s (measured), asserted in [0.015, 0.025]
+    cross = data["latency"]["crossings"]
+    assert [c["event"] for c in cross] == ["pid overtakes nmpc"], cross
+    assert 0.015 <= cross[0]["x"] <= 0.025, cross
+    assert "pid overtakes nmpc at latency ≈ 0.019" in text  # and the page reports it
+    assert all(data[name]["crossings"] == [] for name in ("mismatch_mu", "plant_mu", "dt")), data
     assert (out / "study.toml").is_file()
     assert sweep_main(["--study", str(out / "study.toml"), "--out", str(out), "--workers", "1"]) == 0  # resumes
     assert len(list(csv.DictReader(open(out / "metrics.csv")))) == len(rows)
