@@ -100,9 +100,15 @@ def test_sb3_evaluate_policy_accepts_an_agent():
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    env = Monitor(gym.make(VDP, reference="sine_fixed", duration=1.0))
-    mean, _ = evaluate_policy(agents.make("snmpc", env), env, n_eval_episodes=2)
-    assert np.isfinite(mean) and mean > -50
+    def mean_return(name):
+        env = Monitor(gym.make(VDP, reference="sine_fixed", duration=1.0))
+        env.reset(seed=0)  # evaluate_policy resets without a seed: this seeds its episodes (1 and 2 of seed 0)
+        mean, _ = evaluate_policy(agents.make(name, env), env, n_eval_episodes=2)
+        return mean
+
+    mean, zero = mean_return("snmpc"), mean_return("zero")
+    # measured: SnMPC -5.70, the zero-action baseline -16.52 (ratio 0.345); thresholds: > -6.8 and < 0.5 x zero's
+    assert np.isfinite(mean) and mean > -6.8 and mean > 0.5 * zero, (mean, zero)
 
 
 def test_same_observations_same_actions():
