@@ -11,6 +11,7 @@ from nmpc_gym.dynamics import arm_urdf
 from nmpc_gym.plants import ArmParams, PendulumParams
 
 IDS = list(nmpc_gym.ENV_IDS)
+PEND, VDP, ARM = IDS
 # The only warnings we accept, both from the checkers' advice for RL: actions are in physical units
 # (N m) and float64 so that MPC agents and the plant agree to machine precision (see README).
 ACCEPTED = ("symmetric and normalized", "dtype float64")
@@ -200,13 +201,53 @@ def test_arm_paths_and_user_urdf(tmp_path):
     env.step(np.zeros(2))
 
 
+# What each plant's drawing (nmpc_gym/plants/*.py, _draw) paints, by colour, and how many pixels of it are
+# visible at reset (seed 0) with the reference held 1 rad (1 for Van der Pol) off the operating point, where
+# nothing hides it (at the operating point the pendulum and the arm cover their reference entirely)
+REFERENCE_COLOUR = (170, 210, 250)
+DRAWN = {
+    PEND: {
+        "reference": (REFERENCE_COLOUR, 921),
+        "rod": ((40, 60, 90), 1252),
+        "bob": ((200, 60, 40), 474),
+        "pivot": ((0, 0, 0), 120),
+    },
+    VDP: {
+        "reference": (REFERENCE_COLOUR, 210),
+        "rail": ((120, 120, 120), 686),
+        "mass": ((200, 60, 40), 552),
+        "velocity bar": ((40, 60, 90), 16),
+    },
+    ARM: {
+        "reference": (REFERENCE_COLOUR, 700),
+        "links": ((40, 60, 90), 1116),
+        "end effector": ((200, 60, 40), 154),
+        "base": ((0, 0, 0), 148),
+    },
+}
+
+
+def render_off_reference(env_id, offset):
+    op = np.array(gym.make(env_id).unwrapped.task.plant.references.operating_point)
+    env = gym.make(env_id, render_mode="rgb_array", reference=lambda t: op + offset)
+    env.reset(seed=0)
+    return env.render()
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_render_rgb_array(env_id):
-    env = gym.make(env_id, render_mode="rgb_array")
-    env.reset(seed=0)
-    frame = env.render()
+    frame = render_off_reference(env_id, 1.0)
     assert frame.shape == (400, 400, 3) and frame.dtype == np.uint8
-    assert len(np.unique(frame.reshape(-1, 3), axis=0)) >= 3  # background, plant, reference
+    colours, counts = np.unique(frame.reshape(-1, 3), axis=0, return_counts=True)
+    visible = {tuple(int(v) for v in c): int(n) for c, n in zip(colours, counts, strict=True)}
+    # every element is there with at least half its measured pixels, and nothing else but the background
+    for element, (colour, measured) in DRAWN[env_id].items():
+        assert visible.get(colour, 0) >= 0.5 * measured, (element, colour, visible)
+    assert set(visible) == {(255, 255, 255)} | {c for c, _ in DRAWN[env_id].values()}, visible
+    # the reference is drawn where the reference is: another reference value moves its pixels
+    other = render_off_reference(env_id, -1.0)
+    here, there = (np.all(f == REFERENCE_COLOUR, axis=-1) for f in (frame, other))
+    assert (here & there).sum() < 0.5 * here.sum(), ((here & there).sum(), here.sum())
 
 
 def test_render_human_with_pygame_shows_the_rgb_frame():
