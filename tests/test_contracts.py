@@ -73,10 +73,21 @@ def test_actions_that_are_not_real_numbers_are_refused(action):
 
 
 def test_real_actions_of_any_numeric_dtype_are_accepted():
-    env = gym.make(PEND)
-    env.reset(seed=0)
-    for a in (np.array([1], dtype=np.int64), np.array([1.0], dtype=np.float32), [1.0]):
-        env.step(a)
+    """An int, float32 or list action of 1 N m is applied as the float64 [1.0]: the same step, bit for bit,
+    and not the zero action's."""
+
+    def first_step(a):
+        env = gym.make(PEND)
+        env.reset(seed=0)
+        obs, reward, _, _, info = env.step(a)
+        return obs, reward, info["state"]
+
+    expected, zero = first_step(np.array([1.0])), first_step(np.zeros(1))
+    assert not np.array_equal(expected[2], zero[2])  # 1 N m moves the pendulum differently from 0
+    for a in (np.array([1], dtype=np.int64), np.array([1.0], dtype=np.float32), [1.0], [1], np.array([[1.0]])[0]):
+        got = first_step(a)
+        assert got[0].tobytes() == expected[0].tobytes() and got[1] == expected[1], a
+        assert got[2].tobytes() == expected[2].tobytes(), a
 
 
 @pytest.mark.parametrize(
