@@ -91,7 +91,16 @@ def test_random_is_seeded_bounded_and_varied():
     np.testing.assert_array_equal(a, build_reference("random", T, PROFILE, rng(1)))
     assert not np.array_equal(a, build_reference("random", T, PROFILE, rng(2)))
     assert np.all(np.abs(a - 0.1) <= 0.5 + 1e-12)
-    assert len(np.unique(np.round(a, 9))) > 5  # several levels and smooth segments
+    # several held levels and smooth segments; measured (seed 1, 7 s): 233 distinct values, 6 levels held
+    # >= 0.2 s (the 6 segments that start within 7 s), 231 samples on half-cosine ramps, 1 jump (> 0.05 per
+    # sample; the ramps' largest step is 0.012). Thresholds: > 200 values, >= 5 levels, >= 150 ramp samples, >= 1 jump
+    r = a[:, 0]
+    assert len(np.unique(np.round(r, 9))) > 200
+    change = np.flatnonzero(np.diff(r) != 0) + 1
+    held = np.diff(np.concatenate([[0], change, [len(r)]]))  # lengths of the runs of equal samples
+    assert np.sum(held >= 20) >= 5, held
+    step = np.abs(np.diff(r))
+    assert np.sum((step > 0) & (step <= 0.05)) >= 150 and np.sum(step > 0.05) >= 1, step[step > 0]
     assert np.all(np.isfinite(a))
 
 
