@@ -222,7 +222,10 @@ def test_latency_in_the_harness(tmp_path):
         lat: evaluate(EvalConfig(latency=lat, **base), tmp_path / lat.replace(":", "_"), agents.make)[0]
         for lat in ("0", "fixed:0.02", "measured")
     }
-    assert float(rows["fixed:0.02"]["nrmse_worst"]) > 1.2 * float(rows["0"]["nrmse_worst"])  # 2 periods late
+    # 2 periods late: measured nRMSE 0.330 -> 1.116 (x 3.38; fixed latency is bit-reproducible), threshold x 2.7;
+    # the "measured" latency depends on the machine's act() times and gets no quality assert
+    late, on_time = float(rows["fixed:0.02"]["nrmse_worst"]), float(rows["0"]["nrmse_worst"])
+    assert late > 2.7 * on_time, (late, on_time)
     assert json.loads((tmp_path / "measured" / "run.json").read_text())["bit_reproducible"] is False
     assert json.loads((tmp_path / "0" / "run.json").read_text())["bit_reproducible"] is True
     for bad in ("0.003", "fixed:-1", "fixed:x", "late"):
