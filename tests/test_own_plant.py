@@ -14,6 +14,7 @@ from example_plant import SPRING, SpringParams
 from nmpc_gym.evaluation.runner import AgentSpec, EvalConfig, evaluate
 
 ENV_ID = "example/CubicSpring-v0"
+SPRING_U_MAX = SpringParams().u_limit
 if ENV_ID not in gym.registry:
     nmpc_gym.register_plant_env(ENV_ID, SPRING)
 
@@ -113,3 +114,57 @@ def test_the_readme_example_is_this_plant(tmp_path, monkeypatch):
         module.spring_deriv(x, u, p, a)
         spring_deriv(x, u, p, b)
         np.testing.assert_array_equal(a, b)
+
+
+def test_rl_trains_saves_loads_and_acts_on_the_new_plant(tmp_path):
+    """agents.rl.training.train works on an own plant's registered id, with the features scaled by its Plant
+    record; the saved model loads through agents.make (and pickles, for process pools) and acts finitely.
+    A tiny budget (2048 steps, 4 envs): no tracking quality is claimed, only the round trip."""
+    import pickle
+
+    from agents.rl.policy import read_metadata
+    from agents.rl.training import train
+
+    meta = train(
+        ENV_ID,
+        algo="ppo",
+        steps=2048,
+        n_envs=4,
+        eval_freq=2048,
+        out=tmp_path,
+        hyperparameters={"n_steps": 256, "batch_size": 256, "n_epochs": 2},
+    )
+    assert meta["env_id"] == ENV_ID and meta["steps"] == 2048 and np.isfinite(meta["chosen_score"])
+    saved = read_metadata(meta["model_path"])  # what the loader reads: the features come from the Plant record
+    assert saved["features"]["state_scale"] == list(SPRING.rl_state_scale)
+    assert saved["features"]["error_scale"] == SPRING.rl_error_scale
+    assert saved["env_id"] == ENV_ID and saved["dt"] == gym.make(ENV_ID).unwrapped.dt
+    env = gym.make(ENV_ID, reference="sine_fixed", duration=2.0)
+    agent = agents.make("ppo", env, model_path=meta["model_path"])
+    clone = pickle.loads(pickle.dumps(agent))
+    obs, _ = env.reset(seed=0)
+    agent.reset(seed=0)
+    clone.reset(seed=0)
+    us, done = [], False
+    while not done:
+        u = agent.act(obs)
+        assert agent.last_info["fallback"] is None and np.array_equal(u, clone.act(obs))
+        us.append(u)
+        obs, _, terminated, truncated, _ = env.step(u)
+        done = terminated or truncated
+    us = np.array(us)
+    assert len(us) == 200 and np.all(np.isfinite(us)) and np.all(np.abs(us) <= SPRING_U_MAX)
+    assert np.ptp(us) > 0  # the policy reacts to its observations
+    with pytest.raises(ValueError, match=r"ships models for .* only; train one in the process that registers"):
+        agents.make("ppo", env)  # no packaged model for an own plant: the message says how to get one
+
+
+def test_rl_training_refuses_an_env_that_is_not_a_tracking_env():
+    from agents.rl.training import train
+
+    with pytest.raises(ValueError, match="'CartPole-v1' is not a nmpc_gym tracking env.*register_plant_env"):
+        train("CartPole-v1", algo="ppo", steps=64)
+    with pytest.raises(ValueError, match="unknown env 'example/NoSuchPlant-v0'.*register_plant_env"):
+        train("example/NoSuchPlant-v0", algo="ppo", steps=64)
+    with pytest.raises(ValueError, match="expected an nmpc_gym env"):
+        agents.make("ppo", gym.make("CartPole-v1"))

@@ -84,6 +84,17 @@ class RLAgent(AgentBase):
         path = Path(model_path) if model_path is not None else default_model_path(name, env_id)
         if not path.is_file():
             hint = f" ({name.upper()} is untuned here: the project ships no {name} model)" if name in UNTUNED else ""
+            import nmpc_gym
+
+            if env_id not in nmpc_gym.ENV_IDS:  # an own plant: the script cannot import its module
+                raise ValueError(
+                    f"no {name} model for {env_id} at {path}: the project ships models for {list(nmpc_gym.ENV_IDS)} "
+                    f"only; train one in the process that registers {env_id} with "
+                    f"agents.rl.training.train({env_id!r}, algo={self.algo!r}"
+                    + (", residual=Residual()" if "residual" in name else "")
+                    + (f", randomize=randomize_mismatch({env_id!r})" if name.endswith("_dr") else "")
+                    + ") and pass its model_path"
+                )
             raise ValueError(
                 f"no {name} model for {env_id} at {path}{hint}; train one with: "
                 f"python scripts/train_rl.py --env {env_id} --algo {self.algo}"
