@@ -7,12 +7,19 @@ from typing import Any
 
 from nmpc_gym.dynamics import PinocchioArm
 from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.docs import document_env
 from nmpc_gym.envs.vector import TrackingVectorEnv
 from nmpc_gym.plants.arm import ARM, ArmParams, arm_params_from_urdf
 
 INERTIAL = ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2")  # the fields a URDF determines
 
 
+@document_env(
+    arguments={
+        "urdf": "a planar 2-DoF URDF file to simulate (two revolute z joints, joint 2 on link 1's x axis, centres "
+        "of mass on the link axes); None: the URDF generated from `params`"
+    }
+)
 class TwoLinkArmEnv(TrackingEnv):
     """Track joint references with a planar 2-link arm moving in a vertical plane (Pinocchio model).
 
@@ -20,32 +27,34 @@ class TwoLinkArmEnv(TrackingEnv):
     Two revolute joints about z, gravity along -y, q1 from the horizontal and q2 relative to link 1:
     ``M(q) ddq + C(q, dq) dq + g(q) + b dq + fc tanh(dq / eps) = tau``. The plant of truth is a
     Pinocchio model (``pin.aba``) built from a URDF generated from ``params`` or loaded from ``urdf``;
-    friction is applied by us. RK4 with 2 sub-steps per period.
+    friction is applied by us. RK4 with ``substeps`` per period, zero-order hold on the input.
 
     ## Action Space
-    ``Box(-u_limit, u_limit, (2,), float64)``: joint torques in N m (default +-60). Finite actions
-    outside the limits are saturated.
+    ``Box(-u_limit, u_limit, (2,), float64)``: the joint torques (``ArmParams.u_limit1``, ``u_limit2``).
+    Finite actions outside the limits are saturated (``info["saturated"]``); a wrong shape or a non-finite
+    value raises ``ValueError``.
 
     ## Observation Space
     ``Box((4 + 2 (preview + 1),), float64)``: ``[q1, q2, dq1, dq2, r1(t), r2(t), r1(t + dt), ...]``
-    (see ``TrackingTask``); bounds |q| <= 50 rad, |dq| <= 200 rad/s.
+    (time-major; see ``TrackingTask``).
 
     ## Rewards
-    ``-( |q - r|^2 + 1e-4 |tau|^2 )`` per step.
+    Minus the stage cost at the new time, ``-(sum Q (q - r)^2 + sum R tau^2)``.
 
     ## Starting State
-    Hanging at rest, q = (-pi/2, 0), dq = 0, each uniform +- 0.05.
+    Hanging at rest, uniform around the nominal state (``initial_state_range``), or exactly
+    ``options["initial_state"]``.
 
     ## Episode End
-    Truncation after ``duration`` (6 s); termination when the state leaves its bounds.
+    Truncation after ``duration`` seconds; termination when the state leaves the observation bounds or
+    becomes non-finite (``info["diverged"]``).
 
     ## Arguments
-    As InvertedPendulum-v0, with ``params`` an ArmParams, plus ``urdf``: a planar 2-DoF URDF (two
-    revolute z joints, joint 2 on link 1's x axis, centres of mass on the link axes). Without ``params``
-    they are read from the file; with both, their inertial values must agree. References are about
-    the hanging pose: step by (0.8, 0.6) rad at 0.2 s, sine/irregular/random with A = (0.8, 0.6) rad,
-    and "circle" / "figure8": end-effector paths (radius 0.2 l, period 4 s) turned into joint
-    references by inverse kinematics (elbow q2 > 0).
+    ``gym.make("nmpc_gym/TwoLinkArm-v0", **kwargs)`` takes these keyword arguments (validated as for every
+    nmpc_gym env). Without ``params`` and with ``urdf`` the params are read from the file; with both, their
+    inertial values must agree. References are about the hanging pose: step by (0.8, 0.6) rad at 0.2 s,
+    sine/irregular/random with amplitude (0.8, 0.6) rad, and "circle" / "figure8": end-effector paths
+    (radius 0.2 l, period 4 s) turned into joint references by inverse kinematics (elbow q2 > 0).
 
     ## Version History
     * v0: initial version.

@@ -3,38 +3,42 @@
 from __future__ import annotations
 
 from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.docs import document_env
 from nmpc_gym.envs.vector import TrackingVectorEnv
 from nmpc_gym.plants.vanderpol import VANDERPOL
 
 
+@document_env
 class VanDerPolEnv(TrackingEnv):
     """Track a reference with the position of a forced Van der Pol oscillator.
 
     ## Description
     ``x'' - mu (1 - x^2) x' + k x = u`` (default mu = 1, k = 1: the classic form), integrated with RK4
-    (2 sub-steps per period).
-    The output is x; the unforced system has a stable limit cycle and an unstable origin.
+    (``substeps`` per period, zero-order hold on the input). The output is x; the unforced system has a
+    stable limit cycle and an unstable origin.
 
     ## Action Space
-    ``Box(-u_limit, u_limit, (1,), float64)``: the forcing u (default limit 10). Finite actions outside
-    the limits are saturated.
+    ``Box(-u_limit, u_limit, (1,), float64)``: the forcing u (``VanDerPolParams.u_limit``). Finite actions
+    outside the limits are saturated (``info["saturated"]``); a wrong shape or a non-finite value raises
+    ``ValueError``.
 
     ## Observation Space
-    ``Box((2 + preview + 1,), float64)``: ``[x, dx, r(t), ..., r(t + preview dt)]`` (see
-    ``TrackingTask``); bounds |x| <= 20, |dx| <= 200.
+    ``Box((2 + preview + 1,), float64)``: ``[x, dx, r(t), ..., r(t + preview dt)]`` (see ``TrackingTask``).
 
     ## Rewards
-    ``-( (x - r)^2 + 1e-3 u^2 )`` per step.
+    Minus the stage cost at the new time, ``-(Q (x - r)^2 + R u^2)``.
 
     ## Starting State
-    (x, dx) uniform in (0.5, 0) +- 0.1.
+    Uniform around the nominal state (``initial_state_range``), or exactly ``options["initial_state"]``.
 
     ## Episode End
-    Truncation after ``duration`` (6 s); termination when the state leaves its bounds.
+    Truncation after ``duration`` seconds; termination when the state leaves the observation bounds or
+    becomes non-finite (``info["diverged"]``).
 
     ## Arguments
-    As InvertedPendulum-v0, with ``params`` a VanDerPolParams. Fixed references: step 0.5 -> 1.0 at
-    0.2 s; sine sin(2 pi 0.5 t); irregular with A = 1; random levels in [-1, 1] (families as for the pendulum).
+    ``gym.make("nmpc_gym/VanDerPol-v0", **kwargs)`` takes these keyword arguments (validated as for every
+    nmpc_gym env). The fixed references: step 0.5 -> 1.0 at 0.2 s; sine sin(2 pi 0.5 t); irregular with
+    amplitude 1; random levels in [-1, 1].
 
     ## Version History
     * v0: initial version.
