@@ -4,13 +4,13 @@ PY := $(VENV)/bin/python
 PYTHON ?= python3
 
 .PHONY: setup demo test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning rl-ablation results \
-	yardstick clean
+	yardstick docs clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet "torch==2.13.0"
-	$(PY) -m pip install --quiet -e ".[rl,render,dev,nlmpc,tune,ray]"
+	$(PY) -m pip install --quiet -e ".[rl,render,dev,nlmpc,tune,ray,docs]"
 	touch $@
 
 setup: $(VENV)/.installed
@@ -63,6 +63,10 @@ results: setup
 # about 25 min on 2 cores, resumable (rerunning continues where an interrupted run stopped)
 yardstick: setup
 	$(PY) scripts/yardstick.py --workers 2
+
+# The documentation site (mkdocs.yml: docs/ plus the API reference from the docstrings) into site/; warnings are errors
+docs: setup
+	NO_MKDOCS_2_WARNING=1 DISABLE_MKDOCS_2_WARNING=true $(PY) -m mkdocs build --strict --site-dir site
 
 clean:
 	rm -rf $(VENV) runs
