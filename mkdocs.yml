@@ -4,6 +4,9 @@ docs_dir: docs
 site_dir: site
 strict: true
 
+validation:
+  anchors: warn
+
 theme:
   name: material
   features:

@@ -21,12 +21,13 @@ for package in PACKAGES:
         parts = path.relative_to(ROOT).with_suffix("").parts
         if any(part.startswith("_") and part != "__init__" for part in parts) or parts[-1] == "__main__":
             continue
+        doc_parts = parts
         if parts[-1] == "__init__":
-            parts = parts[:-1]
+            parts, doc_parts = parts[:-1], (*parts[:-1], "index")
         if any(not (ROOT.joinpath(*parts[:i]) / "__init__.py").is_file() for i in range(1, len(parts))):
             continue  # not inside a package chain (e.g. a stray script folder)
         identifier = ".".join(parts)
-        doc_path = Path("reference", *parts).with_suffix(".md")
+        doc_path = Path("reference", *doc_parts).with_suffix(".md")
         nav[parts] = doc_path.relative_to("reference").as_posix()
         with mkdocs_gen_files.open(doc_path, "w") as page:
             page.write(f"# `{identifier}`\n\n::: {identifier}\n")
