@@ -1,51 +1,140 @@
+"""The README and the documentation pages say only what exists: commands, targets, scripts, files and links."""
+
+import importlib.util
 import re
-import subprocess
-import sys
+import unicodedata
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = ROOT / "docs"
+MAX_README_LINES = 250
+# pages written by scripts (their generators own their text); their links are still checked
+GENERATED = {"results.md", "yardstick.md", "horizons.md", "rl_tuning.md", "rl_tuning_ppo.md", "rl_ablation.md"}
+
+
+def pages():
+    return [README, *sorted(DOCS.glob("*.md"))]
+
+
+def hand_written():
+    return [README, *(p for p in sorted(DOCS.glob("*.md")) if p.name not in GENERATED)]
+
+
+def without_code_blocks(text):
+    return re.sub(r"^```.*?^```", "", text, flags=re.M | re.S)
+
+
+def code_blocks(text, lang=None):
+    pattern = rf"^```{lang or r'[a-z]*'}\n(.*?)^```"
+    return re.findall(pattern, text, flags=re.M | re.S)
+
+
+def makefile_targets():
+    return set(re.findall(r"^([A-Za-z][\w-]*):", (ROOT / "Makefile").read_text(), flags=re.M))
+
+
+def slugify(heading):
+    """Python-Markdown's toc slug (what MkDocs and, for these headings, GitHub give a heading)."""
+    text = re.sub(r"`([^`]*)`", r"\1", heading)
+    text = re.sub(r"\[([^\]]*)\]\([^)]*\)", r"\1", text)
+    text = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode("ascii")
+    text = re.sub(r"[^\w\s-]", "", text).strip().lower()
+    return re.sub(r"[-\s]+", "-", text)
+
+
+def anchors(path):
+    return {slugify(h) for h in re.findall(r"^#{1,6}\s+(.*?)\s*$", without_code_blocks(path.read_text()), flags=re.M)}
 
 
 def quickstart_commands():
-    text = (ROOT / "README.md").read_text()
+    text = README.read_text()
     block = text.split("## Quickstart", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
     return [line.split("#")[0].strip() for line in block.strip().splitlines()]
 
 
-def test_readme_quickstart_is_two_make_targets_and_ci_runs_the_test_one():
-    cmds = quickstart_commands()
-    assert cmds == ["make demo", "make test"]
-    makefile = (ROOT / "Makefile").read_text()
-    for target in ("demo", "test"):
-        assert re.search(rf"^{target}: setup$", makefile, re.M)
-    assert "make test" in (ROOT / ".ci" / "run").read_text()
+def test_readme_is_a_short_guide():
+    lines = README.read_text().splitlines()
+    assert len(lines) <= MAX_README_LINES, f"README.md has {len(lines)} lines; move reference material to docs/"
+    headings = [line for line in lines if line.startswith("## ")]
+    for section in ("## Quickstart", "## Using the environments", "## Agents", "## Results", "## Documentation"):
+        assert section in headings
 
 
-def test_evaluate_script_is_importable_and_thin(tmp_path):
-    out = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "scripts" / "evaluate.py"),
-            "--envs",
-            "nmpc_gym/VanDerPol-v0",
-            "--agents",
-            "pid",
-            "--references",
-            "sine_fixed",
-            "--seeds",
-            "0",
-            "--duration",
-            "1",
-            "--workers",
-            "1",
-            "--no-figures",
-            "--out",
-            str(tmp_path / "run"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert out.returncode == 0, out.stderr
-    assert "Evaluation summary" in out.stdout and (tmp_path / "run" / "metrics.csv").is_file()
+def test_readme_quickstart_is_setup_and_the_ci_test_command():
+    setup, test = quickstart_commands()
+    assert setup == "make setup"
+    targets = makefile_targets()
+    assert {"setup", "test"} <= targets
+    ci = (ROOT / ".ci" / "run").read_text()
+    ci_commands = [line.strip() for line in ci.splitlines() if line.strip().startswith("make ")]
+    assert ci_commands == [test], f"README's test command {test!r} is not what .ci/run runs: {ci_commands}"
+
+
+@pytest.mark.parametrize("page", pages(), ids=lambda p: p.name)
+def test_every_make_target_mentioned_exists(page):
+    mentioned = set(re.findall(r"(?:^|`)make ([a-z][\w-]*)", page.read_text(), flags=re.M))
+    missing = mentioned - makefile_targets()
+    assert not missing, f"{page.name} mentions make targets the Makefile lacks: {sorted(missing)}"
+
+
+@pytest.mark.parametrize("page", pages(), ids=lambda p: p.name)
+def test_every_script_and_module_mentioned_exists(page):
+    text = page.read_text()
+    for script in set(re.findall(r"\bscripts/[\w-]+\.py\b", text)):
+        assert (ROOT / script).is_file(), f"{page.name} mentions {script}, which does not exist"
+    for module in set(re.findall(r"python -m ([\w.]+)", text)):
+        if module.split(".")[0] in ("pytest", "pip", "venv", "mkdocs"):
+            continue
+        assert importlib.util.find_spec(module) is not None, f"{page.name} runs python -m {module}: no such module"
+
+
+@pytest.mark.parametrize("page", hand_written(), ids=lambda p: p.name)
+def test_every_repository_path_mentioned_exists(page):
+    tokens = set(re.findall(r"`([\w./*-]+/[\w./*-]*)`", page.read_text()))
+    for token in tokens:
+        if (
+            token.startswith(("runs/", "http", "<"))
+            or "/" not in token
+            or token.startswith("nmpc_gym/")
+            and "-v" in token
+        ):
+            continue  # run outputs and env ids
+        if not re.match(r"^(nmpc_gym|agents|experiments|scripts|studies|tests|docs)/", token):
+            continue
+        matches = list(ROOT.glob(token)) if "*" in token else [ROOT / token] if (ROOT / token).exists() else []
+        assert matches, f"{page.name} mentions {token}, which does not exist"
+
+
+@pytest.mark.parametrize("page", pages(), ids=lambda p: p.name)
+def test_every_relative_link_resolves(page):
+    text = without_code_blocks(page.read_text())
+    links = re.findall(r"\]\(([^)\s]+)\)", text)
+    for link in links:
+        if re.match(r"^[a-z]+:", link):
+            continue  # https:, mailto:
+        target, _, anchor = link.partition("#")
+        if page.parent == DOCS and target.startswith("reference/"):
+            continue  # the API reference is generated by the docs build (checked by tests/test_docs.py)
+        path = (page.parent / target).resolve() if target else page
+        assert path.exists(), f"{page.name} links to {link}, which does not exist"
+        if anchor and path.suffix == ".md":
+            assert anchor in anchors(path), f"{page.name} links to {link}: no such heading in {path.name}"
+
+
+def test_every_hand_written_page_is_in_the_site_nav():
+    nav = (ROOT / "mkdocs.yml").read_text()
+    for page in hand_written()[1:]:
+        assert re.search(rf":\s+{re.escape(page.name)}\s*$", nav, flags=re.M), f"docs/{page.name} is not in mkdocs.yml"
+    for name in GENERATED:
+        assert re.search(rf":\s+{re.escape(name)}\s*$", nav, flags=re.M), f"docs/{name} is not in mkdocs.yml"
+
+
+def test_readme_environment_snippet_runs():
+    (snippet,) = [b for b in code_blocks(README.read_text(), "python") if "gym.make(" in b]
+    namespace = {}
+    exec(compile(snippet, "README.md", "exec"), namespace)  # the README's own example
+    assert namespace["x"].shape == (4,) and namespace["r_preview"].shape[1] == 2
+    namespace["env"].close()
