@@ -138,3 +138,33 @@ def test_readme_environment_snippet_runs():
     exec(compile(snippet, "README.md", "exec"), namespace)  # the README's own example
     assert namespace["x"].shape == (4,) and namespace["r_preview"].shape[1] == 2
     namespace["env"].close()
+
+
+def test_the_own_plant_page_example_is_the_example_plant(tmp_path, monkeypatch):
+    """docs/own_plant.md's code, run as a module of its own, defines the plant of tests/example_plant.py."""
+    import dataclasses
+    import importlib
+
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(ROOT / "tests"))
+    from example_plant import SPRING, SpringParams, spring_deriv
+
+    code = code_blocks((DOCS / "own_plant.md").read_text(), "python")[0]
+    (tmp_path / "page_spring.py").write_text(code)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("page_spring")
+    for f in dataclasses.fields(SPRING):
+        if f.name not in ("params_type", "deriv", "draw", "canvas_extent"):
+            assert getattr(module.SPRING, f.name) == getattr(SPRING, f.name), f.name
+    assert [(f.name, f.default) for f in dataclasses.fields(module.SPRING.params_type)] == [
+        (f.name, f.default) for f in dataclasses.fields(SpringParams)
+    ]
+    rng = np.random.default_rng(0)
+    p = SpringParams().to_array()
+    for _ in range(20):
+        x, u = rng.normal(size=2), rng.normal(size=1)
+        a, b = np.empty(2), np.empty(2)
+        module.spring_deriv(x, u, p, a)
+        spring_deriv(x, u, p, b)
+        np.testing.assert_array_equal(a, b)

@@ -83,9 +83,11 @@ class TrackingTask:
 class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     """A plant tracking a reference, observed with a preview of that reference.
 
-    The shipped envs are thin subclasses that set ``PLANT`` and document it; any other ``Plant`` works
-    through ``TrackingEnv(plant, ...)`` or ``nmpc_gym.register_plant_env``. Keyword arguments are
-    documented in the subclasses (and the README).
+    The shipped envs are thin subclasses that set ``PLANT`` and document it in Gymnasium's sections; any
+    other ``Plant`` works through ``TrackingEnv(plant, ...)`` or ``nmpc_gym.register_plant_env``. The
+    keyword arguments are listed, with their defaults, in each shipped env's Arguments table, which
+    ``nmpc_gym.envs.docs.document_env`` generates from this signature and ``nmpc_gym.envs.docs.ARGUMENTS``
+    (the site's Environments page, docs/envs.md, shows them).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
