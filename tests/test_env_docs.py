@@ -33,10 +33,16 @@ def section(doc, title):
     return doc.split(f"## {title}\n", 1)[1].split("\n## ", 1)[0]
 
 
-def table(doc, title):
-    """Rows of the markdown table in one section, as lists of cell strings (header and rule dropped)."""
-    rows = [line for line in section(doc, title).splitlines() if line.startswith("|")]
-    return [[cell.strip() for cell in row.strip("|").split("|")] for row in rows[2:]]
+def table(doc, title, which=0):
+    """Rows of the ``which``-th markdown table in one section, as lists of cell strings (header and rule dropped)."""
+    tables, current = [], []
+    for line in section(doc, title).splitlines() + [""]:
+        if line.startswith("|"):
+            current.append(line)
+        elif current:
+            tables.append(current)
+            current = []
+    return [[cell.strip() for cell in row.strip("|").split("|")] for row in tables[which][2:]]
 
 
 def number(cell):
@@ -99,6 +105,15 @@ def test_reward_and_starting_state_tables_match_the_plant(env_cls):
     start = table(env_cls.__doc__, "Starting State")
     assert [number(r[1]) for r in start] == pytest.approx(plant.nominal_state, rel=1e-5)
     assert [number(r[2]) for r in start] == pytest.approx(plant.initial_state_range, rel=1e-5)
+
+
+def test_reference_table_matches_the_plant(env_cls):
+    plant = env_cls.PLANT
+    ref = plant.references
+    rows = table(env_cls.__doc__, "Arguments", which=1)
+    assert [r[0] for r in rows] == [f"`{n}`" for n in plant.output_names]
+    for column, values in ((1, ref.operating_point), (2, ref.amplitude), (3, ref.start), (4, ref.step_size)):
+        assert [number(r[column]) for r in rows] == pytest.approx(values, rel=1e-5)
 
 
 def test_every_keyword_gym_make_accepts_is_documented(env_cls):

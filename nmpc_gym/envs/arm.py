@@ -52,9 +52,8 @@ class TwoLinkArmEnv(TrackingEnv):
     ## Arguments
     ``gym.make("nmpc_gym/TwoLinkArm-v0", **kwargs)`` takes these keyword arguments (validated as for every
     nmpc_gym env). Without ``params`` and with ``urdf`` the params are read from the file; with both, their
-    inertial values must agree. References are about the hanging pose: step by (0.8, 0.6) rad at 0.2 s,
-    sine/irregular/random with amplitude (0.8, 0.6) rad, and "circle" / "figure8": end-effector paths
-    (radius 0.2 l, period 4 s) turned into joint references by inverse kinematics (elbow q2 > 0).
+    inertial values must agree. References are about the hanging pose; "circle" and "figure8" are
+    end-effector paths turned into joint references by inverse kinematics (elbow q2 > 0; ``ARM.paths``).
 
     ## Version History
     * v0: initial version.

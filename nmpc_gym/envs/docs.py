@@ -9,7 +9,8 @@ it appends to the sections of the class docstring
 * ``## Rewards``: the stage-cost weights;
 * ``## Starting State``: the nominal state and the half-widths of the initial-state distribution;
 * ``## Arguments``: every keyword argument the constructor accepts (read from its signature, so
-  ``gym.make(id, **kwargs)`` and the table agree), with its default and meaning.
+  ``gym.make(id, **kwargs)`` and the table agree), with its default and meaning, and the shape of the named
+  references (``Plant.references``).
 
 Everything is read from the plant record (``nmpc_gym/plants/*.py``) and from the constructor's signature;
 the descriptions of the shared keyword arguments live in ``ARGUMENTS``.
@@ -110,6 +111,30 @@ def starting_state_table(plant: Plant) -> list[str]:
     return _table(("State", "Nominal", "Half-width", "Unit"), rows)
 
 
+def reference_table(plant: Plant) -> list[str]:
+    """Markdown rows of the named references' shape per output (``Plant.references``)."""
+    ref = plant.references
+    rows = [
+        (f"`{name}`", _num(op), _num(a), _num(s), _num(h), unit)
+        for name, op, a, s, h, unit in zip(
+            plant.output_names,
+            ref.operating_point,
+            ref.amplitude,
+            ref.start,
+            ref.step_size,
+            plant.output_units,
+            strict=True,
+        )
+    ]
+    note = (
+        f"Named references per output: centred on the operating point; amplitude A of the sine "
+        f'({_num(ref.sine_frequency)} Hz when fixed) and of the irregular signal, half-range of "random"; '
+        f"the step from its start by the step size at {_num(ref.step_time)} s when fixed (the families draw "
+        "sizes, times, frequencies and phases around these)."
+    )
+    return [note, "", *_table(("Output", "Operating point", "Amplitude A", "Step start", "Step size", "Unit"), rows)]
+
+
 def keyword_arguments(cls: type) -> list[inspect.Parameter]:
     """The keyword arguments ``cls(**kwargs)`` (and so ``gym.make(id, **kwargs)``) accepts, in order.
 
@@ -180,7 +205,7 @@ def env_docstring(cls: type, plant: Plant, doc: str, arguments: Mapping[str, str
         ("Observation Space", observation_table(plant)),
         ("Rewards", reward_table(plant)),
         ("Starting State", starting_state_table(plant)),
-        ("Arguments", arguments_table(cls, plant, arguments)),
+        ("Arguments", [*arguments_table(cls, plant, arguments), "", *reference_table(plant)]),
     ):
         lines = _append_to_section(lines, section, block)
     return "\n".join(lines).rstrip() + "\n"

@@ -43,8 +43,6 @@ class InvertedPendulumEnv(TrackingEnv):
     ## Arguments
     ``gym.make("nmpc_gym/InvertedPendulum-v0", **kwargs)`` takes these keyword arguments (all validated:
     bad values raise ``ValueError`` naming the valid choices; a misspelt keyword raises ``TypeError``).
-    The fixed references: step 0 -> 0.5 rad at 0.2 s; sine 0.5 sin(2 pi 0.5 t); irregular with
-    amplitude 0.5 rad; the families draw sizes, times, frequencies and phases around them.
 
     ## Version History
     * v0: initial version.

@@ -37,8 +37,7 @@ class VanDerPolEnv(TrackingEnv):
 
     ## Arguments
     ``gym.make("nmpc_gym/VanDerPol-v0", **kwargs)`` takes these keyword arguments (validated as for every
-    nmpc_gym env). The fixed references: step 0.5 -> 1.0 at 0.2 s; sine sin(2 pi 0.5 t); irregular with
-    amplitude 1; random levels in [-1, 1].
+    nmpc_gym env).
 
     ## Version History
     * v0: initial version.
