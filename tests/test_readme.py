@@ -168,3 +168,12 @@ def test_the_own_plant_page_example_is_the_example_plant(tmp_path, monkeypatch):
         module.spring_deriv(x, u, p, a)
         spring_deriv(x, u, p, b)
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_readme_agents_table_lists_every_agent():
+    import agents
+
+    section = README.read_text().split("## Agents", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("| `")]
+    listed = {name for row in rows for name in re.findall(r"`(\w+)`", row.split("|")[1])}
+    assert listed == set(agents.AGENT_NAMES)
