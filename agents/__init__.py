@@ -30,7 +30,7 @@ from agents.nmpc import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_s
 from agents.pid import PIDAgent, PIDConfig
 from agents.pidnmpc import PIDnMPC, PIDnMPCConfig
 from agents.rl.policy import RL_AGENTS
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 from nmpc_gym.plants.base import PlantParams
 
 

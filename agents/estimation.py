@@ -14,7 +14,7 @@ from numba import njit
 
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 
 def disturbance_gain(value: float) -> float:

@@ -31,7 +31,7 @@ from agents.nlmpc import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_previ
 from agents.estimation import DisturbanceEstimate, disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 
 @dataclass(frozen=True)

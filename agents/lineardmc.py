@@ -10,7 +10,7 @@ from agents.base import AgentBase
 from agents.dmc import DMCTuning, FixedModelDMC, fd_step_responses
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 
 def operating_state(task: TrackingTask) -> np.ndarray:

@@ -33,7 +33,7 @@ from agents.estimation import DisturbanceEstimate, disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.dynamics.symbolic import casadi, symbolic_model
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 COSTS = ("tracking", "task")
 QP_SOLVERS = ("piqp", "qrqp", "proxqp", "qpoases", "osqp")  # the default first (benchmark.py --only qp)

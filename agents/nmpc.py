@@ -29,7 +29,7 @@ from agents.dmc import MOVE_TROUBLE, OK, DMCTuning, adaptive_move, fd_step_respo
 from agents.estimation import DisturbanceEstimate, disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 SENSITIVITIES = ("fd", "analytic")
 

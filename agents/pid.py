@@ -8,7 +8,7 @@ import numpy as np
 
 from agents.base import AgentBase
 from nmpc_gym import validation
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 Gain = float | tuple[float, ...] | None
 

@@ -13,7 +13,7 @@ from agents.lineardmc import operating_state
 from agents.pid import PID, PIDGains
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from nmpc_gym import validation
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 PREVIEW_STEPS = (0, 1, 2, 4, 8, 16, 32)  # look-ahead samples of the error features
 FEATURE_CLIP = 10.0

@@ -18,7 +18,7 @@ import numpy as np
 from agents.base import AgentBase
 from agents.rl.features import Features, ObsNormalization
 from agents.rl.residual import Residual
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 ALGOS = ("sac", "td3", "ppo")
 # the RL agents by name: a trained model family each, with its algorithm. "ppo_residual" corrects the PID

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from nmpc_gym import validation
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 RESIDUAL_BASES = ("pid",)
 

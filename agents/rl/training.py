@@ -24,7 +24,7 @@ from nmpc_gym import validation
 from agents.rl.features import FEATURE_CLIP, PREVIEW_STEPS, Features, ObsNormalization
 from agents.rl.residual import Residual
 from agents.rl.policy import ALGOS, RLAgent, algo_class, model_stem, read_metadata, sb3
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 from nmpc_gym.references import BASE_REFERENCES, FAMILIES
 
 TRAIN_COST_CLIP = 10.0  # training reward = -min(stage cost, this): a bounded critic target

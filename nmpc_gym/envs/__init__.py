@@ -1,7 +1,7 @@
 """Gymnasium reference-tracking environments."""
 
 from nmpc_gym.envs.arm import TwoLinkArmEnv, TwoLinkArmVectorEnv
-from nmpc_gym.envs.base import TrackingEnv, TrackingTask, register_plant_env
+from nmpc_gym.envs.base import TrackingEnv, register_plant_env
 from nmpc_gym.envs.pendulum import InvertedPendulumEnv, InvertedPendulumVectorEnv
 from nmpc_gym.envs.vanderpol import VanDerPolEnv, VanDerPolVectorEnv
 from nmpc_gym.envs.vector import TrackingVectorEnv
@@ -10,7 +10,6 @@ __all__ = [
     "InvertedPendulumEnv",
     "InvertedPendulumVectorEnv",
     "TrackingEnv",
-    "TrackingTask",
     "TrackingVectorEnv",
     "TwoLinkArmEnv",
     "TwoLinkArmVectorEnv",
