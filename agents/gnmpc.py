@@ -8,7 +8,7 @@ estimate, the box QP) and removes those approximations:
   shifted by one sample, by forward sensitivities of the compiled RK4 step
   (``Model.shooting_sensitivities``), not from step responses around a held input;
 * every sample of the horizon is a free move (control horizon = N, no blocking);
-* the cost is the full NMPC's (``agents.nlmpc``): "tracking", the task's output weights and a move-rate
+* the cost is the full NMPC's (``agents.costs``): "tracking", the task's output weights and a move-rate
   weight, or "task", exactly the env's stage cost; no heuristic move suppression;
 * one Gauss-Newton iteration per sample by default (a real-time iteration; ``iterations`` for more),
   each the box-constrained QP in the N nu inputs: min 1/2 U'HU - g'U, |U| <= u_max.
@@ -26,9 +26,9 @@ import numpy as np
 from numba import njit
 
 from agents.base import AgentBase, NumericalTrouble
-from agents.dmc import DIVERGENCE_LIMIT, DIVERGING, MOVE_TROUBLE, OK, QP_FAILED, box_qp
-from agents.nlmpc import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
+from agents.costs import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
 from agents.estimation import DisturbanceEstimate, disturbance_gain
+from agents.qp import DIVERGENCE_LIMIT, DIVERGING, MOVE_TROUBLE, OK, QP_FAILED, box_qp
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.task import TrackingTask

@@ -29,41 +29,16 @@ from typing import Any
 import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
+from agents.costs import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
 from agents.estimation import DisturbanceEstimate, disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.dynamics.symbolic import casadi, symbolic_model
 from nmpc_gym.task import TrackingTask
 
-COSTS = ("tracking", "task")
 QP_SOLVERS = ("piqp", "qrqp", "proxqp", "qpoases", "osqp")  # the default first (benchmark.py --only qp)
 
 
-def check_du_weight(du_weight: object, cost: str) -> None:
-    """du_weight is a number >= 0 or one per input, and belongs to the tracking cost only."""
-    if du_weight is None:
-        return
-    if cost != "tracking":
-        raise ValueError(
-            f"du_weight={du_weight!r} weights the tracking cost's move rate; cost={cost!r} has none "
-            "(it uses the task's input weights)"
-        )
-    weights = validation.real_array("du_weight", du_weight)
-    if weights.ndim > 1 or np.any(weights < 0):
-        raise ValueError(f"du_weight must be a number >= 0 or one per input, got {du_weight!r}")
-
-
-def require_preview(task: TrackingTask, horizon: int, name: str) -> None:
-    """Refuse an env whose reference preview does not cover the horizon, saying which preview to pass."""
-    if task.preview < horizon:
-        raise ValueError(
-            f"{name} needs the reference over its horizon: preview = {task.preview} < horizon = "
-            f"{horizon}; make the env with gym.make(..., preview={horizon}) or more, or pass horizon <= "
-            f"{task.preview}"
-        )
-
-
-DU_WEIGHT_FACTOR = 0.01  # default move-rate weight of the tracking cost, relative to the task's input weights
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 

@@ -25,8 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
-from agents.dmc import MOVE_TROUBLE, OK, DMCTuning, adaptive_move, fd_step_responses, targets
+from agents.dmc import DMCTuning, adaptive_move, fd_step_responses, targets
 from agents.estimation import DisturbanceEstimate, disturbance_gain
+from agents.qp import MOVE_TROUBLE, OK
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.task import TrackingTask

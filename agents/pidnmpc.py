@@ -8,9 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
-from agents.dmc import MOVE_TROUBLE, OK, DMCTuning, FixedModelDMC, adaptive_move, fd_step_responses, targets
+from agents.dmc import DMCTuning, FixedModelDMC, adaptive_move, fd_step_responses, targets
 from agents.lineardmc import operating_state
 from agents.pid import PID, PIDGains
+from agents.qp import MOVE_TROUBLE, OK
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.task import TrackingTask

@@ -18,6 +18,7 @@ import agents.nlmpc
 import agents.nmpc
 import agents.pid
 import agents.pidnmpc
+import agents.qp
 import nmpc_gym
 import nmpc_gym.envs.base
 from agents.cli import evaluate_main
@@ -221,7 +222,7 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
     # the active-set iterations cycle until the limit
     A = np.random.default_rng(0).normal(size=(3, 3))
     lo, hi = -np.ones(3), np.ones(3)
-    x, ok = agents.dmc.box_qp(A + A.T, 10.0 * np.random.default_rng(1).normal(size=3), lo, hi, np.zeros(3))
+    x, ok = agents.qp.box_qp(A + A.T, 10.0 * np.random.default_rng(1).normal(size=3), lo, hi, np.zeros(3))
     assert not ok and np.all(np.isfinite(x)) and np.all((lo <= x) & (x <= hi))
     H = A[:2, :2] + A[:2, :2].T
     assert np.linalg.eigvalsh(H).min() < 0
@@ -230,12 +231,12 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
     assert agent.last_info["fallback"] == "box-constrained QP did not converge"
     H = np.full((2, 2), np.nan)
     _, status = agents.dmc.constrained_first_move(H, np.ones(2), np.array([1e3, 1e3]), np.zeros(1), np.ones(1), 2)
-    assert status == agents.dmc.QP_FAILED
+    assert status == agents.qp.QP_FAILED
 
 
 def compiled_signatures():
     """Number of compiled specialisations of every numba kernel the agents and envs use."""
-    modules = [agents.dmc, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
+    modules = [agents.dmc, agents.qp, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
     kernels = [v for m in modules for v in vars(m).values() if isinstance(v, CPUDispatcher)]
     kernels += [getattr(k, n) for k in integrators._CACHE.values() for n in integrators.KERNELS]
     return sum(len(d.signatures) for d in kernels)
