@@ -27,7 +27,8 @@ from numba import njit
 
 from agents.base import AgentBase, NumericalTrouble
 from agents.costs import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
-from agents.estimation import DisturbanceEstimate, disturbance_gain
+from agents.correction import ModelCorrection
+from agents.estimation import disturbance_gain
 from agents.qp import DIVERGENCE_LIMIT, DIVERGING, MOVE_TROUBLE, OK, QP_FAILED, box_qp
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
@@ -132,23 +133,20 @@ class GNMPC(AgentBase):
         self.w_u = task.input_weights.copy() if cfg.cost == "task" else np.zeros(nu)
         self._lo = -np.tile(task.u_max, N)
         self._hi = np.tile(task.u_max, N)
-        self._out = task.output_index
-        self.estimate = DisturbanceEstimate(model, task, cfg.disturbance_gain)
+        self.correction = ModelCorrection(model, task, cfg.disturbance_gain)
         self._reset()
 
     def _reset(self) -> None:
         self.U: np.ndarray | None = None  # the last optimal input trajectory (N, nu)
-        self.y_pred: np.ndarray | None = None
-        self.estimate.reset()
+        self.correction.reset()
 
     def _fallback(self) -> None:
-        self.U = self.y_pred = None
-        self.estimate.forget()
+        self.U = None
+        self.correction.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         model, cfg, N, nu = self.model, self.cfg, self.cfg.horizon, self.task.nu
-        d = self.estimate.update(x)
-        phi = x[self._out] - self.y_pred if self.y_pred is not None else np.zeros(self.task.ny)
+        d, phi = self.correction.update(x)
         cold = self.U is None
         if cold:  # first sample: linearise along the last input held
             U = np.tile(self.u_prev, (N, 1))
@@ -177,7 +175,7 @@ class GNMPC(AgentBase):
             U, cold = v.reshape(N, nu), False
         self.U = U
         u = np.minimum(np.maximum(U[0], -self.u_max), self.u_max)  # within the QP's bounds already, up to rounding
-        self.y_pred = self.estimate.predict(x, u)[self._out]  # the model's next output, for phi
+        self.correction.predict(x, u)  # phi from the model's next output F(x, u + d)
         self.last_info["iterations"] = cfg.iterations
         return u
 

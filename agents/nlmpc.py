@@ -30,7 +30,8 @@ import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
 from agents.costs import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
-from agents.estimation import DisturbanceEstimate, disturbance_gain
+from agents.correction import ModelCorrection
+from agents.estimation import disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.dynamics.symbolic import casadi, symbolic_model
@@ -217,7 +218,7 @@ class FullNMPC(AgentBase):
         self.model = model
         self.tuning = tuning
         self.qp_solver, self.max_iter, self.tol = qp_solver, max_iter, tol
-        self.estimate = DisturbanceEstimate(model, task, tuning.disturbance_gain)
+        self.correction = ModelCorrection(model, task, tuning.disturbance_gain, output_bias=False)
         self._build()
         self._reset()
 
@@ -291,15 +292,15 @@ class FullNMPC(AgentBase):
         self.w: np.ndarray | None = None
         self.lam_g: np.ndarray | None = None
         self.lam_x: np.ndarray | None = None
-        self.estimate.reset()
+        self.correction.reset()
 
     def _fallback(self) -> None:
         self.w = self.lam_g = self.lam_x = None
-        self.estimate.forget()
+        self.correction.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
-        ocp, model, gain = self.ocp, self.model, self.tuning.disturbance_gain
-        d = self.estimate.update(x)
+        ocp, model = self.ocp, self.model
+        d, _ = self.correction.update(x)
         P = np.concatenate([x, r_preview[1 : ocp.N + 1].reshape(-1), self.u_prev, d, model.p_array])
         w0 = ocp.initial_guess(model, x, self.u_prev, d) if self.w is None else ocp.shift(self.w)
         w0[: ocp.nx] = x
@@ -334,8 +335,7 @@ class FullNMPC(AgentBase):
             raise NumericalTrouble(f"{self.name}: non-finite solution")
         self.w = w
         u = np.clip(w[ocp.u0], -self.u_max, self.u_max)
-        if gain > 0:
-            self.estimate.predict(x, u)
+        self.correction.predict(x, u)
         return u
 
 

@@ -26,7 +26,8 @@ import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
 from agents.dmc import DMCTuning, adaptive_move, fd_step_responses, targets
-from agents.estimation import DisturbanceEstimate, disturbance_gain
+from agents.correction import ModelCorrection
+from agents.estimation import disturbance_gain
 from agents.qp import MOVE_TROUBLE, OK
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
@@ -244,18 +245,16 @@ class NonlinearDMC(AgentBase):
         # rollout inputs: row 0 the free response, row 1 + k the step on input k
         self._U = np.zeros((1 + nu, nu))
         self._steps = prediction.delta * np.eye(nu)
-        self._out = task.output_index
-        self.estimate = DisturbanceEstimate(model, task, prediction.disturbance_gain)
+        self.correction = ModelCorrection(model, task, prediction.disturbance_gain)
         self._reset()
 
     def _reset(self) -> None:
-        self.y_pred: np.ndarray | None = None  # y_hat(t|t-1) without the bias
         self.phi_prev: np.ndarray | None = None
-        self.estimate.reset()
+        self.correction.reset()
 
     def _fallback(self) -> None:
-        self.y_pred = self.phi_prev = None
-        self.estimate.forget()
+        self.phi_prev = None
+        self.correction.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         model, pr = self.model, self.prediction
@@ -266,9 +265,7 @@ class NonlinearDMC(AgentBase):
         plan = self.limits_plan if beyond else self.plan
         self.last_info["limits_plan"] = beyond
         N = plan.N
-        y_m = x[self._out]
-        d = self.estimate.update(x)
-        phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
+        d, phi = self.correction.update(x)
         if pr.phi_trend and self.phi_prev is not None:  # ramp compensation: phi_j = phi + j (phi - phi_prev)
             phi_h = phi + plan.j * (phi - self.phi_prev)
         else:
@@ -282,7 +279,7 @@ class NonlinearDMC(AgentBase):
         else:
             Y = model.rollout_outputs(x, self._U[:1], N)
             S = np.ascontiguousarray(plan.i2[:, None, None] * model.input_gain(x)[None])
-        u, self.y_pred, status = adaptive_move(
+        u, y_next, status = adaptive_move(
             Y[0],
             S,
             targets(r_preview, N, plan.use_preview),
@@ -296,8 +293,7 @@ class NonlinearDMC(AgentBase):
         )
         if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
-        if pr.disturbance_gain > 0:
-            self.estimate.predict(x, u)
+        self.correction.predict(x, u, y_next)
         return u
 
 

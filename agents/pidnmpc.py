@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
+from agents.correction import ModelCorrection
 from agents.dmc import DMCTuning, FixedModelDMC, adaptive_move, fd_step_responses, targets
 from agents.lineardmc import operating_state
 from agents.pid import PID, PIDGains
@@ -74,36 +75,37 @@ class PIDnMPC(AgentBase):
         self.setpoint: np.ndarray | None = None
         self._no_limit = np.full(task.ny, np.inf)
         self._w = np.tile(task.output_weights, cfg.dmc.horizon)
-        self.y_pred: np.ndarray | None = None
+        self.correction = ModelCorrection(model, task, 0.0)  # the adaptive mode's output bias phi only
 
     def _reset(self) -> None:
         self.core.reset()
         self.pid.reset()
-        self.setpoint = self.y_pred = None
+        self.setpoint = None
+        self.correction.reset()
 
     def _fallback(self) -> None:
         self.core.reset()
-        self.y_pred = None
+        self.correction.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         y_m = x[self.task.output_index]
         if self.setpoint is None:
             self.setpoint = y_m.copy()
         if self.adaptive:
-            self.setpoint = self._adaptive_setpoint(x, y_m, r_preview)
+            self.setpoint = self._adaptive_setpoint(x, r_preview)
         else:
             dv = self.core.move(y_m, r_preview, self.setpoint, self._no_limit)
             self.setpoint = self.setpoint + dv
             self.core.apply(dv)
         return self.pid(x, self.setpoint)
 
-    def _adaptive_setpoint(self, x: np.ndarray, y_m: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
+    def _adaptive_setpoint(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         """nMPC's adaptive move with the PID loop as the model and its setpoints as the inputs."""
         t, N = self.tuning, self.tuning.horizon
         V = self.setpoint[None, :] + np.vstack([np.zeros(self.task.ny), self.step * np.eye(self.task.ny)])
         Y = self.model.closed_loop_rollouts(x, self.pid.integral, V, N, self.pid.gains, self.pid.u_max)
-        phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
-        v, self.y_pred, status = adaptive_move(
+        _, phi = self.correction.update(x)
+        v, y_next, status = adaptive_move(
             Y[0],
             fd_step_responses(Y, self.step),
             targets(r_preview, N, t.use_preview),
@@ -117,4 +119,5 @@ class PIDnMPC(AgentBase):
         )
         if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
+        self.correction.predict(x, v, y_next)
         return v
