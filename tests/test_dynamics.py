@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from nmpc_gym.dynamics import Model, PinocchioArm, arm_urdf
+from nmpc_gym.dynamics import Model
 from nmpc_gym.plants import (
     ARM,
     PENDULUM,
@@ -17,6 +17,7 @@ from nmpc_gym.plants import (
     inverse_kinematics,
 )
 from nmpc_gym.plants.arm import arm_mcg
+from nmpc_gym.plants.arm_pinocchio import PinocchioArm, arm_urdf
 
 NOMINAL_ARM = ArmParams()
 

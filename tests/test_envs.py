@@ -7,8 +7,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import nmpc_gym
-from nmpc_gym.dynamics import arm_urdf
 from nmpc_gym.plants import ArmParams, PendulumParams
+from nmpc_gym.plants.arm_pinocchio import arm_urdf
 
 IDS = list(nmpc_gym.ENV_IDS)
 # The only warnings we accept, both from the checkers' advice for RL: actions are in physical units

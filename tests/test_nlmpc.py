@@ -11,7 +11,7 @@ pytest.importorskip("casadi")
 
 import agents  # noqa: E402
 import nmpc_gym  # noqa: E402
-from nmpc_gym.dynamics import PinocchioArm  # noqa: E402
+from nmpc_gym.plants.arm_pinocchio import PinocchioArm  # noqa: E402
 from nmpc_gym.dynamics.symbolic import symbolic_model  # noqa: E402
 from nmpc_gym.plants import ARM, PLANTS  # noqa: E402
 from test_agents import ARM as ARM_ID  # noqa: E402

@@ -1,7 +1,10 @@
-"""Plant-independent physics machinery: compiled RK4 integrators specialised per plant, the discrete-time
-``Model``, and the Pinocchio arm. The plants themselves are defined in ``nmpc_gym.plants``."""
+"""Plant-independent physics machinery: compiled RK4 integrators specialised per plant (``integrators``), the
+discrete-time ``Model`` and the plants' symbolic (CasADi) models (``symbolic``).
 
-from nmpc_gym.dynamics.model import Model, check_integration
-from nmpc_gym.dynamics.pinocchio_arm import PinocchioArm, arm_urdf, inertial_from_urdf
+The plants themselves are defined in ``nmpc_gym.plants``, which builds on this package; nothing here imports
+``nmpc_gym.plants`` or ``nmpc_gym.envs`` (a plant definition is read through the ``PlantDefinition`` protocol).
+"""
 
-__all__ = ["Model", "PinocchioArm", "arm_urdf", "check_integration", "inertial_from_urdf"]
+from nmpc_gym.dynamics.model import Model, PlantDefinition, check_integration
+
+__all__ = ["Model", "PlantDefinition", "check_integration"]

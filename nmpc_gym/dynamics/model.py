@@ -2,14 +2,38 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 
 from nmpc_gym import validation
+from nmpc_gym.dynamics.integrators import specialise
 
-if TYPE_CHECKING:  # pragma: no cover
-    from nmpc_gym.plants.base import Plant, PlantParams
+
+class PlantDefinition(Protocol):
+    """What the dynamics machinery reads of a plant definition; ``nmpc_gym.plants.Plant`` satisfies it.
+
+    Defined here so that imports go one way: ``nmpc_gym.plants`` builds on ``nmpc_gym.dynamics``, never
+    the reverse.
+    """
+
+    name: str
+    params_type: type
+    deriv: Any
+    output_index: tuple[int, ...]
+    velocity_index: tuple[int, ...]
+    symbolic: Any
+
+    @property
+    def nx(self) -> int: ...
+
+    @property
+    def nu(self) -> int: ...
+
+    @property
+    def ny(self) -> int: ...
+
+    def rest_state(self, y: np.ndarray) -> np.ndarray: ...
 
 
 def check_integration(dt: float, substeps: int) -> tuple[float, int]:
@@ -24,13 +48,13 @@ class Model:
     (possibly with mismatched ``params`` or other integration settings).
 
     Args:
-        plant: the plant definition (its ``deriv`` kernel and signal layout).
-        params: parameters of that plant (``plant.params_type``).
+        plant: the plant definition (its ``deriv`` kernel and signal layout), a ``nmpc_gym.plants.Plant``.
+        params: parameters of that plant (a ``plant.params_type``, packed by its ``to_array()``).
         dt: control period [s]; the input is held over a period (zero-order hold).
         substeps: RK4 steps per period.
     """
 
-    def __init__(self, plant: Plant, params: PlantParams, dt: float, substeps: int = 2) -> None:
+    def __init__(self, plant: PlantDefinition, params: Any, dt: float, substeps: int = 2) -> None:
         if not isinstance(params, plant.params_type):
             raise ValueError(
                 f"params must be a {plant.params_type.__name__} for plant {plant.name!r}, got {type(params).__name__}"
@@ -43,7 +67,7 @@ class Model:
         self.velocity_index = np.array(plant.velocity_index, dtype=np.int64)
         self.p_array = params.to_array()  # what the compiled kernels read
         self.rk4_step = self.dt / self.substeps
-        self._k = plant.kernels
+        self._k = specialise(plant.deriv)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -52,7 +76,7 @@ class Model:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self._k = self.plant.kernels
+        self._k = specialise(self.plant.deriv)
 
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Continuous-time derivative dx/dt (a new array)."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # pragma: no cover
-    from nmpc_gym.plants.base import Plant
+    from nmpc_gym.dynamics.model import PlantDefinition
 
 
 def casadi() -> Any:
@@ -38,7 +38,7 @@ class SymbolicModel:
         nx, nu, n_params: sizes; ``p`` is ``params.to_array()`` (``plant.params_type.field_names()`` order).
     """
 
-    def __init__(self, plant: Plant) -> None:
+    def __init__(self, plant: PlantDefinition) -> None:
         ca = casadi()
         if plant.symbolic is None:
             raise ValueError(f"plant {plant.name!r} has no symbolic model (Plant.symbolic); the CasADi agents need one")
@@ -68,6 +68,6 @@ class SymbolicModel:
         return ca.Function("F", [x, u, p], [z], ["x", "u", "p"], ["x_next"])
 
 
-def symbolic_model(plant: Plant) -> SymbolicModel:
+def symbolic_model(plant: PlantDefinition) -> SymbolicModel:
     """The CasADi model of a plant (needs the ``nlmpc`` extra)."""
     return SymbolicModel(plant)

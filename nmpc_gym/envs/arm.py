@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from nmpc_gym.dynamics import PinocchioArm
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.vector import TrackingVectorEnv
 from nmpc_gym.plants.arm import ARM, ArmParams, arm_params_from_urdf
+from nmpc_gym.plants.arm_pinocchio import PinocchioArm
 
 INERTIAL = ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2")  # the fields a URDF determines
 

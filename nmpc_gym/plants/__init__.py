@@ -2,6 +2,7 @@
 the project knows about it (``Plant``). ``PLANTS`` lists the shipped ones."""
 
 from nmpc_gym.plants.arm import ARM, ArmParams, arm_params_from_urdf, forward_kinematics, inverse_kinematics
+from nmpc_gym.plants.arm_pinocchio import PinocchioArm, arm_urdf
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.plants.pendulum import PENDULUM, PendulumParams
 from nmpc_gym.plants.vanderpol import VANDERPOL, VanDerPolParams
@@ -15,10 +16,12 @@ __all__ = [
     "VANDERPOL",
     "ArmParams",
     "PendulumParams",
+    "PinocchioArm",
     "Plant",
     "PlantParams",
     "VanDerPolParams",
     "arm_params_from_urdf",
+    "arm_urdf",
     "forward_kinematics",
     "inverse_kinematics",
 ]

@@ -1,6 +1,6 @@
 """The planar 2-link vertical arm: params, closed-form dynamics, kinematics, paths and its plant definition.
 
-The plant of truth is Pinocchio (``nmpc_gym.dynamics.pinocchio_arm.PinocchioArm``: ``pin.aba`` plus our
+The plant of truth is Pinocchio (``nmpc_gym.plants.arm_pinocchio.PinocchioArm``: ``pin.aba`` plus our
 friction); the closed form M(q), C(q, dq), g(q) below is the fast prediction model of the MPC agents,
 cross-checked against Pinocchio in the tests.
 """
@@ -15,7 +15,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from nmpc_gym.dynamics.pinocchio_arm import PinocchioArm, inertial_from_urdf
+from nmpc_gym.plants.arm_pinocchio import PinocchioArm, inertial_from_urdf
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import ReferenceProfile
 

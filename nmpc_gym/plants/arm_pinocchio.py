@@ -1,5 +1,7 @@
 """The 2-link vertical arm as a Pinocchio model: URDF generation/loading and the arm's plant of truth.
 
+Part of the arm's plant definition (``nmpc_gym.plants.arm`` uses it as ``ARM.true_dynamics``).
+
 The arm moves in the x-y plane, joints rotate about z and gravity points along -y, so q1 is measured
 from the horizontal. Pinocchio's ``aba`` ignores ``model.damping``/``model.friction``; the viscous
 and smooth Coulomb friction of ``ArmParams`` is applied here, as a torque, before calling it.

@@ -1,0 +1,71 @@
+"""The direction of imports (DESIGN.md): agents -> nmpc_gym, never back; inside nmpc_gym, plants build on dynamics.
+
+Read from the source with ``ast`` (every import statement, also lazy ones inside functions and those under
+``TYPE_CHECKING``), so a cycle cannot hide behind an import that happens not to run.
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def imported_modules(path: Path, package: str) -> set[str]:
+    """The absolute module names imported anywhere in a source file of ``package`` (relative imports resolved)."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                module = f"{base}.{node.module}" if node.module else base
+            else:
+                module = node.module or ""
+            names.add(module)
+            names.update(f"{module}.{alias.name}" for alias in node.names)  # `from pkg import submodule`
+    return names
+
+
+def sources(package: str) -> list[Path]:
+    files = sorted((ROOT / package.replace(".", "/")).rglob("*.py"))
+    assert files, f"no source files under {package}"
+    return files
+
+
+def offenders(package: str, forbidden: tuple[str, ...]) -> dict[str, list[str]]:
+    out = {}
+    for path in sources(package):
+        owner = ".".join(path.relative_to(ROOT).parts[:-1])
+        bad = sorted(
+            m for m in imported_modules(path, owner) if any(m == f or m.startswith(f + ".") for f in forbidden)
+        )
+        if bad:
+            out[str(path.relative_to(ROOT))] = bad
+    return out
+
+
+@pytest.mark.parametrize(
+    ("package", "forbidden"),
+    [
+        ("nmpc_gym", ("agents", "scripts", "tests")),
+        ("nmpc_gym.dynamics", ("nmpc_gym.plants", "nmpc_gym.envs", "nmpc_gym.task", "nmpc_gym.evaluation")),
+        ("nmpc_gym.plants", ("nmpc_gym.envs", "nmpc_gym.task", "nmpc_gym.evaluation")),
+        ("agents", ("scripts", "tests")),
+    ],
+)
+def test_imports_go_one_way(package, forbidden):
+    assert offenders(package, forbidden) == {}, f"{package} must not import {forbidden}"
+
+
+def test_the_checker_sees_lazy_and_type_checking_imports(tmp_path):
+    src = tmp_path / "probe.py"
+    src.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n    from nmpc_gym.plants.base import Plant\n"
+        "def f():\n    import agents.dmc_core\n    from . import envs\n"
+    )
+    names = imported_modules(src, "nmpc_gym")
+    assert {"nmpc_gym.plants.base", "agents.dmc_core", "nmpc_gym.envs"} <= names
