@@ -24,7 +24,7 @@ IDS = list(nmpc_gym.ENV_IDS)
 def test_symbolic_model_matches_the_compiled_kernel_and_pinocchio(plant):
     sym, rng = symbolic_model(plant), np.random.default_rng(0)
     for params in (plant.params_type(), plant.scaled_params(plant.params_type(), 1.3)):
-        model, p = plant.model(params, 0.01, 2), params.to_array()
+        model, p = plant.make_model(params, 0.01, 2), params.to_array()
         F = sym.discretise(0.01, 2)
         arm = PinocchioArm(params, 0.01, 2) if plant is ARM else None
         for _ in range(200):
@@ -42,7 +42,7 @@ def test_discretisations_agree_across_sub_steps():
     p, x, u = ARM.params_type().to_array(), np.array([-1.2, 0.4, 0.3, -0.2]), np.array([10.0, -3.0])
     for substeps in (1, 3):
         got = np.array(sym.discretise(0.02, substeps)(x, u, p)).ravel()
-        np.testing.assert_allclose(got, ARM.model(dt=0.02, substeps=substeps).step(x, u), atol=1e-12)
+        np.testing.assert_allclose(got, ARM.make_model(dt=0.02, substeps=substeps).step(x, u), atol=1e-12)
 
 
 # -- agent contract ------------------------------------------------------------------------------

@@ -160,7 +160,7 @@ def test_arm_batch_against_pinocchio():
     batch.reset(seed=3)
     for i, env in enumerate(singles):
         env.reset(seed=3 + i)
-    assert type(singles[0].unwrapped._plant).__name__ == "PinocchioArm"
+    assert type(singles[0].unwrapped._simulator).__name__ == "PinocchioArm"
     worst = 0.0
     for a in actions(batch, 1000, scale=0.3):
         _, _, _, _, info = batch.step(a)
@@ -172,7 +172,7 @@ def test_arm_batch_against_pinocchio():
 
 def test_a_plant_of_truth_without_compiled_counterpart_is_refused():
     def other_truth(params, dt, substeps):  # the truth is a stiffer spring than the compiled deriv
-        return SPRING.model(dataclasses.replace(params, k=2.0 * params.k), dt, substeps)
+        return SPRING.make_model(dataclasses.replace(params, k=2.0 * params.k), dt, substeps)
 
     stiff = dataclasses.replace(SPRING, true_dynamics=other_truth)
     with pytest.raises(ValueError, match="no compiled counterpart"):

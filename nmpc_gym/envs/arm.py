@@ -59,7 +59,7 @@ class TwoLinkArmEnv(TrackingEnv):
         self.urdf = urdf
         super().__init__(params=params, **kwargs)
 
-    def _true_plant(self, dt: float, substeps: int) -> PinocchioArm:
+    def _make_truth(self, dt: float, substeps: int) -> PinocchioArm:
         # a randomized episode whose inertial values differ from the user's URDF uses the URDF generated from
         # its params (the same planar model: the URDF was checked to follow that convention)
         same = all(getattr(self.params, k) == getattr(self.nominal_params, k) for k in INERTIAL)

@@ -116,8 +116,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             nu=nu,
             output_index=np.array(plant.output_index, dtype=np.int64),
         )
-        self._plant = self._make_plant()
-        self._plant_sub: Any = None  # built on first use by a latency
+        self._simulator = self._make_simulator()
+        self._simulator_substep: Any = None  # built on first use by a latency
         self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
@@ -151,22 +151,22 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         # compiled (or loaded from numba's cache) now, not in the first step: 0.5 s on an empty cache
         _stage(self._x, np.zeros(nu), np.zeros(2 * ny), 1, self._out, self._output_w, self._input_w, self._x_limit)
         _saturate(np.zeros(nu), u_max)
-        self._plant.step(self._x, np.zeros(nu))
+        self._simulator.step(self._x, np.zeros(nu))
         random_steps_and_segments(np.zeros(2), np.zeros(ny), np.ones(ny), np.random.default_rng(0))  # its table too
 
     # -- plant-specific hooks ---------------------------------------------------------------------
-    def _make_plant(self, dt: float | None = None, substeps: int | None = None) -> Any:
+    def _make_simulator(self, dt: float | None = None, substeps: int | None = None) -> Any:
         """An object with ``step(x, u) -> x_next`` over a period dt (the env's by default): the plant of
         truth, or the compiled model with ``dynamics="compiled"``."""
         dt = self.dt if dt is None else dt
         substeps = self.task.substeps if substeps is None else substeps
         if self.dynamics == "compiled":
             return Model(self.plant, self.params, dt, substeps)
-        return self._true_plant(dt, substeps)
+        return self._make_truth(dt, substeps)
 
-    def _true_plant(self, dt: float, substeps: int) -> Any:
+    def _make_truth(self, dt: float, substeps: int) -> Any:
         """The plant definition's plant of truth (the arm: Pinocchio)."""
-        return self.plant.plant_of_truth(self.params, dt, substeps)
+        return self.plant.make_truth(self.params, dt, substeps)
 
     @property
     def reference_names(self) -> tuple[str, ...]:
@@ -249,7 +249,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         x0, self.reference_name, r, params = self.sample_episode(self.np_random, options)
         if params is not self.params:
             self.params = params
-            self._plant, self._plant_sub = self._make_plant(), None
+            self._simulator, self._simulator_substep = self._make_simulator(), None
         self._ref = r
         self._x = x0
         self._k = 0
@@ -319,7 +319,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"action must be finite, got {u.tolist()}")
         disturbed = self._disturbed and self._k >= self._k_dist
         if self.latency == 0.0 and not self._pending:
-            x = self._plant.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
+            x = self._simulator.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
             self._u_applied = u_sat
         else:
             x = self._step_with_latency(u_sat, self.input_disturbance if disturbed else 0.0, self.latency)
@@ -349,8 +349,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         start = self._k * nsub
         self._pending.append((start + int(round(latency / self._h)), self._seq, u))
         self._seq += 1
-        if self._plant_sub is None:  # the plant of truth over one sub-step (the same RK4 steps, one at a time)
-            self._plant_sub = self._make_plant(self._h, 1)
+        if self._simulator_substep is None:  # the plant of truth over one sub-step (the same RK4 steps, one at a time)
+            self._simulator_substep = self._make_simulator(self._h, 1)
         x = self._x
         for s in range(start, start + nsub):
             due = [p for p in self._pending if p[0] <= s]
@@ -358,7 +358,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
                 latest = max(due, key=lambda p: p[1])
                 self._u_applied = latest[2]
                 self._pending = [p for p in self._pending if p[0] > s and p[1] > latest[1]]
-            x = self._plant_sub.step(x, self._u_applied + offset)
+            x = self._simulator_substep.step(x, self._u_applied + offset)
         return x
 
     def _observe(self) -> np.ndarray:

@@ -155,7 +155,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"dynamics must be one of {list(DYNAMICS)}, got {dynamics!r}")
         if dynamics == "compiled":
             return
-        truth = env._true_plant(env.dt, env.task.substeps)
+        truth = env._make_truth(env.dt, env.task.substeps)
         name = type(truth).__name__
         if dynamics == "truth" and not isinstance(truth, Model):
             raise ValueError(

@@ -262,13 +262,13 @@ class Plant:
         """The symmetric input limits of ``params``."""
         return np.array([getattr(params, f) for f in self.limit_fields], dtype=np.float64)
 
-    def model(self, params: PlantParams | None = None, dt: float = 0.01, substeps: int | None = None) -> Model:
+    def make_model(self, params: PlantParams | None = None, dt: float = 0.01, substeps: int | None = None) -> Model:
         """A compiled prediction model of this plant (nominal params and sub-steps by default)."""
         return Model(
             self, self.params_type() if params is None else params, dt, self.substeps if substeps is None else substeps
         )
 
-    def plant_of_truth(self, params: PlantParams, dt: float, substeps: int) -> Any:
+    def make_truth(self, params: PlantParams, dt: float, substeps: int) -> Any:
         """What an env integrates: ``true_dynamics`` if given, else the compiled model."""
         if self.true_dynamics is not None:
             return self.true_dynamics(params, dt, substeps)
