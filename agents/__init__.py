@@ -8,9 +8,11 @@ randomised) (trained models; see agents.rl).
 Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
 
-Layout: ``dmc.py`` the DMC core (dynamic matrix, moves, box QP, Eq. 4 bookkeeping), ``nmpc.py`` nMPC and
-SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py``, ``nlmpc.py`` full NMPC (CasADi), ``gnmpc.py``, ``rl/`` the SB3
-adapter (``policy``), its features and training, ``base.py`` what every agent shares.
+Layout: ``dmc_core.py`` the DMC core (dynamic matrix, moves, Eq. 4 bookkeeping), ``qp.py`` the box QP,
+``correction.py`` the model correction (output bias and disturbance estimate, ``estimation.py``), ``costs.py``
+the horizon costs, ``nmpc.py`` nMPC and SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py`` (the agent "dmc"),
+``nlmpc.py`` full NMPC (CasADi), ``gnmpc.py``, ``rl/`` the SB3 adapter (``policy``), its features and training,
+``base.py`` what every agent shares.
 """
 
 from __future__ import annotations
@@ -105,7 +107,7 @@ def horizon_options(name: str, factor: float) -> dict[str, Any]:
     return out
 
 
-# the option that sets each agent's prediction horizon [control periods]: nMPC's and PIDnMPC's N, SnMPC's Nu,
+# the option that sets each agent's prediction horizon [control periods]: N of nMPC, PIDnMPC and SnMPC (the paper's Nu),
 # and the full NMPCs' N (gnmpc, rti, nlmpc)
 HORIZON_OPTION = "horizon"
 

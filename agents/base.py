@@ -52,9 +52,9 @@ def option_defaults(cls: type) -> dict[str, Any]:
 
 
 def build_config(cls: type, options: dict[str, Any], agent: str) -> Any:
-    """A frozen config from flat options, e.g. ``horizon=30`` goes into ``cls.dmc`` (a ``DMCTuning``).
+    """A frozen config from flat options, e.g. ``horizon=30`` goes into ``cls.tuning`` (a ``DMCTuning``).
 
-    A nested tuning can also be given whole (``dmc=DMCTuning(...)``). Unknown options raise with the
+    A nested tuning can also be given whole (``tuning=DMCTuning(...)``). Unknown options raise with the
     list of valid ones; each dataclass validates its own values.
     """
     nested = _nested(cls)

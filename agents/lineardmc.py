@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.base import AgentBase
-from agents.dmc import DMCTuning, FixedModelDMC, fd_step_responses
+from agents.dmc_core import DMCTuning, FixedModelDMC, fd_step_responses
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.task import TrackingTask
@@ -23,12 +23,12 @@ class DMCConfig:
     """Options of "dmc" (linear DMC: fixed model from an open-loop step test at the operating point).
 
     Attributes:
-        dmc: horizon, control_horizon, lam, lam_rel, use_preview (``DMCTuning``).
+        tuning: horizon, control_horizon, lam, lam_rel, use_preview (``DMCTuning``).
         model_horizon: length of the step-response model [samples].
         delta: size of the open-loop test step (input units).
     """
 
-    dmc: DMCTuning = DMCTuning()
+    tuning: DMCTuning = DMCTuning()
     model_horizon: int = 400
     delta: float = 1e-3
 
@@ -56,7 +56,7 @@ class LinearDMC(AgentBase):
     def __init__(self, model: Model, task: TrackingTask, cfg: DMCConfig) -> None:
         super().__init__(task)
         a = open_loop_step_model(model, task, cfg.model_horizon, cfg.delta)
-        self.core = FixedModelDMC(a, cfg.dmc, task.output_weights)
+        self.core = FixedModelDMC(a, cfg.tuning, task.output_weights)
 
     def _reset(self) -> None:
         self.core.reset()

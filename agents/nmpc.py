@@ -8,7 +8,7 @@ Per sample (controllers-reconstruction.md sections 2.2 and 4), from the measured
    rollouts in one compiled batch call), or for SnMPC optionally the analytic 1/2 (i dt)^2 B(x).
 4. The move from the DMC core; u(t) = sat(u(t-1) + du); store y_hat(t+1|t) for the next phi.
 
-nMPC uses n_u moves with move suppression (Eq. 6); SnMPC is the single-move, unsuppressed special
+nMPC plans n_moves (control_horizon) moves with move suppression (Eq. 6); SnMPC is the single-move, unsuppressed special
 case with per-step weights alpha (Eq. 7), whose closed form is the nu x nu solve of the core.
 
 Offset-free tracking under parameter mismatch: because the free response is re-simulated from the
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
-from agents.dmc import DMCTuning, adaptive_move, fd_step_responses, targets
+from agents.dmc_core import DMCTuning, adaptive_move, fd_step_responses, targets
 from agents.correction import ModelCorrection
 from agents.estimation import disturbance_gain
 from agents.qp import MOVE_TROUBLE, OK
@@ -110,12 +110,12 @@ class NMPCConfig:
     """Options of "nmpc" (adaptive nonlinear DMC). Defaults: reconstruction section 7.3.
 
     Attributes:
-        dmc: horizon N, control_horizon n_u, lam, lam_rel, use_preview (``DMCTuning``).
+        tuning: horizon N, control_horizon n_moves, lam, lam_rel, use_preview (``DMCTuning``).
         prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
         limits: limit_mode, limit_horizon, limit_moves, limit_lam_rel, limit_share (``LimitTuning``).
     """
 
-    dmc: DMCTuning = DMCTuning()
+    tuning: DMCTuning = DMCTuning()
     prediction: PredictionTuning = PredictionTuning()
     limits: LimitTuning = LimitTuning()
 
@@ -132,8 +132,8 @@ class SnMPCConfig:
     """Options of "snmpc" (simplified nMPC: one move, no suppression, Eq. 7).
 
     Attributes:
-        horizon: Nu, the number of future steps in the error optimisation.
-        alpha: per-step weights alpha_i (a number or Nu numbers, not all zero; the paper uses 1).
+        horizon: N (the paper's Nu), the number of future steps in the error optimisation.
+        alpha: per-step weights alpha_i (a number or N numbers, not all zero; the paper uses 1).
         sensitivity: "fd" (finite-difference simulation, default) or "analytic" (1/2 (i dt)^2 B(x)).
         use_preview: as for nMPC.
         prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
@@ -163,7 +163,7 @@ class SnMPCConfig:
         return self.prediction.substeps
 
     @property
-    def dmc(self) -> DMCTuning:
+    def tuning(self) -> DMCTuning:
         """SnMPC as the DMC core sees it: one move, no suppression."""
         return DMCTuning(horizon=self.horizon, control_horizon=1, lam=0.0, lam_rel=0.0, use_preview=self.use_preview)
 
@@ -301,8 +301,8 @@ def make_nmpc(model: Model, task: TrackingTask, cfg: NMPCConfig) -> NonlinearDMC
     return NonlinearDMC(
         model,
         task,
-        tuning=cfg.dmc,
-        alpha=np.ones(cfg.dmc.horizon),
+        tuning=cfg.tuning,
+        alpha=np.ones(cfg.tuning.horizon),
         sensitivity="fd",
         prediction=cfg.prediction,
         limits=cfg.limits,
@@ -314,7 +314,7 @@ def make_snmpc(model: Model, task: TrackingTask, cfg: SnMPCConfig) -> NonlinearD
     return NonlinearDMC(
         model,
         task,
-        tuning=cfg.dmc,
+        tuning=cfg.tuning,
         alpha=validation.vector("alpha", cfg.alpha, cfg.horizon),
         sensitivity=cfg.sensitivity,
         prediction=cfg.prediction,

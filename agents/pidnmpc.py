@@ -9,7 +9,7 @@ import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
 from agents.correction import ModelCorrection
-from agents.dmc import DMCTuning, FixedModelDMC, adaptive_move, fd_step_responses, targets
+from agents.dmc_core import DMCTuning, FixedModelDMC, adaptive_move, fd_step_responses, targets
 from agents.lineardmc import operating_state
 from agents.pid import PID, PIDGains
 from agents.qp import MOVE_TROUBLE, OK
@@ -23,7 +23,7 @@ class PIDnMPCConfig:
     """Options of "pidnmpc": linear DMC over the PID closed loop, manipulating the PID setpoints.
 
     Attributes:
-        dmc: the outer DMC's horizon, control_horizon, lam, lam_rel, use_preview (dimensionless model).
+        tuning: the outer DMC's horizon, control_horizon, lam, lam_rel, use_preview (dimensionless model).
         model_horizon: closed-loop step-response length [samples]; the loop must settle within it.
         step: amplitude of the closed-loop setpoint step test (output units).
         adaptive: re-simulate the closed-loop step responses and free response from the current state
@@ -31,7 +31,7 @@ class PIDnMPCConfig:
         pid: inner PID gains kp, ki, kd (None: the plant's defaults).
     """
 
-    dmc: DMCTuning = DMCTuning(horizon=50, control_horizon=2, lam=0.3, lam_rel=0.0)
+    tuning: DMCTuning = DMCTuning(horizon=50, control_horizon=2, lam=0.3, lam_rel=0.0)
     model_horizon: int = 400
     step: float = 0.05
     adaptive: bool = False
@@ -69,12 +69,12 @@ class PIDnMPC(AgentBase):
             raise ValueError("the PID closed-loop step test diverged; choose other PID gains (kp, ki, kd)")
         # the loop should settle to unit DC gain within the model horizon (reconstruction section 5)
         self.settling_error = float(np.abs(a[-1] - np.eye(task.ny)).max())
-        self.core = FixedModelDMC(a, cfg.dmc, task.output_weights)
-        self.tuning = cfg.dmc
+        self.core = FixedModelDMC(a, cfg.tuning, task.output_weights)
+        self.tuning = cfg.tuning
         self.model, self.step, self.adaptive = model, cfg.step, cfg.adaptive
         self.setpoint: np.ndarray | None = None
         self._no_limit = np.full(task.ny, np.inf)
-        self._w = np.tile(task.output_weights, cfg.dmc.horizon)
+        self._w = np.tile(task.output_weights, cfg.tuning.horizon)
         self.correction = ModelCorrection(model, task, 0.0)  # the adaptive mode's output bias phi only
 
     def _reset(self) -> None:

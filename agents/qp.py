@@ -1,7 +1,7 @@
 """The box-constrained QP every MPC agent solves, and the status codes of the compiled moves.
 
 ``box_qp`` minimises 1/2 x'Hx - g'x subject to lo <= x <= hi (H symmetric positive definite): the DMC
-core's constrained move (``agents.dmc``) and gnmpc's Gauss-Newton step (``agents.gnmpc``) both call it.
+core's constrained move (``agents.dmc_core``) and gnmpc's Gauss-Newton step (``agents.gnmpc``) both call it.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ import pytest
 from numba.core.registry import CPUDispatcher
 
 import agents
-import agents.dmc
+import agents.dmc_core
 import agents.estimation
 import agents.gnmpc
 import agents.nlmpc
@@ -158,8 +158,8 @@ def test_observations_that_are_not_real_numbers_are_refused(bad):
         ("nmpc", dict(horizon=2.5), "horizon must be an integer"),
         ("nmpc", dict(substeps=0), "substeps"),
         ("dmc", dict(delta=-1.0), "delta must be > 0"),
-        ("nmpc", dict(dmc=3), "dmc must be a DMCTuning"),
-        ("nmpc", dict(dmc=agents.dmc.DMCTuning(), horizon=3), "not both"),
+        ("nmpc", dict(tuning=3), "tuning must be a DMCTuning"),
+        ("nmpc", dict(tuning=agents.dmc_core.DMCTuning(), horizon=3), "not both"),
     ],
 )
 def test_every_config_is_validated(name, options, match):
@@ -173,8 +173,8 @@ def test_every_config_is_validated(name, options, match):
         (lambda: agents.pid.PIDGains(kp=-1.0), r"kp must be a number >= 0"),
         (lambda: agents.pid.PIDGains(ki="a"), "ki must hold real numbers"),
         (lambda: agents.pid.PIDGains(kd=[[1.0]]), "kd must be a number >= 0 or one per channel"),
-        (lambda: agents.nmpc.NMPCConfig(dmc=3), "dmc must be a DMCTuning"),
-        (lambda: agents.nmpc.SnMPCConfig(limits=agents.dmc.DMCTuning()), "limits must be a LimitTuning"),
+        (lambda: agents.nmpc.NMPCConfig(tuning=3), "tuning must be a DMCTuning"),
+        (lambda: agents.nmpc.SnMPCConfig(limits=agents.dmc_core.DMCTuning()), "limits must be a LimitTuning"),
         (lambda: agents.pidnmpc.PIDnMPCConfig(pid=(1, 2, 3)), "pid must be a PIDGains"),
         (lambda: agents.nlmpc.RTIConfig(ocp=None), "ocp must be a OCPTuning"),
     ],
@@ -188,7 +188,10 @@ def test_nested_tunings_can_be_given_whole_or_by_field():
     env = gym.make(PEND)
     a = agents.make("nmpc", env, horizon=30, disturbance_gain=0.0)
     b = agents.make(
-        "nmpc", env, dmc=agents.dmc.DMCTuning(horizon=30), prediction=agents.nmpc.PredictionTuning(disturbance_gain=0.0)
+        "nmpc",
+        env,
+        tuning=agents.dmc_core.DMCTuning(horizon=30),
+        prediction=agents.nmpc.PredictionTuning(disturbance_gain=0.0),
     )
     assert a.tuning == b.tuning and a.prediction == b.prediction and a.tuning.horizon == 30
     assert "horizon" in agents.options_of("nmpc") and "kp" in agents.options_of("pidnmpc")
@@ -230,13 +233,13 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
     agent.act(obs)
     assert agent.last_info["fallback"] == "box-constrained QP did not converge"
     H = np.full((2, 2), np.nan)
-    _, status = agents.dmc.constrained_first_move(H, np.ones(2), np.array([1e3, 1e3]), np.zeros(1), np.ones(1), 2)
+    _, status = agents.dmc_core.constrained_first_move(H, np.ones(2), np.array([1e3, 1e3]), np.zeros(1), np.ones(1), 2)
     assert status == agents.qp.QP_FAILED
 
 
 def compiled_signatures():
     """Number of compiled specialisations of every numba kernel the agents and envs use."""
-    modules = [agents.dmc, agents.qp, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
+    modules = [agents.dmc_core, agents.qp, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
     kernels = [v for m in modules for v in vars(m).values() if isinstance(v, CPUDispatcher)]
     kernels += [getattr(k, n) for k in integrators._CACHE.values() for n in integrators.KERNELS]
     return sum(len(d.signatures) for d in kernels)

@@ -1,7 +1,7 @@
 """The one DMC core every MPC agent uses: dynamic matrix, least-squares move, the constrained move (on the
 box QP of ``agents.qp``), reference targets, and the fixed-model prediction vector of Eq. 4 (``FixedModelDMC``).
 
-Notation (controllers-reconstruction.md, sections 1-2): N prediction horizon, n_u control horizon,
+Notation (controllers-reconstruction.md, sections 1-2): N prediction horizon, n_moves control horizon,
 nu inputs, ny outputs. ``S`` holds normalized step-response blocks, ``S[i]`` (ny x nu) = response
 i + 1 samples after a unit step held from now. The dynamic matrix (Eq. 1) is block lower-triangular
 Toeplitz, rows grouped by time (ny each), columns by move (nu each): ``A[i, j] = S[i - j]``. The move
@@ -31,16 +31,16 @@ MAX_CONDITION = 1e12  # beyond this the move is not trusted and the agent falls 
 
 @njit(**_OPTS)
 def dynamic_matrix(S, move_times):
-    """The dynamic matrix A (N ny x n_u nu) from step-response blocks S (N, ny, nu).
+    """The dynamic matrix A (N ny x n_moves nu) from step-response blocks S (N, ny, nu).
 
     Move j is made at sample ``move_times[j]`` and held until the next one: block (i, j) is
-    S[i - move_times[j]] for i >= move_times[j], else 0. Consecutive moves (0, 1, ..., n_u - 1) give the
+    S[i - move_times[j]] for i >= move_times[j], else 0. Consecutive moves (0, 1, ..., n_moves - 1) give the
     block lower-triangular Toeplitz matrix of Eq. 1; spread-out moves are input blocking.
     """
     N, ny, nu = S.shape
-    n_u = move_times.shape[0]
-    A = np.zeros((N * ny, n_u * nu))
-    for j in range(n_u):
+    n_moves = move_times.shape[0]
+    A = np.zeros((N * ny, n_moves * nu))
+    for j in range(n_moves):
         for i in range(move_times[j], N):
             A[i * ny : (i + 1) * ny, j * nu : (j + 1) * nu] = S[i - move_times[j]]
     return A
@@ -56,20 +56,20 @@ def _normal_equations(A, w, nu, lam_abs, lam_rel):
     Aw = A * w[:, None]
     H = A.T @ Aw
     n = H.shape[0]
-    n_u = n // nu
+    n_moves = n // nu
     for k in range(nu):
         m = 0.0
-        for j in range(n_u):
+        for j in range(n_moves):
             m += H[j * nu + k, j * nu + k]
-        lam = lam_abs + lam_rel * m / n_u
-        for j in range(n_u):
+        lam = lam_abs + lam_rel * m / n_moves
+        for j in range(n_moves):
             H[j * nu + k, j * nu + k] += lam
     return H, Aw
 
 
 @njit(**_OPTS)
-def constrained_first_move(H, g, du, u_prev, u_max, n_u):
-    """The first nu moves of argmin 1/2 du'H du - g'du with all n_u future inputs within +-u_max.
+def constrained_first_move(H, g, du, u_prev, u_max, n_moves):
+    """The first nu moves of argmin 1/2 du'H du - g'du with all n_moves future inputs within +-u_max.
 
     ``du`` is the unconstrained solution H^-1 g; it is returned as is when the inputs it implies,
     u(t + j) = u_prev + du_0 + ... + du_j, respect the limits. Otherwise the QP is solved in the
@@ -82,7 +82,7 @@ def constrained_first_move(H, g, du, u_prev, u_max, n_u):
         return np.zeros(nu), QP_FAILED
     u = np.empty(n)
     inside = True
-    for j in range(n_u):
+    for j in range(n_moves):
         for k in range(nu):
             prev = u_prev[k] if j == 0 else u[(j - 1) * nu + k]
             u[j * nu + k] = prev + du[j * nu + k]
@@ -95,7 +95,7 @@ def constrained_first_move(H, g, du, u_prev, u_max, n_u):
     c[:nu] = u_prev
     lo = np.empty(n)
     hi = np.empty(n)
-    for j in range(n_u):
+    for j in range(n_moves):
         for k in range(nu):
             Dinv[j * nu + k, j * nu + k] = 1.0
             if j > 0:
@@ -165,18 +165,18 @@ def adaptive_move(free, S, r_hat, phi, move_times, w, lam_abs, lam_rel, u_prev, 
 class FixedMove:
     """Fixed-model case: H, A'W and the full gain H^-1 A'W precomputed once from S (N, ny, nu)."""
 
-    def __init__(self, S: np.ndarray, n_u: int, w: np.ndarray, lam_abs: float, lam_rel: float) -> None:
-        A = dynamic_matrix(S, np.arange(n_u))
+    def __init__(self, S: np.ndarray, n_moves: int, w: np.ndarray, lam_abs: float, lam_rel: float) -> None:
+        A = dynamic_matrix(S, np.arange(n_moves))
         self.H, Aw = _normal_equations(A, w, S.shape[2], lam_abs, lam_rel)
         cond = np.linalg.cond(self.H)
         if not np.isfinite(cond) or cond > MAX_CONDITION:
             raise ValueError(f"the DMC normal matrix is ill-conditioned (cond = {cond:.3g}); increase lam")
         self.AwT = np.ascontiguousarray(Aw.T)
         self.G = np.linalg.solve(self.H, self.AwT)
-        self.n_u = n_u
+        self.n_moves = n_moves
 
     def first_move(self, E: np.ndarray, u_prev: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-        du, status = constrained_first_move(self.H, self.AwT @ E, self.G @ E, u_prev, u_max, self.n_u)
+        du, status = constrained_first_move(self.H, self.AwT @ E, self.G @ E, u_prev, u_max, self.n_moves)
         if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
         return du
@@ -188,7 +188,7 @@ class DMCTuning:
 
     Attributes:
         horizon: prediction horizon N [samples].
-        control_horizon: number of future moves n_u (<= N).
+        control_horizon: number of future moves n_moves (<= N).
         lam: absolute move suppression; lam_rel: suppression relative to mean(diag(A'WA)) per input.
         use_preview: use the previewed reference trajectory (the "tracking enhancement"); False repeats
             the current reference over the horizon.
@@ -202,16 +202,16 @@ class DMCTuning:
 
     def __post_init__(self) -> None:
         N = validation.integer("horizon", self.horizon, minimum=1)
-        n_u = validation.integer("control_horizon", self.control_horizon, minimum=1)
-        if n_u > N:
-            raise ValueError(f"control_horizon = {n_u} must not exceed horizon = {N}")
+        n_moves = validation.integer("control_horizon", self.control_horizon, minimum=1)
+        if n_moves > N:
+            raise ValueError(f"control_horizon = {n_moves} must not exceed horizon = {N}")
         object.__setattr__(self, "lam", validation.real("lam", self.lam, nonneg=True))
         object.__setattr__(self, "lam_rel", validation.real("lam_rel", self.lam_rel, nonneg=True))
         validation.boolean("use_preview", self.use_preview)
 
     @property
     def move_times(self) -> np.ndarray:
-        """The samples of the control horizon's moves: 0, 1, ..., n_u - 1."""
+        """The samples of the control horizon's moves: 0, 1, ..., n_moves - 1."""
         return np.arange(self.control_horizon, dtype=np.int64)
 
 
