@@ -45,15 +45,15 @@ class PIDConfig:
 
     Attributes:
         pid: the gains (options kp, ki, kd).
-        use_preview: track r(t + dt) (the next sample) instead of r(t).
+        track_next: track r(t + dt) (the next sample) instead of r(t).
     """
 
     pid: PIDGains = PIDGains()
-    use_preview: bool = False
+    track_next: bool = False
 
     def __post_init__(self) -> None:
         validation.parts(self)
-        validation.boolean("use_preview", self.use_preview)
+        validation.boolean("track_next", self.track_next)
 
 
 class PID:
@@ -96,9 +96,9 @@ class PIDAgent(AgentBase):
     def __init__(self, task: TrackingTask, cfg: PIDConfig) -> None:
         super().__init__(task)
         self.pid = PID(task, cfg.pid)
-        if cfg.use_preview and task.preview == 0:
-            raise ValueError("use_preview=True tracks r(t + dt), which needs preview >= 1; the env has preview = 0")
-        self.row = 1 if cfg.use_preview else 0
+        if cfg.track_next and task.preview == 0:
+            raise ValueError("track_next=True tracks r(t + dt), which needs preview >= 1; the env has preview = 0")
+        self.row = 1 if cfg.track_next else 0
 
     def _reset(self) -> None:
         self.pid.reset()

@@ -62,7 +62,7 @@ def test_unknown_names_and_options_list_the_valid_ones():
         ("snmpc", dict(alpha=0.0), "alpha"),
         ("snmpc", dict(alpha=[1.0, 2.0]), "alpha"),
         ("pid", dict(kp=[1.0, 2.0]), "kp"),
-        ("pidnmpc", dict(step=-0.1), "step"),
+        ("pidnmpc", dict(delta=-0.1), "delta"),
         ("dmc", dict(model_horizon=10), "model_horizon"),
     ],
 )

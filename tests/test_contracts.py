@@ -154,7 +154,7 @@ def test_observations_that_are_not_real_numbers_are_refused(bad):
         ("nmpc", dict(use_preview="no"), "use_preview must be True or False"),
         ("snmpc", dict(phi_trend=1), "phi_trend must be True or False"),
         ("pidnmpc", dict(adaptive="yes"), "adaptive must be True or False"),
-        ("pid", dict(use_preview=None), "use_preview"),
+        ("pid", dict(track_next=None), "track_next"),
         ("nmpc", dict(horizon=2.5), "horizon must be an integer"),
         ("nmpc", dict(substeps=0), "substeps"),
         ("dmc", dict(delta=-1.0), "delta must be > 0"),
@@ -349,7 +349,7 @@ def test_datetime_is_not_mistaken_for_a_number():
         ("gnmpc", {}, dict(cost="task", du_weight=0.5), "du_weight=0.5 weights the tracking cost"),
         ("rti", {}, dict(du_weight="abc"), "du_weight must hold real numbers"),
         ("nmpc", {}, dict(limit_moves=5), "limit_moves must be a sequence"),
-        ("pid", dict(preview=0), dict(use_preview=True), "needs preview >= 1"),
+        ("pid", dict(preview=0), dict(track_next=True), "needs preview >= 1"),
     ],
 )
 def test_more_option_holes(name, kwargs, options, match):
