@@ -1,4 +1,5 @@
-"""nMPC's offset-free input-disturbance estimate, shared by every model-based agent that offers it.
+"""nMPC's offset-free input-disturbance estimate, shared by every model-based agent that offers it (through
+``agents.correction.ModelCorrection``).
 
 Because nMPC, gnmpc and the full NMPC re-simulate from the measured state, a wrong model parameter shows
 up as a predicted drift that a constant output bias cannot cancel. The one-step prediction error of the
