@@ -30,7 +30,9 @@ def imported_modules(path: Path, package: str) -> set[str]:
 
 
 def sources(package: str) -> list[Path]:
-    files = sorted((ROOT / package.replace(".", "/")).rglob("*.py"))
+    """The source files of a package (all its modules) or of one module."""
+    path = ROOT / package.replace(".", "/")
+    files = [path.with_suffix(".py")] if path.with_suffix(".py").is_file() else sorted(path.rglob("*.py"))
     assert files, f"no source files under {package}"
     return files
 
@@ -53,6 +55,7 @@ def offenders(package: str, forbidden: tuple[str, ...]) -> dict[str, list[str]]:
         ("nmpc_gym", ("agents", "scripts", "tests")),
         ("nmpc_gym.dynamics", ("nmpc_gym.plants", "nmpc_gym.envs", "nmpc_gym.task", "nmpc_gym.evaluation")),
         ("nmpc_gym.plants", ("nmpc_gym.envs", "nmpc_gym.task", "nmpc_gym.evaluation")),
+        ("nmpc_gym.task", ("nmpc_gym.envs", "nmpc_gym.evaluation", "gymnasium")),  # the agents' contract, gym-free
         ("agents", ("scripts", "tests")),
     ],
 )
