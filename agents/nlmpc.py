@@ -29,41 +29,17 @@ from typing import Any
 import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
-from agents.estimation import DisturbanceEstimate, disturbance_gain
+from agents.costs import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
+from agents.correction import ModelCorrection
+from agents.estimation import disturbance_gain
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.dynamics.symbolic import casadi, symbolic_model
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
-COSTS = ("tracking", "task")
 QP_SOLVERS = ("piqp", "qrqp", "proxqp", "qpoases", "osqp")  # the default first (benchmark.py --only qp)
 
 
-def check_du_weight(du_weight: object, cost: str) -> None:
-    """du_weight is a number >= 0 or one per input, and belongs to the tracking cost only."""
-    if du_weight is None:
-        return
-    if cost != "tracking":
-        raise ValueError(
-            f"du_weight={du_weight!r} weights the tracking cost's move rate; cost={cost!r} has none "
-            "(it uses the task's input weights)"
-        )
-    weights = validation.real_array("du_weight", du_weight)
-    if weights.ndim > 1 or np.any(weights < 0):
-        raise ValueError(f"du_weight must be a number >= 0 or one per input, got {du_weight!r}")
-
-
-def require_preview(task: TrackingTask, horizon: int, name: str) -> None:
-    """Refuse an env whose reference preview does not cover the horizon, saying which preview to pass."""
-    if task.preview < horizon:
-        raise ValueError(
-            f"{name} needs the reference over its horizon: preview = {task.preview} < horizon = "
-            f"{horizon}; make the env with gym.make(..., preview={horizon}) or more, or pass horizon <= "
-            f"{task.preview}"
-        )
-
-
-DU_WEIGHT_FACTOR = 0.01  # default move-rate weight of the tracking cost, relative to the task's input weights
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
@@ -242,7 +218,7 @@ class FullNMPC(AgentBase):
         self.model = model
         self.tuning = tuning
         self.qp_solver, self.max_iter, self.tol = qp_solver, max_iter, tol
-        self.estimate = DisturbanceEstimate(model, task, tuning.disturbance_gain)
+        self.correction = ModelCorrection(model, task, tuning.disturbance_gain, output_bias=False)
         self._build()
         self._reset()
 
@@ -316,15 +292,15 @@ class FullNMPC(AgentBase):
         self.w: np.ndarray | None = None
         self.lam_g: np.ndarray | None = None
         self.lam_x: np.ndarray | None = None
-        self.estimate.reset()
+        self.correction.reset()
 
     def _fallback(self) -> None:
         self.w = self.lam_g = self.lam_x = None
-        self.estimate.forget()
+        self.correction.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
-        ocp, model, gain = self.ocp, self.model, self.tuning.disturbance_gain
-        d = self.estimate.update(x)
+        ocp, model = self.ocp, self.model
+        d, _ = self.correction.update(x)
         P = np.concatenate([x, r_preview[1 : ocp.N + 1].reshape(-1), self.u_prev, d, model.p_array])
         w0 = ocp.initial_guess(model, x, self.u_prev, d) if self.w is None else ocp.shift(self.w)
         w0[: ocp.nx] = x
@@ -359,8 +335,7 @@ class FullNMPC(AgentBase):
             raise NumericalTrouble(f"{self.name}: non-finite solution")
         self.w = w
         u = np.clip(w[ocp.u0], -self.u_max, self.u_max)
-        if gain > 0:
-            self.estimate.predict(x, u)
+        self.correction.predict(x, u)
         return u
 
 

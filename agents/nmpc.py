@@ -8,7 +8,7 @@ Per sample (controllers-reconstruction.md sections 2.2 and 4), from the measured
    rollouts in one compiled batch call), or for SnMPC optionally the analytic 1/2 (i dt)^2 B(x).
 4. The move from the DMC core; u(t) = sat(u(t-1) + du); store y_hat(t+1|t) for the next phi.
 
-nMPC uses n_u moves with move suppression (Eq. 6); SnMPC is the single-move, unsuppressed special
+nMPC plans n_moves (control_horizon) moves with move suppression (Eq. 6); SnMPC is the single-move, unsuppressed special
 case with per-step weights alpha (Eq. 7), whose closed form is the nu x nu solve of the core.
 
 Offset-free tracking under parameter mismatch: because the free response is re-simulated from the
@@ -25,11 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.base import AgentBase, NumericalTrouble
-from agents.dmc import MOVE_TROUBLE, OK, DMCTuning, adaptive_move, fd_step_responses, targets
-from agents.estimation import DisturbanceEstimate, disturbance_gain
+from agents.dmc_core import DMCTuning, adaptive_move, fd_step_responses, targets
+from agents.correction import ModelCorrection
+from agents.estimation import disturbance_gain
+from agents.qp import MOVE_TROUBLE, OK
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import TrackingTask
+from nmpc_gym.task import TrackingTask
 
 SENSITIVITIES = ("fd", "analytic")
 
@@ -108,12 +110,12 @@ class NMPCConfig:
     """Options of "nmpc" (adaptive nonlinear DMC). Defaults: reconstruction section 7.3.
 
     Attributes:
-        dmc: horizon N, control_horizon n_u, lam, lam_rel, use_preview (``DMCTuning``).
+        tuning: horizon N, control_horizon n_moves, lam, lam_rel, use_preview (``DMCTuning``).
         prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
         limits: limit_mode, limit_horizon, limit_moves, limit_lam_rel, limit_share (``LimitTuning``).
     """
 
-    dmc: DMCTuning = DMCTuning()
+    tuning: DMCTuning = DMCTuning()
     prediction: PredictionTuning = PredictionTuning()
     limits: LimitTuning = LimitTuning()
 
@@ -130,8 +132,8 @@ class SnMPCConfig:
     """Options of "snmpc" (simplified nMPC: one move, no suppression, Eq. 7).
 
     Attributes:
-        horizon: Nu, the number of future steps in the error optimisation.
-        alpha: per-step weights alpha_i (a number or Nu numbers, not all zero; the paper uses 1).
+        horizon: N (the paper's Nu), the number of future steps in the error optimisation.
+        alpha: per-step weights alpha_i (a number or N numbers, not all zero; the paper uses 1).
         sensitivity: "fd" (finite-difference simulation, default) or "analytic" (1/2 (i dt)^2 B(x)).
         use_preview: as for nMPC.
         prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
@@ -161,7 +163,7 @@ class SnMPCConfig:
         return self.prediction.substeps
 
     @property
-    def dmc(self) -> DMCTuning:
+    def tuning(self) -> DMCTuning:
         """SnMPC as the DMC core sees it: one move, no suppression."""
         return DMCTuning(horizon=self.horizon, control_horizon=1, lam=0.0, lam_rel=0.0, use_preview=self.use_preview)
 
@@ -243,18 +245,16 @@ class NonlinearDMC(AgentBase):
         # rollout inputs: row 0 the free response, row 1 + k the step on input k
         self._U = np.zeros((1 + nu, nu))
         self._steps = prediction.delta * np.eye(nu)
-        self._out = task.output_index
-        self.estimate = DisturbanceEstimate(model, task, prediction.disturbance_gain)
+        self.correction = ModelCorrection(model, task, prediction.disturbance_gain)
         self._reset()
 
     def _reset(self) -> None:
-        self.y_pred: np.ndarray | None = None  # y_hat(t|t-1) without the bias
         self.phi_prev: np.ndarray | None = None
-        self.estimate.reset()
+        self.correction.reset()
 
     def _fallback(self) -> None:
-        self.y_pred = self.phi_prev = None
-        self.estimate.forget()
+        self.phi_prev = None
+        self.correction.forget()
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         model, pr = self.model, self.prediction
@@ -265,9 +265,7 @@ class NonlinearDMC(AgentBase):
         plan = self.limits_plan if beyond else self.plan
         self.last_info["limits_plan"] = beyond
         N = plan.N
-        y_m = x[self._out]
-        d = self.estimate.update(x)
-        phi = y_m - self.y_pred if self.y_pred is not None else np.zeros_like(y_m)
+        d, phi = self.correction.update(x)
         if pr.phi_trend and self.phi_prev is not None:  # ramp compensation: phi_j = phi + j (phi - phi_prev)
             phi_h = phi + plan.j * (phi - self.phi_prev)
         else:
@@ -281,7 +279,7 @@ class NonlinearDMC(AgentBase):
         else:
             Y = model.rollout_outputs(x, self._U[:1], N)
             S = np.ascontiguousarray(plan.i2[:, None, None] * model.input_gain(x)[None])
-        u, self.y_pred, status = adaptive_move(
+        u, y_next, status = adaptive_move(
             Y[0],
             S,
             targets(r_preview, N, plan.use_preview),
@@ -295,8 +293,7 @@ class NonlinearDMC(AgentBase):
         )
         if status != OK:
             raise NumericalTrouble(MOVE_TROUBLE[status])
-        if pr.disturbance_gain > 0:
-            self.estimate.predict(x, u)
+        self.correction.predict(x, u, y_next)
         return u
 
 
@@ -304,8 +301,8 @@ def make_nmpc(model: Model, task: TrackingTask, cfg: NMPCConfig) -> NonlinearDMC
     return NonlinearDMC(
         model,
         task,
-        tuning=cfg.dmc,
-        alpha=np.ones(cfg.dmc.horizon),
+        tuning=cfg.tuning,
+        alpha=np.ones(cfg.tuning.horizon),
         sensitivity="fd",
         prediction=cfg.prediction,
         limits=cfg.limits,
@@ -317,7 +314,7 @@ def make_snmpc(model: Model, task: TrackingTask, cfg: SnMPCConfig) -> NonlinearD
     return NonlinearDMC(
         model,
         task,
-        tuning=cfg.dmc,
+        tuning=cfg.tuning,
         alpha=validation.vector("alpha", cfg.alpha, cfg.horizon),
         sensitivity=cfg.sensitivity,
         prediction=cfg.prediction,

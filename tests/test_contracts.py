@@ -11,13 +11,14 @@ import pytest
 from numba.core.registry import CPUDispatcher
 
 import agents
-import agents.dmc
+import agents.dmc_core
 import agents.estimation
 import agents.gnmpc
 import agents.nlmpc
 import agents.nmpc
 import agents.pid
 import agents.pidnmpc
+import agents.qp
 import nmpc_gym
 import nmpc_gym.envs.base
 from experiments.cli import evaluate_main
@@ -166,12 +167,12 @@ def test_observations_that_are_not_real_numbers_are_refused(bad):
         ("nmpc", dict(use_preview="no"), "use_preview must be True or False"),
         ("snmpc", dict(phi_trend=1), "phi_trend must be True or False"),
         ("pidnmpc", dict(adaptive="yes"), "adaptive must be True or False"),
-        ("pid", dict(use_preview=None), "use_preview"),
+        ("pid", dict(track_next=None), "track_next"),
         ("nmpc", dict(horizon=2.5), "horizon must be an integer"),
         ("nmpc", dict(substeps=0), "substeps"),
         ("dmc", dict(delta=-1.0), "delta must be > 0"),
-        ("nmpc", dict(dmc=3), "dmc must be a DMCTuning"),
-        ("nmpc", dict(dmc=agents.dmc.DMCTuning(), horizon=3), "not both"),
+        ("nmpc", dict(tuning=3), "tuning must be a DMCTuning"),
+        ("nmpc", dict(tuning=agents.dmc_core.DMCTuning(), horizon=3), "not both"),
     ],
 )
 def test_every_config_is_validated(name, options, match):
@@ -185,8 +186,8 @@ def test_every_config_is_validated(name, options, match):
         (lambda: agents.pid.PIDGains(kp=-1.0), r"kp must be a number >= 0"),
         (lambda: agents.pid.PIDGains(ki="a"), "ki must hold real numbers"),
         (lambda: agents.pid.PIDGains(kd=[[1.0]]), "kd must be a number >= 0 or one per channel"),
-        (lambda: agents.nmpc.NMPCConfig(dmc=3), "dmc must be a DMCTuning"),
-        (lambda: agents.nmpc.SnMPCConfig(limits=agents.dmc.DMCTuning()), "limits must be a LimitTuning"),
+        (lambda: agents.nmpc.NMPCConfig(tuning=3), "tuning must be a DMCTuning"),
+        (lambda: agents.nmpc.SnMPCConfig(limits=agents.dmc_core.DMCTuning()), "limits must be a LimitTuning"),
         (lambda: agents.pidnmpc.PIDnMPCConfig(pid=(1, 2, 3)), "pid must be a PIDGains"),
         (lambda: agents.nlmpc.RTIConfig(ocp=None), "ocp must be a OCPTuning"),
     ],
@@ -200,7 +201,10 @@ def test_nested_tunings_can_be_given_whole_or_by_field():
     env = gym.make(PEND)
     a = agents.make("nmpc", env, horizon=30, disturbance_gain=0.0)
     b = agents.make(
-        "nmpc", env, dmc=agents.dmc.DMCTuning(horizon=30), prediction=agents.nmpc.PredictionTuning(disturbance_gain=0.0)
+        "nmpc",
+        env,
+        tuning=agents.dmc_core.DMCTuning(horizon=30),
+        prediction=agents.nmpc.PredictionTuning(disturbance_gain=0.0),
     )
     assert a.tuning == b.tuning and a.prediction == b.prediction and a.tuning.horizon == 30
     assert "horizon" in agents.options_of("nmpc") and "kp" in agents.options_of("pidnmpc")
@@ -234,7 +238,7 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
     # the active-set iterations cycle until the limit
     A = np.random.default_rng(0).normal(size=(3, 3))
     lo, hi = -np.ones(3), np.ones(3)
-    x, ok = agents.dmc.box_qp(A + A.T, 10.0 * np.random.default_rng(1).normal(size=3), lo, hi, np.zeros(3))
+    x, ok = agents.qp.box_qp(A + A.T, 10.0 * np.random.default_rng(1).normal(size=3), lo, hi, np.zeros(3))
     assert not ok and np.all(np.isfinite(x)) and np.all((lo <= x) & (x <= hi))
     H = A[:2, :2] + A[:2, :2].T
     assert np.linalg.eigvalsh(H).min() < 0
@@ -242,13 +246,13 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
     agent.act(obs)
     assert agent.last_info["fallback"] == "box-constrained QP did not converge"
     H = np.full((2, 2), np.nan)
-    _, status = agents.dmc.constrained_first_move(H, np.ones(2), np.array([1e3, 1e3]), np.zeros(1), np.ones(1), 2)
-    assert status == agents.dmc.QP_FAILED
+    _, status = agents.dmc_core.constrained_first_move(H, np.ones(2), np.array([1e3, 1e3]), np.zeros(1), np.ones(1), 2)
+    assert status == agents.qp.QP_FAILED
 
 
 def compiled_signatures():
     """Number of compiled specialisations of every numba kernel the agents and envs use."""
-    modules = [agents.dmc, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
+    modules = [agents.dmc_core, agents.qp, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
     kernels = [v for m in modules for v in vars(m).values() if isinstance(v, CPUDispatcher)]
     kernels += [getattr(k, n) for k in integrators._CACHE.values() for n in integrators.KERNELS]
     return sum(len(d.signatures) for d in kernels)
@@ -358,7 +362,7 @@ def test_datetime_is_not_mistaken_for_a_number():
         ("gnmpc", {}, dict(cost="task", du_weight=0.5), "du_weight=0.5 weights the tracking cost"),
         ("rti", {}, dict(du_weight="abc"), "du_weight must hold real numbers"),
         ("nmpc", {}, dict(limit_moves=5), "limit_moves must be a sequence"),
-        ("pid", dict(preview=0), dict(use_preview=True), "needs preview >= 1"),
+        ("pid", dict(preview=0), dict(track_next=True), "needs preview >= 1"),
     ],
 )
 def test_more_option_holes(name, kwargs, options, match):

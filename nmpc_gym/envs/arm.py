@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from nmpc_gym.dynamics import PinocchioArm
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.docs import document_env
 from nmpc_gym.envs.vector import TrackingVectorEnv
 from nmpc_gym.plants.arm import ARM, ArmParams, arm_params_from_urdf
+from nmpc_gym.plants.arm_pinocchio import PinocchioArm
 
 INERTIAL = ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2")  # the fields a URDF determines
 
@@ -67,7 +67,7 @@ class TwoLinkArmEnv(TrackingEnv):
         self.urdf = urdf
         super().__init__(params=params, **kwargs)
 
-    def _true_plant(self, dt: float, substeps: int) -> PinocchioArm:
+    def _make_truth(self, dt: float, substeps: int) -> PinocchioArm:
         # a randomized episode whose inertial values differ from the user's URDF uses the URDF generated from
         # its params (the same planar model: the URDF was checked to follow that convention)
         same = all(getattr(self.params, k) == getattr(self.nominal_params, k) for k in INERTIAL)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -17,67 +16,10 @@ from nmpc_gym.dynamics import Model, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference, random_steps_and_segments
+from nmpc_gym.task import TrackingTask
 
 DYNAMICS = (None, "truth", "compiled")  # None: the plant of truth (single env) / its compiled counterpart (batch)
 MAX_SAMPLES = 10_000_000  # longest reference table an env tabulates (duration / dt + preview + 1)
-
-
-@dataclass(frozen=True, eq=False)
-class TrackingTask:
-    """Everything an agent may know about the task, read from ``env.unwrapped.task``.
-
-    Observation layout: ``obs[state_slice]`` is the (measured) plant state, ``obs[reference_slice]``
-    is the reference r(t + j dt) for j = 0..preview, time-major: reshape it to (preview + 1, ny)
-    (row 0 is the reference at the current time). Stage cost (reward = -cost) after applying u:
-    ``sum(output_weights * (y - r)**2) + sum(input_weights * u**2)`` with y, r at the new time.
-
-    Attributes:
-        plant: the plant definition (names, units, kernels, defaults).
-        params: the plant's true parameters (the perfect-model choice for an agent).
-        dt: control period [s]; substeps: the plant's RK4 steps per period.
-        preview: number of future reference samples in the observation.
-        u_max: symmetric input limits, |u_i| <= u_max[i] (physical units).
-        output_weights, input_weights: stage-cost weights.
-        operating_point: the output the named references are centred on.
-        nx, ny, nu: state, output and input dimensions; output_index: y = x[output_index].
-    """
-
-    plant: Plant
-    params: PlantParams
-    dt: float
-    substeps: int
-    preview: int
-    u_max: np.ndarray
-    output_weights: np.ndarray
-    input_weights: np.ndarray
-    operating_point: np.ndarray
-    nx: int
-    ny: int
-    nu: int
-    output_index: np.ndarray
-    state_slice: slice = field(init=False)
-    reference_slice: slice = field(init=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "state_slice", slice(0, self.nx))
-        object.__setattr__(self, "reference_slice", slice(self.nx, self.nx + (self.preview + 1) * self.ny))
-
-    @property
-    def obs_dim(self) -> int:
-        return self.nx + (self.preview + 1) * self.ny
-
-    def split(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(state, reference preview of shape (preview + 1, ny)) views of an observation."""
-        return obs[self.state_slice], obs[self.reference_slice].reshape(self.preview + 1, self.ny)
-
-    def make_model(self, params: PlantParams | None = None, substeps: int | None = None) -> Model:
-        """A compiled prediction model of this task (optionally with other params or sub-steps)."""
-        return Model(
-            self.plant,
-            self.params if params is None else params,
-            self.dt,
-            self.substeps if substeps is None else substeps,
-        )
 
 
 class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -176,8 +118,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             nu=nu,
             output_index=np.array(plant.output_index, dtype=np.int64),
         )
-        self._plant = self._make_plant()
-        self._plant_sub: Any = None  # built on first use by a latency
+        self._simulator = self._make_simulator()
+        self._simulator_substep: Any = None  # built on first use by a latency
         self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
@@ -211,22 +153,22 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         # compiled (or loaded from numba's cache) now, not in the first step: 0.5 s on an empty cache
         _stage(self._x, np.zeros(nu), np.zeros(2 * ny), 1, self._out, self._output_w, self._input_w, self._x_limit)
         _saturate(np.zeros(nu), u_max)
-        self._plant.step(self._x, np.zeros(nu))
+        self._simulator.step(self._x, np.zeros(nu))
         random_steps_and_segments(np.zeros(2), np.zeros(ny), np.ones(ny), np.random.default_rng(0))  # its table too
 
     # -- plant-specific hooks ---------------------------------------------------------------------
-    def _make_plant(self, dt: float | None = None, substeps: int | None = None) -> Any:
+    def _make_simulator(self, dt: float | None = None, substeps: int | None = None) -> Any:
         """An object with ``step(x, u) -> x_next`` over a period dt (the env's by default): the plant of
         truth, or the compiled model with ``dynamics="compiled"``."""
         dt = self.dt if dt is None else dt
         substeps = self.task.substeps if substeps is None else substeps
         if self.dynamics == "compiled":
             return Model(self.plant, self.params, dt, substeps)
-        return self._true_plant(dt, substeps)
+        return self._make_truth(dt, substeps)
 
-    def _true_plant(self, dt: float, substeps: int) -> Any:
+    def _make_truth(self, dt: float, substeps: int) -> Any:
         """The plant definition's plant of truth (the arm: Pinocchio)."""
-        return self.plant.plant_of_truth(self.params, dt, substeps)
+        return self.plant.make_truth(self.params, dt, substeps)
 
     @property
     def reference_names(self) -> tuple[str, ...]:
@@ -309,7 +251,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         x0, self.reference_name, r, params = self.sample_episode(self.np_random, options)
         if params is not self.params:
             self.params = params
-            self._plant, self._plant_sub = self._make_plant(), None
+            self._simulator, self._simulator_substep = self._make_simulator(), None
         self._ref = r
         self._x = x0
         self._k = 0
@@ -379,7 +321,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"action must be finite, got {u.tolist()}")
         disturbed = self._disturbed and self._k >= self._k_dist
         if self.latency == 0.0 and not self._pending:
-            x = self._plant.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
+            x = self._simulator.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
             self._u_applied = u_sat
         else:
             x = self._step_with_latency(u_sat, self.input_disturbance if disturbed else 0.0, self.latency)
@@ -409,8 +351,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         start = self._k * nsub
         self._pending.append((start + int(round(latency / self._h)), self._seq, u))
         self._seq += 1
-        if self._plant_sub is None:  # the plant of truth over one sub-step (the same RK4 steps, one at a time)
-            self._plant_sub = self._make_plant(self._h, 1)
+        if self._simulator_substep is None:  # the plant of truth over one sub-step (the same RK4 steps, one at a time)
+            self._simulator_substep = self._make_simulator(self._h, 1)
         x = self._x
         for s in range(start, start + nsub):
             due = [p for p in self._pending if p[0] <= s]
@@ -418,7 +360,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
                 latest = max(due, key=lambda p: p[1])
                 self._u_applied = latest[2]
                 self._pending = [p for p in self._pending if p[0] > s and p[1] > latest[1]]
-            x = self._plant_sub.step(x, self._u_applied + offset)
+            x = self._simulator_substep.step(x, self._u_applied + offset)
         return x
 
     def _observe(self) -> np.ndarray:
