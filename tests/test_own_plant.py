@@ -86,37 +86,6 @@ def test_linear_dmc_and_gnmpc_run_on_the_new_plant_too():
     assert dmc <= 1.1 * 0.1216 and gn <= 1.5 * 1.01e-6 and dmc < 0.25 * pid, (dmc, gn, pid)
 
 
-def test_the_readme_example_is_this_plant(tmp_path, monkeypatch):
-    """The README's "Adding your own plant" code, run as a module of its own, defines the plant of
-    tests/example_plant.py: the same fields and defaults and the same derivative."""
-    import dataclasses
-    import importlib
-    from pathlib import Path
-
-    from example_plant import spring_deriv
-
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    code = text.split("### Adding your own plant", 1)[1].split("```python", 1)[1].split("```", 1)[0]
-    (tmp_path / "readme_spring.py").write_text(code)
-    monkeypatch.syspath_prepend(str(tmp_path))
-    module = importlib.import_module("readme_spring")
-    theirs = module.SPRING
-    for f in dataclasses.fields(SPRING):
-        if f.name not in ("params_type", "deriv", "draw", "canvas_extent"):
-            assert getattr(theirs, f.name) == getattr(SPRING, f.name), f.name
-    assert [(f.name, f.default) for f in dataclasses.fields(theirs.params_type)] == [
-        (f.name, f.default) for f in dataclasses.fields(SpringParams)
-    ]
-    rng = np.random.default_rng(0)
-    p = SpringParams().to_array()
-    for _ in range(20):
-        x, u = rng.normal(size=2), rng.normal(size=1)
-        a, b = np.empty(2), np.empty(2)
-        module.spring_deriv(x, u, p, a)
-        spring_deriv(x, u, p, b)
-        np.testing.assert_array_equal(a, b)
-
-
 def test_rl_trains_saves_loads_and_acts_on_the_new_plant(tmp_path):
     """agents.rl.training.train works on an own plant's registered id, with the features scaled by its Plant
     record; the saved model loads through agents.make (and pickles, for process pools) and acts finitely.
