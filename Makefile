@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: setup demo test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning rl-ablation results \
+.PHONY: setup demo lint test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning rl-ablation results \
 	yardstick docs clean
 
 $(VENV)/.installed: pyproject.toml
@@ -18,7 +18,13 @@ setup: $(VENV)/.installed
 demo: setup
 	$(PY) scripts/evaluate.py --out runs/evaluate
 
-test: setup
+# One formatter, the linter and the type check of the public API ([tool.mypy] in pyproject.toml); part of make test
+lint: setup
+	$(PY) -m ruff format --check .
+	$(PY) -m ruff check .
+	$(PY) -m mypy
+
+test: setup lint
 	$(PY) -m pytest -q
 
 test-slow: setup

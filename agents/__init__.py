@@ -199,8 +199,10 @@ def make(
         elif name == "zero":
             agent = ZeroAgent(task)
         elif name == "pid":
+            assert isinstance(cfg, PIDConfig)
             agent = PIDAgent(task, cfg)
         else:
+            assert entry.build is not None  # every model-based entry has a builder
             model = task.make_model(model_params, getattr(cfg, "substeps", None))  # None: the task's
             model.warm_up()
             agent = entry.build(model, task, cfg)

@@ -63,7 +63,7 @@ def build_config(cls: type, options: dict[str, Any], agent: str) -> Any:
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for agent {agent!r}; valid options: {valid}")
     top: dict[str, Any] = {}
-    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    defaults: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(cls)}
     for name, sub in nested.items():
         given = {k: v for k, v in options.items() if k in {g.name for g in dataclasses.fields(sub)}}
         if name in options:

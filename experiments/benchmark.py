@@ -110,23 +110,34 @@ def bench_envs(steps: int, repeats: int) -> dict:
     return rows
 
 
-def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> np.ndarray:
-    """act() wall times [s] of one agent over ``episodes`` closed-loop episodes (after a warm-up one)."""
+def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """act() wall times [s] of one agent over ``episodes`` closed-loop episodes (after a warm-up one), run by
+    the harness's ``rollout``, and the machine's ``probe`` timed right after each act()."""
     env = gym.make(env_id, reference="irregular_fixed")
-    agent = agents.make(name, env)
-    times, probes = [], []
-    for ep in range(episodes + 1):
-        obs, _ = env.reset(seed=seed + ep)
-        agent.reset(seed=seed + ep)
-        done = False
-        while not done:
-            u = agent.act(obs)
-            if ep:
-                times.append(agent.last_info["compute_time"])
-                probes.append(probe())
-            obs, _, term, trunc, _ = env.step(u)
-            done = term or trunc
-    return np.array(times), np.array(probes)
+    agent = Probed(agents.make(name, env))
+    rollout(env, agent, seed=seed)  # warm-up, not counted
+    agent.probes.clear()
+    times = [rollout(env, agent, seed=seed + ep).compute_times for ep in range(1, episodes + 1)]
+    return np.concatenate(times), np.array(agent.probes)
+
+
+class Probed:
+    """An agent that times ``probe()`` after each act() of the agent it wraps (in the same loop)."""
+
+    def __init__(self, agent) -> None:
+        self.agent, self.probes = agent, []
+
+    @property
+    def last_info(self) -> dict:
+        return self.agent.last_info
+
+    def reset(self, *, seed: int | None = None) -> None:
+        self.agent.reset(seed=seed)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        u = self.agent.act(obs)
+        self.probes.append(probe())
+        return u
 
 
 def act_summary(times_s: np.ndarray, probes_s: np.ndarray) -> dict:

@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import nmpc_gym
 from agents import AGENT_NAMES, is_model_based, make
@@ -74,7 +75,7 @@ def add_execution_arguments(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
-def executor_of(args: argparse.Namespace):
+def executor_of(args: Execution | argparse.Namespace) -> Any:
     from nmpc_gym.evaluation.executors import EXECUTORS, make_executor
 
     if args.executor not in EXECUTORS:

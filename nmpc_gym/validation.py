@@ -18,7 +18,7 @@ REAL_KINDS = "iuf"  # numpy dtype kinds of real numbers (bool, complex, str, byt
 
 def real(name: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
     """A finite real number as a float."""
-    if not isinstance(value, numbers.Real) or isinstance(value, (bool, np.bool_)) or not np.isfinite(value):
+    if not isinstance(value, numbers.Real) or isinstance(value, (bool, np.bool_)) or not np.isfinite(value):  # type: ignore[call-overload]
         raise ValueError(f"{name} must be a finite real number, got {value!r}")
     if positive and value <= 0:
         raise ValueError(f"{name} must be > 0, got {value!r}")

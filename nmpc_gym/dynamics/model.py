@@ -17,12 +17,23 @@ class PlantDefinition(Protocol):
     the reverse.
     """
 
-    name: str
-    params_type: type
-    deriv: Any
-    output_index: tuple[int, ...]
-    velocity_index: tuple[int, ...]
-    symbolic: Any
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def params_type(self) -> Any: ...  # a params dataclass type (``field_names``, ``from_array``)
+
+    @property
+    def deriv(self) -> Any: ...  # the compiled f(x, u, p, out)
+
+    @property
+    def output_index(self) -> tuple[int, ...]: ...
+
+    @property
+    def velocity_index(self) -> tuple[int, ...]: ...
+
+    @property
+    def symbolic(self) -> Any: ...  # CasADi expressions of f, or None
 
     @property
     def nx(self) -> int: ...

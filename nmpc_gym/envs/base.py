@@ -32,7 +32,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     (the site's Environments page, docs/envs.md, shows them).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 50}  # an instance sets its fps
     PLANT: ClassVar[Plant | None] = None
     DEFAULT_PREVIEW: ClassVar[int] = 50
 

@@ -82,7 +82,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     * v0: initial version.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {
+    metadata: dict[str, Any] = {  # per class; an instance's adds its own autoreset mode and fps
         "autoreset_mode": AutoresetMode.NEXT_STEP,
         "render_modes": ["rgb_array"],
         "render_fps": 50,
@@ -222,7 +222,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
                 f"envs {np.flatnonzero(self._needs_reset)[:10].tolist()} have ended; with "
                 "autoreset_mode='disabled' reset them with reset(options={'reset_mask': mask})"
             )
-        any_resetting = np.count_nonzero(resetting) > 0
+        any_resetting = bool(np.count_nonzero(resetting) > 0)
         self._step_rows(U, ~resetting)
         rewards = -self._cost
         terminated, truncated = self._div.copy(), self._trunc.copy()
@@ -316,7 +316,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         task = self.task
         if self._noisy:
             for i in np.flatnonzero(active):
-                self._Z[i] = self._rngs[i].standard_normal(task.nx)
+                rng = self._rngs[i]
+                assert rng is not None  # every env was reset (seeded) before it steps
+                self._Z[i] = rng.standard_normal(task.nx)
         self._fresh_outputs()
         self._kernel(
             self._X,
@@ -392,7 +394,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._started[rows] = True
         self._all_started = bool(self._started.all())
 
-    def _env_info(self, i: int, reset: bool) -> dict[str, Any]:
+    def _env_info(self, i: int | np.integer, reset: bool) -> dict[str, Any]:
         """Env i's info as the single env gives it (reset or step)."""
         ny, nx = self.task.ny, self.task.nx
         info = {

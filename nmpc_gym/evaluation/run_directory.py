@@ -21,7 +21,7 @@ import os
 import socket
 import warnings
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import datetime, UTC
 from pathlib import Path
 from typing import Any
 
@@ -174,7 +174,7 @@ class RunLock:
         me = {
             "pid": os.getpid(),
             "host": socket.gethostname(),
-            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "started": datetime.now(UTC).isoformat(timespec="seconds"),
         }
         os.ftruncate(fd, 0)
         os.lseek(fd, 0, os.SEEK_SET)
@@ -283,7 +283,7 @@ class RunDirectory:
                 "git": git_commit(),
                 # with the measured latency the applied inputs depend on this machine's act() times
                 "bit_reproducible": all(latency_of(s, config)[0] != "measured" for s in config.agents),
-                "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "created": datetime.now(UTC).isoformat(timespec="seconds"),
             }
             meta_path.write_text(json.dumps(meta, indent=2))
             with open(self.csv_path, "w", newline="") as fh:

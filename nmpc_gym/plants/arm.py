@@ -186,7 +186,7 @@ def path_points(name: str, t: np.ndarray, params: ArmParams) -> np.ndarray:
 
 def _paths(params: ArmParams) -> Mapping[str, Callable[[np.ndarray], np.ndarray]]:
     """The Cartesian paths as joint references (inverse kinematics, elbow q2 > 0)."""
-    return {name: (lambda t, n=name: inverse_kinematics(path_points(n, t, params), params)) for name in PATH_NAMES}
+    return {name: (lambda t, n=name: inverse_kinematics(path_points(n, t, params), params)) for name in PATH_NAMES}  # type: ignore[misc]
 
 
 def _draw(canvas, x, r, params: ArmParams) -> None:

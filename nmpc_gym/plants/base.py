@@ -224,7 +224,7 @@ class Plant:
         module = sys.modules.get(self.deriv.py_func.__module__)
         for name, value in vars(module).items() if module is not None else ():
             if value is self:
-                return _plant_by_name, (module.__name__, name)
+                return _plant_by_name, (self.deriv.py_func.__module__, name)
         raise pickle.PicklingError(
             f"plant {self.name!r} is not a module-level name of "
             f"{self.deriv.py_func.__module__}; define it at module level next to its deriv "
