@@ -4,7 +4,7 @@
 Because nMPC, gnmpc and the full NMPC re-simulate from the measured state, a wrong model parameter shows
 up as a predicted drift that a constant output bias cannot cancel. The one-step prediction error of the
 full state is therefore integrated into an input disturbance d (least squares through
-Gamma = d[y; y'](t+1)/du), which the predictions include: at steady state the prediction error, and with
+``Gamma = d[y; y'](t+1)/du``), which the predictions include: at steady state the prediction error, and with
 it the offset, vanishes.
 """
 
@@ -28,7 +28,7 @@ def disturbance_gain(value: float) -> float:
 
 @njit(cache=True)
 def _update_disturbance(d, B, ex, out, vel, dt, gain, d_max):
-    """d + gain * pinv(Gamma) e, Gamma = [dt^2/2 B; dt B] = d[y; dy](t+1)/du, clipped to +-d_max.
+    """d + gain * pinv(Gamma) e, ``Gamma = [dt^2/2 B; dt B] = d[y; dy](t+1)/du``, clipped to +-d_max.
 
     pinv(Gamma) e = B^-1 (c1 e_y + c2 e_dy) / (c1^2 + c2^2) since B is square and invertible.
     """

@@ -103,10 +103,9 @@ class RTIConfig:
 
     Attributes:
         ocp: as for "nlmpc".
-        qp_solver: the CasADi conic solver of the QP (``QP_SOLVERS``): "piqp" (sparse interior point,
-            measured fastest here: act() p50 0.8-1.0 ms on the arm at N = 30 against 1.1-1.3 ms for "qrqp",
-            10-12 ms for "qpoases" and 12-15 ms for "proxqp" (eps 1e-9; with its defaults it stalls); "osqp"
-            fails on 15-17 % of these QPs at tight tolerances; ``scripts/benchmark.py --only qp``).
+        qp_solver: the CasADi conic solver of the QP (``QP_SOLVERS``), default "piqp" (sparse interior
+            point), the fastest of them in ``scripts/benchmark.py --only qp``, which measures each solver's
+            act() time and failures on the arm's QPs.
     """
 
     ocp: OCPTuning = OCPTuning()

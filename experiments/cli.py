@@ -55,7 +55,31 @@ def evaluate_parser() -> argparse.ArgumentParser:
     return p
 
 
+def add_import_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--import",
+        dest="imports",
+        nargs="+",
+        default=[],
+        metavar="MODULE",
+        help="modules to import first, e.g. the one that registers your own plant's env "
+        "(nmpc_gym.register_plant_env); the local executor's workers inherit the registration",
+    )
+
+
+def import_modules(names: list[str]) -> None:
+    """Import the ``--import`` modules (ValueError naming the module that cannot be imported)."""
+    import importlib
+
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:
+            raise ValueError(f"--import {name}: {exc} (is its directory on PYTHONPATH?)") from None
+
+
 def add_execution_arguments(p: argparse.ArgumentParser, out: str) -> None:
+    add_import_argument(p)
     p.add_argument(
         "--workers",
         type=int,
@@ -164,8 +188,12 @@ def _run(
 def evaluate_main(argv: list[str] | None = None) -> int:
     args = evaluate_parser().parse_args(argv)
     unknown = [a for a in args.agents if a not in AGENT_NAMES]
-    if unknown:
-        print(f"error: unknown agent(s) {unknown}; valid: {list(AGENT_NAMES)}", file=sys.stderr)
+    try:
+        import_modules(args.imports)
+        if unknown:
+            raise ValueError(f"unknown agent(s) {unknown}; valid: {list(AGENT_NAMES)}")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     config = EvalConfig(
         envs=tuple(args.envs),
@@ -254,6 +282,7 @@ class Execution:
 def sweep_main(argv: list[str] | None = None) -> int:
     args = sweep_parser().parse_args(argv)
     try:
+        import_modules(args.imports)
         study = study_of(args)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -304,7 +333,10 @@ def train_parser() -> argparse.ArgumentParser:
     from agents.rl import ALGOS, DEFAULT_STEPS
 
     p = argparse.ArgumentParser(prog="nmpc-gym-train", description="Train an SB3 agent on an nmpc_gym env.")
-    p.add_argument("--env", required=True, help=f"env id, one of {list(nmpc_gym.ENV_IDS)}")
+    p.add_argument(
+        "--env", required=True, help=f"env id, one of {list(nmpc_gym.ENV_IDS)} or an own plant's (with --import)"
+    )
+    add_import_argument(p)
     p.add_argument("--algo", default="ppo", help=f"algorithm, one of {list(ALGOS)} (default ppo)")
     p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
     p.add_argument(
@@ -425,6 +457,7 @@ def train_main(argv: list[str] | None = None) -> int:
     args = train_parser().parse_args(argv)
     several = len(args.seeds) > 1
     try:
+        import_modules(args.imports)
         if len(set(args.seeds)) != len(args.seeds):
             raise ValueError(f"--seeds must be distinct (each writes its own model), got {args.seeds}")
         executor = executor_of(args)

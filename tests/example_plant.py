@@ -2,7 +2,7 @@
 
     m x'' = u - c x' - k x - k3 x^3
 
-This one file is all it takes (see the README, "Adding your own plant"); tests/test_own_plant.py registers
+This one file is all it takes (see docs/own_plant.md); tests/test_own_plant.py registers
 it and runs the agents and the evaluation harness on it.
 """
 

@@ -1,7 +1,11 @@
 """The extension point is real: a plant defined in one file outside the package (tests/example_plant.py)
 gets an env id, passes the checkers and runs every MPC agent, PID and the evaluation harness."""
 
+import os
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -138,3 +142,43 @@ def test_rl_training_refuses_an_env_that_is_not_a_tracking_env():
         train("example/NoSuchPlant-v0", algo="ppo", steps=64)
     with pytest.raises(ValueError, match="expected an nmpc_gym env"):
         agents.make("ppo", gym.make("CartPole-v1"))
+
+
+def _own_plant_command(tmp_path):
+    """A module that registers the example plant, and the environment that finds it (a separate process, so
+    nothing registered by this test module helps)."""
+    import os
+
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "my_plant.py").write_text(
+        f"import nmpc_gym\nfrom example_plant import SPRING\n\nnmpc_gym.register_plant_env({ENV_ID!r}, SPRING)\n"
+    )
+    return root, {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(root / "tests")])}
+
+
+def test_evaluate_takes_an_own_plant_with_import(tmp_path):
+    """``--import MODULE`` registers an own plant before the command reads its env id. Negative control:
+    without it, the command refuses the id as unknown; a module that does not exist is named."""
+    root, env = _own_plant_command(tmp_path)
+    evaluate = [sys.executable, str(root / "scripts" / "evaluate.py"), "--envs", ENV_ID, "--agents", "pid",
+                "--references", "step", "--seeds", "0", "--duration", "0.5", "--workers", "1", "--no-figures",
+                "--out", str(tmp_path / "run")]  # fmt: skip
+    out = subprocess.run([*evaluate, "--import", "my_plant"], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "1 episodes in" in out.stdout
+    refused = subprocess.run(evaluate, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert refused.returncode != 0 and f"unknown env {ENV_ID!r}" in refused.stderr
+    missing = subprocess.run([*evaluate, "--import", "no_such_module_xyz"], capture_output=True, text=True, env=env)
+    assert missing.returncode == 2 and "--import no_such_module_xyz" in missing.stderr
+
+
+@pytest.mark.slow
+def test_train_rl_takes_an_own_plant_with_import(tmp_path):
+    """``scripts/train_rl.py --import MODULE --env <own id>`` trains and writes a model (tiny budget)."""
+    root, env = _own_plant_command(tmp_path)
+    train = [sys.executable, str(root / "scripts" / "train_rl.py"), "--import", "my_plant", "--env", ENV_ID,
+             "--steps", "1024", "--n-envs", "4", "--eval-freq", "1024", "--out", str(tmp_path / "models"),
+             "--no-progress"]  # fmt: skip
+    out = subprocess.run(train, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert list((tmp_path / "models").glob("ppo_CubicSpring-v0*.zip")), sorted(os.listdir(tmp_path / "models"))

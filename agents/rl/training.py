@@ -88,7 +88,7 @@ SHIPPED: dict[str, Any] = {
     "lr_schedule": "linear",
     "tolerance": (1.0, 0.05),
 }
-DEFAULT_STEPS = 240_000  # about 28 min per model at 140 steps/s on one core (two trainings side by side)
+DEFAULT_STEPS = 240_000  # train()'s budget when none is given (the shipped PPO: experiments.rl.ship.SHIPPED_STEPS)
 
 
 class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):

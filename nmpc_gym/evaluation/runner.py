@@ -108,8 +108,8 @@ def evaluate(
         agent_factory: builds agents, ``factory(name, env, model_params=..., **options)`` (``agents.make``).
         workers: processes of the default executor; 1 runs in this process.
         executor: where the episodes run (``executors.make_executor``: local pool or Ray); default the
-            local one with ``workers`` processes. Fork-started local workers begin with the compiled
-            kernels and torch loaded (8.5 s instead of 12.4 s for the default run with 2 workers).
+            local one with ``workers`` processes (fork-started where the platform allows, so that the
+            workers begin with the compiled kernels and torch already loaded).
         progress: called with each finished row (and once per skipped episode with ``{"skipped": True}``).
         validated: the caller already ran ``validate(config, agent_factory)`` (it builds every agent once).
 
