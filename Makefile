@@ -30,8 +30,10 @@ test: setup lint
 test-slow: setup
 	$(PY) -m pytest -q -m slow
 
+# Speed and memory against references measured in the same run (docs/benchmark.json; docs/benchmarks.md says
+# what each part measures)
 benchmark: setup
-	$(PY) scripts/benchmark.py
+	$(PY) scripts/benchmark.py --json docs/benchmark.json
 
 # The batched envs and SB3 on them (docs/benchmark_vector.json, docs/ppo_native_vs_dummy.png; about 15 min)
 benchmark-vector: setup
