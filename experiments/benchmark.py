@@ -487,6 +487,7 @@ def cold_child(name: str) -> dict:
             t0 = time.perf_counter()
             agent = agents.make(name, env)
             build = time.perf_counter() - t0
+            # its own loop, not rollout(): it also times every env.step() and a probe between the acts
             obs, _ = env.reset(seed=0)
             agent.reset(seed=0)
             worst, worst_step, worst_probe, done, k, at, over = 0.0, 0.0, 0.0, False, 0, 0, 0
