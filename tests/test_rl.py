@@ -193,6 +193,8 @@ def test_training_several_seeds_writes_one_model_each(tmp_path):
     argv = [
         "--env",
         IDS[1],
+        "--algo",
+        "sac",  # PPO (the default) rolls out 128 envs x 128 steps at least
         "--steps",
         "400",
         "--eval-freq",
