@@ -1,19 +1,54 @@
-# Everything runs in a project-local virtual environment (.venv), created on first use.
+# Everything runs in a project-local virtual environment (.venv), created on first use from the lock
+# (requirements.lock: the exact version of every package, direct and transitive, of every extra below).
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
+EXTRAS := rl,render,plots,nlmpc,tune,ray,dev,docs
+LOCK := requirements.lock
 
-.PHONY: setup demo lint test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning rl-ablation results \
-	yardstick docs clean
+.PHONY: setup lock test-latest demo lint test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning \
+	rl-ablation results yardstick docs clean
 
-$(VENV)/.installed: pyproject.toml
+# Exactly the lock, nothing resolved: pip itself first, then every pinned package without their dependencies
+# (the lock holds them all; pip check proves it consistent), then the project, editable, built with the locked
+# setuptools (no isolated build environment that would float)
+$(VENV)/.installed: pyproject.toml $(LOCK)
+	rm -rf $(VENV)
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet "torch==2.13.0"
-	$(PY) -m pip install --quiet -e ".[rl,render,dev,nlmpc,tune,ray,docs]"
+	$(PY) -m pip install --quiet "$$(grep '^pip==' $(LOCK))"
+	$(PY) -m pip install --quiet --no-deps -r $(LOCK)
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(PY) -m pip check
 	touch $@
 
 setup: $(VENV)/.installed
+
+# Regenerate the lock from pyproject's ranges: a fresh venv takes the newest versions they allow (torch: the
+# pinned CPU build), and its pip freeze is the lock (what was installed and then tested, not a second resolver's
+# guess). Run make test afterwards; commit pyproject.toml and requirements.lock together.
+lock:
+	rm -rf .venv-lock
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install --quiet --upgrade pip "setuptools>=77"
+	.venv-lock/bin/python -m pip install --quiet "torch==2.13.0"
+	.venv-lock/bin/python -m pip install --quiet ".[$(EXTRAS)]"
+	{ echo "# The locked dev/CI environment of nmpc_gym: what make setup installs, exactly (make lock regenerates it)."; \
+	  echo "# extras: $(EXTRAS)"; \
+	  echo "# from pyproject.toml's ranges on $$(date -u +%Y-%m-%d), $$(.venv-lock/bin/python -c 'import platform; print("Python", platform.python_version(), platform.machine())')"; \
+	  .venv-lock/bin/python -m pip freeze --all --exclude nmpc_gym; } > $(LOCK)
+	rm -rf .venv-lock build
+
+# Early warning of upstream releases (not part of make test): a fresh venv with the newest versions pyproject's
+# ranges allow, then the lint and the fast suite on it; pip list of what it took: .venv-latest/versions.txt
+test-latest:
+	rm -rf .venv-latest
+	$(PYTHON) -m venv .venv-latest
+	.venv-latest/bin/python -m pip install --quiet --upgrade pip
+	.venv-latest/bin/python -m pip install --quiet "torch==2.13.0"
+	.venv-latest/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e ".[$(EXTRAS)]"
+	.venv-latest/bin/python -m pip list --format=freeze > .venv-latest/versions.txt
+	touch .venv-latest/.installed
+	$(MAKE) test VENV=.venv-latest
 
 demo: setup
 	$(PY) scripts/evaluate.py --out runs/evaluate
@@ -77,4 +112,4 @@ docs: setup
 	NO_MKDOCS_2_WARNING=1 DISABLE_MKDOCS_2_WARNING=true $(PY) -m mkdocs build --strict --site-dir site
 
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) .venv-latest .venv-lock runs

@@ -380,9 +380,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         randomized = bool(self.single_env.randomize)
         for i in rows:
             s = None if seeds is None else seeds[i]
-            if s is not None or self._rngs[i] is None:
-                self._rngs[i] = seeding.np_random(s)[0]
             rng = self._rngs[i]
+            if s is not None or rng is None:
+                rng = self._rngs[i] = seeding.np_random(s)[0]
             self._X[i], self._names[i], self._ref[i], params = self.single_env.sample_episode(rng, options)
             if randomized:
                 self._params[i] = params

@@ -7,6 +7,7 @@ cross-checked against Pinocchio in the tests.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -186,7 +187,12 @@ def path_points(name: str, t: np.ndarray, params: ArmParams) -> np.ndarray:
 
 def _paths(params: ArmParams) -> Mapping[str, Callable[[np.ndarray], np.ndarray]]:
     """The Cartesian paths as joint references (inverse kinematics, elbow q2 > 0)."""
-    return {name: (lambda t, n=name: inverse_kinematics(path_points(n, t, params), params)) for name in PATH_NAMES}  # type: ignore[misc]
+    return {name: functools.partial(_path_reference, name, params) for name in PATH_NAMES}
+
+
+def _path_reference(name: str, params: ArmParams, t: np.ndarray) -> np.ndarray:
+    """The joint reference of the Cartesian path ``name`` at times ``t``."""
+    return inverse_kinematics(path_points(name, t, params), params)
 
 
 def _draw(canvas, x, r, params: ArmParams) -> None:
