@@ -86,3 +86,20 @@ def test_a_lock_out_of_step_names_the_package(pyproject):
         read_lock("numpy>=1.24\n")
     with pytest.raises(ValueError, match="pins numpy twice"):
         read_lock("numpy==2.0\nNumPy==2.1\n")
+
+
+def test_results_record_whether_they_come_from_the_lock(tmp_path):
+    import importlib.metadata as md
+
+    from nmpc_gym.evaluation.provenance import lock_status, versions
+
+    assert "environment" in versions()
+    numpy = md.version("numpy")
+    lock = tmp_path / "requirements.lock"
+    lock.write_text(f"# header\nnumpy=={numpy}\n")
+    assert lock_status(lock) == "requirements.lock"
+    lock.write_text("numpy==1.0.0\nno-such-package==1.0\n")
+    assert lock_status(lock) == (
+        f"not the lock: 2 package(s) differ, numpy {numpy} (lock 1.0.0), no-such-package missing (lock 1.0)"
+    )
+    assert lock_status(tmp_path / "absent.lock") == "no lock"

@@ -11,15 +11,41 @@ from typing import Any
 PACKAGES = ("nmpc_gym", "numpy", "scipy", "gymnasium", "pin", "numba", "casadi", "stable-baselines3", "torch")
 
 
+LOCK = Path(__file__).resolve().parents[2] / "requirements.lock"  # the locked dev/CI environment (make setup)
+
+
 def versions() -> dict[str, str]:
-    """Python, platform and the installed versions of the packages results depend on."""
+    """Python, platform, the installed versions of the packages results depend on, and ``environment``:
+    whether every package of the lock is installed at its locked version (``lock_status``)."""
     out = {"python": platform.python_version(), "platform": platform.platform()}
     for pkg in PACKAGES:
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
             pass
+    out["environment"] = lock_status()
     return out
+
+
+def lock_status(lock: Path = LOCK) -> str:
+    """"requirements.lock" when the installed packages are the lock's versions; else how they differ (at most
+    three named), or "no lock" outside a checkout that has one."""
+    if not lock.is_file():
+        return "no lock"
+    differ = []
+    for line in lock.read_text().splitlines():
+        name, sep, pinned = line.strip().partition("==")
+        if line.startswith("#") or not sep:
+            continue
+        try:
+            installed = md.version(name)
+        except md.PackageNotFoundError:
+            installed = "missing"
+        if installed != pinned:
+            differ.append(f"{name} {installed} (lock {pinned})")
+    if not differ:
+        return "requirements.lock"
+    return f"not the lock: {len(differ)} package(s) differ, " + ", ".join(differ[:3])
 
 
 def git_commit() -> dict[str, Any]:
