@@ -6,7 +6,7 @@ PYTHON ?= python3
 EXTRAS := rl,render,plots,nlmpc,tune,ray,dev,docs
 LOCK := requirements.lock
 
-.PHONY: setup lock test-latest demo lint test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning \
+.PHONY: setup lock test-latest test-oldest demo lint test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning \
 	rl-ablation results yardstick docs clean
 
 # Exactly the lock, nothing resolved: pip itself first, then every pinned package without their dependencies
@@ -37,6 +37,24 @@ lock:
 	  echo "# from pyproject.toml's ranges on $$(date -u +%Y-%m-%d), $$(.venv-lock/bin/python -c 'import platform; print("Python", platform.python_version(), platform.machine())')"; \
 	  .venv-lock/bin/python -m pip freeze --all --exclude nmpc_gym; } > $(LOCK)
 	rm -rf .venv-lock build
+
+# The lower bounds are true (not part of make test): a fresh venv with every lower bound of the runtime and its
+# extras pinned (pyproject's ">=" as "=="), then the fast suite; not the lint, whose type check needs numpy >= 2.3's
+# stubs, above what the oldest numba allows (pip list of what it took: .venv-oldest/versions.txt)
+test-oldest:
+	rm -rf .venv-oldest
+	$(PYTHON) -m venv .venv-oldest
+	.venv-oldest/bin/python -m pip install --quiet --upgrade pip "setuptools>=77" packaging
+	.venv-oldest/bin/python -m pip install --quiet "torch==2.13.0"
+	.venv-oldest/bin/python -c 'import tomllib; from packaging.requirements import Requirement; \
+	    p = tomllib.load(open("pyproject.toml", "rb"))["project"]; \
+	    runtime = p["dependencies"] + [r for k, v in p["optional-dependencies"].items() if k not in ("dev", "docs") for r in v]; \
+	    print("\n".join(f"{q.name}=={s.version}" for q in map(Requirement, runtime) for s in q.specifier if s.operator == ">="))' \
+	    > .venv-oldest/constraints.txt
+	.venv-oldest/bin/python -m pip install --quiet -c .venv-oldest/constraints.txt -e ".[rl,render,plots,nlmpc,tune,ray]" \
+	    "pytest>=7" "packaging>=23"
+	.venv-oldest/bin/python -m pip list --format=freeze > .venv-oldest/versions.txt
+	SDL_VIDEODRIVER=dummy .venv-oldest/bin/python -m pytest -q
 
 # Early warning of upstream releases (not part of make test): a fresh venv with the newest versions pyproject's
 # ranges allow, then the lint and the fast suite on it; pip list of what it took: .venv-latest/versions.txt
@@ -112,4 +130,4 @@ docs: setup
 	NO_MKDOCS_2_WARNING=1 DISABLE_MKDOCS_2_WARNING=true $(PY) -m mkdocs build --strict --site-dir site
 
 clean:
-	rm -rf $(VENV) .venv-latest .venv-lock runs
+	rm -rf $(VENV) .venv-latest .venv-oldest .venv-lock runs
