@@ -5,29 +5,38 @@ Importing the package registers the environments (Gymnasium 1.x has no plugin en
     import gymnasium as gym
     import nmpc_gym  # noqa: F401
     env = gym.make("nmpc_gym/TwoLinkArm-v0", reference="irregular")
+
+``ENV_IDS`` are the newest version of every plant; ``OLD_ENV_IDS`` stay registered, unchanged.
 """
 
 from gymnasium.envs.registration import register, registry
 
 __version__ = "0.1.0"
 
-ENV_IDS = ("nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0")
-_ENTRY_POINTS = (
-    "nmpc_gym.envs.pendulum:InvertedPendulumEnv",
-    "nmpc_gym.envs.vanderpol:VanDerPolEnv",
-    "nmpc_gym.envs.arm:TwoLinkArmEnv",
-)
-_VECTOR_ENTRY_POINTS = (
-    "nmpc_gym.envs.pendulum:InvertedPendulumVectorEnv",
-    "nmpc_gym.envs.vanderpol:VanDerPolVectorEnv",
-    "nmpc_gym.envs.arm:TwoLinkArmVectorEnv",
-)
+# The newest version of every plant: the defaults of the harness, the studies and the pages
+ENV_IDS = ("nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v1", "nmpc_gym/TwoLinkArm-v0")
+# Older versions, registered unchanged for the recorded runs, shipped models and regression data that use them
+OLD_ENV_IDS = ("nmpc_gym/VanDerPol-v0",)
+# id: (env class, batched env class, default keyword arguments)
+_REGISTRATIONS = {
+    "nmpc_gym/InvertedPendulum-v0": ("pendulum:InvertedPendulumEnv", "pendulum:InvertedPendulumVectorEnv", {}),
+    "nmpc_gym/VanDerPol-v0": ("vanderpol:VanDerPolEnv", "vanderpol:VanDerPolVectorEnv", {}),
+    # v1: a 1 s preview (100 samples at dt 0.01 s), covering the longest recommended horizon (docs/horizons.md)
+    "nmpc_gym/VanDerPol-v1": ("vanderpol:VanDerPolEnv", "vanderpol:VanDerPolVectorEnv", {"preview": 100}),
+    "nmpc_gym/TwoLinkArm-v0": ("arm:TwoLinkArmEnv", "arm:TwoLinkArmVectorEnv", {}),
+}
 
-for _id, _entry, _vector_entry in zip(ENV_IDS, _ENTRY_POINTS, _VECTOR_ENTRY_POINTS, strict=True):
+for _id, (_entry, _vector_entry, _kwargs) in _REGISTRATIONS.items():
     if _id not in registry:
         # Episode length is the env's own ``duration`` (the reference is tabulated for it), so no TimeLimit.
         # gym.make_vec(id, num_envs=N) builds the native batch (nmpc_gym.envs.vector.TrackingVectorEnv).
-        register(id=_id, entry_point=_entry, vector_entry_point=_vector_entry, max_episode_steps=None)
+        register(
+            id=_id,
+            entry_point=f"nmpc_gym.envs.{_entry}",
+            vector_entry_point=f"nmpc_gym.envs.{_vector_entry}",
+            max_episode_steps=None,
+            kwargs=_kwargs,
+        )
 
 
 def register_plant_env(env_id: str, plant) -> None:
@@ -37,4 +46,4 @@ def register_plant_env(env_id: str, plant) -> None:
     _register(env_id, plant)
 
 
-__all__ = ["ENV_IDS", "__version__", "register_plant_env"]
+__all__ = ["ENV_IDS", "OLD_ENV_IDS", "__version__", "register_plant_env"]

@@ -170,8 +170,8 @@ def test_mismatched_params_and_initial_state_option():
 
 
 def test_input_disturbance_starts_on_time():
-    base = gym.make("nmpc_gym/VanDerPol-v0", disturbance_start=0.05, initial_state_range=0.0)
-    dist = gym.make("nmpc_gym/VanDerPol-v0", input_disturbance=2.0, disturbance_start=0.05, initial_state_range=0.0)
+    base = gym.make("nmpc_gym/VanDerPol-v1", disturbance_start=0.05, initial_state_range=0.0)
+    dist = gym.make("nmpc_gym/VanDerPol-v1", input_disturbance=2.0, disturbance_start=0.05, initial_state_range=0.0)
     xa = [base.reset(seed=0)[1]["state"]] + [base.step(np.zeros(1))[4]["state"] for _ in range(8)]
     xb = [dist.reset(seed=0)[1]["state"]] + [dist.step(np.zeros(1))[4]["state"] for _ in range(8)]
     np.testing.assert_array_equal(xa[:6], xb[:6])
@@ -354,7 +354,7 @@ def test_latency_applies_each_input_later_on_the_integration_sub_steps(env_id):
 
 
 def test_an_overtaken_input_is_never_applied():
-    env = gym.make("nmpc_gym/VanDerPol-v0", reference="step_fixed", initial_state_range=0.0).unwrapped
+    env = gym.make("nmpc_gym/VanDerPol-v1", reference="step_fixed", initial_state_range=0.0).unwrapped
     env.reset(seed=0)
     env.set_latency(0.025)  # due 2.5 periods later ...
     env.step(np.array([10.0]))
@@ -367,11 +367,74 @@ def test_an_overtaken_input_is_never_applied():
 
 def test_randomisation_keeps_a_seeds_start_and_reference():
     """The params are drawn last, so a plant sweep compares agents on the same references."""
-    base = gym.make("nmpc_gym/VanDerPol-v0", reference="sine", duration=1.0)
-    randomized = gym.make("nmpc_gym/VanDerPol-v0", reference="sine", duration=1.0, randomize={"mu": (0.7, 0.7)})
+    base = gym.make("nmpc_gym/VanDerPol-v1", reference="sine", duration=1.0)
+    randomized = gym.make("nmpc_gym/VanDerPol-v1", reference="sine", duration=1.0, randomize={"mu": (0.7, 0.7)})
     for seed in (0, 1):
         o1, i1 = base.reset(seed=seed)
         o2, i2 = randomized.reset(seed=seed)
         np.testing.assert_array_equal(o1, o2)
         np.testing.assert_array_equal(base.unwrapped._ref, randomized.unwrapped._ref)
         assert i2["params"]["mu"] == pytest.approx(0.7) and i1["params"]["mu"] == 1.0
+
+
+# sha256 of VanDerPol-v0's observations and rewards under PID, references sine/irregular/random/step, seeds 0
+# and 1 (v0_digest), computed on the code before v1 was registered (commit 8914b6d)
+V0_DIGEST = "82071dda4c4b245a76cdcf03835c27520175605e7dfeb9a0258888ca8c815992"
+
+
+def v0_digest() -> str:
+    import hashlib
+
+    import agents
+
+    h = hashlib.sha256()
+    for ref in ("sine", "irregular", "random", "step"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "a newer version exists"
+            env = gym.make("nmpc_gym/VanDerPol-v0", reference=ref)
+        pid = agents.make("pid", env)
+        for seed in (0, 1):
+            obs, _ = env.reset(seed=seed)
+            pid.reset(seed=seed)
+            h.update(obs.tobytes())
+            done = False
+            while not done:
+                obs, r, term, trunc, _ = env.step(pid.act(obs))
+                h.update(obs.tobytes())
+                h.update(np.float64(r).tobytes())
+                done = term or trunc
+    return h.hexdigest()
+
+
+def test_vanderpol_v0_is_unchanged_bit_for_bit():
+    env = gym.make("nmpc_gym/VanDerPol-v0")
+    assert env.observation_space.shape == (2 + 51,)
+    assert v0_digest() == V0_DIGEST
+
+
+def test_vanderpol_v0_warns_that_v1_exists():
+    with pytest.warns(DeprecationWarning, match="v1"):
+        gym.make("nmpc_gym/VanDerPol-v0")
+
+
+@pytest.mark.parametrize("reference", ["sine", "random"])
+def test_vanderpol_v1_is_v0_with_a_1s_preview(reference):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        v0 = gym.make("nmpc_gym/VanDerPol-v0", reference=reference)
+    v1 = gym.make("nmpc_gym/VanDerPol-v1", reference=reference)
+    assert v1.unwrapped.task.preview == 100 and v1.observation_space.shape == (2 + 101,)
+    assert "nmpc_gym/VanDerPol-v1" in nmpc_gym.ENV_IDS and "nmpc_gym/VanDerPol-v0" in nmpc_gym.OLD_ENV_IDS
+    o0, _ = v0.reset(seed=3)
+    o1, _ = v1.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(200):  # the same episode: v0's observation is v1's with the preview cut at 50 samples
+        np.testing.assert_array_equal(o1[: 2 + 51], o0)
+        u = rng.uniform(-10, 10, size=1)
+        o0, r0, *_ = v0.step(u)
+        o1, r1, *_ = v1.step(u)
+        assert r0 == r1
+    same = gym.make("nmpc_gym/VanDerPol-v1", reference=reference, preview=50)
+    np.testing.assert_array_equal(same.reset(seed=3)[0], v0.reset(seed=3)[0])
+    batch = gym.make_vec("nmpc_gym/VanDerPol-v1", num_envs=2, reference=reference)
+    assert batch.single_observation_space.shape == (2 + 101,)

@@ -1,4 +1,4 @@
-"""nmpc_gym/VanDerPol-v0."""
+"""nmpc_gym/VanDerPol-v1 (and v0, kept unchanged)."""
 
 from __future__ import annotations
 
@@ -36,18 +36,20 @@ class VanDerPolEnv(TrackingEnv):
     becomes non-finite (``info["diverged"]``).
 
     ## Arguments
-    ``gym.make("nmpc_gym/VanDerPol-v0", **kwargs)`` takes these keyword arguments (validated as for every
+    ``gym.make("nmpc_gym/VanDerPol-v1", **kwargs)`` takes these keyword arguments (validated as for every
     nmpc_gym env).
 
     ## Version History
-    * v0: initial version.
+    * v1: the default ``preview`` is 100 samples (1 s at dt 0.01 s) instead of 50: it covers the longest
+      recommended prediction horizon on this plant (docs/horizons.md); everything else as v0.
+    * v0: initial version (preview 50 samples); registered unchanged for the runs and models that use it.
     """
 
     PLANT = VANDERPOL
 
 
 class VanDerPolVectorEnv(TrackingVectorEnv):
-    """nmpc_gym/VanDerPol-v0 batched: ``gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=N)`` (see
+    """nmpc_gym/VanDerPol-v1 (and v0) batched: ``gym.make_vec("nmpc_gym/VanDerPol-v1", num_envs=N)`` (see
     ``TrackingVectorEnv``)."""
 
     SINGLE = VanDerPolEnv
