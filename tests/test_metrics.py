@@ -78,3 +78,15 @@ def test_steady_offset_of_a_response_that_stops_short():
     assert off == pytest.approx(100 * np.mean(0.1 * np.exp(-5 * (t[tail] - 0.2)) + 0.02) / 0.5)
     assert 4.0 < off < 4.01
     assert np.isnan(M.steady_offset(y, r, t, np.array([0.0]))[0])
+
+
+def test_lost_reference_is_three_times_the_median_and_above_the_floor():
+    from nmpc_gym.evaluation.metrics import lost_reference
+
+    tracking = [0.006] * 9
+    assert not lost_reference(tracking + [0.072]).any()  # 12x the median, but tracking (below 0.1)
+    assert lost_reference(tracking + [0.5]).tolist() == [False] * 9 + [True]
+    assert not lost_reference([0.3] * 9 + [0.8]).any()  # 2.7x a median of 0.3: uniformly poor, not lost
+    assert lost_reference([0.3] * 9 + [0.95]).sum() == 1
+    assert lost_reference([0.01, float("nan")]).tolist() == [False, True]  # a non-finite error is lost
+    assert lost_reference([]).size == 0

@@ -9,7 +9,7 @@ from scipy.stats import bootstrap, trim_mean
 from nmpc_gym.evaluation.metrics import bootstrap_ci, iqm, share_above
 from nmpc_gym.evaluation.report import summary_markdown
 
-VDP = "nmpc_gym/VanDerPol-v0"
+VDP = "nmpc_gym/VanDerPol-v1"
 TYPICAL = [0.050, 0.060, 0.055, 0.070, 0.065, 0.045, 0.058, 0.062, 0.052]
 
 
@@ -76,7 +76,7 @@ def test_summary_shows_median_iqm_and_the_tail_next_to_the_mean():
         rows("trapped", TYPICAL + [2.0]) + rows("clean", TYPICAL) + rows("trapped", [0.1, 0.12, 0.5], reference="step")
     )
     header = next(x for x in text.splitlines() if x.startswith("| agent | nRMSE"))
-    assert header.startswith("| agent | nRMSE (worst output) | median [95 % CI] | IQM [95 % CI] | > 3x median |")
+    assert header.startswith("| agent | nRMSE (worst output) | median [95 % CI] | IQM [95 % CI] | lost |")
     cells = {}
     for line in text.splitlines():
         m = re.match(r"\| (trapped|clean) \| (.*) \|$", line)
@@ -89,5 +89,5 @@ def test_summary_shows_median_iqm_and_the_tail_next_to_the_mean():
     assert float(q.split()[0]) == pytest.approx(trim_mean(x, 0.25), abs=1e-3)
     assert tail == "1/10" and cells["clean"][3] == "0/9"
     step = next(x for x in text.split("### step")[1].splitlines() if x.startswith("| agent"))
-    assert step.startswith("| agent | RMSE (worst) | median [95 % CI] | IQM [95 % CI] | > 3x median |")
+    assert step.startswith("| agent | RMSE (worst) | median [95 % CI] | IQM [95 % CI] | lost |")
     assert "1/3" in text.split("### step")[1]  # 0.5 > 3 x 0.12

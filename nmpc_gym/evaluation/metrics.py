@@ -125,6 +125,21 @@ def _iqm_axis(a: np.ndarray, axis: int = -1) -> np.ndarray:
 STATISTICS: dict[str, Callable[..., Any]] = {"mean": np.mean, "median": np.median, "iqm": _iqm_axis}
 
 
+LOST_FACTOR = 3.0  # an episode loses the reference when its error is above LOST_FACTOR x its group's median ...
+LOST_FLOOR = 0.1  # ... and above this error (nRMSE; RMSE in output units on steps): where tracking is lost (at
+# medians of 1e-4 to 1e-2, 3x the median is still close tracking; the trapped Van der Pol seeds sit at 0.5-2.3)
+
+
+def lost_reference(values: np.ndarray) -> np.ndarray:
+    """Which of a group's errors (one per episode) lost the reference: above ``LOST_FACTOR`` x the group's
+    median and above ``LOST_FLOOR``. Non-finite errors count as lost."""
+    a = np.asarray(values, float)
+    finite = a[np.isfinite(a)]
+    if finite.size == 0:
+        return ~np.isfinite(a)
+    return ~np.isfinite(a) | (a > max(LOST_FACTOR * float(np.median(finite)), LOST_FLOOR))
+
+
 def share_above(values: np.ndarray, factor: float = 3.0) -> float:
     """Share of the (finite) values above ``factor`` times their median: the tail a mean hides. NaN for no
     values."""

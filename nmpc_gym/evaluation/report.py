@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
-from nmpc_gym.evaluation.metrics import bootstrap_ci, share_above
+from nmpc_gym.evaluation.metrics import LOST_FACTOR, LOST_FLOOR, bootstrap_ci, lost_reference
 from nmpc_gym.evaluation.run_directory import RunDirectoryError, row_key
 from nmpc_gym.references import STEPS
 
@@ -88,19 +88,15 @@ def mean_ci(values: list[float], fmt: str, statistic: str = "mean") -> str:
     return f"{fmt.format(est)} [{fmt.format(lo)}, {fmt.format(hi)}]" if len(finite) > 1 else fmt.format(est)
 
 
-TAIL_FACTOR = 3.0  # the tail column: share of episodes above this many times the group's median
-
-
 def tail_cells(values: list[float], fmt: str) -> list[str]:
-    """The tail columns of a group: median [95 % CI], IQM [95 % CI] and the share of episodes above
-    ``TAIL_FACTOR`` x the median ("k/n")."""
+    """The tail columns of a group: median [95 % CI], IQM [95 % CI] and the episodes that lost the reference
+    ("k/n", ``metrics.lost_reference``: above 3x the group's median and above 0.1)."""
     finite = np.array([v for v in values if math.isfinite(v)])
-    share = share_above(finite, TAIL_FACTOR)
-    tail = "n/a" if not finite.size else f"{int(round(share * finite.size))}/{finite.size}"
+    tail = "n/a" if not finite.size else f"{int(lost_reference(finite).sum())}/{finite.size}"
     return [mean_ci(list(finite), fmt, "median"), mean_ci(list(finite), fmt, "iqm"), tail]
 
 
-TAIL_HEADERS = ("median [95 % CI]", "IQM [95 % CI]", f"> {TAIL_FACTOR:g}x median")
+TAIL_HEADERS = ("median [95 % CI]", "IQM [95 % CI]", "lost")
 
 
 def summary_markdown(
@@ -123,9 +119,10 @@ def summary_markdown(
         "Mean over seeds [95 % bootstrap confidence interval of the mean]. For the first metric of each "
         "table (nRMSE; RMSE on steps) also the median and the interquartile mean (IQM, the mean of the "
         "middle half: scipy.stats.trim_mean(x, 0.25)) with their 95 % bootstrap intervals, and the "
-        f"episodes above {TAIL_FACTOR:g}x the group's median (k of n): a mean far above the median and IQM "
-        "is set by a few episodes. nRMSE = RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, "
-        "where r is constant then); tracking metrics use the true outputs.",
+        f"episodes that lost the reference (k of n: above {LOST_FACTOR:g}x the group's median and above "
+        f"{LOST_FLOOR:g}): a mean far above the median and IQM is set by a few episodes. nRMSE = "
+        "RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, where r is constant then); tracking "
+        "metrics use the true outputs.",
         "",
     ]
     if figures:

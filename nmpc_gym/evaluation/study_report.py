@@ -108,7 +108,8 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
     names = [
         a
         for a in study.agents
-        if not (sw.variable == "dt" and catalog.is_learned(a)) and not (horizon and catalog.default_horizon(a) is None)
+        if not (sw.variable == "dt" and catalog.is_learned(a))
+        and not (horizon and catalog.default_horizon_s(a) is None)
     ]
     points: dict[str, dict[float, list[dict[str, str]]]] = {a: {} for a in names}
     for r in rows:
@@ -116,7 +117,7 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
             continue
         spec = Variant.from_json(r["spec"])
         if horizon and spec.agent in points:
-            nominal_value = study.nominal_horizon(spec.agent, catalog)  # each agent's own default
+            nominal_value = study.nominal_horizon(spec.agent, catalog, env_id)  # each agent's own default
         x = coordinate(spec, sw, nominal_value, dt0)
         if x is not None and spec.agent in points:
             points[spec.agent].setdefault(x, []).append(r)
@@ -148,15 +149,17 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
     return out
 
 
-def crossings(a: Curve, b: Curve, log_x: bool) -> list[tuple[float, str]]:
-    """Where curve ``a`` crosses ``b`` (linear interpolation between sweep points, in log x for factors):
-    [(x, "a overtakes b" or "b overtakes a")]. A flat curve is its nominal value everywhere."""
+def crossings(a: Curve, b: Curve, log_x: bool, statistic: str = "mean") -> list[tuple[float, str]]:
+    """Where curve ``a`` crosses ``b`` (linear interpolation between sweep points, in log x for factors), on
+    the curves' ``statistic`` ("mean" or "median"): [(x, "a overtakes b" or "b overtakes a")]. A flat curve is
+    its nominal value everywhere."""
     xs = sorted(set(a.x) | set(b.x)) if not (a.flat or b.flat) else (b.x if a.flat else a.x)
     if len(xs) < 2:
         return []
 
     def at(c: Curve, x: float) -> float:
-        return c.mean[0] if c.flat else (c.mean[c.x.index(x)] if x in c.x else math.nan)
+        y = getattr(c, statistic)
+        return y[0] if c.flat else (y[c.x.index(x)] if x in c.x else math.nan)
 
     d = [at(a, x) - at(b, x) for x in xs]
     out = []
@@ -265,21 +268,36 @@ def sweep_report(
                 for c in cs:
                     cells = [f"{c.ct_p50_ms[c.x.index(x)]:.4f}" if x in c.x else "—" for x in xs]
                     lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
-            cross = [
-                (x, text)
-                for i, a in enumerate(cs)
-                for b in cs[i + 1 :]
-                for x, text in crossings(a, b, sw.variable in FACTOR_VARIABLES)
-            ]
+            cross, cross_median = (
+                [
+                    (x, text)
+                    for i, a in enumerate(cs)
+                    for b in cs[i + 1 :]
+                    for x, text in crossings(a, b, sw.variable in FACTOR_VARIABLES, statistic)
+                ]
+                for statistic in ("mean", "median")
+            )
             lines += [""]
-            if cross:
-                lines += ["Break-even points (linear interpolation between sweep points):", ""]
-                lines += [f"- {text} at {label} ≈ {_fmt(x)}" for x, text in sorted(cross)]
+            if cross or cross_median:
+                lines += [
+                    "Break-even points (linear interpolation between sweep points) of the mean curves, each checked "
+                    "on the median curves:",
+                    "",
+                ]
+                for x, text in sorted(cross):
+                    on_median = [xm for xm, tm in cross_median if tm == text]
+                    check = f"median ≈ {_fmt(on_median[0])}" if on_median else "**not on the median**"
+                    lines.append(f"- {text} at {label} ≈ {_fmt(x)} ({check})")
+                seen = {t for _, t in cross}
+                lines += [
+                    f"- {t} at {label} ≈ {_fmt(x)} on the median only" for x, t in sorted(cross_median) if t not in seen
+                ]
             else:
-                lines += ["No curves cross within the swept range."]
+                lines += ["No curves cross within the swept range (mean or median)."]
             entry: dict[str, Any] = {
                 "curves": [dataclasses.asdict(c) for c in cs],
                 "crossings": [{"x": x, "event": t} for x, t in cross],
+                "crossings_median": [{"x": x, "event": t} for x, t in cross_median],
             }
             if sw.variable == "dt":
                 lines += ["", "| agent | p95 act() [ms] per dt | fits down to dt | misses at dt |", "|---|---|---|---|"]
