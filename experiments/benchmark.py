@@ -32,6 +32,7 @@ import platform
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -110,11 +111,13 @@ def bench_envs(steps: int, repeats: int) -> dict:
     return rows
 
 
-def agent_act_times(env_id: str, name: str, episodes: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """act() wall times [s] of one agent over ``episodes`` closed-loop episodes (after a warm-up one), run by
-    the harness's ``rollout``, and the machine's ``probe`` timed right after each act()."""
+def agent_act_times(
+    env_id: str, name: str, episodes: int, seed: int = 0, **options: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """act() wall times [s] of one agent (with ``options``) over ``episodes`` closed-loop episodes (after a
+    warm-up one), run by the harness's ``rollout``, and the machine's ``probe`` timed right after each act()."""
     env = gym.make(env_id, reference="irregular_fixed")
-    agent = Probed(agents.make(name, env))
+    agent = Probed(agents.make(name, env, **options))
     rollout(env, agent, seed=seed)  # warm-up, not counted
     agent.probes.clear()
     times = [rollout(env, agent, seed=seed + ep).compute_times for ep in range(1, episodes + 1)]
@@ -156,6 +159,9 @@ def act_summary(times_s: np.ndarray, probes_s: np.ndarray) -> dict:
 
 
 def bench_agents(episodes: int) -> dict:
+    """act() times of every agent at its defaults on every env; where a plant's default horizon differs from
+    the config's own (the horizon before per-plant defaults, ``agents.default_horizon``), also at that one,
+    in the same run: ``<name> <env> config horizon N`` and ``new_over_config_p50`` (what the robustness costs)."""
     rows = {}
     for name in BENCH_AGENTS:
         for i, env_id in enumerate(nmpc_gym.ENV_IDS):
@@ -163,7 +169,15 @@ def bench_agents(episodes: int) -> dict:
             if name in AGENT_TARGETS_MS:
                 row["target_p50_ms"] = AGENT_TARGETS_MS[name][i]
                 row["ok"] = row["p50_ms"] <= row["target_p50_ms"]
+            task = gym.make(env_id).unwrapped.task
+            old, new = agents.default_horizon(name), agents.plant_horizon(name, task)
+            row["horizon"] = new
             rows[f"{name} {env_id}"] = row
+            if old is not None and new != old:
+                before = act_summary(*agent_act_times(env_id, name, episodes, horizon=old))
+                before["horizon"] = old
+                rows[f"{name} {env_id} config horizon {old}"] = before
+                row["new_over_config_p50"] = row["p50_ms"] / before["p50_ms"]
     return rows
 
 
@@ -434,7 +448,7 @@ def ppo_curves_figure(curves: dict, path: Path) -> None:
 COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take longer (issue 8)
 # the numba-compiled agents and SAC; rti/nlmpc compile nothing at act time (CasADi builds its solver at
 # construction) and their solve times alone exceed 1 ms on the arm (see the agents part)
-COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "sac", "ppo", "ppo_residual")
+COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "ppo", "ppo_residual")
 
 
 _PROBE = np.random.default_rng(0).normal(size=(64, 64)), np.ones(64)
@@ -565,7 +579,7 @@ def bench_qp_solvers() -> dict:
 def rl_act_times(episodes: int) -> dict:
     rows = {}
     for env_id in nmpc_gym.ENV_IDS:
-        rows[f"sac {env_id}"] = act_summary(*agent_act_times(env_id, "sac", episodes))
+        rows[f"ppo {env_id}"] = act_summary(*agent_act_times(env_id, "ppo", episodes))
     return rows
 
 

@@ -19,7 +19,8 @@ from nmpc_gym.evaluation.study import Study, Sweep
 from nmpc_gym.evaluation.runner import evaluate, validate, variants
 from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError
 
-DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "gnmpc", "rti", "sac", "ppo")
+# sac is an option, not a default: 240k steps of it track 40-60x worse than nMPC (docs/results.md, RL section)
+DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "gnmpc", "rti", "ppo")
 DEFAULT_REFERENCES = ("step", "sine", "irregular")
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 
@@ -245,7 +246,7 @@ def sweep_parser() -> argparse.ArgumentParser:
     return p
 
 
-SWEEP_AGENTS = ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "pid", "sac", "ppo")
+SWEEP_AGENTS = ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "pid", "ppo")
 
 
 def study_of(args: argparse.Namespace) -> Study:

@@ -48,7 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 STUDIES = ("results", "results_dt")
 ARM = "nmpc_gym/TwoLinkArm-v0"
-RL_PURE = ("sac", "ppo", "ppo_dr")  # the pure-RL agents; the best per plant is held to the targets
+RL_PURE = ("ppo", "ppo_dr")  # the pure-RL agents; the best per plant is held to the targets
 RL_RESIDUAL = "ppo_residual"
 RL_CHECK_AGENTS = ("pid", "nmpc", *RL_PURE, RL_RESIDUAL)
 RL_CHECK_SEEDS = tuple(range(10))
@@ -400,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "## 6. RL at scale: the targets (issue 20)",
         "",
-        "The RL agents: `sac` (the earlier baseline, 240k steps on one env), `ppo` (the tuned PPO on the native "
+        "The RL agents: `ppo` (the tuned PPO on the native "
         "batch, [rl_tuning_ppo.md](rl_tuning_ppo.md)), `ppo_dr` (the same, trained with the mismatch field of "
         "the true plant drawn in 1 +- 0.3 per episode) and `ppo_residual` (a correction of at most 0.3 x the "
         "input limit added to PID). The best pure-RL agent of each plant (lowest geometric-mean error over the "
@@ -408,7 +408,9 @@ def main(argv: list[str] | None = None) -> int:
         "evaluation seeds "
         f"({len(main_study.seeds)} at the nominal point; {len(check_seeds)} on the chirp, the arm's paths and "
         f"with a constant input disturbance of {DISTURBANCE:g} x the input limit, '+dist'). Training cost of "
-        "each model: the compute table of section 1.",
+        "each model: the compute table of section 1. `sac` (the earlier baseline: 240k steps on one env, "
+        "40-60x nMPC's error on the sines) is an option of `agents.make` and the command lines, not a row here: "
+        "an off-policy baseline trained that way is no comparison ([rl.md](rl.md)).",
         "",
         *rl_targets(main_rows, check_rows),
         "",

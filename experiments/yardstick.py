@@ -5,7 +5,7 @@
 One run of every comparison the full-NMPC issues ask for, so that each README number about ``nlmpc``,
 ``rti`` and ``gnmpc`` comes out of the project with its seeds, commit and versions:
 
-1. quality: PID, PIDnMPC, SnMPC, nMPC, SAC, gnmpc, rti and nlmpc (default options: the tracking cost)
+1. quality: PID, PIDnMPC, SnMPC, nMPC, gnmpc, rti and nlmpc (default options: the tracking cost)
    on the fixed references and the seeded families, perfect models;
 2. model error: nMPC, gnmpc, rti and nlmpc with the mismatch field 20 % too large;
 3. the task cost: gnmpc, rti and nlmpc with ``cost="task"`` on the families, against every agent of 1,
@@ -48,7 +48,7 @@ SEEDS = (0, 1, 2)  # the fixed trajectories: a seed only moves the initial state
 FAMILY_SEEDS = tuple(range(10))  # the seeded families: a seed draws the member (3 were too few: VdP sine)
 FIXED = ("step_fixed", "sine_fixed", "irregular_fixed")
 FAMILIES = ("step", "sine", "irregular", "random")
-QUALITY_AGENTS = ("pid", "pidnmpc", "snmpc", "nmpc", "sac", "gnmpc", "rti", "nlmpc")
+QUALITY_AGENTS = ("pid", "pidnmpc", "snmpc", "nmpc", "gnmpc", "rti", "nlmpc")
 FULL = ("gnmpc", "rti", "nlmpc")
 MISMATCH = 1.2
 MISMATCH_AGENTS = ("nmpc", "gnmpc", "rti", "nlmpc")

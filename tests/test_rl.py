@@ -14,6 +14,8 @@ from agents.rl import Features, RLEnvWrapper, default_model_path, train, trainin
 from nmpc_gym.evaluation import Agent  # noqa: E402
 
 IDS = list(nmpc_gym.ENV_IDS)
+# sac is no default agent: its models are those of the v0 envs (the earlier baseline)
+SAC_IDS = [i.replace("VanDerPol-v1", "VanDerPol-v0") for i in IDS]
 
 
 def test_features_of_a_hand_made_observation():
@@ -58,7 +60,7 @@ def test_integral_feature_integrates_clamps_and_resets():
         Features((1.0, 0.0), 0.5, (0, 1))
 
 
-@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("env_id", SAC_IDS)
 def test_the_adapter_resets_its_features_with_the_episode(env_id):
     """Same seed, same actions bit for bit, whatever ran before (the integral does not leak)."""
     from nmpc_gym.evaluation.episode import rollout
@@ -89,7 +91,7 @@ def test_training_wrapper_passes_the_checker():
 
 
 def test_missing_model_says_how_to_train_it(tmp_path):
-    with pytest.raises(ValueError, match=r"python scripts/train_rl.py --env nmpc_gym/VanDerPol-v0 --algo td3"):
+    with pytest.raises(ValueError, match=r"python scripts/train_rl.py --env nmpc_gym/VanDerPol-v1 --algo td3"):
         agents.make("td3", gym.make(IDS[1]), model_path=tmp_path / "none.zip")
 
 
@@ -101,9 +103,9 @@ def test_rl_agents_reject_model_params_and_unknown_options():
         agents.make("sac", env, horizon=3)
 
 
-@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("env_id", SAC_IDS)
 def test_pretrained_sac_loads_and_acts(env_id):
-    assert default_model_path("sac", env_id).is_file(), "the package ships a SAC model per env"
+    assert default_model_path("sac", env_id).is_file(), "the package ships a SAC model per v0 env"
     env = gym.make(env_id, reference="irregular_fixed")
     agent = agents.make("sac", env)
     assert isinstance(agent, Agent)
@@ -137,8 +139,8 @@ def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
         checkpoint_freq=150,
         progress_bar=False,
     )
-    assert meta["steps"] >= 300 and (tmp_path / f"{algo}_VanDerPol-v0.json").is_file()
-    stored = json.loads((tmp_path / f"{algo}_VanDerPol-v0.json").read_text())
+    assert meta["steps"] >= 300 and (tmp_path / f"{algo}_VanDerPol-v1.json").is_file()
+    stored = json.loads((tmp_path / f"{algo}_VanDerPol-v1.json").read_text())
     from agents.rl import HYPERPARAMS
 
     assert stored["hyperparameters"]["learning_rate"] == HYPERPARAMS[algo]["learning_rate"]
@@ -147,7 +149,7 @@ def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
     agent = agents.make(algo, gym.make(IDS[1]), model_path=meta["model_path"])
     obs, _ = gym.make(IDS[1]).reset(seed=0)
     assert np.all(np.isfinite(agent.act(obs)))
-    assert any((tmp_path / f"{algo}_VanDerPol-v0_ckpt").iterdir())
+    assert any((tmp_path / f"{algo}_VanDerPol-v1_ckpt").iterdir())
     for clone_of in (lambda a: pickle.loads(pickle.dumps(a)), copy.deepcopy):  # every RL agent pickles
         clone = clone_of(agent)
         for _ in range(3):
@@ -160,8 +162,8 @@ PPO_SINE_BOUND = {IDS[0]: 0.0055, IDS[1]: 0.065, IDS[2]: 0.015}
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_pretrained_rl_agents_beat_pid_on_their_training_distribution(env_id):
-    """Random family, seeds 0-4 (measured nRMSE pid / sac / ppo / ppo_residual: pendulum 0.73 / 0.51 / 0.15 /
-    0.45, Van der Pol 0.72 / 0.42 / 0.34 / 0.64, arm 0.55 / 0.38 / 0.18 / 0.34); and PPO on the sine family."""
+    """Random family, seeds 0-4 (measured nRMSE pid / ppo / ppo_residual on the v0 models: pendulum 0.73 / 0.15 /
+    0.45, Van der Pol 0.72 / 0.34 / 0.64, arm 0.55 / 0.18 / 0.34); and PPO on the sine family."""
     from nmpc_gym.evaluation.episode import rollout
     from nmpc_gym.evaluation.metrics import episode_metrics
 
@@ -170,9 +172,9 @@ def test_pretrained_rl_agents_beat_pid_on_their_training_distribution(env_id):
         agent = agents.make(name, env)
         return np.mean([episode_metrics(rollout(env, agent, seed), step=False)["nrmse_worst"] for seed in range(5)])
 
-    s = {name: score(name, "random") for name in ("pid", "sac", "ppo", "ppo_residual")}
-    assert s["sac"] < s["pid"] and s["ppo_residual"] < s["pid"], s  # the residual beats its own base
-    assert s["ppo"] < 0.6 * s["pid"] and s["ppo"] < s["sac"], s
+    s = {name: score(name, "random") for name in ("pid", "ppo", "ppo_residual")}
+    assert s["ppo_residual"] < s["pid"], s  # the residual beats its own base
+    assert s["ppo"] < 0.6 * s["pid"], s
     assert score("ppo", "sine") < PPO_SINE_BOUND[env_id]
 
 
@@ -210,8 +212,8 @@ def test_training_several_seeds_writes_one_model_each(tmp_path):
     ]
     assert train_main(argv) == 0
     for seed in (0, 1):
-        meta = json.loads((tmp_path / f"sac_VanDerPol-v0_seed{seed}.json").read_text())
-        assert meta["seed"] == seed and meta["steps"] >= 400 and meta["name"] == f"sac_VanDerPol-v0_seed{seed}"
+        meta = json.loads((tmp_path / f"sac_VanDerPol-v1_seed{seed}.json").read_text())
+        assert meta["seed"] == seed and meta["steps"] >= 400 and meta["name"] == f"sac_VanDerPol-v1_seed{seed}"
 
 
 def test_train_command_line_refuses_an_unknown_executor(tmp_path, capsys):
@@ -245,7 +247,7 @@ def test_the_training_wrapper_and_the_adapter_see_the_same_features():
 
 def test_a_policy_is_refused_at_another_period():
     with pytest.raises(ValueError, match=r"trained at dt = 0.01 s; this env runs at dt = 0.005 s"):
-        agents.make("sac", gym.make(IDS[1], dt=0.005, preview=100))
+        agents.make("ppo", gym.make(IDS[1], dt=0.005, preview=200))
 
 
 def test_rate_reward_penalises_input_changes_not_the_input():
