@@ -33,7 +33,7 @@ from agents.pid import PIDAgent, PIDConfig
 from agents.pidnmpc import PIDnMPC, PIDnMPCConfig
 from agents.rl.policy import RL_AGENTS
 from nmpc_gym.task import TrackingTask
-from nmpc_gym.plants.base import PlantParams
+from nmpc_gym.plants.base import Plant, PlantParams
 
 
 @dataclass(frozen=True)
@@ -83,14 +83,16 @@ def options_of(name: str) -> list[str]:
     return option_names(entry.config) if entry.config is not None else []
 
 
-# options counted in control periods that describe a span of time (prediction horizons, the step-response
-# length, the limits plan's horizon and move samples); the number of moves (control_horizon) is not one
-TIME_OPTIONS = ("horizon", "model_horizon", "limit_horizon", "limit_moves")
+# options counted in control periods that describe a span of time (the step-response length, the limits
+# plan's horizon and move samples); the prediction horizon is one too, but it is set in seconds
+# (``default_horizon_s``) and converted at the env's dt by ``make``; the number of moves (control_horizon) is not
+TIME_OPTIONS = ("model_horizon", "limit_horizon", "limit_moves")
 
 
 def horizon_options(name: str, factor: float) -> dict[str, Any]:
-    """Options that keep agent ``name``'s horizons constant in seconds when the period shrinks by ``factor``
-    (factor = old dt / new dt): every ``TIME_OPTIONS`` default times ``factor``, rounded, at least 1."""
+    """Options that keep agent ``name``'s time spans constant in seconds when the period shrinks by ``factor``
+    (factor = old dt / new dt): every ``TIME_OPTIONS`` default times ``factor``, rounded, at least 1. The
+    prediction horizon needs none: ``make`` sets it from seconds at the env's dt."""
     entry = _entry(name)
     if entry.config is None:
         return {}
@@ -110,6 +112,9 @@ def horizon_options(name: str, factor: float) -> dict[str, Any]:
 # the option that sets each agent's prediction horizon [control periods]: N of nMPC, PIDnMPC and SnMPC (the paper's Nu),
 # and the full NMPCs' N (gnmpc, rti, nlmpc)
 HORIZON_OPTION = "horizon"
+# the period of a config's own default horizon: an agent a plant gives no horizon (``Plant.horizons``) predicts
+# over its config's ``horizon`` periods of this length (the envs' default dt)
+FALLBACK_DT = 0.01
 
 
 def horizon_agents() -> tuple[str, ...]:
@@ -118,11 +123,31 @@ def horizon_agents() -> tuple[str, ...]:
 
 
 def default_horizon(name: str) -> int | None:
-    """Agent ``name``'s default prediction horizon [control periods]; None if it has none (PID, RL, zero)."""
+    """Agent ``name``'s config default prediction horizon [control periods]; None if it has none (PID, RL,
+    zero). What ``make`` applies is ``default_horizon_s`` (per plant) at the env's dt."""
     entry = _entry(name)
     if entry.config is None:
         return None
     return option_defaults(entry.config).get(HORIZON_OPTION)
+
+
+def default_horizon_s(name: str, plant: Plant | None = None) -> float | None:
+    """Agent ``name``'s default prediction horizon [s] on ``plant``: the plant's ``horizons[name]`` (the horizon
+    study's recommendation), else the config's default in periods of ``FALLBACK_DT``; None if it has no
+    horizon."""
+    n = default_horizon(name)
+    if n is None:
+        return None
+    if plant is not None and name in plant.horizons:
+        return float(plant.horizons[name])
+    return round(n * FALLBACK_DT, 9)
+
+
+def plant_horizon(name: str, task: TrackingTask) -> int | None:
+    """The prediction horizon [periods] ``make`` gives agent ``name`` on ``task`` unless told otherwise:
+    ``default_horizon_s`` at the task's dt, at least one period; None if it has no horizon."""
+    seconds = default_horizon_s(name, task.plant)
+    return None if seconds is None else max(1, round(seconds / task.dt))
 
 
 def horizon_at(name: str, seconds: float, dt: float) -> dict[str, Any]:
@@ -174,7 +199,8 @@ def make(
         name: one of ``AGENT_NAMES``.
         env: an nmpc_gym env (or its ``TrackingTask``).
         model_params: params of the agent's prediction model (default: the env's true params).
-        **options: the agent's options (``options_of(name)``): the fields of its config class
+        **options: the agent's options; the prediction horizon defaults to the plant's (``plant_horizon``:
+            ``default_horizon_s`` in periods of the env's dt) (``options_of(name)``): the fields of its config class
             (``NMPCConfig``, ``SnMPCConfig``, ``PIDnMPCConfig``, ``PIDConfig``, ``DMCConfig``) and of the
             tunings they compose, e.g. ``horizon=30``; ``model_path`` for the RL agents.
 
@@ -192,6 +218,9 @@ def make(
         raise ValueError(f"model_params must be a {task.plant.params_type.__name__}, got {type(model_params).__name__}")
     if name == "zero" and options:
         raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
+    horizon = plant_horizon(name, task) if entry.config is not None else None
+    if horizon is not None and HORIZON_OPTION not in options:
+        options = {**options, HORIZON_OPTION: horizon}
     cfg = build_config(entry.config, options, name) if entry.config is not None else None
     with compile_notice(name, task.plant.name):
         if name in RL_AGENTS:
@@ -229,6 +258,7 @@ __all__ = [
     "AgentBase",
     "NonlinearDMC",
     "default_horizon",
+    "default_horizon_s",
     "horizon_agents",
     "horizon_at",
     "horizon_options",
@@ -236,5 +266,6 @@ __all__ = [
     "is_model_based",
     "make",
     "options_of",
+    "plant_horizon",
     "task_of",
 ]

@@ -15,6 +15,7 @@ directories (metrics.csv, episodes/*.npz); nothing is re-run to make the page.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import time
@@ -27,29 +28,35 @@ import numpy as np
 
 import agents
 from experiments.cli import Execution, run_study
-from nmpc_gym.evaluation.episode import Episode
 from nmpc_gym.evaluation.executors import make_executor
-from nmpc_gym.evaluation.metrics import bootstrap_ci, episode_metrics, share_above
+from nmpc_gym.evaluation.metrics import (
+    LOST_FACTOR,
+    LOST_FLOOR,
+    bootstrap_ci,
+    episode_metrics,
+    lost_reference,
+    share_above,
+)
 from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.report import load_episode, number, read_rows
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.study import Study
 from nmpc_gym.evaluation.runner import evaluate
+from nmpc_gym.evaluation.scenario import tracking_env
+from nmpc_gym.plants.vanderpol import VanDerPolParams
 
 ROOT = Path(__file__).resolve().parents[1]
 
 STUDIES = ("horizons", "horizons_rti", "horizons_nlmpc")
-U_LIMIT = 10.0  # Van der Pol's input limit
 FAMILIES = ("step", "sine", "irregular", "random")
-VDP = "nmpc_gym/VanDerPol-v0"
+VDP = "nmpc_gym/VanDerPol-v1"
 DT = 0.01
-TAIL = 3.0  # an episode "loses the reference" when its error is above TAIL x its group's median ...
-FLOOR = 0.05  # ... and above this error (5 % of the reference's std in nRMSE; in output units on steps): at
-# medians of 1e-4 to 1e-2 "3x the median" is still close tracking, not a lost reference (the literal count is
-# shown too)
+TAIL, FLOOR = LOST_FACTOR, LOST_FLOOR  # an episode "loses the reference" (metrics.lost_reference)
 QUALITY = 2.0  # a candidate default keeps every family's median within QUALITY x the best over the horizons
 MAX_COST = 10.0  # if none does, a horizon that holds only at a larger cost than this in median is no default
 ABLATION_AGENTS = ("nmpc", "gnmpc")
+ADAPTIVE = "_adaptive"  # the label of PIDnMPC with adaptive=True (its own rows, beside the fixed-model PIDnMPC)
+AGENT_ORDER = ("nmpc", "snmpc", "pidnmpc", "pidnmpc" + ADAPTIVE, "gnmpc", "rti", "nlmpc")
 ABLATION_FAMILIES = ("sine", "irregular")
 
 
@@ -57,13 +64,21 @@ def error_column(reference: str) -> str:
     return "rmse_worst" if reference == "step" else "nrmse_worst"
 
 
-def horizon_of(spec: Variant) -> float | None:
-    """The spec's prediction horizon [s] (its option, or the agent's default); None for other sweeps."""
+@functools.cache
+def default_s(agent: str, env_id: str) -> float | None:
+    """Agent ``agent``'s default prediction horizon [s] on env ``env_id``'s plant (None: it has none;
+    ``pidnmpc_adaptive``: PIDnMPC's)."""
+    seconds = agents.default_horizon_s(agent.removesuffix(ADAPTIVE), tracking_env(env_id).task.plant)
+    return None if seconds is None else round(seconds, 9)
+
+
+def horizon_of(spec: Variant, env_id: str) -> float | None:
+    """The spec's prediction horizon [s] (its option, or the agent's default on the env); None for other
+    sweeps."""
     opts = dict(spec.options)
-    if set(opts) - {"horizon", "disturbance_gain"}:
+    if set(opts) - {"horizon", "disturbance_gain", "adaptive"}:
         return None
-    n = opts.get("horizon", agents.default_horizon(spec.agent))
-    return None if n is None else round(n * DT, 9)
+    return round(opts["horizon"] * DT, 9) if "horizon" in opts else default_s(spec.agent, env_id)
 
 
 def collect(rows: list[dict[str, str]]) -> dict[tuple[str, str, float, str], list[dict[str, str]]]:
@@ -73,9 +88,10 @@ def collect(rows: list[dict[str, str]]) -> dict[tuple[str, str, float, str], lis
         spec = Variant.from_json(r["spec"])
         if dict(spec.options).get("disturbance_gain") is not None:
             continue
-        h = horizon_of(spec)
+        h = horizon_of(spec, r["env"])
         if h is not None:
-            out[(r["env"], spec.agent, h, r["reference"])].append(r)
+            label = spec.agent + (ADAPTIVE if dict(spec.options).get("adaptive") else "")
+            out[(r["env"], label, h, r["reference"])].append(r)
     return out
 
 
@@ -101,7 +117,7 @@ def group_stats(rs: list[dict[str, str]], reference: str) -> dict[str, float]:
         "iqm_lo": qlo,
         "iqm_hi": qhi,
         "max": float(finite.max()) if finite.size else math.nan,
-        "n_above": int((finite > max(TAIL * np.median(finite), FLOOR)).sum()) if finite.size else 0,
+        "n_above": int(lost_reference(finite).sum()),
         "n_above_literal": int((finite > TAIL * np.median(finite)).sum()) if finite.size else 0,
         "share_above": share_above(vals, TAIL),
         "ct_p50_ms": float(np.median([number(r["ct_p50_ms"]) for r in ok])) if ok else math.nan,
@@ -125,6 +141,21 @@ def holds(stats: dict[str, dict[str, float]]) -> bool:
     return all(s["n_above"] == 0 and s["failed"] == 0 and s["non_finite"] == 0 for s in stats.values()) and len(
         stats
     ) == len(FAMILIES)
+
+
+def run_adaptive(run: Path, workers: int) -> list[dict[str, str]]:
+    """PIDnMPC with re-simulated closed-loop responses (``adaptive=True``) on Van der Pol at the study's
+    horizons, every seeded family, 10 seeds (the preview lengthened as the study does)."""
+    values = Study.from_toml(ROOT / "studies" / "horizons.toml").sweeps[0].values
+    preview = tracking_env(VDP).task.preview
+    specs = []
+    for h in values:
+        n = agents.horizon_at("pidnmpc", h, DT)["horizon"]
+        specs.append(
+            Variant("pidnmpc", options=(("adaptive", True), ("horizon", n)), preview=n if n > preview else None)
+        )
+    config = EvalConfig(envs=(VDP,), references=FAMILIES, seeds=tuple(range(10)), agents=tuple(specs))
+    return evaluate(config, run, agents.make, executor=make_executor("local", workers))
 
 
 def run_ablation(run: Path, workers: int) -> list[dict[str, str]]:
@@ -155,7 +186,7 @@ def episode_features(run: Path, r: dict[str, str]) -> dict[str, float]:
     v = ep.states[:, 1]
     return {
         "sat": number(r["saturation_0"]),
-        "sat_late": float(np.mean(np.abs(u[late]) >= U_LIMIT - 1e-9)),
+        "sat_late": float(np.mean(np.abs(u[late]) >= VanDerPolParams().u_limit - 1e-9)),
         "jump": float(abs(ref[0] - y[0])),
         "f_ref": dominant_frequency(t, ref),
         "f_y": dominant_frequency(t, y),
@@ -175,13 +206,13 @@ def matched_start(runs: Path) -> dict:
     import gymnasium as gym
 
     from nmpc_gym.evaluation.episode import rollout
-    from nmpc_gym.evaluation.run_directory import episode_key
 
     out: dict = {}
+    rows = collect(read_rows(runs / "horizons"))
     for agent in ABLATION_AGENTS:
+        by_seed = {r["seed"]: r for r in rows[(VDP, agent, default_s(agent, VDP), "sine")]}
         for seed in range(10):
-            key = episode_key(VDP, "sine", seed, Variant(agent))
-            saved = Episode.load(runs / "horizons" / "episodes" / f"{key}.npz")
+            saved = load_episode(runs / "horizons" / "episodes", by_seed[str(seed)])
             ref = saved.references.copy()  # r(t) at every sample of the seeded episode
             dt = saved.dt
             env = gym.make(VDP, reference=ref)
@@ -193,6 +224,36 @@ def matched_start(runs: Path) -> dict:
     return out
 
 
+TABLE_START = "<!-- default horizons: generated from Plant.horizons by `python scripts/horizons.py --agents-table` -->"
+TABLE_END = "<!-- end of the default horizons -->"
+
+
+def defaults_table() -> list[str]:
+    """The default prediction horizon of every agent that has one, per plant (``agents.default_horizon_s``:
+    the plant's ``horizons``, else the config's fallback), as the agents page shows it."""
+    import nmpc_gym
+
+    plants = [(e.split("/")[-1], tracking_env(e).task.plant) for e in nmpc_gym.ENV_IDS]
+    lines = [
+        "| agent | " + " | ".join(name for name, _ in plants) + " | own plant (fallback) |",
+        "|---" * (len(plants) + 2) + "|",
+    ]
+    for agent in agents.horizon_agents():
+        cells = []
+        for _, plant in plants:
+            seconds = agents.default_horizon_s(agent, plant)
+            cells.append(f"{seconds:g} s" + ("" if agent in plant.horizons else " (fallback)"))
+        fallback = agents.default_horizon_s(agent)
+        lines.append(f"| `{agent}` | " + " | ".join(cells) + f" | {fallback:g} s |")
+    return lines
+
+
+def agents_page(text: str) -> str:
+    """The agents page ``text`` with its default-horizons table regenerated."""
+    i, j = text.index(TABLE_START), text.index(TABLE_END)
+    return text[: i + len(TABLE_START)] + "\n" + "\n".join(defaults_table()) + "\n" + text[j:]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=1)
@@ -200,17 +261,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
     p.add_argument("--no-run", action="store_true", help="only write the page from the run directories")
     p.add_argument(
-        "--only", nargs="+", default=None, help=f"parts to run (default all: ablation {' '.join(STUDIES)} matched)"
+        "--agents-table", action="store_true", help="only regenerate the default-horizons table of docs/agents.md"
+    )
+    p.add_argument(
+        "--only",
+        nargs="+",
+        default=None,
+        help=f"parts to run (default all: ablation {' '.join(STUDIES)} adaptive matched)",
     )
     args = p.parse_args(argv)
+    agents_md = args.docs / "agents.md"
+    if agents_md.is_file():  # the agents page's table follows the plant records
+        agents_md.write_text(agents_page(agents_md.read_text()))
+    if args.agents_table:
+        print(f"wrote the default horizons of {agents_md}")
+        return 0
     info = git_commit()
     args.runs.mkdir(parents=True, exist_ok=True)
     walls = json.loads((args.runs / "walls.json").read_text()) if (args.runs / "walls.json").is_file() else {}
     if not args.no_run:
-        for name in args.only or ("ablation", *STUDIES, "matched"):
+        for name in args.only or ("ablation", *STUDIES, "adaptive", "matched"):
             t0 = time.perf_counter()
             if name == "ablation":
                 run_ablation(args.runs / "ablation", args.workers)
+            elif name == "adaptive":
+                run_adaptive(args.runs / "adaptive", args.workers)
             elif name == "matched":
                 matched_start(args.runs)
             else:
@@ -219,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
                 if code != 0:
                     return code
             walls[name] = walls.get(name, 0.0) + time.perf_counter() - t0  # a resumed run adds its part
+            walls["workers"] = args.workers
             (args.runs / "walls.json").write_text(json.dumps(walls, indent=1))
     page, data = write_page(args.runs, info, walls, args.docs)
     (args.docs / "horizons.md").write_text(page)
@@ -231,18 +307,19 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
     groups: dict[tuple[str, str, float, str], list[dict[str, str]]] = {}
     run_of: dict[tuple[str, str], Path] = {}
     present = []
-    for name in STUDIES:
+    for name in (*STUDIES, "adaptive"):
         run = runs / name
         if not (run / "metrics.csv").is_file():
             continue
-        present.append(name)
+        if name in STUDIES:
+            present.append(name)
         rows = read_rows(run)
         for key, rs in collect(rows).items():
             groups.setdefault(key, []).extend(rs)
             run_of[(key[0], key[1])] = run
     stats = {k: group_stats(rs, k[3]) for k, rs in groups.items()}
     envs = list(dict.fromkeys(k[0] for k in stats))
-    agent_names = [a for a in ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "nlmpc") if any(k[1] == a for k in stats)]
+    agent_names = [a for a in AGENT_ORDER if any(k[1] == a for k in stats)]
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
     n_eps = sum(len(rs) for rs in groups.values())
     lines = [
@@ -250,8 +327,8 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
         "",
         f"Generated by `python scripts/horizons.py` on {datetime.now(UTC).date()} from commit `{commit}`, "
         f"from the run directories of {', '.join(f'`studies/{n}.toml`' for n in present)} "
-        f"({n_eps} episodes; wall time of the runs, one worker: "
-        + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items())
+        f"({n_eps} episodes; wall time of the runs, {walls.get('workers', 1):g} worker(s): "
+        + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items() if k != "workers")
         + "); versions: "
         + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
         + ".",
@@ -263,7 +340,7 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
         f"undefined). **tail**: episodes above {TAIL:g}x their group's median and above {FLOOR:g} (the group: plant, "
         "agent, horizon, family; in brackets the count without the floor, where it differs: at medians of 1e-4 "
         f"{TAIL:g}x the median is no lost reference). "
-        "act(): the median over episodes of each episode's p50, measured in this run (one worker beside "
+        "act(): the median over episodes of each episode's p50, measured in this run (each worker beside "
         "another job on the second core). A horizon **holds** on a plant when no family has a tail episode.",
         "",
     ]
@@ -275,7 +352,7 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
             hs = sorted({k[2] for k in stats if k[0] == env and k[1] == agent})
             if not hs:
                 continue
-            default = round(agents.default_horizon(agent) * DT, 9)
+            default = default_s(agent, env)
             lines += [
                 f"### {agent} (default {default:g} s)",
                 "",
@@ -298,7 +375,7 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
                 ct = float(np.median([s["ct_p50_ms"] for s in fam.values()]))
                 summary.append((h, holds(fam), sum(s["n_above"] for s in fam.values()), ct, fam))
             lines.append("")
-            good, choice = choose(summary)
+            good, choice = choose(summary, tracking_env(env).task.preview * DT)
             lines.append(
                 "Holds (no tail episode on any family) at: "
                 + (", ".join(f"{h:g} s" for h, ok, *_ in summary if ok) or "**no horizon**")
@@ -354,15 +431,17 @@ def median_costs(summary: list[tuple], x: tuple) -> dict[str, float]:
     return {f: s["median"] / best[f] for f, s in x[4].items() if s["median"] > QUALITY * best[f]}
 
 
-def choose(summary: list[tuple]) -> tuple[list[tuple], tuple | None]:
+def choose(summary: list[tuple], longest: float) -> tuple[list[tuple], tuple | None]:
     """(candidates, choice) from [(horizon, holds, n_tail, act p50, {family: stats})].
 
-    The candidates hold (no tail episode on any family) and keep every family's median within QUALITY x its
-    lowest over the horizons; the choice is the shortest candidate (act() time grows with the horizon). If
-    no horizon that holds keeps the medians, the choice is the one that holds with the smallest largest
-    ratio of its family medians to their lowest (the shortest of equals; its cost is shown with it,
-    ``median_costs``), if that ratio is at most MAX_COST; None otherwise."""
-    holding = [x for x in summary if x[1]]
+    A default must fit the env's observation: horizons above ``longest`` (the env's preview [s]) are no
+    candidates (the study lengthens the preview to measure them). The candidates hold (no tail episode on
+    any family) and keep every family's median within QUALITY x its lowest over the horizons; the choice is
+    the shortest candidate (act() time grows with the horizon). If no horizon that holds keeps the medians,
+    the choice is the one that holds with the smallest largest ratio of its family medians to their lowest
+    (the shortest of equals; its cost is shown with it, ``median_costs``), if that ratio is at most
+    MAX_COST; None otherwise."""
+    holding = [x for x in summary if x[1] and x[0] <= longest + 1e-9]
     good = [x for x in holding if not median_costs(summary, x)]
     if good:
         return good, min(good, key=lambda x: x[0])
@@ -384,7 +463,8 @@ def recommendation_table(recs, stats, envs) -> list[str]:
         f"its median and {FLOOR:g}, and every family's median is within {QUALITY:g}x its lowest over the swept "
         "horizons; if no "
         f"horizon that holds keeps the medians, the one that holds with the smallest cost in median (stated), if "
-        f"that cost is at most {MAX_COST:g}x (without "
+        f"that cost is at most {MAX_COST:g}x; a horizon longer than the env's preview is measured (the preview "
+        "lengthened) but is no default, since the env's observation would not cover it (without "
         "the median condition a horizon at which an agent tracks uniformly badly would pass: nMPC and SnMPC "
         "get worse with every step past their default on the pendulum and show no tail there). Per family: "
         "mean / median / max of the error; act() p50: the median over the families.",
@@ -485,7 +565,7 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (agent, h, fam), items in sorted(feats.items()):
-        default = round(agents.default_horizon(agent) * DT, 9)
+        default = default_s(agent, VDP)
         if h not in (default, 1.0) or fam not in ("sine", "irregular"):
             continue
         for kind in (True, False):
@@ -534,7 +614,7 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
     # which seeds are trapped, per agent (default horizon), to see whether they share the reference
     lines += ["Tail seeds at the default horizon (sine, irregular):", ""]
     for (agent, h, fam), items in sorted(feats.items()):
-        if h != round(agents.default_horizon(agent) * DT, 9) or fam not in ("sine", "irregular"):
+        if h != default_s(agent, VDP) or fam not in ("sine", "irregular"):
             continue
         seeds = [r["seed"] for t, _, r in items if t]
         lines.append(f"- {agent} {fam}: seeds {', '.join(seeds) if seeds else 'none'}")
@@ -551,7 +631,7 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
         ]
         for agent in ABLATION_AGENTS:
             for fam in ABLATION_FAMILIES:
-                on = groups.get((VDP, agent, round(agents.default_horizon(agent) * DT, 9), fam), [])
+                on = groups.get((VDP, agent, default_s(agent, VDP), fam), [])
                 off = [r for r in rows if Variant.from_json(r["spec"]).agent == agent and r["reference"] == fam]
                 for gain, rs in (("0.5 (default)", on), ("0", off)):
                     if not rs:
@@ -578,7 +658,7 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
             "|---|---|---|---|---|",
         ]
         for agent in ABLATION_AGENTS:
-            h = round(agents.default_horizon(agent) * DT, 9)
+            h = default_s(agent, VDP)
             seeded = {r["seed"]: r for r in groups.get((VDP, agent, h, "sine"), [])}
             for seed in range(10):
                 k = f"{agent}|{seed}"

@@ -354,3 +354,42 @@ def test_adaptive_pidnmpc_beats_the_fixed_model():
         y, r, *_ = episode(ARM, "pidnmpc", reference=reference, adaptive=True)
         adaptive = worst_nrmse(y, r)
         assert adaptive < 0.9 * fixed and adaptive <= 1.05 * adaptive_measured, (reference, fixed, adaptive)
+
+
+def horizon_of_agent(agent) -> int:
+    """The prediction horizon [periods] an agent was built with (its tuning's or its config's)."""
+    return (getattr(agent, "tuning", None) or agent.cfg).horizon
+
+
+@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("name", ["nmpc", "snmpc", "pidnmpc", "gnmpc"])
+def test_default_horizons_come_from_the_plant_in_seconds(env_id, name):
+    env = gym.make(env_id)
+    plant = env.unwrapped.task.plant
+    seconds = plant.horizons[name]  # every shipped plant names its MPC agents' horizons
+    assert agents.default_horizon_s(name, plant) == seconds
+    assert horizon_of_agent(agents.make(name, env)) == round(seconds / 0.01)
+    assert horizon_of_agent(agents.make(name, env, horizon=7)) == 7  # an explicit horizon wins
+    # at another control period the horizon stays the same in seconds
+    slow = gym.make(env_id, dt=0.02)
+    assert horizon_of_agent(agents.make(name, slow)) == max(1, round(seconds / 0.02))
+
+
+def test_a_plant_without_horizons_falls_back_to_the_configs_default():
+    """Negative control: the same plant record without ``horizons`` gives the configs' own N (in periods of
+    agents.FALLBACK_DT), on the example plant as on a copy of Van der Pol."""
+    from tests.example_plant import SPRING  # an own plant: no horizons
+
+    vdp = gym.make(VDP).unwrapped.task.plant
+    bare = dataclasses.replace(vdp, horizons={})
+    for name in ("nmpc", "snmpc", "pidnmpc", "gnmpc", "rti", "nlmpc"):
+        n = agents.default_horizon(name)
+        assert agents.default_horizon_s(name, SPRING) == agents.default_horizon_s(name, bare) == n * agents.FALLBACK_DT
+    assert agents.default_horizon_s("pid", vdp) is None and agents.default_horizon_s("ppo", vdp) is None
+
+
+@pytest.mark.parametrize("bad", [{"nmpc": -0.2}, {"nmpc": 0.0}, {"nmpc": float("nan")}, {3: 0.2}, [("nmpc", 0.2)]])
+def test_plant_horizons_are_validated(bad):
+    vdp = gym.make(VDP).unwrapped.task.plant
+    with pytest.raises(ValueError, match="horizons"):
+        dataclasses.replace(vdp, horizons=bad)

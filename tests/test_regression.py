@@ -6,6 +6,7 @@ Regenerate (only when a change is meant to alter closed-loop behaviour, and say 
 
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -19,13 +20,19 @@ from nmpc_gym.evaluation.metrics import episode_metrics
 
 DATA = Path(__file__).parent / "data" / "closed_loop.json"
 AGENTS = ("pid", "pidnmpc", "nmpc", "snmpc", "dmc", "gnmpc", "rti", "nlmpc", "sac")
-CASES = [f"{a} {e}" for e in nmpc_gym.ENV_IDS for a in AGENTS]
+# sac ships models for the v0 envs only (it is no default agent); on the older versions the agents run at the
+# horizons they had before per-plant defaults (their configs' N), so their data stays that of the old defaults
+CASES = [f"{a} {e}" for e in (*nmpc_gym.ENV_IDS, *nmpc_gym.OLD_ENV_IDS) for a in AGENTS if a != "sac" or "-v0" in e]
 
 
 def measure(case: str) -> dict:
     name, env_id = case.split()
-    env = gym.make(env_id, reference="irregular_fixed")
-    m = episode_metrics(rollout(env, agents.make(name, env), seed=0), step=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium: "a newer version exists" for the old versions
+        env = gym.make(env_id, reference="irregular_fixed")
+    old = env_id in nmpc_gym.OLD_ENV_IDS and agents.default_horizon(name) is not None
+    options = {"horizon": agents.default_horizon(name)} if old else {}
+    m = episode_metrics(rollout(env, agents.make(name, env, **options), seed=0), step=False)
     return {"nrmse_worst": round(m["nrmse_worst"], 6), "diverged": m["diverged"]}
 
 

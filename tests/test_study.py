@@ -1,3 +1,4 @@
+import dataclasses
 import csv
 import json
 
@@ -5,12 +6,13 @@ import numpy as np
 import pytest
 
 import agents
+from nmpc_gym.evaluation.scenario import tracking_env
 from experiments.cli import sweep_main
 from nmpc_gym.evaluation.spec import Variant
 from nmpc_gym.evaluation.study import Study, Sweep, parse_values
 from nmpc_gym.evaluation.study_report import Curve, coordinate, crossings, deadline_points
 
-VDP = "nmpc_gym/VanDerPol-v0"
+VDP = "nmpc_gym/VanDerPol-v1"
 
 
 def test_values_ranges_and_lists():
@@ -79,7 +81,10 @@ def test_specs_follow_what_each_agent_is():
     dt_specs = [s for s in specs if s.dt is not None]
     assert {s.agent for s in dt_specs} == {"nmpc", "pid"}  # trained policies are tied to their period
     nmpc_fast = next(s for s in dt_specs if s.agent == "nmpc")
-    assert dict(nmpc_fast.options)["horizon"] == 2 * 20  # the default 0.2 s at 5 ms
+    # the prediction horizon is set in seconds by agents.make at the variant's dt; the other spans are scaled
+    assert "horizon" not in dict(nmpc_fast.options) and dict(nmpc_fast.options)["limit_horizon"] == 2 * 40
+    fast = tracking_env(VDP, dt=0.005).task
+    assert agents.plant_horizon("nmpc", fast) == round(agents.default_horizon_s("nmpc", fast.plant) / 0.005)
     for s in specs:  # every spec lies on exactly its own sweep's axis (the nominal on all of them)
         on = [sw.variable for sw in study.sweeps if coordinate(s, sw, study.nominal(sw.variable)) is not None]
         expected = 3 if s == Variant(s.agent) else 1
@@ -97,6 +102,10 @@ def test_crossings_and_deadlines_on_hand_made_curves():
     ((xf, tf),) = crossings(a, flat, log_x=False)
     assert xf == pytest.approx(1.5) and tf == "pid overtakes a"
     assert crossings(Curve("c", x=[1.0, 2.0], mean=[1.0, 1.0]), Curve("d", x=[1.0, 2.0], mean=[2.0, 3.0]), False) == []
+    # a crossing of the means that one bad seed makes: the medians do not cross (the page says so)
+    tail = Curve("t", x=[1.0, 2.0], mean=[1.0, 3.0], median=[1.0, 1.0])
+    flat2 = Curve("f", x=[1.0, 2.0], mean=[2.0, 2.0], median=[2.0, 2.0])
+    assert crossings(tail, flat2, False) == [(1.5, "f overtakes t")] and crossings(tail, flat2, False, "median") == []
     dt = Curve("mpc", x=[0.001, 0.002, 0.01], ct_p95_ms=[1.5, 1.2, 1.0])
     assert deadline_points(dt) == (0.002, 0.001)
 
@@ -132,7 +141,7 @@ def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys):
     # nominal (2 agents) + mismatch (nmpc x2) + plant (2 x 2) + latency (2) + dt (2), x 2 seeds
     assert len(rows) == (2 + 2 + 4 + 2 + 2) * 2
     for name in ("mismatch_mu", "plant_mu", "latency", "dt"):
-        assert (out / "sweeps" / f"VanDerPol-v0_{name}.png").is_file()
+        assert (out / "sweeps" / f"VanDerPol-v1_{name}.png").is_file()
     data = json.loads((out / "sweeps.json").read_text())[VDP]
     lat = {c["agent"]: c for c in data["latency"]["curves"]}
     # 3 periods late hurts the MPC: measured nRMSE 0.0797 -> 1.134 (x 14.2), threshold x 10; PID barely moves
@@ -201,11 +210,11 @@ def test_results_page_pipeline_in_smoke_mode(tmp_path):
     page = (tmp_path / "docs" / "results.md").read_text()
     assert page.startswith("# Results (SMOKE RUN") and "## 6. RL at scale: the targets" in page
     assert "| TwoLinkArm-v0 | ppo_residual | random: better than its base (PID) |" in page
-    assert "### PPO across training seeds" in page and "| VanDerPol-v0 | sine | 3 |" in page
+    assert "### PPO across training seeds" in page and "| VanDerPol-v1 | sine | 3 |" in page
     for name in (
         "frontier.png",
         "TwoLinkArm-v0_plant.png",
-        "VanDerPol-v0_dt.png",
+        "VanDerPol-v1_dt.png",
         "InvertedPendulum-v0_irregular.png",
         "rl_learning_curves.png",
     ):
@@ -223,10 +232,12 @@ def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the
     specs = study.variants(agents)
     by = {(s.agent, dict(s.options).get("horizon")): s for s in specs}
     assert ("pid", None) in by and not any(s.agent == "pid" and s.options for s in specs)  # no horizon: nominal only
-    assert ("nmpc", 20) not in by and by[("nmpc", None)] == Variant("nmpc")  # 0.2 s is nMPC's default: nominal
+    # a study that sweeps only the horizon sets it explicitly at every point (the default differs between plants):
+    # no separate nominal run of an agent with a horizon
+    assert ("nmpc", 20) in by and ("nmpc", None) not in by and ("gnmpc", None) not in by
+    assert len(specs) == 1 + 3 * 4
     assert by[("nmpc", 10)].preview is None and by[("nmpc", 50)].preview is None  # the env's 50 covers 0.5 s
     assert by[("gnmpc", 100)].preview == 100 and by[("pidnmpc", 100)].preview == 100  # 1 s needs a longer preview
-    assert ("pidnmpc", 50) not in by and ("gnmpc", 30) not in by  # 0.3 s is not swept here: gnmpc's default stays
     sw = study.sweeps[0]
     for s in specs:
         x = coordinate(s, sw, 0.123, dt=0.01)
@@ -234,7 +245,12 @@ def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the
             assert x == pytest.approx(dict(s.options)["horizon"] * 0.01)
         else:
             assert x == 0.123  # the nominal point: the caller gives each agent's own default
-    assert study.nominal_horizon("gnmpc", agents) == 0.3 and study.nominal_horizon("pid", agents) is None
+    vdp = tracking_env(VDP).task.plant
+    assert study.nominal_horizon("gnmpc", agents, VDP) == agents.default_horizon_s("gnmpc", vdp)
+    assert study.nominal_horizon("pid", agents, VDP) is None
+    # with another sweep beside it, the nominal point is run (at each plant's default horizon)
+    both = dataclasses.replace(study, sweeps=(*study.sweeps, Sweep("plant", (0.7, 1.0))))
+    assert Variant("nmpc") in both.variants(agents)
     # the horizon spec's env gets the preview, and the agent its horizon
     from nmpc_gym.evaluation.spec import EvalConfig
     from nmpc_gym.evaluation.scenario import make_env
@@ -289,10 +305,10 @@ def test_horizon_sweep_runs_and_reports_tails_and_compute(tmp_path):
     ]
     assert sweep_main(argv) == 0
     rows = list(csv.DictReader(open(out / "metrics.csv")))
-    assert len(rows) == (2 + 2) * 2  # nominal nmpc and pid, nmpc at 0.1 s and 0.6 s (preview 60), 2 seeds
-    assert {r["agent"] for r in rows} == {"nmpc", "pid", "nmpc horizon=10", "nmpc horizon=60 preview 60"}
+    assert len(rows) == (1 + 2) * 2  # nominal pid, nmpc at 0.1 s and 0.6 s (preview 60; no nominal run), 2 seeds
+    assert {r["agent"] for r in rows} == {"pid", "nmpc horizon=10", "nmpc horizon=60 preview 60"}
     (curve,) = json.loads((out / "sweeps.json").read_text())[VDP]["horizon"]["curves"]  # pid has no horizon
-    assert curve["agent"] == "nmpc" and curve["x"] == [0.1, 0.2, 0.6]
-    assert len(curve["median"]) == 3 and len(curve["share_above_3x_median"]) == 3 and all(curve["ct_p50_ms"])
+    assert curve["agent"] == "nmpc" and curve["x"] == [0.1, 0.6]
+    assert len(curve["median"]) == 2 and len(curve["share_above_3x_median"]) == 2 and all(curve["ct_p50_ms"])
     text = (out / "sweeps.md").read_text()
     assert "### horizon: prediction horizon [s]" in text and "act() p50 [ms]" in text and "share of episodes" in text

@@ -8,14 +8,17 @@ with the full set of envs x references x seeds. Variables:
   model are run at the nominal point only and drawn as flat lines);
 - ``plant``: the same factor on the *true* plant, prediction models nominal (RL policies have no model to
   mismatch, so this is the axis on which they compare);
-- ``dt``: the control period [s], with horizons constant in seconds (``agents.horizon_options``), the
-  env's preview constant in seconds; RL policies are trained for one period and are left out;
+- ``dt``: the control period [s], with horizons constant in seconds (the prediction horizon is set in seconds
+  anyway, the other spans by ``agents.horizon_options``), the env's preview constant in seconds; RL policies
+  are trained for one period and are left out;
 - ``horizon``: the prediction horizon [s], mapped to each agent's own option in control periods of the
   envs' nominal period (``agents.horizon_at``: nMPC's and PIDnMPC's N, SnMPC's Nu, the full NMPCs' N); every
-  value must be a whole number of periods. Each agent's nominal point is its own default horizon; where a
-  horizon is longer than the env's reference preview the preview is lengthened to cover it (every agent
-  sees the reference over its whole horizon). Agents without a horizon (PID, RL) run at the nominal point
-  only and are drawn flat;
+  value must be a whole number of periods, and every point sets it explicitly. Each agent's nominal point is
+  its default horizon on each plant (``agents.default_horizon_s``); in a study that sweeps only the horizon
+  the swept points are the whole matrix of an agent with a horizon (no separate nominal run). Where a horizon
+  is longer than the env's reference preview the preview is lengthened to cover it (every agent sees the
+  reference over its whole horizon). Agents without a horizon (PID, RL) run at the nominal point only and are
+  drawn flat;
 - ``noise`` (measurement noise std), ``disturbance`` (constant input disturbance), ``latency`` [s]
   (``fixed:T``).
 
@@ -64,8 +67,8 @@ UNITS = {
     "disturbance": "input disturbance",
     "latency": "latency [s]",
 }
-# the nominal value of each variable; dt: the env's; latency: the study's; horizon: each agent's own default
-# (``AgentCatalog.default_horizon``)
+# the nominal value of each variable; dt: the env's; latency: the study's; horizon: each agent's own default on
+# each plant (``AgentCatalog.default_horizon_s``)
 NOMINAL_VALUES = {"mismatch": 1.0, "plant": 1.0, "noise": 0.0, "disturbance": 0.0}
 POSITIVE_VARIABLES = (*FACTOR_VARIABLES, "dt", "horizon")
 
@@ -79,7 +82,7 @@ class AgentCatalog(Protocol):
 
     def horizon_options(self, name: str, factor: float) -> dict[str, Any]: ...
 
-    def default_horizon(self, name: str) -> int | None: ...
+    def default_horizon_s(self, name: str, plant: Any = None) -> float | None: ...
 
     def horizon_at(self, name: str, seconds: float, dt: float) -> dict[str, Any]: ...
 
@@ -197,9 +200,10 @@ class Study:
     # -- the matrix ------------------------------------------------------------------------------
     def variants(self, catalog: AgentCatalog) -> tuple[Variant, ...]:
         """Every agent at the nominal point, then each sweep's other points (see the module docstring)."""
-        out = [Variant(a) for a in self.agents]
+        horizon_only = all(sw.variable == "horizon" for sw in self.sweeps)
+        out = [Variant(a) for a in self.agents if not (horizon_only and catalog.default_horizon_s(a) is not None)]
         for sw in self.sweeps:
-            if sw.variable == "horizon" and not any(catalog.default_horizon(a) is not None for a in self.agents):
+            if sw.variable == "horizon" and not any(catalog.default_horizon_s(a) is not None for a in self.agents):
                 raise ValueError(
                     f"a horizon sweep needs an agent with a prediction horizon; none of {list(self.agents)} has one"
                 )
@@ -231,18 +235,15 @@ class Study:
         return Variant(agent, latency=f"fixed:{v:g}")
 
     def _horizon_variant(self, agent: str, seconds: float, catalog: AgentCatalog) -> Variant | None:
-        """Agent at a horizon of ``seconds`` (None at its default, or if it has no horizon); the preview is
-        lengthened to the horizon where the envs' is shorter."""
-        default = catalog.default_horizon(agent)
-        if default is None:
+        """Agent at a horizon of ``seconds`` (None if it has no horizon), set explicitly (the default differs
+        between plants); the preview is lengthened to the horizon where the envs' is shorter."""
+        if catalog.default_horizon_s(agent) is None:
             return None
         dt0 = self.nominal_dt()
         try:
             options = catalog.horizon_at(agent, seconds, dt0)
         except ValueError as exc:
             raise ValueError(f"horizon sweep, value {seconds!r} for agent {agent!r}: {exc}") from None
-        if options == catalog.horizon_at(agent, default * dt0, dt0):
-            return None
         n = max(int(v) for v in options.values())
         previews = [tracking_env(e).task.preview for e in self.envs]
         preview = max(n, *previews) if n > min(previews) else None
@@ -280,10 +281,10 @@ class Study:
             return parse_latency(self.latency)[1]
         return NOMINAL_VALUES[variable]
 
-    def nominal_horizon(self, agent: str, catalog: AgentCatalog) -> float | None:
-        """Agent ``agent``'s default prediction horizon [s] at the envs' nominal period (None: it has none)."""
-        n = catalog.default_horizon(agent)
-        return None if n is None else round(n * self.nominal_dt(), 9)
+    def nominal_horizon(self, agent: str, catalog: AgentCatalog, env_id: str) -> float | None:
+        """Agent ``agent``'s default prediction horizon [s] on env ``env_id`` (None: it has none)."""
+        seconds = catalog.default_horizon_s(agent, tracking_env(env_id).task.plant)
+        return None if seconds is None else round(seconds, 9)
 
     # -- the file --------------------------------------------------------------------------------
     @classmethod

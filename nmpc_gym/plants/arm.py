@@ -240,4 +240,7 @@ ARM = Plant(
     draw=_draw,
     true_dynamics=pinocchio_arm,
     symbolic=arm_symbolic,
+    # the horizon study's choices (docs/horizons.md, recommended horizons) [s]; nlmpc, studied on Van der Pol only,
+    # solves rti's problem to convergence and takes rti's horizon
+    horizons={"nmpc": 0.1, "snmpc": 0.1, "pidnmpc": 0.2, "gnmpc": 0.2, "rti": 0.2, "nlmpc": 0.2},
 )

@@ -114,6 +114,10 @@ class Plant:
         symbolic: ``symbolic(x, u, p) -> [dx_i/dt]``: the same dynamics as CasADi expressions (x, u, p are
             casadi SX vectors, p in field order); needed by the full-NMPC agents ("nlmpc", "rti") and
             ``nmpc_gym.dynamics.symbolic``.
+        horizons: the default prediction horizons [s] of the MPC agents on this plant, by agent name (the
+            horizon study's recommendations, docs/horizons.md); ``agents.make`` converts them to periods of
+            the env's dt. An agent not named here (every agent, on an own plant that gives none) takes its
+            config's default horizon in periods of 0.01 s (``agents.default_horizon_s``).
     """
 
     name: str
@@ -144,6 +148,7 @@ class Plant:
     true_dynamics: Callable[..., Any] | None = None
     rest: Callable[[np.ndarray], np.ndarray] | None = None
     symbolic: Callable[[Any, Any, Any], Any] | None = None
+    horizons: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.params_type, type) and issubclass(self.params_type, PlantParams)):
@@ -217,6 +222,10 @@ class Plant:
                 "amplitude, start and step_size"
             )
         validation.integer(f"plant {self.name!r} substeps", self.substeps, minimum=1)
+        if not isinstance(self.horizons, Mapping) or any(not isinstance(k, str) for k in self.horizons):
+            raise ValueError(f"plant {self.name!r}: horizons must map agent names to seconds, got {self.horizons!r}")
+        for agent, seconds in self.horizons.items():
+            validation.real(f"plant {self.name!r} horizons[{agent!r}]", seconds, positive=True)
 
     def __reduce__(self) -> Any:
         """Pickled by reference to the module-level name that holds it (its lambdas and compiled ``deriv``

@@ -82,4 +82,7 @@ PENDULUM = Plant(
     canvas_extent=lambda params: 1.3 * params.l,
     draw=_draw,
     symbolic=pendulum_symbolic,
+    # the horizon study's choices (docs/horizons.md, recommended horizons) [s]; nlmpc, studied on Van der Pol only,
+    # solves rti's problem to convergence and takes rti's horizon
+    horizons={"nmpc": 0.2, "snmpc": 0.1, "pidnmpc": 0.2, "gnmpc": 0.2, "rti": 0.2, "nlmpc": 0.2},
 )

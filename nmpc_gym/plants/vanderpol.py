@@ -70,4 +70,7 @@ VANDERPOL = Plant(
     canvas_extent=lambda params: 3.0,
     draw=_draw,
     symbolic=vanderpol_symbolic,
+    # the horizon study's choices (docs/horizons.md, recommended horizons) [s]; PIDnMPC: no horizon holds on this
+    # plant, with the fixed model or adaptive=True, so it keeps its config's 0.5 s (the scheme's measured limit)
+    horizons={"nmpc": 0.5, "snmpc": 0.5, "gnmpc": 0.75, "rti": 0.75, "nlmpc": 0.75},
 )
