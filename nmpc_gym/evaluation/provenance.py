@@ -28,8 +28,8 @@ def versions() -> dict[str, str]:
 
 
 def lock_status(lock: Path = LOCK) -> str:
-    """"requirements.lock" when the installed packages are the lock's versions; else how they differ (at most
-    three named), or "no lock" outside a checkout that has one."""
+    """The environment against the lock: "requirements.lock" when every locked package is installed at its
+    locked version, else how they differ (at most three named), or "no lock" outside a checkout with one."""
     if not lock.is_file():
         return "no lock"
     differ = []
