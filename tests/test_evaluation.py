@@ -15,7 +15,7 @@ from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.evaluation.run_directory import RunDirectoryError
 
-VDP, ARM = "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0"
+VDP, ARM = "nmpc_gym/VanDerPol-v1", "nmpc_gym/TwoLinkArm-v0"
 
 
 def small_config(**kw):

@@ -12,7 +12,7 @@ from nmpc_gym.evaluation.executors import InlineExecutor, LocalPoolExecutor, mak
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.runner import evaluate
 
-VDP = "nmpc_gym/VanDerPol-v0"
+VDP = "nmpc_gym/VanDerPol-v1"
 TIMING = ("ct_p50_ms", "ct_p95_ms", "ct_max_ms", "deadline_misses")  # measured: differ run to run
 
 

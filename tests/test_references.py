@@ -68,7 +68,7 @@ def test_the_sine_family_has_a_frequency_band_and_random_phase():
     assert np.ptp(phases) > 2.5
 
 
-@pytest.mark.parametrize("env_id", ["nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v0", "nmpc_gym/TwoLinkArm-v0"])
+@pytest.mark.parametrize("env_id", ["nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v1", "nmpc_gym/TwoLinkArm-v0"])
 def test_families_in_the_env_follow_the_seed(env_id):
     env = gym.make(env_id, reference="irregular", duration=1.0)
     refs = [env.unwrapped._ref.copy() for s in (0, 0, 1) if env.reset(seed=s)]

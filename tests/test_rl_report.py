@@ -62,7 +62,7 @@ def test_shipped_models_are_three_seeds_a_residual_and_a_randomised_one_per_plan
     stems = [s for s, _ in models]
     assert "ppo_TwoLinkArm-v0" in stems and "ppo_TwoLinkArm-v0_seed2" in stems
     kw = dict(models)
-    assert kw["ppo_residual_VanDerPol-v0"]["residual"].base == "pid"
+    assert kw["ppo_residual_VanDerPol-v1"]["residual"].base == "pid"
     assert kw["ppo_dr_InvertedPendulum-v0"]["randomize"] == {"m": (0.7, 1.3)}
     assert all(k["reward"] == "rate" and k["steps"] == 1000 and k["tolerance"] == (1.0, 0.05) for k in kw.values())
 

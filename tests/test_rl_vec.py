@@ -63,14 +63,14 @@ def test_batched_features_equal_single_trackers():
 
 
 def test_rl_vec_env_refuses_next_step_autoreset():
-    venv = gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=2)
+    venv = gym.make_vec("nmpc_gym/VanDerPol-v1", num_envs=2)
     with pytest.raises(ValueError, match="same_step"):
         RLVecEnv(venv.unwrapped, Features.for_task(venv.unwrapped.task))
 
 
 def test_train_refuses_unknown_vec_env_and_env():
     with pytest.raises(ValueError, match="unknown vec_env"):
-        train("nmpc_gym/VanDerPol-v0", vec_env="subproc")
+        train("nmpc_gym/VanDerPol-v1", vec_env="subproc")
     with pytest.raises(ValueError, match="register_plant_env"):
         train("example/NoSuchPlant-v0")
 

@@ -21,10 +21,10 @@ from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 
 ROOT = Path(__file__).resolve().parents[1]
-VDP = "nmpc_gym/VanDerPol-v0"
+VDP = "nmpc_gym/VanDerPol-v1"
 CONFIG = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0, 1), agents=(Variant("pid"),), duration=0.1)
 CONFIG_SRC = (
-    "EvalConfig(envs=('nmpc_gym/VanDerPol-v0',), references=('step_fixed',), seeds=(0, 1), "
+    "EvalConfig(envs=('nmpc_gym/VanDerPol-v1',), references=('step_fixed',), seeds=(0, 1), "
     "agents=(Variant('pid'),), duration=0.1)"
 )
 
@@ -126,7 +126,7 @@ def test_repeated_or_unknown_rows_are_refused_not_summarised(tmp_path):
     text = (run / "metrics.csv").read_text()
     lines = text.splitlines(keepends=True)
     (run / "metrics.csv").write_text(text + lines[1])  # the first episode's row twice
-    with pytest.raises(RunDirectoryError, match="line 4 repeats the episode VanDerPol-v0__step_fixed__s0__pid"):
+    with pytest.raises(RunDirectoryError, match="line 4 repeats the episode VanDerPol-v1__step_fixed__s0__pid"):
         evaluate(CONFIG, run, agents.make)
     with pytest.raises(RunDirectoryError, match="repeats the episode"):
         read_rows(run)

@@ -127,9 +127,9 @@ def test_env_i_is_the_single_env_seeded_seed_plus_i(env_id):
 
 def test_disabled_autoreset_and_reset_mask():
     kw = {"duration": 0.1}
-    env = gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=3, autoreset_mode="disabled", **kw)
+    env = gym.make_vec("nmpc_gym/VanDerPol-v1", num_envs=3, autoreset_mode="disabled", **kw)
     ref = gym.make_vec(
-        "nmpc_gym/VanDerPol-v0",
+        "nmpc_gym/VanDerPol-v1",
         num_envs=3,
         vectorization_mode="sync",
         vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
@@ -208,7 +208,7 @@ def test_vector_api():
 
 
 def test_seeds_as_list_and_none():
-    env = gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=3, reference="random")
+    env = gym.make_vec("nmpc_gym/VanDerPol-v1", num_envs=3, reference="random")
     a = env.reset(seed=[4, 5, 6])[0]
     b = env.reset(seed=4)[0]
     assert np.array_equal(a, b)
@@ -260,7 +260,7 @@ def test_gymnasium_vector_wrappers():
     kw = {"duration": 0.2, "reference": "step"}
     outs = []
     for mode in ("vector_entry_point", "sync"):
-        env = gym.make_vec("nmpc_gym/VanDerPol-v0", num_envs=3, vectorization_mode=mode, **kw)
+        env = gym.make_vec("nmpc_gym/VanDerPol-v1", num_envs=3, vectorization_mode=mode, **kw)
         env = DictInfoToList(RecordEpisodeStatistics(NormalizeObservation(env)))
         out = [env.reset(seed=2)]
         out += [env.step(a) for a in actions(env, 45)]
