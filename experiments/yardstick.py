@@ -9,7 +9,7 @@ One run of every comparison the full-NMPC issues ask for, so that each README nu
    on the fixed references and the seeded families, perfect models;
 2. model error: nMPC, gnmpc, rti and nlmpc with the mismatch field 20 % too large;
 3. the task cost: gnmpc, rti and nlmpc with ``cost="task"`` on the families, against every agent of 1,
-   and nlmpc at N = 100 where N = 30 is not the lowest (horizon truncation);
+   and nlmpc at N = 100 where its default horizon is not the lowest (horizon truncation);
 4. compute: act() times of the agents of 1 in the same run (with ``--workers`` processes side by side);
 5. references the input limits cannot follow (functions of this module, named in the run directories as
    ``experiments.yardstick:pendulum_sine_1_0`` etc., seed 0): nMPC and SnMPC with and without their limits
@@ -171,15 +171,16 @@ def infeasible_rows(rows: list[dict[str, str]]) -> list[dict]:
 
 HORIZON_VARIANTS = (  # (column, variant); the preview covers nlmpc's 100 samples for both
     ("nlmpc N=100", Variant("nlmpc", options=(("cost", "task"), ("horizon", 100)), preview=100)),
-    ("gnmpc N=30", Variant("gnmpc", options=TASK, preview=100)),
+    ("gnmpc default N", Variant("gnmpc", options=TASK, preview=100)),
 )
 
 
 def horizon_configs(
     cases: list[tuple[str, str]], seeds: tuple[int, ...], duration: float | None
 ) -> dict[str, EvalConfig]:
-    """nlmpc with the task cost at N = 100 (preview 100) on ``cases``, where at N = 30 it is not the lowest
-    cost: horizon truncation. gnmpc at N = 30 in the same envs checks that the episodes are those of part 3."""
+    """nlmpc with the task cost at N = 100 (preview 100) on ``cases``, where at its default horizon it is not the
+    lowest cost: horizon truncation. gnmpc at its default in the same envs checks that the episodes are those of
+    part 3."""
     variants = tuple(v for _, v in HORIZON_VARIANTS)
     return {
         f"horizon_{short(env)}": EvalConfig((env,), tuple(r for e, r in cases if e == env), seeds, variants, duration)
@@ -325,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     # 3. the task cost: nlmpc(task) against every other agent; rti and gnmpc solving the same problem
     long = {(r["env"], r["reference"]): r for r in horizon}
     lines = [
-        "| plant | family | nlmpc task, N = 30 | lowest other agent | at or below | nlmpc task, N = 100 | "
+        "| plant | family | nlmpc task, default N | lowest other agent | at or below | nlmpc task, N = 100 | "
         "at or below | rti task vs nlmpc task | gnmpc task vs nlmpc task |",
         "|---" * 9 + "|",
     ]
@@ -453,8 +454,8 @@ def main(argv: list[str] | None = None) -> int:
         "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
         "the step, the RMSE); cost: minus the return (the env's summed stage cost Σ Q (y − r)² + R u²); means "
         "over the seeds. `*_fixed` are the fixed trajectories, `step`, `sine`, `irregular` and `random` the "
-        "seeded families (a seed draws the member). Default options everywhere (nlmpc, rti and gnmpc: N = 30, "
-        "tracking cost).",
+        "seeded families (a seed draws the member). Default options everywhere (the prediction horizons per plant, "
+        "[agents](agents.md#default-prediction-horizons); nlmpc, rti and gnmpc: the tracking cost).",
         "",
         "## 1. Tracking quality, perfect models",
         "",
@@ -467,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
         '## 3. `cost="task"`: the exact episode cost over the horizon',
         "",
         'nlmpc with `cost="task"` (the env\'s stage cost summed over its horizon) against the lowest mean episode '
-        "cost of every agent of section 1; N = 100 (with `preview=100`) on every case where N = 30 is not the "
+        "cost of every agent of section 1; N = 100 (with `preview=100`) on every case where its default N is not the "
         "lowest, to show horizon truncation; last columns rti and gnmpc with the task cost against nlmpc's (the same "
         "problem solved by one iteration).",
         "",
@@ -475,7 +476,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Check: gnmpc with the task cost in the preview-100 envs (same episodes?) against section 3's: "
         + ", ".join(
-            f"{short(h['env'])} {h['reference']} {g(h['gnmpc N=30'])} vs "
+            f"{short(h['env'])} {h['reference']} {g(h['gnmpc default N'])} vs "
             f"{g(cost(by[(h['env'], h['reference'], 'gnmpc cost=task')]))}"
             for h in horizon
         )
