@@ -46,7 +46,7 @@ from nmpc_gym.evaluation.provenance import git_commit, versions
 
 REFERENCE_ENV = "Pendulum-v1"
 # single envs against Pendulum-v1 in the same run (issue 18: the batched env must not slow them down)
-TARGETS = {"nmpc_gym/InvertedPendulum-v0": 1.5, "nmpc_gym/VanDerPol-v0": 1.5, "nmpc_gym/TwoLinkArm-v0": 0.55}
+TARGETS = dict(zip(nmpc_gym.ENV_IDS, (1.5, 1.5, 0.55), strict=True))  # pendulum, Van der Pol, arm
 # the native batch (issue 18): env-steps/s at these sizes >= VECTOR_TARGET x gym.make_vec(id, 256, "sync"); the
 # pendulum at 1024 envs >= LIMIT_TARGET x a bare compiled batched RK4 step of the same plant (the limit line)
 VECTOR_SIZES = (256, 1024)
@@ -643,6 +643,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--figure", type=Path, default=None, help="with ppo-curves: write the curves' figure here")
     parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
+    parser.add_argument(
+        "--merge",
+        action="store_true",
+        help="with --json and --only: replace only the parts run in an existing JSON file; the run's provenance "
+        "goes into its 'merged' list beside the file's own (which the other parts keep)",
+    )
     args = parser.parse_args(argv)
     if args.cold_child is not None:
         print(json.dumps(cold_child(args.cold_child)))
@@ -653,7 +659,12 @@ def main(argv: list[str] | None = None) -> int:
     def want(part: str) -> bool:
         return args.only is None and part != "ppo-curves" or args.only is not None and part in args.only
 
-    results: dict = {"versions": versions(), "git": git_commit(), "machine": platform.platform(), "argv": sys.argv[1:]}
+    results: dict = {
+        "versions": versions(),
+        "git": git_commit(),
+        "machine": platform.platform(),
+        "argv": sys.argv[1:] if argv is None else list(argv),
+    }
     if want("envs"):
         results["envs"] = bench_envs(args.steps, args.repeats)
         print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")
@@ -772,6 +783,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.figure is not None:
             ppo_curves_figure(curves, args.figure)
     if args.json is not None:
+        if args.merge and args.json.is_file():
+            provenance = {k: results.pop(k) for k in ("versions", "git", "machine", "argv")}
+            merged = json.loads(args.json.read_text())
+            merged.setdefault("merged", []).append({**provenance, "parts": sorted(results)})
+            results = {**merged, **results}
         args.json.write_text(json.dumps(results, indent=2))
     return 0
 
