@@ -401,6 +401,7 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
             lines.append("")
             recs[env][agent] = {
                 "default_s": default,
+                "config_s": round(agents.default_horizon(agent.removesuffix(ADAPTIVE)) * agents.FALLBACK_DT, 9),
                 "holds_at": [h for h, ok, *_ in summary if ok],
                 "holds_with_quality": [x[0] for x in good],
                 "recommended_s": choice[0] if choice else None,
@@ -455,7 +456,8 @@ def choose(summary: list[tuple], longest: float) -> tuple[list[tuple], tuple | N
 
 
 def recommendation_table(recs, stats, envs) -> list[str]:
-    """The chosen horizon per plant and agent with its evidence, against today's default."""
+    """The chosen horizon per plant and agent with its evidence, against the config's own horizon (the default
+    before per-plant horizons) and the plant's default (``Plant.horizons``)."""
     lines = [
         "## Recommended horizons",
         "",
@@ -467,31 +469,47 @@ def recommendation_table(recs, stats, envs) -> list[str]:
         "lengthened) but is no default, since the env's observation would not cover it (without "
         "the median condition a horizon at which an agent tracks uniformly badly would pass: nMPC and SnMPC "
         "get worse with every step past their default on the pendulum and show no tail there). Per family: "
-        "mean / median / max of the error; act() p50: the median over the families.",
+        "mean / median / max of the error at the config's horizon → at the recommended one; act() p50: the median "
+        "over the families, both measured in this run. The plant's default is what `agents.make` applies "
+        "(`Plant.horizons`; [agents](agents.md#default-prediction-horizons)).",
         "",
-        "| plant | agent | default [s] | recommended [s] | " + " | ".join(FAMILIES) + " | act() p50 [ms] default "
-        "→ recommended |",
-        "|---" * (5 + len(FAMILIES)) + "|",
+        "| plant | agent | config's [s] | recommended [s] | plant's default [s] | "
+        + " | ".join(FAMILIES)
+        + " | act() p50 [ms] config's → recommended |",
+        "|---" * (6 + len(FAMILIES)) + "|",
     ]
     for env in envs:
         for agent, rec in recs[env].items():
-            h = rec["recommended_s"]
+            h, before = rec["recommended_s"], rec["config_s"]
             cells = []
             for f in FAMILIES:
-                d = stats.get((env, agent, rec["default_s"], f))
+                d = stats.get((env, agent, before, f))
                 c = stats.get((env, agent, h, f)) if h is not None else None
                 fmt = lambda s: f"{f3(s['mean'])} / {f3(s['median'])} / {f3(s['max'])}" if s else "—"  # noqa: E731
-                cells.append(fmt(d) if h is None or h == rec["default_s"] else f"{fmt(d)} → {fmt(c)}")
+                cells.append(fmt(d) if h is None or h == before else f"{fmt(d)} → {fmt(c)}")
             ct = rec["act_p50_ms"]
-            ct_text = f"{ct.get(str(rec['default_s']), math.nan):.4f}" + (
-                f" → {ct[str(h)]:.4f}" if h is not None and h != rec["default_s"] else ""
+            ct_text = f"{ct.get(str(before), math.nan):.4f}" + (
+                f" → {ct[str(h)]:.4f}" if h is not None and h != before else ""
             )
             cost = "".join(f" ({f} median {v:.1f}x)" for f, v in rec["median_costs"].items())
             chosen = "**none holds**" if h is None else f"{h:g}{cost}"
             lines.append(
-                f"| {env.split('/')[-1]} | {agent} | {rec['default_s']:g} | {chosen} | "
+                f"| {env.split('/')[-1]} | {agent} | {before:g} | {chosen} | {rec['default_s']:g} | "
                 + " | ".join(cells)
                 + f" | {ct_text} |"
+            )
+    lines.append("")
+    for env in envs:  # the agents no horizon holds for, in words: a measured limit of the scheme on the plant
+        for agent, rec in recs[env].items():
+            if rec["recommended_s"] is not None:
+                continue
+            holding = ", ".join(f"{h:g} s" for h in rec["holds_at"]) or "no horizon"
+            lost = ", ".join(f"{h} s: {n}" for h, n in rec["tails"].items())
+            lines.append(
+                f"- **{agent} on {env.split('/')[-1]}: no horizon holds**, the scheme's measured limit on this plant. "
+                f"No episode is lost at {holding} only, each either beyond the env's preview or at a median more "
+                f"than {MAX_COST:g}x its best; lost episodes (of 40) per horizon: {lost}. It "
+                f"keeps the default {rec['default_s']:g} s."
             )
     return lines + [""]
 
