@@ -24,7 +24,15 @@ from typing import Any
 
 import gymnasium as gym
 
-from agents.base import AgentBase, ZeroAgent, build_config, compile_notice, option_defaults, option_names
+from agents.base import (
+    AgentBase,
+    ZeroAgent,
+    build_config,
+    compile_notice,
+    option_defaults,
+    option_names,
+    sets_option,
+)
 from agents.gnmpc import GNMPCConfig, make_gnmpc
 from agents.lineardmc import DMCConfig, LinearDMC
 from agents.nlmpc import NLMPCConfig, RTIConfig, make_nlmpc, make_rti
@@ -219,7 +227,7 @@ def make(
     if name == "zero" and options:
         raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
     horizon = plant_horizon(name, task) if entry.config is not None else None
-    if horizon is not None and HORIZON_OPTION not in options:
+    if horizon is not None and not sets_option(entry.config, options, HORIZON_OPTION):
         options = {**options, HORIZON_OPTION: horizon}
     cfg = build_config(entry.config, options, name) if entry.config is not None else None
     with compile_notice(name, task.plant.name):

@@ -51,6 +51,14 @@ def option_defaults(cls: type) -> dict[str, Any]:
     return out
 
 
+def sets_option(cls: type, options: dict[str, Any], name: str) -> bool:
+    """Whether ``options`` set config ``cls``'s flat option ``name``: by name, or through the nested tuning that
+    holds it given whole (``tuning=DMCTuning(...)`` sets ``horizon``)."""
+    if name in options:
+        return True
+    return any(k in options and name in {g.name for g in dataclasses.fields(sub)} for k, sub in _nested(cls).items())
+
+
 def build_config(cls: type, options: dict[str, Any], agent: str) -> Any:
     """A frozen config from flat options, e.g. ``horizon=30`` goes into ``cls.tuning`` (a ``DMCTuning``).
 

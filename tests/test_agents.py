@@ -145,8 +145,9 @@ def test_ill_conditioned_matrix_falls_back(monkeypatch):
 @pytest.mark.parametrize("env_id,params", [(PEND, PendulumParams(g=0.0)), (VDP, VanDerPolParams(mu=0.0))])
 def test_nmpc_equals_linear_dmc_on_a_linear_plant(env_id, params):
     env = gym.make(env_id, params=params, reference="irregular_fixed")
-    nmpc = agents.make("nmpc", env, delta=1.0, limit_mode=False)  # the identity is for the paper's nMPC
-    dmc = agents.make("dmc", env, delta=1.0, model_horizon=700)  # longer than the episode: exact
+    # the identity is for the paper's nMPC, at the same horizon as the linear DMC
+    nmpc = agents.make("nmpc", env, delta=1.0, limit_mode=False, horizon=20)
+    dmc = agents.make("dmc", env, delta=1.0, model_horizon=700, horizon=20)  # longer than the episode: exact
     obs, _ = env.reset(seed=0, options={"initial_state": [0.0, 0.0]})
     nmpc.reset()
     dmc.reset()
@@ -175,12 +176,15 @@ def test_pidnmpc_closed_loop_model_settles():
 
 
 # -- closed-loop quality (numbers in the README) --------------------------------------------------
-# Worst-output nRMSE on "irregular_fixed", seed 0, perfect model, measured; thresholds are measured x 1.1.
+# Worst-output nRMSE on "irregular_fixed", seed 0, perfect model, measured at the per-plant default horizons;
+# thresholds are measured x 1.1. On Van der Pol the horizons that lose no seeded episode (nMPC, SnMPC 0.5 s) cost
+# here: 0.0474 and 0.0648 at the former 0.2 s (docs/horizons.md states the cost on the families).
 IRREGULAR = {
-    PEND: {"pid": 0.759, "pidnmpc": 0.0798, "nmpc": 0.0329, "snmpc": 0.0802},
-    VDP: {"pid": 0.716, "pidnmpc": 0.112, "nmpc": 0.0474, "snmpc": 0.0648},  # limits plan on jumps
-    ARM: {"pid": 0.994, "pidnmpc": 0.147, "nmpc": 0.0509, "snmpc": 0.0661},
+    PEND: {"pid": 0.759, "pidnmpc": 0.0589, "nmpc": 0.0329, "snmpc": 0.0299},
+    VDP: {"pid": 0.716, "pidnmpc": 0.112, "nmpc": 0.198, "snmpc": 0.317},  # limits plan on jumps
+    ARM: {"pid": 0.994, "pidnmpc": 0.0762, "nmpc": 0.0372, "snmpc": 0.0338},
 }
+BETTER_THAN_PID = {PEND: 0.2, VDP: 0.5, ARM: 0.2}  # the MPCs' error at most this share of PID's
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -193,7 +197,7 @@ def test_tracking_quality_on_irregular_with_a_perfect_model(env_id):
     for name, measured in IRREGULAR[env_id].items():
         assert score[name] <= 1.1 * measured, (name, score)
     assert score["pid"] >= 0.9 * IRREGULAR[env_id]["pid"], score  # the baseline did not get easier
-    assert max(score["nmpc"], score["snmpc"], score["pidnmpc"]) < 0.2 * score["pid"], score
+    assert max(score["nmpc"], score["snmpc"], score["pidnmpc"]) < BETTER_THAN_PID[env_id] * score["pid"], score
 
 
 # The reconstruction's prototype (controllers-reconstruction.md, table 7.3), an independent implementation:
@@ -272,6 +276,8 @@ def test_against_the_prototype(case):
     wrong = gym.make(env_id).unwrapped.plant.scaled_params(params, 1.2)
     for key, proto in PROTOTYPE[case].items():
         name, options = ("snmpc", {"sensitivity": "analytic"}) if key == "snmpc_an" else (key, {})
+        if agents.default_horizon(name) is not None:  # the prototype's configuration: the configs' own N
+            options["horizon"] = agents.default_horizon(name)
         y, r, *_ = episode(env_id, name, reference=reference, model_params=None if name == "pid" else wrong, **options)
         rmse = np.sqrt(np.mean((y - r) ** 2, axis=0))
         if key == "pid":
@@ -311,10 +317,10 @@ def test_pidnmpc_is_offset_free_with_a_wrong_model(env_id):
 
 
 # Worst-output nRMSE on "irregular_fixed" with the 20 % wrong model (the harness's mismatch field), measured.
-IRREGULAR_MISMATCH = {
-    PEND: {"nmpc": 0.0341, "snmpc": 0.0835, "pidnmpc": 0.1154},
-    VDP: {"nmpc": 0.0475, "snmpc": 0.0646, "pidnmpc": 0.1117},
-    ARM: {"nmpc": 0.0522, "snmpc": 0.0719, "pidnmpc": 0.1927},
+IRREGULAR_MISMATCH = {  # measured at the per-plant default horizons
+    PEND: {"nmpc": 0.0341, "snmpc": 0.0307, "pidnmpc": 0.0867},
+    VDP: {"nmpc": 0.1966, "snmpc": 0.3163, "pidnmpc": 0.1117},
+    ARM: {"nmpc": 0.0365, "snmpc": 0.0346, "pidnmpc": 0.0988},
 }
 
 
@@ -366,7 +372,9 @@ def horizon_of_agent(agent) -> int:
 def test_default_horizons_come_from_the_plant_in_seconds(env_id, name):
     env = gym.make(env_id)
     plant = env.unwrapped.task.plant
-    seconds = plant.horizons[name]  # every shipped plant names its MPC agents' horizons
+    # every shipped plant names its MPC agents' horizons, but PIDnMPC on Van der Pol (none holds there)
+    assert name in plant.horizons or (name, plant.name) == ("pidnmpc", "vanderpol")
+    seconds = plant.horizons.get(name, agents.default_horizon(name) * agents.FALLBACK_DT)
     assert agents.default_horizon_s(name, plant) == seconds
     assert horizon_of_agent(agents.make(name, env)) == round(seconds / 0.01)
     assert horizon_of_agent(agents.make(name, env, horizon=7)) == 7  # an explicit horizon wins

@@ -219,7 +219,9 @@ def test_frontier_points_average_seeds_then_references_geometrically_and_take_th
 
 
 def test_latency_in_the_harness(tmp_path):
-    base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), agents=(Variant("nmpc"),), duration=1.0)
+    # nMPC at 0.2 s, where 20 ms of latency matter (at Van der Pol's 0.5 s default they hardly do: 0.251 -> 0.247)
+    nmpc = Variant("nmpc", options=(("horizon", 20),))
+    base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), agents=(nmpc,), duration=1.0)
     rows = {
         lat: evaluate(EvalConfig(latency=lat, **base), tmp_path / lat.replace(":", "_"), agents.make)[0]
         for lat in ("0", "fixed:0.02", "measured")

@@ -48,7 +48,7 @@ def linear_mpc_problem(x0, r, N=30, dt=0.01, substeps=2):
 
 def first_solution(reference, x0):
     env = gym.make(PEND, params=LINEAR, reference=reference)
-    agent = agents.make("gnmpc", env, cost="task", disturbance_gain=0.0)
+    agent = agents.make("gnmpc", env, cost="task", disturbance_gain=0.0, horizon=30)  # N = 30, as the LQ problem
     obs, _ = env.reset(seed=0, options={"initial_state": x0})
     agent.reset()
     agent.act(obs)
@@ -144,7 +144,7 @@ def test_more_iterations_converge_to_the_nonlinear_optimum_of_one_sample():
     obs[0] = 0.3  # away from the reference, so that one linearisation is not enough
     plans, costs = [], []
     for iterations in (1, 2, 5, 10):
-        agent = agents.make("gnmpc", env, iterations=iterations, disturbance_gain=0.0)
+        agent = agents.make("gnmpc", env, iterations=iterations, disturbance_gain=0.0, horizon=30)
         agent.reset()
         agent.act(obs)
         assert agent.last_info["iterations"] == iterations

@@ -1,7 +1,8 @@
 """nMPC and SnMPC on references the input limits cannot follow (issue 13): the limits plan.
 
-Measured nRMSE (worst output after 0.5 s, seed 0, 6 s), thresholds at measured x 1.05; the full NMPC
-reference is "rti" (it equals "nlmpc" to 4 digits on these cases and runs in the fast suite).
+Measured nRMSE (worst output after 0.5 s, seed 0, 6 s), thresholds at measured x 1.05, every agent at its config's
+own horizon (the per-plant defaults are measured on the yardstick page, section 6); the full NMPC reference is "rti"
+(it equals "nlmpc" to 4 digits on these cases and runs in the fast suite).
 """
 
 import gymnasium as gym
@@ -48,8 +49,10 @@ CASES = {
 
 
 def score(env_id, reference, name, **options):
+    """nRMSE and the share of samples the limits plan ran, every agent at its config's own horizon (the paper's
+    short nMPC horizon the plan was made for, and the setting the numbers above were measured in)."""
     env = gym.make(env_id, reference=reference)
-    agent = agents.make(name, env, **options)
+    agent = agents.make(name, env, horizon=agents.default_horizon(name), **options)
     obs, _ = env.reset(seed=0)
     agent.reset(seed=0)
     ys, rs, plans, done = [], [], [], False

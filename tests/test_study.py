@@ -110,7 +110,10 @@ def test_crossings_and_deadlines_on_hand_made_curves():
     assert deadline_points(dt) == (0.002, 0.001)
 
 
-def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys):
+def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys, monkeypatch):
+    # nMPC at its config's 0.2 s, where the numbers below were measured (at Van der Pol's 0.5 s default 30 ms of
+    # latency do not hurt it: 0.114 -> 0.112); --workers 1 runs in this process
+    monkeypatch.setattr(agents, "plant_horizon", lambda name, task: agents.default_horizon(name))
     out = tmp_path / "sweep"
     argv = [
         "--envs",
@@ -178,9 +181,11 @@ def test_dt_sweep_runs_each_agent_at_its_period_with_horizons_in_seconds(tmp_pat
     spec = Variant("nmpc", options=tuple(agents.horizon_options("nmpc", 2.0).items()), dt=0.005)
     env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), agents=(spec,)))
     u = env.unwrapped
-    assert u.dt == 0.005 and u.task.preview == 100 and u.task.substeps == 1  # 0.5 s preview, 5 ms sub-steps
+    assert u.dt == 0.005 and u.task.preview == 200 and u.task.substeps == 1  # v1's 1 s preview, 5 ms sub-steps
     agent = agents.make("nmpc", env, **dict(spec.options))
-    assert agent.plan.N * 0.005 == pytest.approx(20 * 0.01)  # the 0.2 s horizon, in seconds
+    seconds = agents.default_horizon_s("nmpc", u.plant)
+    assert agent.plan.N * 0.005 == pytest.approx(seconds) and seconds == 0.5  # Van der Pol's 0.5 s, in seconds
+    assert agent.limits.limit_horizon == 2 * 40  # the other spans scaled by horizon_options
 
 
 @pytest.mark.slow
@@ -227,7 +232,7 @@ def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the
         agents=("nmpc", "pidnmpc", "gnmpc", "pid"),
         references=("sine",),
         seeds=(0,),
-        sweeps=(Sweep("horizon", (0.1, 0.2, 0.5, 1.0)),),
+        sweeps=(Sweep("horizon", (0.1, 0.2, 0.5, 1.5)),),
     )
     specs = study.variants(agents)
     by = {(s.agent, dict(s.options).get("horizon")): s for s in specs}
@@ -236,8 +241,8 @@ def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the
     # no separate nominal run of an agent with a horizon
     assert ("nmpc", 20) in by and ("nmpc", None) not in by and ("gnmpc", None) not in by
     assert len(specs) == 1 + 3 * 4
-    assert by[("nmpc", 10)].preview is None and by[("nmpc", 50)].preview is None  # the env's 50 covers 0.5 s
-    assert by[("gnmpc", 100)].preview == 100 and by[("pidnmpc", 100)].preview == 100  # 1 s needs a longer preview
+    assert by[("nmpc", 10)].preview is None and by[("nmpc", 50)].preview is None  # the env's 100 covers 0.5 s
+    assert by[("gnmpc", 150)].preview == 150 and by[("pidnmpc", 150)].preview == 150  # 1.5 s needs a longer one
     sw = study.sweeps[0]
     for s in specs:
         x = coordinate(s, sw, 0.123, dt=0.01)
@@ -255,10 +260,10 @@ def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the
     from nmpc_gym.evaluation.spec import EvalConfig
     from nmpc_gym.evaluation.scenario import make_env
 
-    spec = by[("gnmpc", 100)]
+    spec = by[("gnmpc", 150)]
     env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), agents=(spec,)))
-    assert env.unwrapped.task.preview == 100
-    assert agents.make("gnmpc", env, **dict(spec.options)).cfg.horizon == 100
+    assert env.unwrapped.task.preview == 150
+    assert agents.make("gnmpc", env, **dict(spec.options)).cfg.horizon == 150
 
 
 def test_horizon_values_are_validated_with_the_valid_choices():
@@ -295,7 +300,7 @@ def test_horizon_sweep_runs_and_reports_tails_and_compute(tmp_path):
         "0",
         "1",
         "--sweep",
-        "horizon=0.1,0.6",
+        "horizon=0.1,1.2",
         "--duration",
         "1",
         "--workers",
@@ -305,10 +310,10 @@ def test_horizon_sweep_runs_and_reports_tails_and_compute(tmp_path):
     ]
     assert sweep_main(argv) == 0
     rows = list(csv.DictReader(open(out / "metrics.csv")))
-    assert len(rows) == (1 + 2) * 2  # nominal pid, nmpc at 0.1 s and 0.6 s (preview 60; no nominal run), 2 seeds
-    assert {r["agent"] for r in rows} == {"pid", "nmpc horizon=10", "nmpc horizon=60 preview 60"}
+    assert len(rows) == (1 + 2) * 2  # nominal pid, nmpc at 0.1 s and 1.2 s (preview 120; no nominal run), 2 seeds
+    assert {r["agent"] for r in rows} == {"pid", "nmpc horizon=10", "nmpc horizon=120 preview 120"}
     (curve,) = json.loads((out / "sweeps.json").read_text())[VDP]["horizon"]["curves"]  # pid has no horizon
-    assert curve["agent"] == "nmpc" and curve["x"] == [0.1, 0.6]
+    assert curve["agent"] == "nmpc" and curve["x"] == [0.1, 1.2]
     assert len(curve["median"]) == 2 and len(curve["share_above_3x_median"]) == 2 and all(curve["ct_p50_ms"])
     text = (out / "sweeps.md").read_text()
     assert "### horizon: prediction horizon [s]" in text and "act() p50 [ms]" in text and "share of episodes" in text

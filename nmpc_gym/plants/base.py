@@ -17,6 +17,7 @@ import pickle
 import sys
 from collections import namedtuple
 from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -226,6 +227,7 @@ class Plant:
             raise ValueError(f"plant {self.name!r}: horizons must map agent names to seconds, got {self.horizons!r}")
         for agent, seconds in self.horizons.items():
             validation.real(f"plant {self.name!r} horizons[{agent!r}]", seconds, positive=True)
+        object.__setattr__(self, "horizons", MappingProxyType(dict(self.horizons)))  # read-only, as the record
 
     def __reduce__(self) -> Any:
         """Pickled by reference to the module-level name that holds it (its lambdas and compiled ``deriv``
