@@ -226,8 +226,8 @@ def make(
         raise ValueError(f"model_params must be a {task.plant.params_type.__name__}, got {type(model_params).__name__}")
     if name == "zero" and options:
         raise ValueError(f"unknown option(s) {sorted(options)} for agent 'zero'; it takes none")
-    horizon = plant_horizon(name, task) if entry.config is not None else None
-    if horizon is not None and not sets_option(entry.config, options, HORIZON_OPTION):
+    horizon = plant_horizon(name, task)
+    if horizon is not None and entry.config is not None and not sets_option(entry.config, options, HORIZON_OPTION):
         options = {**options, HORIZON_OPTION: horizon}
     cfg = build_config(entry.config, options, name) if entry.config is not None else None
     with compile_notice(name, task.plant.name):
