@@ -207,10 +207,11 @@ def make(
         name: one of ``AGENT_NAMES``.
         env: an nmpc_gym env (or its ``TrackingTask``).
         model_params: params of the agent's prediction model (default: the env's true params).
-        **options: the agent's options; the prediction horizon defaults to the plant's (``plant_horizon``:
-            ``default_horizon_s`` in periods of the env's dt) (``options_of(name)``): the fields of its config class
-            (``NMPCConfig``, ``SnMPCConfig``, ``PIDnMPCConfig``, ``PIDConfig``, ``DMCConfig``) and of the
-            tunings they compose, e.g. ``horizon=30``; ``model_path`` for the RL agents.
+        **options: the agent's options (``options_of(name)``): the fields of its config class (``NMPCConfig``,
+            ``SnMPCConfig``, ``PIDnMPCConfig``, ``PIDConfig``, ``DMCConfig``, ``GNMPCConfig``, ``NLMPCConfig``,
+            ``RTIConfig``) and of the tunings they compose, e.g. ``horizon=30``; ``model_path`` for the RL agents.
+            The prediction horizon defaults to the plant's (``plant_horizon``: ``default_horizon_s`` in periods
+            of the env's dt) unless ``horizon`` or the tuning holding it is given.
 
     Raises:
         ValueError: for an unknown name or option, or invalid values.
