@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 
 import agents
+import agents.dmc_core
+import agents.nmpc
 import nmpc_gym
+from agents.pid import PIDGains
 from agents.rl.policy import UNTUNED
 from nmpc_gym.plants import PendulumParams, VanDerPolParams
 from nmpc_gym.evaluation import Agent
@@ -309,11 +312,21 @@ def test_offset_free_with_a_wrong_model_thanks_to_the_disturbance_estimate(env_i
     assert np.all(step_offset(env_id, name, disturbance_gain=0.0) > 1e-3)
 
 
+def shift_without_correction(pred, y_m):
+    """dmc_core._shift_and_correct without Eq. 5's correction: the fixed-model DMC's phi switched off."""
+    pred[:-1] = pred[1:].copy()
+
+
 @pytest.mark.parametrize("env_id", IDS)
-def test_pidnmpc_is_offset_free_with_a_wrong_model(env_id):
-    # measured 2e-5 to 1.4e-4 of the step: the PID integral and the DMC bias phi both remove offsets
-    # (with ki = 0 phi alone does it), so there is no switch-off control for this agent.
+def test_pidnmpc_is_offset_free_with_a_wrong_model(env_id, monkeypatch):
+    # measured max over outputs, as a fraction of the step: 1.1e-5 to 1.4e-4 with the defaults; with ki = 0 the
+    # DMC bias phi alone removes the offset (<= 2.5e-8); with ki = 0 and phi switched off (negative control) the
+    # wrong model leaves 0.021-0.19
     assert np.all(step_offset(env_id, "pidnmpc") < 5e-4)
+    p_d = PIDGains(ki=0.0)
+    assert np.all(step_offset(env_id, "pidnmpc", pid=p_d) < 1e-6)
+    monkeypatch.setattr(agents.dmc_core, "_shift_and_correct", shift_without_correction)
+    assert np.max(step_offset(env_id, "pidnmpc", pid=p_d)) > 1e-2
 
 
 # Worst-output nRMSE on "irregular_fixed" with the 20 % wrong model (the harness's mismatch field), measured.
@@ -333,15 +346,53 @@ def test_tracking_with_a_wrong_model(env_id):
         assert not terminated and worst_nrmse(y, r) <= 1.1 * measured, name
 
 
-def test_phi_trend_option():
-    # perfect model: phi is only the linearisation error of y_hat(t+1|t), so the ramp changes little
-    y, r, *_ = episode(PEND, "nmpc")
-    y_t, r_t, u_t, _, _ = episode(PEND, "nmpc", phi_trend=True)
-    assert worst_nrmse(y_t, r_t) == pytest.approx(worst_nrmse(y, r), rel=0.05)
-    assert not np.array_equal(u_t, episode(PEND, "nmpc")[2])  # but the option is in effect
+def phi_passed_to_the_move(name, steps=30, **options):
+    """(phi, phi_h) of each sample: the model correction and the horizon's correction the move law received."""
+    env = gym.make(PEND, reference="irregular_fixed")
+    wrong = dataclasses.replace(PendulumParams(), m=1.2)  # a wrong model, so phi moves from sample to sample
+    agent = agents.make(name, env, model_params=wrong, **options)
+    seen = []
+    update, move = agent.correction.update, agents.nmpc.adaptive_move
+
+    def recording_update(x):
+        d, phi = update(x)
+        seen.append([phi.copy()])
+        return d, phi
+
+    def recording_move(*args):
+        seen[-1].append(np.array(args[3]))
+        return move(*args)
+
+    agent.correction.update = recording_update
+    obs, _ = env.reset(seed=0)
+    agent.reset(seed=0)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(agents.nmpc, "adaptive_move", recording_move)
+        for _ in range(steps):
+            obs, *_ = env.step(agent.act(obs))
+    return seen
+
+
+@pytest.mark.parametrize("name", ["nmpc", "snmpc"])
+def test_phi_trend_extrapolates_the_correction_over_the_horizon(name):
+    seen = phi_passed_to_the_move(name, phi_trend=True)
+    j = np.arange(1, seen[0][1].shape[0] + 1)[:, None]
+    assert np.array_equal(seen[0][1], np.broadcast_to(seen[0][0], seen[0][1].shape))  # no previous phi yet
+    for (phi_prev, _), (phi, phi_h) in zip(seen[:-1], seen[1:], strict=True):
+        np.testing.assert_allclose(phi_h, phi + j * (phi - phi_prev), rtol=0, atol=1e-15)
+    assert max(np.ptp(phi_h) for _, phi_h in seen[1:]) > 1e-6  # the trend is not zero here
+    # negative control: without the option every horizon step gets the current phi
+    for phi, phi_h in phi_passed_to_the_move(name):
+        assert np.array_equal(phi_h, np.broadcast_to(phi, phi_h.shape))
+
+
+def test_phi_trend_keeps_the_tracking():
+    # measured on the pendulum with a 20 % wrong mass: irregular 0.0307 (SnMPC) and 0.0341 (nMPC) with and
+    # without the trend (their difference < 1e-4): the correction changes slowly on these references
     wrong = dataclasses.replace(PendulumParams(), m=1.2)
-    y, r, _, terminated, _ = episode(PEND, "snmpc", model_params=wrong, phi_trend=True)
-    assert not terminated and worst_nrmse(y, r) < 1.1 * 0.0835
+    for name, measured in (("snmpc", 0.0307), ("nmpc", 0.0341)):
+        y, r, _, terminated, _ = episode(PEND, name, model_params=wrong, phi_trend=True)
+        assert not terminated and worst_nrmse(y, r) < 1.1 * measured, name
 
 
 def test_adaptive_pidnmpc_beats_the_fixed_model():
