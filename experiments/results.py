@@ -398,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         *[fig(f"{e}_irregular.png", f"{e} irregular") for e in env_names],
         "",
-        "## 6. RL at scale: the targets (issue 20)",
+        "## 6. RL against MPC: the targets",
         "",
         "The RL agents: `ppo` (the tuned PPO on the native "
         "batch, [rl_tuning_ppo.md](rl_tuning_ppo.md)), `ppo_dr` (the same, trained with the mismatch field of "
