@@ -213,7 +213,7 @@ def test_results_page_pipeline_in_smoke_mode(tmp_path):
     )
     assert out.returncode == 0, out.stderr[-2000:]
     page = (tmp_path / "docs" / "results.md").read_text()
-    assert page.startswith("# Results (SMOKE RUN") and "## 6. RL at scale: the targets" in page
+    assert page.startswith("# Results (SMOKE RUN") and "## 6. RL against MPC: the targets" in page
     assert "| TwoLinkArm-v0 | ppo_residual | random: better than its base (PID) |" in page
     assert "### PPO across training seeds" in page and "| VanDerPol-v1 | sine | 3 |" in page
     for name in (
