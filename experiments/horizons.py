@@ -27,6 +27,7 @@ import numpy as np
 
 
 import agents
+from experiments.pages import commit_label, versions_text
 from experiments.cli import Execution, run_study
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.metrics import (
@@ -37,7 +38,7 @@ from nmpc_gym.evaluation.metrics import (
     lost_reference,
     share_above,
 )
-from nmpc_gym.evaluation.provenance import git_commit, versions
+from nmpc_gym.evaluation.provenance import git_commit
 from nmpc_gym.evaluation.report import load_episode, number, read_rows
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.study import Study
@@ -320,7 +321,7 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
     stats = {k: group_stats(rs, k[3]) for k, rs in groups.items()}
     envs = list(dict.fromkeys(k[0] for k in stats))
     agent_names = [a for a in AGENT_ORDER if any(k[1] == a for k in stats)]
-    commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
+    commit = commit_label(info)
     n_eps = sum(len(rs) for rs in groups.values())
     lines = [
         "# Prediction horizons: tracking and compute against the horizon in seconds",
@@ -330,7 +331,7 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
         f"({n_eps} episodes; wall time of the runs, {walls.get('workers', 1):g} worker(s): "
         + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items() if k != "workers")
         + "); versions: "
-        + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
+        + versions_text()
         + ".",
         "",
         "Every plant, every seeded family (a seed draws the reference), 10 seeds per point; the horizon is "

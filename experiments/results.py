@@ -11,8 +11,8 @@ the command and the versions that produced it.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
+from dataclasses import dataclass
 import json
 import math
 import shutil
@@ -28,6 +28,7 @@ import numpy as np
 import agents
 import nmpc_gym
 from experiments.cli import Execution, run_study, training_costs
+from experiments.pages import PageRun, commit_label, parse_page_run, versions_text
 from experiments.rl.report import BOOTSTRAP_REPS
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.provenance import git_commit, versions
@@ -281,87 +282,100 @@ def copy_figures(src: list[Path], dest: Path) -> list[str]:
     return names
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--executor", default="local")
-    p.add_argument(
-        "--runs",
-        type=Path,
-        default=None,
-        help="run directories (default runs/results, runs/results_smoke with --smoke)",
-    )
-    p.add_argument("--docs", type=Path, default=ROOT / "docs")
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="one seed, 1 s episodes, PID/nMPC/RL only: checks the "
-        "pipeline in a minute (the page then says so); not for publishing",
-    )
-    args = p.parse_args(argv)
-    info = git_commit()  # before anything is written: the page's own files are not "uncommitted changes"
-    if args.runs is None:
-        args.runs = ROOT / "runs" / ("results_smoke" if args.smoke else "results")
+@dataclass(frozen=True)
+class PageData:
+    """What the page is computed from: the studies' and the RL checks' rows (all from run directories)."""
+
+    main_study: Study
+    dt_study: Study
+    main_rows: list[dict[str, str]]
+    dt_rows: list[dict[str, str]]
+    check_rows: list[dict[str, str]]
+    check_seeds: tuple[int, ...]
+    seed_lines: list[str]
+    seed_rows: list[dict[str, str]]
+    seed_data: dict
+    wall_s: float
+
+
+def run(page: PageRun) -> PageData | int:
+    """Run (or resume) the studies and the RL checks; an exit code if a study fails."""
     t0 = time.perf_counter()
-    args.runs.mkdir(parents=True, exist_ok=True)
+    page.runs.mkdir(parents=True, exist_ok=True)
     for name in STUDIES:
         study = Study.from_toml(ROOT / "studies" / f"{name}.toml")
-        if args.smoke:
+        if page.smoke:
             study = dataclasses.replace(
                 study, seeds=(0,), duration=1.0, agents=tuple(a for a in study.agents if a in RL_CHECK_AGENTS)
             )
-        code = run_study(study, Execution(args.runs / name, workers=args.workers, executor=args.executor))
+        code = run_study(study, Execution(page.runs / name, workers=page.workers, executor=page.executor))
         if code != 0:
             return code
-    executor = make_executor(args.executor, args.workers)
-    check_seeds = (0,) if args.smoke else RL_CHECK_SEEDS
-    check_rows = rl_checks(args.runs, executor, check_seeds, 1.0 if args.smoke else None)
-    figdir = args.docs / "results"
+    executor = make_executor(page.executor, page.workers)
+    check_seeds, duration = ((0,), 1.0) if page.smoke else (RL_CHECK_SEEDS, None)
+    check_rows = rl_checks(page.runs, executor, check_seeds, duration)
+    figdir = page.docs / "results"
     if figdir.exists():
         shutil.rmtree(figdir)
-    seed_lines, seed_rows, seed_data = rl_seed_report(
-        args.runs, executor, check_seeds, 1.0 if args.smoke else None, figdir
-    )
+    seed_lines, seed_rows, seed_data = rl_seed_report(page.runs, executor, check_seeds, duration, figdir)
     wall = time.perf_counter() - t0
+    main_run, dt_run = page.runs / "results", page.runs / "results_dt"
+    return PageData(
+        main_study=Study.from_toml(main_run / "study.toml"),
+        dt_study=Study.from_toml(dt_run / "study.toml"),
+        main_rows=read_rows(main_run),
+        dt_rows=read_rows(dt_run),
+        check_rows=check_rows,
+        check_seeds=check_seeds,
+        seed_lines=seed_lines,
+        seed_rows=seed_rows,
+        seed_data=seed_data,
+        wall_s=wall,
+    )
 
-    main_run, dt_run = args.runs / "results", args.runs / "results_dt"
-    main_rows, dt_rows = read_rows(main_run), read_rows(dt_run)
-    main_study, dt_study = Study.from_toml(main_run / "study.toml"), Study.from_toml(dt_run / "study.toml")
-    nominal_rows = nominal(main_rows)
-    # representative episodes (irregular, seed 0) and the frontier, from the nominal point only
-    tmp = args.runs / "page_figures"
+
+def page_figures(page: PageRun, data: PageData) -> list[str]:
+    """The page's figures in docs/results/: representative episodes and the frontier (nominal point), the
+    sweeps' and the RL seeds' figures; returns the names present."""
+    main_run, dt_run = page.runs / "results", page.runs / "results_dt"
+    tmp = page.runs / "page_figures"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     (tmp / "episodes").symlink_to((main_run / "episodes").resolve())
-    figs = write_figures(tmp, nominal_rows, seed=0)
-    sweep_text, sweep_data = sweep_report(main_run, main_study, main_rows, agents)
-    dt_text, dt_data = sweep_report(dt_run, dt_study, dt_rows, agents)
+    figs = write_figures(tmp, nominal(data.main_rows), seed=0)
+    figdir = page.docs / "results"
     copied = copy_figures(
         [f for f in figs if "irregular" in f.name or f.name == "frontier.png"]
         + sorted((main_run / "sweeps").glob("*.png"))
         + sorted((dt_run / "sweeps").glob("*.png")),
         figdir,
     )
-    copied += [p.name for p in figdir.glob("rl_*.png")]
-    commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
-    n_main, n_dt, n_check = len(main_rows), len(dt_rows), len(check_rows) + len(seed_rows)
-    failed = sum(r["failed"] == "True" for r in main_rows + dt_rows + check_rows + seed_rows)
+    return copied + [p.name for p in figdir.glob("rl_*.png")]
+
+
+def render(page: PageRun, info: dict, data: PageData, copied: list[str]) -> tuple[str, dict]:
+    """The page's markdown and its JSON data."""
+    main_run, dt_run = page.runs / "results", page.runs / "results_dt"
+    main_study, dt_study = data.main_study, data.dt_study
+    nominal_rows = nominal(data.main_rows)
+    sweep_text, sweep_data = sweep_report(main_run, main_study, data.main_rows, agents)
+    dt_text, dt_data = sweep_report(dt_run, dt_study, data.dt_rows, agents)
+    n_main, n_dt, n_check = len(data.main_rows), len(data.dt_rows), len(data.check_rows) + len(data.seed_rows)
+    failed = sum(r["failed"] == "True" for r in data.main_rows + data.dt_rows + data.check_rows + data.seed_rows)
 
     def fig(name: str, alt: str) -> str:
         return f"![{alt}](results/{name})" if name in copied else f"*({name} missing)*"
 
     env_names = [e.split("/")[-1] for e in nmpc_gym.ENV_IDS]
     lines = [
-        "# Results" + (" (SMOKE RUN: one seed, 1 s episodes; not results)" if args.smoke else ""),
+        "# Results" + (" (SMOKE RUN: one seed, 1 s episodes; not results)" if page.smoke else ""),
         "",
-        f"Generated by `make results` (`python scripts/results.py --workers {args.workers} --executor "
-        f"{args.executor}`) on {datetime.now(UTC).date()} from commit `{commit}`; "
-        f"{n_main + n_dt + n_check} episodes ({failed} failed) in {wall / 60:.1f} min on this machine "
-        f"({args.workers} workers). Studies: `studies/results.toml`, `studies/results_dt.toml` (each saved in its run "
-        "directory with metrics.csv, episodes and run.json); versions: "
-        + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
-        + ".",
+        f"Generated by `make results` (`python scripts/results.py {page.command}`) on {datetime.now(UTC).date()} "
+        f"from commit `{commit_label(info)}`; "
+        f"{n_main + n_dt + n_check} episodes ({failed} failed) in {data.wall_s / 60:.1f} min on this machine "
+        f"({page.workers} workers). Studies: `studies/results.toml`, `studies/results_dt.toml` (each saved in its run "
+        "directory with metrics.csv, episodes and run.json); versions: " + versions_text() + ".",
         "",
         "References are the seeded families (a seed draws the reference, see the README), so the 95 % "
         "bootstrap intervals cover references as well as initial states. nRMSE is the worst output's "
@@ -398,6 +412,23 @@ def main(argv: list[str] | None = None) -> int:
         "",
         *[fig(f"{e}_irregular.png", f"{e} irregular") for e in env_names],
         "",
+        *rl_section(data, fig),
+    ]
+    json_data = {
+        "commit": info,
+        "versions": versions(),
+        "wall_s": data.wall_s,
+        "sweeps": sweep_data,
+        "dt": dt_data,
+        "rl_seeds": data.seed_data,
+        "studies": [dataclasses.asdict(main_study), dataclasses.asdict(dt_study)],
+    }
+    return "\n".join(lines), json_data
+
+
+def rl_section(data: PageData, fig) -> list[str]:
+    """Section 6: the RL agents against MPC (targets, training seeds, domain randomisation)."""
+    return [
         "## 6. RL against MPC: the targets",
         "",
         "The RL agents: `ppo` (the tuned PPO on the native "
@@ -406,13 +437,13 @@ def main(argv: list[str] | None = None) -> int:
         "input limit added to PID). The best pure-RL agent of each plant (lowest geometric-mean error over the "
         "four families) is held to the targets; each claim is checked on the mean and on the median over the "
         "evaluation seeds "
-        f"({len(main_study.seeds)} at the nominal point; {len(check_seeds)} on the chirp, the arm's paths and "
-        f"with a constant input disturbance of {DISTURBANCE:g} x the input limit, '+dist'). Training cost of "
-        "each model: the compute table of section 1. `sac` (the earlier baseline: 240k steps on one env, "
+        f"({len(data.main_study.seeds)} at the nominal point; {len(data.check_seeds)} on the chirp, the arm's "
+        f"paths and with a constant input disturbance of {DISTURBANCE:g} x the input limit, '+dist'). Training "
+        "cost of each model: the compute table of section 1. `sac` (the earlier baseline: 240k steps on one env, "
         "40-60x nMPC's error on the sines) is an option of `agents.make` and the command lines, not a row here: "
         "an off-policy baseline trained that way is no comparison ([rl.md](rl.md)).",
         "",
-        *rl_targets(main_rows, check_rows),
+        *rl_targets(data.main_rows, data.check_rows),
         "",
         "### PPO across training seeds",
         "",
@@ -421,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{BOOTSTRAP_REPS} resamples) over training seeds x "
         "evaluation episodes (seeds 0-9).",
         "",
-        *seed_lines,
+        *data.seed_lines,
         "",
         fig("rl_learning_curves.png", "learning curves over seeds"),
         "",
@@ -430,29 +461,34 @@ def main(argv: list[str] | None = None) -> int:
         "The true-plant axis of section 3 (every model nominal): where `ppo_dr` is better than PPO or the MPCs on "
         "both the mean and the median over the sine, irregular and random families.",
         "",
-        *dr_break_even(main_rows),
+        *dr_break_even(data.main_rows),
         "",
         "The ablation of the training objective's levers: [rl_ablation.md](rl_ablation.md); the PPO search: "
         "[rl_tuning_ppo.md](rl_tuning_ppo.md).",
         "",
     ]
-    (args.docs / "results.md").write_text("\n".join(lines))
-    (args.docs / "results.json").write_text(
-        json.dumps(
-            {
-                "commit": info,
-                "versions": versions(),
-                "wall_s": wall,
-                "sweeps": sweep_data,
-                "dt": dt_data,
-                "rl_seeds": seed_data,
-                "studies": [dataclasses.asdict(main_study), dataclasses.asdict(dt_study)],
-            },
-            indent=1,
-            default=float,
-        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    page = parse_page_run(
+        argv,
+        __doc__.splitlines()[0],
+        "results",
+        "one seed, 1 s episodes, PID/nMPC/RL only: checks the pipeline in a minute (the page then says so); "
+        "not for publishing",
     )
-    print(f"wrote {args.docs / 'results.md'} and {len(copied)} figures in {figdir} ({wall / 60:.1f} min)")
+    info = git_commit()  # before anything is written: the page's own files are not "uncommitted changes"
+    data = run(page)
+    if isinstance(data, int):
+        return data
+    copied = page_figures(page, data)
+    text, json_data = render(page, info, data, copied)
+    (page.docs / "results.md").write_text(text)
+    (page.docs / "results.json").write_text(json.dumps(json_data, indent=1, default=float))
+    print(
+        f"wrote {page.docs / 'results.md'} and {len(copied)} figures in {page.docs / 'results'} "
+        f"({data.wall_s / 60:.1f} min)"
+    )
     return 0
 
 

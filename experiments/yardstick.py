@@ -22,11 +22,11 @@ redraws docs/frontier.png (the README's figure) from part 1.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
 from collections import defaultdict
+from dataclasses import dataclass
 from datetime import datetime, UTC
 from pathlib import Path
 
@@ -35,6 +35,7 @@ import numpy as np
 
 import agents
 import nmpc_gym
+from experiments.pages import PageRun, commit_label, made_at, parse_page_run, versions_text
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.report import column_mean, frontier_figure, number
@@ -198,48 +199,28 @@ def horizon_rows(cases: list[tuple[str, str]], rows: list[dict[str, str]]) -> li
     ]
 
 
-def made_at(path: Path) -> str:
-    """The commit a run directory was created at, as the page shows it."""
-    git = json.loads((path / "run.json").read_text()).get("git") or {}
-    return f"{str(git.get('commit'))[:10]}" + (" + uncommitted changes" if git.get("dirty") else "")
+@dataclass(frozen=True)
+class Runs:
+    """The yardstick's run directories, read back: rows per part, grouped rows and the derived tables."""
+
+    rows: dict[str, list[dict[str, str]]]
+    by: dict[tuple[str, str, str], list[dict[str, str]]]
+    infeasible: list[dict]
+    horizon: list[dict]
+    seeds: tuple[int, ...]
+    family_seeds: tuple[int, ...]
+    n_resumed: int
+    wall_s: float
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--executor", default="local")
-    p.add_argument(
-        "--runs",
-        type=Path,
-        default=None,
-        help="run directories (default runs/yardstick, runs/yardstick_smoke with --smoke)",
-    )
-    p.add_argument(
-        "--docs",
-        type=Path,
-        default=None,
-        help="where the page goes (default docs, runs/yardstick_smoke/docs with --smoke)",
-    )
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="seed 0 and 1 s episodes: checks the pipeline in a minute; not for publishing",
-    )
-    args = p.parse_args(argv)
-    smoke_dir = ROOT / "runs" / "yardstick_smoke"
-    args.runs = args.runs or (smoke_dir if args.smoke else ROOT / "runs" / "yardstick")
-    args.docs = args.docs or (smoke_dir / "docs" if args.smoke else ROOT / "docs")
-    args.runs.mkdir(parents=True, exist_ok=True)
-    info = git_commit()
-    seeds, family_seeds, duration = ((0,), (0,), 1.0) if args.smoke else (SEEDS, FAMILY_SEEDS, None)
+def parts(family_seeds: tuple[int, ...], seeds: tuple[int, ...], duration: float | None) -> dict[str, EvalConfig]:
+    """Sections 1-4 and 7's run directories."""
     fixed_mismatch = tuple(r for r in MISMATCH_REFS if r in FIXED)
     family_mismatch = tuple(r for r in MISMATCH_REFS if r not in FIXED)
     quality = tuple(Variant(a) for a in QUALITY_AGENTS)
     wrong = tuple(Variant(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS)
     no_plan = tuple(Variant(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc"))
-    t0 = time.perf_counter()
-    executor = make_executor(args.executor, args.workers)
-    parts = {
+    return {
         "quality_families": EvalConfig(ENVS, FAMILIES, family_seeds, quality, duration),
         "quality_fixed": EvalConfig(ENVS, FIXED, seeds, quality, duration),
         "mismatch_families": EvalConfig(ENVS, family_mismatch, family_seeds, wrong, duration),
@@ -248,18 +229,28 @@ def main(argv: list[str] | None = None) -> int:
         "limits_families": EvalConfig(ENVS, FAMILIES, family_seeds, no_plan, duration),
         "limits_fixed": EvalConfig(ENVS, FIXED, seeds, no_plan, duration),
     }
-    rows, resumed = {}, []
+
+
+def run(page: PageRun) -> Runs:
+    """Run (or resume) every part, then the horizon-truncation check where section 3 needs it."""
+    page.runs.mkdir(parents=True, exist_ok=True)
+    seeds, family_seeds, duration = ((0,), (0,), 1.0) if page.smoke else (SEEDS, FAMILY_SEEDS, None)
+    t0 = time.perf_counter()
+    executor = make_executor(page.executor, page.workers)
+    rows: dict[str, list[dict[str, str]]] = {}
+    resumed: list[int] = []
 
     def progress(row: dict) -> None:
         if row.get("skipped"):
             resumed.append(1)
 
-    for name, config in parts.items():
-        print(f"{name}: {len(config.jobs())} episodes", flush=True)
-        rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
-    for name, config in infeasible_configs(duration).items():
-        print(f"{name}: {len(config.jobs())} episodes (references the limits cannot follow)", flush=True)
-        rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
+    def evaluate_all(configs: dict[str, EvalConfig], what: str = "") -> None:
+        for name, config in configs.items():
+            print(f"{name}: {len(config.jobs())} episodes{what}", flush=True)
+            rows[name] = evaluate(config, page.runs / name, agents.make, executor=executor, progress=progress)
+
+    evaluate_all(parts(family_seeds, seeds, duration))
+    evaluate_all(infeasible_configs(duration), " (references the limits cannot follow)")
     infeasible = infeasible_rows([r for name, rs in rows.items() if name.startswith("infeasible_") for r in rs])
     by = group([r for rs in rows.values() for r in rs])
     truncated = [
@@ -269,48 +260,50 @@ def main(argv: list[str] | None = None) -> int:
         if cost(by[(env, ref, "nlmpc cost=task")]) > min(cost(by[(env, ref, a)]) for a in QUALITY_AGENTS)
     ]
     print(f"horizon truncation: {truncated}", flush=True)
-    for name, config in horizon_configs(truncated, family_seeds, duration).items():
-        print(f"{name}: {len(config.jobs())} episodes", flush=True)
-        rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
+    evaluate_all(horizon_configs(truncated, family_seeds, duration))
     horizon = horizon_rows(truncated, [r for name, rs in rows.items() if name.startswith("horizon_") for r in rs])
-    wall = time.perf_counter() - t0
-    failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
-    data: dict = {
-        "commit": info,
-        "versions": versions(),
-        "seeds": seeds,
-        "family_seeds": family_seeds,
-        "smoke": args.smoke,
-        "wall_s": wall,
-        "failed": failed,
-        "resumed": len(resumed),
-    }
+    return Runs(
+        rows=rows,
+        by=by,
+        infeasible=infeasible,
+        horizon=horizon,
+        seeds=seeds,
+        family_seeds=family_seeds,
+        n_resumed=len(resumed),
+        wall_s=time.perf_counter() - t0,
+    )
 
-    def m(env: str, ref: str, variant: str, column: str = "nrmse_worst") -> float:
-        return column_mean(by[(env, ref, variant)], column)
 
-    # 1. quality (issue 9: nlmpc <= 0.2x nMPC on sine and irregular)
+def mean_of(by: dict, env: str, ref: str, variant: str, column: str = "nrmse_worst") -> float:
+    return column_mean(by[(env, ref, variant)], column)
+
+
+def quality_table(by: dict) -> tuple[list[str], dict]:
+    """Section 1: every agent's tracking error, perfect models (target: nlmpc <= 0.2x nMPC on sine and irregular)."""
     lines = [
         "| plant | reference | " + " | ".join(QUALITY_AGENTS) + " | nlmpc / nMPC | ≤ 0.2× |",
         "|---|---|" + "---|" * (len(QUALITY_AGENTS) + 2),
     ]
-    data["quality"] = {}
+    data = {}
     for env in ENVS:
         for ref in FIXED + FAMILIES:
             vals = {
-                a: m(env, ref, a, "rmse_worst" if ref.startswith("step") else "nrmse_worst") for a in QUALITY_AGENTS
+                a: mean_of(by, env, ref, a, "rmse_worst" if ref.startswith("step") else "nrmse_worst")
+                for a in QUALITY_AGENTS
             }
             ratio = vals["nlmpc"] / vals["nmpc"]
             target = yes(ratio <= 0.2) if ref.startswith(("sine", "irregular")) else ""
-            data["quality"][f"{short(env)} {ref}"] = vals
+            data[f"{short(env)} {ref}"] = vals
             lines.append(
                 f"| {short(env)} | {ref} | "
                 + " | ".join(g(vals[a]) for a in QUALITY_AGENTS)
                 + f" | {g(ratio)} | {target} |"
             )
-    quality = lines
+    return lines, data
 
-    # 2. rti against nlmpc: episode cost on the smooth references, nRMSE everywhere
+
+def rti_table(by: dict) -> list[str]:
+    """Section 2: rti against nlmpc, episode cost on the smooth references."""
     lines = [
         "| plant | reference | rti cost | nlmpc cost | rti / nlmpc − 1 | within 10 % |",
         "|---|---|---|---|---|---|",
@@ -321,16 +314,18 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(
                 f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {100 * (a / b - 1):+.2f} % | {yes(a <= 1.1 * b)} |"
             )
-    rti_vs_nlmpc = lines
+    return lines
 
-    # 3. the task cost: nlmpc(task) against every other agent; rti and gnmpc solving the same problem
+
+def task_table(by: dict, horizon: list[dict]) -> tuple[list[str], dict]:
+    """Section 3: nlmpc with the task cost against every other agent; rti and gnmpc solving the same problem."""
     long = {(r["env"], r["reference"]): r for r in horizon}
     lines = [
         "| plant | family | nlmpc task, default N | lowest other agent | at or below | nlmpc task, N = 100 | "
         "at or below | rti task vs nlmpc task | gnmpc task vs nlmpc task |",
         "|---" * 9 + "|",
     ]
-    data["task"] = {}
+    data = {}
     for env in ENVS:
         for ref in FAMILIES:
             own = cost(by[(env, ref, "nlmpc cost=task")])
@@ -338,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
             best = min((v, a) for a, v in others.items() if math.isfinite(v))
             rt, gn = cost(by[(env, ref, "rti cost=task")]), cost(by[(env, ref, "gnmpc cost=task")])
             n100 = long[(env, ref)]["nlmpc N=100"] if (env, ref) in long else math.nan
-            data["task"][f"{short(env)} {ref}"] = {
+            data[f"{short(env)} {ref}"] = {
                 "nlmpc cost=task": own,
                 "nlmpc cost=task N=100": n100,
                 "rti cost=task": rt,
@@ -350,37 +345,38 @@ def main(argv: list[str] | None = None) -> int:
                 f"{g(n100)} | {yes(n100 <= best[0]) if math.isfinite(n100) else ''} | "
                 f"{100 * (rt / own - 1):+.2f} % | {100 * (gn / own - 1):+.2f} % |"
             )
-    task = lines
+    return lines, data
 
-    # 4. gnmpc against nlmpc (issue 12: within 2x, true model and +20 %)
+
+def mismatch_tables(by: dict) -> list[str]:
+    """Section 4: gnmpc against nlmpc (target: within 2x, true model and +20 %), then nMPC beside nlmpc."""
     lines = [
         "| plant | reference | gnmpc | nlmpc | ratio | gnmpc +20 % | nlmpc +20 % | ratio | within 2× |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for env in ENVS:
         for ref in MISMATCH_REFS:
-            a, b = m(env, ref, "gnmpc"), m(env, ref, "nlmpc")
-            c, d = m(env, ref, "gnmpc +20%"), m(env, ref, "nlmpc +20%")
+            a, b = mean_of(by, env, ref, "gnmpc"), mean_of(by, env, ref, "nlmpc")
+            c, d = mean_of(by, env, ref, "gnmpc +20%"), mean_of(by, env, ref, "nlmpc +20%")
             lines.append(
                 f"| {short(env)} | {ref} | {g(a)} | {g(b)} | {a / b:.2f} | {g(c)} | {g(d)} | {c / d:.2f} | "
                 f"{yes(a <= 2 * b and c <= 2 * d)} |"
             )
-    mism = lines
-    lines = ["| plant | reference | nMPC | nMPC +20 % | nlmpc | nlmpc +20 % |", "|---|---|---|---|---|---|"]
+    lines += ["", "| plant | reference | nMPC | nMPC +20 % | nlmpc | nlmpc +20 % |", "|---|---|---|---|---|---|"]
     for env in ENVS:
         for ref in MISMATCH_REFS:
-            lines.append(
-                f"| {short(env)} | {ref} | {g(m(env, ref, 'nmpc'))} | {g(m(env, ref, 'nmpc +20%'))} | "
-                f"{g(m(env, ref, 'nlmpc'))} | {g(m(env, ref, 'nlmpc +20%'))} |"
-            )
-    mism_nmpc = lines
+            cells = (mean_of(by, env, ref, v) for v in ("nmpc", "nmpc +20%", "nlmpc", "nlmpc +20%"))
+            lines.append(f"| {short(env)} | {ref} | " + " | ".join(g(c) for c in cells) + " |")
+    return lines
 
-    # 5. compute in the same run
+
+def compute_table(by: dict) -> tuple[list[str], dict]:
+    """Section 5: act() times of section 1's episodes, in the same run."""
     lines = [
         "| plant | agent | act() p50 [ms] | p95 (worst episode) | max | steps over dt | rti p50 / this p50 |",
         "|---|---|---|---|---|---|---|",
     ]
-    data["compute"] = {}
+    data = {}
     for env in ENVS:
         rti_p50 = float(np.median([number(r["ct_p50_ms"]) for ref in FIXED + FAMILIES for r in by[(env, ref, "rti")]]))
         for a in QUALITY_AGENTS:
@@ -389,38 +385,37 @@ def main(argv: list[str] | None = None) -> int:
             p95 = max(number(r["ct_p95_ms"]) for r in rs)
             mx = max(number(r["ct_max_ms"]) for r in rs)
             miss, steps = sum(int(number(r["deadline_misses"])) for r in rs), sum(int(number(r["steps"])) for r in rs)
-            data["compute"][f"{short(env)} {a}"] = {
-                "p50_ms": p50,
-                "p95_ms": p95,
-                "max_ms": mx,
-                "misses": miss,
-                "steps": steps,
-            }
+            data[f"{short(env)} {a}"] = {"p50_ms": p50, "p95_ms": p95, "max_ms": mx, "misses": miss, "steps": steps}
             lines.append(
                 f"| {short(env)} | {a} | {p50:.4f} | {p95:.3f} | {mx:.2f} | {miss} of {steps} | {rti_p50 / p50:.1f} |"
             )
-    compute = lines
+    return lines, data
 
-    # the limits plan on references the limits can follow (issue 13: at most 5 % worse)
+
+def limits_feasible_table(by: dict) -> tuple[list[str], dict]:
+    """Section 7: the limits plan on references the limits can follow (target: at most 5 % worse)."""
     lines = [
         "| plant | reference | nMPC without → with the limits plan | change | SnMPC without → with | change |",
         "|---|---|---|---|---|---|",
     ]
-    data["limits_plan_feasible"] = {}
+    data = {}
     worst_change = 0.0
     for env in ENVS:
         for ref in FIXED + FAMILIES:
             col = "rmse_worst" if ref.startswith("step") else "nrmse_worst"
             cells = []
             for a in ("nmpc", "snmpc"):
-                off, on = m(env, ref, f"{a} limit_mode=False", col), m(env, ref, a, col)
+                off, on = mean_of(by, env, ref, f"{a} limit_mode=False", col), mean_of(by, env, ref, a, col)
                 change = 100 * (on / off - 1)
                 worst_change = max(worst_change, change)
-                data["limits_plan_feasible"][f"{short(env)} {ref} {a}"] = {"off": off, "on": on}
+                data[f"{short(env)} {ref} {a}"] = {"off": off, "on": on}
                 cells.append(f"{g(off)} → {g(on)} | {change:+.1f} %")
             lines.append(f"| {short(env)} | {ref} | " + " | ".join(cells) + " |")
-    limits_feasible = lines + ["", f"Largest loss: {worst_change:+.1f} % (target: at most +5 %)."]
+    return lines + ["", f"Largest loss: {worst_change:+.1f} % (target: at most +5 %)."], data
 
+
+def infeasible_table(infeasible: list[dict]) -> list[str]:
+    """Section 6: references the input limits cannot follow."""
     cols = [c for c, _, _ in INFEASIBLE_AGENTS]
     lines = [
         "| reference | " + " | ".join(cols) + " | nMPC / nlmpc | SnMPC / nlmpc |",
@@ -432,24 +427,46 @@ def main(argv: list[str] | None = None) -> int:
             + " | ".join(g(row[c]) for c in cols)
             + f" | {row['nMPC'] / row['nlmpc']:.2f} | {row['SnMPC'] / row['nlmpc']:.2f} |"
         )
-    data["infeasible"], data["horizon"] = infeasible, horizon
+    return lines
 
-    args.docs.mkdir(parents=True, exist_ok=True)
-    created = sorted({made_at(args.runs / name) for name in rows})
-    commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
-    n = sum(len(rs) for rs in rows.values())
-    page = [
-        "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if args.smoke else ""),
+
+def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict]:
+    """The page's markdown and its JSON data."""
+    by = runs.by
+    failed = sum(r["failed"] == "True" for rs in runs.rows.values() for r in rs)
+    quality, quality_data = quality_table(by)
+    task, task_data = task_table(by, runs.horizon)
+    compute, compute_data = compute_table(by)
+    limits_feasible, limits_data = limits_feasible_table(by)
+    data: dict = {
+        "commit": info,
+        "versions": versions(),
+        "seeds": runs.seeds,
+        "family_seeds": runs.family_seeds,
+        "smoke": page.smoke,
+        "wall_s": runs.wall_s,
+        "failed": failed,
+        "resumed": runs.n_resumed,
+        "quality": quality_data,
+        "task": task_data,
+        "compute": compute_data,
+        "limits_plan_feasible": limits_data,
+        "infeasible": runs.infeasible,
+        "horizon": runs.horizon,
+    }
+    created = sorted({made_at(page.runs / name) for name in runs.rows})
+    n, resumed = sum(len(rs) for rs in runs.rows.values()), runs.n_resumed
+    where = page.runs.relative_to(ROOT) if page.runs.is_relative_to(ROOT) else page.runs
+    text = [
+        "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if page.smoke else ""),
         "",
-        f"Generated by `make yardstick` (`python scripts/yardstick.py --workers {args.workers} --executor "
-        f"{args.executor}`) on {datetime.now(UTC).date()} from commit `{commit}`: {n} episodes "
-        f"({failed} failed), {n - len(resumed)} of them run by this invocation in {wall / 60:.1f} min on this "
-        f"machine{f' ({len(resumed)} resumed from the run directories of an earlier one)' if resumed else ''}; "
-        f"run directories created at {', '.join(f'`{c}`' for c in created)}; seeds {list(family_seeds)} "
-        f"on the families, {list(seeds)} on the fixed trajectories; versions "
-        + ", ".join(f"{k} {v}" for k, v in versions().items() if v)
-        + ". Run directories (metrics.csv, "
-        f"episodes, run.json) in `{args.runs.relative_to(ROOT) if args.runs.is_relative_to(ROOT) else args.runs}/`.",
+        f"Generated by `make yardstick` (`python scripts/yardstick.py {page.command}`) on {datetime.now(UTC).date()} "
+        f"from commit `{commit_label(info)}`: {n} episodes "
+        f"({failed} failed), {n - resumed} of them run by this invocation in {runs.wall_s / 60:.1f} min on this "
+        f"machine{f' ({resumed} resumed from the run directories of an earlier one)' if resumed else ''}; "
+        f"run directories created at {', '.join(f'`{c}`' for c in created)}; seeds {list(runs.family_seeds)} "
+        f"on the families, {list(runs.seeds)} on the fixed trajectories; versions " + versions_text() + ". Run "
+        f"directories (metrics.csv, episodes, run.json) in `{where}/`.",
         "",
         "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
         "the step, the RMSE); cost: minus the return (the env's summed stage cost Σ Q (y − r)² + R u²); means "
@@ -463,7 +480,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "## 2. `rti` (one SQP iteration) against `nlmpc` (IPOPT to convergence): episode cost",
         "",
-        *rti_vs_nlmpc,
+        *rti_table(by),
         "",
         '## 3. `cost="task"`: the exact episode cost over the horizon',
         "",
@@ -478,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(
             f"{short(h['env'])} {h['reference']} {g(h['gnmpc default N'])} vs "
             f"{g(cost(by[(h['env'], h['reference'], 'gnmpc cost=task')]))}"
-            for h in horizon
+            for h in runs.horizon
         )
         + ".",
         "",
@@ -486,13 +503,11 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "The mismatch field: pendulum m, Van der Pol mu, arm m2, in every model-based agent's model.",
         "",
-        *mism,
-        "",
-        *mism_nmpc,
+        *mismatch_tables(by),
         "",
         "## 5. Compute in the same run",
         "",
-        f"act() times of section 1's episodes ({args.workers} worker processes side by side on this 2-core "
+        f"act() times of section 1's episodes ({page.workers} worker processes side by side on this 2-core "
         "machine, so p95 and max include the other worker's interference); dt = 10 ms.",
         "",
         *compute,
@@ -502,7 +517,7 @@ def main(argv: list[str] | None = None) -> int:
         'Seed 0, 6 s, nRMSE of the worst output after 0.5 s; "no limits plan" is `limit_mode=False`, the '
         "paper's behaviour.",
         "",
-        *lines,
+        *infeasible_table(runs.infeasible),
         "",
         "## 7. The limits plan on the references the limits can follow",
         "",
@@ -517,14 +532,28 @@ def main(argv: list[str] | None = None) -> int:
         "![quality-compute frontier](frontier.png)",
         "",
     ]
-    (args.docs / "yardstick.md").write_text("\n".join(page))
-    (args.docs / "yardstick.json").write_text(json.dumps(data, indent=1, default=float))
-    frontier_figure(
-        [r for r in rows["quality_families"] + rows["quality_fixed"] if r["failed"] != "True"],
-        args.runs / "quality_families" / "episodes",
-        args.docs / "frontier.png",
+    return "\n".join(text), data
+
+
+def main(argv: list[str] | None = None) -> int:
+    page = parse_page_run(
+        argv,
+        __doc__.splitlines()[0],
+        "yardstick",
+        "seed 0 and 1 s episodes: checks the pipeline in a minute; not for publishing",
     )
-    print(f"wrote {args.docs / 'yardstick.md'} ({wall / 60:.1f} min)")
+    info = git_commit()
+    runs = run(page)
+    text, data = render(page, info, runs)
+    page.docs.mkdir(parents=True, exist_ok=True)
+    (page.docs / "yardstick.md").write_text(text)
+    (page.docs / "yardstick.json").write_text(json.dumps(data, indent=1, default=float))
+    frontier_figure(
+        [r for r in runs.rows["quality_families"] + runs.rows["quality_fixed"] if r["failed"] != "True"],
+        page.runs / "quality_families" / "episodes",
+        page.docs / "frontier.png",
+    )
+    print(f"wrote {page.docs / 'yardstick.md'} ({runs.wall_s / 60:.1f} min)")
     return 0
 
 

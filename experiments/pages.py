@@ -1,0 +1,82 @@
+"""What the generated pages share: their command line, the smoke-run switch and the provenance they print.
+
+``make results`` and ``make yardstick`` take the same options (workers, executor, run directories, where the
+page goes, ``--smoke``); a smoke run writes its page beside its run directories, never into ``docs/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from nmpc_gym.evaluation.provenance import versions
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class PageRun:
+    """How one page is produced.
+
+    Attributes:
+        workers: worker processes of the executor.
+        executor: "local" or "ray".
+        runs: the run directories' parent.
+        docs: where the page and its figures go.
+        smoke: a pipeline check (one seed, 1 s episodes); the page says so.
+    """
+
+    workers: int
+    executor: str
+    runs: Path
+    docs: Path
+    smoke: bool
+
+    @property
+    def command(self) -> str:
+        """The options as the page quotes them."""
+        return f"--workers {self.workers} --executor {self.executor}"
+
+
+def parse_page_run(argv: list[str] | None, description: str, name: str, smoke_help: str) -> PageRun:
+    """The page command line: run directories default to runs/<name> (runs/<name>_smoke with --smoke), the page
+    to docs/ (the smoke run's to runs/<name>_smoke/docs)."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--executor", default="local", choices=("local", "ray"))
+    p.add_argument(
+        "--runs", type=Path, default=None, help=f"run directories (default runs/{name}, runs/{name}_smoke with --smoke)"
+    )
+    p.add_argument(
+        "--docs",
+        type=Path,
+        default=None,
+        help=f"where the page goes (default docs, runs/{name}_smoke/docs with --smoke)",
+    )
+    p.add_argument("--smoke", action="store_true", help=smoke_help)
+    args = p.parse_args(argv)
+    smoke_dir = ROOT / "runs" / f"{name}_smoke"
+    return PageRun(
+        workers=args.workers,
+        executor=args.executor,
+        runs=args.runs or (smoke_dir if args.smoke else ROOT / "runs" / name),
+        docs=args.docs or (smoke_dir / "docs" if args.smoke else ROOT / "docs"),
+        smoke=args.smoke,
+    )
+
+
+def commit_label(git: dict) -> str:
+    """A commit as the pages show it: 10 hex digits, and whether tracked files differed from it."""
+    return f"{str(git.get('commit'))[:10]}" + (" + uncommitted changes" if git.get("dirty") else "")
+
+
+def made_at(run: Path) -> str:
+    """The commit a run directory was created at, as the pages show it."""
+    return commit_label(json.loads((run / "run.json").read_text()).get("git") or {})
+
+
+def versions_text() -> str:
+    """The versions results depend on, as one comma-separated list."""
+    return ", ".join(f"{k} {v}" for k, v in versions().items() if v)
