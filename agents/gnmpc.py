@@ -6,7 +6,7 @@ estimate, the box QP) and removes those approximations:
 
 * the sensitivity (dynamic) matrix G = dY/dU is taken along the previous optimal input trajectory,
   shifted by one sample, by forward sensitivities of the compiled RK4 step
-  (``Model.shooting_sensitivities``), not from step responses around a held input;
+  (``shooting_sensitivities``), not from step responses around a held input;
 * every sample of the horizon is a free move (control horizon = N, no blocking);
 * the cost is the full NMPC's (``agents.costs``): "tracking", the task's output weights and a move-rate
   weight, or "task", exactly the env's stage cost; no heuristic move suppression;
@@ -16,10 +16,14 @@ estimate, the box QP) and removes those approximations:
 With the linearisation point U0, prediction Y(U) ~ Y0 + phi + G (U - U0) and the QP is
 H = G'QG + D'W D (+ diag(w_u) for "task"), g = G'Q (r - Y0 - phi + G U0) + D'W c, D the differencing
 matrix with the last applied input in c, r the previewed reference over the horizon.
+
+The sensitivities are this module's compiled kernel (``shooting_sensitivities``, a template compiled per plant
+by ``nmpc_gym.dynamics.integrators.specialise``, stepping the plant with the dynamics' RK4).
 """
 
 from __future__ import annotations
 
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,8 +35,11 @@ from agents.correction import ModelCorrection
 from agents.estimation import disturbance_gain
 from agents.qp import DIVERGENCE_LIMIT, DIVERGING, MOVE_TROUBLE, OK, QP_FAILED, box_qp
 from nmpc_gym import validation
-from nmpc_gym.dynamics import Model
+from nmpc_gym.dynamics import Model, PlantDefinition
+from nmpc_gym.dynamics.integrators import deriv, rk4_advance, rk4_inplace, specialise
 from nmpc_gym.task import TrackingTask
+
+KERNELS = ("shooting_sensitivities",)  # templates compiled per plant (``kernels_for``)
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,143 @@ class GNMPCConfig:
         disturbance_gain(self.disturbance_gain)
         if self.substeps is not None:
             validation.integer("substeps", self.substeps, minimum=1)
+
+
+def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
+    """Single shooting along an input trajectory: the outputs and their Jacobian.
+
+    From x0 with inputs U (N, nu) (plus the constant disturbance d on every input), returns the outputs
+    Y (N, ny) after each period and G (N ny, N nu) with G[i ny + a, j nu + b] = d y_{i+1, a} / d u_{j, b}.
+    Per period k the dynamics are linearised at (x_k, u_k) by forward differences of ``deriv``
+    (A = df/dx, B = df/du, eps relative) and discretised as the RK4 step of that linear system:
+    Phi_k = T^nsub, Gamma_k = (T^(nsub-1) + ... + I) S with T = I + hA + (hA)^2/2 + (hA)^3/6 + (hA)^4/24,
+    S = h (I + hA/2 + (hA)^2/6 + (hA)^3/24) B. This is the exact Jacobian of the RK4 step for a linear
+    plant and a frozen-Jacobian approximation of it otherwise (Gauss-Newton needs no more); G follows by
+    the forward sensitivity recursion, allocation-free.
+    """
+    N, nu = U.shape
+    nx, ny = x0.shape[0], out.shape[0]
+    Phi = np.empty((N, nx, nx))
+    Gam = np.empty((N, nx, nu))
+    Y = np.empty((N, ny))
+    k1, k2, k3, k4, tmp_x = np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx)
+    x = x0.copy()
+    up = np.empty(nu)
+    f0 = np.empty(nx)
+    fp = np.empty(nx)
+    xp = np.empty(nx)
+    A = np.empty((nx, nx))
+    B = np.empty((nx, nu))
+    P = np.empty((nx, nx))  # powers of hA
+    T = np.empty((nx, nx))
+    Q = np.empty((nx, nx))  # I + hA/2 + (hA)^2/6 + (hA)^3/24
+    tmp = np.empty((nx, nx))
+    S = np.empty((nx, nu))
+    SG = np.empty((nx, nu))
+    for k in range(N):
+        for b in range(nu):
+            up[b] = U[k, b] + d[b]
+        deriv(x, up, p, f0)
+        for i in range(nx):
+            step = eps * max(1.0, abs(x[i]))
+            xp[:] = x
+            xp[i] += step
+            deriv(xp, up, p, fp)
+            for a in range(nx):
+                A[a, i] = (fp[a] - f0[a]) / step
+        for b in range(nu):
+            step = eps * max(1.0, abs(up[b]))
+            up[b] += step
+            deriv(x, up, p, fp)
+            up[b] -= step
+            for a in range(nx):
+                B[a, b] = (fp[a] - f0[a]) / step
+        # T and Q from the powers of hA (1, 1/2, 1/6, 1/24 and 1, 1/2, 1/6, 1/24 shifted)
+        for a in range(nx):
+            for c in range(nx):
+                P[a, c] = h * A[a, c]
+                eye = 1.0 if a == c else 0.0
+                T[a, c] = eye + P[a, c]
+                Q[a, c] = eye + 0.5 * P[a, c]
+        for m in range(2, 5):  # P = (hA)^m: T += P / m!, Q += P / (m + 1)!
+            for a in range(nx):
+                for c in range(nx):
+                    acc = 0.0
+                    for e in range(nx):
+                        acc += P[a, e] * A[e, c]
+                    tmp[a, c] = h * acc
+            P[:, :] = tmp
+            ct = 0.5 if m == 2 else (1.0 / 6.0 if m == 3 else 1.0 / 24.0)
+            cq = 1.0 / 6.0 if m == 2 else (1.0 / 24.0 if m == 3 else 0.0)
+            for a in range(nx):
+                for c in range(nx):
+                    T[a, c] += ct * P[a, c]
+                    Q[a, c] += cq * P[a, c]
+        for a in range(nx):
+            for b in range(nu):
+                acc = 0.0
+                for e in range(nx):
+                    acc += Q[a, e] * B[e, b]
+                S[a, b] = h * acc
+        # one period of nsub frozen substeps: Phi = T^nsub, Gamma = (T^(nsub-1) + ... + I) S
+        Pk = Phi[k]
+        Gk = Gam[k]
+        Pk[:, :] = T
+        Gk[:, :] = S
+        for _ in range(nsub - 1):
+            for a in range(nx):
+                for b in range(nu):
+                    acc = S[a, b]
+                    for e in range(nx):
+                        acc += T[a, e] * Gk[e, b]
+                    SG[a, b] = acc
+                for c in range(nx):
+                    acc = 0.0
+                    for e in range(nx):
+                        acc += T[a, e] * Pk[e, c]
+                    tmp[a, c] = acc
+            Gk[:, :] = SG
+            Pk[:, :] = tmp
+        # the nominal step (full RK4 of the nonlinear plant); its first stage is f0, already evaluated
+        rk4_advance(x, up, p, h, f0, k2, k3, k4, tmp_x)
+        if nsub > 1:
+            rk4_inplace(x, up, p, h, nsub - 1, k1, k2, k3, k4, tmp_x)
+        for a in range(ny):
+            Y[k, a] = x[out[a]]
+    G = np.zeros((N * ny, N * nu))
+    M = np.empty((nx, nu))
+    Mn = np.empty((nx, nu))
+    for j in range(N):  # input u_j: x_{j+1} sensitivity Gamma_j, then propagated by Phi_{j+1}, Phi_{j+2}, ...
+        M[:, :] = Gam[j]
+        for i in range(j, N):
+            if i > j:
+                Pi = Phi[i]
+                for a in range(nx):
+                    for b in range(nu):
+                        acc = 0.0
+                        for e in range(nx):
+                            acc += Pi[a, e] * M[e, b]
+                        Mn[a, b] = acc
+                M[:, :] = Mn
+            for a in range(ny):
+                for b in range(nu):
+                    G[i * ny + a, j * nu + b] = M[out[a], b]
+    return Y, G
+
+
+def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
+    """This module's kernels (``KERNELS``) compiled for ``plant``."""
+    return specialise(plant.deriv, __name__)
+
+
+def shooting(
+    model: Model, x0: np.ndarray, U: np.ndarray, d: np.ndarray, eps: float = 1e-7
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs Y (N, ny) of ``model`` along the inputs U (N, nu) + d from x0, and G = dY/dU (N ny, N nu)
+    (``shooting_sensitivities`` compiled for the model's plant)."""
+    return kernels_for(model.plant).shooting_sensitivities(
+        x0, U, d, model.p_array, model.rk4_step, model.substeps, model.output_index, eps
+    )
 
 
 @njit(cache=True, nogil=True)
@@ -144,8 +288,12 @@ class GNMPC(AgentBase):
         self.U = None
         self.correction.forget()
 
+    def sensitivities(self, x: np.ndarray, U: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The agent's model's outputs along U + d from x and their Jacobian (``shooting``)."""
+        return shooting(self.model, x, U, d)
+
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
-        model, cfg, N, nu = self.model, self.cfg, self.cfg.horizon, self.task.nu
+        cfg, N, nu = self.cfg, self.cfg.horizon, self.task.nu
         d, phi = self.correction.update(x)
         cold = self.U is None
         if cold:  # first sample: linearise along the last input held
@@ -155,7 +303,7 @@ class GNMPC(AgentBase):
             U[:-1] = U[1:]
         r_ahead = r_preview[1 : N + 1]  # r(t+1..t+N)
         for _ in range(cfg.iterations):
-            Y0, G = model.shooting_sensitivities(x, U, d)
+            Y0, G = self.sensitivities(x, U, d)
             v, status = gauss_newton_step(
                 G,
                 Y0,

@@ -16,10 +16,14 @@ measured state, a wrong mass shows up as a predicted drift that a constant outpu
 cancel. ``disturbance_gain`` > 0 integrates the same one-step prediction error into an input-
 disturbance estimate d (d += gain * pinv(Gamma) (x_m - x_hat), Gamma = d x(t+1) / d u), which the
 model rollouts include; at steady state the prediction error, and with it the offset, vanishes.
+
+The check of the previewed reference against the input limits is this module's compiled kernel
+(``reference_input_excess``, a template compiled per plant by ``nmpc_gym.dynamics.integrators.specialise``).
 """
 
 from __future__ import annotations
 
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,10 +34,82 @@ from agents.correction import ModelCorrection
 from agents.estimation import disturbance_gain
 from agents.qp import MOVE_TROUBLE, OK
 from nmpc_gym import validation
-from nmpc_gym.dynamics import Model
+from nmpc_gym.dynamics import Model, PlantDefinition
+from nmpc_gym.dynamics.integrators import deriv, specialise
 from nmpc_gym.task import TrackingTask
 
 SENSITIVITIES = ("fd", "analytic")
+KERNELS = ("reference_input_excess",)  # templates compiled per plant (``kernels_for``)
+
+
+def reference_input_excess(r_preview, dt, p, out, vel, nx, nu, u_max, n):
+    """Share of the previewed samples k = 1..n whose feed-forward input exceeds the limits.
+
+    The feed-forward input is the one that makes the output follow r exactly at sample k: from the state
+    with outputs r_k, velocities r'_k and any other state 0, u = B^-1 (r''_k - a) with a the output
+    acceleration at u = 0 and B = d(output acceleration)/du (central differences, as the dynamics'
+    ``input_gain``); r' and r'' by central differences of the preview r_preview, which needs n + 2 rows.
+    Allocation-free per sample and with a closed-form solve for one or two inputs (this runs every act of
+    nMPC and SnMPC).
+    """
+    ny = out.shape[0]
+    x = np.zeros(nx)
+    f0 = np.empty(nx)
+    fp = np.empty(nx)
+    fm = np.empty(nx)
+    u = np.zeros(nu)
+    acc = np.empty(ny)
+    B = np.empty((ny, nu))
+    bad = 0
+    for k in range(1, n + 1):
+        for j in range(ny):
+            x[out[j]] = r_preview[k, j]
+            x[vel[j]] = (r_preview[k + 1, j] - r_preview[k - 1, j]) / (2.0 * dt)
+        deriv(x, u, p, f0)
+        for i in range(nu):  # input_gain's central differences, inlined: calling it costs 3 us per act (measured)
+            u[i] = 1.0
+            deriv(x, u, p, fp)
+            u[i] = -1.0
+            deriv(x, u, p, fm)
+            u[i] = 0.0
+            for j in range(ny):
+                B[j, i] = 0.5 * (fp[vel[j]] - fm[vel[j]])
+        for j in range(ny):
+            acc[j] = (r_preview[k + 1, j] - 2.0 * r_preview[k, j] + r_preview[k - 1, j]) / (dt * dt) - f0[vel[j]]
+        if nu == 1:
+            v0 = acc[0] / B[0, 0]
+            exceeded = not abs(v0) <= u_max[0]  # also for non-finite values
+        elif nu == 2:
+            det = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
+            v0 = (B[1, 1] * acc[0] - B[0, 1] * acc[1]) / det
+            v1 = (B[0, 0] * acc[1] - B[1, 0] * acc[0]) / det
+            exceeded = not (abs(v0) <= u_max[0] and abs(v1) <= u_max[1])
+        else:
+            v = np.linalg.solve(B, acc)
+            exceeded = False
+            for i in range(nu):
+                if not abs(v[i]) <= u_max[i]:
+                    exceeded = True
+        if exceeded:
+            bad += 1
+    return bad / n
+
+
+def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
+    """This module's kernels (``KERNELS``) compiled for ``plant``."""
+    return specialise(plant.deriv, __name__)
+
+
+def feed_forward_excess(model: Model, r_preview: np.ndarray, n: int, u_max: np.ndarray) -> float:
+    """Share of the next n previewed samples that the limits cannot follow: their feed-forward input
+    (the one that keeps the model's output exactly on r, from the state (r, r')) exceeds ``u_max``.
+
+    ``r_preview`` is (>= n + 2, ny), row 0 the current time (``reference_input_excess`` compiled for the
+    model's plant). Meaningful for plants whose state is (outputs, their velocities), as all shipped plants.
+    """
+    return kernels_for(model.plant).reference_input_excess(
+        r_preview, model.dt, model.p_array, model.output_index, model.velocity_index, model.nx, model.nu, u_max, n
+    )
 
 
 @dataclass(frozen=True)
@@ -66,7 +142,7 @@ class LimitTuning:
     """What nMPC and SnMPC do when the reference asks for more than the actuators give.
 
     Every sample the previewed reference is checked against the input limits: the feed-forward input
-    that would keep the model's output exactly on r (``Model.reference_input_excess``) is computed over
+    that would keep the model's output exactly on r (``feed_forward_excess``) is computed over
     the next ``limit_horizon`` samples. When more than ``limit_share`` of them exceed the limits, the
     move is planned over that longer horizon with moves at the samples ``limit_moves`` (input blocking:
     room to plan the braking, which the default 0.2 s horizon with 2 consecutive moves cannot see) and
@@ -260,7 +336,7 @@ class NonlinearDMC(AgentBase):
         model, pr = self.model, self.prediction
         beyond = (
             self._check_limits
-            and model.reference_input_excess(r_preview, self._n_check, self.u_max) > self.limits.limit_share
+            and feed_forward_excess(model, r_preview, self._n_check, self.u_max) > self.limits.limit_share
         )
         plan = self.limits_plan if beyond else self.plan
         self.last_info["limits_plan"] = beyond

@@ -1,16 +1,49 @@
-"""The PID baseline: one PID per output/input pair, derivative on measurement, anti-windup."""
+"""The PID baseline: one PID per output/input pair, derivative on measurement, anti-windup.
+
+The PID law is this module's compiled kernel (``pid_step``, a template compiled per plant by
+``nmpc_gym.dynamics.integrators.specialise``; PIDnMPC's closed-loop rollouts call it).
+"""
 
 from __future__ import annotations
 
+import types
 from dataclasses import dataclass
 
 import numpy as np
 
 from agents.base import AgentBase
 from nmpc_gym import validation
+from nmpc_gym.dynamics import PlantDefinition
+from nmpc_gym.dynamics.integrators import specialise
 from nmpc_gym.task import TrackingTask
 
+KERNELS = ("pid_step",)  # templates compiled per plant (``kernels_for``)
+
 Gain = float | tuple[float, ...] | None
+
+
+def pid_step(x, r, out, vel, kp, ki, kd, integral, dt, u_max):
+    """One discrete PID update per output/input channel: e = r - y, derivative on the measured velocity.
+
+    Anti-windup by conditional integration: ``integral`` (updated in place) is frozen while the input
+    saturates and the error would drive it further out. Returns the saturated input.
+    """
+    n = out.shape[0]
+    u = np.empty(n)
+    for i in range(n):
+        e = r[i] - x[out[i]]
+        integ = integral[i] + e * dt
+        v = kp[i] * e + ki[i] * integ - kd[i] * x[vel[i]]
+        ui = min(max(v, -u_max[i]), u_max[i])
+        if ui == v or e * v < 0.0:
+            integral[i] = integ
+        u[i] = ui
+    return u
+
+
+def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
+    """This module's kernels (``KERNELS``) compiled for ``plant``."""
+    return specialise(plant.deriv, __name__)
 
 
 @dataclass(frozen=True)
@@ -58,7 +91,7 @@ class PIDConfig:
 
 class PID:
     """Discrete PID on e = r - y with derivative on the measured velocity (no setpoint kick) and
-    conditional-integration anti-windup (the compiled ``pid_step`` of the plant's kernels)."""
+    conditional-integration anti-windup (``pid_step`` compiled for the task's plant)."""
 
     def __init__(self, task: TrackingTask, gains: PIDGains) -> None:
         self.gains = gains.resolve(task)
@@ -69,7 +102,7 @@ class PID:
         self.vel = np.array(task.plant.velocity_index, dtype=np.int64)
         self.integral = np.zeros(task.nu)
         self.plant = task.plant
-        self._step = task.plant.kernels.pid_step
+        self._step = kernels_for(task.plant).pid_step
 
     def reset(self) -> None:
         self.integral = np.zeros_like(self.integral)
@@ -85,7 +118,7 @@ class PID:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self._step = self.plant.kernels.pid_step  # compiled kernels are looked up, not pickled
+        self._step = kernels_for(self.plant).pid_step  # compiled kernels are looked up, not pickled
 
 
 class PIDAgent(AgentBase):

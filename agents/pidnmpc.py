@@ -1,8 +1,13 @@
 """PIDnMPC: the DMC core moves the setpoints of an inner PID loop (fixed closed-loop model, or
-re-simulated from the current state every sample with ``adaptive=True``)."""
+re-simulated from the current state every sample with ``adaptive=True``).
+
+The closed-loop rollouts are this module's compiled kernel (``closed_loop_rollouts``, a template compiled per
+plant by ``nmpc_gym.dynamics.integrators.specialise``, on the dynamics' RK4 and ``agents.pid``'s PID law).
+"""
 
 from __future__ import annotations
 
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,11 +16,14 @@ from agents.base import AgentBase, NumericalTrouble
 from agents.correction import ModelCorrection
 from agents.dmc_core import DMCTuning, FixedModelDMC, adaptive_move, fd_step_responses, targets
 from agents.lineardmc import operating_state
-from agents.pid import PID, PIDGains
+from agents.pid import PID, PIDGains, pid_step
 from agents.qp import MOVE_TROUBLE, OK
 from nmpc_gym import validation
-from nmpc_gym.dynamics import Model
+from nmpc_gym.dynamics import Model, PlantDefinition
+from nmpc_gym.dynamics.integrators import rk4_inplace, specialise
 from nmpc_gym.task import TrackingTask
+
+KERNELS = ("closed_loop_rollouts",)  # templates compiled per plant (``kernels_for``)
 
 
 @dataclass(frozen=True)
@@ -45,6 +53,56 @@ class PIDnMPCConfig:
         validation.boolean("adaptive", self.adaptive)
 
 
+def closed_loop_rollouts(x0, integral0, V, p, h, nsub, nsteps, out, vel, kp, ki, kd, dt, u_max):
+    """Outputs (B, nsteps, ny) of the plant under the PID loop from state x0 and PID integral integral0,
+    with setpoint V[b] held in rollout b (the PID acts once per control period dt)."""
+    B, ny = V.shape[0], out.shape[0]
+    Y = np.empty((B, nsteps, ny))
+    n = x0.shape[0]
+    k1, k2, k3, k4, tmp, x = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for b in range(B):
+        x[:] = x0
+        integral = integral0.copy()
+        for k in range(nsteps):
+            u = pid_step(x, V[b], out, vel, kp, ki, kd, integral, dt, u_max)
+            rk4_inplace(x, u, p, h, nsub, k1, k2, k3, k4, tmp)
+            for j in range(ny):
+                Y[b, k, j] = x[out[j]]
+    return Y
+
+
+def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
+    """This module's kernels (``KERNELS``) compiled for ``plant``."""
+    return specialise(plant.deriv, __name__)
+
+
+def pid_loop_outputs(
+    model: Model, pid: PID, x0: np.ndarray, integral0: np.ndarray, V: np.ndarray, nsteps: int
+) -> np.ndarray:
+    """Outputs (len(V), nsteps, ny) of the model under the PID loop ``pid`` (its gains and limits).
+
+    The PID starts from ``integral0`` and tracks setpoint ``V[b]``, held, in rollout b (``closed_loop_rollouts``
+    compiled for the model's plant).
+    """
+    kp, ki, kd = pid.gains
+    return kernels_for(model.plant).closed_loop_rollouts(
+        x0,
+        integral0,
+        V,
+        model.p_array,
+        model.rk4_step,
+        model.substeps,
+        nsteps,
+        model.output_index,
+        model.velocity_index,
+        kp,
+        ki,
+        kd,
+        model.dt,
+        pid.u_max,
+    )
+
+
 def closed_loop_step_model(model: Model, task: TrackingTask, pid: PID, P: int, delta: float) -> np.ndarray:
     """a (P + 1, ny, ny): normalized responses of the PID loop to setpoint steps at the operating point."""
     x0 = operating_state(task)
@@ -53,7 +111,7 @@ def closed_loop_step_model(model: Model, task: TrackingTask, pid: PID, P: int, d
     integral0 = np.where(pid.ki > 0, hold / np.where(pid.ki > 0, pid.ki, 1.0), 0.0)
     V = y0[None, :] + np.vstack([np.zeros(task.ny), delta * np.eye(task.ny)])
     a = np.zeros((P + 1, task.ny, task.ny))
-    a[1:] = fd_step_responses(model.closed_loop_rollouts(x0, integral0, V, P, pid.gains, pid.u_max), delta)
+    a[1:] = fd_step_responses(pid_loop_outputs(model, pid, x0, integral0, V, P), delta)
     return a
 
 
@@ -104,7 +162,7 @@ class PIDnMPC(AgentBase):
         """nMPC's adaptive move with the PID loop as the model and its setpoints as the inputs."""
         t, N = self.tuning, self.tuning.horizon
         V = self.setpoint[None, :] + np.vstack([np.zeros(self.task.ny), self.delta * np.eye(self.task.ny)])
-        Y = self.model.closed_loop_rollouts(x, self.pid.integral, V, N, self.pid.gains, self.pid.u_max)
+        Y = pid_loop_outputs(self.model, self.pid, x, self.pid.integral, V, N)
         _, phi = self.correction.update(x)
         v, y_next, status = adaptive_move(
             Y[0],

@@ -254,7 +254,8 @@ def compiled_signatures():
     """Number of compiled specialisations of every numba kernel the agents and envs use."""
     modules = [agents.dmc_core, agents.qp, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
     kernels = [v for m in modules for v in vars(m).values() if isinstance(v, CPUDispatcher)]
-    kernels += [getattr(k, n) for k in integrators._CACHE.values() for n in integrators.KERNELS]
+    # every module's templates compiled per plant (the dynamics', the agents', the batched env's)
+    kernels += [v for k in integrators._CACHE.values() for v in vars(k).values() if isinstance(v, CPUDispatcher)]
     return sum(len(d.signatures) for d in kernels)
 
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from nmpc_gym.dynamics import Model
+from nmpc_gym.dynamics import Model, integrators
+from nmpc_gym.dynamics.integrators import rk4_advance, rk4_inplace, specialise
 from nmpc_gym.plants import (
     ARM,
     PENDULUM,
@@ -246,3 +247,51 @@ def test_inverse_kinematics_round_trip():
     np.testing.assert_allclose(inverse_kinematics(ee, NOMINAL_ARM), q, atol=1e-12)
     with pytest.raises(ValueError, match="out of reach"):
         inverse_kinematics(np.array([[3.0, 0.0]]), NOMINAL_ARM)
+
+
+# -- the specialisation compiles templates from the module that owns them ----------------------------------------
+KERNELS = ("two_periods", "first_stage_given")  # this test module owns two templates on the dynamics' RK4
+
+
+def two_periods(x, u, p, h, nsub):
+    n = x.shape[0]
+    y = x.copy()
+    k1, k2, k3, k4, tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    rk4_inplace(y, u, p, h, nsub, k1, k2, k3, k4, tmp)
+    rk4_inplace(y, u, p, h, nsub, k1, k2, k3, k4, tmp)
+    return y
+
+
+def first_stage_given(x, u, p, h, f0):
+    n = x.shape[0]
+    y = x.copy()
+    rk4_advance(y, u, p, h, f0, np.empty(n), np.empty(n), np.empty(n), np.empty(n))
+    return y
+
+
+@pytest.mark.parametrize("plant", [PENDULUM, VANDERPOL, ARM], ids=lambda p: p.name)
+def test_an_owner_modules_templates_compile_for_each_plant(plant):
+    """A template of another module (here this one) on the dynamics' RK4 is that RK4, bit for bit: two periods are
+    two ``Model.step``; a step from a given first stage f(x, u) is one RK4 sub-step (``rk4_advance``)."""
+    model = plant.make_model(dt=0.02, substeps=3)
+    rng = np.random.default_rng(1)
+    x, u = plant.rest_state(np.zeros(plant.ny)) + 0.1 * rng.normal(size=plant.nx), rng.normal(size=plant.nu)
+    own = specialise(plant.deriv, __name__)
+    assert own is specialise(plant.deriv, __name__) and not hasattr(plant.kernels, "two_periods")
+    got = own.two_periods(x, u, model.p_array, model.rk4_step, model.substeps)
+    assert got.tobytes() == model.step(model.step(x, u), u).tobytes()
+    one = plant.make_model(dt=model.rk4_step, substeps=1)
+    assert (
+        own.first_stage_given(x, u, model.p_array, model.rk4_step, model.f(x, u)).tobytes() == one.step(x, u).tobytes()
+    )
+    assert own.tag != plant.kernels.tag  # the cache name also covers the dynamics' source, which the owner inlines
+
+
+def test_specialise_refuses_what_is_not_an_owner_of_templates():
+    with pytest.raises(ValueError, match=r"'nmpc_gym.references' has no kernel templates.*KERNELS"):
+        specialise(PENDULUM.deriv, "nmpc_gym.references")
+    with pytest.raises(ValueError, match=r"importable module.*'no_such_module'"):
+        specialise(PENDULUM.deriv, "no_such_module")
+    with pytest.raises(ValueError, match="must be a numba.njit function"):
+        specialise(PENDULUM.deriv.py_func, __name__)
+    assert set(integrators.KERNELS) == {"rk4_advance", "rk4_inplace", "rk4", "rollout_outputs", "input_gain"}

@@ -89,7 +89,7 @@ def test_contract_pickling_determinism_and_fallback():
         np.testing.assert_array_equal(clone.act(obs), agent.act(obs))
     a = episode(ARM, "gnmpc", seed=3)[2]
     assert a.tobytes() == episode(ARM, "gnmpc", seed=3)[2].tobytes()
-    agent.model.shooting_sensitivities = lambda x, U, d: (np.full((30, 2), np.nan), np.zeros((60, 60)))
+    agent.sensitivities = lambda x, U, d: (np.full((30, 2), np.nan), np.zeros((60, 60)))
     u_last = agent.u_prev.copy()
     np.testing.assert_array_equal(agent.act(obs), u_last)
     assert agent.last_info["fallback"] == "diverging prediction"
@@ -150,7 +150,7 @@ def test_more_iterations_converge_to_the_nonlinear_optimum_of_one_sample():
         assert agent.last_info["iterations"] == iterations
         U = agent.U.copy()
         x, r_preview = agent.task.split(obs)
-        Y, _ = agent.model.shooting_sensitivities(x, U, np.zeros(1))
+        Y, _ = agent.sensitivities(x, U, np.zeros(1))
         e = Y - r_preview[1:31]
         du = np.diff(np.concatenate([[0.0], U[:, 0]]))
         plans.append(U)

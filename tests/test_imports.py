@@ -1,7 +1,8 @@
 """The direction of imports (DESIGN.md): agents -> nmpc_gym, never back; inside nmpc_gym, plants build on dynamics.
 
 Read from the source with ``ast`` (every import statement, also lazy ones inside functions and those under
-``TYPE_CHECKING``), so a cycle cannot hide behind an import that happens not to run.
+``TYPE_CHECKING``), so a cycle cannot hide behind an import that happens not to run. Each compiled kernel is
+defined by its owner, the physics package by none of the controllers' or the env's.
 """
 
 import ast
@@ -72,3 +73,38 @@ def test_the_checker_sees_lazy_and_type_checking_imports(tmp_path):
     )
     names = imported_modules(src, "nmpc_gym")
     assert {"nmpc_gym.plants.base", "agents.dmc_core", "nmpc_gym.envs"} <= names
+
+
+# -- kernels belong to their owners (DESIGN.md) -----------------------------------------------------------------
+OWNED_KERNELS = {
+    "pid_step": "agents/pid.py",
+    "closed_loop_rollouts": "agents/pidnmpc.py",
+    "reference_input_excess": "agents/nmpc.py",
+    "shooting_sensitivities": "agents/gnmpc.py",
+    "batch_step": "nmpc_gym/envs/kernels.py",
+    "observe_row": "nmpc_gym/envs/kernels.py",
+    "observe_rows": "nmpc_gym/envs/kernels.py",
+}
+
+
+def defined_functions(path: Path) -> set[str]:
+    """Every function and method a source file defines (at any depth)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    return {n.name for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+
+
+def test_the_physics_package_knows_no_controller():
+    """nmpc_gym/dynamics defines none of the controllers' or the env's kernels (nor a method of that name on
+    ``Model``) and imports neither agents nor envs; each kernel is defined by its owner, in its ``KERNELS``."""
+    physics = set().union(*(defined_functions(p) for p in sources("nmpc_gym.dynamics")))
+    assert physics & set(OWNED_KERNELS) == set()
+    assert offenders("nmpc_gym.dynamics", ("agents", "nmpc_gym.envs")) == {}
+    for name, path in OWNED_KERNELS.items():
+        assert name in defined_functions(ROOT / path), (name, path)
+        tree = ast.parse((ROOT / path).read_text())
+        listed = [
+            ast.literal_eval(n.value)
+            for n in tree.body
+            if isinstance(n, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "KERNELS" for t in n.targets)
+        ]
+        assert listed and name in listed[0], f"{path} must list {name} in its KERNELS"

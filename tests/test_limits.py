@@ -100,7 +100,7 @@ def test_the_feed_forward_check_against_an_analytic_pendulum_input():
     R = (A * np.sin(w * t))[:, None]
     exact = -A * w**2 * np.sin(w * t) - 9.81 * np.sin(A * np.sin(w * t)) + 0.1 * A * w * np.cos(w * t)
     expected = np.mean(np.abs(exact[1:41]) > 20.0)
-    got = model.reference_input_excess(np.ascontiguousarray(R), 40, np.array([20.0]))
+    got = agents.nmpc.feed_forward_excess(model, np.ascontiguousarray(R), 40, np.array([20.0]))
     assert abs(got - expected) <= 1 / 40  # central differences may move one sample across the limit
     assert 0.2 < expected < 0.8
 

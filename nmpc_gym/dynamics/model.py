@@ -104,59 +104,9 @@ class Model:
         """Outputs of constant-input rollouts, shape (len(U), nsteps, ny); ``U`` is (B, nu)."""
         return self._k.rollout_outputs(x0, U, self.p_array, self.rk4_step, self.substeps, nsteps, self.output_index)
 
-    def closed_loop_rollouts(
-        self,
-        x0: np.ndarray,
-        integral0: np.ndarray,
-        V: np.ndarray,
-        nsteps: int,
-        gains: tuple[np.ndarray, np.ndarray, np.ndarray],
-        u_max: np.ndarray,
-    ) -> np.ndarray:
-        """Outputs (len(V), nsteps, ny) of the plant under the PID loop (gains kp, ki, kd per channel).
-
-        The PID starts from ``integral0`` and tracks setpoint ``V[b]``, held, in rollout b.
-        """
-        kp, ki, kd = gains
-        return self._k.closed_loop_rollouts(
-            x0,
-            integral0,
-            V,
-            self.p_array,
-            self.rk4_step,
-            self.substeps,
-            nsteps,
-            self.output_index,
-            self.velocity_index,
-            kp,
-            ki,
-            kd,
-            self.dt,
-            u_max,
-        )
-
     def input_gain(self, x: np.ndarray) -> np.ndarray:
         """B(x) with y'' = a(x) + B(x) u, shape (ny, nu)."""
         return self._k.input_gain(x, self.p_array, self.nu, self.velocity_index)
-
-    def reference_input_excess(self, r_preview: np.ndarray, n: int, u_max: np.ndarray) -> float:
-        """Share of the next n previewed samples that the limits cannot follow: their feed-forward input
-        (the one that keeps the output exactly on r, from the state (r, r')) exceeds ``u_max``.
-
-        ``r_preview`` is (>= n + 2, ny), row 0 the current time. Meaningful for plants whose state is
-        (outputs, their velocities), as all shipped plants.
-        """
-        return self._k.reference_input_excess(
-            r_preview, self.dt, self.p_array, self.output_index, self.velocity_index, self.nx, self.nu, u_max, n
-        )
-
-    def shooting_sensitivities(
-        self, x0: np.ndarray, U: np.ndarray, d: np.ndarray, eps: float = 1e-7
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Outputs Y (N, ny) along the inputs U (N, nu) + d from x0, and G = dY/dU (N ny, N nu)."""
-        return self._k.shooting_sensitivities(
-            x0, U, d, self.p_array, self.rk4_step, self.substeps, self.output_index, eps
-        )
 
     def static_input(self, y: np.ndarray) -> np.ndarray:
         """The input holding the plant at rest at output ``y`` (``plant.rest_state(y)``).
@@ -179,14 +129,14 @@ class Model:
         )
 
     def warm_up(self) -> None:
-        """Call every compiled kernel once, so that no later call compiles (or loads the disk cache)."""
+        """Call every compiled kernel of the model once, so that no later call compiles (or loads the disk cache).
+
+        The kernels controllers build on the model (``agents/``) are theirs to warm: ``agents.make`` builds and
+        warms the agent after this.
+        """
         x = self.plant.rest_state(np.zeros(self.ny))
         u = np.zeros((2, self.nu))
         self.f(x, u[0])
         self.step(x, u[0])
         self.rollout_outputs(x, u, 2)
-        gains = (np.ones(self.nu), np.ones(self.nu), np.ones(self.nu))
-        self.closed_loop_rollouts(x, np.zeros(self.nu), np.zeros((2, self.ny)), 2, gains, np.ones(self.nu))
         self.input_gain(x)
-        self.reference_input_excess(np.zeros((4, self.ny)), 2, np.ones(self.nu))
-        self.shooting_sensitivities(x, u, np.zeros(self.nu))

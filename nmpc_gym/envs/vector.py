@@ -21,6 +21,7 @@ from gymnasium.vector.utils import batch_space
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import DYNAMICS, TrackingEnv
+from nmpc_gym.envs.kernels import kernels_for
 from nmpc_gym.envs.rendering import Canvas
 
 # autoreset_mode: an AutoresetMode, its value ("NextStep") or its name in lower case ("next_step")
@@ -123,7 +124,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self.closed = False
 
         n, task = self.num_envs, self.task
-        kernels = proto.plant.kernels
+        kernels = kernels_for(proto.plant)
         self._kernel, self._observe_rows = kernels.batch_step, kernels.observe_rows
         self._h = proto.dt / task.substeps
         self._delay = -1 if proto.latency == 0.0 else int(round(proto.latency / self._h))

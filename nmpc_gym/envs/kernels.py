@@ -1,0 +1,155 @@
+"""The batched tracking env's compiled kernels: one control period of every env of a batch (``batch_step``) and
+the observations (``observe_row``, ``observe_rows``).
+
+Templates compiled per plant by ``nmpc_gym.dynamics.integrators.specialise`` (on the dynamics' RK4);
+``nmpc_gym.envs.vector.TrackingVectorEnv`` steps with them (``kernels_for(plant)``).
+"""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+
+from nmpc_gym.dynamics import PlantDefinition
+from nmpc_gym.dynamics.integrators import rk4_inplace, specialise
+
+KERNELS = ("observe_row", "batch_step", "observe_rows")  # templates compiled per plant (``kernels_for``)
+INLINED = ("observe_row",)
+
+
+def batch_step(
+    X,
+    U,
+    P,
+    h,
+    nsub,
+    K,
+    n_steps,
+    ref,
+    out_idx,
+    Q,
+    R,
+    x_limit,
+    u_max,
+    dist,
+    k_dist,
+    delay,
+    U_hist,
+    active,
+    Z,
+    sigma,
+    noisy,
+    obs,
+    y,
+    cost,
+    sat,
+    div,
+    trunc,
+):
+    """One control period of every active env of a batch: the tracking env's step and observation, compiled.
+
+    Per env i (rows of X, P, ref, U_hist, Z, obs, y; entries of K and the flags): the action ``U[i]``
+    saturated at ``u_max``, plus ``dist`` from period ``k_dist`` on, held over ``nsub`` RK4 steps of size h
+    with the params ``P[i]``, in place on ``X[i]``; with ``delay >= 0`` (a latency of ``delay`` sub-steps)
+    sub-step s of the episode applies the input computed at period (s - delay) // nsub (zero before the first
+    one), kept in the ring ``U_hist[i]``. Then the period counter ``K[i]`` advances and ``cost[i]`` (the stage
+    cost at the new time against ``ref[i]``, the flattened reference table), ``sat[i]`` (any input
+    saturated), ``div[i]`` (state out of bounds or non-finite: it is then clipped into the bounds, NaN to 0)
+    and ``trunc[i]`` (K >= n_steps) are written, and the observation (``observe_row``). The same arithmetic
+    as the single env (``TrackingEnv.step``), so a batch reproduces it bit for bit. Rows are copied into
+    scratch vectors rather than viewed (a view per env and step costs more than a cheap plant's RK4).
+    """
+    N, n = X.shape
+    nu = U.shape[1]
+    ny = out_idx.shape[0]
+    m = U_hist.shape[1]
+    k1, k2, k3, k4, tmp, x = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    p = np.empty(P.shape[1])
+    u, ua = np.empty(nu), np.empty(nu)
+    for i in range(N):
+        if not active[i]:
+            continue
+        s = False
+        for j in range(nu):
+            v = U[i, j]
+            if v > u_max[j]:
+                v, s = u_max[j], True
+            elif v < -u_max[j]:
+                v, s = -u_max[j], True
+            u[j] = v
+        for j in range(n):
+            x[j] = X[i, j]
+        for j in range(p.shape[0]):
+            p[j] = P[i, j]
+        k = K[i]
+        disturbed = k >= k_dist
+        if delay < 0:  # no latency
+            for j in range(nu):
+                ua[j] = u[j] + dist[j] if disturbed else u[j]
+            rk4_inplace(x, ua, p, h, nsub, k1, k2, k3, k4, tmp)
+        else:  # the input applied at each sub-step (the single env's pending inputs, for a constant latency)
+            for j in range(nu):
+                U_hist[i, k % m, j] = u[j]
+            for sub in range(nsub):
+                g = k * nsub + sub - delay
+                for j in range(nu):
+                    held = U_hist[i, (g // nsub) % m, j] if g >= 0 else 0.0
+                    ua[j] = held + dist[j] if disturbed else held + 0.0
+                rk4_inplace(x, ua, p, h, 1, k1, k2, k3, k4, tmp)
+        k += 1
+        K[i] = k
+        bad = False
+        for j in range(n):
+            if not (abs(x[j]) <= x_limit[j]):  # also true for NaN
+                bad = True
+        if bad:
+            for j in range(n):
+                v = x[j]
+                if np.isnan(v):
+                    v = 0.0
+                if v > x_limit[j]:
+                    v = x_limit[j]
+                elif v < -x_limit[j]:
+                    v = -x_limit[j]
+                x[j] = v
+        for j in range(n):
+            X[i, j] = x[j]
+        c = 0.0
+        for j in range(ny):
+            e = x[out_idx[j]] - ref[i, k * ny + j]
+            c += Q[j] * e * e
+        for j in range(nu):
+            c += R[j] * u[j] * u[j]
+        cost[i] = c
+        sat[i] = s
+        div[i] = bad
+        trunc[i] = k >= n_steps
+        observe_row(i, X, Z, sigma, noisy, x_limit, ref, k, out_idx, obs, y)
+
+
+def observe_row(i, X, Z, sigma, noisy, x_limit, ref, k, out_idx, obs, y):
+    """Env i's observation at period k into ``obs[i]``: its state, measured with noise ``sigma Z[i]`` (clipped
+    to the state limits) when ``noisy``, then the reference preview; ``y[i]``: the measured outputs."""
+    nx = X.shape[1]
+    ny = out_idx.shape[0]
+    for j in range(nx):
+        v = X[i, j]
+        if noisy:
+            v = min(max(v + sigma[j] * Z[i, j], -x_limit[j]), x_limit[j])
+        obs[i, j] = v
+    for j in range(ny):
+        y[i, j] = obs[i, out_idx[j]]
+    obs[i, nx:] = ref[i, k * ny : k * ny + obs.shape[1] - nx]
+
+
+def observe_rows(rows, X, Z, sigma, noisy, x_limit, ref, K, out_idx, obs, y):
+    """``observe_row`` for every env of the bool mask ``rows``."""
+    for i in range(X.shape[0]):
+        if rows[i]:
+            observe_row(i, X, Z, sigma, noisy, x_limit, ref, K[i], out_idx, obs, y)
+
+
+def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
+    """This module's kernels (``KERNELS``) compiled for ``plant``."""
+    return specialise(plant.deriv, __name__)
