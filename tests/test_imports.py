@@ -1,11 +1,16 @@
 """The direction of imports (DESIGN.md): agents -> nmpc_gym, never back; inside nmpc_gym, plants build on dynamics.
 
 Read from the source with ``ast`` (every import statement, also lazy ones inside functions and those under
-``TYPE_CHECKING``), so a cycle cannot hide behind an import that happens not to run. Each compiled kernel is
+``TYPE_CHECKING``), so a cycle cannot hide behind an import that happens not to run. What an import really
+loads (its whole chain) is checked in a fresh interpreter (``sys.modules``); and each compiled kernel is
 defined by its owner, the physics package by none of the controllers' or the env's.
 """
 
 import ast
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -56,7 +61,6 @@ def offenders(package: str, forbidden: tuple[str, ...]) -> dict[str, list[str]]:
         ("nmpc_gym", ("agents", "scripts", "tests")),
         ("nmpc_gym.dynamics", ("nmpc_gym.plants", "nmpc_gym.envs", "nmpc_gym.task", "nmpc_gym.evaluation")),
         ("nmpc_gym.plants", ("nmpc_gym.envs", "nmpc_gym.task", "nmpc_gym.evaluation")),
-        ("nmpc_gym.task", ("nmpc_gym.envs", "nmpc_gym.evaluation", "gymnasium")),  # the agents' contract, gym-free
         ("agents", ("scripts", "tests")),
     ],
 )
@@ -73,6 +77,55 @@ def test_the_checker_sees_lazy_and_type_checking_imports(tmp_path):
     )
     names = imported_modules(src, "nmpc_gym")
     assert {"nmpc_gym.plants.base", "agents.dmc_core", "nmpc_gym.envs"} <= names
+
+
+# -- what an import loads (a fresh interpreter's sys.modules) --------------------------------------------------
+HEAVY = ("pinocchio", "torch", "stable_baselines3", "casadi", "ray", "matplotlib", "pygame")
+
+
+def loaded(statements: str, watched: tuple[str, ...]) -> list[str]:
+    """The modules of ``watched`` (or their submodules) in ``sys.modules`` after running ``statements`` in a fresh
+    interpreter with this checkout first on the path."""
+    code = (
+        f"import json, sys\n{statements}\n"
+        f"print(json.dumps(sorted({{m.split('.')[0] if m.split('.')[0] in {watched!r} else m for m in sys.modules "
+        f"if any(m == w or m.startswith(w + '.') for w in {watched!r})}})))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+@pytest.mark.parametrize(
+    ("module", "forbidden"),
+    [
+        # the agents' contract: no env, no harness, no agent, no heavy binding (gymnasium itself is loaded by the
+        # package's env registration in nmpc_gym/__init__.py, not by the contract)
+        ("nmpc_gym.task", ("nmpc_gym.envs", "nmpc_gym.evaluation", "agents", *HEAVY)),
+        (
+            "agents",
+            ("experiments", *HEAVY),
+        ),  # torch/SB3 with an RL agent, CasADi with a full NMPC, Pinocchio with the arm
+        ("nmpc_gym.plants", ("nmpc_gym.envs", *HEAVY)),
+    ],
+)
+def test_an_import_loads_no_heavy_binding(module, forbidden):
+    assert loaded(f"import {module}", forbidden) == []
+
+
+def test_pinocchio_loads_when_the_arms_plant_of_truth_is_built():
+    """The positive control of the check above: building the arm's Pinocchio model loads it (and only that)."""
+    build = "import agents, gymnasium as gym; gym.make('nmpc_gym/TwoLinkArm-v0')"
+    assert loaded(build, HEAVY) == ["pinocchio"]
+    assert (
+        loaded("import agents, gymnasium as gym; gym.make('nmpc_gym/TwoLinkArm-v0', dynamics='compiled')", HEAVY) == []
+    )
 
 
 # -- kernels belong to their owners (DESIGN.md) -----------------------------------------------------------------

@@ -1,6 +1,8 @@
 """The 2-link vertical arm as a Pinocchio model: URDF generation/loading and the arm's plant of truth.
 
-Part of the arm's plant definition (``nmpc_gym.plants.arm`` uses it as ``ARM.true_dynamics``).
+Part of the arm's plant definition (``nmpc_gym.plants.arm`` uses it as ``ARM.true_dynamics``). Pinocchio (its
+C++ bindings) is imported when a Pinocchio model is first built, not with this module: importing the plants,
+``nmpc_gym.task`` or ``agents`` does not load it.
 
 The arm moves in the x-y plane, joints rotate about z and gravity points along -y, so q1 is measured
 from the horizontal. Pinocchio's ``aba`` ignores ``model.damping``/``model.friction``; the viscous
@@ -11,10 +13,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pinocchio as pin
+
+if TYPE_CHECKING:
+    import pinocchio as pin
 
 
 _TOL = 1e-9
@@ -50,7 +54,21 @@ def arm_urdf(params: Any) -> str:
     )
 
 
+_PINOCCHIO: Any = None  # the pinocchio module once imported
+
+
+def _pin() -> Any:
+    """The ``pinocchio`` module (PyPI ``pin``), imported on first use (then a global read: ``step`` calls it)."""
+    global _PINOCCHIO
+    if _PINOCCHIO is None:
+        import pinocchio
+
+        _PINOCCHIO = pinocchio
+    return _PINOCCHIO
+
+
 def _build(urdf: str | Path | None, params: Any) -> pin.Model:
+    pin = _pin()
     if urdf is None:
         return pin.buildModelFromXML(arm_urdf(params))
     path = Path(urdf)
@@ -85,6 +103,7 @@ def inertial_from_urdf(urdf: str | Path) -> dict[str, float]:
     centre of mass on its x axis (the convention of ``arm_urdf``). l2 is read from a frame fixed to
     link 2 (the end effector) when there is one, else taken as 2 * lc2.
     """
+    pin = _pin()
     model = _build(urdf, None)
     _planar_2dof(model, str(urdf))
     l2 = None
@@ -148,7 +167,7 @@ class PinocchioArm:
                 p.b2 * dq[1] + p.fc2 * math.tanh(dq[1] / p.coulomb_eps),
             ]
         )
-        return pin.aba(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), tau - fr).copy()
+        return _pin().aba(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), tau - fr).copy()
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """RK4 over one control period with ``u`` held (a new array).
@@ -158,7 +177,7 @@ class PinocchioArm:
         """
         p = self.params
         b1, b2, f1, f2, ieps = p.b1, p.b2, p.fc1, p.fc2, 1.0 / p.coulomb_eps
-        aba, model, data, qa, va, ta = pin.aba, self.model, self.data, self._q, self._v, self._tau
+        aba, model, data, qa, va, ta = _pin().aba, self.model, self.data, self._q, self._v, self._tau
         u1, u2 = float(u[0]), float(u[1])
         tanh = math.tanh
         q1, q2, v1, v2 = x.tolist()
@@ -191,8 +210,8 @@ class PinocchioArm:
         return np.array((q1, q2, v1, v2))
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        return pin.crba(self.model, self.data, np.asarray(q, float)).copy()
+        return _pin().crba(self.model, self.data, np.asarray(q, float)).copy()
 
     def bias_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """C(q, dq) dq + g(q) from Pinocchio's RNEA with zero acceleration (no friction)."""
-        return pin.rnea(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), np.zeros(2)).copy()
+        return _pin().rnea(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), np.zeros(2)).copy()
