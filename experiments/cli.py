@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +15,7 @@ from typing import Any
 import nmpc_gym
 from agents import AGENT_NAMES, is_model_based, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
-from nmpc_gym.evaluation.spec import EvalConfig
+from nmpc_gym.evaluation.spec import EvalConfig, legacy_latency
 from nmpc_gym.evaluation.study import Study, Sweep
 from nmpc_gym.evaluation.runner import evaluate, validate, variants
 from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError
@@ -48,12 +49,43 @@ def evaluate_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="episode length [s] (default: the env's, 6 s)")
     p.add_argument(
         "--latency",
-        default="0",
-        help="'0' (default), 'fixed:T' (each input applied T seconds after "
-        "its measurement) or 'measured' (after the agent's act() time; not bit-reproducible)",
+        type=latency_seconds,
+        default=0.0,
+        metavar="SECONDS",
+        help="each input is applied this many seconds after its measurement (default 0; the older "
+        "'fixed:T' and 'measured' are deprecated)",
+    )
+    p.add_argument(
+        "--measured-latency",
+        action="store_true",
+        help="apply each input after the agent's measured act() time instead (not bit-reproducible)",
     )
     add_execution_arguments(p, "runs/evaluate")
     return p
+
+
+def latency_seconds(text: str) -> float | str:
+    """``--latency``: a number of seconds; the older strings 'fixed:T' and 'measured' are passed on (with a
+    DeprecationWarning naming the new form, ``evaluate_main``)."""
+    try:
+        return float(text)
+    except ValueError:
+        if text == "measured" or text.startswith("fixed:"):
+            return text
+        raise argparse.ArgumentTypeError(
+            f"--latency takes a number of seconds (e.g. 0.003; --measured-latency for the act() time), got {text!r}"
+        ) from None
+
+
+def cli_latency(latency: float | str, measured_latency: bool) -> tuple[float, bool]:
+    """``(latency [s], measured_latency)`` of the flags; a string from ``latency_seconds`` is the deprecated
+    form and warns, naming the new flags."""
+    if not isinstance(latency, str):
+        return latency, measured_latency
+    seconds, measured = legacy_latency(latency)
+    new = "--measured-latency" if measured else f"--latency {seconds:g}"
+    warnings.warn(f"--latency {latency} is deprecated; write {new}", DeprecationWarning, stacklevel=2)
+    return seconds, measured or measured_latency
 
 
 def add_import_argument(p: argparse.ArgumentParser) -> None:
@@ -125,7 +157,7 @@ class Progress:
             self.bar = None
 
     def __call__(self, row: dict) -> None:
-        if row.get("failed") is True:
+        if row.get("failed"):
             self.failed.append(row)
         if self.bar is not None:
             self.bar.update(1)
@@ -140,7 +172,7 @@ def training_costs(config: EvalConfig) -> dict[tuple[str, str], str]:
     from agents.rl import RL_AGENTS, default_model_path, read_metadata, training_cost
 
     out = {}
-    for spec in config.agents:
+    for spec in config.variants:
         if spec.agent not in RL_AGENTS:
             continue
         for env_id in config.envs:
@@ -196,14 +228,20 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    config = EvalConfig(
-        envs=tuple(args.envs),
-        references=tuple(args.references),
-        seeds=tuple(args.seeds),
-        agents=variants(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
-        duration=args.duration,
-        latency=args.latency,
-    )
+    latency, measured_latency = cli_latency(args.latency, args.measured_latency)
+    try:
+        config = EvalConfig(
+            envs=tuple(args.envs),
+            references=tuple(args.references),
+            seeds=tuple(args.seeds),
+            variants=variants(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
+            duration=args.duration,
+            latency=latency,
+            measured_latency=measured_latency,
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if _run(config, args) is None:
         return 2
     rows, training = read_rows(args.out), training_costs(config)
@@ -291,6 +329,16 @@ def sweep_main(argv: list[str] | None = None) -> int:
     return run_study(study, args)
 
 
+def same_study(saved: Path, study: Study) -> bool:
+    """``saved`` (a run directory's study.toml, perhaps in the form of an earlier version) describes ``study``."""
+    try:
+        with warnings.catch_warnings():  # a stored file in an older form is not the user's to update
+            warnings.simplefilter("ignore", DeprecationWarning)
+            return Study.from_toml(saved) == study
+    except ValueError:
+        return False
+
+
 def run_study(study: Study, run: Execution | argparse.Namespace) -> int:
     """Run (or resume) ``study`` into ``run.out`` and write its report there; the exit code (0: done)."""
     import agents
@@ -306,7 +354,7 @@ def run_study(study: Study, run: Execution | argparse.Namespace) -> int:
         return 2
     out = Path(run.out)
     saved = out / "study.toml"
-    if saved.is_file() and saved.read_text() != study.to_toml():
+    if saved.is_file() and not same_study(saved, study):
         print(
             f"error: {out} holds another study ({saved}); rerun it with --study {saved}, or choose another --out",
             file=sys.stderr,

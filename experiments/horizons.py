@@ -96,7 +96,7 @@ def collect(rows: list[dict[str, str]]) -> dict[tuple[str, str, float, str], lis
 
 
 def group_stats(rs: list[dict[str, str]], reference: str) -> dict[str, float]:
-    ok = [r for r in rs if r["failed"] != "True"]
+    ok = [r for r in rs if not r["failed"]]
     vals = np.array([number(r[error_column(reference)]) for r in ok])
     finite = vals[np.isfinite(vals)]
     mean, mlo, mhi = bootstrap_ci(vals)
@@ -154,14 +154,14 @@ def run_adaptive(run: Path, workers: int) -> list[dict[str, str]]:
         specs.append(
             Variant("pidnmpc", options=(("adaptive", True), ("horizon", n)), preview=n if n > preview else None)
         )
-    config = EvalConfig(envs=(VDP,), references=FAMILIES, seeds=tuple(range(10)), agents=tuple(specs))
+    config = EvalConfig(envs=(VDP,), references=FAMILIES, seeds=tuple(range(10)), variants=tuple(specs))
     return evaluate(config, run, agents.make, executor=make_executor("local", workers))
 
 
 def run_ablation(run: Path, workers: int) -> list[dict[str, str]]:
     """Van der Pol sine and irregular at the default horizons, with and without the disturbance estimate."""
     specs = tuple(Variant(a, options=(("disturbance_gain", 0.0),)) for a in ABLATION_AGENTS)
-    config = EvalConfig(envs=(VDP,), references=ABLATION_FAMILIES, seeds=tuple(range(10)), agents=specs)
+    config = EvalConfig(envs=(VDP,), references=ABLATION_FAMILIES, seeds=tuple(range(10)), variants=specs)
     return evaluate(config, run, agents.make, executor=make_executor("local", workers))
 
 
@@ -566,7 +566,7 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
             continue
         med = stats[(env, agent, h, fam)]["median"]
         for r in rs:
-            if r["failed"] == "True":
+            if r["failed"]:
                 continue
             f = episode_features(run_of[(env, agent)], r)
             feats[(agent, h, fam)].append((f["err"] > max(TAIL * med, FLOOR), f, r))

@@ -76,7 +76,7 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
             references=refs,
             seeds=seeds,
             duration=duration,
-            agents=tuple(Variant(a) for a in RL_CHECK_AGENTS),
+            variants=tuple(Variant(a) for a in RL_CHECK_AGENTS),
         )
         rows += evaluate(config, run / f"rl_{'_'.join(refs)}", agents.make, executor=executor)
     for env in nmpc_gym.ENV_IDS:
@@ -86,7 +86,7 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
             references=DISTURBANCE_REFS,
             seeds=seeds,
             duration=duration,
-            agents=tuple(Variant(a, input_disturbance=d, label=a) for a in RL_CHECK_AGENTS),
+            variants=tuple(Variant(a, input_disturbance=d, label=a) for a in RL_CHECK_AGENTS),
         )
         rows += [
             dict(r, check="disturbance")
@@ -114,10 +114,10 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
     """Issue 20's targets for the best pure-RL agent of each plant and for the residual agent: each with the
     measured means and medians and whether it holds on both."""
     by = defaultdict(list)
-    for r in nominal([r for r in main_rows if r["failed"] != "True"]):
+    for r in nominal([r for r in main_rows if not r["failed"]]):
         by[(r["env"], r["reference"], r["agent"])].append(r)
     for r in check_rows:
-        if r["failed"] != "True":
+        if not r["failed"]:
             key = f"{r['reference']}+dist" if r.get("check") == "disturbance" else r["reference"]
             by[(r["env"], key, r["agent"])].append(r)
     lines = [
@@ -204,13 +204,13 @@ def rl_seed_report(
             Variant("ppo", options=(("model_path", str(p.relative_to(ROOT))),), label=f"ppo seed{m['seed']}")
             for p, m in zip(paths, metas, strict=True)
         ] + [Variant("nmpc")]
-        config = EvalConfig(envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, agents=tuple(specs))
+        config = EvalConfig(envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, variants=tuple(specs))
         rows = evaluate(config, run / f"rl_seeds_{env.split('/')[-1]}", agents.make, executor=executor)
         all_rows += rows
         for ref in SEED_FAMILIES:
             col = quality_column(ref)
             cells = {
-                (r["agent"], int(r["seed"])): number(r[col]) if r["failed"] != "True" else math.nan
+                (r["agent"], int(r["seed"])): number(r[col]) if not r["failed"] else math.nan
                 for r in rows
                 if r["reference"] == ref
             }
@@ -239,7 +239,7 @@ def dr_break_even(main_rows: list[dict[str, str]]) -> list[str]:
     for r in main_rows:
         spec = Variant.from_json(r["spec"])
         if (
-            r["failed"] == "True"
+            r["failed"]
             or r["reference"] == "step"
             or dataclasses.replace(spec, plant_factors=()) != Variant(spec.agent)
         ):  # the true-plant axis only
@@ -346,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     copied += [p.name for p in figdir.glob("rl_*.png")]
     commit = f"{str(info.get('commit'))[:10]}" + (" + uncommitted changes" if info.get("dirty") else "")
     n_main, n_dt, n_check = len(main_rows), len(dt_rows), len(check_rows) + len(seed_rows)
-    failed = sum(r["failed"] == "True" for r in main_rows + dt_rows + check_rows + seed_rows)
+    failed = sum(r["failed"] for r in main_rows + dt_rows + check_rows + seed_rows)
 
     def fig(name: str, alt: str) -> str:
         return f"![{alt}](results/{name})" if name in copied else f"*({name} missing)*"

@@ -116,7 +116,7 @@ def group(rows: list[dict[str, str]]) -> dict[tuple[str, str, str], list[dict[st
     """{(env, reference, variant): rows}; variant: the agent, then " +20%" (model error) and its options."""
     out = defaultdict(list)
     for r in rows:
-        if r["failed"] == "True":
+        if r["failed"]:
             continue
         out[(r["env"], r["reference"], variant_key(Variant.from_json(r["spec"])))].append(r)
     return out
@@ -160,7 +160,7 @@ def infeasible_configs(duration: float | None) -> dict[str, EvalConfig]:
 
 def infeasible_rows(rows: list[dict[str, str]]) -> list[dict]:
     """Part 5's table rows: per reference, each agent's nRMSE (the worst output)."""
-    by = {(r["reference"], r["agent"]): number(r["nrmse_worst"]) for r in rows if r["failed"] != "True"}
+    by = {(r["reference"], r["agent"]): number(r["nrmse_worst"]) for r in rows if not r["failed"]}
     out = []
     for env_id, label, fn in INFEASIBLE:
         row: dict = {"env": env_id, "reference": label}
@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
         rows[name] = evaluate(config, args.runs / name, agents.make, executor=executor, progress=progress)
     horizon = horizon_rows(truncated, [r for name, rs in rows.items() if name.startswith("horizon_") for r in rs])
     wall = time.perf_counter() - t0
-    failed = sum(r["failed"] == "True" for rs in rows.values() for r in rs)
+    failed = sum(r["failed"] for rs in rows.values() for r in rs)
     data: dict = {
         "commit": info,
         "versions": versions(),
@@ -520,7 +520,7 @@ def main(argv: list[str] | None = None) -> int:
     (args.docs / "yardstick.md").write_text("\n".join(page))
     (args.docs / "yardstick.json").write_text(json.dumps(data, indent=1, default=float))
     frontier_figure(
-        [r for r in rows["quality_families"] + rows["quality_fixed"] if r["failed"] != "True"],
+        [r for r in rows["quality_families"] + rows["quality_fixed"] if not r["failed"]],
         args.runs / "quality_families" / "episodes",
         args.docs / "frontier.png",
     )

@@ -300,7 +300,7 @@ def test_negative_control_an_agent_built_without_warm_up_compiles_in_its_first_a
 
 # -- harness -------------------------------------------------------------------------------------
 def test_negative_seeds_are_refused_up_front(tmp_path, capsys):
-    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(-1,), agents=(Variant("pid"),), duration=0.1)
+    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(-1,), variants=(Variant("pid"),), duration=0.1)
     with pytest.raises(ValueError, match=r"seeds must be integers >= 0.*\[-1\]"):
         evaluate(cfg, tmp_path / "run", agents.make)
     assert evaluate_main(["--envs", VDP, "--agents", "pid", "--seeds", "-1", "--out", str(tmp_path / "cli")]) == 2
@@ -320,30 +320,30 @@ def test_a_rerun_retries_failed_episodes(tmp_path):
             agent.act = act
         return agent
 
-    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), agents=(Variant("pid"),), duration=0.1)
+    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), variants=(Variant("pid"),), duration=0.1)
     rows = evaluate(cfg, tmp_path / "run", factory)
-    assert [r["failed"] for r in rows] == ["True"] and (tmp_path / "run" / "failures").is_dir()
+    assert [r["failed"] for r in rows] == [True] and (tmp_path / "run" / "failures").is_dir()
     calls["fail"] = False
     rows = evaluate(cfg, tmp_path / "run", factory)
-    assert [r["failed"] for r in rows] == ["False"]
+    assert [r["failed"] for r in rows] == [False]
     stored = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
     assert [r["failed"] for r in stored] == ["False"]  # the failed row is gone, not duplicated
 
 
 def test_metrics_columns_follow_the_plants_of_the_run(tmp_path):
-    one = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), agents=(Variant("pid"),), duration=0.1)
+    one = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), variants=(Variant("pid"),), duration=0.1)
     evaluate(one, tmp_path / "vdp", agents.make)
     header = next(csv.reader(open(tmp_path / "vdp" / "metrics.csv")))
     assert "rmse_0" in header and "rmse_1" not in header
     assert config_columns(one) == tuple(header)
-    two = EvalConfig(envs=(VDP, ARM), references=("step_fixed",), seeds=(0,), agents=(Variant("pid"),), duration=0.1)
+    two = EvalConfig(envs=(VDP, ARM), references=("step_fixed",), seeds=(0,), variants=(Variant("pid"),), duration=0.1)
     assert "rmse_1" in config_columns(two) and "effort_1" in config_columns(two)
 
 
 def test_the_writer_refuses_values_for_unknown_columns(tmp_path):
     from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError
 
-    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), agents=(Variant("pid"),), duration=0.1)
+    cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), variants=(Variant("pid"),), duration=0.1)
     rd = RunDirectory.open(tmp_path / "run", cfg)
     with pytest.raises(RunDirectoryError, match="rmse_1"):
         rd.write("k", {"agent": "pid", "rmse_1": 0.1}, None)
@@ -383,7 +383,7 @@ def test_agent_labels_that_collide_in_file_names_are_refused(tmp_path):
         references=("step_fixed",),
         seeds=(0,),
         duration=0.1,
-        agents=(Variant("pid", label="a b"), Variant("pid", label="a_b")),
+        variants=(Variant("pid", label="a b"), Variant("pid", label="a_b")),
     )
     with pytest.raises(ValueError, match="collide in the episode file names"):
         evaluate(cfg, tmp_path / "run", agents.make)

@@ -23,7 +23,7 @@ def small_config(**kw):
         envs=(VDP,),
         references=("step_fixed",),
         seeds=(0, 1),
-        agents=(Variant("pid"), Variant("snmpc")),
+        variants=(Variant("pid"), Variant("snmpc")),
         duration=0.3,
     )
     base.update(kw)
@@ -91,9 +91,9 @@ def test_evaluate_writes_results_and_resumes(tmp_path):
 
 
 def test_failing_episode_is_recorded_and_others_go_on(tmp_path):
-    cfg = small_config(agents=(Variant("zero"), Variant("pid")))
+    cfg = small_config(variants=(Variant("zero"), Variant("pid")))
     rows = evaluate(cfg, tmp_path / "run", flaky_factory, workers=2)
-    failed = [r for r in rows if r["failed"] == "True"]
+    failed = [r for r in rows if r["failed"]]
     assert len(rows) == 4 and len(failed) == 1 and "boom" in failed[0]["error"]
     assert failed[0]["agent"] == "zero" and failed[0]["seed"] == "1"
 
@@ -103,8 +103,8 @@ def test_failing_episode_is_recorded_and_others_go_on(tmp_path):
     [
         (dict(envs=("nmpc_gym/Nope-v0",)), "unknown env"),
         (dict(references=("spiral",)), "unknown reference"),
-        (dict(agents=(Variant("nmpc", options=(("horizn", 3),)),)), "unknown option"),
-        (dict(agents=(Variant("mpc"),)), "unknown agent"),
+        (dict(variants=(Variant("nmpc", options=(("horizn", 3),)),)), "unknown option"),
+        (dict(variants=(Variant("mpc"),)), "unknown agent"),
         (dict(seeds=()), "at least one"),
     ],
 )
@@ -191,7 +191,7 @@ def test_command_line_bad_input(tmp_path, capsys):
 
 
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
-    cfg = small_config(envs=(VDP, ARM), agents=(Variant("nmpc"), Variant("pidnmpc")), duration=1.0)
+    cfg = small_config(envs=(VDP, ARM), variants=(Variant("nmpc"), Variant("pidnmpc")), duration=1.0)
     one = {(r["agent"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "a", agents.make, workers=1)}
     two = {(r["agent"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "b", agents.make, workers=2)}
     cols = [c for c in next(iter(one.values())) if not c.startswith("ct_") and c != "deadline_misses"]
@@ -221,20 +221,22 @@ def test_frontier_points_average_seeds_then_references_geometrically_and_take_th
 def test_latency_in_the_harness(tmp_path):
     # nMPC at 0.2 s, where 20 ms of latency matter (at Van der Pol's 0.5 s default they hardly do: 0.251 -> 0.247)
     nmpc = Variant("nmpc", options=(("horizon", 20),))
-    base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), agents=(nmpc,), duration=1.0)
+    base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), variants=(nmpc,), duration=1.0)
+    conditions = {"0": {}, "late": {"latency": 0.02}, "measured": {"measured_latency": True}}
     rows = {
-        lat: evaluate(EvalConfig(latency=lat, **base), tmp_path / lat.replace(":", "_"), agents.make)[0]
-        for lat in ("0", "fixed:0.02", "measured")
+        name: evaluate(EvalConfig(**kw, **base), tmp_path / name, agents.make)[0] for name, kw in conditions.items()
     }
     # 2 periods late: measured nRMSE 0.330 -> 1.116 (x 3.38; fixed latency is bit-reproducible), threshold x 2.7;
     # the "measured" latency depends on the machine's act() times and gets no quality assert
-    late, on_time = float(rows["fixed:0.02"]["nrmse_worst"]), float(rows["0"]["nrmse_worst"])
+    late, on_time = float(rows["late"]["nrmse_worst"]), float(rows["0"]["nrmse_worst"])
     assert late > 2.7 * on_time, (late, on_time)
     assert json.loads((tmp_path / "measured" / "run.json").read_text())["bit_reproducible"] is False
     assert json.loads((tmp_path / "0" / "run.json").read_text())["bit_reproducible"] is True
-    for bad in ("0.003", "fixed:-1", "fixed:x", "late"):
+    for bad in (-0.001, float("inf"), "0.003", "fixed:-1", "fixed:x", "late"):
         with pytest.raises(ValueError, match="latency must be"):
             evaluate(EvalConfig(latency=bad, **base), tmp_path / "bad", agents.make)
+    with pytest.raises(ValueError, match="measured_latency=True .* replaces a fixed latency"):
+        EvalConfig(latency=0.01, measured_latency=True, **base)
 
 
 def test_summary_reports_bootstrap_confidence_intervals():
@@ -245,7 +247,7 @@ def test_summary_reports_bootstrap_confidence_intervals():
             "env": VDP,
             "agent": "a",
             "reference": "sine",
-            "failed": "False",
+            "failed": False,
             "diverged": "False",
             "nrmse_worst": str(v),
             "rmse_worst": "0.1",

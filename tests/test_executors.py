@@ -21,7 +21,7 @@ def small_config(seeds=(0, 1, 2)):
         envs=(VDP,),
         references=("sine", "random"),
         seeds=seeds,
-        agents=(Variant("pid"), Variant("nmpc"), Variant("nmpc", mismatch=1.5)),
+        variants=(Variant("pid"), Variant("nmpc"), Variant("nmpc", mismatch=1.5)),
         duration=1.0,
     )
 
@@ -85,7 +85,7 @@ class DyingFactory:
 def episodes_with_a_dying_worker(tmp_path: Path, executor, always: bool) -> dict:
     factory = DyingFactory(None if always else tmp_path / "marker")
     config = EvalConfig(
-        envs=(VDP,), references=("sine",), seeds=(0, 1, 2), agents=(Variant("pid"), Variant("nmpc")), duration=1.0
+        envs=(VDP,), references=("sine",), seeds=(0, 1, 2), variants=(Variant("pid"), Variant("nmpc")), duration=1.0
     )
     rows = evaluate(config, tmp_path / "run", factory, executor=executor)
     return {(r["agent"], r["seed"]): r for r in rows}
@@ -97,10 +97,10 @@ def test_local_pool_retries_an_episode_whose_worker_died_once(tmp_path, always):
     assert len(rows) == 6
     dying = rows[("nmpc", "1")]
     if always:  # lost twice: recorded as failed, the others finished
-        assert dying["failed"] == "True" and "died twice" in dying["error"]
+        assert dying["failed"] is True and "died twice" in dying["error"]
     else:  # retried once and finished
-        assert dying["failed"] == "False" and (tmp_path / "marker").read_text() == "died once"
-    assert all(r["failed"] == "False" for k, r in rows.items() if k != ("nmpc", "1"))
+        assert dying["failed"] is False and (tmp_path / "marker").read_text() == "died once"
+    assert all(r["failed"] is False for k, r in rows.items() if k != ("nmpc", "1"))
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +126,7 @@ def test_ray_retries_an_episode_whose_worker_died_once(tmp_path, ray_executor, a
     rows = episodes_with_a_dying_worker(tmp_path, ray_executor, always)
     dying = rows[("nmpc", "1")]
     if always:
-        assert dying["failed"] == "True" and "Ray worker lost twice" in dying["error"]
+        assert dying["failed"] is True and "Ray worker lost twice" in dying["error"]
     else:
-        assert dying["failed"] == "False" and (tmp_path / "marker").read_text() == "died once"
-    assert all(r["failed"] == "False" for k, r in rows.items() if k != ("nmpc", "1"))
+        assert dying["failed"] is False and (tmp_path / "marker").read_text() == "died once"
+    assert all(r["failed"] is False for k, r in rows.items() if k != ("nmpc", "1"))

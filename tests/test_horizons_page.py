@@ -8,7 +8,7 @@ from experiments import horizons
 def rows(values, reference="sine"):
     return [
         {
-            "failed": "False",
+            "failed": False,
             "diverged": "False",
             "nrmse_worst": repr(v),
             "rmse_worst": repr(v),
@@ -54,7 +54,7 @@ def test_the_rule_needs_no_tail_a_kept_median_and_then_takes_the_shortest():
             rows(typical)
             + [
                 {
-                    "failed": "True",
+                    "failed": True,
                     "diverged": "False",
                     "nrmse_worst": "",
                     "rmse_worst": "",

@@ -72,11 +72,11 @@ def test_the_harness_runs_the_new_plant_with_mismatch(tmp_path):
         envs=(ENV_ID,),
         references=("sine_fixed",),
         seeds=(0, 1),
-        agents=(Variant("pid"), Variant("nmpc"), Variant("nmpc", mismatch=1.3)),
+        variants=(Variant("pid"), Variant("nmpc"), Variant("nmpc", mismatch=1.3)),
         duration=2.0,
     )
     rows = evaluate(config, tmp_path / "run", agents.make, workers=2)
-    assert len(rows) == 6 and not any(r["failed"] == "True" for r in rows)
+    assert len(rows) == 6 and not any(r["failed"] for r in rows)
     score = {(r["agent"], r["seed"]): float(r["nrmse_worst"]) for r in rows}
     for seed in ("0", "1"):
         assert score[("nmpc", seed)] < 0.1 * score[("pid", seed)]

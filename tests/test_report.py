@@ -19,7 +19,7 @@ def rows(agent, values, reference="sine"):
             "env": VDP,
             "agent": agent,
             "reference": reference,
-            "failed": "False",
+            "failed": False,
             "diverged": "False",
             "nrmse_worst": repr(v),
             "rmse_worst": repr(v),

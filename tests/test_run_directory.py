@@ -22,10 +22,10 @@ from nmpc_gym.evaluation.spec import EvalConfig, Variant
 
 ROOT = Path(__file__).resolve().parents[1]
 VDP = "nmpc_gym/VanDerPol-v1"
-CONFIG = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0, 1), agents=(Variant("pid"),), duration=0.1)
+CONFIG = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0, 1), variants=(Variant("pid"),), duration=0.1)
 CONFIG_SRC = (
     "EvalConfig(envs=('nmpc_gym/VanDerPol-v1',), references=('step_fixed',), seeds=(0, 1), "
-    "agents=(Variant('pid'),), duration=0.1)"
+    "variants=(Variant('pid'),), duration=0.1)"
 )
 
 

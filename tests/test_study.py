@@ -179,7 +179,7 @@ def test_dt_sweep_runs_each_agent_at_its_period_with_horizons_in_seconds(tmp_pat
     from nmpc_gym.evaluation.scenario import make_env
 
     spec = Variant("nmpc", options=tuple(agents.horizon_options("nmpc", 2.0).items()), dt=0.005)
-    env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), agents=(spec,)))
+    env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), variants=(spec,)))
     u = env.unwrapped
     assert u.dt == 0.005 and u.task.preview == 200 and u.task.substeps == 1  # v1's 1 s preview, 5 ms sub-steps
     agent = agents.make("nmpc", env, **dict(spec.options))
@@ -261,7 +261,7 @@ def test_horizon_sweep_maps_seconds_to_each_agents_option_and_covers_it_with_the
     from nmpc_gym.evaluation.scenario import make_env
 
     spec = by[("gnmpc", 150)]
-    env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), agents=(spec,)))
+    env = make_env(VDP, "sine", spec, EvalConfig(envs=(VDP,), references=("sine",), seeds=(0,), variants=(spec,)))
     assert env.unwrapped.task.preview == 150
     assert agents.make("gnmpc", env, **dict(spec.options)).cfg.horizon == 150
 

@@ -98,13 +98,13 @@ def run(env_id: str, steps: int, seeds: tuple[int, ...], runs: Path, workers: in
             if path.is_file():
                 metas[(name, seed)] = json.loads(path.with_suffix(".json").read_text())
                 specs.append(Variant("ppo", options=(("model_path", str(path)),), label=f"{name} | {seed}"))
-    config = EvalConfig(envs=(env_id,), references=FAMILIES, seeds=EVAL_SEEDS, agents=tuple(specs))
+    config = EvalConfig(envs=(env_id,), references=FAMILIES, seeds=EVAL_SEEDS, variants=tuple(specs))
     rows = evaluate(config, runs / "eval", agents.make, executor=executor)
     scores: dict[tuple[str, str], list[float]] = defaultdict(list)
     offsets: dict[str, list[float]] = defaultdict(list)
     for r in rows:
         name = r["agent"].split(" | ")[0]  # the spec's label
-        value = float(r[quality_column(r["reference"])]) if r["failed"] != "True" else math.nan
+        value = float(r[quality_column(r["reference"])]) if not r["failed"] else math.nan
         scores[(name, r["reference"])].append(value)
         if r["reference"] == "step":
             offs = [float(r[c]) for c in r if c.startswith("steady_offset_pct_") and r[c] not in ("", "nan")]

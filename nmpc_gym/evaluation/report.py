@@ -13,7 +13,7 @@ import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
 from nmpc_gym.evaluation.metrics import LOST_FACTOR, LOST_FLOOR, bootstrap_ci, lost_reference
-from nmpc_gym.evaluation.run_directory import RunDirectoryError, row_key
+from nmpc_gym.evaluation.run_directory import Row, RunDirectoryError, parse_failed, row_key
 from nmpc_gym.references import STEPS
 
 # (column, header, format) of the summary tables
@@ -44,16 +44,18 @@ def quality_column(reference: str) -> str:
     return (STEP if reference in STEPS else TRACKING)[0][0]
 
 
-def read_rows(path: Path) -> list[dict[str, str]]:
-    """The rows of a run directory's metrics.csv.
+def read_rows(path: Path) -> list[Row]:
+    """The rows of a run directory's metrics.csv: cells as strings, ``failed`` as a bool.
 
     Raises:
-        RunDirectoryError: two rows are the same episode (a summary of them would count it twice).
+        RunDirectoryError: two rows are the same episode (a summary of them would count it twice), or a
+            ``failed`` cell is neither "True" nor "False".
     """
     with open(Path(path) / "metrics.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     seen: dict[str, int] = {}
     for n, row in enumerate(rows, start=2):
+        row["failed"] = parse_failed(row["failed"], f"{Path(path) / 'metrics.csv'} line {n}")
         key = row_key(row)
         if key in seen:
             raise RunDirectoryError(
@@ -150,10 +152,10 @@ def summary_markdown(
                 g = groups.get((env, ref, agent), [])
                 if not g:
                     continue
-                ok = [r for r in g if r["failed"] != "True"]
+                ok = [r for r in g if not r["failed"]]
                 cells = [mean_ci([number(r[c]) for r in ok], f) for c, _, f in cols]
                 cells[1:1] = tail_cells([number(r[cols[0][0]]) for r in ok], cols[0][2])
-                bad = f"{sum(r['failed'] == 'True' for r in g)}/{sum(r.get('diverged') == 'True' for r in ok)}"
+                bad = f"{sum(1 for r in g if r['failed'])}/{sum(r.get('diverged') == 'True' for r in ok)}"
                 lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
             lines.append("")
     training = training or {}
@@ -165,7 +167,7 @@ def summary_markdown(
     ]
     for agent in agents:
         for env in envs:
-            g = [r for ref in refs for r in groups.get((env, ref, agent), []) if r["failed"] != "True"]
+            g = [r for ref in refs for r in groups.get((env, ref, agent), []) if not r["failed"]]
             if not g:
                 continue
             cells = [mean_ci([number(r[c]) for r in g], f) for c, _, f in COMPUTE]
@@ -205,7 +207,7 @@ def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None
     run = Path(run)
     figdir = run / "figures"
     figdir.mkdir(exist_ok=True)
-    ok = [r for r in rows if r["failed"] != "True"]
+    ok = [r for r in rows if not r["failed"]]
     if not ok:
         return []
     seed = int(ok[0]["seed"]) if seed is None else seed

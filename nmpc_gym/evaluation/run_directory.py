@@ -29,9 +29,12 @@ from nmpc_gym.evaluation.episode import Episode
 from nmpc_gym.evaluation.metrics import PER_INPUT, PER_OUTPUT
 from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.scenario import is_callable_reference, tracking_env
-from nmpc_gym.evaluation.spec import EvalConfig, Variant, latency_of
+from nmpc_gym.evaluation.spec import EvalConfig, Variant, latency_conditions
 
 ID_COLUMNS = ("agent", "env", "reference", "seed", "spec", "failed", "error")
+# a metrics.csv row: every cell a string as stored, except ``failed``, a bool before storage and after
+# (``RunDirectory``, ``report.read_rows``)
+Row = dict[str, Any]
 SCALAR_COLUMNS = (
     "nrmse_worst",
     "rmse_worst",
@@ -89,7 +92,20 @@ def job_row(job: tuple[str, str, int, Variant]) -> dict[str, Any]:
     }
 
 
-def row_key(row: dict[str, str]) -> str:
+def parse_failed(cell: Any, where: str) -> bool:
+    """A stored ``failed`` cell ("True" / "False", or already a bool) as a bool.
+
+    Raises:
+        RunDirectoryError: any other value (``where`` names the file and line).
+    """
+    if isinstance(cell, bool):
+        return cell
+    if cell not in ("True", "False"):
+        raise RunDirectoryError(f"{where}: the failed cell must be 'True' or 'False', got {cell!r}")
+    return cell == "True"
+
+
+def row_key(row: Row) -> str:
     """The episode key of a metrics.csv row."""
     return episode_key(row["env"], row["reference"], int(row["seed"]), Variant.from_json(row["spec"]))
 
@@ -204,8 +220,8 @@ class RunDirectory:
     path: Path
     columns: tuple[str, ...]
     keys: frozenset[str] = frozenset()
-    done: dict[str, dict[str, str]] = field(default_factory=dict)
-    failed: dict[str, dict[str, str]] = field(default_factory=dict)  # failed in this session
+    done: dict[str, Row] = field(default_factory=dict)
+    failed: dict[str, Row] = field(default_factory=dict)  # failed in this session
     lock: RunLock | None = None
 
     @property
@@ -278,11 +294,11 @@ class RunDirectory:
             raise RunDirectoryError(f"cannot write to the output directory {str(self.path)!r}: {exc}") from None
         if not meta_path.exists():
             meta = {
-                "config": config.to_json(),
+                "config": config.to_dict(),
                 "versions": versions(),
                 "git": git_commit(),
                 # with the measured latency the applied inputs depend on this machine's act() times
-                "bit_reproducible": all(latency_of(s, config)[0] != "measured" for s in config.agents),
+                "bit_reproducible": not any(latency_conditions(s, config)[1] for s in config.variants),
                 "created": datetime.now(UTC).isoformat(timespec="seconds"),
             }
             meta_path.write_text(json.dumps(meta, indent=2))
@@ -291,15 +307,14 @@ class RunDirectory:
             return
         try:
             meta = json.loads(meta_path.read_text())
-            stored = meta["config"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            stored = EvalConfig.from_dict(meta["config"]).to_dict()  # the forms of earlier versions read too
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
             raise RunDirectoryError(
                 f"{meta_path} is corrupted ({exc}); nothing was changed; choose another --out"
             ) from None
-        if stored != config.to_json():
-            diff = sorted(
-                k for k in stored.keys() | config.to_json().keys() if stored.get(k) != config.to_json().get(k)
-            )
+        current = config.to_dict()
+        if stored != current:
+            diff = sorted(k for k in stored.keys() | current.keys() if stored.get(k) != current.get(k))
             raise RunDirectoryError(
                 f"{str(self.path)!r} holds a run with another configuration (differs in {diff}); "
                 "rerun the same command to resume it, or choose another --out"
@@ -340,7 +355,8 @@ class RunDirectory:
                     "--out"
                 )
             seen[key] = n
-            if row["failed"] == "True":
+            row["failed"] = parse_failed(row["failed"], f"{self.csv_path} line {n}")
+            if row["failed"]:
                 failed += 1
                 continue
             if not (self.episodes / f"{key}.npz").is_file():
@@ -358,13 +374,16 @@ class RunDirectory:
                 os.fsync(fh.fileno())
             os.replace(tmp, self.csv_path)
 
-    def write(self, key: str, row: dict[str, Any], ep: Episode | None) -> None:
+    def write(self, key: str, row: Row, ep: Episode | None) -> None:
         """Episode file first (atomic), then its row, flushed to disk; a failure's traceback to failures/."""
         row = dict(row)
         trace = row.pop("trace", None)
         unknown = sorted(set(row) - set(self.columns))
         if unknown:
             raise RunDirectoryError(f"row for {key} has values for columns this run does not have: {unknown}")
+        failed = row.get("failed", False)
+        if not isinstance(failed, bool):
+            raise RunDirectoryError(f"row for {key}: failed must be a bool, got {failed!r}")
         if ep is not None:
             ep.save(self.episodes / f"{key}.npz")
         if trace:
@@ -374,4 +393,6 @@ class RunDirectory:
             csv.DictWriter(fh, fieldnames=self.columns).writerow(row)
             fh.flush()
             os.fsync(fh.fileno())
-        (self.failed if row.get("failed") is True else self.done)[key] = {k: str(row.get(k, "")) for k in self.columns}
+        stored: Row = {k: str(row.get(k, "")) for k in self.columns}
+        stored["failed"] = failed  # a bool, as the rows read back (``_read_rows``)
+        (self.failed if failed else self.done)[key] = stored

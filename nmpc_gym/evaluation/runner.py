@@ -18,7 +18,7 @@ import numpy as np
 from nmpc_gym.evaluation.episode import Episode, rollout
 from nmpc_gym.evaluation.executors import Lost, make_executor
 from nmpc_gym.evaluation.metrics import episode_metrics
-from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError, episode_key, job_row
+from nmpc_gym.evaluation.run_directory import Row, RunDirectory, RunDirectoryError, episode_key, job_row
 from nmpc_gym.evaluation.scenario import (
     is_callable_reference,
     make_env,
@@ -26,7 +26,7 @@ from nmpc_gym.evaluation.scenario import (
     resolve_reference,
     tracking_env,
 )
-from nmpc_gym.evaluation.spec import NOMINAL_CONDITIONS, EvalConfig, Variant, latency_of, parse_latency
+from nmpc_gym.evaluation.spec import NOMINAL_CONDITIONS, EvalConfig, Variant, latency_conditions
 from nmpc_gym.references import STEPS
 
 AgentFactory = Callable[..., Any]  # (name, env, model_params=..., **options) -> Agent
@@ -34,20 +34,19 @@ AgentFactory = Callable[..., Any]  # (name, env, model_params=..., **options) ->
 
 def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
     """Fail before anything runs: unknown envs, references, agents or options raise ValueError."""
-    if not config.envs or not config.seeds or not config.agents or not config.references:
-        raise ValueError("envs, references, seeds and agents must each list at least one value")
-    parse_latency(config.latency)
+    if not config.envs or not config.seeds or not config.variants or not config.references:
+        raise ValueError("envs, references, seeds and variants must each list at least one value")
     for env_id in config.envs:
         tracking_env(env_id)
     bad = [s for s in config.seeds if not isinstance(s, int) or isinstance(s, bool) or s < 0]
     if bad:
         raise ValueError(f"seeds must be integers >= 0 (Gymnasium's reset(seed=...)), got {bad}")
-    if len({a.name for a in config.agents}) != len(config.agents):
-        raise ValueError(f"variants must have distinct names, got {[a.name for a in config.agents]}")
-    keys = [episode_key("e", "r", 0, a) for a in config.agents]
+    if len({a.name for a in config.variants}) != len(config.variants):
+        raise ValueError(f"variants must have distinct names, got {[a.name for a in config.variants]}")
+    keys = [episode_key("e", "r", 0, a) for a in config.variants]
     if len(set(keys)) != len(keys):
         raise ValueError(
-            f"agent names {[a.name for a in config.agents]} collide in the episode file names "
+            f"variant names {[a.name for a in config.variants]} collide in the episode file names "
             "(characters other than letters, digits, '-', '_' and '.' become '_'); rename a label"
         )
     for env_id in config.envs:
@@ -59,11 +58,9 @@ def validate(config: EvalConfig, agent_factory: AgentFactory) -> None:
                 resolve_reference(ref)
             elif ref not in valid:
                 raise ValueError(f"unknown reference {ref!r} for {env_id}; valid: {valid}")
-        for variant in config.agents:
+        for variant in config.variants:
             if not np.isfinite(variant.mismatch) or variant.mismatch <= 0:
                 raise ValueError(f"mismatch must be a number > 0, got {variant.mismatch!r}")
-            if variant.latency is not None:
-                parse_latency(variant.latency)
             variant_env = make_env(env_id, "step", variant, config)  # validates disturbance, noise, plant factors, dt
             agent_factory(
                 variant.agent, variant_env, model_params=model_params(variant_env, variant), **dict(variant.options)
@@ -79,7 +76,7 @@ def run_job(
     try:
         env = make_env(env_id, reference, variant, config)
         agent = agent_factory(variant.agent, env, model_params=model_params(env, variant), **dict(variant.options))
-        ep = rollout(env, agent, seed, measured_latency=latency_of(variant, config)[0] == "measured")
+        ep = rollout(env, agent, seed, measured_latency=latency_conditions(variant, config)[1])
         row.update(episode_metrics(ep, step=reference in STEPS))
         return row, ep
     except Exception as exc:  # one failing episode must not stop the others
@@ -97,7 +94,7 @@ def evaluate(
     executor: Any = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
     validated: bool = False,
-) -> list[dict[str, str]]:
+) -> list[Row]:
     """Run every episode of ``config`` not yet in ``out``; returns all rows of the run.
 
     Failed episodes of an earlier run in ``out`` are retried.
@@ -134,7 +131,7 @@ def _run(
     workers: int,
     executor: Any,
     progress: Callable[[dict[str, Any]], None] | None,
-) -> list[dict[str, str]]:
+) -> list[Row]:
     ep: Episode | None
     todo = []
     for job in config.jobs():

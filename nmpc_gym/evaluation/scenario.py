@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.envs.base import TrackingEnv
-from nmpc_gym.evaluation.spec import EvalConfig, Variant, latency_of
+from nmpc_gym.evaluation.spec import EvalConfig, Variant, latency_conditions
 
 
 def tracking_env(env_id: str, **kwargs: Any) -> TrackingEnv:
@@ -58,7 +58,7 @@ def make_env(env_id: str, reference: str, variant: Variant, config: EvalConfig) 
         "reference": resolve_reference(reference),
         "input_disturbance": variant.input_disturbance,
         "measurement_noise": variant.measurement_noise,
-        "latency": latency_of(variant, config)[1],
+        "latency": latency_conditions(variant, config)[0],
     }
     if config.duration is not None:
         kwargs["duration"] = config.duration

@@ -1,20 +1,74 @@
 """What an evaluation runs: a ``Variant`` (an agent and its conditions) and the ``EvalConfig`` matrix.
 
-Both are frozen values with one JSON form each (``Variant.to_dict`` / ``Variant.from_json``,
-``EvalConfig.to_json``); the run directory stores these forms, and rows are matched back to variants
-through them, never by parsing a display name.
+Both are frozen values with the same two serial forms: ``to_dict`` / ``from_dict`` (a JSON-able dict) and
+``to_json`` / ``from_json`` (that dict as a JSON string). The run directory stores these forms, and rows are
+matched back to variants through them, never by parsing a display name. Forms written by earlier versions
+(the latency as a string "0" / "fixed:T" / "measured", the variants under "agents") are read too.
+
+Vocabulary (docs/evaluation.md): ``latency`` is always a float in seconds (as ``gym.make``'s keyword), and
+``measured_latency`` a bool (each input applied after the agent's measured act() time instead);
+``mismatch`` is a factor on the agents' prediction model, ``plant_factors`` the true plant's.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
+from nmpc_gym import validation
+
 # fields left out of a variant's JSON at their default, so that variants written before the field existed
 # read, name and key the same
-_OMITTED_AT_DEFAULT = {"preview": None, "env_options": ()}
+_OMITTED_AT_DEFAULT = {"preview": None, "env_options": (), "measured_latency": None}
+
+
+def legacy_latency(text: str) -> tuple[float, bool]:
+    """The latency of the string form earlier versions used: "0" or "fixed:T" -> (T, False) (T >= 0 seconds),
+    "measured" -> (0.0, True).
+
+    Raises:
+        ValueError: any other string.
+    """
+    if text == "measured":
+        return 0.0, True
+    value = text.split(":", 1)[1] if text.startswith("fixed:") else text
+    try:
+        T = float(value)
+    except ValueError:
+        T = -1.0
+    if text != "0" and not text.startswith("fixed:") or not T >= 0 or T == float("inf"):
+        raise ValueError(
+            f"latency must be a number of seconds >= 0 (e.g. 0.003; measured_latency=True for the act() time), "
+            f"or one of the older strings '0', 'fixed:T', 'measured'; got {text!r}"
+        )
+    return T, False
+
+
+def _deprecated_latency(owner: str, text: str, stacklevel: int = 4) -> tuple[float, bool]:
+    latency, measured = legacy_latency(text)
+    new = "measured_latency=True" if measured else f"latency={latency!r}"
+    warnings.warn(
+        f"{owner}(latency={text!r}): the string latency is deprecated; write {new} (latency is a float in "
+        "seconds, as gym.make's keyword)",
+        DeprecationWarning,
+        stacklevel=stacklevel,
+    )
+    return latency, measured
+
+
+def check_latency(owner: str, latency: Any, measured_latency: Any) -> tuple[float, bool]:
+    """``(latency [s], measured_latency)`` validated: a finite float >= 0 and a bool, not both set."""
+    latency = validation.real(f"{owner}: latency", latency, nonneg=True)
+    measured = validation.boolean(f"{owner}: measured_latency", measured_latency)
+    if measured and latency != 0.0:
+        raise ValueError(
+            f"{owner}: measured_latency=True applies each input after the measured act() time, which replaces "
+            f"a fixed latency; got latency={latency!r} too (leave it at 0)"
+        )
+    return latency, measured
 
 
 @dataclass(frozen=True)
@@ -36,12 +90,16 @@ class Variant:
         dt: control period [s]; None: the env's. The env's preview is scaled to keep its length in
             seconds and its integration sub-steps to keep their length (at least 1); the agent's horizons
             come from ``options`` (the sweep fills them in, see ``agents.horizon_options``).
-        latency: "0", "fixed:T" or "measured" for this variant; None: the run's ``EvalConfig.latency``.
+        latency: the delay [s] from a measurement to the input computed from it (``gym.make``'s
+            ``latency``), for this variant; None: the run's (``EvalConfig.latency``). A variant that sets
+            ``latency`` or ``measured_latency`` sets its latency wholly (the other one at 0 s / False).
         label: display name; default derived from the fields.
         preview: the env's reference preview [samples]; None: the env's (the horizon sweep sets it where an
             agent's horizon is longer than the env's preview).
         env_options: further ``gym.make`` keywords as (key, value) pairs (JSON values), e.g.
             ``(("duration", 2.0),)``; they must not repeat a keyword the fields above set.
+        measured_latency: True: each input is applied after the agent's measured act() time of its step
+            (not bit-reproducible); None: the run's (``EvalConfig.measured_latency``).
     """
 
     agent: str
@@ -52,10 +110,29 @@ class Variant:
     input_disturbance: float = 0.0
     measurement_noise: float = 0.0
     dt: float | None = None
-    latency: str | None = None
+    latency: float | None = None
     label: str | None = None
     preview: int | None = None
     env_options: tuple[tuple[str, Any], ...] = ()
+    measured_latency: bool | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.latency, str):  # the string form of earlier versions
+            latency, measured = _deprecated_latency("Variant", self.latency)
+            object.__setattr__(self, "latency", None if measured else latency)
+            object.__setattr__(self, "measured_latency", True if measured else self.measured_latency)
+        if self.own_latency:
+            measured = False if self.measured_latency is None else self.measured_latency
+            latency, _ = check_latency(
+                f"variant {self.agent!r}", 0.0 if self.latency is None else self.latency, measured
+            )
+            if self.latency is not None:
+                object.__setattr__(self, "latency", latency)
+
+    @property
+    def own_latency(self) -> bool:
+        """The variant sets its own latency (``latency`` or ``measured_latency``), not the run's."""
+        return self.latency is not None or self.measured_latency is not None
 
     @property
     def name(self) -> str:
@@ -68,8 +145,8 @@ class Variant:
         parts += [f"plant {k} x{f:g}" for k, f in self.plant_factors]
         if self.dt is not None:
             parts.append(f"dt {self.dt:g}")
-        if self.latency is not None:
-            parts.append(f"latency {self.latency}")
+        if self.own_latency:  # the words of the string form earlier versions named variants by
+            parts.append("latency measured" if self.measured_latency else f"latency fixed:{self.latency or 0.0:g}")
         if self.input_disturbance:
             parts.append(f"dist {self.input_disturbance:g}")
         if self.measurement_noise:
@@ -88,13 +165,16 @@ class Variant:
         return json.loads(json.dumps(d, default=list))
 
     def to_json(self) -> str:
-        """``to_dict`` as a string (the ``spec`` column of metrics.csv)."""
+        """``to_dict`` as a JSON string (the ``spec`` column of metrics.csv)."""
         return json.dumps(self.to_dict())
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Variant:
-        """The inverse of ``to_dict``."""
+        """The inverse of ``to_dict`` (also of the forms earlier versions wrote: a string latency)."""
         d = dict(d)
+        if isinstance(d.get("latency"), str):
+            latency, measured = legacy_latency(d["latency"])
+            d["latency"], d["measured_latency"] = (None, True) if measured else (latency, None)
         for key in ("options", "env_options"):
             d[key] = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in d.get(key, ()))
         d["plant_factors"] = tuple(tuple(o) for o in d.get("plant_factors", ()))
@@ -110,7 +190,7 @@ class Variant:
 NOMINAL_CONDITIONS = Variant("(nominal conditions)")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class EvalConfig:
     """The evaluation matrix: envs x references x seeds x variants.
 
@@ -119,54 +199,108 @@ class EvalConfig:
         references: reference names of the envs (``env.reference_names``), or ``"module:function"``: a
             callable ``r(t)`` importable by that name (``scenario.resolve_reference``).
         seeds: episode seeds (integers >= 0).
-        agents: the variants.
+        variants: the variants (agents with their conditions); ``agents=`` is its deprecated name.
         duration: episode length [s]; None: each env's default.
-        latency: "0", "fixed:T" (seconds) or "measured" (``parse_latency``); a variant's own overrides it.
+        latency: the delay [s] from a measurement to the input computed from it (``gym.make``'s
+            ``latency``); a variant's own overrides it.
+        measured_latency: True: each input is applied after the agent's measured act() time of its step
+            instead (not bit-reproducible; ``latency`` stays 0).
     """
 
     envs: tuple[str, ...]
     references: tuple[str, ...]
     seeds: tuple[int, ...]
-    agents: tuple[Variant, ...]
+    variants: tuple[Variant, ...]
     duration: float | None = None
-    latency: str = "0"
+    latency: float = 0.0
+    measured_latency: bool = False
 
-    def to_json(self) -> dict[str, Any]:
-        """The JSON form stored in run.json."""
+    def __init__(
+        self,
+        envs: tuple[str, ...],
+        references: tuple[str, ...],
+        seeds: tuple[int, ...],
+        variants: tuple[Variant, ...] | None = None,
+        duration: float | None = None,
+        latency: float | str = 0.0,
+        measured_latency: bool = False,
+        *,
+        agents: tuple[Variant, ...] | None = None,
+    ) -> None:
+        if agents is not None:
+            if variants is not None:
+                raise ValueError("EvalConfig: give variants= only (agents= is its deprecated name), not both")
+            warnings.warn(
+                "EvalConfig(agents=...) is deprecated; write EvalConfig(variants=...) (agents are names, "
+                "as in Study.agents; the matrix holds variants)",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            variants = agents
+        if variants is None:
+            raise ValueError("EvalConfig needs variants= (a tuple of Variant)")
+        if isinstance(latency, str):  # the string form of earlier versions
+            latency, measured_latency = _deprecated_latency("EvalConfig", latency, stacklevel=3)
+        latency, measured_latency = check_latency("EvalConfig", latency, measured_latency)
+        for name, value in (("envs", envs), ("references", references), ("seeds", seeds), ("variants", variants)):
+            object.__setattr__(self, name, tuple(value))
+        object.__setattr__(self, "duration", duration)
+        object.__setattr__(self, "latency", latency)
+        object.__setattr__(self, "measured_latency", measured_latency)
+
+    @property
+    def agents(self) -> tuple[Variant, ...]:
+        """Deprecated name of ``variants``."""
+        warnings.warn("EvalConfig.agents is deprecated; read EvalConfig.variants", DeprecationWarning, stacklevel=2)
+        return self.variants
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form stored in run.json (a JSON-able dict)."""
         d = dataclasses.asdict(self)
-        d["agents"] = [a.to_dict() for a in self.agents]
+        d["variants"] = [a.to_dict() for a in self.variants]
         return json.loads(json.dumps(d))
 
+    def to_json(self) -> str:
+        """``to_dict`` as a JSON string."""
+        return json.dumps(self.to_dict())
+
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> EvalConfig:
-        """The inverse of ``to_json``."""
+    def from_dict(cls, d: dict[str, Any]) -> EvalConfig:
+        """The inverse of ``to_dict`` (also of the form earlier versions wrote: the variants under "agents",
+        the latency as a string)."""
         d = dict(d)
-        for key in ("envs", "references", "seeds"):
-            d[key] = tuple(d[key])
-        d["agents"] = tuple(Variant.from_dict(a) for a in d["agents"])
+        if "agents" in d and "variants" not in d:
+            d["variants"] = d.pop("agents")
+        if isinstance(d.get("latency"), str):
+            d["latency"], d["measured_latency"] = legacy_latency(d["latency"])
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown EvalConfig key(s) {unknown}; valid: {sorted(known)}")
+        d["variants"] = tuple(Variant.from_dict(a) for a in d["variants"])
         return cls(**d)
+
+    @classmethod
+    def from_json(cls, text: str | dict[str, Any]) -> EvalConfig:
+        """The inverse of ``to_json`` (a dict, as ``to_json`` returned before, is read with a
+        DeprecationWarning naming ``from_dict``)."""
+        if isinstance(text, dict):
+            warnings.warn(
+                "EvalConfig.from_json(dict) is deprecated; use EvalConfig.from_dict (from_json reads the JSON "
+                "string that to_json returns)",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            return cls.from_dict(text)
+        return cls.from_dict(json.loads(text))
 
     def jobs(self) -> list[tuple[str, str, int, Variant]]:
         """Every episode of the matrix as (env id, reference, seed, variant)."""
-        return [(e, r, s, a) for e in self.envs for r in self.references for s in self.seeds for a in self.agents]
+        return [(e, r, s, a) for e in self.envs for r in self.references for s in self.seeds for a in self.variants]
 
 
-def parse_latency(text: str) -> tuple[str, float]:
-    """("fixed", T) for "0" or "fixed:T" (T >= 0 seconds), ("measured", 0.0) for "measured"."""
-    if text == "measured":
-        return "measured", 0.0
-    value = text.split(":", 1)[1] if text.startswith("fixed:") else text
-    try:
-        T = float(value)
-    except ValueError:
-        T = -1.0
-    if text != "0" and not text.startswith("fixed:") or not T >= 0 or T == float("inf"):
-        raise ValueError(
-            f"latency must be '0', 'fixed:T' with T >= 0 seconds (e.g. 'fixed:0.003') or 'measured', got {text!r}"
-        )
-    return "fixed", T
-
-
-def latency_of(variant: Variant, config: EvalConfig) -> tuple[str, float]:
-    """The latency a variant runs with: its own, else the run's."""
-    return parse_latency(config.latency if variant.latency is None else variant.latency)
+def latency_conditions(variant: Variant, config: EvalConfig) -> tuple[float, bool]:
+    """``(latency [s], measured_latency)`` a variant runs with: its own if it sets one, else the run's."""
+    if variant.own_latency:
+        return (variant.latency or 0.0, bool(variant.measured_latency))
+    return config.latency, config.measured_latency

@@ -20,7 +20,10 @@ with the full set of envs x references x seeds. Variables:
   reference over its whole horizon). Agents without a horizon (PID, RL) run at the nominal point only and are
   drawn flat;
 - ``noise`` (measurement noise std), ``disturbance`` (constant input disturbance), ``latency`` [s]
-  (``fixed:T``).
+  (``Variant.latency``, a fixed delay in seconds).
+
+A study's own ``latency`` [s] (default 0) or ``measured_latency = true`` is the nominal latency of every
+point (``EvalConfig.latency`` / ``measured_latency``).
 
 Values are a list or ``"lo:hi:n"`` (n points; geometric for the factors ``mismatch`` and ``plant``,
 linear otherwise). Example file::
@@ -54,7 +57,7 @@ import numpy as np
 
 from nmpc_gym.evaluation.run_directory import ID_COLUMNS, config_columns
 from nmpc_gym.evaluation.scenario import tracking_env
-from nmpc_gym.evaluation.spec import EvalConfig, Variant, parse_latency
+from nmpc_gym.evaluation.spec import EvalConfig, Variant, _deprecated_latency, check_latency
 
 VARIABLES = ("mismatch", "plant", "dt", "horizon", "noise", "disturbance", "latency")
 FACTOR_VARIABLES = ("mismatch", "plant")
@@ -167,7 +170,21 @@ def _floats(text: str) -> list[float]:
 
 @dataclass(frozen=True)
 class Study:
-    """The evaluation matrix and the swept variables (``to_toml``/``from_toml`` round-trip)."""
+    """The evaluation matrix and the swept variables (``to_toml``/``from_toml`` round-trip).
+
+    Attributes:
+        envs: registered env ids.
+        agents: agent names (each becomes the variants of the sweeps, ``variants``).
+        references: reference names.
+        seeds: episode seeds.
+        sweeps: the swept variables.
+        duration: episode length [s]; None: each env's default.
+        metric: the metrics.csv column the curves show.
+        latency: the nominal latency [s] (``EvalConfig.latency``); the string forms of earlier versions
+            ("0", "fixed:T", "measured") are read with a DeprecationWarning.
+        measured_latency: the nominal latency is each agent's measured act() time
+            (``EvalConfig.measured_latency``).
+    """
 
     envs: tuple[str, ...]
     agents: tuple[str, ...]
@@ -176,7 +193,8 @@ class Study:
     sweeps: tuple[Sweep, ...]
     duration: float | None = None
     metric: str = "nrmse_worst"
-    latency: str = "0"
+    latency: float = 0.0
+    measured_latency: bool = False
 
     def __post_init__(self) -> None:
         kinds = {"envs": str, "agents": str, "references": str, "seeds": int, "sweeps": Sweep}
@@ -189,8 +207,14 @@ class Study:
             ):
                 raise ValueError(f"a study's {name} must be a non-empty list of {kind.__name__}, got {value!r}")
             object.__setattr__(self, name, tuple(value))
-        if not isinstance(self.metric, str) or not isinstance(self.latency, str):
-            raise ValueError(f"metric and latency must be strings, got {self.metric!r} and {self.latency!r}")
+        if not isinstance(self.metric, str):
+            raise ValueError(f"metric must be a string (a metrics.csv column), got {self.metric!r}")
+        if isinstance(self.latency, str):  # the string form of earlier versions
+            latency, measured = _deprecated_latency("Study", self.latency)
+            object.__setattr__(self, "latency", latency)
+            object.__setattr__(self, "measured_latency", measured or self.measured_latency)
+        latency, measured = check_latency("study", self.latency, self.measured_latency)
+        object.__setattr__(self, "latency", latency)
         if self.duration is not None and (not isinstance(self.duration, (int, float)) or self.duration <= 0):
             raise ValueError(f"duration must be a number of seconds > 0, got {self.duration!r}")
         names = [s.name for s in self.sweeps]
@@ -232,7 +256,7 @@ class Study:
             return Variant(agent, measurement_noise=v)
         if sw.variable == "disturbance":
             return Variant(agent, input_disturbance=v)
-        return Variant(agent, latency=f"fixed:{v:g}")
+        return Variant(agent, latency=v)
 
     def _horizon_variant(self, agent: str, seconds: float, catalog: AgentCatalog) -> Variant | None:
         """Agent at a horizon of ``seconds`` (None if it has no horizon), set explicitly (the default differs
@@ -261,9 +285,10 @@ class Study:
             envs=self.envs,
             references=self.references,
             seeds=self.seeds,
-            agents=self.variants(catalog),
+            variants=self.variants(catalog),
             duration=self.duration,
             latency=self.latency,
+            measured_latency=self.measured_latency,
         )
         numeric = [c for c in config_columns(config) if c not in ID_COLUMNS + ("diverged",)]
         if self.metric not in numeric:
@@ -278,7 +303,7 @@ class Study:
         if variable == "dt":
             return self.nominal_dt()
         if variable == "latency":
-            return parse_latency(self.latency)[1]
+            return self.latency
         return NOMINAL_VALUES[variable]
 
     def nominal_horizon(self, agent: str, catalog: AgentCatalog, env_id: str) -> float | None:
@@ -317,9 +342,10 @@ class Study:
                 return "[" + ", ".join(val(x) for x in v) + "]"
             return json.dumps(v)  # strings, ints and floats are valid TOML in JSON form
 
-        lines = [
-            f"{k} = {val(getattr(self, k))}" for k in ("envs", "agents", "references", "seeds", "metric", "latency")
-        ]
+        keys = ("envs", "agents", "references", "seeds", "metric", "latency")
+        lines = [f"{k} = {val(getattr(self, k))}" for k in keys]
+        if self.measured_latency:
+            lines.append("measured_latency = true")
         if self.duration is not None:
             lines.append(f"duration = {val(self.duration)}")
         for sw in self.sweeps:

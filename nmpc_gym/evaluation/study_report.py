@@ -89,8 +89,13 @@ def coordinate(spec: Variant, sw: Sweep, nominal_value: float | None, dt: float 
         and dataclasses.replace(spec, input_disturbance=0.0) == nominal
     ):
         return spec.input_disturbance
-    if sw.variable == "latency" and spec.latency and dataclasses.replace(spec, latency=None) == nominal:
-        return float(spec.latency.split(":", 1)[1])
+    if (
+        sw.variable == "latency"
+        and spec.latency is not None
+        and not spec.measured_latency
+        and dataclasses.replace(spec, latency=None, measured_latency=None) == nominal
+    ):
+        return spec.latency
     return None
 
 
@@ -113,7 +118,7 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
     ]
     points: dict[str, dict[float, list[dict[str, str]]]] = {a: {} for a in names}
     for r in rows:
-        if r["env"] != env_id or r["failed"] == "True" or r["reference"] not in study.references:
+        if r["env"] != env_id or r["failed"] or r["reference"] not in study.references:
             continue
         spec = Variant.from_json(r["spec"])
         if horizon and spec.agent in points:
