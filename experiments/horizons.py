@@ -44,13 +44,12 @@ from nmpc_gym.evaluation.study import Study
 from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.evaluation.scenario import tracking_env
 from nmpc_gym.plants.vanderpol import VanDerPolParams
+from nmpc_gym.references import FAMILIES
 
 ROOT = Path(__file__).resolve().parents[1]
 
 STUDIES = ("horizons", "horizons_rti", "horizons_nlmpc")
-FAMILIES = ("step", "sine", "irregular", "random")
 VDP = "nmpc_gym/VanDerPol-v1"
-DT = 0.01
 TAIL, FLOOR = LOST_FACTOR, LOST_FLOOR  # an episode "loses the reference" (metrics.lost_reference)
 QUALITY = 2.0  # a candidate default keeps every family's median within QUALITY x the best over the horizons
 MAX_COST = 10.0  # if none does, a horizon that holds only at a larger cost than this in median is no default
@@ -62,6 +61,12 @@ ABLATION_FAMILIES = ("sine", "irregular")
 
 def error_column(reference: str) -> str:
     return "rmse_worst" if reference == "step" else "nrmse_worst"
+
+
+@functools.cache
+def nominal_dt() -> float:
+    """The studies' control period [s]: the envs' (Van der Pol's, as the pendulum's and the arm's)."""
+    return tracking_env(VDP).dt
 
 
 @functools.cache
@@ -78,7 +83,7 @@ def horizon_of(spec: Variant, env_id: str) -> float | None:
     opts = dict(spec.options)
     if set(opts) - {"horizon", "disturbance_gain", "adaptive"}:
         return None
-    return round(opts["horizon"] * DT, 9) if "horizon" in opts else default_s(spec.agent, env_id)
+    return round(opts["horizon"] * nominal_dt(), 9) if "horizon" in opts else default_s(spec.agent, env_id)
 
 
 def collect(rows: list[dict[str, str]]) -> dict[tuple[str, str, float, str], list[dict[str, str]]]:
@@ -150,7 +155,7 @@ def run_adaptive(run: Path, workers: int) -> list[dict[str, str]]:
     preview = tracking_env(VDP).task.preview
     specs = []
     for h in values:
-        n = agents.horizon_at("pidnmpc", h, DT)["horizon"]
+        n = agents.horizon_at("pidnmpc", h, nominal_dt())["horizon"]
         specs.append(
             Variant("pidnmpc", options=(("adaptive", True), ("horizon", n)), preview=n if n > preview else None)
         )
@@ -334,7 +339,8 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
         + ".",
         "",
         "Every plant, every seeded family (a seed draws the reference), 10 seeds per point; the horizon is "
-        f"the agent's prediction horizon in seconds at dt = {DT:g} s (`agents.horizon_at`: nMPC's and PIDnMPC's N, "
+        f"the agent's prediction horizon in seconds at dt = {nominal_dt():g} s (`agents.horizon_at`: nMPC's and "
+        "PIDnMPC's N, "
         "SnMPC's Nu, the full NMPCs' N), everything else at its default. Error: nRMSE of the worst output after "
         "0.5 s (RMSE [output units] on steps, where the reference is constant after the transient and nRMSE is "
         f"undefined). **tail**: episodes above {TAIL:g}x their group's median and above {FLOOR:g} (the group: plant, "
@@ -375,7 +381,7 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
                 ct = float(np.median([s["ct_p50_ms"] for s in fam.values()]))
                 summary.append((h, holds(fam), sum(s["n_above"] for s in fam.values()), ct, fam))
             lines.append("")
-            good, choice = choose(summary, tracking_env(env).task.preview * DT)
+            good, choice = choose(summary, tracking_env(env).task.preview * nominal_dt())
             lines.append(
                 "Holds (no tail episode on any family) at: "
                 + (", ".join(f"{h:g} s" for h, ok, *_ in summary if ok) or "**no horizon**")
@@ -574,7 +580,8 @@ def trapped_section(groups, run_of, runs: Path, stats) -> list[str]:
     lines += [
         "Per agent at its default horizon and at 1 s, sine and irregular families: tail = above "
         f"{TAIL:g}x the group's median and above {FLOOR:g}. sat: share of the whole episode with |u| at the "
-        "limit (10); sat after 2 s; jump: |r(0) - y(0)|; f_ref, f_y: dominant frequency of the reference and "
+        f"limit ({VanDerPolParams().u_limit:g}); sat after 2 s; jump: |r(0) - y(0)|; f_ref, f_y: dominant "
+        "frequency of the reference and "
         "of the output after 2 s [Hz]; amp: half the peak-to-peak of y and r after 2 s; peak |velocity| of y "
         "and r after 2 s. Means over the episodes of each kind.",
         "",

@@ -43,6 +43,7 @@ from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.evaluation.study import Study
 from nmpc_gym.evaluation.study_report import sweep_report
+from nmpc_gym.references import FAMILIES
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,7 +55,7 @@ RL_CHECK_AGENTS = ("pid", "nmpc", *RL_PURE, RL_RESIDUAL)
 RL_CHECK_SEEDS = tuple(range(10))
 DISTURBANCE = 0.1  # the held-out constant input disturbance, x the plant's (smallest) input limit
 DISTURBANCE_REFS = ("sine", "random")
-SEED_FAMILIES = ("step", "sine", "irregular", "random")
+SEED_FAMILIES = FAMILIES  # the references of the RL seed report
 DR_AGENTS = ("ppo_dr", "ppo", "nmpc", "gnmpc")  # the true-plant sweep's break-even table
 
 
@@ -204,7 +205,9 @@ def rl_seed_report(
             Variant("ppo", options=(("model_path", str(p.relative_to(ROOT))),), label=f"ppo seed{m['seed']}")
             for p, m in zip(paths, metas, strict=True)
         ] + [Variant("nmpc")]
-        config = EvalConfig(envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, variants=tuple(specs))
+        config = EvalConfig(
+            envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, variants=tuple(specs)
+        )
         rows = evaluate(config, run / f"rl_seeds_{env.split('/')[-1]}", agents.make, executor=executor)
         all_rows += rows
         for ref in SEED_FAMILIES:

@@ -40,14 +40,16 @@ from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.report import column_mean, frontier_figure, number
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.runner import evaluate
+from nmpc_gym.references import FAMILIES, FIXED
 
 ROOT = Path(__file__).resolve().parents[1]
 
 ENVS = tuple(nmpc_gym.ENV_IDS)
 SEEDS = (0, 1, 2)  # the fixed trajectories: a seed only moves the initial state
 FAMILY_SEEDS = tuple(range(10))  # the seeded families: a seed draws the member (3 were too few: VdP sine)
-FIXED = ("step_fixed", "sine_fixed", "irregular_fixed")
-FAMILIES = ("step", "sine", "irregular", "random")
+# the fixed trajectories the yardstick runs: nmpc_gym.references.FIXED but chirp (it predates chirp; adding it
+# would change the configuration of the recorded runs)
+YARDSTICK_FIXED = tuple(r for r in FIXED if r != "chirp")
 QUALITY_AGENTS = ("pid", "pidnmpc", "snmpc", "nmpc", "gnmpc", "rti", "nlmpc")
 FULL = ("gnmpc", "rti", "nlmpc")
 MISMATCH = 1.2
@@ -232,8 +234,8 @@ def main(argv: list[str] | None = None) -> int:
     args.runs.mkdir(parents=True, exist_ok=True)
     info = git_commit()
     seeds, family_seeds, duration = ((0,), (0,), 1.0) if args.smoke else (SEEDS, FAMILY_SEEDS, None)
-    fixed_mismatch = tuple(r for r in MISMATCH_REFS if r in FIXED)
-    family_mismatch = tuple(r for r in MISMATCH_REFS if r not in FIXED)
+    fixed_mismatch = tuple(r for r in MISMATCH_REFS if r in YARDSTICK_FIXED)
+    family_mismatch = tuple(r for r in MISMATCH_REFS if r not in YARDSTICK_FIXED)
     quality = tuple(Variant(a) for a in QUALITY_AGENTS)
     wrong = tuple(Variant(a, mismatch=MISMATCH) for a in MISMATCH_AGENTS)
     no_plan = tuple(Variant(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc"))
@@ -241,12 +243,12 @@ def main(argv: list[str] | None = None) -> int:
     executor = make_executor(args.executor, args.workers)
     parts = {
         "quality_families": EvalConfig(ENVS, FAMILIES, family_seeds, quality, duration),
-        "quality_fixed": EvalConfig(ENVS, FIXED, seeds, quality, duration),
+        "quality_fixed": EvalConfig(ENVS, YARDSTICK_FIXED, seeds, quality, duration),
         "mismatch_families": EvalConfig(ENVS, family_mismatch, family_seeds, wrong, duration),
         "mismatch_fixed": EvalConfig(ENVS, fixed_mismatch, seeds, wrong, duration),
         "task": EvalConfig(ENVS, FAMILIES, family_seeds, tuple(Variant(a, options=TASK) for a in FULL), duration),
         "limits_families": EvalConfig(ENVS, FAMILIES, family_seeds, no_plan, duration),
-        "limits_fixed": EvalConfig(ENVS, FIXED, seeds, no_plan, duration),
+        "limits_fixed": EvalConfig(ENVS, YARDSTICK_FIXED, seeds, no_plan, duration),
     }
     rows, resumed = {}, []
 
@@ -296,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     data["quality"] = {}
     for env in ENVS:
-        for ref in FIXED + FAMILIES:
+        for ref in YARDSTICK_FIXED + FAMILIES:
             vals = {
                 a: m(env, ref, a, "rmse_worst" if ref.startswith("step") else "nrmse_worst") for a in QUALITY_AGENTS
             }
@@ -382,9 +384,11 @@ def main(argv: list[str] | None = None) -> int:
     ]
     data["compute"] = {}
     for env in ENVS:
-        rti_p50 = float(np.median([number(r["ct_p50_ms"]) for ref in FIXED + FAMILIES for r in by[(env, ref, "rti")]]))
+        rti_p50 = float(
+            np.median([number(r["ct_p50_ms"]) for ref in YARDSTICK_FIXED + FAMILIES for r in by[(env, ref, "rti")]])
+        )
         for a in QUALITY_AGENTS:
-            rs = [r for ref in FIXED + FAMILIES for r in by[(env, ref, a)]]
+            rs = [r for ref in YARDSTICK_FIXED + FAMILIES for r in by[(env, ref, a)]]
             p50 = float(np.median([number(r["ct_p50_ms"]) for r in rs]))
             p95 = max(number(r["ct_p95_ms"]) for r in rs)
             mx = max(number(r["ct_max_ms"]) for r in rs)
@@ -409,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
     data["limits_plan_feasible"] = {}
     worst_change = 0.0
     for env in ENVS:
-        for ref in FIXED + FAMILIES:
+        for ref in YARDSTICK_FIXED + FAMILIES:
             col = "rmse_worst" if ref.startswith("step") else "nrmse_worst"
             cells = []
             for a in ("nmpc", "snmpc"):

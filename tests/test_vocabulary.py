@@ -1,4 +1,5 @@
-"""One vocabulary (issue 28, item 5): one meaning and one type per name, and run directories written in the older forms still reopen and resume (tests/legacy/)."""
+"""One vocabulary (issue 28, item 5): one meaning and one type per name, constants imported from where they
+live, and run directories written in the older forms still reopen and resume (tests/legacy/)."""
 
 import ast
 import csv
@@ -19,6 +20,8 @@ from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.evaluation.scenario import make_env
 from nmpc_gym.evaluation.spec import EvalConfig, Variant, latency_conditions
 from nmpc_gym.evaluation.study import Study, Sweep
+from nmpc_gym.plants.vanderpol import VanDerPolParams
+from nmpc_gym.references import FAMILIES, FIXED
 
 ROOT = Path(__file__).resolve().parents[1]
 LEGACY = ROOT / "tests" / "legacy"
@@ -197,6 +200,51 @@ def test_an_old_sweep_reopens_and_resumes_without_redoing_episodes(tmp_path, cap
             sweep_main(["--study", str(out / "study.toml"), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
         )
     assert (out / "metrics.csv").read_text() == before
+
+
+# -- constants defined once ------------------------------------------------------------------------------------
+def _string_sets(tree: ast.AST):
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Tuple, ast.List, ast.Set)) and node.elts:
+            if all(isinstance(e, ast.Constant) and isinstance(e.value, str) for e in node.elts):
+                yield node.lineno, {e.value for e in node.elts}
+
+
+def retyped_references(path: Path) -> list[str]:
+    """Where ``path`` binds FAMILIES / FIXED or types out nmpc_gym.references' families or fixed trajectories."""
+    tree = ast.parse(path.read_text())
+    out = []
+    for node in ast.walk(tree):
+        targets = (
+            node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        )
+        out += [
+            f"{path.name}:{node.lineno} binds {t.id}"
+            for t in targets
+            if isinstance(t, ast.Name) and t.id in ("FAMILIES", "FIXED")
+        ]
+    for line, names in _string_sets(tree):
+        if names == set(FAMILIES) or (names <= set(FIXED) and len(names) >= len(FIXED) - 1):
+            out.append(f"{path.name}:{line} types out {sorted(names)}")
+    return out
+
+
+def test_reference_sets_are_defined_once_and_imported():
+    modules = sorted((ROOT / "experiments").rglob("*.py"))
+    assert len(modules) > 5
+    found = [hit for path in modules for hit in retyped_references(path)]
+    assert found == [], f"import FAMILIES / FIXED from nmpc_gym.references instead: {found}"
+
+
+def test_the_horizon_page_reads_van_der_pols_limit_and_dt():
+    from experiments import horizons
+
+    tree = ast.parse((ROOT / "experiments" / "horizons.py").read_text())
+    numbers = [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and type(n.value) is float]
+    texts = [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)]
+    assert 0.01 not in numbers and not hasattr(horizons, "DT")  # the period is the env's
+    assert not any(f"limit ({VanDerPolParams().u_limit:g})" in t for t in texts)  # the limit is the plant's
+    assert horizons.nominal_dt() == gym.make(VDP).unwrapped.dt
 
 
 def _is_failed_cell(node: ast.AST) -> bool:

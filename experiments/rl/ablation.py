@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from agents.rl.training import SHIPPED
+from nmpc_gym.references import FAMILIES
 
 # the search's configuration (the reference row): HYPERPARAMS["ppo"] with the shipped train() keywords minus the
 # levers the ablation added (the tolerance reward)
@@ -41,7 +42,6 @@ VARIANTS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ),
     ("normalize", "observations normalised by running statistics (VecNormalize)", {"normalize": True}),
 )
-FAMILIES = ("step", "sine", "irregular", "random")
 EVAL_SEEDS = tuple(range(10))
 
 
