@@ -267,3 +267,13 @@ def test_no_caller_tests_failed_against_a_string():
                     ):
                         hits.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert hits == [], f"a row's failed is a bool (before storage and after): {hits}"
+
+
+def test_the_old_latency_helpers_still_answer_with_a_deprecation_warning():
+    from nmpc_gym.evaluation.spec import latency_of, parse_latency
+
+    config = EvalConfig(**BASE, variants=(Variant("pid"),), latency=0.01)
+    with pytest.warns(DeprecationWarning, match="use legacy_latency"):
+        assert parse_latency("fixed:0.02") == ("fixed", 0.02) and parse_latency("measured") == ("measured", 0.0)
+    with pytest.warns(DeprecationWarning, match="use latency_conditions"):
+        assert latency_of(Variant("pid"), config) == ("fixed", 0.01)

@@ -33,8 +33,9 @@ UNDOCUMENTED = "(undocumented)"
 
 # The shared keyword arguments of ``TrackingEnv``; ``{params}`` and ``{references}`` are filled in per plant.
 ARGUMENTS: dict[str, str] = {
-    "params": "the true plant, a frozen `{params}` (SI units); a model mismatch is "
-    "`dataclasses.replace(env.unwrapped.params, field=value)`",
+    "params": "the plant, a frozen `{params}` (SI units): the true plant and the task's nominal params the agents "
+    "build their models from; for a *model mismatch* give an agent other `model_params`, for a different "
+    "*true plant* with nominal models use `randomize` with a one-point range (docs/evaluation.md, Vocabulary)",
     "reference": "a named reference ({references}); a mixture `{{name: weight}}` (one name drawn per reset); "
     "a callable `r(t)`; or an array of samples (one row per period, the last row held). The families "
     '"step", "sine", "irregular", "random" draw one member per reset from `env.np_random`; the '

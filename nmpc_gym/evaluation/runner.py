@@ -95,7 +95,8 @@ def evaluate(
     progress: Callable[[dict[str, Any]], None] | None = None,
     validated: bool = False,
 ) -> list[Row]:
-    """Run every episode of ``config`` not yet in ``out``; returns all rows of the run.
+    """Run every episode of ``config`` not yet in ``out``; returns all rows of the run (cells as strings,
+    ``failed`` a bool, as ``report.read_rows`` reads them).
 
     Failed episodes of an earlier run in ``out`` are retried.
 

@@ -304,3 +304,17 @@ def latency_conditions(variant: Variant, config: EvalConfig) -> tuple[float, boo
     if variant.own_latency:
         return (variant.latency or 0.0, bool(variant.measured_latency))
     return config.latency, config.measured_latency
+
+
+def parse_latency(text: str) -> tuple[str, float]:
+    """Deprecated: ("fixed", T) or ("measured", 0.0) of a string latency; use ``legacy_latency``."""
+    warnings.warn("parse_latency is deprecated; use legacy_latency (-> (seconds, measured))", DeprecationWarning, 2)
+    latency, measured = legacy_latency(text)
+    return ("measured", 0.0) if measured else ("fixed", latency)
+
+
+def latency_of(variant: Variant, config: EvalConfig) -> tuple[str, float]:
+    """Deprecated: ("fixed", T) or ("measured", 0.0); use ``latency_conditions`` (-> (seconds, measured))."""
+    warnings.warn("latency_of is deprecated; use latency_conditions (-> (seconds, measured))", DeprecationWarning, 2)
+    latency, measured = latency_conditions(variant, config)
+    return ("measured", 0.0) if measured else ("fixed", latency)
