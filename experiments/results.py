@@ -44,6 +44,7 @@ from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.evaluation.study import Study
 from nmpc_gym.evaluation.study_report import sweep_report
+from nmpc_gym.references import FAMILIES
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -55,7 +56,7 @@ RL_CHECK_AGENTS = ("pid", "nmpc", *RL_PURE, RL_RESIDUAL)
 RL_CHECK_SEEDS = tuple(range(10))
 DISTURBANCE = 0.1  # the held-out constant input disturbance, x the plant's (smallest) input limit
 DISTURBANCE_REFS = ("sine", "random")
-SEED_FAMILIES = ("step", "sine", "irregular", "random")
+SEED_FAMILIES = FAMILIES  # the references of the RL seed report
 DR_AGENTS = ("ppo_dr", "ppo", "nmpc", "gnmpc")  # the true-plant sweep's break-even table
 
 
@@ -77,7 +78,7 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
             references=refs,
             seeds=seeds,
             duration=duration,
-            agents=tuple(Variant(a) for a in RL_CHECK_AGENTS),
+            variants=tuple(Variant(a) for a in RL_CHECK_AGENTS),
         )
         rows += evaluate(config, run / f"rl_{'_'.join(refs)}", agents.make, executor=executor)
     for env in nmpc_gym.ENV_IDS:
@@ -87,7 +88,7 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
             references=DISTURBANCE_REFS,
             seeds=seeds,
             duration=duration,
-            agents=tuple(Variant(a, input_disturbance=d, label=a) for a in RL_CHECK_AGENTS),
+            variants=tuple(Variant(a, input_disturbance=d, label=a) for a in RL_CHECK_AGENTS),
         )
         rows += [
             dict(r, check="disturbance")
@@ -115,10 +116,10 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
     """Issue 20's targets for the best pure-RL agent of each plant and for the residual agent: each with the
     measured means and medians and whether it holds on both."""
     by = defaultdict(list)
-    for r in nominal([r for r in main_rows if r["failed"] != "True"]):
+    for r in nominal([r for r in main_rows if not r["failed"]]):
         by[(r["env"], r["reference"], r["agent"])].append(r)
     for r in check_rows:
-        if r["failed"] != "True":
+        if not r["failed"]:
             key = f"{r['reference']}+dist" if r.get("check") == "disturbance" else r["reference"]
             by[(r["env"], key, r["agent"])].append(r)
     lines = [
@@ -205,13 +206,15 @@ def rl_seed_report(
             Variant("ppo", options=(("model_path", str(p.relative_to(ROOT))),), label=f"ppo seed{m['seed']}")
             for p, m in zip(paths, metas, strict=True)
         ] + [Variant("nmpc")]
-        config = EvalConfig(envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, agents=tuple(specs))
+        config = EvalConfig(
+            envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, variants=tuple(specs)
+        )
         rows = evaluate(config, run / f"rl_seeds_{env.split('/')[-1]}", agents.make, executor=executor)
         all_rows += rows
         for ref in SEED_FAMILIES:
             col = quality_column(ref)
             cells = {
-                (r["agent"], int(r["seed"])): number(r[col]) if r["failed"] != "True" else math.nan
+                (r["agent"], int(r["seed"])): number(r[col]) if not r["failed"] else math.nan
                 for r in rows
                 if r["reference"] == ref
             }
@@ -240,7 +243,7 @@ def dr_break_even(main_rows: list[dict[str, str]]) -> list[str]:
     for r in main_rows:
         spec = Variant.from_json(r["spec"])
         if (
-            r["failed"] == "True"
+            r["failed"]
             or r["reference"] == "step"
             or dataclasses.replace(spec, plant_factors=()) != Variant(spec.agent)
         ):  # the true-plant axis only
@@ -362,7 +365,7 @@ def render(page: PageRun, info: dict, data: PageData, copied: list[str]) -> tupl
     sweep_text, sweep_data = sweep_report(main_run, main_study, data.main_rows, agents)
     dt_text, dt_data = sweep_report(dt_run, dt_study, data.dt_rows, agents)
     n_main, n_dt, n_check = len(data.main_rows), len(data.dt_rows), len(data.check_rows) + len(data.seed_rows)
-    failed = sum(r["failed"] == "True" for r in data.main_rows + data.dt_rows + data.check_rows + data.seed_rows)
+    failed = sum(r["failed"] for r in data.main_rows + data.dt_rows + data.check_rows + data.seed_rows)
 
     def fig(name: str, alt: str) -> str:
         return f"![{alt}](results/{name})" if name in copied else f"*({name} missing)*"

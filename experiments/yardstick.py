@@ -41,14 +41,16 @@ from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.report import column_mean, frontier_figure, number
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.runner import evaluate
+from nmpc_gym.references import FAMILIES, FIXED
 
 ROOT = Path(__file__).resolve().parents[1]
 
 ENVS = tuple(nmpc_gym.ENV_IDS)
 SEEDS = (0, 1, 2)  # the fixed trajectories: a seed only moves the initial state
 FAMILY_SEEDS = tuple(range(10))  # the seeded families: a seed draws the member (3 were too few: VdP sine)
-FIXED = ("step_fixed", "sine_fixed", "irregular_fixed")
-FAMILIES = ("step", "sine", "irregular", "random")
+# the fixed trajectories the yardstick runs: nmpc_gym.references.FIXED but chirp (it predates chirp; adding it
+# would change the configuration of the recorded runs)
+YARDSTICK_FIXED = tuple(r for r in FIXED if r != "chirp")
 QUALITY_AGENTS = ("pid", "pidnmpc", "snmpc", "nmpc", "gnmpc", "rti", "nlmpc")
 FULL = ("gnmpc", "rti", "nlmpc")
 MISMATCH = 1.2
@@ -117,7 +119,7 @@ def group(rows: list[dict[str, str]]) -> dict[tuple[str, str, str], list[dict[st
     """{(env, reference, variant): rows}; variant: the agent, then " +20%" (model error) and its options."""
     out = defaultdict(list)
     for r in rows:
-        if r["failed"] == "True":
+        if r["failed"]:
             continue
         out[(r["env"], r["reference"], variant_key(Variant.from_json(r["spec"])))].append(r)
     return out
@@ -161,7 +163,7 @@ def infeasible_configs(duration: float | None) -> dict[str, EvalConfig]:
 
 def infeasible_rows(rows: list[dict[str, str]]) -> list[dict]:
     """Part 5's table rows: per reference, each agent's nRMSE (the worst output)."""
-    by = {(r["reference"], r["agent"]): number(r["nrmse_worst"]) for r in rows if r["failed"] != "True"}
+    by = {(r["reference"], r["agent"]): number(r["nrmse_worst"]) for r in rows if not r["failed"]}
     out = []
     for env_id, label, fn in INFEASIBLE:
         row: dict = {"env": env_id, "reference": label}
@@ -222,12 +224,12 @@ def parts(family_seeds: tuple[int, ...], seeds: tuple[int, ...], duration: float
     no_plan = tuple(Variant(a, options=NO_LIMITS_PLAN) for a in ("nmpc", "snmpc"))
     return {
         "quality_families": EvalConfig(ENVS, FAMILIES, family_seeds, quality, duration),
-        "quality_fixed": EvalConfig(ENVS, FIXED, seeds, quality, duration),
+        "quality_fixed": EvalConfig(ENVS, YARDSTICK_FIXED, seeds, quality, duration),
         "mismatch_families": EvalConfig(ENVS, family_mismatch, family_seeds, wrong, duration),
         "mismatch_fixed": EvalConfig(ENVS, fixed_mismatch, seeds, wrong, duration),
         "task": EvalConfig(ENVS, FAMILIES, family_seeds, tuple(Variant(a, options=TASK) for a in FULL), duration),
         "limits_families": EvalConfig(ENVS, FAMILIES, family_seeds, no_plan, duration),
-        "limits_fixed": EvalConfig(ENVS, FIXED, seeds, no_plan, duration),
+        "limits_fixed": EvalConfig(ENVS, YARDSTICK_FIXED, seeds, no_plan, duration),
     }
 
 
@@ -286,7 +288,7 @@ def quality_table(by: dict) -> tuple[list[str], dict]:
     ]
     data = {}
     for env in ENVS:
-        for ref in FIXED + FAMILIES:
+        for ref in YARDSTICK_FIXED + FAMILIES:
             vals = {
                 a: mean_of(by, env, ref, a, "rmse_worst" if ref.startswith("step") else "nrmse_worst")
                 for a in QUALITY_AGENTS
@@ -378,9 +380,11 @@ def compute_table(by: dict) -> tuple[list[str], dict]:
     ]
     data = {}
     for env in ENVS:
-        rti_p50 = float(np.median([number(r["ct_p50_ms"]) for ref in FIXED + FAMILIES for r in by[(env, ref, "rti")]]))
+        rti_p50 = float(
+            np.median([number(r["ct_p50_ms"]) for ref in YARDSTICK_FIXED + FAMILIES for r in by[(env, ref, "rti")]])
+        )
         for a in QUALITY_AGENTS:
-            rs = [r for ref in FIXED + FAMILIES for r in by[(env, ref, a)]]
+            rs = [r for ref in YARDSTICK_FIXED + FAMILIES for r in by[(env, ref, a)]]
             p50 = float(np.median([number(r["ct_p50_ms"]) for r in rs]))
             p95 = max(number(r["ct_p95_ms"]) for r in rs)
             mx = max(number(r["ct_max_ms"]) for r in rs)
@@ -401,7 +405,7 @@ def limits_feasible_table(by: dict) -> tuple[list[str], dict]:
     data = {}
     worst_change = 0.0
     for env in ENVS:
-        for ref in FIXED + FAMILIES:
+        for ref in YARDSTICK_FIXED + FAMILIES:
             col = "rmse_worst" if ref.startswith("step") else "nrmse_worst"
             cells = []
             for a in ("nmpc", "snmpc"):
@@ -433,7 +437,7 @@ def infeasible_table(infeasible: list[dict]) -> list[str]:
 def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict]:
     """The page's markdown and its JSON data."""
     by = runs.by
-    failed = sum(r["failed"] == "True" for rs in runs.rows.values() for r in rs)
+    failed = sum(r["failed"] for rs in runs.rows.values() for r in rs)
     quality, quality_data = quality_table(by)
     task, task_data = task_table(by, runs.horizon)
     compute, compute_data = compute_table(by)
@@ -549,7 +553,7 @@ def main(argv: list[str] | None = None) -> int:
     (page.docs / "yardstick.md").write_text(text)
     (page.docs / "yardstick.json").write_text(json.dumps(data, indent=1, default=float))
     frontier_figure(
-        [r for r in runs.rows["quality_families"] + runs.rows["quality_fixed"] if r["failed"] != "True"],
+        [r for r in runs.rows["quality_families"] + runs.rows["quality_fixed"] if not r["failed"]],
         page.runs / "quality_families" / "episodes",
         page.docs / "frontier.png",
     )
