@@ -93,13 +93,13 @@ benchmark-vector: setup
 	$(PY) scripts/benchmark.py --only envs vector ppo ppo-curves --figure docs/ppo_native_vs_dummy.png \
 	    --json docs/benchmark_vector.json
 
-# Retrain the shipped SAC models (240k steps, 27-31 min per env on one core; two run side by side). The arm's
-# shipped model uses the input-rate training reward and lr 1e-3 (chosen on validation; README, RL baseline).
+# Train the shipped PPO configuration (agents.rl.SHIPPED["ppo"]: 2M steps on 128 native envs, validated every
+# 250k) on each plant, seed 0, into runs/train-rl, one plant after another (about 5 min each on one core).
+# It writes runs/ only: the shipped models in agents/models are retrained by make rl-models alone.
 train-rl: setup
-	$(PY) scripts/train_rl.py --env nmpc_gym/InvertedPendulum-v0 --out agents/models --no-progress & \
-	$(PY) scripts/train_rl.py --env nmpc_gym/TwoLinkArm-v0 --reward rate --learning-rate 1e-3 --out agents/models \
-	    --no-progress; wait
-	$(PY) scripts/train_rl.py --env nmpc_gym/VanDerPol-v0 --out agents/models --no-progress
+	for env in nmpc_gym/InvertedPendulum-v0 nmpc_gym/VanDerPol-v1 nmpc_gym/TwoLinkArm-v0; do \
+	    $(PY) scripts/train_rl.py --env $$env --algo ppo --out runs/train-rl --no-progress || exit 1; \
+	done
 
 # Retrain the shipped PPO models (agents/models/ppo*_*.zip, agents/models/seeds): per plant ppo on training
 # seeds 0, 1, 2, ppo_residual and ppo_dr (seed 0), 2M steps each on the native batch, two side by side

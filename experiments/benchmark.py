@@ -327,28 +327,35 @@ def bench_vector(seconds: float) -> dict:
     return rows
 
 
+def bench_ppo_config(n_envs: int, vec_env: str, steps: int, seed: int = 0) -> Any:
+    """The benchmark's PPO: the shipped config (``agents.rl.config.SHIPPED["ppo"]``) with issue 20's untuned
+    hyperparameters (``PPO_BENCH``, rollouts of ``PPO_ROLLOUT`` env steps), a constant learning rate and no
+    tolerance bonus (which needs the native batch)."""
+    from dataclasses import replace
+
+    from agents.rl import SHIPPED
+
+    return replace(
+        SHIPPED["ppo"],
+        steps=steps,
+        n_envs=n_envs,
+        vec_env=vec_env,
+        seed=seed,
+        hyperparameters={**PPO_BENCH, "n_steps": PPO_ROLLOUT // n_envs},
+        lr_schedule="constant",
+        tolerance=None,
+    )
+
+
 def ppo_steps_per_second(env_id: str, n_envs: int, vec_env: str, steps: int, seed: int = 0) -> float:
-    """SB3 PPO training env-steps/s (one torch thread) on the native batch or DummyVecEnv, same settings."""
-    import copy
-
+    """SB3 PPO training env-steps/s (one torch thread) on the native batch or DummyVecEnv, same settings
+    (``bench_ppo_config``; SB3's learn alone, no validation)."""
     import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.env_util import make_vec_env
 
-    from agents.rl import Features, make_training_env, training_mixture
-    from agents.rl.training import TRAIN_COST_CLIP
-    from agents.rl.vec_env import make_rl_vec_env
+    from agents.rl.training import build
 
     torch.set_num_threads(1)
-    features = Features.for_task(gym.make(env_id).unwrapped.task)
-    if vec_env == "native":
-        venv = make_rl_vec_env(env_id, n_envs, features, TRAIN_COST_CLIP, "rate", reference=training_mixture(env_id))
-        venv.seed(seed)
-    else:
-        venv = make_vec_env(
-            lambda: make_training_env(env_id, features=features, reward="rate"), n_envs=n_envs, seed=seed
-        )
-    model = PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT // n_envs, seed=seed, device="cpu", **copy.deepcopy(PPO_BENCH))
+    model = build(env_id, bench_ppo_config(n_envs, vec_env, steps, seed)).model
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     return model.num_timesteps / (time.perf_counter() - t0)
@@ -378,7 +385,9 @@ def bench_ppo_curves(steps: int, seeds: tuple[int, ...] = (0, 1, 2)) -> dict:
 
     from agents.rl import train
 
-    hp = {**PPO_BENCH, "n_steps": PPO_ROLLOUT // 32, "use_sde": False}
+    from dataclasses import replace
+
+    hp = bench_ppo_config(32, "native", steps).hyperparameters
     out: dict = {
         "env_id": "nmpc_gym/TwoLinkArm-v0",
         "n_envs": 32,
@@ -390,18 +399,8 @@ def bench_ppo_curves(steps: int, seeds: tuple[int, ...] = (0, 1, 2)) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for vec_env in ("native", "dummy"):
             for seed in seeds:
-                meta = train(
-                    out["env_id"],
-                    algo="ppo",
-                    steps=steps,
-                    seed=seed,
-                    n_envs=32,
-                    eval_freq=20_000,
-                    out=Path(tmp) / f"{vec_env}{seed}",
-                    hyperparameters=hp,
-                    reward="rate",
-                    vec_env=vec_env,
-                )
+                config = replace(bench_ppo_config(32, vec_env, steps, seed), eval_freq=20_000, checkpoint_freq=50_000)
+                meta = train(out["env_id"], config, out=Path(tmp) / f"{vec_env}{seed}")
                 out["runs"][f"{vec_env} seed {seed}"] = {
                     "timesteps": meta["validation_timesteps"],
                     "score": meta["validation_score"],

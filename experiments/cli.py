@@ -331,52 +331,58 @@ def run_study(study: Study, run: Execution | argparse.Namespace) -> int:
 
 
 def train_parser() -> argparse.ArgumentParser:
-    from agents.rl import ALGOS, DEFAULT_STEPS
+    from agents.rl import ALGOS, SHIPPED
 
-    p = argparse.ArgumentParser(prog="nmpc-gym-train", description="Train an SB3 agent on an nmpc_gym env.")
+    ppo = SHIPPED["ppo"]
+    p = argparse.ArgumentParser(
+        prog="nmpc-gym-train",
+        description="Train an SB3 agent on an nmpc_gym env: the shipped config of --algo "
+        "(agents.rl.config.SHIPPED), each option below replacing one of its fields.",
+    )
     p.add_argument(
-        "--env", required=True, help=f"env id, one of {list(nmpc_gym.ENV_IDS)} or an own plant's (with --import)"
+        "--env", default=None, help=f"env id, one of {list(nmpc_gym.ENV_IDS)} or an own plant's (with --import)"
     )
     add_import_argument(p)
-    p.add_argument("--algo", default="ppo", help=f"algorithm, one of {list(ALGOS)} (default ppo)")
-    p.add_argument("--steps", type=int, default=None, help=f"environment steps (default {DEFAULT_STEPS})")
+    p.add_argument("--algo", default=None, help=f"algorithm, one of {list(ALGOS)} (default ppo)")
+    p.add_argument(
+        "--from-model",
+        type=Path,
+        default=None,
+        metavar="MODEL",
+        help="start from the config in a model's metadata instead (retrain it; --env defaults to its env)",
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help=f"environment steps (default: the config's; ppo {ppo.steps})"
+    )
     p.add_argument(
         "--seeds",
         nargs="+",
         type=int,
-        default=[0],
-        help="training seeds (default 0); several seeds write <algo>_<Env>_seed<k>.zip each and run on the executor",
-    )
-    p.add_argument(
-        "--n-envs",
-        type=int,
         default=None,
-        help="parallel training envs (default 128 for ppo, the shipped configuration; 1 otherwise)",
+        help="training seeds (default: the config's, 0); several seeds write <agent>_<Env>_seed<k>.zip each and "
+        "run on the executor",
     )
+    p.add_argument("--n-envs", type=int, default=None, help=f"parallel training envs (ppo {ppo.n_envs}, sac/td3 1)")
     p.add_argument(
         "--vec-env",
-        default="native",
-        help="'native' (default: the n envs are one compiled batch, "
-        "nmpc_gym.envs.vector) or 'dummy' (SB3's DummyVecEnv over single envs)",
+        default=None,
+        help="'native' (the default: the n envs are one compiled batch, nmpc_gym.envs.vector) or 'dummy' (SB3's "
+        "DummyVecEnv over single envs; with ppo add --no-tolerance)",
     )
     p.add_argument(
         "--reward",
         default=None,
-        help="training reward: 'env' (the env's stage cost) or 'rate' (the "
-        "input rate penalised instead of the input size); default: 'rate' for ppo (the shipped "
-        "configuration, agents.rl.training.SHIPPED), 'env' otherwise",
+        help="training reward: 'env' (the env's stage cost) or 'rate' (the input rate penalised instead of the "
+        "input size); ppo 'rate', sac/td3 'env'",
     )
-    p.add_argument("--learning-rate", type=float, default=None, help="override the table's learning rate")
+    p.add_argument("--learning-rate", type=float, default=None, help="replace the hyperparameters' learning rate")
     p.add_argument(
         "--residual",
         default=None,
         help="train a bounded correction of a base controller: 'pid' (writes <algo>_residual_<Env>)",
     )
     p.add_argument(
-        "--residual-scale",
-        type=float,
-        default=0.3,
-        help="the residual's bound, a fraction of the input limits (default 0.3)",
+        "--residual-scale", type=float, default=None, help="the residual's bound, a fraction of the input limits (0.3)"
     )
     p.add_argument(
         "--randomize",
@@ -399,7 +405,7 @@ def train_parser() -> argparse.ArgumentParser:
         type=int,
         nargs="+",
         default=None,
-        help="look-ahead samples of the error features (default 0 1 2 4 8 16 32)",
+        help="look-ahead samples of the error features (0 1 2 4 8 16 32)",
     )
     p.add_argument(
         "--normalize", action="store_true", help="normalise observations (VecNormalize; saved with the model)"
@@ -410,25 +416,26 @@ def train_parser() -> argparse.ArgumentParser:
         nargs=2,
         default=None,
         metavar=("START", "END"),
-        help="add the "
-        "tolerance reward, its width annealed from START to END error scales (native only; default: "
-        "1.0 0.05 for ppo, the shipped configuration, none otherwise)",
+        help=f"the tolerance reward, its width annealed from START to END error scales (native only; ppo "
+        f"{' '.join(map(str, ppo.tolerance or ()))}, sac/td3 none)",
     )
     p.add_argument("--no-tolerance", action="store_true", help="no tolerance reward (also for ppo)")
-    p.add_argument("--rate-weight", type=float, default=None, help="the input-rate weight of --reward rate")
     p.add_argument(
-        "--lr-schedule",
-        default=None,
-        help="'constant' or 'linear' (decays to 0); default: 'linear' for ppo (SHIPPED), 'constant' otherwise",
+        "--rate-weight", type=float, default=None, help=f"the input-rate weight of --reward rate ({ppo.rate_weight})"
     )
     p.add_argument(
-        "--utd",
-        type=float,
-        default=None,
-        help="SAC/TD3 update-to-data ratio (gradient steps per env step; default: one gradient step per batch step)",
+        "--lr-schedule", default=None, help="'constant' or 'linear' (decays to 0); ppo 'linear', sac/td3 'constant'"
     )
-    p.add_argument("--eval-freq", type=int, default=10000, help="steps between validations (default 10000)")
-    p.add_argument("--checkpoint-freq", type=int, default=50000, help="steps between checkpoints (default 50000)")
+    p.add_argument("--utd", type=float, default=None, help="SAC/TD3 update-to-data ratio (gradient steps per env step)")
+    p.add_argument(
+        "--eval-freq", type=int, default=None, help=f"steps between validations (ppo {ppo.eval_freq}, sac/td3 10000)"
+    )
+    p.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        default=None,
+        help=f"steps between checkpoints (ppo {ppo.checkpoint_freq}, sac/td3 50000)",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for small MLPs)")
     p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory (needs tensorboard)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="output directory (default runs/train)")
@@ -444,65 +451,77 @@ def train_parser() -> argparse.ArgumentParser:
     return p
 
 
+def train_config(args: argparse.Namespace) -> tuple[str, Any]:
+    """(env id, TrainConfig) of the parsed command line: the shipped config of ``--algo`` (or the one in
+    ``--from-model``'s metadata) with the given options replacing its fields."""
+    from dataclasses import replace
+
+    from agents.rl import Residual, TrainConfig, randomize_mismatch, read_metadata, shipped_config
+
+    env_id, base = args.env, None
+    if args.from_model is not None:
+        meta = read_metadata(args.from_model)
+        base, env_id = TrainConfig.from_metadata(meta), args.env or meta["env_id"]
+        if args.algo is not None and args.algo != base.algo:
+            raise ValueError(f"--algo {args.algo} contradicts {args.from_model}, trained with {base.algo}")
+    if env_id is None:
+        raise ValueError("--env is required (or --from-model MODEL)")
+    base = base or shipped_config(args.algo or "ppo")
+    fields: dict[str, Any] = {
+        name: getattr(args, name)
+        for name in ("steps", "n_envs", "vec_env", "reward", "rate_weight", "lr_schedule", "utd", "increment")
+        if getattr(args, name) is not None
+    }
+    fields.update(
+        {k: v for k, v in (("eval_freq", args.eval_freq), ("checkpoint_freq", args.checkpoint_freq)) if v is not None}
+    )
+    if args.learning_rate is not None:
+        fields["hyperparameters"] = {**base.hyperparameters, "learning_rate": args.learning_rate}
+    if args.residual is not None:
+        fields["residual"] = Residual(args.residual, *(() if args.residual_scale is None else (args.residual_scale,)))
+    elif args.residual_scale is not None:
+        raise ValueError("--residual-scale needs --residual")
+    if args.randomize is not None:
+        fields["randomize"] = randomize_mismatch(env_id, args.randomize)
+    if args.preview_steps is not None:
+        fields["preview_steps"] = tuple(args.preview_steps)
+    if args.normalize:
+        fields["normalize"] = True
+    if args.no_tolerance and args.tolerance:
+        raise ValueError("give --tolerance or --no-tolerance, not both")
+    if args.no_tolerance or args.tolerance:
+        fields["tolerance"] = tuple(args.tolerance) if args.tolerance else None
+    return env_id, replace(base, **fields)
+
+
 def train_main(argv: list[str] | None = None) -> int:
-    from agents.rl import learning_curve_figure
-
     import functools
+    from dataclasses import replace
 
-    from agents.rl import agent_name, randomize_mismatch
-    from agents.rl.training import SHIPPED
-    from agents.rl.policy import model_stem
-    from agents.rl.residual import Residual
+    from agents.rl import agent_name, learning_curve_figure, model_stem
     from nmpc_gym.evaluation.executors import Lost
 
     args = train_parser().parse_args(argv)
-    several = len(args.seeds) > 1
     try:
         import_modules(args.imports)
-        if len(set(args.seeds)) != len(args.seeds):
-            raise ValueError(f"--seeds must be distinct (each writes its own model), got {args.seeds}")
+        env_id, config = train_config(args)
+        seeds = args.seeds if args.seeds is not None else [config.seed]
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"--seeds must be distinct (each writes its own model), got {seeds}")
+        several = len(seeds) > 1
         executor = executor_of(args)
-        hp = {"learning_rate": args.learning_rate} if args.learning_rate is not None else None
-        levers = {
-            "residual": Residual(args.residual, args.residual_scale) if args.residual else None,
-            "randomize": randomize_mismatch(args.env, args.randomize) if args.randomize is not None else None,
-            "increment": args.increment,
-            "normalize": args.normalize,
-            "lr_schedule": args.lr_schedule or (SHIPPED["lr_schedule"] if args.algo == "ppo" else "constant"),
-            "tolerance": None
-            if args.no_tolerance
-            else tuple(args.tolerance)
-            if args.tolerance
-            else (SHIPPED["tolerance"] if args.algo == "ppo" and args.vec_env == "native" else None),
-            "utd": args.utd,
-        }
-        if args.preview_steps is not None:
-            levers["preview_steps"] = tuple(args.preview_steps)
-        if args.rate_weight is not None:
-            levers["rate_weight"] = args.rate_weight
-        ppo = args.algo == "ppo"  # PPO's defaults: the shipped configuration
-        n_envs = args.n_envs if args.n_envs is not None else (SHIPPED["n_envs"] if ppo else 1)
-        reward = args.reward or (SHIPPED["reward"] if ppo else "env")
+        stem = model_stem(agent_name(config.algo, config.residual, config.randomize), env_id)
+        jobs = [(f"{stem}_seed{s}" if several else stem, replace(config, seed=s)) for s in seeds]
         run = functools.partial(
             _train_seed,
-            args.env,
-            algo=args.algo,
-            steps=args.steps,
-            n_envs=n_envs,
-            vec_env=args.vec_env,
-            reward=reward,
-            hyperparameters=hp,
-            **levers,
+            env_id,
+            several=several,
             out=args.out,
-            eval_freq=args.eval_freq,
-            checkpoint_freq=args.checkpoint_freq,
             tensorboard=args.tensorboard,
             progress_bar=not args.no_progress and not several,
             threads=args.threads,
-            several=several,
         )
-        stem = model_stem(agent_name(args.algo, levers["residual"], levers["randomize"]), args.env)
-        outcomes = list(executor.map(run, [(f"{stem}_seed{s}" if several else stem, s) for s in args.seeds]))
+        outcomes = list(executor.map(run, jobs))
     except (ValueError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -522,14 +541,31 @@ def train_main(argv: list[str] | None = None) -> int:
     return 1 if failed else 0
 
 
-def _train_seed(env_id: str, seed: int, *, several: bool, **kwargs) -> dict | str:
-    """One training run; a failure is returned as its message, so the other seeds' results are kept."""
+def _train_seed(
+    env_id: str,
+    config: Any,
+    *,
+    several: bool,
+    out: Path,
+    tensorboard: Path | None,
+    progress_bar: bool,
+    threads: int,
+) -> dict | str:
+    """One training run (with several seeds, its model is ``<agent>_<Env>_seed<k>``); a failure is returned
+    as its message, so the other seeds' results are kept."""
     from agents.rl import agent_name, model_stem, train
 
-    agent = agent_name(kwargs["algo"], kwargs.get("residual"), kwargs.get("randomize"))
-    name = f"{model_stem(agent, env_id)}_seed{seed}" if several else None
+    agent = agent_name(config.algo, config.residual, config.randomize)
     try:
-        return train(env_id, seed=seed, name=name, **kwargs)
+        return train(
+            env_id,
+            config,
+            out=out,
+            name=f"{model_stem(agent, env_id)}_seed{config.seed}" if several else None,
+            threads=threads,
+            tensorboard=tensorboard,
+            progress_bar=progress_bar,
+        )
     except (ValueError, ImportError):
         raise
     except Exception as exc:  # e.g. a NaN in the networks: report it, keep the other seeds

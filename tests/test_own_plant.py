@@ -96,18 +96,15 @@ def test_rl_trains_saves_loads_and_acts_on_the_new_plant(tmp_path):
     A tiny budget (2048 steps, 4 envs): no tracking quality is claimed, only the round trip."""
     import pickle
 
+    from dataclasses import replace
+
+    from agents.rl.config import SHIPPED
     from agents.rl.policy import read_metadata
     from agents.rl.training import train
 
-    meta = train(
-        ENV_ID,
-        algo="ppo",
-        steps=2048,
-        n_envs=4,
-        eval_freq=2048,
-        out=tmp_path,
-        hyperparameters={"n_steps": 256, "batch_size": 256, "n_epochs": 2},
-    )
+    ppo = SHIPPED["ppo"]
+    hp = {**ppo.hyperparameters, "n_steps": 256, "batch_size": 256, "n_epochs": 2}
+    meta = train(ENV_ID, replace(ppo, steps=2048, n_envs=4, eval_freq=2048, hyperparameters=hp), out=tmp_path)
     assert meta["env_id"] == ENV_ID and meta["steps"] == 2048 and np.isfinite(meta["chosen_score"])
     saved = read_metadata(meta["model_path"])  # what the loader reads: the features come from the Plant record
     assert saved["features"]["state_scale"] == list(SPRING.rl_state_scale)
@@ -137,9 +134,9 @@ def test_rl_training_refuses_an_env_that_is_not_a_tracking_env():
     from agents.rl.training import train
 
     with pytest.raises(ValueError, match="'CartPole-v1' is not a nmpc_gym tracking env.*register_plant_env"):
-        train("CartPole-v1", algo="ppo", steps=64)
+        train("CartPole-v1")
     with pytest.raises(ValueError, match="unknown env 'example/NoSuchPlant-v0'.*register_plant_env"):
-        train("example/NoSuchPlant-v0", algo="ppo", steps=64)
+        train("example/NoSuchPlant-v0")
     with pytest.raises(ValueError, match="expected an nmpc_gym env"):
         agents.make("ppo", gym.make("CartPole-v1"))
 

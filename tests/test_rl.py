@@ -10,7 +10,10 @@ pytest.importorskip("stable_baselines3")
 
 import agents  # noqa: E402
 import nmpc_gym  # noqa: E402
-from agents.rl import Features, RLEnvWrapper, default_model_path, train, training_mixture  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+from agents.rl import SHIPPED, Features, RLEnvWrapper, TrainingReward, default_model_path, train  # noqa: E402
+from agents.rl import training_mixture  # noqa: E402
 from nmpc_gym.evaluation import Agent  # noqa: E402
 
 IDS = list(nmpc_gym.ENV_IDS)
@@ -130,15 +133,9 @@ def test_model_trained_for_another_env_is_refused():
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
 def test_tiny_training_run_writes_a_loadable_model(tmp_path, algo):
-    meta = train(
-        IDS[1],
-        algo=algo,
-        steps=300 if algo != "ppo" else 1024,
-        out=tmp_path,
-        eval_freq=150,
-        checkpoint_freq=150,
-        progress_bar=False,
-    )
+    # PPO: 8 envs x 128 steps (the shipped 128 envs roll out 16k steps at least)
+    tiny = {"steps": 300, "eval_freq": 150, "checkpoint_freq": 150} if algo != "ppo" else {"steps": 1024, "n_envs": 8}
+    meta = train(IDS[1], replace(SHIPPED[algo], **{"eval_freq": 150, "checkpoint_freq": 150, **tiny}), out=tmp_path)
     assert meta["steps"] >= 300 and (tmp_path / f"{algo}_VanDerPol-v1.json").is_file()
     stored = json.loads((tmp_path / f"{algo}_VanDerPol-v1.json").read_text())
     from agents.rl import HYPERPARAMS
@@ -232,7 +229,7 @@ def test_the_training_wrapper_and_the_adapter_see_the_same_features():
     seen = []
     compute = agent.tracker.features
     agent.tracker.features = lambda x, r: seen.append(compute(x, r)) or seen[-1]  # record what the policy sees
-    wrapped = make_training_env(env_id, reference="sine", cost_clip=None, features=agent.features)
+    wrapped = make_training_env(env_id, reference="sine", features=agent.features, reward=TrainingReward())
     plain = gym.make(env_id, reference="sine")
     f_wrapped, _ = wrapped.reset(seed=5)
     obs, _ = plain.reset(seed=5)
@@ -252,10 +249,10 @@ def test_a_policy_is_refused_at_another_period():
 
 def test_rate_reward_penalises_input_changes_not_the_input():
     from agents.rl import make_training_env
-    from agents.rl.training import RATE_WEIGHT
+    from agents.rl.reward import RATE_WEIGHT
 
-    env = make_training_env(IDS[2], reference="step_fixed", cost_clip=None, reward="rate")
-    plain = make_training_env(IDS[2], reference="step_fixed", cost_clip=None)
+    env = make_training_env(IDS[2], reference="step_fixed", reward=TrainingReward("rate"))
+    plain = make_training_env(IDS[2], reference="step_fixed", reward=TrainingReward())
     env.reset(seed=0)
     plain.reset(seed=0)
     w = env.task.input_weights
@@ -269,4 +266,4 @@ def test_rate_reward_penalises_input_changes_not_the_input():
     _, r2, *_, info2 = env.step(a)  # the same input again: no rate penalty, no size penalty
     assert r2 == pytest.approx(-(info2["stage_cost"] - np.sum(w * u**2)))
     with pytest.raises(ValueError, match=r"unknown training reward 'size'; valid: \['env', 'rate'\]"):
-        make_training_env(IDS[0], reward="size")
+        TrainingReward("size")

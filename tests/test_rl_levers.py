@@ -8,11 +8,15 @@ import pytest
 
 import agents
 import nmpc_gym
+from dataclasses import replace
+
+from agents.rl.config import SHIPPED
 from agents.rl.features import Features, ObsNormalization
 from agents.rl.policy import RLAgent, sb3
 from agents.rl.residual import Residual
-from agents.rl.training import TRAIN_COST_CLIP, make_training_env, randomize_mismatch, train, training_mixture
-from agents.rl.vec_env import TOLERANCE_BONUS, make_rl_vec_env
+from agents.rl.reward import TOLERANCE_BONUS, TRAIN_COST_CLIP, TrainingReward
+from agents.rl.training import make_training_env, randomize_mismatch, train, training_mixture
+from agents.rl.vec_env import make_rl_vec_env
 from nmpc_gym.evaluation.episode import rollout
 
 PEND, VDP, ARM = nmpc_gym.ENV_IDS
@@ -78,7 +82,9 @@ def test_obs_normalization_equals_vec_normalize():
     from stable_baselines3.common.vec_env import VecNormalize
 
     venv = VecNormalize(
-        make_rl_vec_env(ARM, 4, cost_clip=TRAIN_COST_CLIP, reward="rate"), norm_reward=False, clip_obs=10.0
+        make_rl_vec_env(ARM, 4, reward=TrainingReward("rate", cost_clip=TRAIN_COST_CLIP)),
+        norm_reward=False,
+        clip_obs=10.0,
     )
     venv.seed(0)
     obs = venv.reset()
@@ -102,7 +108,7 @@ def test_acting_adapter_equals_the_training_env(lever):
     task = gym.make(PEND).unwrapped.task
     features = Features.for_task(task, increment=0.3 if lever == "increment" else None)
     residual = Residual() if lever == "residual" else None
-    venv = make_rl_vec_env(PEND, 1, features, None, "env", residual, reference="sine", duration=3.0)
+    venv = make_rl_vec_env(PEND, 1, features, TrainingReward(), residual, reference="sine", duration=3.0)
     model = lib.PPO("MlpPolicy", venv, seed=1, device="cpu", policy_kwargs={"log_std_init": 0.5})
     norm = None
     if lever == "normalize":
@@ -125,13 +131,16 @@ def test_acting_adapter_equals_the_training_env(lever):
     assert not np.allclose(-rollout(gym.make(PEND, reference="sine", duration=3.0), other, seed=5).rewards, costs)
 
 
-def test_tolerance_bonus_is_the_formula():
+def test_tolerance_bonus_is_the_formula_annealed_by_the_env():
     """The bonus on the error after each step, episode ends included (there, on the episode's last observation,
-    not on the next episode's first); computed here from the raw batch's own step output."""
-    kw = {"cost_clip": TRAIN_COST_CLIP, "reward": "rate", "reference": "sine", "duration": 0.2}
-    env, tol = make_rl_vec_env(VDP, 3, **kw), make_rl_vec_env(VDP, 3, **kw)
+    not on the next episode's first), its width annealed by the env's own step count (streams x steps, SB3's
+    num_timesteps before the step): computed here from the raw batch's own step output."""
+    scale = gym.make(VDP).unwrapped.task.plant.rl_error_scale
+    plain = TrainingReward("rate", cost_clip=TRAIN_COST_CLIP)
+    annealed = replace(plain, tolerance=(1.0, 0.05), anneal_steps=60, error_scale=scale)
+    kw = {"reference": "sine", "duration": 0.2}
+    env, tol = make_rl_vec_env(VDP, 3, reward=plain, **kw), make_rl_vec_env(VDP, 3, reward=annealed, **kw)
     inner = tol.venv
-    inner.tolerance = 0.5
     raw_step, seen = inner.venv.step, {}
 
     def step(u):
@@ -144,8 +153,8 @@ def test_tolerance_bonus_is_the_formula():
         v.reset()
     task = inner.task
     rng = np.random.default_rng(0)
-    n_done = 0
-    for _ in range(45):  # two episode ends per env
+    n_done, largest = 0, 0.0
+    for k in range(45):  # two episode ends per env; 135 env steps, beyond the 60 of the annealing
         a = rng.uniform(-1, 1, (3, task.nu)).astype(np.float32)
         _, r0, *_ = env.step(a)
         _, r1, done, _ = tol.step(a)
@@ -155,24 +164,23 @@ def test_tolerance_bonus_is_the_formula():
             last[i] = infos["final_obs"][i]
         n_done += int(done.sum())
         e = last[:, task.reference_slice][:, : task.ny] - last[:, task.state_slice][:, task.output_index]
-        bonus = TOLERANCE_BONUS * np.exp(-np.sum((e / (0.5 * task.plant.rl_error_scale)) ** 2, axis=1))
-        assert np.allclose(r1 - r0, bonus, atol=1e-6) and np.all(bonus > 0)
-    assert n_done == 6
+        width = 1.0 * 0.05 ** min(3 * k / 60, 1.0)
+        bonus = TOLERANCE_BONUS * np.exp(-np.sum((e / (width * scale)) ** 2, axis=1))
+        assert np.allclose(r1 - r0, bonus, atol=1e-6)
+        largest = max(largest, float(bonus.max()))
+    assert n_done == 6 and inner.num_timesteps == 135
+    assert largest > 0.1  # the bonus is not negligible: the comparison above is not trivially met
 
 
-def test_tolerance_is_annealed_geometrically():
-    from agents.rl.training import _tolerance_callback
-
-    class Target:
-        tolerance = None
-
-    target = Target()
-    cb = _tolerance_callback(target, (1.0, 0.01), 1000)
-    assert target.tolerance == 1.0
+def test_tolerance_width_is_annealed_geometrically():
+    reward = TrainingReward(tolerance=(1.0, 0.01), anneal_steps=1000, error_scale=0.5)
     for t, want in ((0, 1.0), (500, 0.1), (1000, 0.01), (2000, 0.01)):
-        cb.num_timesteps = t
-        cb._on_step()
-        assert target.tolerance == pytest.approx(want)
+        assert reward.width(t) == pytest.approx(want)
+    assert TrainingReward().width(10) is None
+    with pytest.raises(ValueError, match="anneal_steps"):
+        TrainingReward(tolerance=(1.0, 0.01), error_scale=0.5)
+    with pytest.raises(ValueError, match="runs on the native batch"):
+        make_training_env(PEND, reward=reward)
 
 
 def test_randomize_mismatch_is_the_plant_field():
@@ -183,7 +191,7 @@ def test_randomize_mismatch_is_the_plant_field():
             randomize_mismatch(VDP, bad)
 
 
-def test_train_refuses_bad_levers(tmp_path):
+def test_train_config_refuses_bad_levers():
     cases = [
         ({"tolerance": (1.0, 0.1), "vec_env": "dummy"}, "runs on the native batch"),
         ({"tolerance": (1.0,)}, "tolerance must be"),
@@ -191,10 +199,16 @@ def test_train_refuses_bad_levers(tmp_path):
         ({"lr_schedule": "cosine"}, "unknown lr_schedule 'cosine'; valid: \\['constant', 'linear'\\]"),
         ({"rate_weight": 0.0}, "rate_weight"),
         ({"residual": "pid"}, "residual must be an agents.rl.residual.Residual"),
+        ({"reward": "size"}, "unknown training reward 'size'"),
+        ({"steps": 0}, "steps must be an integer >= 1"),
+        ({"n_envs": 2.5}, "n_envs must be an integer"),
+        ({"hyperparameters": {"n_step": 64}}, "unknown hyperparameter\\(s\\) \\['n_step'\\] for ppo"),
+        ({"randomize": {"m": (0.7,)}}, "randomize\\['m'\\] must be \\(low, high\\)"),
+        ({"algo": "a2c"}, "algo"),
     ]
-    for kwargs, match in cases:
+    for fields, match in cases:
         with pytest.raises(ValueError, match=match):
-            train(PEND, algo="ppo", steps=64, out=tmp_path, **kwargs)
+            replace(SHIPPED["ppo"], **fields)
 
 
 def test_missing_residual_model_says_how_to_train_it(tmp_path):
@@ -210,12 +224,11 @@ def test_levers_keep_native_equal_to_dummy():
 
     features = Features.for_task(gym.make(ARM).unwrapped.task, increment=0.2)
     kw = {"duration": 0.5, "dynamics": "compiled"}
+    r = TrainingReward("rate", cost_clip=TRAIN_COST_CLIP)
     dummy = make_vec_env(
-        lambda: make_training_env(ARM, features=features, reward="rate", residual=Residual(), **kw), n_envs=3, seed=4
+        lambda: make_training_env(ARM, features=features, reward=r, residual=Residual(), **kw), n_envs=3, seed=4
     )
-    native = make_rl_vec_env(
-        ARM, 3, features, TRAIN_COST_CLIP, "rate", Residual(), reference=training_mixture(ARM), **kw
-    )
+    native = make_rl_vec_env(ARM, 3, features, r, Residual(), reference=training_mixture(ARM), **kw)
     native.seed(4)
     assert np.array_equal(dummy.reset(), native.reset())
     rng = np.random.default_rng(0)
@@ -229,42 +242,33 @@ def test_linear_schedule_and_utd_reach_sb3(tmp_path):
     """The linear schedule is the function SB3 trains with (saved in the model), utd sets gradient_steps."""
     from stable_baselines3 import PPO
 
-    meta = train(
-        PEND,
-        algo="ppo",
-        steps=256,
-        n_envs=4,
-        out=tmp_path,
-        eval_freq=10**6,
-        lr_schedule="linear",
-        hyperparameters={"n_steps": 64, "batch_size": 64, "n_epochs": 1},
-        reward="rate",
-    )
+    ppo = SHIPPED["ppo"]
+    hp = {**ppo.hyperparameters, "n_steps": 64, "batch_size": 64, "n_epochs": 1}
+    config = replace(ppo, steps=256, n_envs=4, eval_freq=10**6, hyperparameters=hp, lr_schedule="linear")
+    meta = train(PEND, config, out=tmp_path)
     model = PPO.load(meta["model_path"], device="cpu")
     lr0 = meta["hyperparameters"]["learning_rate"]
     assert model.lr_schedule(1.0) == pytest.approx(lr0) and model.lr_schedule(0.25) == pytest.approx(0.25 * lr0)
-    sac = train(PEND, algo="sac", steps=64, n_envs=8, utd=0.5, out=tmp_path, eval_freq=10**6)
+    sac = train(PEND, replace(SHIPPED["sac"], steps=64, n_envs=8, utd=0.5, eval_freq=10**6), out=tmp_path)
     assert sac["hyperparameters"]["gradient_steps"] == 4 and sac["utd"] == 0.5
-    with pytest.raises(ValueError, match="not both"):
-        train(PEND, algo="sac", steps=64, utd=0.5, hyperparameters={"gradient_steps": 2}, out=tmp_path)
+    assert sac["config"]["hyperparameters"]["gradient_steps"] == 1  # the config keeps the table; utd replaces it
 
 
 @pytest.mark.slow
 def test_tiny_residual_and_normalized_training_writes_loadable_models(tmp_path):
-    meta = train(
-        PEND,
-        algo="ppo",
+    ppo = SHIPPED["ppo"]
+    config = replace(
+        ppo,
         steps=4096,
         n_envs=16,
-        out=tmp_path,
         eval_freq=2048,
         residual=Residual(),
         normalize=True,
         increment=0.2,
         tolerance=(1.0, 0.2),
-        reward="rate",
-        hyperparameters={"n_steps": 128, "batch_size": 512},
+        hyperparameters={**ppo.hyperparameters, "n_steps": 128, "batch_size": 512},
     )
+    meta = train(PEND, config, out=tmp_path)
     assert meta["agent"] == "ppo_residual" and meta["residual"] == {"base": "pid", "scale": 0.3}
     assert meta["obs_normalization"] is not None and meta["features"]["increment"] == 0.2
     assert len(meta["validation_wall_s"]) == len(meta["validation_score"]) >= 2
@@ -272,18 +276,3 @@ def test_tiny_residual_and_normalized_training_writes_loadable_models(tmp_path):
     assert agent.residual is not None and agent.normalization is not None
     ep = rollout(gym.make(PEND, reference="sine", duration=0.5), agent, seed=0)
     assert np.isfinite(ep.actions).all()
-
-
-def test_train_command_line_defaults_to_the_shipped_ppo(tmp_path):
-    import json
-
-    from experiments.cli import train_main
-    from agents.rl.training import SHIPPED
-
-    base = ["--env", PEND, "--steps", "512", "--n-envs", "4", "--eval-freq", "256", "--no-progress"]
-    assert train_main([*base, "--out", str(tmp_path / "a")]) == 0
-    assert train_main([*base, "--out", str(tmp_path / "b"), "--no-tolerance", "--reward", "env"]) == 0
-    a, b = (json.loads((tmp_path / d / "ppo_InvertedPendulum-v0.json").read_text()) for d in "ab")
-    assert (a["algo"], a["train_reward"], a["lr_schedule"]) == ("ppo", SHIPPED["reward"], SHIPPED["lr_schedule"])
-    assert tuple(a["tolerance"]) == SHIPPED["tolerance"] and a["rate_weight"] == SHIPPED["rate_weight"]
-    assert b["tolerance"] is None and b["train_reward"] == "env"  # the shipped defaults can be switched off

@@ -1,6 +1,7 @@
 """RL reporting across training seeds (experiments.rl.report) against independent computations, and the shipped
 model set (experiments.rl.ship)."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +9,7 @@ import pytest
 from scipy.stats import trim_mean
 
 import nmpc_gym
+from agents.rl.config import SHIPPED
 from experiments.rl.report import curve_bands, seed_statistics
 from experiments.rl.ship import SEEDS, shipped_models
 
@@ -61,25 +63,35 @@ def test_shipped_models_are_three_seeds_a_residual_and_a_randomised_one_per_plan
     assert len(models) == 3 * (len(SEEDS) + 2)
     stems = [s for s, _ in models]
     assert "ppo_TwoLinkArm-v0" in stems and "ppo_TwoLinkArm-v0_seed2" in stems
-    kw = dict(models)
-    assert kw["ppo_residual_VanDerPol-v1"]["residual"].base == "pid"
-    assert kw["ppo_dr_InvertedPendulum-v0"]["randomize"] == {"m": (0.7, 1.3)}
-    assert all(k["reward"] == "rate" and k["steps"] == 1000 and k["tolerance"] == (1.0, 0.05) for k in kw.values())
+    configs = {stem: kw["config"] for stem, kw in models}
+    assert configs["ppo_residual_VanDerPol-v1"].residual.base == "pid"
+    assert configs["ppo_dr_InvertedPendulum-v0"].randomize == {"m": (0.7, 1.3)}
+    assert configs["ppo_TwoLinkArm-v0_seed2"].seed == 2
+    shipped = SHIPPED["ppo"]
+    assert all(
+        replace(c, steps=shipped.steps, seed=0, residual=None, randomize=None) == shipped for c in configs.values()
+    )
+    assert all(c.steps == 1000 for c in configs.values())
+    assert shipped_models(tuple(nmpc_gym.ENV_IDS), None, Path("runs"))[0][1]["config"] == shipped  # the full budget
 
 
 def test_ppo_search_space_reaches_train_and_the_page(tmp_path):
-    """A PPO trial's parameters split into SB3 hyperparameters and train() arguments that train() accepts, and
-    a recorded study renders as a page (optuna's FixedTrial and an in-file study; no training)."""
+    """A PPO trial's parameters split into SB3 hyperparameters and TrainConfig fields that make a valid config
+    (the shipped PPO's, no tolerance), and a recorded study renders as a page (optuna's FixedTrial and an in-file
+    study; no training)."""
     import optuna
 
-    from agents.rl.training import HYPERPARAMS
-    from experiments.rl.tuning import SEARCH_SPACES, TRAIN_KWARGS, trial_hyperparameters, write_page
+    from agents.rl.config import HYPERPARAMS
+    from experiments.rl.tuning import SEARCH_SPACES, TRAIN_KWARGS, trial_config, trial_hyperparameters, write_page
 
     params = {k: v[0] for k, v in SEARCH_SPACES["ppo"].items()}
     hp = trial_hyperparameters(optuna.trial.FixedTrial(params), nu=2, algo="ppo")
     train_kw = {k: hp.pop(k) for k in TRAIN_KWARGS}
     assert set(hp) <= set(HYPERPARAMS["ppo"]) and hp["policy_kwargs"]["log_std_init"] == -2.0
     assert train_kw == {"n_envs": 32, "lr_schedule": "constant", "rate_weight": 1.0}
+    config = trial_config("ppo", hp, 1000, 0, 500, train_kw)
+    assert config.hyperparameters == {**HYPERPARAMS["ppo"], **hp} and config.tolerance is None
+    assert (config.n_envs, config.lr_schedule, config.rate_weight, config.reward) == (32, "constant", 1.0, "rate")
     storage = tmp_path / "s.db"
     study = optuna.create_study(study_name="ppo_TwoLinkArm-v0", storage=f"sqlite:///{storage}")
     for score in (0.5, 0.3):
@@ -98,7 +110,7 @@ def test_tiny_ablation_trains_every_variant_and_resumes(tmp_path, monkeypatch):
 
     monkeypatch.setattr(ablation, "EVAL_SEEDS", (0,))
     monkeypatch.setattr(ablation, "VARIANTS", ablation.VARIANTS[:3])
-    monkeypatch.setitem(ablation.BASE, "n_envs", 8)
+    monkeypatch.setattr(ablation, "BASE", replace(ablation.BASE, n_envs=8))
     env = "nmpc_gym/InvertedPendulum-v0"
     data = ablation.run(env, 1024, (0,), tmp_path)
     assert [r["variant"] for r in data["table"]] == ["search best", "env reward", "incremental"]

@@ -6,8 +6,12 @@ import numpy as np
 import pytest
 
 import nmpc_gym
+from dataclasses import replace
+
+from agents.rl.config import SHIPPED, TrainConfig
 from agents.rl.features import Features
-from agents.rl.training import TRAIN_COST_CLIP, make_training_env, train, training_mixture
+from agents.rl.reward import TRAIN_COST_CLIP, TrainingReward
+from agents.rl.training import make_training_env, train, training_mixture
 from agents.rl.vec_env import RLVecEnv, make_rl_vec_env
 from example_plant import SPRING
 
@@ -23,8 +27,9 @@ def test_native_batch_equals_dummy_vec_env(env_id, reward):
 
     kw = {"duration": 0.5, **({"dynamics": "compiled"} if "Arm" in env_id else {})}
     features = Features.for_task(gym.make(env_id).unwrapped.task)
-    dummy = make_vec_env(lambda: make_training_env(env_id, features=features, reward=reward, **kw), n_envs=3, seed=7)
-    native = make_rl_vec_env(env_id, 3, features, TRAIN_COST_CLIP, reward, reference=training_mixture(env_id), **kw)
+    r = TrainingReward(reward, cost_clip=TRAIN_COST_CLIP)
+    dummy = make_vec_env(lambda: make_training_env(env_id, features=features, reward=r, **kw), n_envs=3, seed=7)
+    native = make_rl_vec_env(env_id, 3, features, r, reference=training_mixture(env_id), **kw)
     native.seed(7)
     assert np.array_equal(dummy.reset(), native.reset())
     rng = np.random.default_rng(0)
@@ -69,10 +74,13 @@ def test_rl_vec_env_refuses_next_step_autoreset():
 
 
 def test_train_refuses_unknown_vec_env_and_env():
-    with pytest.raises(ValueError, match="unknown vec_env"):
-        train("nmpc_gym/VanDerPol-v1", vec_env="subproc")
+    with pytest.raises(ValueError, match=r"unknown vec_env 'subproc'; valid: \['native', 'dummy'\]"):
+        replace(SHIPPED["ppo"], vec_env="subproc")
     with pytest.raises(ValueError, match="register_plant_env"):
         train("example/NoSuchPlant-v0")
+    with pytest.raises(ValueError, match="config must be an agents.rl.config.TrainConfig"):
+        train("nmpc_gym/VanDerPol-v1", {"algo": "ppo"})  # type: ignore[arg-type]
+    assert isinstance(SHIPPED["ppo"], TrainConfig)
 
 
 @pytest.mark.slow
@@ -80,16 +88,17 @@ def test_native_and_dummy_training_agree(tmp_path):
     """PPO through train(): the native batch and DummyVecEnv give the same validation curve (same seed)."""
     scores = {}
     for vec_env in ("native", "dummy"):
-        meta = train(
-            "nmpc_gym/InvertedPendulum-v0",
-            algo="ppo",
+        ppo = SHIPPED["ppo"]
+        config = replace(
+            ppo,
             steps=2048,
             n_envs=4,
             eval_freq=1024,
-            out=tmp_path / vec_env,
             vec_env=vec_env,
-            hyperparameters={"n_steps": 256, "batch_size": 256},
+            tolerance=None,  # the tolerance bonus runs on the native batch only
+            hyperparameters={**ppo.hyperparameters, "n_steps": 256, "batch_size": 256},
         )
+        meta = train("nmpc_gym/InvertedPendulum-v0", config, out=tmp_path / vec_env)
         scores[vec_env] = meta["validation_score"]
         assert meta["vec_env"] == vec_env
     assert scores["native"] == scores["dummy"] and len(scores["native"]) == 2
@@ -97,13 +106,7 @@ def test_native_and_dummy_training_agree(tmp_path):
 
 @pytest.mark.slow
 def test_training_on_an_own_plant(tmp_path):
-    meta = train(
-        OWN_ID,
-        algo="ppo",
-        steps=1024,
-        n_envs=8,
-        eval_freq=1024,
-        out=tmp_path,
-        hyperparameters={"n_steps": 128, "batch_size": 256},
-    )
+    ppo = SHIPPED["ppo"]
+    hp = {**ppo.hyperparameters, "n_steps": 128, "batch_size": 256}
+    meta = train(OWN_ID, replace(ppo, steps=1024, n_envs=8, eval_freq=1024, hyperparameters=hp), out=tmp_path)
     assert meta["env_id"] == OWN_ID and np.isfinite(meta["chosen_score"])

@@ -1,9 +1,12 @@
-"""Stable-Baselines3 baseline, in parts: ``features`` (what the policy sees and how its output becomes an
-action, shared by acting and training), ``residual`` (the base controller a residual policy corrects),
-``policy`` (the Agent adapter and model files: acting), ``training`` (the training env wrapper,
-hyperparameters, validation and the training loop) and ``vec_env`` (training on the native batch);
-``tuning`` holds the Optuna search and ``ablation`` the lever-by-lever ablation."""
+"""Stable-Baselines3 baseline, in parts: ``config`` (the one training config, ``TrainConfig``, and its shipped
+value per algorithm, ``SHIPPED``), ``features`` (what the policy sees and how its output becomes an action),
+``reward`` (the training reward and the action -> input mapping, shared by training and acting),
+``residual`` (the base controller a residual policy corrects), ``policy`` (the Agent adapter and model files:
+acting), ``training`` (the training env wrapper, validation and the training loop) and ``vec_env`` (training
+on the native batch). The Optuna search, the ablation and the shipping of the models are in
+``experiments.rl``."""
 
+from agents.rl.config import HYPERPARAMS, SHIPPED, TrainConfig, legacy_config, shipped_config
 from agents.rl.features import FEATURE_CLIP, PREVIEW_STEPS, Features, FeatureTracker
 from agents.rl.policy import (
     ALGOS,
@@ -16,15 +19,15 @@ from agents.rl.policy import (
     read_metadata,
 )
 from agents.rl.residual import Residual
+from agents.rl.reward import TrainingReward, policy_inputs
 from agents.rl.training import (
-    DEFAULT_STEPS,
-    HYPERPARAMS,
     RLEnvWrapper,
     Validator,
     agent_name,
     learning_curve_figure,
     make_training_env,
     randomize_mismatch,
+    retrain,
     train,
     training_cost,
     training_mixture,
@@ -32,26 +35,32 @@ from agents.rl.training import (
 
 __all__ = [
     "ALGOS",
-    "DEFAULT_STEPS",
     "FEATURE_CLIP",
     "HYPERPARAMS",
     "MODEL_DIR",
     "PREVIEW_STEPS",
     "RL_AGENTS",
+    "SHIPPED",
     "UNTUNED",
     "FeatureTracker",
     "Features",
     "RLAgent",
     "RLEnvWrapper",
     "Residual",
+    "TrainConfig",
+    "TrainingReward",
     "Validator",
     "agent_name",
     "default_model_path",
     "learning_curve_figure",
+    "legacy_config",
     "make_training_env",
     "model_stem",
+    "policy_inputs",
     "randomize_mismatch",
     "read_metadata",
+    "retrain",
+    "shipped_config",
     "train",
     "training_cost",
     "training_mixture",

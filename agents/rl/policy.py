@@ -18,6 +18,7 @@ import numpy as np
 from agents.base import AgentBase
 from agents.rl.features import Features, ObsNormalization
 from agents.rl.residual import Residual
+from agents.rl.reward import policy_inputs
 from nmpc_gym.task import TrackingTask
 
 ALGOS = ("sac", "td3", "ppo")
@@ -90,10 +91,10 @@ class RLAgent(AgentBase):
                 raise ValueError(
                     f"no {name} model for {env_id} at {path}: the project ships models for {list(nmpc_gym.ENV_IDS)} "
                     f"only; train one in the process that registers {env_id} with "
-                    f"agents.rl.training.train({env_id!r}, algo={self.algo!r}"
+                    f"agents.rl.training.train({env_id!r}, replace(SHIPPED[{self.algo!r}]"
                     + (", residual=Residual()" if "residual" in name else "")
                     + (f", randomize=randomize_mismatch({env_id!r})" if name.endswith("_dr") else "")
-                    + ") and pass its model_path"
+                    + ")) and pass its model_path"
                 )
             raise ValueError(
                 f"no {name} model for {env_id} at {path}{hint}; train one with: "
@@ -181,6 +182,4 @@ class RLAgent(AgentBase):
         with self._torch.no_grad():  # the policy's deterministic action, as policy.predict, minus its overhead
             out = self.model.policy._predict(self._torch.as_tensor(f), deterministic=True).numpy()
         a = self.tracker.action(out.astype(np.float64).reshape(-1))
-        if self.residual is None:
-            return a * self.u_max
-        return self.residual.inputs(x[None], r_preview[:1], a[None])[0]
+        return policy_inputs(a[None], self.u_max, self.residual, x[None], r_preview[:1])[0]

@@ -1,10 +1,11 @@
-"""Training: the env as the RL algorithms see it, hyperparameters, validation and the training loop.
+"""Training: the env as the RL algorithms see it, validation and the training loop (``train``).
 
-A model trains on a mixture of every named reference family of its plant (``training_mixture``) and is
-chosen on *validation* episodes: members of the families drawn with seeds >= VALIDATION_SEED, never the
-evaluation's seeds 0-99 or the fixed references. The validation score is the geometric mean over those
-episodes of RMSE(agent) / RMSE(PID) (worst output, after the 0.5 s transient): below 1 the policy beats
-PID on average, and the model written as ``<algo>_<Env>.zip`` is the checkpoint with the lowest score.
+A training is one ``agents.rl.config.TrainConfig`` (``SHIPPED[algo]`` and replaced fields). A model trains on a
+mixture of every named reference family of its plant (``training_mixture``) and is chosen on *validation*
+episodes: members of the families drawn with seeds >= VALIDATION_SEED, never the evaluation's seeds 0-99 or the
+fixed references. The validation score is the geometric mean over those episodes of RMSE(agent) / RMSE(PID)
+(worst output, after the 0.5 s transient): below 1 the policy beats PID on average, and the model written as
+``<algo>_<Env>.zip`` is the checkpoint with the lowest score.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import copy
 import json
 import shutil
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,106 +22,49 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym import validation
-from agents.rl.features import FEATURE_CLIP, PREVIEW_STEPS, Features, ObsNormalization
+from agents.rl.config import SAC_ENTROPY_PER_INPUT, SHIPPED, TrainConfig
+from agents.rl.features import FEATURE_CLIP, Features, ObsNormalization
 from agents.rl.residual import Residual
-from agents.rl.policy import ALGOS, RLAgent, algo_class, model_stem, read_metadata, sb3
+from agents.rl.reward import TRAIN_COST_CLIP, TrainingReward, policy_inputs
+from agents.rl.policy import RLAgent, algo_class, model_stem, read_metadata, sb3
 from nmpc_gym.task import TrackingTask
 from nmpc_gym.references import BASE_REFERENCES, FAMILIES
 
-TRAIN_COST_CLIP = 10.0  # training reward = -min(stage cost, this): a bounded critic target
-REWARDS = ("env", "rate")  # the training reward: the env's stage cost, or with the input rate penalised instead
-LR_SCHEDULES = ("constant", "linear")
-VEC_ENVS = ("native", "dummy")  # how train() batches its n_envs envs (see train)
-RATE_WEIGHT = 10.0  # "rate": the weight on (u - u_prev)^2, times the env's input weights
 VALIDATION_SEED = 10_000  # validation episodes use seeds VALIDATION_SEED, VALIDATION_SEED + 1, ...
 VALIDATION_EPISODES = 2  # per family
 DIVERGED_RATIO = 100.0  # the RMSE ratio a diverged validation episode counts as
 
-# Hyperparameters, per algorithm, in one place. Starting point: rl-zoo3's tuned Pendulum-v1 values
-# (SAC: lr 1e-3; TD3: lr 1e-3, gamma 0.98, normal noise 0.1; PPO: gamma 0.9, n_steps 1024, gae_lambda
-# 0.95, lr 1e-3, use_sde) with smaller networks for speed on 2 CPU cores. SAC's gamma, learning rate,
-# width, tau and entropy target are the best of the recorded Optuna search (docs/rl_tuning.md: 6 trials
-# of 30k steps on Van der Pol). PPO's are the best of its recorded search on the native batch of the arm
-# (docs/rl_tuning_ppo.md: 10 trials of 1.5M steps; trial 9), with SHIPPED's n_envs, reward and schedule.
-# TD3 is untuned.
-HYPERPARAMS: dict[str, dict[str, Any]] = {
-    "sac": {
-        "learning_rate": 1.8e-3,
-        "buffer_size": 300_000,
-        "learning_starts": 1_000,
-        "batch_size": 256,
-        "gamma": 0.99,
-        "tau": 0.02,
-        "train_freq": 1,
-        "gradient_steps": 1,
-        "policy_kwargs": {"net_arch": [128, 128]},
-    },
-    "td3": {
-        "learning_rate": 1e-3,
-        "buffer_size": 200_000,
-        "learning_starts": 1_000,
-        "batch_size": 256,
-        "gamma": 0.98,
-        "train_freq": 1,
-        "gradient_steps": 1,
-        "policy_kwargs": {"net_arch": [64, 64]},
-    },
-    "ppo": {
-        "learning_rate": 3.1e-4,
-        "n_steps": 128,
-        "batch_size": 1024,
-        "gamma": 0.98,
-        "gae_lambda": 0.95,
-        "n_epochs": 10,
-        "ent_coef": 0.0,
-        "clip_range": 0.2,
-        "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0},
-    },
-}
-SAC_ENTROPY_PER_INPUT = -2.0  # SAC's target entropy is this x the number of inputs (SB3's "auto": -1 x)
-# The shipped PPO (agents/models/ppo_*.zip, ppo_residual_*, ppo_dr_*): train() keywords on top of
-# HYPERPARAMS["ppo"]; from the recorded search (docs/rl_tuning_ppo.md), checked lever by lever by the ablation
-# (docs/rl_ablation.md)
-SHIPPED: dict[str, Any] = {
-    "reward": "rate",
-    "n_envs": 128,
-    "rate_weight": 10.0,
-    "lr_schedule": "linear",
-    "tolerance": (1.0, 0.05),
-}
-DEFAULT_STEPS = 240_000  # train()'s budget when none is given (the shipped PPO: experiments.rl.ship.SHIPPED_STEPS)
-
 
 class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """The env as the RL algorithms see it: feature observations and actions in [-1, 1].
+    """The env as the RL algorithms see it: feature observations, actions in [-1, 1], the training reward.
 
     The wrapper owns a feature tracker (error integral, previous action) and resets it with the episode,
-    exactly as the agent adapter does, so training and acting see the same features. ``reward="rate"``
-    trains on ``Q (y - r)^2 + RATE_WEIGHT R (u - u_prev)^2`` instead of the env's ``Q (y - r)^2 + R u^2``:
-    the env's input penalty makes a steady offset optimal where holding the output needs torque (the arm
-    against gravity: about 9 % of its step), the rate penalty (as the MPC agents' move suppression) does
-    not. With ``cost_clip``
-    the reward is ``-min(stage cost, cost_clip)``: early in training the arm and the pendulum spin and
-    their costs reach thousands per step, which wrecks the critic; below the clip (the whole region near
-    the reference) the objective is unchanged. ``info["stage_cost"]`` keeps the env's own cost.
+    exactly as the agent adapter does, so training and acting see the same features; the reward and the
+    action -> input mapping are ``agents.rl.reward``'s, as in the native batch (``vec_env.RLVecEnv``). The
+    tolerance bonus runs on the native batch only. ``info["stage_cost"]`` keeps the env's own cost.
+
+    Args:
+        env: a nmpc_gym tracking env.
+        features: the policy's features.
+        reward: the training reward (default: the env's stage cost, unclipped).
+        residual: the policy corrects a base controller (``agents.rl.residual``); None: it sets the input.
     """
 
     def __init__(
         self,
         env: gym.Env,
         features: Features,
-        cost_clip: float | None = None,
-        reward: str = "env",
+        reward: TrainingReward | None = None,
         residual: Residual | None = None,
-        rate_weight: float = RATE_WEIGHT,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self, features=features, cost_clip=cost_clip, reward=reward, residual=residual, rate_weight=rate_weight
-        )
+        gym.utils.RecordConstructorArgs.__init__(self, features=features, reward=reward, residual=residual)
         gym.Wrapper.__init__(self, env)
-        if reward not in REWARDS:
-            raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
-        self.cost_clip, self.reward, self.rate_weight = cost_clip, reward, rate_weight
+        reward = TrainingReward() if reward is None else reward
+        if not isinstance(reward, TrainingReward):
+            raise ValueError(f"reward must be an agents.rl.reward.TrainingReward, got {reward!r}")
+        if reward.tolerance is not None:
+            raise ValueError("the tolerance bonus runs on the native batch (agents.rl.vec_env.RLVecEnv), not here")
+        self.reward = reward
         self.task: TrackingTask = env.unwrapped.task
         self.features = features
         self.tracker = features.tracker(self.task)
@@ -140,20 +84,13 @@ class RLEnvWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action):
         a = self.tracker.action(action)
-        if self.residual is None:
-            u = a * self.task.u_max
-        else:
-            x, r = self.task.split(self._obs)
-            u = self.residual.inputs(x[None], r[:1], a[None])[0]
-        obs, reward, terminated, truncated, info = self.env.step(u)
-        cost = info["stage_cost"]
-        if self.reward == "rate":  # the input-rate penalty of the MPC agents instead of the input-size one
-            w = self.task.input_weights
-            cost = cost - float(np.sum(w * u**2)) + self.rate_weight * float(np.sum(w * (u - self._u_prev) ** 2))
+        x, r = self.task.split(self._obs)
+        u = policy_inputs(a[None], self.task.u_max, self.residual, x[None], r[:1])[0]
+        obs, _, terminated, truncated, info = self.env.step(u)
+        cost = np.array([info["stage_cost"]])
+        reward = float(self.reward(cost, u[None], self._u_prev[None], self.task.input_weights)[0])
         self._u_prev = u
         self._obs = obs
-        if self.cost_clip is not None or self.reward != "env":
-            reward = -min(cost, self.cost_clip if self.cost_clip is not None else np.inf)
         return self.tracker.features(*self.task.split(obs)), reward, terminated, truncated, info
 
 
@@ -169,18 +106,16 @@ def training_mixture(env_id: str) -> dict[str, float]:
 def make_training_env(
     env_id: str,
     reference: Any = None,
-    cost_clip: float | None = TRAIN_COST_CLIP,
     features: Features | None = None,
-    reward: str = "env",
+    reward: TrainingReward | None = None,
     residual: Residual | None = None,
-    rate_weight: float = RATE_WEIGHT,
     **env_kwargs: Any,
 ) -> RLEnvWrapper:
-    """The wrapped training env (default reference: ``training_mixture(env_id)``)."""
+    """The wrapped training env (default reference: ``training_mixture(env_id)``; default reward: the env's
+    stage cost clipped at ``TRAIN_COST_CLIP``); ``env_kwargs`` are the env's constructor arguments."""
     env = gym.make(env_id, reference=training_mixture(env_id) if reference is None else reference, **env_kwargs)
-    return RLEnvWrapper(
-        env, features or Features.for_task(env.unwrapped.task), cost_clip, reward, residual, rate_weight
-    )
+    reward = TrainingReward(cost_clip=TRAIN_COST_CLIP) if reward is None else reward
+    return RLEnvWrapper(env, features or Features.for_task(env.unwrapped.task), reward, residual)
 
 
 class Validator:
@@ -257,234 +192,181 @@ def _validation_callback(
     return ValidationCallback()
 
 
-def _tolerance_callback(rl_vec: Any, tolerance: tuple[float, float], steps: int) -> Any:
-    """Anneals ``rl_vec.tolerance`` geometrically from tolerance[0] to tolerance[1] over ``steps``."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    start, end = tolerance
-
-    class ToleranceCallback(BaseCallback):
-        def _on_step(self) -> bool:
-            rl_vec.tolerance = start * (end / start) ** min(self.num_timesteps / steps, 1.0)
-            return True
-
-    rl_vec.tolerance = start
-    return ToleranceCallback()
+def training_reward(config: TrainConfig, task: TrackingTask) -> TrainingReward:
+    """The training reward of ``config`` on ``task`` (the tolerance annealed over the config's budget)."""
+    return TrainingReward(
+        config.reward,
+        config.rate_weight,
+        config.cost_clip,
+        config.tolerance,
+        config.steps if config.tolerance is not None else None,
+        float(task.plant.rl_error_scale) if config.tolerance is not None else None,
+    )
 
 
-def train(
-    env_id: str,
-    *,
-    algo: str = "sac",
-    steps: int | None = None,
-    seed: int = 0,
-    n_envs: int = 1,
-    out: Path = Path("runs/train"),
-    eval_freq: int = 10_000,
-    checkpoint_freq: int = 50_000,
-    tensorboard: Path | None = None,
-    progress_bar: bool = False,
-    threads: int = 1,
-    hyperparameters: dict[str, Any] | None = None,
-    randomize: dict[str, tuple[float, float]] | None = None,
-    name: str | None = None,
-    reward: str = "env",
-    vec_env: str = "native",
-    residual: Residual | None = None,
-    increment: float | None = None,
-    preview_steps: tuple[int, ...] = PREVIEW_STEPS,
-    normalize: bool = False,
-    tolerance: tuple[float, float] | None = None,
-    utd: float | None = None,
-    rate_weight: float = RATE_WEIGHT,
-    lr_schedule: str = "constant",
-) -> dict[str, Any]:
-    """Train an SB3 agent on an nmpc_gym env (or your own plant's registered id); writes ``<name>.zip`` and
-    ``.json`` into ``out``.
+def resolved_hyperparameters(config: TrainConfig, nu: int) -> dict[str, Any]:
+    """The SB3 constructor arguments of ``config`` as recorded in the metadata: the config's table, SAC's
+    target entropy from the number of inputs ``nu`` unless given, ``utd``'s gradient_steps."""
+    hp = copy.deepcopy(config.hyperparameters)  # a copy: SB3 edits policy_kwargs in place
+    if config.algo == "sac" and "target_entropy" not in hp:
+        hp["target_entropy"] = SAC_ENTROPY_PER_INPUT * nu
+    if config.utd is not None:
+        hp["gradient_steps"] = max(1, round(config.utd * config.n_envs))
+    return hp
 
-    Args:
-        hyperparameters: overrides of ``HYPERPARAMS[algo]`` (the tuner's trials).
-        randomize: domain randomisation of the true plant during training (the env's ``randomize``).
-        name: file stem (default ``<agent>_<Env>``, the agent ``<algo>``, ``<algo>_residual`` with a residual,
-            ``<algo>_dr`` with ``randomize``).
-        reward: the training reward, "env" or "rate" (``RLEnvWrapper``).
-        vec_env: "native": the ``n_envs`` envs are one native batch (``agents.rl.vec_env.RLVecEnv``; the arm
-            steps its compiled closed form there, which matches Pinocchio to 1e-9); "dummy": SB3's
-            ``DummyVecEnv`` over single envs (Python per env; the arm steps Pinocchio). For the same seed both
-            give the same observations and rewards (bit for bit where the dynamics are the same).
-        residual: train a correction of a base controller (``agents.rl.residual.Residual``).
-        increment: the policy outputs its action's change, times this (``Features.increment``).
-        preview_steps: the look-ahead samples of the error features (those within the env's preview).
-        normalize: normalise the policy's observations with running statistics (SB3's ``VecNormalize``);
-            the statistics of the chosen checkpoint are saved with the model and applied when it acts.
-        tolerance: (start, end): add the tolerance bonus of ``RLVecEnv`` with its width (in units of the
-            plant's error scale) annealed geometrically from start to end over the training (native only).
-        rate_weight: the input-rate weight of ``reward="rate"``.
-        lr_schedule: "constant" or "linear" (the learning rate decays linearly to 0 over the training).
-        utd: SAC/TD3 update-to-data ratio: gradient steps per env step (``gradient_steps = utd x n_envs``
-            per batch step); default: the table's gradient_steps per batch step.
 
-    The policy is validated every ``eval_freq`` steps (``Validator``), checkpointed every
-    ``checkpoint_freq`` steps and, on KeyboardInterrupt, saved as ``<stem>_interrupted.zip``. The written
-    model is the best validated one. Returns the metadata (also in the .json).
-    """
-    check_env_id(env_id)
-    if vec_env not in VEC_ENVS:
-        raise ValueError(f"unknown vec_env {vec_env!r}; valid: {list(VEC_ENVS)}")
-    if algo not in ALGOS:
-        raise ValueError(f"unknown algorithm {algo!r}; valid: {list(ALGOS)}")
-    if reward not in REWARDS:
-        raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
-    steps = DEFAULT_STEPS if steps is None else steps
-    for key, v in (
-        ("steps", steps),
-        ("n_envs", n_envs),
-        ("eval_freq", eval_freq),
-        ("checkpoint_freq", checkpoint_freq),
-        ("threads", threads),
-    ):
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise ValueError(f"{key} must be an integer >= 1, got {v!r}")
-    if lr_schedule not in LR_SCHEDULES:
-        raise ValueError(f"unknown lr_schedule {lr_schedule!r}; valid: {list(LR_SCHEDULES)}")
-    validation.real("rate_weight", rate_weight, positive=True)
-    if residual is not None and not isinstance(residual, Residual):
-        raise ValueError(f"residual must be an agents.rl.residual.Residual, got {residual!r}")
-    if tolerance is not None:
-        if vec_env != "native":
-            raise ValueError("tolerance (the annealed tolerance reward) runs on the native batch: vec_env='native'")
-        if len(tolerance) != 2 or not all(isinstance(t, (int, float)) and 0 < t < np.inf for t in tolerance):
-            raise ValueError(f"tolerance must be (start, end), two widths > 0, got {tolerance!r}")
-    if utd is not None:
-        if "gradient_steps" in (hyperparameters or {}):
-            raise ValueError("give utd or hyperparameters['gradient_steps'], not both (utd sets gradient_steps)")
-        if algo == "ppo":
-            raise ValueError("utd (update-to-data ratio) applies to the off-policy algorithms ['sac', 'td3'], not ppo")
-        if not isinstance(utd, (int, float)) or not 0 < utd < np.inf:
-            raise ValueError(f"utd must be a number > 0, got {utd!r}")
-    valid = set(HYPERPARAMS[algo]) | ({"target_entropy"} if algo == "sac" else set())
-    unknown = sorted(set(hyperparameters or {}) - valid)
-    if unknown:
-        raise ValueError(f"unknown hyperparameter(s) {unknown} for {algo}; valid: {sorted(valid)}")
+@dataclass
+class _Training:
+    """A built training: the batch, the model, the policy's features and what validation needs."""
+
+    config: TrainConfig
+    venv: Any
+    model: Any
+    features: Features
+    hyperparameters: dict[str, Any]
+    mixture: dict[str, float]
+    validator: Validator
+    run: _Run
+
+
+def build(env_id: str, config: TrainConfig, tensorboard: Path | None = None) -> _Training:
+    """The training batch (native or DummyVecEnv, optionally normalised), the SB3 model and the validator."""
     _, torch = sb3()
-    from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    torch.set_num_threads(threads)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    agent = agent_name(algo, residual, randomize)
-    stem = name or model_stem(agent, env_id)
-    env_kwargs = {"randomize": randomize} if randomize else {}
+    env_kwargs = {"randomize": config.randomize} if config.randomize else {}
     mixture = training_mixture(env_id)
-    features = Features.for_task(gym.make(env_id).unwrapped.task, preview_steps=preview_steps, increment=increment)
-    rl_vec = None
-    if vec_env == "native":
+    task = gym.make(env_id).unwrapped.task
+    features = Features.for_task(task, preview_steps=config.preview_steps, increment=config.increment)
+    reward = training_reward(config, task)
+    if config.vec_env == "native":
         from agents.rl.vec_env import make_rl_vec_env
 
         venv = make_rl_vec_env(
-            env_id, n_envs, features, TRAIN_COST_CLIP, reward, residual, rate_weight, reference=mixture, **env_kwargs
+            env_id, config.n_envs, features, reward, config.residual, reference=mixture, **env_kwargs
         )
-        venv.seed(seed)
-        rl_vec = venv.venv
+        venv.seed(config.seed)
     else:
         venv = make_vec_env(
-            lambda: make_training_env(
-                env_id, features=features, reward=reward, residual=residual, rate_weight=rate_weight, **env_kwargs
-            ),
-            n_envs=n_envs,
-            seed=seed,
+            lambda: make_training_env(env_id, features=features, reward=reward, residual=config.residual, **env_kwargs),
+            n_envs=config.n_envs,
+            seed=config.seed,
         )
-    if normalize:
+    if config.normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=FEATURE_CLIP)
-    hp = copy.deepcopy(HYPERPARAMS[algo])  # SB3 edits policy_kwargs in place
-    if algo == "sac":
-        hp["target_entropy"] = SAC_ENTROPY_PER_INPUT * venv.action_space.shape[0]
-    hp.update(copy.deepcopy(hyperparameters or {}))
-    if utd is not None:
-        hp["gradient_steps"] = max(1, round(utd * n_envs))
-    sb3_hp = dict(hp)
-    if lr_schedule == "linear":
-        lr0 = float(hp["learning_rate"])
-        sb3_hp["learning_rate"] = lambda progress_remaining: lr0 * progress_remaining
-    if algo == "td3":
-        from stable_baselines3.common.noise import NormalActionNoise
-
-        nu = venv.action_space.shape[0]
-        sb3_hp["action_noise"] = NormalActionNoise(np.zeros(nu), 0.1 * np.ones(nu))
-    model = algo_class(algo)(
+    hp = resolved_hyperparameters(config, venv.action_space.shape[0])
+    model = algo_class(config.algo)(
         "MlpPolicy",
         venv,
-        seed=seed,
+        seed=config.seed,
         verbose=0,
         device="cpu",
         tensorboard_log=str(tensorboard) if tensorboard else None,
-        **sb3_hp,
+        **_sb3_arguments(config, hp, venv.action_space.shape[0]),
     )
-    validator = Validator(env_id)
-    run = _Run(features, residual, venv if normalize else None)
+    run = _Run(features, config.residual, venv if config.normalize else None)
+    return _Training(config, venv, model, features, hp, mixture, Validator(env_id), run)
+
+
+def _sb3_arguments(config: TrainConfig, hp: dict[str, Any], nu: int) -> dict[str, Any]:
+    """``hp`` as SB3 takes them: the learning-rate schedule as a function, TD3's action noise."""
+    out = dict(hp)
+    if config.lr_schedule == "linear":
+        lr0 = float(hp["learning_rate"])
+        out["learning_rate"] = lambda progress_remaining: lr0 * progress_remaining
+    if config.algo == "td3":
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        out["action_noise"] = NormalActionNoise(np.zeros(nu), 0.1 * np.ones(nu))
+    return out
+
+
+def learn(training: _Training, out: Path, stem: str, progress_bar: bool = False) -> dict[str, Any]:
+    """Run SB3's learn with validation and checkpoints; leave the best validated policy at
+    ``<stem>.zip`` (``<stem>_interrupted.zip`` after a KeyboardInterrupt). Returns the run's outcome."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    config, model, run = training.config, training.model, training.run
     best_path = out / f"{stem}_best.zip"
     t0 = [time.perf_counter()]
     callbacks = [
-        _validation_callback(validator, algo, run, eval_freq, best_path, t0),
+        _validation_callback(training.validator, config.algo, run, config.eval_freq, best_path, t0),
         CheckpointCallback(
-            save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(out / f"{stem}_ckpt"), name_prefix=stem
+            save_freq=max(config.checkpoint_freq // config.n_envs, 1),
+            save_path=str(out / f"{stem}_ckpt"),
+            name_prefix=stem,
         ),
     ]
-    if tolerance is not None:
-        callbacks.append(_tolerance_callback(rl_vec, tolerance, steps))
     t0[0] = time.perf_counter()
     interrupted = False
     try:
-        model.learn(total_timesteps=steps, callback=callbacks, progress_bar=progress_bar)
+        model.learn(total_timesteps=config.steps, callback=callbacks, progress_bar=progress_bar)
     except KeyboardInterrupt:
         interrupted = True
     wall = time.perf_counter() - t0[0]
-    done = int(model.num_timesteps)
+    _validate_final(training, best_path, t0[0])
     path = out / (f"{stem}_interrupted.zip" if interrupted else f"{stem}.zip")
-    log = run.log
-    if not log or log[-1][0] != done:  # validate the final policy too
-        log.append((done, validator.score(run.agent(validator.task, algo, model)), time.perf_counter() - t0[0]))
-        if log[-1][1] <= min(s for _, s, _ in log):
-            model.save(str(best_path))
-            if normalize:
-                run.best_normalization = ObsNormalization.of(venv)
-    if not best_path.is_file():  # every score was NaN: keep the final policy
-        model.save(str(best_path))
-        if normalize:
-            run.best_normalization = ObsNormalization.of(venv)
-    best_step, best_score, _ = min(log, key=lambda p: p[1])
     shutil.move(str(best_path), str(path))
+    return {"path": path, "wall": wall, "interrupted": interrupted}
+
+
+def _validate_final(training: _Training, best_path: Path, t0: float) -> None:
+    """Validate the final policy too (unless the callback just did); keep it if it is the best."""
+    model, run, validator = training.model, training.run, training.validator
+    done, log = int(model.num_timesteps), run.log
+    if not log or log[-1][0] != done:
+        log.append(
+            (done, validator.score(run.agent(validator.task, training.config.algo, model)), time.perf_counter() - t0)
+        )
+        if log[-1][1] <= min(s for _, s, _ in log):
+            _save_best(training, best_path)
+    if not best_path.is_file():  # every score was NaN: keep the final policy
+        _save_best(training, best_path)
+
+
+def _save_best(training: _Training, best_path: Path) -> None:
+    training.model.save(str(best_path))
+    if training.config.normalize:
+        training.run.best_normalization = ObsNormalization.of(training.venv)
+
+
+def metadata(env_id: str, training: _Training, outcome: dict[str, Any], stem: str, threads: int) -> dict[str, Any]:
+    """The model's metadata: its config (``"config"``: ``TrainConfig.from_metadata`` retrains it), the
+    resolved hyperparameters and features, the validation curve and the chosen checkpoint, provenance."""
     from nmpc_gym.evaluation.provenance import git_commit, versions
 
-    meta = {
-        "algo": algo,
-        "agent": agent,
+    config, run, validator = training.config, training.run, training.validator
+    done, wall, log = int(training.model.num_timesteps), outcome["wall"], run.log
+    best_step, best_score, _ = min(log, key=lambda p: p[1])
+    return {
+        "algo": config.algo,
+        "agent": agent_name(config.algo, config.residual, config.randomize),
         "env_id": env_id,
         "name": stem,
+        "config": config.to_json(),
         "steps": done,
-        "requested_steps": steps,
-        "seed": seed,
-        "n_envs": n_envs,
-        "vec_env": vec_env,
+        "requested_steps": config.steps,
+        "seed": config.seed,
+        "n_envs": config.n_envs,
+        "vec_env": config.vec_env,
         "threads": threads,
-        "train_cost_clip": TRAIN_COST_CLIP,
-        "train_reward": reward,
-        "rate_weight": rate_weight if reward == "rate" else None,
-        "lr_schedule": lr_schedule,
-        "hyperparameters": hp,
-        "features": asdict(features),
-        "residual": asdict(residual) if residual is not None else None,
+        "train_cost_clip": config.cost_clip,
+        "train_reward": config.reward,
+        "rate_weight": config.rate_weight if config.reward == "rate" else None,
+        "lr_schedule": config.lr_schedule,
+        "hyperparameters": training.hyperparameters,
+        "features": asdict(training.features),
+        "residual": asdict(config.residual) if config.residual is not None else None,
         "obs_normalization": asdict(run.best_normalization) if run.best_normalization is not None else None,
-        "tolerance": list(tolerance) if tolerance is not None else None,
-        "utd": utd,
+        "tolerance": list(config.tolerance) if config.tolerance is not None else None,
+        "utd": config.utd,
         "dt": features_task_dt(env_id),
-        "training_references": mixture,
-        "randomize": randomize,
+        "training_references": training.mixture,
+        "randomize": config.to_json()["randomize"],
         "train_wall_s": wall,
         "steps_per_s": done / wall if wall > 0 else None,
-        "interrupted": interrupted,
+        "interrupted": outcome["interrupted"],
         "validation": {
             "references": list(FAMILIES),
             "seeds": sorted({s for _, s in validator.cases}),
@@ -499,9 +381,59 @@ def train(
         "versions": versions(),
         "git": git_commit(),
     }
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
-    meta["model_path"] = str(path)
+
+
+def train(
+    env_id: str,
+    config: TrainConfig | None = None,
+    *,
+    out: Path = Path("runs/train"),
+    name: str | None = None,
+    threads: int = 1,
+    tensorboard: Path | None = None,
+    progress_bar: bool = False,
+) -> dict[str, Any]:
+    """Train an SB3 agent on an nmpc_gym env (or your own plant's registered id) with ``config``; writes
+    ``<name>.zip`` and ``.json`` into ``out``.
+
+    Args:
+        env_id: a registered nmpc_gym tracking env.
+        config: the training (default: the shipped PPO, ``SHIPPED["ppo"]``; build others with
+            ``dataclasses.replace(SHIPPED[algo], ...)``).
+        out: the output directory (the model, its metadata, checkpoints).
+        name: file stem (default ``<agent>_<Env>``, the agent ``<algo>``, ``<algo>_residual`` with a residual,
+            ``<algo>_dr`` with ``randomize``).
+        threads: torch threads (1: fastest for small MLPs; more can change the weights' last bits).
+        tensorboard: a TensorBoard log directory (needs tensorboard).
+        progress_bar: SB3's progress bar.
+
+    The policy is validated every ``config.eval_freq`` steps (``Validator``) and at the end, checkpointed every
+    ``config.checkpoint_freq`` steps and, on KeyboardInterrupt, saved as ``<stem>_interrupted.zip``. The
+    written model is the best validated one. Returns the metadata (also in the .json), with ``model_path``.
+    """
+    config = SHIPPED["ppo"] if config is None else config
+    if not isinstance(config, TrainConfig):
+        raise ValueError(f"config must be an agents.rl.config.TrainConfig, got {config!r}")
+    check_env_id(env_id)
+    threads = validation.integer("threads", threads, minimum=1)
+    sb3()[1].set_num_threads(threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = name or model_stem(agent_name(config.algo, config.residual, config.randomize), env_id)
+    training = build(env_id, config, tensorboard)
+    outcome = learn(training, out, stem, progress_bar)
+    meta = metadata(env_id, training, outcome, stem, threads)
+    outcome["path"].with_suffix(".json").write_text(json.dumps(meta, indent=2))
+    meta["model_path"] = str(outcome["path"])
     return meta
+
+
+def retrain(model_path: Path, *, out: Path = Path("runs/retrain"), threads: int | None = None) -> dict[str, Any]:
+    """Train again the model at ``model_path`` from its metadata (its config; ``legacy_config`` for files
+    written before it) into ``out``, under the same name; threads: the recorded ones by default."""
+    meta = read_metadata(Path(model_path))
+    config = TrainConfig.from_metadata(meta)
+    return train(meta["env_id"], config, out=out, name=meta["name"], threads=threads or int(meta.get("threads", 1)))
 
 
 def agent_name(algo: str, residual: Residual | None = None, randomize: Any = None) -> str:

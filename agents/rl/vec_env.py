@@ -17,9 +17,8 @@ import numpy as np
 
 from agents.rl.features import FEATURE_CLIP, Features
 from agents.rl.residual import Residual
+from agents.rl.reward import TrainingReward, policy_inputs
 from nmpc_gym.envs.vector import TrackingVectorEnv
-
-TOLERANCE_BONUS = 1.0  # the tolerance reward's peak (RLVecEnv.tolerance), in the clipped cost's units
 
 
 def _vec_env_base() -> type:
@@ -35,24 +34,20 @@ def make_rl_vec_env(
     env_id: str,
     n_envs: int,
     features: Features | None = None,
-    cost_clip: float | None = None,
-    reward: str = "env",
+    reward: TrainingReward | None = None,
     residual: Residual | None = None,
-    rate_weight: float | None = None,
     **env_kwargs: Any,
 ) -> Any:
     """``RLVecEnv`` over ``gym.make_vec(env_id, n_envs)`` (same-step autoreset, as SB3 expects), in a
-    ``VecMonitor`` (episode returns and lengths, as ``make_vec_env``'s ``Monitor``)."""
+    ``VecMonitor`` (episode returns and lengths, as ``make_vec_env``'s ``Monitor``); ``env_kwargs`` are the
+    env's constructor arguments."""
     from stable_baselines3.common.vec_env import VecMonitor
 
     venv = gym.make_vec(
         env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step", **env_kwargs
     )
-    return VecMonitor(
-        RLVecEnv(
-            venv.unwrapped, features or Features.for_task(venv.unwrapped.task), cost_clip, reward, residual, rate_weight
-        )
-    )
+    task = venv.unwrapped.task
+    return VecMonitor(RLVecEnv(venv.unwrapped, features or Features.for_task(task), reward, residual))
 
 
 class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
@@ -61,27 +56,19 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
     Args:
         venv: the batched env (``autoreset_mode="same_step"``).
         features: the policy's features (``Features.for_task(venv.task)`` by default).
-        cost_clip: training reward ``-min(cost, cost_clip)`` (``RLEnvWrapper``); None: unclipped.
-        reward: "env" or "rate" (``RLEnvWrapper``).
+        reward: the training reward (``agents.rl.reward.TrainingReward``; default: the env's own stage cost).
+            With a tolerance bonus, its width is annealed by this env's own count of env steps (one per
+            stream and step, as SB3's ``num_timesteps``).
         residual: the policy corrects a base controller (``agents.rl.residual``); None: it sets the input.
-        rate_weight: the input-rate weight of ``reward="rate"`` (default ``training.RATE_WEIGHT``).
-
-    ``tolerance`` (None by default; set it between rollouts, e.g. annealed by ``train(tolerance=...)``) adds
-    the bonus ``TOLERANCE_BONUS * exp(-|e / (tolerance * error_scale)|^2)`` on the tracking error e after the
-    step: a reward sharp near zero error, which the clipped quadratic cost (flat there) is not.
     """
 
     def __init__(
         self,
         venv: TrackingVectorEnv,
         features: Features,
-        cost_clip: float | None = None,
-        reward: str = "env",
+        reward: TrainingReward | None = None,
         residual: Residual | None = None,
-        rate_weight: float | None = None,
     ) -> None:
-        from agents.rl.training import RATE_WEIGHT, REWARDS
-
         if not isinstance(venv, TrackingVectorEnv):
             raise ValueError(f"venv must be a nmpc_gym TrackingVectorEnv, got {type(venv).__name__}")
         if venv.autoreset_mode != gym.vector.AutoresetMode.SAME_STEP:
@@ -89,11 +76,11 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
                 f"SB3 resets done envs in the same step: make the batch with autoreset_mode='same_step', "
                 f"got {venv.autoreset_mode.value!r}"
             )
-        if reward not in REWARDS:
-            raise ValueError(f"unknown training reward {reward!r}; valid: {list(REWARDS)}")
+        reward = TrainingReward() if reward is None else reward
+        if not isinstance(reward, TrainingReward):
+            raise ValueError(f"reward must be an agents.rl.reward.TrainingReward, got {reward!r}")
         self.venv, self.task = venv, venv.task
-        self.features, self.cost_clip, self.reward = features, cost_clip, reward
-        self._rate_weight = RATE_WEIGHT if rate_weight is None else rate_weight
+        self.features, self.reward = features, reward
         self.tracker = features.tracker(self.task, venv.num_envs)
         n = features.dim(self.task)
         super().__init__(
@@ -106,8 +93,7 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
         self._preview_shape = (self.task.preview + 1, self.task.ny)
         self.residual = residual.streams(self.task, venv.num_envs) if residual is not None else None
         self._obs: np.ndarray | None = None  # the last observation (the residual's base acts on it)
-        self.tolerance: float | None = None
-        self._error_scale = features.error_scale
+        self.num_timesteps = 0  # env steps taken (streams x steps): the tolerance's annealing clock
 
     def _features(self, obs: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         task = self.task
@@ -136,25 +122,13 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
         self._actions = actions
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
-        n = self.num_envs
-        a = self.tracker.batch_action(np.asarray(self._actions, np.float64).reshape(n, self.task.nu))
-        if self.residual is None:
-            u = a * self.task.u_max
-        else:
-            task = self.task
-            u = self.residual.inputs(
-                self._obs[:, task.state_slice], self._obs[:, task.reference_slice][:, : task.ny], a
-            )
+        n, task = self.num_envs, self.task
+        a = self.tracker.batch_action(np.asarray(self._actions, np.float64).reshape(n, task.nu))
+        obs0 = self._obs
+        u = policy_inputs(
+            a, task.u_max, self.residual, obs0[:, task.state_slice], obs0[:, task.reference_slice][:, : task.ny]
+        )
         obs, env_reward, terminated, truncated, infos = self.venv.step(u)
-        cost = -env_reward  # the step's stage cost (infos hold the reset's where an env reset)
-        if self.reward == "rate":  # the input-rate penalty of the MPC agents instead of the input-size one
-            w = self.task.input_weights
-            cost = cost - np.sum(w * u**2, axis=1) + self._rate_weight * np.sum(w * (u - self._u_prev) ** 2, axis=1)
-        self._u_prev = u
-        if self.cost_clip is not None or self.reward != "env":
-            reward = -np.minimum(cost, self.cost_clip if self.cost_clip is not None else np.inf)
-        else:
-            reward = env_reward
         done = terminated | truncated
         infos_out: list[dict[str, Any]] = [{} for _ in range(n)]
         self._obs = obs
@@ -163,10 +137,13 @@ class RLVecEnv(_vec_env_base()):  # type: ignore[misc]
             rows = np.flatnonzero(done)
             last = obs.copy()
             last[rows] = np.stack(infos["final_obs"][rows])
-        if self.tolerance is not None:
-            task = self.task
-            e = last[:, task.reference_slice][:, : task.ny] - last[:, task.state_slice][:, task.output_index]
-            reward = reward + TOLERANCE_BONUS * np.exp(-np.sum((e / (self.tolerance * self._error_scale)) ** 2, axis=1))
+        error = None
+        if self.reward.tolerance is not None:  # after the step, on the ended episodes' last observations
+            error = last[:, task.reference_slice][:, : task.ny] - last[:, task.state_slice][:, task.output_index]
+        # -env_reward: the step's stage cost (infos hold the reset's where an env reset)
+        reward = self.reward(-env_reward, u, self._u_prev, task.input_weights, error, self.num_timesteps)
+        self._u_prev = u
+        self.num_timesteps += n
         if not done.any():
             return self._features(obs), reward.astype(np.float32), done, infos_out
         features = self._features(last)  # the last step of the ended episodes too (their integral, then reset)

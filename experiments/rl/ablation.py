@@ -1,13 +1,14 @@
 """The RL ablation: each lever of the training objective switched against the PPO configuration of the recorded
 search, same seeds and budget, scored on the evaluation episodes (``make rl-ablation``, docs/rl_ablation.md).
-The shipped configuration (``training.SHIPPED``) is that base with the levers the ablation found to help.
+The shipped configuration (``agents.rl.config.SHIPPED["ppo"]``) is that base with the levers the ablation found
+to help.
 
     python -m experiments.rl.ablation [--env ID] [--steps N] [--seeds 0 1] [--workers 1] [--runs DIR] [--docs DIR]
 
-Every variant is ``train(**BASE, **lever)`` for each training seed; every model is evaluated by the
-harness (``nmpc_gym.evaluation.runner.evaluate``) on the seeded families (evaluation seeds 0-9, never seen in
-training or validation). Models and run directories are kept in ``--runs``: an interrupted ablation resumes
-(finished trainings are not repeated, finished episodes are not re-run).
+Every variant is ``train(env, variant_config(lever, seed, steps))`` (``BASE`` with the lever's fields) for each
+training seed; every model is evaluated by the harness (``nmpc_gym.evaluation.runner.evaluate``) on the seeded
+families (evaluation seeds 0-9, never seen in training or validation). Models and run directories are kept in
+``--runs``: an interrupted ablation resumes (finished trainings are not repeated, finished episodes are not re-run).
 """
 
 from __future__ import annotations
@@ -17,17 +18,18 @@ import json
 import math
 import time
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agents.rl.training import SHIPPED
+from agents.rl.config import SHIPPED, TrainConfig
 
-# the search's configuration (the reference row): HYPERPARAMS["ppo"] with the shipped train() keywords minus the
-# levers the ablation added (the tolerance reward)
-BASE: dict[str, Any] = {k: v for k, v in SHIPPED.items() if k != "tolerance"}
-# (name, what it changes, train() keyword overrides of BASE)
+# the search's configuration (the reference row): the shipped PPO minus the lever the ablation added (the
+# tolerance reward)
+BASE: TrainConfig = replace(SHIPPED["ppo"], tolerance=None)
+# (name, what it changes, TrainConfig fields replaced in BASE)
 VARIANTS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("search best", "the best of the recorded PPO search (docs/rl_tuning_ppo.md)", {}),
     ("env reward", "the env's reward (input size penalised) instead of the input-rate reward", {"reward": "env"}),
@@ -45,23 +47,17 @@ FAMILIES = ("step", "sine", "irregular", "random")
 EVAL_SEEDS = tuple(range(10))
 
 
+def variant_config(lever: dict[str, Any], seed: int, steps: int) -> TrainConfig:
+    """BASE with a variant's lever, the seed and the budget (validated 8 times, checkpointed at the end)."""
+    return replace(BASE, **lever, seed=seed, steps=steps, eval_freq=max(steps // 8, 1), checkpoint_freq=steps)
+
+
 def _train_job(job: tuple[str, int, int, str, dict[str, Any]]) -> dict[str, Any] | str:
     from agents.rl.training import train
 
     env_id, seed, steps, out, lever = job
-    kwargs = {**BASE, **lever}
     try:
-        return train(
-            env_id,
-            algo="ppo",
-            steps=steps,
-            seed=seed,
-            out=Path(out),
-            eval_freq=max(steps // 8, 1),
-            checkpoint_freq=steps,
-            name=f"ppo_seed{seed}",
-            **kwargs,
-        )
+        return train(env_id, variant_config(lever, seed, steps), out=Path(out), name=f"ppo_seed{seed}")
     except Exception as exc:  # a failed variant is a row of the table, not the end of the ablation
         return f"{type(exc).__name__}: {exc}"
 

@@ -1,7 +1,8 @@
 """Train the shipped PPO models (``make rl-models``): per plant ``ppo`` on training seeds 0, 1, 2 (seed 0 is
 the shipped ``agents/models/ppo_<Env>.zip``, seeds 1 and 2 go to ``agents/models/seeds`` for the across-seed
 statistics), ``ppo_residual`` (a correction of PID) and ``ppo_dr`` (the mismatch field of the true plant drawn
-in 1 +- 0.3 per episode), all with the shipped configuration (``training.SHIPPED``). The trainings run side by
+in 1 +- 0.3 per episode), all with the shipped configuration (``agents.rl.config.SHIPPED["ppo"]``, its budget and
+validation frequency included). The trainings run side by
 side on the executor (local processes or Ray), one torch thread each.
 
     python -m experiments.rl.ship [--envs ID ...] [--steps N] [--workers 2] [--executor local|ray] [--runs DIR]
@@ -18,26 +19,28 @@ import sys
 from pathlib import Path
 from typing import Any
 
-SHIPPED_STEPS = 2_000_000
 SEEDS = (0, 1, 2)
 
 
-def shipped_models(envs: tuple[str, ...], steps: int, runs: Path) -> list[tuple[str, dict[str, Any]]]:
-    """(model stem, train() keywords) of every shipped model, trained into ``runs``."""
+def shipped_models(envs: tuple[str, ...], steps: int | None, runs: Path) -> list[tuple[str, dict[str, Any]]]:
+    """(model stem, train() arguments) of every shipped model, trained into ``runs``: ``SHIPPED["ppo"]`` with
+    the seed, residual or randomisation replaced (and the budget, if ``steps`` is given)."""
+    from dataclasses import replace
+
+    from agents.rl.config import SHIPPED
     from agents.rl.policy import model_stem
     from agents.rl.residual import Residual
-    from agents.rl.training import SHIPPED, randomize_mismatch
+    from agents.rl.training import randomize_mismatch
 
+    base = SHIPPED["ppo"] if steps is None else replace(SHIPPED["ppo"], steps=steps)
     out = []
     for env in envs:
-        variants = [(f"{model_stem('ppo', env)}" + (f"_seed{s}" if s else ""), {"seed": s}) for s in SEEDS]
+        variants = [(model_stem("ppo", env) + (f"_seed{s}" if s else ""), replace(base, seed=s)) for s in SEEDS]
         variants += [
-            (model_stem("ppo_residual", env), {"seed": 0, "residual": Residual()}),
-            (model_stem("ppo_dr", env), {"seed": 0, "randomize": randomize_mismatch(env)}),
+            (model_stem("ppo_residual", env), replace(base, residual=Residual())),
+            (model_stem("ppo_dr", env), replace(base, randomize=randomize_mismatch(env))),
         ]
-        out += [
-            (stem, {"env_id": env, "name": stem, "steps": steps, "out": runs, **SHIPPED, **kw}) for stem, kw in variants
-        ]
+        out += [(stem, {"env_id": env, "config": config, "name": stem, "out": runs}) for stem, config in variants]
     return out
 
 
@@ -46,7 +49,7 @@ def _train(kwargs: dict[str, Any]) -> dict[str, Any] | str:
 
     kwargs = dict(kwargs)
     try:
-        return train(kwargs.pop("env_id"), algo="ppo", eval_freq=250_000, checkpoint_freq=1_000_000, **kwargs)
+        return train(kwargs.pop("env_id"), kwargs.pop("config"), **kwargs)
     except Exception as exc:  # report it, keep the other trainings
         return f"{type(exc).__name__}: {exc}"
 
@@ -72,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--envs", nargs="+", default=list(nmpc_gym.ENV_IDS))
-    p.add_argument("--steps", type=int, default=SHIPPED_STEPS)
+    p.add_argument("--steps", type=int, default=None, help="the budget (default: the shipped config's, 2M)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--executor", default="local")
     p.add_argument("--runs", type=Path, default=Path("runs/rl_models"))

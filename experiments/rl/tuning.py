@@ -1,6 +1,7 @@
 """A recorded hyperparameter search for SAC or PPO with Optuna (the ``[tune]`` extra).
 
-Each trial trains with ``training.train`` for a short budget and is scored by its best validation score
+Each trial trains with ``training.train`` (``trial_config``: the shipped config of the algorithm with the trial's
+hyperparameters and fields, no tolerance bonus) for a short budget and is scored by its best validation score
 (geometric mean of RMSE / PID's RMSE on the validation episodes, lower is better). The study lives in an
 SQLite file, so several processes (one torch thread each) can run trials of the same study side by side,
 and an interrupted search resumes; ``report(storage)`` lists every trial.
@@ -9,8 +10,11 @@ and an interrupted search resumes; ``report(storage)`` lists every trial.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
+
+from agents.rl.config import TrainConfig, shipped_config
 
 SEARCH_SPACES: dict[str, dict[str, tuple]] = {
     "sac": {  # what matters for SAC on these tasks (rl-zoo3's SAC space, narrowed for 2 cores)
@@ -33,7 +37,7 @@ SEARCH_SPACES: dict[str, dict[str, tuple]] = {
         "rate_weight": (1.0, 10.0, 30.0),  # reward="rate"'s input-rate weight
     },
 }
-TRAIN_KWARGS = ("n_envs", "lr_schedule", "rate_weight")  # trial parameters that are train() arguments
+TRAIN_KWARGS = ("n_envs", "lr_schedule", "rate_weight")  # trial parameters that are TrainConfig fields
 
 
 def _optuna():
@@ -45,7 +49,7 @@ def _optuna():
 
 
 def trial_hyperparameters(trial: Any, nu: int, algo: str = "sac") -> dict[str, Any]:
-    """The SB3 hyperparameters of a trial, and (for PPO) the train() arguments listed in TRAIN_KWARGS."""
+    """The SB3 hyperparameters of a trial, and (for PPO) the TrainConfig fields listed in TRAIN_KWARGS."""
     space = SEARCH_SPACES[algo]
     width = trial.suggest_categorical("net_width", list(space["net_width"]))
     lr = trial.suggest_float("learning_rate", *space["learning_rate"], log=True)
@@ -72,6 +76,26 @@ def trial_hyperparameters(trial: Any, nu: int, algo: str = "sac") -> dict[str, A
     return out
 
 
+def trial_config(
+    algo: str, hp: dict[str, Any], steps: int, seed: int, eval_freq: int, fields: dict[str, Any]
+) -> TrainConfig:
+    """A trial's training: ``SHIPPED[algo]`` with the trial's hyperparameters over the table and its fields
+    (PPO: n_envs, lr_schedule, rate_weight; the input-rate reward), no tolerance bonus, the trial's budget."""
+    base = shipped_config(algo)
+    extra = {"reward": "rate"} if algo == "ppo" else {}
+    return replace(
+        base,
+        hyperparameters={**base.hyperparameters, **hp},
+        steps=steps,
+        seed=seed,
+        eval_freq=eval_freq,
+        checkpoint_freq=steps,
+        tolerance=None,
+        **extra,
+        **fields,
+    )
+
+
 def tune(
     env_id: str,
     *,
@@ -82,12 +106,12 @@ def tune(
     sampler_seed: int = 0,
     out: Path = Path("runs/tune"),
     eval_freq: int = 5_000,
-    algo: str = "sac",
+    algo: str = "ppo",
 ) -> list[dict[str, Any]]:
     """Run ``trials`` more trials of the study in ``storage`` (created if missing); returns report(storage).
 
-    Every trial trains with ``seed``; ``sampler_seed`` seeds the TPE sampler (give each process its own).
-    PPO trials train on the native batch with ``reward="rate"`` (the shipped PPO's reward)."""
+    Every trial trains with ``seed`` (``trial_config``); ``sampler_seed`` seeds the TPE sampler (give each
+    process its own). PPO trials train on the native batch with ``reward="rate"`` (the shipped PPO's reward)."""
     import gymnasium as gym
 
     from agents.rl.training import train
@@ -107,22 +131,11 @@ def tune(
 
     def objective(trial: Any) -> float:
         hp = trial_hyperparameters(trial, nu, algo)
-        kwargs = {k: hp.pop(k) for k in TRAIN_KWARGS if k in hp}
-        if algo == "ppo" and hp["batch_size"] > kwargs["n_envs"] * hp["n_steps"]:
+        fields = {k: hp.pop(k) for k in TRAIN_KWARGS if k in hp}
+        if algo == "ppo" and hp["batch_size"] > fields["n_envs"] * hp["n_steps"]:
             raise optuna.TrialPruned("the minibatch is larger than the rollout")  # the same as batch = rollout
-        if algo == "ppo":
-            kwargs["reward"] = "rate"
-        meta = train(
-            env_id,
-            algo=algo,
-            steps=steps,
-            seed=seed,
-            out=Path(out) / f"trial{trial.number}",
-            eval_freq=eval_freq,
-            checkpoint_freq=steps,
-            hyperparameters=hp,
-            **kwargs,
-        )
+        config = trial_config(algo, hp, steps, seed, eval_freq, fields)
+        meta = train(env_id, config, out=Path(out) / f"trial{trial.number}")
         trial.set_user_attr("train_wall_s", meta["train_wall_s"])
         trial.set_user_attr("curve", list(zip(meta["validation_timesteps"], meta["validation_score"], strict=True)))
         return meta["chosen_score"]
@@ -206,7 +219,7 @@ if __name__ == "__main__":
     import sys
 
     env_id, storage, trials, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
-    algo = sys.argv[6] if len(sys.argv) > 6 else "sac"
+    algo = sys.argv[6] if len(sys.argv) > 6 else "ppo"
     if trials > 0:
         rows = tune(
             env_id,
