@@ -351,6 +351,13 @@ def train_parser() -> argparse.ArgumentParser:
         metavar="MODEL",
         help="start from the config in a model's metadata instead (retrain it; --env defaults to its env)",
     )
+    _add_config_arguments(p, ppo)
+    _add_run_arguments(p)
+    return p
+
+
+def _add_config_arguments(p: argparse.ArgumentParser, ppo: Any) -> None:
+    """The options that replace fields of the config (``TrainConfig``; ``ppo``: the shipped PPO, for the help)."""
     p.add_argument(
         "--steps", type=int, default=None, help=f"environment steps (default: the config's; ppo {ppo.steps})"
     )
@@ -436,6 +443,10 @@ def train_parser() -> argparse.ArgumentParser:
         default=None,
         help=f"steps between checkpoints (ppo {ppo.checkpoint_freq}, sac/td3 50000)",
     )
+
+
+def _add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of the run (not the config: they do not change the weights) and the executor."""
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for small MLPs)")
     p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory (needs tensorboard)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="output directory (default runs/train)")
@@ -448,7 +459,6 @@ def train_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--executor", default="local", help="'local' (default) or 'ray' (one task per seed)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (with --executor ray)")
-    return p
 
 
 def train_config(args: argparse.Namespace) -> tuple[str, Any]:

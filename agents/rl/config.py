@@ -14,6 +14,8 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import asdict, dataclass, fields
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Any
 
 from nmpc_gym import validation
@@ -219,35 +221,38 @@ def _ranges(randomize: Any) -> dict[str, tuple[float, float]] | None:
 # The shipped trainings, one per algorithm: the only source of the defaults.
 # PPO (agents/models/ppo_*.zip, ppo_residual_*, ppo_dr_*; experiments.rl.ship): the recorded search
 # (docs/rl_tuning_ppo.md) with the levers the ablation found to help (docs/rl_ablation.md), validated every
-# 250k steps. SAC (agents/models/sac_*.zip, the v0 envs; not a default agent) and the untuned TD3: one env,
-# the env's reward, validated every 10k steps.
-SHIPPED: dict[str, TrainConfig] = {
-    "ppo": TrainConfig(
-        algo="ppo",
-        steps=2_000_000,
-        n_envs=128,
-        hyperparameters=HYPERPARAMS["ppo"],
-        reward="rate",
-        rate_weight=RATE_WEIGHT,
-        eval_freq=250_000,
-        checkpoint_freq=1_000_000,
-        tolerance=(1.0, 0.05),
-        lr_schedule="linear",
-    ),
-    **{
-        algo: TrainConfig(
-            algo=algo,
-            steps=240_000,
-            n_envs=1,
-            hyperparameters=HYPERPARAMS[algo],
-            reward="env",
+# 250k steps. SAC (not a default agent) and the untuned TD3: one env, the env's reward, validated every 10k
+# steps; the shipped sac_*.zip (the v0 envs) predate the native batch and the tuned SAC table: their configs
+# (legacy_config) are this one on DummyVecEnv with their recorded hyperparameters (and the arm's "rate" reward).
+SHIPPED: Mapping[str, TrainConfig] = MappingProxyType(
+    {
+        "ppo": TrainConfig(
+            algo="ppo",
+            steps=2_000_000,
+            n_envs=128,
+            hyperparameters=HYPERPARAMS["ppo"],
+            reward="rate",
             rate_weight=RATE_WEIGHT,
-            eval_freq=10_000,
-            checkpoint_freq=50_000,
-        )
-        for algo in ("sac", "td3")
-    },
-}
+            eval_freq=250_000,
+            checkpoint_freq=1_000_000,
+            tolerance=(1.0, 0.05),
+            lr_schedule="linear",
+        ),
+        **{
+            algo: TrainConfig(
+                algo=algo,
+                steps=240_000,
+                n_envs=1,
+                hyperparameters=HYPERPARAMS[algo],
+                reward="env",
+                rate_weight=RATE_WEIGHT,
+                eval_freq=10_000,
+                checkpoint_freq=50_000,
+            )
+            for algo in ("sac", "td3")
+        },
+    }
+)  # read-only: build other configs with dataclasses.replace
 
 
 def shipped_config(algo: str) -> TrainConfig:
