@@ -270,6 +270,11 @@ def test_tiny_residual_and_normalized_training_writes_loadable_models(tmp_path):
     )
     meta = train(PEND, config, out=tmp_path)
     assert meta["agent"] == "ppo_residual" and meta["residual"] == {"base": "pid", "scale": 0.3}
+    # the legacy mapping (metadata without "config") recovers every lever of this config too
+    from agents.rl.config import TrainConfig, legacy_config
+
+    assert TrainConfig.from_metadata(meta) == config
+    assert legacy_config({k: v for k, v in meta.items() if k != "config"}) == config
     assert meta["obs_normalization"] is not None and meta["features"]["increment"] == 0.2
     assert len(meta["validation_wall_s"]) == len(meta["validation_score"]) >= 2
     agent = agents.make("ppo_residual", gym.make(PEND), model_path=meta["model_path"])

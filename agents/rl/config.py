@@ -273,8 +273,8 @@ def legacy_config(meta: dict[str, Any]) -> TrainConfig:
     - vec_env: recorded (absent: "dummy", the only path before the native batch);
     - preview_steps and increment: from ``features``; normalize: whether ``obs_normalization`` is recorded;
     - eval_freq (not recorded): the roundest frequency that reproduces ``validation_timesteps`` (a validation
-      runs at the first batch step with ``num_timesteps % eval_freq < n_envs``; the shipped PPO: 250000, SAC:
-      10000);
+      runs at the first batch step with ``num_timesteps % eval_freq < n_envs``; every frequency that gives the
+      same validation steps gives the same training; the shipped PPO: 250000, SAC: 10000);
     - checkpoint_freq (not recorded; it does not change the weights): ``SHIPPED[algo]``'s.
     """
     algo, n_envs = meta["algo"], int(meta.get("n_envs", 1))
@@ -309,9 +309,10 @@ def _validated_at(eval_freq: int, n_envs: int, done: int) -> list[int]:
 
 
 def _eval_freq(timesteps: list[int], n_envs: int, done: int) -> int:
-    """The roundest eval_freq (most trailing zeros) whose validation steps are ``timesteps``."""
+    """The roundest eval_freq (most trailing zeros; the largest of equally round ones) whose validation steps
+    are ``timesteps`` (every such frequency gives the same training: validation draws no training randomness)."""
     first = int(timesteps[0])
-    candidates = sorted(range(max(first - n_envs + 1, 1), first + 1), key=_roundness, reverse=True)
+    candidates = sorted(range(max(first - n_envs + 1, 1), first + 1), key=lambda f: (_roundness(f), f), reverse=True)
     for f in candidates:
         if _validated_at(f, n_envs, done) == list(timesteps):
             return f
