@@ -514,7 +514,7 @@ def train_config(args: argparse.Namespace) -> tuple[str, Any]:
     ``--from-model``'s metadata) with the given options replacing its fields."""
     from dataclasses import replace
 
-    from agents.rl import Residual, TrainConfig, randomize_mismatch, read_metadata, shipped_config
+    from agents.rl import Residual, TrainConfig, randomize_plant, read_metadata, shipped_config
 
     env_id, base = args.env, None
     if args.from_model is not None:
@@ -540,7 +540,7 @@ def train_config(args: argparse.Namespace) -> tuple[str, Any]:
     elif args.residual_scale is not None:
         raise ValueError("--residual-scale needs --residual")
     if args.randomize is not None:
-        fields["randomize"] = randomize_mismatch(env_id, args.randomize)
+        fields["randomize"] = randomize_plant(env_id, args.randomize)
     if args.preview_steps is not None:
         fields["preview_steps"] = tuple(args.preview_steps)
     if args.normalize:

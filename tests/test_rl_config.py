@@ -15,7 +15,7 @@ pytest.importorskip("stable_baselines3")
 import nmpc_gym  # noqa: E402
 from agents.rl import MODEL_DIR, SHIPPED, Residual, TrainConfig, legacy_config, read_metadata  # noqa: E402
 from agents.rl.config import HYPERPARAMS  # noqa: E402
-from agents.rl.training import randomize_mismatch, retrain, train  # noqa: E402
+from agents.rl.training import randomize_plant, retrain, train  # noqa: E402
 from experiments.cli import train_config, train_parser  # noqa: E402
 from experiments.rl.ship import shipped_models  # noqa: E402
 
@@ -52,7 +52,7 @@ def test_one_shipped_config_per_algorithm_round_trips_through_json():
         (1, 0.05),
     )
     assert ppo.hyperparameters == HYPERPARAMS["ppo"] and ppo.hyperparameters is not HYPERPARAMS["ppo"]
-    dr = replace(ppo, randomize=randomize_mismatch(ARM), residual=Residual(scale=0.2), preview_steps=[0, 4])
+    dr = replace(ppo, randomize=randomize_plant(ARM), residual=Residual(scale=0.2), preview_steps=[0, 4])
     for config in (*SHIPPED.values(), dr):
         data = json.loads(json.dumps(config.to_json()))
         assert TrainConfig.from_json(data) == config

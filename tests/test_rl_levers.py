@@ -15,7 +15,7 @@ from agents.rl.features import Features, ObsNormalization
 from agents.rl.policy import RLAgent, sb3
 from agents.rl.residual import Residual
 from agents.rl.reward import TOLERANCE_BONUS, TRAIN_COST_CLIP, TrainingReward
-from agents.rl.training import make_training_env, randomize_mismatch, train, training_mixture
+from agents.rl.training import make_training_env, randomize_plant, train, training_mixture
 from agents.rl.vec_env import make_rl_vec_env
 from nmpc_gym.evaluation.episode import rollout
 
@@ -183,12 +183,12 @@ def test_tolerance_width_is_annealed_geometrically():
         make_training_env(PEND, reward=reward)
 
 
-def test_randomize_mismatch_is_the_plant_field():
-    assert randomize_mismatch(PEND) == {"m": (0.7, 1.3)}
-    assert randomize_mismatch(ARM, 0.2) == {"m2": (0.8, 1.2)}
+def test_randomize_plant_is_the_plant_field():
+    assert randomize_plant(PEND) == {"m": (0.7, 1.3)}
+    assert randomize_plant(ARM, 0.2) == {"m2": (0.8, 1.2)}
     for bad in (0.0, 1.0, -0.3):
         with pytest.raises(ValueError, match="fraction"):
-            randomize_mismatch(VDP, bad)
+            randomize_plant(VDP, bad)
 
 
 def test_train_config_refuses_bad_levers():
@@ -281,3 +281,10 @@ def test_tiny_residual_and_normalized_training_writes_loadable_models(tmp_path):
     assert agent.residual is not None and agent.normalization is not None
     ep = rollout(gym.make(PEND, reference="sine", duration=0.5), agent, seed=0)
     assert np.isfinite(ep.actions).all()
+
+
+def test_the_old_name_randomize_mismatch_warns_and_gives_the_same():
+    from agents.rl.training import randomize_mismatch
+
+    with pytest.warns(DeprecationWarning, match="randomize_plant"):
+        assert randomize_mismatch(ARM, 0.2) == randomize_plant(ARM, 0.2)

@@ -100,7 +100,7 @@ class TrainConfig:
             statistics of the chosen checkpoint are saved with the model and applied when it acts.
         residual: train a correction of a base controller (``agents.rl.residual.Residual``); None: plain.
         randomize: domain randomisation of the true plant during training (the env's ``randomize``: field ->
-            (low, high) factors; ``training.randomize_mismatch``); None: the nominal plant.
+            (low, high) factors; ``training.randomize_plant``); None: the nominal plant.
         utd: SAC/TD3 update-to-data ratio: ``gradient_steps = max(1, round(utd x n_envs))`` per batch step,
             replacing the table's gradient_steps; None: the table's.
         seed: the training seed (SB3's, and env i of the batch is seeded seed + i).

@@ -93,7 +93,7 @@ class RLAgent(AgentBase):
                     f"only; train one in the process that registers {env_id} with "
                     f"agents.rl.training.train({env_id!r}, replace(SHIPPED[{self.algo!r}]"
                     + (", residual=Residual()" if "residual" in name else "")
-                    + (f", randomize=randomize_mismatch({env_id!r})" if name.endswith("_dr") else "")
+                    + (f", randomize=randomize_plant({env_id!r})" if name.endswith("_dr") else "")
                     + ")) and pass its model_path"
                 )
             raise ValueError(

@@ -10,6 +10,8 @@ fixed references. The validation score is the geometric mean over those episodes
 
 from __future__ import annotations
 
+import warnings
+
 import copy
 import json
 import shutil
@@ -442,14 +444,21 @@ def agent_name(algo: str, residual: Residual | None = None, randomize: Any = Non
     return algo + ("_residual" if residual is not None else "") + ("_dr" if randomize else "")
 
 
-def randomize_mismatch(env_id: str, fraction: float = 0.3) -> dict[str, tuple[float, float]]:
-    """Domain randomisation of the plant's mismatch field (pendulum m, Van der Pol mu, arm m2) by
-    ``1 +- fraction``: the ``randomize`` of ``ppo_dr``."""
+def randomize_plant(env_id: str, fraction: float = 0.3) -> dict[str, tuple[float, float]]:
+    """Domain randomisation of the true plant: its ``mismatch_field`` (pendulum m, Van der Pol mu, arm m2) drawn
+    in ``1 +- fraction`` per episode, the ``randomize`` of ``ppo_dr`` (the models of the MPC agents are not
+    involved: "mismatch" names a model's error, this is the plant's variation)."""
     validation.real("fraction", fraction, positive=True)
     if fraction >= 1:
         raise ValueError(f"the randomisation fraction must be in (0, 1), got {fraction!r}")
     check_env_id(env_id)
     return {gym.make(env_id).unwrapped.task.plant.mismatch_field: (1.0 - fraction, 1.0 + fraction)}
+
+
+def randomize_mismatch(env_id: str, fraction: float = 0.3) -> dict[str, tuple[float, float]]:
+    """Deprecated name of ``randomize_plant`` (it randomises the true plant, not a model's mismatch)."""
+    warnings.warn("randomize_mismatch is deprecated; use randomize_plant", DeprecationWarning, stacklevel=2)
+    return randomize_plant(env_id, fraction)
 
 
 def check_env_id(env_id: str) -> None:

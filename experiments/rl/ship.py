@@ -30,7 +30,7 @@ def shipped_models(envs: tuple[str, ...], steps: int | None, runs: Path) -> list
     from agents.rl.config import SHIPPED
     from agents.rl.policy import model_stem
     from agents.rl.residual import Residual
-    from agents.rl.training import randomize_mismatch
+    from agents.rl.training import randomize_plant
 
     base = SHIPPED["ppo"] if steps is None else replace(SHIPPED["ppo"], steps=steps)
     out = []
@@ -38,7 +38,7 @@ def shipped_models(envs: tuple[str, ...], steps: int | None, runs: Path) -> list
         variants = [(model_stem("ppo", env) + (f"_seed{s}" if s else ""), replace(base, seed=s)) for s in SEEDS]
         variants += [
             (model_stem("ppo_residual", env), replace(base, residual=Residual())),
-            (model_stem("ppo_dr", env), replace(base, randomize=randomize_mismatch(env))),
+            (model_stem("ppo_dr", env), replace(base, randomize=randomize_plant(env))),
         ]
         out += [(stem, {"env_id": env, "config": config, "name": stem, "out": runs}) for stem, config in variants]
     return out
