@@ -17,7 +17,7 @@ from nmpc_gym.dynamics import PlantDefinition
 from nmpc_gym.dynamics.integrators import specialise
 from nmpc_gym.task import TrackingTask
 
-KERNELS = ("pid_step",)  # templates compiled per plant (``kernels_for``)
+KERNELS = ("pid_step", "pid_step_rows")  # templates compiled per plant (``kernels_for``)
 
 Gain = float | tuple[float, ...] | None
 
@@ -39,6 +39,15 @@ def pid_step(x, r, out, vel, kp, ki, kd, integral, dt, u_max):
             integral[i] = integ
         u[i] = ui
     return u
+
+
+def pid_step_rows(X, R, rows, out, vel, kp, ki, kd, integrals, dt, u_max):
+    """``pid_step`` for a batch of PID loops with the same gains in one call: row k of X (states) and R
+    (setpoints) drives the loop whose integral is ``integrals[rows[k]]`` (updated in place); returns U (b, nu)."""
+    U = np.empty((X.shape[0], out.shape[0]))
+    for k in range(X.shape[0]):
+        U[k] = pid_step(X[k], R[k], out, vel, kp, ki, kd, integrals[rows[k]], dt, u_max)
+    return U
 
 
 def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
@@ -102,23 +111,32 @@ class PID:
         self.vel = np.array(task.plant.velocity_index, dtype=np.int64)
         self.integral = np.zeros(task.nu)
         self.plant = task.plant
-        self._step = kernels_for(task.plant).pid_step
+        self._kernels = kernels_for(task.plant)
 
     def reset(self) -> None:
         self.integral = np.zeros_like(self.integral)
 
     def __call__(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
         """The input for state x and setpoint r; updates the integral."""
-        return self._step(x, r, self.out, self.vel, self.kp, self.ki, self.kd, self.integral, self.dt, self.u_max)
+        return self._kernels.pid_step(
+            x, r, self.out, self.vel, self.kp, self.ki, self.kd, self.integral, self.dt, self.u_max
+        )
+
+    def batch(self, X: np.ndarray, R: np.ndarray, rows: np.ndarray, integrals: np.ndarray) -> np.ndarray:
+        """The inputs U (b, nu) of b loops with these gains: states X (b, nx), setpoints R (b, ny), loop k's
+        integral ``integrals[rows[k]]`` (updated in place; this PID's own integral is not used)."""
+        return self._kernels.pid_step_rows(
+            X, R, rows, self.out, self.vel, self.kp, self.ki, self.kd, integrals, self.dt, self.u_max
+        )
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["_step"]
+        del state["_kernels"]
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self._step = kernels_for(self.plant).pid_step  # compiled kernels are looked up, not pickled
+        self._kernels = kernels_for(self.plant)  # compiled kernels are looked up, not pickled
 
 
 class PIDAgent(AgentBase):

@@ -70,6 +70,32 @@ def test_residual_with_a_zero_policy_is_the_pid_agent():
         assert np.allclose(shifted, np.clip(base + 0.15 * task.u_max, -task.u_max, task.u_max))
 
 
+def test_residual_streams_advance_every_pid_in_one_call_as_separate_pids_do():
+    """n streams in one compiled call equal n separate PID objects bit for bit, with partial rows and resets."""
+    from agents.pid import PID, PIDGains
+
+    for env_id in (PEND, ARM):
+        task = gym.make(env_id).unwrapped.task
+        n, rng = 6, np.random.default_rng(0)
+        streams, pids = Residual(scale=0.3).streams(task, n), [PID(task, PIDGains()) for _ in range(n)]
+        x0, y0 = np.array(task.plant.nominal_state), np.array(task.plant.nominal_state)[task.output_index]
+        for step in range(40):
+            rows = np.sort(rng.choice(n, size=rng.integers(1, n + 1), replace=False))
+            X = x0 + 0.3 * rng.standard_normal((len(rows), x0.size))
+            R = y0 + 0.3 * rng.standard_normal((len(rows), y0.size))
+            A = rng.uniform(-1, 1, (len(rows), task.nu))
+            u = streams.inputs(X, R, A, rows)
+            base = np.stack([pids[i](X[k], R[k]) for k, i in enumerate(rows)])
+            assert np.array_equal(u, np.clip(base + 0.3 * A * task.u_max, -task.u_max, task.u_max)), step
+            if step % 7 == 3:  # new episodes on some streams
+                done = rows[::2]
+                streams.reset(done)
+                for i in done:
+                    pids[i].reset()
+        assert np.array_equal(streams.integrals, np.stack([p.integral for p in pids]))
+        assert np.any(streams.integrals != 0)  # the integrals moved, so the check above means something
+
+
 def test_residual_spec_refuses_bad_values():
     with pytest.raises(ValueError, match="unknown residual base 'mpc'; valid: \\['pid'\\]"):
         Residual("mpc")

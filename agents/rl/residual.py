@@ -2,9 +2,9 @@
 
 ``u = clip(u_base + scale * a * u_max, -u_max, u_max)`` with the policy's action ``a`` in [-1, 1] and
 ``u_base`` the base controller's input for the same observation. The base is the PID baseline (``agents.pid``,
-the plant's default gains), one per episode stream, so a batch of n streams runs n PIDs (each a compiled
-call); training (``RLVecEnv``, ``RLEnvWrapper``) and acting (``RLAgent``) use this one class, so the policy
-acts on the base it was trained with.
+the plant's default gains), one per episode stream (a batch of n streams advances its n PIDs in one compiled
+call); training (``RLVecEnv``, ``RLEnvWrapper``) and acting (``RLAgent``) use this one class, so the policy acts
+on the base it was trained with.
 """
 
 from __future__ import annotations
@@ -50,20 +50,21 @@ class Residual:
 class ResidualStreams:
     """The base controllers of ``n`` episode streams: ``inputs(X, R0, A)`` gives the inputs for the states
     X (b, nx), the current references R0 (b, ny) and the policy actions A (b, nu) of the streams ``rows``
-    (and advances their PIDs); ``reset(rows)`` starts new episodes."""
+    (and advances their PIDs, all in one compiled call over an (n, nu) array of integrals); ``reset(rows)``
+    starts new episodes."""
 
     def __init__(self, spec: Residual, task: TrackingTask, n: int = 1) -> None:
         from agents.pid import PID, PIDGains
 
         self.spec, self.u_max = spec, task.u_max
-        self.pids = [PID(task, PIDGains()) for _ in range(validation.integer("n", n, minimum=1))]
+        self.pid = PID(task, PIDGains())  # the gains and the compiled law; each stream's integral is a row below
+        self.integrals = np.zeros((validation.integer("n", n, minimum=1), task.nu))
+        self._all = np.arange(n)
 
     def reset(self, rows: Any = None) -> None:
-        idx = range(len(self.pids)) if rows is None else np.arange(len(self.pids))[rows]
-        for i in idx:
-            self.pids[i].reset()
+        self.integrals[self._all if rows is None else self._all[rows]] = 0.0
 
     def inputs(self, X: np.ndarray, R0: np.ndarray, A: np.ndarray, rows: Any = None) -> np.ndarray:
-        idx = np.arange(len(self.pids)) if rows is None else np.arange(len(self.pids))[rows]
-        base = np.stack([self.pids[i](X[k], R0[k]) for k, i in enumerate(idx)])
+        idx = self._all if rows is None else self._all[rows]
+        base = self.pid.batch(np.ascontiguousarray(X), np.ascontiguousarray(R0), idx, self.integrals)
         return np.clip(base + self.spec.scale * A * self.u_max, -self.u_max, self.u_max)
