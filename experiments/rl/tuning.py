@@ -184,6 +184,13 @@ def report_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n\n".join(out)
 
 
+def unfinished(storage: Path, study: str) -> list[tuple[int, str]]:
+    """(trial number, state) of every trial of ``study`` in ``storage`` that did not complete."""
+    optuna = _optuna()
+    trials = optuna.load_study(study_name=study, storage=f"sqlite:///{storage}").trials
+    return [(t.number, t.state.name) for t in trials if t.state != optuna.trial.TrialState.COMPLETE]
+
+
 def write_page(storage: Path, algo: str, env_id: str, out: Path, command: str) -> Path:
     """A markdown page of one study: the search space, every trial (best first) and the best trial's curve."""
     study = f"{algo}_{env_id.split('/')[-1]}"
@@ -202,7 +209,9 @@ def write_page(storage: Path, algo: str, env_id: str, out: Path, command: str) -
         "",
         f"Search space: {SEARCH_SPACES[algo]}.",
         "",
-        f"Budget: {len(rows)} trials, {total / 60:.0f} min of one core in all.",
+        f"Budget: {len(rows)} trials, {total / 60:.0f} min of one core in all"
+        + "".join(f"; trial {n} not counted ({state}: it did not finish)" for n, state in unfinished(storage, study))
+        + ".",
         "",
         report_markdown(rows).split("\n", 2)[2],
         "",
