@@ -35,6 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from nmpc_gym import streams
+
 FAMILIES = ("step", "sine", "irregular", "random")
 FIXED = ("step_fixed", "sine_fixed", "irregular_fixed", "chirp")
 BASE_REFERENCES = FAMILIES + FIXED
@@ -48,6 +50,11 @@ STEPS = ("step", "step_fixed")  # the references whose step response (overshoot,
 IRREGULAR_COMPONENTS = ((0.6, 0.3), (0.3, 0.9), (0.1, 0.2))  # (amplitude, frequency [Hz]); the last is a square wave
 
 ReferenceSpec = str | Mapping[str, float] | Callable[[float], np.ndarray] | np.ndarray
+# the compiled draws (``draw_member``): a family by its code; TABLE is a reference tabulated once (no draws)
+FAMILY_CODES = {name: code for code, name in enumerate(FAMILIES)}
+TABLE = len(FAMILIES)
+SIN_FAMILIES = ("sine", "irregular")  # tabulated by NumPy from the compiled draws (``tabulate_members``)
+TABLE_CHUNK = 256  # members tabulated per NumPy pass (bounds its temporaries)
 
 
 @dataclass(frozen=True)
@@ -165,6 +172,86 @@ def _hold_and_ramp(t, starts, levels, smooth, centre, half_range):
         for j in range(ny):
             prev = levels[kp, j]
             out[i, j] = centre[j] + half_range[j] * (prev + w * (levels[k, j] - prev))
+    return out
+
+
+@njit(cache=True)
+def draw_member(S, i, code, t, op, amp, start, step_size, sine_frequency, out, drawn):
+    """The draws of one family member from generator row ``i`` of ``S`` (``nmpc_gym.streams``), compiled, in the
+    order and with the algorithms of ``_family`` / ``random_steps_and_segments`` on a ``np.random.Generator``
+    (equal bit for bit, tests/test_vector.py). "step" and "random" are tabulated here into ``out`` (the flat
+    table, row-major (len(t), ny)); "sine" and "irregular" leave their draws in ``drawn`` for
+    ``tabulate_members`` (their tables need NumPy's sin): the scaled frequencies then the phases (sine, ny each),
+    the weights then the phases (irregular, (ny, 3) each, row-major)."""
+    ny, n = op.shape[0], t.shape[0]
+    if code == 0:  # step: choice((-1, 1), ny) (integers(0, 2) per output), then U(STEP_LEVEL) per output, then the time
+        sign = np.empty(ny)
+        for j in range(ny):
+            sign[j] = 1.0 if streams.bounded(S, i, 1) == 1 else -1.0
+        level = np.empty(ny)
+        for j in range(ny):
+            level[j] = start[j] + sign[j] * streams.uniform(S, i, STEP_LEVEL[0], STEP_LEVEL[1]) * step_size[j]
+        at = streams.uniform(S, i, STEP_TIME[0], STEP_TIME[1])
+        for k in range(n):
+            for j in range(ny):
+                out[k * ny + j] = level[j] if t[k] >= at else start[j]
+    elif code == 1:
+        for j in range(ny):
+            drawn[j] = sine_frequency * streams.uniform(S, i, SINE_FREQUENCY[0], SINE_FREQUENCY[1])
+        for j in range(ny):
+            drawn[ny + j] = streams.uniform(S, i, 0.0, 2 * np.pi)
+    elif code == 2:
+        for k in range(3 * ny):
+            drawn[k] = streams.uniform(S, i, IRREGULAR_WEIGHT[0], IRREGULAR_WEIGHT[1])
+        for k in range(3 * ny):
+            drawn[3 * ny + k] = streams.uniform(S, i, 0.0, 2 * np.pi)
+    else:
+        starts, levels, smooth = _random_segments_row(S, i, t[n - 1] if n else 0.0, ny, 0.5, 2.0)
+        out[:] = _hold_and_ramp(t, starts, levels, smooth, op, amp).reshape(-1)
+
+
+@njit(cache=True)
+def _random_segments_row(S, i, T, ny, low, high):
+    """``_random_segments`` on generator row ``i`` of ``S`` instead of a ``np.random.Generator``."""
+    n, cap = 1, 16
+    starts, levels, smooth = np.zeros(cap), np.zeros((cap, ny)), np.zeros(cap, dtype=np.bool_)
+    for j in range(ny):
+        levels[0, j] = streams.uniform(S, i, -1.0, 1.0)
+    while starts[n - 1] <= T:
+        if n == cap:  # grow
+            cap *= 2
+            s2, l2, m2 = np.zeros(cap), np.zeros((cap, ny)), np.zeros(cap, dtype=np.bool_)
+            s2[:n], l2[:n], m2[:n] = starts[:n], levels[:n], smooth[:n]
+            starts, levels, smooth = s2, l2, m2
+        starts[n] = starts[n - 1] + streams.uniform(S, i, low, high)
+        for j in range(ny):
+            levels[n, j] = streams.uniform(S, i, -1.0, 1.0)
+        smooth[n] = streams.bounded(S, i, 1) != 0
+        n += 1
+    return starts[:n], levels[:n], smooth[:n]
+
+
+def tabulate_members(name: str, t: np.ndarray, profile: ReferenceProfile, drawn: np.ndarray) -> np.ndarray:
+    """The tables (m, len(t) * ny) of m "sine" or "irregular" members from their compiled draws (``draw_member``),
+    with the arithmetic of ``_family`` in its order (NumPy's sin, so equal bit for bit), m at a time."""
+    op, amp = np.array(profile.operating_point, float), np.array(profile.amplitude, float)
+    ny, m = len(op), drawn.shape[0]
+    if name not in SIN_FAMILIES:
+        raise ValueError(f"tabulate_members tabulates {list(SIN_FAMILIES)}, got {name!r}")
+    out = np.empty((m, len(t) * ny))
+    for a in range(0, m, TABLE_CHUNK):
+        d = drawn[a : a + TABLE_CHUNK]
+        if name == "sine":
+            c, phi = 2 * np.pi * d[:, :ny], d[:, ny : 2 * ny]
+            r = op + amp * np.sin(c[:, None, :] * t[None, :, None] + phi[:, None, :])
+        else:
+            w, p = d[:, : 3 * ny].reshape(-1, ny, 3), d[:, 3 * ny : 6 * ny].reshape(-1, ny, 3)
+            (a1, f1), (a2, f2), (a3, f3) = IRREGULAR_COMPONENTS
+            s = (w[:, None, :, 0] * a1) * np.sin((2 * np.pi * f1 * t)[None, :, None] + p[:, None, :, 0])
+            s = s + (w[:, None, :, 1] * a2) * np.sin((2 * np.pi * f2 * t)[None, :, None] + p[:, None, :, 1])
+            s = s + (w[:, None, :, 2] * a3) * np.sign(np.sin((2 * np.pi * f3 * t)[None, :, None] + p[:, None, :, 2]))
+            r = op + amp * s
+        out[a : a + TABLE_CHUNK] = r.reshape(len(d), -1)
     return out
 
 

@@ -271,17 +271,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         """What a reset draws from ``rng``, in this order: (initial state, reference name, flattened reference
         table, true params). The single env and its batch (``TrackingVectorEnv``, one generator per env) both
         call it, so a seed gives the same episode in both. Changes no state of the env."""
-        options = dict(options or {})
-        x0 = options.pop("initial_state", None)
-        if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['initial_state']")
+        x0 = self.initial_state_option(options)
         if x0 is None:
             noise = rng.uniform(-1.0, 1.0, self.task.nx)
             x0 = np.array(self.plant.nominal_state) + noise * self.initial_state_range
-        else:
-            x0 = validation.vector("initial_state", x0, self.task.nx)
-            if np.any(np.abs(x0) > self._x_limit):
-                raise ValueError(f"initial_state {x0.tolist()} is outside the state limits +-{self._x_limit.tolist()}")
         reference, name = self.reference, self.reference_name
         if self._mixture is not None:
             names, probs = self._mixture
@@ -298,6 +291,23 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
                 self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()}
             )
         return np.array(x0, dtype=np.float64), name, np.ascontiguousarray(r).reshape(-1), params
+
+    def initial_state_option(self, options: dict[str, Any] | None) -> np.ndarray | None:
+        """The validated ``options["initial_state"]`` of a reset, or None (the reset draws it).
+
+        Raises:
+            ValueError: for an unknown option, or an initial state of the wrong size or outside the state limits.
+        """
+        options = dict(options or {})
+        x0 = options.pop("initial_state", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['initial_state']")
+        if x0 is None:
+            return None
+        x0 = validation.vector("initial_state", x0, self.task.nx)
+        if np.any(np.abs(x0) > self._x_limit):
+            raise ValueError(f"initial_state {x0.tolist()} is outside the state limits +-{self._x_limit.tolist()}")
+        return x0
 
     def step(self, action: np.ndarray):
         if self._done:

@@ -15,10 +15,11 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
+from numba import njit
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from nmpc_gym import validation
+from nmpc_gym import references, streams, validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import DYNAMICS, TrackingEnv
 from nmpc_gym.envs.rendering import Canvas
@@ -131,15 +132,23 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._K = np.zeros(n, dtype=np.int64)
         self._ref = np.zeros((n, (proto.n_steps + task.preview + 1) * task.ny))
         self._P = np.tile(proto.nominal_params.to_array(), (n, 1))
-        self._params: list[Any] = [proto.nominal_params] * n
-        self._names: list[str | None] = [proto.reference_name] * n
+        self._names, self._cdf, self._codes, self._tables = self._reference_plan(proto)
+        self._name_index = np.zeros(n, dtype=np.int64)  # env i's reference: self._names[self._name_index[i]]
+        fields = proto.plant.params_type.field_names()
+        self._rand_index = np.array([fields.index(k) for k in proto.randomize], dtype=np.int64)
+        self._rand_low = np.array([lo for lo, _ in proto.randomize.values()], dtype=np.float64)
+        self._rand_high = np.array([hi for _, hi in proto.randomize.values()], dtype=np.float64)
+        self._nominal_p = proto.nominal_params.to_array()
+        self._x_range = np.asarray(proto.initial_state_range, dtype=np.float64)
+        self._nominal_x = np.array(proto.plant.nominal_state, dtype=np.float64)
+        self._S = np.zeros((n, streams.ROW), dtype=np.uint64)  # env i's generator (np.random.default_rng(seed))
+        self._seeded = np.zeros(n, dtype=np.bool_)  # whether env i's generator was seeded yet
         self._U_hist = np.zeros((n, max(self._delay, 0) // task.substeps + 2, task.nu))
         self._Z = np.zeros((n, task.nx))
         self._all = np.ones(n, dtype=np.bool_)
         self._started = np.zeros(n, dtype=np.bool_)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
         self._all_started = False
-        self._rngs: list[np.random.Generator | None] = [None] * n
         self._u_max, self._x_limit = task.u_max, proto._x_limit
         self._dist = proto.input_disturbance if proto._disturbed else np.zeros(task.nu)
         self._k_dist = proto._k_dist if proto._disturbed else np.iinfo(np.int64).max
@@ -147,6 +156,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         # compiled (or loaded from numba's cache) now, not in the first step
         self._step_rows(np.zeros((n, task.nu)), np.zeros(n, dtype=np.bool_))
         self._observe(np.zeros(n, dtype=np.bool_))
+        self._draw(np.zeros(0, dtype=np.int64), None, None)  # the reset's draws too
 
     @staticmethod
     def _check_dynamics(env: TrackingEnv, dynamics: str | None) -> None:
@@ -202,10 +212,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._reset_rows(rows, seeds, options)
         self._observe(self._all)  # the others' observations again, from their state and last noise draw
         self._needs_reset[rows] = False
-        infos: dict[str, Any] = {}
-        for i in rows:
-            infos = self._add_info(infos, self._env_info(i, reset=True), int(i))
-        return self._obs, infos
+        return self._obs, self._reset_infos(rows)
 
     def step(self, actions: np.ndarray):
         """One period of every env (see the class docstring for autoreset)."""
@@ -252,9 +259,10 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             return None
         plant, ny, frames = self.single_env.plant, self.task.ny, []
         for i in range(self.num_envs):
-            canvas = Canvas(extent=plant.canvas_extent(self._params[i]))
+            params = self._params_of(i)
+            canvas = Canvas(extent=plant.canvas_extent(params))
             k = min(int(self._K[i]), self._ref.shape[1] // ny - 1) * ny
-            plant.draw(canvas, self._X[i], self._ref[i, k : k + ny], self._params[i])
+            plant.draw(canvas, self._X[i], self._ref[i, k : k + ny], params)
             frames.append(canvas.image)
         return tuple(frames)
 
@@ -263,8 +271,10 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
 
     @property
     def np_randoms(self) -> tuple[np.random.Generator | None, ...]:
-        """Each env's generator (what its resets and measurement noise draw from)."""
-        return tuple(self._rngs)
+        """Each env's generator (what its resets and measurement noise draw from) as a ``np.random.Generator``
+        in its current state, None before its first reset. The batch keeps its generators as rows of an array
+        (``nmpc_gym.streams``): these are copies, drawing from them does not advance the env's stream."""
+        return tuple(streams.generator(self._S[i]) if self._seeded[i] else None for i in range(self.num_envs))
 
     # -- internals ---------------------------------------------------------------------------------
     def _check_open(self) -> None:
@@ -315,10 +325,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         observation, output and flag arrays (what ``step`` returns; the envs that reset fill their rows)."""
         task = self.task
         if self._noisy:
-            for i in np.flatnonzero(active):
-                rng = self._rngs[i]
-                assert rng is not None  # every env was reset (seeded) before it steps
-                self._Z[i] = rng.standard_normal(task.nx)
+            self._draw_noise(active)
         self._fresh_outputs()
         self._kernel(
             self._X,
@@ -375,24 +382,84 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         )
 
     def _reset_rows(self, rows: np.ndarray, seeds: list[int | None] | None, options: dict[str, Any] | None) -> None:
-        """Start new episodes in ``rows`` (indices): the single env's reset draws, from each env's generator (the
-        caller observes them)."""
-        randomized = bool(self.single_env.randomize)
-        for i in rows:
-            s = None if seeds is None else seeds[i]
-            rng = self._rngs[i]
-            if s is not None or rng is None:
-                rng = self._rngs[i] = seeding.np_random(s)[0]
-            self._X[i], self._names[i], self._ref[i], params = self.single_env.sample_episode(rng, options)
-            if randomized:
-                self._params[i] = params
-                self._P[i] = params.to_array()
-            self._K[i] = 0
-            if self._noisy:
-                self._Z[i] = rng.standard_normal(self.task.nx)
+        """Start new episodes in ``rows`` (indices): the single env's reset draws, from each env's generator, in one
+        compiled call (the caller observes them)."""
+        x0 = self.single_env.initial_state_option(options)
+        self._draw(rows, seeds, None if x0 is None else np.ascontiguousarray(x0, dtype=np.float64))
+        self._K[rows] = 0
         self._cost[rows], self._sat[rows], self._div[rows], self._trunc[rows] = 0.0, False, False, False
         self._started[rows] = True
         self._all_started = bool(self._started.all())
+
+    def _draw(self, rows: np.ndarray, seeds: list[int | None] | None, x0: np.ndarray | None) -> None:
+        """The reset draws of ``rows`` (``_reset_kernel``), their generators (re)seeded where ``seeds`` gives a
+        seed or they have none yet, then the tables of the sine-based members (NumPy's sin) and their limits."""
+        proto, ny, m = self.single_env, self.task.ny, len(rows)
+        keep = self._seeded[rows] if seeds is None else np.array([seeds[i] is None for i in rows], dtype=np.bool_)
+        reseed = ~(keep & self._seeded[rows])
+        fresh = np.flatnonzero(reseed)
+        w, c = streams.entropy_words([None if seeds is None else seeds[rows[k]] for k in fresh])
+        words, counts = np.zeros((m, w.shape[1]), dtype=np.uint64), np.ones(m, dtype=np.int64)
+        words[fresh], counts[fresh] = w, c
+        drawn = np.zeros((m, 6 * ny))
+        profile = proto.plant.references
+        op, amp = np.array(profile.operating_point, float), np.array(profile.amplitude, float)
+        bad = _reset_kernel(
+            rows, reseed, words, counts, self._S, self._X, np.zeros(self.task.nx) if x0 is None else x0,
+            x0 is None, self._nominal_x, self._x_range, self._cdf, self._codes, self._tables, proto._t, op, amp,
+            np.array(profile.start, float), np.array(profile.step_size, float), float(profile.sine_frequency),
+            self._ref, self._name_index, drawn, self._P, self._rand_index, self._rand_low, self._rand_high,
+            self._nominal_p, self._noisy, self._Z, proto._r_limit,
+        )  # fmt: skip
+        self._seeded[rows] = True
+        codes = self._codes[self._name_index[rows]]
+        for name in references.SIN_FAMILIES:
+            sel = np.flatnonzero(codes == references.FAMILY_CODES[name])
+            if len(sel):
+                tables = references.tabulate_members(name, proto._t, profile, drawn[sel])
+                self._ref[rows[sel]] = tables
+                bad[sel] = np.any(np.abs(tables.reshape(len(sel), -1, ny)) > proto._r_limit, axis=(1, 2))
+        if np.count_nonzero(bad):
+            proto._check_reference_limits(self._ref[rows[np.flatnonzero(bad)[0]]].reshape(-1, ny))  # raises
+
+    def _draw_noise(self, active: np.ndarray) -> None:
+        """The measurement noise of the envs of the bool mask ``active``, from their generators."""
+        _noise_rows(self._S, active, self._Z)
+
+    @staticmethod
+    def _reference_plan(proto: TrackingEnv) -> tuple[tuple[str | None, ...], np.ndarray, np.ndarray, np.ndarray]:
+        """(names, cdf, codes, tables) of the references a reset draws from: a mixture's names and the cdf its
+        choice searches (empty: one reference, no draw), each name's family code (``references.FAMILY_CODES``)
+        or ``references.TABLE`` with its table (a fixed reference: tabulated once, it draws nothing)."""
+        size = len(proto._t) * proto.task.ny
+        names: tuple[str | None, ...]
+        if proto._mixture is not None:
+            names, probs = proto._mixture
+            cdf = probs.cumsum()
+            cdf /= cdf[-1]  # as Generator.choice(p=probs)
+        else:
+            names, cdf = (proto.reference_name,), np.zeros(0)
+        codes = np.full(len(names), references.TABLE, dtype=np.int64)
+        tables = np.zeros((len(names), size))
+        for k, name in enumerate(names):
+            if name in references.FAMILY_CODES:
+                codes[k] = references.FAMILY_CODES[name]
+            elif name is None:  # a callable or samples
+                tables[k] = np.ascontiguousarray(proto._fixed_ref).reshape(-1)
+            else:
+                r = references.build_reference(
+                    name, proto._t, proto.plant.references, np.random.default_rng(0), proto._paths
+                )
+                tables[k] = np.ascontiguousarray(r).reshape(-1)
+        return names, cdf, codes, tables
+
+    def _params_of(self, i: int | np.integer) -> Any:
+        """Env i's true params (its randomised ones, as the single env builds them, or the nominal ones)."""
+        proto = self.single_env
+        if not proto.randomize:
+            return proto.nominal_params
+        fields = proto.plant.params_type.field_names()
+        return dataclasses.replace(proto.nominal_params, **{fields[j]: float(self._P[i, j]) for j in self._rand_index})
 
     def _env_info(self, i: int | np.integer, reset: bool) -> dict[str, Any]:
         """Env i's info as the single env gives it (reset or step)."""
@@ -407,9 +474,31 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             "diverged": bool(self._div[i]),
         }
         if reset:
-            info["params"] = dataclasses.asdict(self._params[i])
-            info["reference_name"] = self._names[i]
+            info["params"] = dataclasses.asdict(self._params_of(i))
+            info["reference_name"] = self._names[self._name_index[i]]
         return info
+
+    def _reset_infos(self, rows: np.ndarray) -> dict[str, Any]:
+        """The infos of a reset of ``rows`` (indices) as ``VectorEnv._add_info`` builds them from the single envs'
+        (zeros / None and False masks elsewhere), built for all rows at once."""
+        nx, ny = self.task.nx, self.task.ny
+        mask = np.zeros(self.num_envs, dtype=np.bool_)
+        mask[rows] = True
+        column = mask[:, None]
+        values = {
+            "state": np.where(column, self._X, 0.0),
+            "output": np.where(column, self._y, 0.0),
+            "reference": np.where(column, self._obs[:, nx : nx + ny], 0.0),
+            "time": np.where(mask, self._K * self.dt, 0.0),
+            "stage_cost": np.where(mask, self._cost, 0.0),
+            "saturated": np.where(mask, self._sat, False),
+            "diverged": np.where(mask, self._div, False),
+        }
+        infos: dict[str, Any] = {}
+        for key, value in values.items():
+            infos[key], infos[f"_{key}"] = value, mask.copy()
+        infos.update(self._reset_extras(mask))
+        return infos
 
     def _step_infos(self) -> dict[str, Any]:
         """The per-step info arrays of every env (fresh), with their masks."""
@@ -434,6 +523,103 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         for j, name in enumerate(self.single_env.plant.params_type.field_names()):
             params[name], params[f"_{name}"] = values[j], rows.copy()
         names = np.full(self.num_envs, None, dtype=object)
-        for i in np.flatnonzero(rows):
-            names[i] = self._names[i]
+        names[rows] = np.array(self._names, dtype=object)[self._name_index[rows]]
         return {"params": params, "_params": rows.copy(), "reference_name": names, "_reference_name": rows.copy()}
+
+
+class PerEnvResetVectorEnv(TrackingVectorEnv):
+    """The batch with the reset path it had before its resets were compiled: one ``np.random.Generator`` per env
+    (Gymnasium's ``seeding.np_random``), the single env's ``sample_episode`` and the first observation's noise
+    drawn per env in Python, and the reset infos gathered per env with ``VectorEnv._add_info``.
+
+    Kept as the independent reference of the compiled resets (tests/test_vector.py checks the two equal bit for
+    bit; ``experiments/benchmark.py --only resets`` times them in the same run), not registered anywhere.
+    """
+
+    def __init__(self, num_envs: int, **kwargs: Any) -> None:
+        super().__init__(num_envs, **kwargs)
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+
+    @property
+    def np_randoms(self) -> tuple[np.random.Generator | None, ...]:
+        """Each env's generator itself."""
+        return tuple(self._rngs)
+
+    def _reset_rows(self, rows: np.ndarray, seeds: list[int | None] | None, options: dict[str, Any] | None) -> None:
+        randomized = bool(self.single_env.randomize)
+        for i in rows:
+            s = None if seeds is None else seeds[i]
+            rng = self._rngs[i]
+            if s is not None or rng is None:
+                rng = self._rngs[i] = seeding.np_random(s)[0]
+            self._X[i], name, self._ref[i], params = self.single_env.sample_episode(rng, options)
+            self._name_index[i] = self._names.index(name)
+            if randomized:
+                self._P[i] = params.to_array()
+            self._K[i] = 0
+            if self._noisy:
+                self._Z[i] = rng.standard_normal(self.task.nx)
+        self._cost[rows], self._sat[rows], self._div[rows], self._trunc[rows] = 0.0, False, False, False
+        self._started[rows] = True
+        self._all_started = bool(self._started.all())
+
+    def _draw_noise(self, active: np.ndarray) -> None:
+        for i in np.flatnonzero(active):
+            rng = self._rngs[i]
+            assert rng is not None  # every env was reset (seeded) before it steps
+            self._Z[i] = rng.standard_normal(self.task.nx)
+
+    def _reset_infos(self, rows: np.ndarray) -> dict[str, Any]:
+        infos: dict[str, Any] = {}
+        for i in rows:
+            infos = self._add_info(infos, self._env_info(i, reset=True), int(i))
+        return infos
+
+
+@njit(cache=True)
+def _reset_kernel(
+    rows, reseed, words, counts, S, X, x0, draw_x0, nominal_x, x_range, cdf, codes, tables, t, op, amp, start,
+    step_size, sine_frequency, ref, name_index, drawn, P, rand_index, rand_low, rand_high, nominal_p, noisy, Z,
+    r_limit,
+):  # fmt: skip
+    """Every draw of a reset of the envs ``rows``, in the single env's order (``TrackingEnv.sample_episode``, then
+    the first observation's noise), from each env's generator row of ``S`` (``nmpc_gym.streams``): seed the rows
+    of ``reseed`` from their entropy words; the initial state (or ``x0``); the mixture's reference (cdf
+    searched with one ``random()``, as ``Generator.choice(p=...)``); its member (``references.draw_member``, or
+    the fixed table of code TABLE); the randomised params (one U(low, high) factor per field, in order); the
+    measurement noise. Returns, per row, whether its reference leaves +-``r_limit``."""
+    nx, ny, n_t = X.shape[1], op.shape[0], t.shape[0]
+    bad = np.zeros(rows.shape[0], dtype=np.bool_)
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        if reseed[k]:
+            streams.seed_row(S, i, words[k], counts[k])
+        for j in range(nx):
+            X[i, j] = nominal_x[j] + streams.uniform(S, i, -1.0, 1.0) * x_range[j] if draw_x0 else x0[j]
+        m = 0
+        if cdf.shape[0] > 0:
+            m = np.searchsorted(cdf, streams.random(S, i), side="right")
+        name_index[i] = m
+        if codes[m] == references.TABLE:
+            ref[i] = tables[m]
+        else:
+            references.draw_member(S, i, codes[m], t, op, amp, start, step_size, sine_frequency, ref[i], drawn[k])
+        for j in range(rand_index.shape[0]):
+            f = streams.uniform(S, i, rand_low[j], rand_high[j])
+            P[i, rand_index[j]] = f * nominal_p[rand_index[j]]
+        if noisy:
+            for j in range(nx):
+                Z[i, j] = streams.standard_normal(S, i)
+        for q in range(n_t * ny):
+            if not abs(ref[i, q]) <= r_limit[q % ny]:
+                bad[k] = True
+    return bad
+
+
+@njit(cache=True)
+def _noise_rows(S, active, Z):
+    """Z[i] := standard normal draws of env i's generator row, for the envs of the bool mask ``active``."""
+    for i in range(active.shape[0]):
+        if active[i]:
+            for j in range(Z.shape[1]):
+                Z[i, j] = streams.standard_normal(S, i)
