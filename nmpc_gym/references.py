@@ -158,7 +158,7 @@ def _hold_and_ramp(t, starts, levels, smooth, centre, half_range):
     at time t in segment k (starts[k] <= t < starts[k + 1]) the level moves from segment k - 1's to segment
     k's by the weight w = clip((t - starts[k]) / (half the segment), 0, 1), eased by a half-cosine where
     ``smooth[k]``, else 1 (a jump). The arithmetic of the numpy version it replaced, in its order (equal bit for
-    bit, tests/test_references.py)."""
+    bit, tests/test_references.py; the ramp's cos is skipped where w = 1, cos(pi) = -1 exactly)."""
     n, ny = t.shape[0], levels.shape[1]
     out = np.empty((n, ny))
     k = 0
@@ -167,7 +167,10 @@ def _hold_and_ramp(t, starts, levels, smooth, centre, half_range):
         while starts[k + 1] <= ti:  # the last start lies beyond the last time
             k += 1
         w = min(max((ti - starts[k]) / (0.5 * (starts[k + 1] - starts[k])), 0.0), 1.0)
-        w = 0.5 - 0.5 * np.cos(np.pi * w) if smooth[k] else 1.0
+        if smooth[k] and w < 1.0:  # at w = 1 the ramp is done: 0.5 - 0.5 cos(pi) is exactly 1 (not computed)
+            w = 0.5 - 0.5 * np.cos(np.pi * w)
+        else:
+            w = 1.0
         kp = max(k - 1, 0)
         for j in range(ny):
             prev = levels[kp, j]
@@ -233,26 +236,106 @@ def _random_segments_row(S, i, T, ny, low, high):
 
 def tabulate_members(name: str, t: np.ndarray, profile: ReferenceProfile, drawn: np.ndarray) -> np.ndarray:
     """The tables (m, len(t) * ny) of m "sine" or "irregular" members from their compiled draws (``draw_member``),
-    with the arithmetic of ``_family`` in its order (NumPy's sin, so equal bit for bit), m at a time."""
+    with the arithmetic of ``_family`` in its order, equal bit for bit: the sin arguments and the sums are
+    compiled (IEEE arithmetic, the same operations), the sines are NumPy's own ``np.sin`` (whose results a
+    compiled sin need not match), TABLE_CHUNK members at a time."""
     op, amp = np.array(profile.operating_point, float), np.array(profile.amplitude, float)
-    ny, m = len(op), drawn.shape[0]
+    ny, m, n = len(op), drawn.shape[0], len(t)
     if name not in SIN_FAMILIES:
         raise ValueError(f"tabulate_members tabulates {list(SIN_FAMILIES)}, got {name!r}")
-    out = np.empty((m, len(t) * ny))
+    out = np.empty((m, n * ny))
+    (a1, f1), (a2, f2), (a3, f3) = IRREGULAR_COMPONENTS
     for a in range(0, m, TABLE_CHUNK):
-        d = drawn[a : a + TABLE_CHUNK]
+        d = np.ascontiguousarray(drawn[a : a + TABLE_CHUNK])
         if name == "sine":
-            c, phi = 2 * np.pi * d[:, :ny], d[:, ny : 2 * ny]
-            r = op + amp * np.sin(c[:, None, :] * t[None, :, None] + phi[:, None, :])
-        else:
-            w, p = d[:, : 3 * ny].reshape(-1, ny, 3), d[:, 3 * ny : 6 * ny].reshape(-1, ny, 3)
-            (a1, f1), (a2, f2), (a3, f3) = IRREGULAR_COMPONENTS
-            s = (w[:, None, :, 0] * a1) * np.sin((2 * np.pi * f1 * t)[None, :, None] + p[:, None, :, 0])
-            s = s + (w[:, None, :, 1] * a2) * np.sin((2 * np.pi * f2 * t)[None, :, None] + p[:, None, :, 1])
-            s = s + (w[:, None, :, 2] * a3) * np.sign(np.sin((2 * np.pi * f3 * t)[None, :, None] + p[:, None, :, 2]))
-            r = op + amp * s
-        out[a : a + TABLE_CHUNK] = r.reshape(len(d), -1)
+            x = _sine_arguments(d, t, ny)
+            np.sin(x, out=x)
+            out[a : a + len(d)] = _scale(x, op, amp).reshape(len(d), -1)
+            continue
+        x = _irregular_arguments(d, t, ny, 2 * np.pi * f1, 2 * np.pi * f2, 2 * np.pi * f3)
+        np.sin(x[0], out=x[0])
+        np.sin(x[1], out=x[1])
+        sign, near = _sign_of_sin_where_certain(x[2])
+        if np.count_nonzero(near):
+            sign[near] = np.sign(np.sin(x[2][near]))
+        out[a : a + len(d)] = _irregular_sum(x[0], x[1], sign, d, op, amp, a1, a2, a3).reshape(len(d), -1)
     return out
+
+
+@njit(cache=True)
+def _sine_arguments(d, t, ny):
+    """x[k, i, j] = (2 pi f[k, j]) t[i] + phi[k, j], as ``_family`` computes them."""
+    x = np.empty((d.shape[0], t.shape[0], ny))
+    for k in range(d.shape[0]):
+        for j in range(ny):
+            c = 2 * np.pi * d[k, j]
+            for i in range(t.shape[0]):
+                x[k, i, j] = c * t[i] + d[k, ny + j]
+    return x
+
+
+@njit(cache=True)
+def _scale(s, op, amp):
+    """op + amp * s per output (the last axis)."""
+    out = np.empty_like(s)
+    for k in range(s.shape[0]):
+        for i in range(s.shape[1]):
+            for j in range(s.shape[2]):
+                out[k, i, j] = op[j] + amp[j] * s[k, i, j]
+    return out
+
+
+@njit(cache=True)
+def _irregular_arguments(d, t, ny, c1, c2, c3):
+    """The three sin arguments of ``irregular`` per member, time and output: (2 pi f_c t[i]) + phase[k, j, c]."""
+    x = np.empty((3, d.shape[0], t.shape[0], ny))
+    for k in range(d.shape[0]):
+        for i in range(t.shape[0]):
+            g1, g2, g3 = c1 * t[i], c2 * t[i], c3 * t[i]
+            for j in range(ny):
+                p = 3 * ny + 3 * j
+                x[0, k, i, j] = g1 + d[k, p]
+                x[1, k, i, j] = g2 + d[k, p + 1]
+                x[2, k, i, j] = g3 + d[k, p + 2]
+    return x
+
+
+@njit(cache=True)
+def _irregular_sum(s1, s2, sign, d, op, amp, a1, a2, a3):
+    """op + amp ((w1 a1) s1 + (w2 a2) s2 + (w3 a3) sign), in ``irregular``'s order."""
+    out = np.empty_like(s1)
+    ny = s1.shape[2]
+    for k in range(s1.shape[0]):
+        for i in range(s1.shape[1]):
+            for j in range(ny):
+                w = 3 * j
+                v = d[k, w] * a1 * s1[k, i, j] + d[k, w + 1] * a2 * s2[k, i, j]
+                out[k, i, j] = op[j] + amp[j] * (v + d[k, w + 2] * a3 * sign[k, i, j])
+    return out
+
+
+PI_HI, PI_LO = 3.141592653589793, 1.2246467991473532e-16  # pi = PI_HI + PI_LO to about 1e-32
+SIGN_GUARD = 1e-9  # closer than this to a multiple of pi, the sign of sin(x) is left to np.sin
+
+
+@njit(cache=True)
+def _sign_of_sin_where_certain(x):
+    """(sign, near): ``np.sign(np.sin(x))`` without a sin where it is certain: x reduced by its multiple k of pi
+    (Cody-Waite, pi in two parts) is +1 for even k and -1 for odd k; ``near`` marks the x within SIGN_GUARD of
+    a multiple of pi (or outside [0, 1e6)), whose sign NumPy's sin must decide (its error is ~1e-16, not 1e-9)."""
+    flat = x.reshape(-1)
+    sign = np.empty(flat.shape[0])
+    near = np.zeros(flat.shape[0], dtype=np.bool_)
+    for q in range(flat.shape[0]):
+        v = flat[q]
+        if not (v >= 0.0 and v < 1e6):
+            near[q] = True
+            continue
+        k = np.floor(v / PI_HI)
+        r = (v - k * PI_HI) - k * PI_LO
+        near[q] = abs(r) <= SIGN_GUARD or abs(r - PI_HI) <= SIGN_GUARD
+        sign[q] = 1.0 if k % 2.0 == 0.0 else -1.0
+    return sign.reshape(x.shape), near.reshape(x.shape)
 
 
 def build_reference(

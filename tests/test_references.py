@@ -174,3 +174,17 @@ def test_compiled_random_family_equals_the_numpy_version_bit_for_bit():
             a = random_steps_and_segments(t, centre, half, np.random.default_rng(seed))
             b = _numpy_random_steps_and_segments(t, centre, half, np.random.default_rng(seed))
             assert np.array_equal(a, b), (ny, dt, seed)
+
+
+def test_the_sign_of_sin_where_certain_equals_numpy():
+    """The irregular family's square wave without a sin where its sign is certain (the batch's tables): equal to
+    np.sign(np.sin(x)) on random arguments and next to every multiple of pi, where NumPy's sin decides."""
+    from nmpc_gym.references import _sign_of_sin_where_certain
+
+    k = np.arange(8) * np.pi
+    edges = np.concatenate([k, np.nextafter(k, np.inf), np.nextafter(k, -np.inf), k + 1e-12, k + 2e-9, k - 2e-9])
+    for x in (np.random.default_rng(0).uniform(0.0, 20.0, (7, 3000, 2)), edges[edges >= 0], np.array([-1.0, 2e6])):
+        sign, near = _sign_of_sin_where_certain(x)
+        sign[near] = np.sign(np.sin(x[near]))
+        assert np.array_equal(sign, np.sign(np.sin(x)))
+    assert near.all() and not _sign_of_sin_where_certain(np.array([1.0, 4.0]))[1].any()

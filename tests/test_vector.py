@@ -281,3 +281,78 @@ def test_reset_options_reach_every_env():
     assert np.array_equal(obs[:, :2], np.tile(x0, (3, 1)))
     with pytest.raises(ValueError, match="unknown reset options"):
         batch.reset(options={"initial_stat": x0})
+
+
+RESET_CASES = {
+    "step": {"reference": "step"},
+    "sine": {"reference": "sine"},
+    "irregular": {"reference": "irregular"},
+    "random": {"reference": "random"},
+    "fixed": {"reference": "chirp"},
+    "mixture": {"reference": {"step": 1.0, "sine": 0.5, "irregular": 1.0, "random": 2.0, "step_fixed": 0.3}},
+    "randomize_noise": {"reference": "random", "randomize": "mismatch", "measurement_noise": 0.02},
+}
+
+
+def reset_pair(env_id, num_envs, **kw):
+    """The compiled resets and the per-env Python path they replaced (PerEnvResetVectorEnv), same task."""
+    from nmpc_gym.envs.vector import PerEnvResetVectorEnv
+
+    spec = gym.spec(env_id)  # its entry point: the env class's path, or the partial of an own plant
+    single = spec.entry_point if callable(spec.entry_point) else type(gym.make(env_id).unwrapped)
+    kw = {**spec.kwargs, **kw}
+    if kw.get("randomize") == "mismatch":
+        kw["randomize"] = {gym.make(env_id).unwrapped.plant.mismatch_field: (0.7, 1.3)}
+    return TrackingVectorEnv(num_envs, single=single, **kw), PerEnvResetVectorEnv(num_envs, single=single, **kw)
+
+
+def same_generators(new, old):
+    from nmpc_gym import streams
+
+    return all(
+        (a is None and b is None) or np.array_equal(streams.state_of(a), streams.state_of(b))
+        for a, b in zip(new.np_randoms, old.np_randoms, strict=True)
+    )
+
+
+@pytest.mark.parametrize("case", list(RESET_CASES))
+@pytest.mark.parametrize("env_id", IDS)
+def test_compiled_resets_equal_the_per_env_python_path(env_id, case):
+    """Seeded resets (several seeds, a list with None, a mask), unseeded ones and autoresets (0.3 s episodes):
+    observations, infos, steps and every env's generator equal the old per-env draws bit for bit."""
+    new, old = reset_pair(env_id, 5, duration=0.3, **RESET_CASES[case])
+    for seed in (0, 7, 2**40 + 3, [3, None, 2**70, 0, None]):
+        assert data_equivalence(new.reset(seed=seed), old.reset(seed=seed), exact=True), seed
+        assert same_generators(new, old)
+    mask = np.array([True, False, True, False, False])
+    assert data_equivalence(
+        new.reset(options={"reset_mask": mask}), old.reset(options={"reset_mask": mask}), exact=True
+    )
+    for t, a in enumerate(actions(new, 70)):  # about two autoresets per env
+        assert data_equivalence(new.step(a), old.step(a), exact=True), f"step {t}"
+    assert same_generators(new, old)
+    assert data_equivalence(new.reset(), old.reset(), exact=True)  # no seed: the generators continue
+
+
+def test_compiled_resets_of_paths_and_initial_states():
+    new, old = reset_pair(ARM, 3, reference={"circle": 1.0, "figure8": 1.0, "sine": 1.0})
+    x0 = np.array([0.1, -0.2, 0.0, 0.3])
+    for options in (None, {"initial_state": x0}):
+        assert data_equivalence(new.reset(seed=4, options=options), old.reset(seed=4, options=options), exact=True)
+    assert set(new.reset(seed=4)[1]["reference_name"]) > {"circle"}  # a path was drawn (seeds 4-6)
+    with pytest.raises(ValueError, match="outside the state limits"):
+        new.reset(options={"initial_state": np.full(4, 1e6)})
+
+
+def test_resets_do_not_compile():
+    """The batch compiles (or loads) its reset kernels at construction: a reset of any kind adds no signature."""
+    from nmpc_gym.envs import vector
+
+    env = gym.make_vec(ARM, num_envs=3, reference={"random": 1.0, "sine": 1.0}, measurement_noise=0.01)
+    kernels = (vector._reset_kernel, vector._noise_rows)
+    before = [len(k.signatures) for k in kernels]
+    env.reset(seed=0)
+    env.reset(seed=[1, None, 2**70], options={"initial_state": np.zeros(4)})
+    for a in actions(env, 40):
+        env.step(a)
+    assert [len(k.signatures) for k in kernels] == before
