@@ -58,7 +58,10 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     ## Starting State
     As the single env; ``reset(seed=s)`` seeds env i with ``s + i`` (or pass a list of seeds),
     ``options={"reset_mask": mask}`` resets only some envs, ``options={"initial_state": x0}`` sets every
-    reset env's state.
+    reset env's state. A reset is one compiled call over the reset envs (``_reset_kernel``: initial state,
+    mixture choice, family member, randomised params, first noise), NumPy's sin only for the sine-based tables;
+    each env's generator is a row of an array (``nmpc_gym.streams``: ``np.random.default_rng(seed + i)``
+    compiled, the same stream bit for bit), ``np_randoms`` gives copies of them as ``np.random.Generator``.
 
     ## Episode End
     Per env as the single env (truncation after ``duration``, termination on divergence). Envs reset
