@@ -346,13 +346,20 @@ def test_compiled_resets_of_paths_and_initial_states():
 
 def test_resets_do_not_compile():
     """The batch compiles (or loads) its reset kernels at construction: a reset of any kind adds no signature."""
+    from nmpc_gym import references
     from nmpc_gym.envs import vector
 
-    env = gym.make_vec(ARM, num_envs=3, reference={"random": 1.0, "sine": 1.0}, measurement_noise=0.01)
-    kernels = (vector._reset_kernel, vector._noise_rows)
+    mixture = {"random": 1.0, "sine": 1.0, "irregular": 1.0}
+    env = gym.make_vec(ARM, num_envs=3, reference=mixture, measurement_noise=0.01)
+    kernels = (vector._reset_kernel, vector._noise_rows, references._sine_arguments, references._scale)
+    kernels += (references._irregular_arguments, references._irregular_sum, references._sign_of_sin_where_certain)
     before = [len(k.signatures) for k in kernels]
-    env.reset(seed=0)
-    env.reset(seed=[1, None, 2**70], options={"initial_state": np.zeros(4)})
+    names = set()
+    for seed in (0, [1, None, 2**70], 5, 8):
+        names |= set(
+            env.reset(seed=seed, options={"initial_state": np.zeros(4)} if seed == 5 else None)[1]["reference_name"]
+        )
+    assert names == set(mixture)  # every family was drawn
     for a in actions(env, 40):
         env.step(a)
     assert [len(k.signatures) for k in kernels] == before

@@ -160,6 +160,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._step_rows(np.zeros((n, task.nu)), np.zeros(n, dtype=np.bool_))
         self._observe(np.zeros(n, dtype=np.bool_))
         self._draw(np.zeros(0, dtype=np.int64), None, None)  # the reset's draws too
+        for name in references.SIN_FAMILIES:  # and the compiled parts of their tables
+            if references.FAMILY_CODES[name] in self._codes:
+                references.tabulate_members(name, proto._t, proto.plant.references, np.zeros((1, 6 * task.ny)))
 
     @staticmethod
     def _check_dynamics(env: TrackingEnv, dynamics: str | None) -> None:
