@@ -150,19 +150,28 @@ def share_above(values: np.ndarray, factor: float = 3.0) -> float:
     return float(np.mean(a > factor * np.median(a)))
 
 
+RESAMPLES = 9999  # bootstrap resamples of every interval
+EXACT_MAX_N = 5000  # up to this many values: scipy's BCa itself (the intervals of every page so far, bit for bit)
+BATCH_VALUES = 1 << 20  # resampled values held at once (8 MB of float64): memory O(n), not O(resamples x n)
+
+
 def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = "mean") -> tuple[float, float, float]:
-    """(estimate, low, high): a statistic and its bootstrap confidence interval (scipy, BCa, 9999 resamples).
+    """(estimate, low, high): a statistic and its bootstrap confidence interval (BCa, 9999 resamples).
 
     ``statistic`` is "mean" (default), "median" or "iqm" (``iqm``). Non-finite values are dropped; NaNs for
     no values; the interval collapses to the estimate for one value or identical values. Deterministic (the
-    resampling generator is seeded), so a summary is reproducible.
+    resampling generator is seeded), so a summary is reproducible. BCa falls back to the percentile interval
+    where it is undefined (tiny or tied samples), and that to the range of the values.
+
+    Memory is linear in the number of values n: the resamples are drawn ``BATCH_VALUES`` values at a time.
+    Up to ``EXACT_MAX_N`` values the interval is ``scipy.stats.bootstrap``'s (bit for bit what it was before
+    the batching); above, ``bca_interval`` draws the same resamples from the same seeded stream and replaces
+    scipy's O(n^2) jackknife by an O(n log n) one (the same numbers to rounding).
     """
-    import warnings
-
-    from scipy.stats import DegenerateDataWarning, bootstrap
-
     if statistic not in STATISTICS:
         raise ValueError(f"unknown statistic {statistic!r}; valid: {list(STATISTICS)}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
     func = STATISTICS[statistic]
     a = np.asarray(values, float)
     a = a[np.isfinite(a)]
@@ -171,15 +180,98 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = 
     est = float(func(a, axis=-1))
     if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
         return est, est, est
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", DegenerateDataWarning)  # ties (a median): the percentile interval below
+    interval = _scipy_interval if a.size <= EXACT_MAX_N else bca_interval
+    with np.errstate(all="ignore"):
         for method in ("BCa", "percentile"):  # BCa can be undefined for tiny samples
-            ci = bootstrap(
-                (a,), func, confidence_level=confidence, method=method, rng=np.random.default_rng(0)
-            ).confidence_interval
-            if np.isfinite(ci.low) and np.isfinite(ci.high):
-                return est, float(ci.low), float(ci.high)
+            lo, hi = interval(a, statistic, confidence, method)
+            if np.isfinite(lo) and np.isfinite(hi):
+                return est, lo, hi
     return est, float(a.min()), float(a.max())
+
+
+def _scipy_interval(a: np.ndarray, statistic: str, confidence: float, method: str) -> tuple[float, float]:
+    import warnings
+
+    from scipy.stats import DegenerateDataWarning, bootstrap
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateDataWarning)  # ties (a median): the percentile interval next
+        ci = bootstrap(
+            (a,),
+            STATISTICS[statistic],
+            n_resamples=RESAMPLES,
+            batch=max(1, BATCH_VALUES // a.size),
+            confidence_level=confidence,
+            method=method,
+            rng=np.random.default_rng(0),
+        ).confidence_interval
+    return float(ci.low), float(ci.high)
+
+
+def bootstrap_distribution(a: np.ndarray, statistic: str, resamples: int = RESAMPLES, seed: int = 0) -> np.ndarray:
+    """The statistic of ``resamples`` bootstrap resamples of ``a``, drawn ``BATCH_VALUES`` values at a time from
+    ``default_rng(seed)``: the resamples of ``scipy.stats.bootstrap`` with that generator (the same indices,
+    drawn as int32), in O(n) memory."""
+    func = STATISTICS[statistic]
+    n = a.size
+    if n >= 2**31:
+        raise ValueError(f"at most 2**31 - 1 values, got {n}")
+    rng = np.random.default_rng(seed)
+    batch = max(1, BATCH_VALUES // n)
+    out = np.empty(resamples)
+    for k in range(0, resamples, batch):
+        m = min(batch, resamples - k)
+        out[k : k + m] = func(a[rng.integers(0, n, (m, n), dtype=np.int32)], axis=-1)
+    return out
+
+
+def jackknife(a: np.ndarray, statistic: str) -> np.ndarray:
+    """The statistic of ``a`` with each value left out in turn, in O(n) memory (the leave-one-out mean, or
+    order statistics and prefix sums of the sorted values for the median and the IQM); in sorted order for
+    the median and IQM, which the BCa acceleration does not depend on."""
+    n = a.size
+    if statistic == "mean":
+        return (a.sum() - a) / (n - 1)
+    s = np.sort(a)
+    i = np.arange(n)  # the rank left out; r[k] = s[k] below it, s[k + 1] from it on
+
+    def rest(k: int) -> np.ndarray:  # the k-th smallest of the n - 1 values left, for each i
+        return np.where(k < i, s[k], s[min(k + 1, n - 1)])
+
+    m = n - 1
+    if statistic == "median":
+        return rest(m // 2) if m % 2 else (rest(m // 2 - 1) + rest(m // 2)) / 2.0
+    g = int(0.25 * m)  # trim_mean's cut from each end of the n - 1 values
+    p = np.concatenate(([0.0], np.cumsum(s)))
+    middle = np.where(i < g, p[m - g + 1] - p[g + 1], np.where(i >= m - g, p[m - g] - p[g], p[m - g + 1] - p[g] - s))
+    return middle / (m - 2 * g)
+
+
+def bca_interval(a: np.ndarray, statistic: str, confidence: float, method: str = "BCa") -> tuple[float, float]:
+    """The bootstrap interval of ``scipy.stats.bootstrap`` (two-sided, ``method`` "BCa" or "percentile",
+    ``default_rng(0)``, ``RESAMPLES``) in O(n) memory: ``bootstrap_distribution`` and the O(n) ``jackknife``;
+    NaNs where BCa is undefined. Efron & Tibshirani (1993) 14.3, as scipy."""
+    from scipy.special import ndtr, ndtri
+    from scipy.stats import quantile
+
+    theta_b = bootstrap_distribution(a, statistic)
+    alpha = (1.0 - confidence) / 2.0
+    if method == "percentile":
+        levels = np.array([alpha, 1.0 - alpha])
+    elif method == "BCa":
+        theta = STATISTICS[statistic](a, axis=-1)
+        z0 = ndtri((np.count_nonzero(theta_b < theta) + np.count_nonzero(theta_b <= theta)) / (2.0 * theta_b.size))
+        theta_i = jackknife(a, statistic)
+        u = (a.size - 1) * (theta_i.mean() - theta_i)
+        a_hat = 1 / 6 * (np.sum(u**3) / a.size**3) / (np.sum(u**2) / a.size**2) ** 1.5
+        z = np.array([ndtri(alpha), -ndtri(alpha)])
+        levels = ndtr(z0 + (z0 + z) / (1.0 - a_hat * (z0 + z)))
+    else:
+        raise ValueError(f"unknown method {method!r}; valid: ['BCa', 'percentile']")
+    if not np.all(np.isfinite(levels)):
+        return np.nan, np.nan
+    lo, hi = quantile(theta_b, levels)
+    return float(lo), float(hi)
 
 
 OFFSET_WINDOW = 1.0  # [s] the steady offset of a step is the mean error over the episode's last second

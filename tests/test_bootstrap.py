@@ -1,0 +1,100 @@
+"""bootstrap_ci in bounded memory: the former numbers bit for bit up to EXACT_MAX_N values, scipy's interval to
+rounding above, and the textbook normal interval for a large sample."""
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy.stats import DegenerateDataWarning, bootstrap
+
+from nmpc_gym.evaluation import metrics as M
+from nmpc_gym.evaluation.metrics import STATISTICS, bca_interval, bootstrap_ci, jackknife
+
+
+def former_bootstrap_ci(values: np.ndarray, statistic: str = "mean") -> tuple[float, float, float]:
+    """bootstrap_ci as it was before the batching (commit f5a86fe), verbatim but for the argument checks."""
+    func = STATISTICS[statistic]
+    a = np.asarray(values, float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return np.nan, np.nan, np.nan
+    est = float(func(a, axis=-1))
+    if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
+        return est, est, est
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateDataWarning)
+        for method in ("BCa", "percentile"):
+            ci = bootstrap(
+                (a,), func, confidence_level=0.95, method=method, rng=np.random.default_rng(0)
+            ).confidence_interval
+            if np.isfinite(ci.low) and np.isfinite(ci.high):
+                return est, float(ci.low), float(ci.high)
+    return est, float(a.min()), float(a.max())
+
+
+def samples() -> list[np.ndarray]:
+    rng = np.random.default_rng(7)
+    return [
+        np.array([0.1, 0.2, 0.4, 0.35, 0.15]),  # five seeds
+        np.array([0.3, 0.3, 0.3, 0.31]),  # ties: BCa undefined for the median, the percentile interval
+        np.array([1.0, 2.0]),
+        rng.lognormal(size=10),
+        np.concatenate([rng.normal(0.02, 0.002, 57), [0.9, 1.7, np.nan]]),  # a tail and a NaN
+        rng.lognormal(size=150),
+        rng.exponential(size=999),
+        rng.integers(0, 4, 301).astype(float),  # heavy ties
+        rng.lognormal(size=M.EXACT_MAX_N),  # the largest sample of the exact path: batches of 209 resamples
+    ]
+
+
+@pytest.mark.parametrize("statistic", list(STATISTICS))
+def test_the_former_intervals_bit_for_bit_up_to_the_switch(statistic):
+    for a in samples():
+        assert bootstrap_ci(a, statistic=statistic) == former_bootstrap_ci(a, statistic), (statistic, a.size)
+
+
+@pytest.mark.parametrize("statistic", list(STATISTICS))
+def test_the_jackknife_is_the_leave_one_out_statistic(statistic):
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 4, 5, 8, 9, 12, 33, 100):
+        a = np.round(rng.lognormal(size=n), 1)  # ties too
+        direct = np.array([STATISTICS[statistic](np.delete(a, i), axis=-1) for i in range(n)])
+        if statistic != "mean":
+            direct = np.array([STATISTICS[statistic](np.delete(np.sort(a), i), axis=-1) for i in range(n)])
+        np.testing.assert_allclose(jackknife(a, statistic), direct, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("statistic", list(STATISTICS))
+@pytest.mark.parametrize("method", ["BCa", "percentile"])
+def test_the_bounded_interval_is_scipys(statistic, method):
+    """Above the switch the interval is computed apart from scipy; at sizes where scipy still fits it gives
+    scipy's numbers to rounding (the same resamples, another jackknife)."""
+    rng = np.random.default_rng(11)
+    for a in (rng.lognormal(size=40), rng.exponential(size=701), rng.normal(1.0, 0.3, 2500)):
+        ci = bootstrap(
+            (a,), STATISTICS[statistic], method=method, rng=np.random.default_rng(0), batch=200
+        ).confidence_interval
+        np.testing.assert_allclose(bca_interval(a, statistic, 0.95, method), (ci.low, ci.high), rtol=1e-9)
+
+
+def test_a_large_sample_has_the_normal_interval_of_the_mean():
+    a = np.random.default_rng(5).lognormal(0.0, 0.5, 200_000)
+    assert a.size > M.EXACT_MAX_N
+    mean, lo, hi = bootstrap_ci(a)
+    half = 1.96 * a.std(ddof=1) / np.sqrt(a.size)  # the textbook interval, an independent reference
+    assert mean == a.mean() and lo < mean < hi
+    assert (hi - lo) / 2 == pytest.approx(half, rel=0.03)
+    assert (lo + hi) / 2 == pytest.approx(mean, abs=0.05 * half)
+    med, mlo, mhi = bootstrap_ci(a, statistic="median")
+    # the median's asymptotic interval: 1.96 / (2 f(m) sqrt(n)), f the lognormal density at its median
+    f = 1.0 / (np.exp(0.0) * 0.5 * np.sqrt(2 * np.pi))
+    assert (mhi - mlo) / 2 == pytest.approx(1.96 / (2 * f * np.sqrt(a.size)), rel=0.1)
+    q, qlo, qhi = bootstrap_ci(a, statistic="iqm")
+    assert qlo < q < qhi and q == pytest.approx(M.iqm(a))
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match=r"confidence must be in \(0, 1\), got 95"):
+        bootstrap_ci(np.ones(3), confidence=95)
+    with pytest.raises(ValueError, match=r"unknown method 'basic'; valid: \['BCa', 'percentile'\]"):
+        bca_interval(np.arange(5.0), "mean", 0.95, "basic")
