@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import csv
 import math
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +13,9 @@ import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
 from nmpc_gym.evaluation.metrics import LOST_FACTOR, LOST_FLOOR, bootstrap_ci, lost_reference
-from nmpc_gym.evaluation.run_directory import RunDirectoryError, row_key
+from nmpc_gym.evaluation.run_directory import RunDirectoryError, episode_key, row_key
+from nmpc_gym.evaluation.spec import Variant
+from nmpc_gym.evaluation.table import Row, Table
 from nmpc_gym.references import STEPS
 
 # (column, header, format) of the summary tables
@@ -44,23 +46,40 @@ def quality_column(reference: str) -> str:
     return (STEP if reference in STEPS else TRACKING)[0][0]
 
 
-def read_rows(path: Path) -> list[dict[str, str]]:
-    """The rows of a run directory's metrics.csv.
+def read_rows(path: Path) -> list[Row]:
+    """The rows of a run directory's metrics.csv, each a read-only ``{column: cell text}`` mapping.
+
+    The cells are held by column (``table.Table``: a float per number, a code per repeated text), so a million
+    rows take a few hundred MB rather than a few GB of dicts of strings.
 
     Raises:
-        RunDirectoryError: two rows are the same episode (a summary of them would count it twice).
+        RunDirectoryError: two rows are the same episode (a summary of them would count it twice), or a row has
+            another number of cells than the header.
     """
-    with open(Path(path) / "metrics.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    file = Path(path) / "metrics.csv"
+    try:
+        rows = Table.read(file).rows()
+    except ValueError as exc:
+        raise RunDirectoryError(str(exc)) from None
+    variants: dict[str, Variant] = {}
+
+    def key(row: Row) -> str:  # row_key, each distinct spec parsed once
+        spec = row["spec"]
+        if spec not in variants:
+            variants[spec] = Variant.from_json(spec)
+        return episode_key(row["env"], row["reference"], int(row["seed"]), variants[spec])
+
+    hashes = np.fromiter((hash(key(r)) for r in rows), np.int64, len(rows))
+    order = np.argsort(hashes, kind="stable")
+    same = np.nonzero(hashes[order][1:] == hashes[order][:-1])[0]
     seen: dict[str, int] = {}
-    for n, row in enumerate(rows, start=2):
-        key = row_key(row)
-        if key in seen:
+    for i in sorted(set(order[same].tolist()) | set(order[same + 1].tolist())):  # the rows that may repeat
+        k = key(rows[i])
+        if k in seen:
             raise RunDirectoryError(
-                f"{Path(path) / 'metrics.csv'} line {n} repeats the episode {key} of line {seen[key]}; "
-                "it is not summarised"
+                f"{file} line {i + 2} repeats the episode {k} of line {seen[k] + 2}; it is not summarised"
             )
-        seen[key] = n
+        seen[k] = i
     return rows
 
 
@@ -72,7 +91,7 @@ def number(v: str) -> float:
         return math.nan
 
 
-def column_mean(rows: list[dict[str, str]], column: str) -> float:
+def column_mean(rows: Sequence[Mapping[str, str]], column: str) -> float:
     """Mean of a metrics.csv column over rows, its non-finite cells left out (NaN if none is finite)."""
     vals = [v for v in (number(r[column]) for r in rows) if math.isfinite(v)]
     return float(np.mean(vals)) if vals else math.nan
@@ -100,14 +119,16 @@ TAIL_HEADERS = ("median [95 % CI]", "IQM [95 % CI]", "lost")
 
 
 def summary_markdown(
-    rows: list[dict[str, str]], training: dict[tuple[str, str], str] | None = None, figures: list[str] | None = None
+    rows: Sequence[Mapping[str, str]],
+    training: dict[tuple[str, str], str] | None = None,
+    figures: list[str] | None = None,
 ) -> str:
     """Mean [95 % CI] over seeds per agent x env x reference, compute cost per agent x env.
 
     ``training`` adds a "training cost" column to the compute table: {(agent, env): text}. ``figures``
     (paths relative to the summary) are shown first, the quality-compute frontier at the top.
     """
-    groups: dict[tuple[str, str, str], list[dict[str, str]]] = defaultdict(list)
+    groups: dict[tuple[str, str, str], list[Mapping[str, str]]] = defaultdict(list)
     for r in rows:
         groups[(r["env"], r["reference"], r["agent"])].append(r)
     envs = list(dict.fromkeys(r["env"] for r in rows))
@@ -186,12 +207,12 @@ def signal_names(env_id: str, ny: int, nu: int) -> tuple[list[str], list[str]]:
     )
 
 
-def load_episode(episodes: Path, row: dict[str, str]) -> Episode:
+def load_episode(episodes: Path, row: Mapping[str, str]) -> Episode:
     """The Episode of a metrics.csv row from a run's episodes/ directory."""
     return Episode.load(Path(episodes) / f"{row_key(row)}.npz")
 
 
-def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None) -> list[Path]:
+def write_figures(run: Path, rows: Sequence[Mapping[str, str]], seed: int | None = None) -> list[Path]:
     """PNG figures: per env x reference, reference vs output, error and input per agent (one seed), the
     compute-time distribution per agent and env, and the quality-compute frontier (``frontier.png``).
     Needs matplotlib (the ``plots`` extra)."""
@@ -211,7 +232,7 @@ def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None
     seed = int(ok[0]["seed"]) if seed is None else seed
     episodes = run / "episodes"
     written = []
-    by_case: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
+    by_case: dict[tuple[str, str], list[Mapping[str, str]]] = defaultdict(list)
     for r in ok:
         if int(r["seed"]) == seed:
             by_case[(r["env"], r["reference"])].append(r)
@@ -268,7 +289,7 @@ def write_figures(run: Path, rows: list[dict[str, str]], seed: int | None = None
     return written
 
 
-def frontier_points(rows: list[dict[str, str]]) -> dict[str, dict[str, tuple[float, float, float, float]]]:
+def frontier_points(rows: Sequence[Mapping[str, str]]) -> dict[str, dict[str, tuple[float, float, float, float]]]:
     """{env: {agent: (act() p50 [ms], mean nRMSE, lowest and highest per-reference mean nRMSE)}}.
 
     nRMSE is the worst output's, averaged over seeds per reference, then geometrically over the references
@@ -293,7 +314,7 @@ def frontier_points(rows: list[dict[str, str]]) -> dict[str, dict[str, tuple[flo
     return out
 
 
-def frontier_figure(rows: list[dict[str, str]], episodes: Path, path: Path) -> Path:
+def frontier_figure(rows: Sequence[Mapping[str, str]], episodes: Path, path: Path) -> Path:
     """The quality-compute frontier: per plant, tracking nRMSE against act() p50 (log-log), one marker per
     agent with its spread over references, and the control period dt as a vertical line."""
     import matplotlib.pyplot as plt

@@ -20,6 +20,7 @@ import json
 import os
 import socket
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, UTC
 from pathlib import Path
@@ -89,7 +90,7 @@ def job_row(job: tuple[str, str, int, Variant]) -> dict[str, Any]:
     }
 
 
-def row_key(row: dict[str, str]) -> str:
+def row_key(row: Mapping[str, str]) -> str:
     """The episode key of a metrics.csv row."""
     return episode_key(row["env"], row["reference"], int(row["seed"]), Variant.from_json(row["spec"]))
 

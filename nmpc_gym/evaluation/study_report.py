@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,7 +94,9 @@ def coordinate(spec: Variant, sw: Sweep, nominal_value: float | None, dt: float 
     return None
 
 
-def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str, catalog: AgentCatalog) -> list[Curve]:
+def curves(
+    rows: Sequence[Mapping[str, str]], study: Study, sw: Sweep, env_id: str, catalog: AgentCatalog
+) -> list[Curve]:
     """Mean and 95 % bootstrap CI of the study's metric over references x seeds at each point, per agent.
 
     Agents without a model are flat on the mismatch axis (their nominal value); agents without a prediction
@@ -111,7 +113,7 @@ def curves(rows: Sequence[dict[str, str]], study: Study, sw: Sweep, env_id: str,
         if not (sw.variable == "dt" and catalog.is_learned(a))
         and not (horizon and catalog.default_horizon_s(a) is None)
     ]
-    points: dict[str, dict[float, list[dict[str, str]]]] = {a: {} for a in names}
+    points: dict[str, dict[float, list[Mapping[str, str]]]] = {a: {} for a in names}
     for r in rows:
         if r["env"] != env_id or r["failed"] == "True" or r["reference"] not in study.references:
             continue
@@ -192,7 +194,7 @@ def _fmt(v: float) -> str:
 
 
 def sweep_report(
-    run: Path, study: Study, rows: Sequence[dict[str, str]], catalog: AgentCatalog, figures: bool = True
+    run: Path, study: Study, rows: Sequence[Mapping[str, str]], catalog: AgentCatalog, figures: bool = True
 ) -> tuple[str, dict]:
     """``sweeps.md`` text and the numbers behind it ({env: {sweep: [curve dicts], crossings, deadlines}}).
 
