@@ -2,7 +2,8 @@
 
     python scripts/benchmark.py [--only PART [PART ...]] [--steps 20000] [--repeats 5] [--json out.json]
 
-PART: envs, vector, ppo, ppo-curves, agents, qp, cold, training, executors (all but ppo-curves by default).
+PART: envs, vector, ppo, ppo-curves, agents, qp, cold, training, executors, summary (all but ppo-curves by
+default).
 Envs: each is stepped through ``gym.make`` with a fixed action and reset when an episode ends (resets
 count, as for Pendulum-v1); the best of ``--repeats`` timings is kept. Agents: every MPC/PID agent with
 its default horizons closes the loop on each env for ``--episodes`` episodes of the "irregular_fixed"
@@ -22,6 +23,10 @@ vectorization_mode="sync")``, env-steps/s under the same pre-drawn random action
 limit line), and the traced peak memory of 4096 envs with preview 50. PPO: SB3 PPO training env-steps/s on
 the arm with 32 and 256 envs, native batch against DummyVecEnv over single envs, same settings. PPO curves:
 PPO through ``train()`` on the arm, native vs DummyVecEnv, 3 seeds (``--curve-steps``), validation curves.
+Summary (issue 28): the former bootstrap_ci (kept here) against the new one, mean, median and IQM at
+``--summary-old-n`` values, the new one alone at ``--summary-new-n``, the former read_rows against the new one
+at ``--summary-old-rows`` rows, and read_rows + summary_markdown of a ``--summary-rows`` table with every metric
+finite; each in a fresh process: wall and CPU time and the peak RSS above the process's after its imports.
 """
 
 from __future__ import annotations
@@ -76,7 +81,7 @@ AGENT_TARGETS_MS = {
     "rti": (0.4, 0.4, 1.0),
     "gnmpc": (0.1, 0.1, 0.2),
 }
-PARTS = ("envs", "vector", "ppo", "ppo-curves", "agents", "qp", "cold", "training", "executors")
+PARTS = ("envs", "vector", "ppo", "ppo-curves", "agents", "qp", "cold", "training", "executors", "summary")
 BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "rti", "nlmpc")
 
 
@@ -625,6 +630,193 @@ def bench_executors() -> dict:
     return out
 
 
+# issue 28 item 9: the summary in bounded memory. The former bootstrap_ci (scipy BCa, 9999 resamples in one
+# batch, an n x (n - 1) jackknife) and read_rows (a dict of strings per row) are kept here as references,
+# timed beside the new code in the same run at sizes where they still fit in memory.
+SUMMARY_OLD_N = (2000, 10000)  # former bootstrap_ci: ~2.5 GB at 10k values (the issue's tracemalloc figure)
+SUMMARY_NEW_N = (100_000, 1_000_000)
+SUMMARY_OLD_ROWS = 100_000  # former read_rows: a dict of strings per row
+SUMMARY_ROWS = 1_000_000  # the n-row summary (read_rows + summary_markdown) of --summary-rows
+SUMMARY_READ_ROWS = 1_000_000  # read_rows alone
+
+
+def former_bootstrap_ci(values: np.ndarray, statistic: str = "mean") -> tuple[float, float, float]:
+    """``metrics.bootstrap_ci`` before issue 28 (commit f5a86fe), verbatim but for the argument checks."""
+    import warnings
+
+    from scipy.stats import DegenerateDataWarning, bootstrap
+
+    from nmpc_gym.evaluation.metrics import STATISTICS
+
+    func = STATISTICS[statistic]
+    a = np.asarray(values, float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return np.nan, np.nan, np.nan
+    est = float(func(a, axis=-1))
+    if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
+        return est, est, est
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateDataWarning)
+        for method in ("BCa", "percentile"):
+            ci = bootstrap(
+                (a,), func, confidence_level=0.95, method=method, rng=np.random.default_rng(0)
+            ).confidence_interval
+            if np.isfinite(ci.low) and np.isfinite(ci.high):
+                return est, float(ci.low), float(ci.high)
+    return est, float(a.min()), float(a.max())
+
+
+def former_read_rows(path: Path) -> list[dict[str, str]]:
+    """``report.read_rows`` before issue 28: ``csv.DictReader``'s dicts and a dict of the episode keys."""
+    import csv
+
+    from nmpc_gym.evaluation.run_directory import row_key
+
+    with open(Path(path) / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    seen: dict[str, int] = {}
+    for n, row in enumerate(rows, start=2):
+        key = row_key(row)
+        if key in seen:
+            raise ValueError(f"line {n} repeats line {seen[key]}")
+        seen[key] = n
+    return rows
+
+
+def summary_table(path: Path, rows: int, seed: int = 0) -> Path:
+    """A metrics.csv of ``rows`` episodes (pid and zero on Van der Pol, sine, seeds 0..rows/2 - 1) with every
+    metric finite (lognormal), so the summary computes every interval it has: its worst case."""
+    import csv
+
+    from nmpc_gym.evaluation.run_directory import columns
+    from nmpc_gym.evaluation.spec import Variant
+
+    cols = columns(1, 1)
+    rng = np.random.default_rng(seed)
+    path.mkdir(parents=True, exist_ok=True)
+    with open(path / "metrics.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        fixed = {"env": "nmpc_gym/VanDerPol-v1", "reference": "sine", "failed": False, "error": "", "diverged": False}
+        for start in range(0, rows, 10_000):
+            m = min(10_000, rows - start)
+            values = rng.lognormal(-3.0, 1.0, (m, len(cols)))
+            for k in range(m):
+                i = start + k
+                agent = ("pid", "zero")[i % 2]
+                own = {"agent": agent, "seed": i // 2, "spec": Variant(agent).to_json(), "steps": 50}
+                w.writerow(
+                    [
+                        own.get(c, fixed.get(c, float(values[k, j]))) if c != "deadline_misses" else 0
+                        for j, c in enumerate(cols)
+                    ]
+                )
+    return path
+
+
+def summary_child(task: dict) -> dict:
+    """One measurement in this (fresh) process: wall and CPU time, and the peak RSS above the process's own
+    after its imports and data (``resource.getrusage``)."""
+    import resource
+
+    from nmpc_gym.evaluation.metrics import bootstrap_ci
+    from nmpc_gym.evaluation.report import read_rows, summary_markdown
+
+    def rss_mb() -> float:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KB on Linux
+
+    import scipy.stats  # noqa: F401 - imported before the baseline, as in a run's process
+
+    values = np.random.default_rng(1).lognormal(-3.0, 1.0, task.get("n", 0))
+    base = rss_mb()
+    t0, c0 = time.perf_counter(), time.process_time()
+    out: dict[str, Any] = {}
+    if task["what"] == "bootstrap":
+        f = former_bootstrap_ci if task["impl"] == "old" else bootstrap_ci
+        out["interval"] = list(f(values, statistic=task["statistic"]))
+    elif task["what"] == "read_rows":
+        out["rows"] = len((former_read_rows if task["impl"] == "old" else read_rows)(Path(task["path"])))
+    else:
+        rows = read_rows(Path(task["path"]))
+        out["rows"], out["summary_chars"] = len(rows), len(summary_markdown(rows))
+    out.update(
+        wall_s=time.perf_counter() - t0,
+        cpu_s=time.process_time() - c0,
+        peak_rss_mb=rss_mb(),
+        added_peak_mb=rss_mb() - base,
+    )
+    return out
+
+
+def _in_child(task: dict) -> dict:
+    import subprocess
+
+    cmd = [sys.executable, "-m", "experiments.benchmark", "--summary-child", json.dumps(task)]
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=root, check=False)
+    if proc.returncode != 0:
+        return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def bench_summary(rows: int, old_n: tuple[int, ...], new_n: tuple[int, ...], old_rows: int) -> dict:
+    """Old and new bootstrap_ci (mean, median, IQM) and read_rows beside each other, each in a fresh process,
+    and the ``rows``-row summary (read_rows + summary_markdown) of a ``summary_table``."""
+    import shutil
+    import tempfile
+
+    out: dict[str, Any] = {"bootstrap": {}, "read_rows": {}}
+    for n in old_n:
+        for statistic in ("mean", "median", "iqm"):
+            old = _in_child({"what": "bootstrap", "impl": "old", "n": n, "statistic": statistic})
+            new = _in_child({"what": "bootstrap", "impl": "new", "n": n, "statistic": statistic})
+            row = {"old": old, "new": new}
+            if "error" not in old and "error" not in new:
+                row["old_over_new_peak"] = old["added_peak_mb"] / max(new["added_peak_mb"], 1.0)
+                row["old_over_new_cpu"] = old["cpu_s"] / new["cpu_s"]
+                row["same_interval"] = old["interval"] == new["interval"]
+            out["bootstrap"][f"{statistic} n={n}"] = row
+    for n in new_n:
+        out["bootstrap"][f"mean n={n}"] = {
+            "new": _in_child({"what": "bootstrap", "impl": "new", "n": n, "statistic": "mean"})
+        }
+    tmp = Path(tempfile.mkdtemp())
+    try:
+        small = summary_table(tmp / "small", old_rows)
+        old = _in_child({"what": "read_rows", "impl": "old", "path": str(small)})
+        new = _in_child({"what": "read_rows", "impl": "new", "path": str(small)})
+        out["read_rows"][f"rows={old_rows}"] = {"old": old, "new": new}
+        if "error" not in old and "error" not in new:
+            out["read_rows"][f"rows={old_rows}"]["old_over_new_peak"] = old["added_peak_mb"] / new["added_peak_mb"]
+        big = summary_table(tmp / "big", max(rows, SUMMARY_READ_ROWS))
+        read = _in_child({"what": "read_rows", "impl": "new", "path": str(big)})
+        out["read_rows"][f"rows={max(rows, SUMMARY_READ_ROWS)}"] = {"new": read}
+        table = big if rows >= SUMMARY_READ_ROWS else summary_table(tmp / "summary", rows)
+        out["summary"] = {f"rows={rows}": _in_child({"what": "summary", "path": str(table)})}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def print_summary(res: dict) -> None:
+    print(f"\n{'summary part':34s} {'impl':>5s} {'wall s':>8s} {'cpu s':>8s} {'peak MB':>8s} {'added MB':>9s}")
+    for section in ("bootstrap", "read_rows", "summary"):
+        for key, row in res.get(section, {}).items():
+            for impl in ("old", "new"):
+                m = row.get(impl) if impl in row else (row if impl == "new" and section == "summary" else None)
+                if m is None:
+                    continue
+                if "error" in m:
+                    print(f"{section + ' ' + key:34s} {impl:>5s} error: {m['error']}")
+                    continue
+                print(
+                    f"{section + ' ' + key:34s} {impl:>5s} {m['wall_s']:8.2f} {m['cpu_s']:8.2f} "
+                    f"{m['peak_rss_mb']:8.0f} {m['added_peak_mb']:9.0f}"
+                    + (f"  same interval: {row['same_interval']}" if impl == "new" and "same_interval" in row else "")
+                )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
@@ -632,6 +824,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per agent and env (default 3)")
     parser.add_argument("--only", nargs="+", choices=PARTS, default=None, help="run these parts only")
     parser.add_argument("--cold-child", default=None, help=argparse.SUPPRESS)  # internal: one cold-start process
+    parser.add_argument("--summary-child", default=None, help=argparse.SUPPRESS)  # internal: one summary measurement
+    parser.add_argument(
+        "--summary-rows",
+        type=int,
+        default=SUMMARY_ROWS,
+        help=f"rows of the summary part's table (default {SUMMARY_ROWS})",
+    )
+    parser.add_argument(
+        "--summary-old-n",
+        nargs="+",
+        type=int,
+        default=list(SUMMARY_OLD_N),
+        help=f"values of the old-against-new bootstrap_ci timings (default {list(SUMMARY_OLD_N)})",
+    )
+    parser.add_argument(
+        "--summary-new-n",
+        nargs="+",
+        type=int,
+        default=list(SUMMARY_NEW_N),
+        help=f"values of the new bootstrap_ci alone (default {list(SUMMARY_NEW_N)})",
+    )
+    parser.add_argument(
+        "--summary-old-rows",
+        type=int,
+        default=SUMMARY_OLD_ROWS,
+        help=f"rows of the old-against-new read_rows timing (default {SUMMARY_OLD_ROWS})",
+    )
     parser.add_argument("--train-steps", type=int, default=3000, help="SAC steps per training timing (default 3000)")
     parser.add_argument("--vector-seconds", type=float, default=3.0, help="seconds per batched-env timing (default 3)")
     parser.add_argument("--ppo-steps", type=int, default=65536, help="PPO steps per training timing (default 65536)")
@@ -652,6 +871,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.cold_child is not None:
         print(json.dumps(cold_child(args.cold_child)))
+        return 0
+    if args.summary_child is not None:
+        print(json.dumps(summary_child(json.loads(args.summary_child))))
         return 0
     if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
         parser.error("--steps, --repeats and --episodes must be >= 1")
@@ -773,6 +995,11 @@ def main(argv: list[str] | None = None) -> int:
                     else ""
                 )
                 print(f"{label:34s} {row['wall_s']:8.1f} {row['episodes_per_s']:11.1f}{extra}")
+    if want("summary"):
+        results["summary"] = bench_summary(
+            args.summary_rows, tuple(args.summary_old_n), tuple(args.summary_new_n), args.summary_old_rows
+        )
+        print_summary(results["summary"])
     if want("ppo-curves"):
         results["ppo_curves"] = curves = bench_ppo_curves(args.curve_steps)
         for label, run in curves["runs"].items():
