@@ -98,3 +98,13 @@ def test_bad_arguments_are_named():
         bootstrap_ci(np.ones(3), confidence=95)
     with pytest.raises(ValueError, match=r"unknown method 'basic'; valid: \['BCa', 'percentile'\]"):
         bca_interval(np.arange(5.0), "mean", 0.95, "basic")
+
+
+def test_an_interval_asked_again_is_remembered_not_recomputed(monkeypatch):
+    a = np.random.default_rng(2).lognormal(size=50)
+    first = bootstrap_ci(a, statistic="median")
+    calls = []
+    monkeypatch.setattr(M, "_scipy_interval", lambda *args: calls.append(args) or (0.0, 0.0))
+    assert bootstrap_ci(a.copy(), statistic="median") == first and not calls  # the same values: remembered
+    assert bootstrap_ci(a[1:], statistic="median") == (float(np.median(a[1:])), 0.0, 0.0) and len(calls) == 1
+    assert bootstrap_ci(a, statistic="mean") != first and len(calls) == 2  # another statistic: computed

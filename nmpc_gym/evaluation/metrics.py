@@ -6,6 +6,7 @@ value per column. ``t`` is in seconds and ``dt`` is the sampling period.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from typing import Any
 
@@ -166,7 +167,8 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = 
     Memory is linear in the number of values n: the resamples are drawn ``BATCH_VALUES`` values at a time.
     Up to ``EXACT_MAX_N`` values the interval is ``scipy.stats.bootstrap``'s (bit for bit what it was before
     the batching); above, ``bca_interval`` draws the same resamples from the same seeded stream and replaces
-    scipy's O(n^2) jackknife by an O(n log n) one (the same numbers to rounding).
+    scipy's O(n^2) jackknife by an O(n log n) one (the same numbers to rounding). Time grows as
+    ``RESAMPLES`` x n; the last ``MEMO_SIZE`` intervals are remembered, so asking again costs a digest.
     """
     if statistic not in STATISTICS:
         raise ValueError(f"unknown statistic {statistic!r}; valid: {list(STATISTICS)}")
@@ -180,6 +182,19 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = 
     est = float(func(a, axis=-1))
     if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
         return est, est, est
+    key = (hashlib.blake2b(a.tobytes(), digest_size=16).digest(), a.size, confidence, statistic)
+    if key not in _MEMO:  # a summary asks again for the same values' interval (summary.md, then with figures)
+        _MEMO[key] = _interval(a, statistic, confidence, est)
+        while len(_MEMO) > MEMO_SIZE:
+            _MEMO.pop(next(iter(_MEMO)))
+    return _MEMO[key]
+
+
+MEMO_SIZE = 4096  # intervals remembered (by a digest of the values): a few hundred kB
+_MEMO: dict[tuple[bytes, int, float, str], tuple[float, float, float]] = {}
+
+
+def _interval(a: np.ndarray, statistic: str, confidence: float, est: float) -> tuple[float, float, float]:
     interval = _scipy_interval if a.size <= EXACT_MAX_N else bca_interval
     with np.errstate(all="ignore"):
         for method in ("BCa", "percentile"):  # BCa can be undefined for tiny samples
