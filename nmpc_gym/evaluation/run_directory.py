@@ -20,6 +20,7 @@ import json
 import os
 import socket
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, UTC
 from pathlib import Path
@@ -105,7 +106,7 @@ def parse_failed(cell: Any, where: str) -> bool:
     return cell == "True"
 
 
-def row_key(row: Row) -> str:
+def row_key(row: Mapping[str, Any]) -> str:
     """The episode key of a metrics.csv row."""
     return episode_key(row["env"], row["reference"], int(row["seed"]), Variant.from_json(row["spec"]))
 
