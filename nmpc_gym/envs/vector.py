@@ -38,7 +38,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     The single env's task (``TrackingEnv``: the same plant, reference, preview, cost, limits, noise,
     disturbance, latency and randomisation), batched: one compiled call integrates every env's period
     (RK4 sub-steps, saturation, input disturbance, latency, stage cost, divergence) and builds its
-    observation (``integrators.batch_step``). References (families and mixtures) and randomised params are
+    observation (``nmpc_gym.envs.kernels.batch_step``). References (families and mixtures) and randomised params are
     drawn per env and per reset from that env's own generator, exactly as the single env draws them, so env i
     reset with ``seed`` is the single env reset with ``seed + i``, bit for bit. The batch steps the plant's
     compiled dynamics; where the single env's plant of truth is something else (the arm's Pinocchio model)
