@@ -905,7 +905,179 @@ def print_summary(res: dict) -> None:
                 )
 
 
-def main(argv: list[str] | None = None) -> int:
+def run_envs(args: argparse.Namespace, results: dict) -> None:
+    """The envs part: measure, print, add to ``results``."""
+    results["envs"] = bench_envs(args.steps, args.repeats)
+    print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")
+    for env_id, row in results["envs"].items():
+        target = f">={row['target_ratio']:.2f}" if "target_ratio" in row else ""
+        flag = "" if row.get("ok", True) else "  BELOW TARGET"
+        print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
+
+
+def run_vector(args: argparse.Namespace, results: dict) -> None:
+    """The vector part: measure, print, add to ``results``."""
+    results["vector"] = rows = bench_vector(args.vector_seconds)
+    print(
+        f"\n{'batched env (benchmark_vector_step)':34s} {'sync 256':>10s} "
+        + " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES)
+        + f"  target >={VECTOR_TARGET:.0f}x"
+    )
+    for env_id in nmpc_gym.ENV_IDS:
+        row = rows[env_id]
+        print(
+            f"{env_id:34s} {row['sync_256_steps_per_s']:10.0f} "
+            + " ".join(
+                f"{row[f'native_{n}_steps_per_s']:12.0f} {row[f'native_{n}_over_sync']:7.1f}" for n in VECTOR_SIZES
+            )
+            + ("" if row["ok"] else "  BELOW TARGET")
+        )
+    lim = rows["limit_line"]
+    print(
+        f"limit line: bare batched RK4 of the pendulum at 1024 envs {lim['bare_rk4_steps_per_s']:.0f} steps/s; "
+        f"the native batch at {lim['native_over_bare']:.2f}x (target >= {LIMIT_TARGET})"
+        + ("" if lim["ok"] else "  BELOW TARGET")
+    )
+    mem = rows["memory"]
+    print(
+        f"memory of {mem['n_envs']} envs, preview 50 (traced peak): "
+        + ", ".join(f"{k.split('/')[1]} {v:.0f} MB" for k, v in mem["peak_mb"].items())
+        + f" (limit {MEMORY_LIMIT_MB:.0f} MB)"
+    )
+
+
+def run_ppo(args: argparse.Namespace, results: dict) -> None:
+    """The ppo part: measure, print, add to ``results``."""
+    results["ppo"] = bench_ppo(args.ppo_steps)
+    print(f"\n{'SB3 PPO (arm, 1 thread)':34s} {'native/s':>10s} {'dummy/s':>10s} {'ratio':>7s}")
+    for key, row in results["ppo"].items():
+        print(
+            f"{key:34s} {row['native_steps_per_s']:10.0f} {row['dummy_steps_per_s']:10.0f} {row['ratio']:7.2f}"
+            + ("" if row["ok"] else "  BELOW TARGET")
+        )
+
+
+def run_agents(args: argparse.Namespace, results: dict) -> None:
+    """The agents part: measure, print, add to ``results``."""
+    results["agents"] = bench_agents(args.episodes)
+    print(
+        f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s} {'>1 ms':>6s} "
+        f"{'probe max':>9s} {'probe >1 ms':>11s}"
+    )
+    for key, row in results["agents"].items():
+        target = f"<={row['target_p50_ms']:.2f}" if "target_p50_ms" in row else ""
+        flag = "" if row.get("ok", True) else "  ABOVE TARGET"
+        print(
+            f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s} "
+            f"{row['over_1ms']:6d} {row['probe_max_ms']:9.3f} {row['probe_over_1ms']:11d}{flag}"
+        )
+    rows = results["agents"]
+    for env in nmpc_gym.ENV_IDS:  # issue 12: gnmpc at least 4x faster than the CasADi RTI in the same run
+        ratio = rows[f"rti {env}"]["p50_ms"] / rows[f"gnmpc {env}"]["p50_ms"]
+        results.setdefault("rti_over_gnmpc_p50", {})[env] = ratio
+        print(f"rti / gnmpc p50 on {env}: {ratio:.2f}x")
+
+
+def run_qp(args: argparse.Namespace, results: dict) -> None:
+    """The qp part: measure, print, add to ``results``."""
+    results["qp_solvers"] = bench_qp_solvers()
+    print(f"\n{'rti QP solver (arm)':20s} {'p50 ms':>8s} {'max ms':>8s} {'fallbacks':>10s} {'nRMSE':>8s}")
+    for solver, row in results["qp_solvers"].items():
+        print(
+            f"{solver:20s} {row['p50_ms']:8.3f} {row['max_ms']:8.2f} {row['fallbacks']:5d}/{row['steps']:<4d} "
+            f"{row['nrmse']:8.4f}{'  terminated' if row['terminated'] else ''}"
+        )
+
+
+def run_cold(args: argparse.Namespace, results: dict) -> None:
+    """The cold part: measure, print, add to ``results``."""
+    jitter = results["machine_jitter"] = machine_jitter()
+    print(
+        f"\nmachine: a fixed {jitter['p50_ms']:.3f} ms workload x {jitter['samples']}: p99.9 "
+        f"{jitter['p999_ms']:.3f} ms, max {jitter['max_ms']:.2f} ms, {jitter['over_1ms']} above 1 ms"
+    )
+    results["cold_start"] = cold_start()
+    print(
+        f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'at step':>8s} "
+        f"{'acts > 1 ms':>11s} {'max step ms':>12s} {'max probe ms':>12s}"
+    )
+    for key, row in results["cold_start"].items():
+        flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
+        print(
+            f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} {row['worst_at_step']:8d} "
+            f"{row['acts_over_limit']:11d} {row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}"
+        )
+
+
+def run_training(args: argparse.Namespace, results: dict) -> None:
+    """The training part: measure, print, add to ``results``."""
+    results["rl_act"] = rl_act_times(args.episodes)
+    for key, row in results["rl_act"].items():
+        print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f}")  # no target
+    results["training"] = bench_training(args.train_steps)
+    print(f"\n{'SAC training on':34s} {'steps/s':>10s} {'ratio':>7s} {'env share':>10s}")
+    for env_id, row in results["training"].items():
+        print(f"{env_id:34s} {row['train_steps_per_s']:10.1f} {row['ratio']:7.2f} {row['env_share']:10.2%}")
+
+
+def run_executors(args: argparse.Namespace, results: dict) -> None:
+    """The executors part: measure, print, add to ``results``."""
+    results["executors"] = bench_executors()
+    print(
+        f"\n{'executor (' + str(results['executors']['episodes']) + ' episodes)':34s} {'wall s':>8s} "
+        f"{'episodes/s':>11s}"
+    )
+    for label, row in results["executors"].items():
+        if isinstance(row, dict):
+            extra = (
+                f"  (Ray start {row['ray_init_s']:.1f} s, shutdown {row['ray_shutdown_s']:.1f} s)"
+                if "ray_init_s" in row
+                else ""
+            )
+            print(f"{label:34s} {row['wall_s']:8.1f} {row['episodes_per_s']:11.1f}{extra}")
+
+
+def run_resets(args: argparse.Namespace, results: dict) -> None:
+    """The resets part: measure, print, add to ``results``."""
+    results["resets"] = bench_resets(args.repeats)
+    print_resets(results["resets"])
+
+
+def run_summary(args: argparse.Namespace, results: dict) -> None:
+    """The summary part: measure, print, add to ``results``."""
+    results["summary"] = bench_summary(
+        args.summary_rows, tuple(args.summary_old_n), tuple(args.summary_new_n), args.summary_old_rows
+    )
+    print_summary(results["summary"])
+
+
+def run_ppo_curves(args: argparse.Namespace, results: dict) -> None:
+    """The ppo-curves part: measure, print, add to ``results``."""
+    results["ppo_curves"] = curves = bench_ppo_curves(args.curve_steps)
+    for label, run in curves["runs"].items():
+        print(
+            f"{label:18s} {run['steps_per_s']:8.0f} steps/s  validation " + " ".join(f"{s:.3f}" for s in run["score"])
+        )
+    if args.figure is not None:
+        ppo_curves_figure(curves, args.figure)
+
+
+RUNS = {
+    "envs": run_envs,
+    "vector": run_vector,
+    "ppo": run_ppo,
+    "agents": run_agents,
+    "qp": run_qp,
+    "cold": run_cold,
+    "training": run_training,
+    "executors": run_executors,
+    "resets": run_resets,
+    "summary": run_summary,
+    "ppo-curves": run_ppo_curves,
+}  # in the order they run
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="steps per timing (default 20000)")
     parser.add_argument("--repeats", type=int, default=5, help="timings per env; the best is kept (default 5)")
@@ -956,6 +1128,21 @@ def main(argv: list[str] | None = None) -> int:
         help="with --json and --only: replace only the parts run in an existing JSON file; the run's provenance "
         "goes into its 'merged' list beside the file's own (which the other parts keep)",
     )
+    return parser
+
+
+def write_results(path: Path, results: dict, merge: bool) -> None:
+    """Write ``results`` to ``path``; with ``merge``, into the file's record (its other parts kept)."""
+    if merge and path.is_file():
+        provenance = {k: results.pop(k) for k in ("versions", "git", "machine", "argv")}
+        merged = json.loads(path.read_text())
+        merged.setdefault("merged", []).append({**provenance, "parts": sorted(results)})
+        results = {**merged, **results}
+    path.write_text(json.dumps(results, indent=2))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.cold_child is not None:
         print(json.dumps(cold_child(args.cold_child)))
@@ -965,148 +1152,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.steps < 1 or args.repeats < 1 or args.episodes < 1:
         parser.error("--steps, --repeats and --episodes must be >= 1")
-
-    def want(part: str) -> bool:
-        return args.only is None and part not in OPT_IN or args.only is not None and part in args.only
-
     results: dict = {
         "versions": versions(),
         "git": git_commit(),
         "machine": platform.platform(),
         "argv": sys.argv[1:] if argv is None else list(argv),
     }
-    if want("envs"):
-        results["envs"] = bench_envs(args.steps, args.repeats)
-        print(f"{'env':34s} {'steps/s':>10s} {'ratio':>7s} {'target':>7s}")
-        for env_id, row in results["envs"].items():
-            target = f">={row['target_ratio']:.2f}" if "target_ratio" in row else ""
-            flag = "" if row.get("ok", True) else "  BELOW TARGET"
-            print(f"{env_id:34s} {row['steps_per_s']:10.0f} {row['ratio']:7.2f} {target:>7s}{flag}")
-    if want("vector"):
-        results["vector"] = rows = bench_vector(args.vector_seconds)
-        print(
-            f"\n{'batched env (benchmark_vector_step)':34s} {'sync 256':>10s} "
-            + " ".join(f"{'native ' + str(n):>12s} {'ratio':>7s}" for n in VECTOR_SIZES)
-            + f"  target >={VECTOR_TARGET:.0f}x"
-        )
-        for env_id in nmpc_gym.ENV_IDS:
-            row = rows[env_id]
-            print(
-                f"{env_id:34s} {row['sync_256_steps_per_s']:10.0f} "
-                + " ".join(
-                    f"{row[f'native_{n}_steps_per_s']:12.0f} {row[f'native_{n}_over_sync']:7.1f}" for n in VECTOR_SIZES
-                )
-                + ("" if row["ok"] else "  BELOW TARGET")
-            )
-        lim = rows["limit_line"]
-        print(
-            f"limit line: bare batched RK4 of the pendulum at 1024 envs {lim['bare_rk4_steps_per_s']:.0f} steps/s; "
-            f"the native batch at {lim['native_over_bare']:.2f}x (target >= {LIMIT_TARGET})"
-            + ("" if lim["ok"] else "  BELOW TARGET")
-        )
-        mem = rows["memory"]
-        print(
-            f"memory of {mem['n_envs']} envs, preview 50 (traced peak): "
-            + ", ".join(f"{k.split('/')[1]} {v:.0f} MB" for k, v in mem["peak_mb"].items())
-            + f" (limit {MEMORY_LIMIT_MB:.0f} MB)"
-        )
-    if want("ppo"):
-        results["ppo"] = bench_ppo(args.ppo_steps)
-        print(f"\n{'SB3 PPO (arm, 1 thread)':34s} {'native/s':>10s} {'dummy/s':>10s} {'ratio':>7s}")
-        for key, row in results["ppo"].items():
-            print(
-                f"{key:34s} {row['native_steps_per_s']:10.0f} {row['dummy_steps_per_s']:10.0f} {row['ratio']:7.2f}"
-                + ("" if row["ok"] else "  BELOW TARGET")
-            )
-    if want("agents"):
-        results["agents"] = bench_agents(args.episodes)
-        print(
-            f"\n{'agent env':40s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'target':>8s} {'>1 ms':>6s} "
-            f"{'probe max':>9s} {'probe >1 ms':>11s}"
-        )
-        for key, row in results["agents"].items():
-            target = f"<={row['target_p50_ms']:.2f}" if "target_p50_ms" in row else ""
-            flag = "" if row.get("ok", True) else "  ABOVE TARGET"
-            print(
-                f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f} {target:>8s} "
-                f"{row['over_1ms']:6d} {row['probe_max_ms']:9.3f} {row['probe_over_1ms']:11d}{flag}"
-            )
-        rows = results["agents"]
-        for env in nmpc_gym.ENV_IDS:  # issue 12: gnmpc at least 4x faster than the CasADi RTI in the same run
-            ratio = rows[f"rti {env}"]["p50_ms"] / rows[f"gnmpc {env}"]["p50_ms"]
-            results.setdefault("rti_over_gnmpc_p50", {})[env] = ratio
-            print(f"rti / gnmpc p50 on {env}: {ratio:.2f}x")
-    if want("qp"):
-        results["qp_solvers"] = bench_qp_solvers()
-        print(f"\n{'rti QP solver (arm)':20s} {'p50 ms':>8s} {'max ms':>8s} {'fallbacks':>10s} {'nRMSE':>8s}")
-        for solver, row in results["qp_solvers"].items():
-            print(
-                f"{solver:20s} {row['p50_ms']:8.3f} {row['max_ms']:8.2f} {row['fallbacks']:5d}/{row['steps']:<4d} "
-                f"{row['nrmse']:8.4f}{'  terminated' if row['terminated'] else ''}"
-            )
-    if want("cold"):
-        jitter = results["machine_jitter"] = machine_jitter()
-        print(
-            f"\nmachine: a fixed {jitter['p50_ms']:.3f} ms workload x {jitter['samples']}: p99.9 "
-            f"{jitter['p999_ms']:.3f} ms, max {jitter['max_ms']:.2f} ms, {jitter['over_1ms']} above 1 ms"
-        )
-        results["cold_start"] = cold_start()
-        print(
-            f"\n{'cold cache: agent env reference':62s} {'build s':>8s} {'max act ms':>11s} {'at step':>8s} "
-            f"{'acts > 1 ms':>11s} {'max step ms':>12s} {'max probe ms':>12s}"
-        )
-        for key, row in results["cold_start"].items():
-            flag = "" if row["ok"] else f"  ABOVE {COLD_LIMIT_MS} ms"
-            print(
-                f"{key:62s} {row['construct_s']:8.2f} {row['first_episode_max_ms']:11.3f} {row['worst_at_step']:8d} "
-                f"{row['acts_over_limit']:11d} {row['env_step_max_ms']:12.3f} {row['probe_max_ms']:12.3f}{flag}"
-            )
-    if want("training"):
-        results["rl_act"] = rl_act_times(args.episodes)
-        for key, row in results["rl_act"].items():
-            print(f"{key:40s} {row['p50_ms']:8.4f} {row['p95_ms']:8.4f} {row['max_ms']:8.3f}")  # no target
-        results["training"] = bench_training(args.train_steps)
-        print(f"\n{'SAC training on':34s} {'steps/s':>10s} {'ratio':>7s} {'env share':>10s}")
-        for env_id, row in results["training"].items():
-            print(f"{env_id:34s} {row['train_steps_per_s']:10.1f} {row['ratio']:7.2f} {row['env_share']:10.2%}")
-    if want("executors"):
-        results["executors"] = bench_executors()
-        print(
-            f"\n{'executor (' + str(results['executors']['episodes']) + ' episodes)':34s} {'wall s':>8s} "
-            f"{'episodes/s':>11s}"
-        )
-        for label, row in results["executors"].items():
-            if isinstance(row, dict):
-                extra = (
-                    f"  (Ray start {row['ray_init_s']:.1f} s, shutdown {row['ray_shutdown_s']:.1f} s)"
-                    if "ray_init_s" in row
-                    else ""
-                )
-                print(f"{label:34s} {row['wall_s']:8.1f} {row['episodes_per_s']:11.1f}{extra}")
-    if want("resets"):
-        results["resets"] = bench_resets(args.repeats)
-        print_resets(results["resets"])
-    if want("summary"):
-        results["summary"] = bench_summary(
-            args.summary_rows, tuple(args.summary_old_n), tuple(args.summary_new_n), args.summary_old_rows
-        )
-        print_summary(results["summary"])
-    if want("ppo-curves"):
-        results["ppo_curves"] = curves = bench_ppo_curves(args.curve_steps)
-        for label, run in curves["runs"].items():
-            print(
-                f"{label:18s} {run['steps_per_s']:8.0f} steps/s  validation "
-                + " ".join(f"{s:.3f}" for s in run["score"])
-            )
-        if args.figure is not None:
-            ppo_curves_figure(curves, args.figure)
+    for part, run in RUNS.items():
+        if args.only is None and part not in OPT_IN or args.only is not None and part in args.only:
+            run(args, results)
     if args.json is not None:
-        if args.merge and args.json.is_file():
-            provenance = {k: results.pop(k) for k in ("versions", "git", "machine", "argv")}
-            merged = json.loads(args.json.read_text())
-            merged.setdefault("merged", []).append({**provenance, "parts": sorted(results)})
-            results = {**merged, **results}
-        args.json.write_text(json.dumps(results, indent=2))
+        write_results(args.json, results, args.merge)
     return 0
 
 

@@ -1,4 +1,5 @@
-"""The generated pages' shared command line (experiments.pages) and their functions' length."""
+"""The generated pages' shared command line (experiments.pages); the page and benchmark modules' functions fit
+on a screen."""
 
 import ast
 from pathlib import Path
@@ -37,7 +38,7 @@ def test_commit_label():
     assert commit_label({"commit": "0123456789abcdef", "dirty": True}) == "0123456789 + uncommitted changes"
 
 
-@pytest.mark.parametrize("name", PAGE_MODULES)
+@pytest.mark.parametrize("name", [*PAGE_MODULES, "benchmark"])
 def test_page_functions_fit_on_a_screen(name):
     tree = ast.parse((ROOT / "experiments" / f"{name}.py").read_text())
     long = {
@@ -46,3 +47,9 @@ def test_page_functions_fit_on_a_screen(name):
         if isinstance(node, ast.FunctionDef) and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
     }
     assert not long, f"experiments/{name}.py: functions longer than {MAX_FUNCTION_LINES} lines: {long}"
+
+
+def test_every_benchmark_part_has_its_runner():
+    from experiments import benchmark
+
+    assert set(benchmark.RUNS) == set(benchmark.PARTS) and set(benchmark.OPT_IN) <= set(benchmark.PARTS)
