@@ -1,35 +1,13 @@
 """bootstrap_ci in bounded memory: the former numbers bit for bit up to EXACT_MAX_N values, scipy's interval to
 rounding above, and the textbook normal interval for a large sample."""
 
-import warnings
-
 import numpy as np
 import pytest
-from scipy.stats import DegenerateDataWarning, bootstrap
+from scipy.stats import bootstrap
 
+from experiments.benchmark import former_bootstrap_ci  # the reference: bootstrap_ci as it was (f5a86fe)
 from nmpc_gym.evaluation import metrics as M
 from nmpc_gym.evaluation.metrics import STATISTICS, bca_interval, bootstrap_ci, jackknife
-
-
-def former_bootstrap_ci(values: np.ndarray, statistic: str = "mean") -> tuple[float, float, float]:
-    """bootstrap_ci as it was before the batching (commit f5a86fe), verbatim but for the argument checks."""
-    func = STATISTICS[statistic]
-    a = np.asarray(values, float)
-    a = a[np.isfinite(a)]
-    if a.size == 0:
-        return np.nan, np.nan, np.nan
-    est = float(func(a, axis=-1))
-    if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
-        return est, est, est
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", DegenerateDataWarning)
-        for method in ("BCa", "percentile"):
-            ci = bootstrap(
-                (a,), func, confidence_level=0.95, method=method, rng=np.random.default_rng(0)
-            ).confidence_interval
-            if np.isfinite(ci.low) and np.isfinite(ci.high):
-                return est, float(ci.low), float(ci.high)
-    return est, float(a.min()), float(a.max())
 
 
 def samples() -> list[np.ndarray]:
