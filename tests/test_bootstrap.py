@@ -86,3 +86,22 @@ def test_an_interval_asked_again_is_remembered_not_recomputed(monkeypatch):
     assert bootstrap_ci(a.copy(), statistic="median") == first and not calls  # the same values: remembered
     assert bootstrap_ci(a[1:], statistic="median") == (float(np.median(a[1:])), 0.0, 0.0) and len(calls) == 1
     assert bootstrap_ci(a, statistic="mean") != first and len(calls) == 2  # another statistic: computed
+
+
+def test_intervals_computed_together_share_the_draws_and_equal_each_alone(monkeypatch):
+    """bootstrap_cis: the samples above EXACT_MAX_N of one size draw their resample indices once, and every
+    interval equals bootstrap_ci of its sample alone (the same indices), for each statistic."""
+    rng = np.random.default_rng(3)
+    n = M.EXACT_MAX_N + 1
+    samples = [(rng.standard_normal(n), "mean"), (rng.exponential(size=n), "median"), (rng.random(n), "iqm")]
+    samples += [(rng.standard_normal(n + 7), "mean"), (rng.standard_normal(50), "mean")]  # another size; exact
+    alone = []
+    for values, statistic in samples:
+        M._MEMO.clear()
+        alone.append(bootstrap_ci(values, statistic=statistic))
+    M._MEMO.clear()
+    calls = []
+    draw = M.bootstrap_distributions
+    monkeypatch.setattr(M, "bootstrap_distributions", lambda a, s, *x: calls.append(len(a)) or draw(a, s, *x))
+    assert M.bootstrap_cis(samples) == alone
+    assert sorted(calls) == [1, 3]  # one draw for the three samples of size n, one for size n + 7

@@ -7,7 +7,7 @@ value per column. ``t`` is in seconds and ``dt`` is the sampling period.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -170,35 +170,64 @@ def bootstrap_ci(values: np.ndarray, confidence: float = 0.95, statistic: str = 
     scipy's O(n^2) jackknife by an O(n log n) one (the same numbers to rounding). Time grows as
     ``RESAMPLES`` x n; the last ``MEMO_SIZE`` intervals are remembered, so asking again costs a digest.
     """
-    if statistic not in STATISTICS:
-        raise ValueError(f"unknown statistic {statistic!r}; valid: {list(STATISTICS)}")
+    return bootstrap_cis([(values, statistic)], confidence)[0]
+
+
+def bootstrap_cis(samples: Sequence[tuple[Any, str]], confidence: float = 0.95) -> list[tuple[float, float, float]]:
+    """``bootstrap_ci`` of each (values, statistic): the same numbers, computed together. Samples of more than
+    ``EXACT_MAX_N`` finite values and the same size share each batch of resample indices (the same size and seed
+    draw the same indices for every one of them), so the k columns of a summary's group cost one draw, not k."""
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
-    func = STATISTICS[statistic]
-    a = np.asarray(values, float)
-    a = a[np.isfinite(a)]
-    if a.size == 0:
-        return np.nan, np.nan, np.nan
-    est = float(func(a, axis=-1))
-    if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
-        return est, est, est
-    key = (hashlib.blake2b(a.tobytes(), digest_size=16).digest(), a.size, confidence, statistic)
-    if key not in _MEMO:  # a summary asks again for the same values' interval (summary.md, then with figures)
-        _MEMO[key] = _interval(a, statistic, confidence, est)
-        while len(_MEMO) > MEMO_SIZE:
-            _MEMO.pop(next(iter(_MEMO)))
-    return _MEMO[key]
+    out: list[tuple[float, float, float] | None] = []
+    pending: dict[int, list[tuple[int, np.ndarray, str, float, tuple]]] = {}
+    for i, (values, statistic) in enumerate(samples):
+        if statistic not in STATISTICS:
+            raise ValueError(f"unknown statistic {statistic!r}; valid: {list(STATISTICS)}")
+        a = np.asarray(values, float)
+        a = a[np.isfinite(a)]
+        if a.size == 0:
+            out.append((np.nan, np.nan, np.nan))
+            continue
+        est = float(STATISTICS[statistic](a, axis=-1))
+        if a.size == 1 or np.ptp(a) <= 1e-12 * max(1.0, abs(est)):
+            out.append((est, est, est))
+            continue
+        key = (hashlib.blake2b(a.tobytes(), digest_size=16).digest(), a.size, confidence, statistic)
+        if key in _MEMO:  # a summary asks again for the same values' interval (summary.md, then with figures)
+            out.append(_MEMO[key])
+        elif a.size <= EXACT_MAX_N:
+            out.append(_remember(key, _interval(a, statistic, confidence, est)))
+        else:
+            out.append(None)
+            pending.setdefault(a.size, []).append((i, a, statistic, est, key))
+    for same_size in pending.values():
+        dists = bootstrap_distributions([a for _, a, *_ in same_size], [s for _, _, s, *_ in same_size])
+        for (i, a, statistic, est, key), theta_b in zip(same_size, dists, strict=True):
+            out[i] = _remember(key, _interval(a, statistic, confidence, est, theta_b))
+    return out  # type: ignore[return-value]  # every None was filled
+
+
+def _remember(key: tuple, interval: tuple[float, float, float]) -> tuple[float, float, float]:
+    _MEMO[key] = interval
+    while len(_MEMO) > MEMO_SIZE:
+        _MEMO.pop(next(iter(_MEMO)))
+    return interval
 
 
 MEMO_SIZE = 4096  # intervals remembered (by a digest of the values): a few hundred kB
 _MEMO: dict[tuple[bytes, int, float, str], tuple[float, float, float]] = {}
 
 
-def _interval(a: np.ndarray, statistic: str, confidence: float, est: float) -> tuple[float, float, float]:
-    interval = _scipy_interval if a.size <= EXACT_MAX_N else bca_interval
+def _interval(
+    a: np.ndarray, statistic: str, confidence: float, est: float, theta_b: np.ndarray | None = None
+) -> tuple[float, float, float]:
     with np.errstate(all="ignore"):
         for method in ("BCa", "percentile"):  # BCa can be undefined for tiny samples
-            lo, hi = interval(a, statistic, confidence, method)
+            if a.size <= EXACT_MAX_N:
+                lo, hi = _scipy_interval(a, statistic, confidence, method)
+            else:
+                lo, hi = bca_interval(a, statistic, confidence, method, theta_b)
             if np.isfinite(lo) and np.isfinite(hi):
                 return est, lo, hi
     return est, float(a.min()), float(a.max())
@@ -227,17 +256,29 @@ def bootstrap_distribution(a: np.ndarray, statistic: str, resamples: int = RESAM
     """The statistic of ``resamples`` bootstrap resamples of ``a``, drawn ``BATCH_VALUES`` values at a time from
     ``default_rng(seed)``: the resamples of ``scipy.stats.bootstrap`` with that generator (the same indices,
     drawn as int32), in O(n) memory."""
-    func = STATISTICS[statistic]
-    n = a.size
+    return bootstrap_distributions([a], [statistic], resamples, seed)[0]
+
+
+def bootstrap_distributions(
+    arrays: Sequence[np.ndarray], statistics: Sequence[str], resamples: int = RESAMPLES, seed: int = 0
+) -> list[np.ndarray]:
+    """``bootstrap_distribution`` of several samples of one size from one draw of the resample indices (the
+    same indices that each would draw alone, so the same numbers)."""
+    n = arrays[0].size
+    if any(a.size != n for a in arrays):
+        raise ValueError(f"the samples must have one size, got {[a.size for a in arrays]}")
     if n >= 2**31:
         raise ValueError(f"at most 2**31 - 1 values, got {n}")
+    funcs = [STATISTICS[s] for s in statistics]
     rng = np.random.default_rng(seed)
     batch = max(1, BATCH_VALUES // n)
-    out = np.empty(resamples)
+    outs = [np.empty(resamples) for _ in arrays]
     for k in range(0, resamples, batch):
         m = min(batch, resamples - k)
-        out[k : k + m] = func(a[rng.integers(0, n, (m, n), dtype=np.int32)], axis=-1)
-    return out
+        idx = rng.integers(0, n, (m, n), dtype=np.int32)
+        for a, func, out in zip(arrays, funcs, outs, strict=True):
+            out[k : k + m] = func(a[idx], axis=-1)
+    return outs
 
 
 def jackknife(a: np.ndarray, statistic: str) -> np.ndarray:
@@ -262,14 +303,17 @@ def jackknife(a: np.ndarray, statistic: str) -> np.ndarray:
     return middle / (m - 2 * g)
 
 
-def bca_interval(a: np.ndarray, statistic: str, confidence: float, method: str = "BCa") -> tuple[float, float]:
+def bca_interval(
+    a: np.ndarray, statistic: str, confidence: float, method: str = "BCa", theta_b: np.ndarray | None = None
+) -> tuple[float, float]:
     """The bootstrap interval of ``scipy.stats.bootstrap`` (two-sided, ``method`` "BCa" or "percentile",
     ``default_rng(0)``, ``RESAMPLES``) in O(n) memory: ``bootstrap_distribution`` and the O(n) ``jackknife``;
     NaNs where BCa is undefined. Efron & Tibshirani (1993) 14.3, as scipy."""
     from scipy.special import ndtr, ndtri
     from scipy.stats import quantile
 
-    theta_b = bootstrap_distribution(a, statistic)
+    if theta_b is None:  # (``bootstrap_distribution(a, statistic)``, if the caller drew it already)
+        theta_b = bootstrap_distribution(a, statistic)
     alpha = (1.0 - confidence) / 2.0
     if method == "percentile":
         levels = np.array([alpha, 1.0 - alpha])

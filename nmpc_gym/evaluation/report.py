@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
-from nmpc_gym.evaluation.metrics import LOST_FACTOR, LOST_FLOOR, bootstrap_ci, lost_reference
+from nmpc_gym.evaluation.metrics import LOST_FACTOR, LOST_FLOOR, bootstrap_ci, bootstrap_cis, lost_reference
 from nmpc_gym.evaluation.run_directory import RunDirectoryError, episode_key, row_key
 from nmpc_gym.evaluation.spec import Variant
 from nmpc_gym.evaluation.table import Row, Table
@@ -108,12 +108,25 @@ def mean_ci(values: list[float], fmt: str, statistic: str = "mean") -> str:
     return f"{fmt.format(est)} [{fmt.format(lo)}, {fmt.format(hi)}]" if len(finite) > 1 else fmt.format(est)
 
 
-def tail_cells(values: list[float], fmt: str) -> list[str]:
-    """The tail columns of a group: median [95 % CI], IQM [95 % CI] and the episodes that lost the reference
-    ("k/n", ``metrics.lost_reference``: above 3x the group's median and above 0.1)."""
+def lost_cell(values: list[float]) -> str:
+    """ "k/n": the episodes of a group that lost the reference (``metrics.lost_reference``), of its finite ones."""
     finite = np.array([v for v in values if math.isfinite(v)])
-    tail = "n/a" if not finite.size else f"{int(lost_reference(finite).sum())}/{finite.size}"
-    return [mean_ci(list(finite), fmt, "median"), mean_ci(list(finite), fmt, "iqm"), tail]
+    return "n/a" if not finite.size else f"{int(lost_reference(finite).sum())}/{finite.size}"
+
+
+def columns_of(reference: str) -> tuple[tuple[str, str, str], ...]:
+    """The summary table's columns for a reference: STEP on steps, TRACKING otherwise (the first scores it)."""
+    return STEP if reference in STEPS else TRACKING  # quality_column(reference) is the first
+
+
+def row_samples(
+    rows: Sequence[Mapping[str, Any]], cols: tuple[tuple[str, str, str], ...], tail: bool = True
+) -> list[tuple[list[float], str, str]]:
+    """(values, format, statistic) of a table row's interval cells in their order: the first column's mean,
+    (``tail``) its median and IQM, then every other column's mean."""
+    values = [[number(r[c]) for r in rows] for c, _, _ in cols]
+    first = [(values[0], cols[0][2], s) for s in (("mean", "median", "iqm") if tail else ("mean",))]
+    return first + [(v, f, "mean") for v, (_, _, f) in zip(values[1:], cols[1:], strict=True)]
 
 
 TAIL_HEADERS = ("median [95 % CI]", "IQM [95 % CI]", "lost")
@@ -157,10 +170,28 @@ def summary_markdown(
             "Figures: " + ", ".join(f"[{Path(f).stem}]({f})" for f in figures if f not in frontier),
             "",
         ]
+    tracking = [
+        (env, ref, agent, [r for r in g if not r["failed"]], g)
+        for env in envs
+        for ref in refs
+        for agent in agents
+        if (g := groups.get((env, ref, agent), []))
+    ]
+    compute = [
+        (agent, env, g)
+        for agent in agents
+        for env in envs
+        if (g := [r for ref in refs for r in groups.get((env, ref, agent), []) if not r["failed"]])
+    ]
+    samples: dict[tuple[str, ...], list[tuple[list[float], str, str]]] = {
+        (env, ref, agent): row_samples(ok, columns_of(ref)) for env, ref, agent, ok, _ in tracking
+    }
+    samples |= {(agent, env): row_samples(g, COMPUTE, tail=False) for agent, env, g in compute}
+    bootstrap_cis([(np.array(v), s) for cells in samples.values() for v, _, s in cells])  # together: shared draws
     for env in envs:
         lines += [f"## {env}", ""]
         for ref in refs:
-            cols = STEP if ref in STEPS else TRACKING  # quality_column(ref) is cols[0][0]
+            cols = columns_of(ref)
             headers = [cols[0][1], *TAIL_HEADERS, *(c[1] for c in cols[1:])]
             lines += [
                 f"### {ref}",
@@ -168,13 +199,11 @@ def summary_markdown(
                 "| agent | " + " | ".join(headers) + " | failed/diverged |",
                 "|---" * (len(headers) + 2) + "|",
             ]
-            for agent in agents:
-                g = groups.get((env, ref, agent), [])
-                if not g:
+            for e, r_, agent, ok, g in tracking:
+                if (e, r_) != (env, ref):
                     continue
-                ok = [r for r in g if not r["failed"]]
-                cells = [mean_ci([number(r[c]) for r in ok], f) for c, _, f in cols]
-                cells[1:1] = tail_cells([number(r[cols[0][0]]) for r in ok], cols[0][2])
+                cells = [mean_ci(v, f, st) for v, f, st in samples[(env, ref, agent)]]
+                cells.insert(3, lost_cell([number(r[cols[0][0]]) for r in ok]))
                 bad = f"{sum(1 for r in g if r['failed'])}/{sum(r.get('diverged') == 'True' for r in ok)}"
                 lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
             lines.append("")
@@ -185,13 +214,9 @@ def summary_markdown(
         "| agent | env | " + " | ".join(c[1] for c in COMPUTE) + " | training cost |",
         "|---" * (len(COMPUTE) + 3) + "|",
     ]
-    for agent in agents:
-        for env in envs:
-            g = [r for ref in refs for r in groups.get((env, ref, agent), []) if not r["failed"]]
-            if not g:
-                continue
-            cells = [mean_ci([number(r[c]) for r in g], f) for c, _, f in COMPUTE]
-            lines.append(f"| {agent} | {env} | " + " | ".join(cells) + f" | {training.get((agent, env), '')} |")
+    for agent, env, _ in compute:
+        cells = [mean_ci(v, f, st) for v, f, st in samples[(agent, env)]]
+        lines.append(f"| {agent} | {env} | " + " | ".join(cells) + f" | {training.get((agent, env), '')} |")
     return "\n".join(lines) + "\n"
 
 
