@@ -56,18 +56,17 @@ def test_the_bounded_interval_is_scipys(statistic, method):
 
 
 def test_a_large_sample_has_the_normal_interval_of_the_mean():
-    a = np.random.default_rng(5).lognormal(0.0, 0.5, 200_000)
+    a = np.random.default_rng(5).lognormal(0.0, 0.5, 20_000)
     assert a.size > M.EXACT_MAX_N
-    mean, lo, hi = bootstrap_ci(a)
+    M._MEMO.clear()
+    (mean, lo, hi), (med, mlo, mhi), (q, qlo, qhi) = M.bootstrap_cis([(a, "mean"), (a, "median"), (a, "iqm")])
     half = 1.96 * a.std(ddof=1) / np.sqrt(a.size)  # the textbook interval, an independent reference
     assert mean == a.mean() and lo < mean < hi
     assert (hi - lo) / 2 == pytest.approx(half, rel=0.03)
     assert (lo + hi) / 2 == pytest.approx(mean, abs=0.05 * half)
-    med, mlo, mhi = bootstrap_ci(a, statistic="median")
     # the median's asymptotic interval: 1.96 / (2 f(m) sqrt(n)), f the lognormal density at its median
     f = 1.0 / (np.exp(0.0) * 0.5 * np.sqrt(2 * np.pi))
     assert (mhi - mlo) / 2 == pytest.approx(1.96 / (2 * f * np.sqrt(a.size)), rel=0.1)
-    q, qlo, qhi = bootstrap_ci(a, statistic="iqm")
     assert qlo < q < qhi and q == pytest.approx(M.iqm(a))
 
 
