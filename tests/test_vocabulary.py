@@ -22,6 +22,7 @@ from nmpc_gym.evaluation.spec import EvalConfig, Variant, latency_conditions
 from nmpc_gym.evaluation.study import Study, Sweep
 from nmpc_gym.plants.vanderpol import VanDerPolParams
 from nmpc_gym.references import FAMILIES, FIXED
+from test_evaluation import flaky_factory  # "zero" fails on seed 1 mid-episode
 
 ROOT = Path(__file__).resolve().parents[1]
 LEGACY = ROOT / "tests" / "legacy"
@@ -29,21 +30,6 @@ VDP = "nmpc_gym/VanDerPol-v1"
 BASE = dict(envs=(VDP,), references=("step_fixed",), seeds=(0, 1), duration=0.1)
 # the matrix of tests/legacy/evaluate in today's words (make_legacy_runs.py wrote it in the older ones)
 LEGACY_VARIANTS = (Variant("pid"), Variant("pid", latency=0.01), Variant("pid", measured_latency=True), Variant("zero"))
-
-
-def flaky_factory(name, env, model_params=None, **options):
-    """agents.make, except that "zero" agents fail on seed 1 in the middle of the episode."""
-    agent = agents.make(name, env, model_params=model_params, **options)
-    if name == "zero":
-        real = agent.act
-
-        def act(obs):
-            if env.unwrapped.np_random_seed == 1 and env.unwrapped._k == 5:
-                raise RuntimeError("boom")
-            return real(obs)
-
-        agent.act = act
-    return agent
 
 
 # -- latency: a float in seconds everywhere, measured_latency a bool -------------------------------------------
