@@ -17,14 +17,20 @@ __version__ = "0.1.0"
 ENV_IDS = ("nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v1", "nmpc_gym/TwoLinkArm-v0")
 # Older versions, registered unchanged for the recorded runs, shipped models and regression data that use them
 OLD_ENV_IDS = ("nmpc_gym/VanDerPol-v0",)
+# The rig ids: the task on a rig drawn per episode from documented ranges (nmpc_gym.realism, docs/sim_to_real.md)
+RIG_IDS = ("nmpc_gym/InvertedPendulumRig-v0", "nmpc_gym/TwoLinkArmRig-v0")
 # id: (env class, batched env class, default keyword arguments)
-_REGISTRATIONS = {
+_REGISTRATIONS: dict[str, tuple[str, str, dict[str, str | int]]] = {
     "nmpc_gym/InvertedPendulum-v0": ("pendulum:InvertedPendulumEnv", "pendulum:InvertedPendulumVectorEnv", {}),
     "nmpc_gym/VanDerPol-v0": ("vanderpol:VanDerPolEnv", "vanderpol:VanDerPolVectorEnv", {}),
     # v1: a 1 s preview (100 samples at dt 0.01 s), covering the longest recommended horizon (docs/horizons.md)
     "nmpc_gym/VanDerPol-v1": ("vanderpol:VanDerPolEnv", "vanderpol:VanDerPolVectorEnv", {"preview": 100}),
     "nmpc_gym/TwoLinkArm-v0": ("arm:TwoLinkArmEnv", "arm:TwoLinkArmVectorEnv", {}),
-}
+    "nmpc_gym/InvertedPendulumRig-v0": (
+        "pendulum:InvertedPendulumEnv", "pendulum:InvertedPendulumVectorEnv", {"realism": "rig"}
+    ),
+    "nmpc_gym/TwoLinkArmRig-v0": ("arm:TwoLinkArmEnv", "arm:TwoLinkArmVectorEnv", {"realism": "rig"}),
+}  # fmt: skip
 
 for _id, (_entry, _vector_entry, _kwargs) in _REGISTRATIONS.items():
     if _id not in registry:
@@ -46,4 +52,4 @@ def register_plant_env(env_id: str, plant) -> None:
     _register(env_id, plant)
 
 
-__all__ = ["ENV_IDS", "OLD_ENV_IDS", "__version__", "register_plant_env"]
+__all__ = ["ENV_IDS", "OLD_ENV_IDS", "RIG_IDS", "__version__", "register_plant_env"]

@@ -11,9 +11,11 @@ import gymnasium as gym
 import numpy as np
 from numba import njit
 
+from nmpc_gym import realism as rigs
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
+from nmpc_gym.envs.rig import RigRows
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference, random_steps_and_segments
 from nmpc_gym.task import TrackingTask
@@ -52,6 +54,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         disturbance_start: float = 0.0,
         randomize: Mapping[str, tuple[float, float]] | None = None,
         latency: float = 0.0,
+        realism: rigs.Realism | rigs.RigFamily | str | None = None,
         dynamics: str | None = None,
         render_mode: str | None = None,
     ) -> None:
@@ -120,6 +123,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self._simulator = self._make_simulator()
         self._simulator_substep: Any = None  # built on first use by a latency
+        self.realism, self.rig_plan = self._check_realism(realism)
         self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
@@ -155,6 +159,17 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         _saturate(np.zeros(nu), u_max)
         self._simulator.step(self._x, np.zeros(nu))
         random_steps_and_segments(np.zeros(2), np.zeros(ny), np.ones(ny), np.random.default_rng(0))  # its table too
+        self._rig: RigRows | None = None
+        if self.rig_plan is not None:
+            self._rig = RigRows(1, self)
+            self._rig_P = self.params.to_array()[None]
+            self._rig_X, self._rig_K = np.zeros((1, nx)), np.zeros(1, dtype=np.int64)
+            self._rig_Z, self._one = np.zeros((1, nx)), np.ones(1, dtype=np.bool_)
+            self._rig_dist = self.input_disturbance if self._disturbed else np.zeros(nu)
+            self._rig_k_dist = self._k_dist if self._disturbed else np.iinfo(np.int64).max
+            self._rig_step(np.zeros(nu), active=False)  # compiled (or loaded from the cache) now
+            self._rig.draw(0, np.random.default_rng(0))
+            self._rig.kernels.rig_start(np.zeros(0, dtype=np.int64), *self._rig_sense_args())
 
     # -- plant-specific hooks ---------------------------------------------------------------------
     def _make_simulator(self, dt: float | None = None, substeps: int | None = None) -> Any:
@@ -209,6 +224,16 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             dataclasses.replace(params, **{k: v[corner] * getattr(params, k) for k, v in out.items()})
         return out
 
+    def _check_realism(self, realism: Any) -> tuple[Any, Any]:
+        """(the realism keyword resolved, the plan of its kernel row: ``realism.family_plan``'s, or None for no
+        effect at all: the ideal env's own step)."""
+        spec = rigs.resolve(realism, self.plant)
+        if isinstance(spec, rigs.RigFamily):
+            return spec, rigs.family_plan(spec, self.plant, self.dt)
+        if spec is None or not rigs.check(spec, self.plant, self.dt).effects():
+            return spec, None
+        return spec, rigs.family_plan(rigs.RigFamily(spec, {}), self.plant, self.dt)
+
     def _tabulate_fixed_reference(self, reference: ReferenceSpec) -> np.ndarray | None:
         """Validate the reference now; a callable or an array is tabulated once (it cannot depend on the seed)."""
         if isinstance(reference, Mapping):  # a mixture of named references, one drawn per reset
@@ -257,9 +282,14 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._k = 0
         self._done = False
         self._pending, self._u_applied, self._seq = [], np.zeros(self.task.nu), 0
-        obs = self._observe()
+        if self._rig is None:
+            obs = self._observe()
+        else:
+            obs = self._start_rig()
         info = self._info(0.0, False, False)
         info["params"] = dataclasses.asdict(self.params)  # the true plant of this episode
+        if self._rig is not None:
+            info["realism"] = dataclasses.asdict(self._rig.realism(0))  # the rig of this episode
         info["reference_name"] = self.reference_name
         if self.render_mode == "human":
             self.render()
@@ -329,6 +359,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         u_sat, finite, saturated = _saturate(u.astype(np.float64, copy=False), self._u_max)
         if not finite:
             raise ValueError(f"action must be finite, got {u.tolist()}")
+        if self._rig is not None:
+            return self._step_on_rig(u_sat)
         disturbed = self._disturbed and self._k >= self._k_dist
         if self.latency == 0.0 and not self._pending:
             x = self._simulator.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
@@ -352,6 +384,69 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     def set_latency(self, latency: float) -> None:
         """The latency of the next action [s] (the harness's "measured" mode sets the act() time here)."""
         self.latency = validation.real("latency", latency, nonneg=True)
+        if self._rig is not None:
+            self._rig.ensure_latency(self.latency)
+
+    # -- the rig (``realism``): one row of the compiled rig step (nmpc_gym.envs.rig) ---------------------------
+    def _rig_sense_args(self) -> tuple[Any, ...]:
+        rig = self._rig
+        assert rig is not None
+        return (self._rig_X, rig.W, rig.R, rig.Qn, rig.Dr, rig.Dh, rig.M, self._rig_Z, self.measurement_noise,
+                self._noisy, self._x_limit, self._out, rig.vel, self.dt)  # fmt: skip
+
+    def _start_rig(self) -> np.ndarray:
+        """The episode's rig (drawn after the episode's other draws), its noise, state and first measurement."""
+        rig = self._rig
+        assert rig is not None
+        rng = self.np_random
+        rig.draw(0, rng)
+        if self._noisy:
+            self._rig_Z[0] = rng.standard_normal(self.task.nx)
+        self._rig_X[0] = self._x
+        self._rig_P = self.params.to_array()[None]
+        rig.kernels.rig_start(np.zeros(1, dtype=np.int64), *self._rig_sense_args())
+        self._y_meas = rig.M[0, self._out].copy()
+        return np.concatenate((rig.M[0], self._ref[: self._n_ref]))
+
+    def _rig_step(self, u: np.ndarray, active: bool = True) -> tuple[np.ndarray, np.ndarray, float, bool, bool]:
+        """One period on the rig: (observation, measured outputs, stage cost, saturated, diverged)."""
+        rig = self._rig
+        assert rig is not None
+        obs, y = np.empty((1, self.task.obs_dim)), np.empty((1, self._ny))
+        cost, sat = np.zeros(1), np.zeros(1, dtype=np.bool_)
+        div, trunc = np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.bool_)
+        ref = (
+            self._ref.reshape(1, -1)
+            if self._ref.size
+            else np.zeros((1, (self.n_steps + self.task.preview + 1) * self._ny))
+        )
+        self._rig_K[0] = self._k
+        rig.kernels.rig_step(
+            self._rig_X, u.reshape(1, -1), self._rig_P, rig.R, rig.W, rig.Qt, rig.Qc, rig.Qn, rig.Dr, rig.Dh, rig.M,
+            self.dt, self._h, self.latency, self._rig_K, self.n_steps, ref, self._out, rig.vel, self._output_w,
+            self._input_w, self._x_limit, self._u_max, self._rig_dist, self._rig_k_dist,
+            self._one if active else ~self._one, rig.Jz, rig.Ou, rig.Os, self._rig_Z, self.measurement_noise,
+            self._noisy, obs, y, cost, sat, div, trunc,
+        )  # fmt: skip
+        return obs[0], y[0], float(cost[0]), bool(sat[0]), bool(div[0])
+
+    def _step_on_rig(self, u: np.ndarray):
+        rig = self._rig
+        assert rig is not None
+        rng = self.np_random
+        rig.draw_step(0, rng)
+        if self._noisy:
+            self._rig_Z[0] = rng.standard_normal(self.task.nx)
+        self._rig_X[0] = self._x
+        obs, self._y_meas, cost, saturated, diverged = self._rig_step(u)
+        self._x = self._rig_X[0].copy()
+        self._k += 1
+        truncated = self._k >= self.n_steps
+        self._done = diverged or truncated
+        info = self._info(cost, saturated, diverged)
+        if self.render_mode == "human":
+            self.render()
+        return obs, -cost, diverged, truncated, info
 
     def _step_with_latency(self, u: np.ndarray, offset: Any, latency: float) -> np.ndarray:
         """One period in which the input u, computed at the start of the period, is applied ``latency``

@@ -19,10 +19,11 @@ from numba import njit
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from nmpc_gym import references, streams, validation
+from nmpc_gym import realism, references, streams, validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import DYNAMICS, TrackingEnv
 from nmpc_gym.envs.kernels import kernels_for
+from nmpc_gym.envs.rig import RigRows, draw_rows
 from nmpc_gym.envs.rendering import Canvas
 
 # autoreset_mode: an AutoresetMode, its value ("NextStep") or its name in lower case ("next_step")
@@ -157,6 +158,20 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._dist = proto.input_disturbance if proto._disturbed else np.zeros(task.nu)
         self._k_dist = proto._k_dist if proto._disturbed else np.iinfo(np.int64).max
         self._sigma, self._noisy = proto.measurement_noise, proto._noisy
+        self._rig = RigRows(n, proto) if proto.rig_plan is not None else None
+        if self._rig is not None:
+            self._rig_draw = (
+                self._rig.base,
+                self._rig.slots,
+                self._rig.low,
+                self._rig.high,
+                self._rig.kinds,
+                self._rig.R,
+            )
+        else:
+            none = np.zeros(0)
+            self._rig_draw = (none, np.zeros(0, np.int64), none, none, np.zeros(0, np.int64), np.zeros((n, 0)))
+        self._vel = np.array(proto.plant.velocity_index, dtype=np.int64)
         # compiled (or loaded from numba's cache) now, not in the first step
         self._step_rows(np.zeros((n, task.nu)), np.zeros(n, dtype=np.bool_))
         self._observe(np.zeros(n, dtype=np.bool_))
@@ -331,6 +346,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         """Step and observe the active envs (measurement noise drawn from each env's generator), into fresh
         observation, output and flag arrays (what ``step`` returns; the envs that reset fill their rows)."""
         task = self.task
+        if self._rig is not None:
+            self._step_rig_rows(U, active)
+            return
         if self._noisy:
             self._draw_noise(active)
         self._fresh_outputs()
@@ -364,6 +382,19 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             self._trunc,
         )
 
+    def _step_rig_rows(self, U: np.ndarray, active: np.ndarray) -> None:
+        """``_step_rows`` on the rig: each env's per-step draws, then the compiled rig step (nmpc_gym.envs.rig)."""
+        rig, task = self._rig, self.task
+        assert rig is not None
+        draw_rows(self._S, active, rig.R, rig.Jz, rig.Ou, rig.Os, self._noisy, self._Z)
+        self._fresh_outputs()
+        rig.kernels.rig_step(
+            self._X, U, self._P, rig.R, rig.W, rig.Qt, rig.Qc, rig.Qn, rig.Dr, rig.Dh, rig.M, self.dt, self._h,
+            self.latency, self._K, self.n_steps, self._ref, task.output_index, self._vel, task.output_weights,
+            task.input_weights, self._x_limit, self._u_max, self._dist, self._k_dist, active, rig.Jz, rig.Ou, rig.Os,
+            self._Z, self._sigma, self._noisy, self._obs, self._y, self._cost, self._sat, self._div, self._trunc,
+        )  # fmt: skip
+
     def _fresh_outputs(self) -> None:
         """New arrays for what the next call returns (observations, outputs, cost and flags)."""
         n = self.num_envs
@@ -373,13 +404,15 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._div, self._trunc = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
 
     def _observe(self, rows: np.ndarray) -> None:
-        """(Re)build the observations of the envs of the bool mask ``rows`` from their state and last noise."""
+        """(Re)build the observations of the envs of the bool mask ``rows`` from their state and last noise (on the
+        rig: from their last measurement)."""
+        rig = self._rig is not None
         self._observe_rows(
             rows,
-            self._X,
+            self._rig.M if self._rig is not None else self._X,
             self._Z,
             self._sigma,
-            self._noisy,
+            self._noisy and not rig,
             self._x_limit,
             self._ref,
             self._K,
@@ -416,9 +449,15 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             x0 is None, self._nominal_x, self._x_range, self._cdf, self._codes, self._tables, proto._t, op, amp,
             np.array(profile.start, float), np.array(profile.step_size, float), float(profile.sine_frequency),
             self._ref, self._name_index, drawn, self._P, self._rand_index, self._rand_low, self._rand_high,
-            self._nominal_p, self._noisy, self._Z, proto._r_limit,
+            self._nominal_p, *self._rig_draw, self._noisy, self._Z, proto._r_limit,
         )  # fmt: skip
         self._seeded[rows] = True
+        if self._rig is not None:
+            rig = self._rig
+            rig.kernels.rig_start(
+                rows, self._X, rig.W, rig.R, rig.Qn, rig.Dr, rig.Dh, rig.M, self._Z, self._sigma, self._noisy,
+                self._x_limit, self.task.output_index, self._vel, self.dt,
+            )  # fmt: skip
         codes = self._codes[self._name_index[rows]]
         for name in references.SIN_FAMILIES:
             sel = np.flatnonzero(codes == references.FAMILY_CODES[name])
@@ -531,7 +570,15 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             params[name], params[f"_{name}"] = values[j], rows.copy()
         names = np.full(self.num_envs, None, dtype=object)
         names[rows] = np.array(self._names, dtype=object)[self._name_index[rows]]
-        return {"params": params, "_params": rows.copy(), "reference_name": names, "_reference_name": rows.copy()}
+        extras = {"params": params, "_params": rows.copy(), "reference_name": names, "_reference_name": rows.copy()}
+        if self._rig is not None:  # the rig of each env that reset, field by field (a per-joint field: one column each)
+            rigs = [dataclasses.asdict(self._rig.realism(i)) if rows[i] else None for i in range(self.num_envs)]
+            drawn: dict[str, Any] = {}
+            for name in realism.FIELDS:
+                column = [r[name] if r is not None else None for r in rigs]
+                drawn[name], drawn[f"_{name}"] = np.array(column, dtype=object), rows.copy()
+            extras.update({"realism": drawn, "_realism": rows.copy()})
+        return extras
 
 
 class PerEnvResetVectorEnv(TrackingVectorEnv):
@@ -545,6 +592,8 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
 
     def __init__(self, num_envs: int, **kwargs: Any) -> None:
         super().__init__(num_envs, **kwargs)
+        if self._rig is not None:
+            raise ValueError("PerEnvResetVectorEnv is the reference of the ideal resets; it takes no realism")
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
 
     @property
@@ -586,14 +635,15 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
 @njit(cache=True)
 def _reset_kernel(
     rows, reseed, words, counts, S, X, x0, draw_x0, nominal_x, x_range, cdf, codes, tables, t, op, amp, start,
-    step_size, sine_frequency, ref, name_index, drawn, P, rand_index, rand_low, rand_high, nominal_p, noisy, Z,
-    r_limit,
+    step_size, sine_frequency, ref, name_index, drawn, P, rand_index, rand_low, rand_high, nominal_p, rig_base,
+    rig_slots, rig_low, rig_high, rig_kinds, R, noisy, Z, r_limit,
 ):  # fmt: skip
     """Every draw of a reset of the envs ``rows``, in the single env's order (``TrackingEnv.sample_episode``, then
     the first observation's noise), from each env's generator row of ``S`` (``nmpc_gym.streams``): seed the rows
     of ``reseed`` from their entropy words; the initial state (or ``x0``); the mixture's reference (cdf
     searched with one ``random()``, as ``Generator.choice(p=...)``); its member (``references.draw_member``, or
-    the fixed table of code TABLE); the randomised params (one U(low, high) factor per field, in order); the
+    the fixed table of code TABLE); the randomised params (one U(low, high) factor per field, in order); the rig
+    (``R[i]``: ``rig_base`` with each ranged slot drawn, ``realism.draw_value``; none without a rig); the
     measurement noise. Returns, per row, whether its reference leaves +-``r_limit``."""
     nx, ny, n_t = X.shape[1], op.shape[0], t.shape[0]
     bad = np.zeros(rows.shape[0], dtype=np.bool_)
@@ -614,6 +664,11 @@ def _reset_kernel(
         for j in range(rand_index.shape[0]):
             f = streams.uniform(S, i, rand_low[j], rand_high[j])
             P[i, rand_index[j]] = f * nominal_p[rand_index[j]]
+        if rig_base.shape[0] > 0:
+            for j in range(rig_base.shape[0]):
+                R[i, j] = rig_base[j]
+            for j in range(rig_slots.shape[0]):
+                R[i, rig_slots[j]] = realism.draw_value(streams.random(S, i), rig_low[j], rig_high[j], rig_kinds[j])
         if noisy:
             for j in range(nx):
                 Z[i, j] = streams.standard_normal(S, i)

@@ -7,6 +7,7 @@ cross-checked against Pinocchio in the tests.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from numba import njit
 
 from nmpc_gym.plants.arm_pinocchio import PinocchioArm, inertial_from_urdf
 from nmpc_gym.plants.base import Plant, PlantParams
+from nmpc_gym.realism import Realism, RigSpec
 from nmpc_gym.references import ReferenceProfile
 
 
@@ -213,6 +215,75 @@ def pinocchio_arm(params: ArmParams, dt: float, substeps: int, urdf: str | Path 
 
 HANGING = (-np.pi / 2, 0.0)
 
+# The arm's rig (nmpc_gym.realism): ../shared/rig-anchors.md section 8.1, a 1 m / 1 kg arm with |tau| <= 60 N m at
+# 10 ms, joint 1 then joint 2. lab: the table's default column; ranges: its ranges (log-uniform where they span
+# a decade); flexible: the geared variant (strain-wave stiffness, damping ratio 0.05 on the motor inertia, 5 mrad
+# of backlash). The joint-side velocity is the backward difference at 100 Hz low-passed at 5-20 Hz (the table's
+# "alt." row); a 12-bit DAC is assumed (no source in the table: [INF]).
+ARM_LAB = Realism(
+    torque_gain=1.0, actuator_lag=0.3e-3, input_resolution=1 / 2048, no_load_speed=8.0, coulomb=(2.0, 1.0),
+    static_ratio=1.2, stribeck_velocity=0.1, viscous=(1.0, 0.3), armature=(0.3, 0.15), encoder_counts=4096,
+    velocity="difference", velocity_cutoff=10.0, latency=3e-3, jitter=0.05e-3, overrun_probability=1e-3,
+)  # fmt: skip
+ARM_RIG = RigSpec(
+    lab=ARM_LAB,
+    harsh=dataclasses.replace(
+        ARM_LAB,
+        torque_gain=0.88,
+        actuator_lag=2e-3,
+        dead_zone=0.03,
+        no_load_speed=4.0,
+        coulomb=(6.0, 3.0),
+        static_ratio=1.5,
+        viscous=(3.0, 1.0),
+        armature=(1.0, 0.5),
+        encoder_counts=2048,
+        velocity_cutoff=5.0,
+        latency=15e-3,
+        sensor_delay=1,
+        jitter=0.5e-3,
+        overrun_probability=1e-2,
+    ),  # fmt: skip
+    flexible=dataclasses.replace(ARM_LAB, stiffness=(1.5e4, 8e3), joint_damping=(6.7, 3.5), backlash=(5e-3, 5e-3)),
+    ranges={
+        "torque_gain": (0.88, 1.12),
+        "actuator_lag": (0.05e-3, 2e-3),
+        "dead_zone": (0.0, 0.05),
+        "no_load_speed": (4.0, 12.0),
+        "coulomb": ((0.5, 6.0), (0.3, 3.0)),
+        "static_ratio": (1.0, 1.5),
+        "stribeck_velocity": (0.02, 2.0),
+        "viscous": ((0.1, 10.0), (0.05, 3.0)),
+        "armature": ((0.1, 1.0), (0.05, 0.5)),
+        "encoder_counts": (2048, 8192),
+        "velocity_cutoff": (5.0, 20.0),
+        "latency": (1e-3, 15e-3),
+        "sensor_delay": (0, 1),
+        "jitter": (0.01e-3, 0.5e-3),
+        "overrun_probability": (0.0, 1e-2),
+    },  # fmt: skip
+    log=("actuator_lag", "coulomb", "stribeck_velocity", "viscous", "armature", "latency", "jitter"),
+    sources={
+        "armature": "Franka 0.21-0.61, eRob80 0.33-1.1 kg m^2 (reflected rotor inertia), scaled",
+        "torque_gain": "Quanser SRV02 torque constant +-12 %; Tan et al. 2018 motor strength 80-120 %",
+        "actuator_lag": "current loop at 1/18-1/6 of the PWM period (TI); upper end inferred",
+        "no_load_speed": "SRV02 about 9 rad/s; Franka about 2.2 rad/s",
+        "dead_zone": "Quanser QUBE 0.65 V of 10 V (6.5 %)",
+        "coulomb": "CICESE arm 7.2 / 1.7 N m, Franka 0.3-1.3, eRob80 3.5-5.6; 1-10 % of peak torque",
+        "static_ratio": "CICESE 1.23 / 1.08",
+        "stribeck_velocity": "eRob80 0.35 / 2.0 rad/s",
+        "viscous": "CICESE 2.3 / 0.18, eRob80 1.2-9.7 N m s/rad",
+        "encoder_counts": "QUBE 2048, SRV02 4096 / 8192 counts/rev",
+        "velocity_cutoff": "backward difference at 100 Hz and a 5-20 Hz low-pass (lab practice)",
+        "latency": "Tan et al. 0-40 ms, micro-ROS <= 2 ms, CAN about 3 ms",
+        "sensor_delay": "0-1 step (Menlo)",
+        "jitter": "real-time loops < 50 us, non-real-time ms-level",
+        "overrun_probability": "ros2_control #808, Shadow, PR2",
+        "stiffness": "Harmonic Drive K1 0.47e4-6.7e4 N m/rad (secondhand)",
+        "backlash": "strain wave < 0.3 mrad, precision planetary 2.6-8.7, spur 9-35 mrad",
+    },
+)
+
 ARM = Plant(
     name="arm",
     description="planar 2-link vertical arm, Pinocchio model, viscous + Coulomb friction",
@@ -243,4 +314,5 @@ ARM = Plant(
     # the horizon study's choices (docs/horizons.md, recommended horizons) [s]; nlmpc, studied on Van der Pol only,
     # solves rti's problem to convergence and takes rti's horizon
     horizons={"nmpc": 0.1, "snmpc": 0.1, "pidnmpc": 0.2, "gnmpc": 0.2, "rti": 0.2, "nlmpc": 0.2},
+    rig=ARM_RIG,
 )

@@ -119,6 +119,8 @@ class Plant:
             horizon study's recommendations, docs/horizons.md); ``agents.make`` converts them to periods of
             the env's dt. An agent not named here (every agent, on an own plant that gives none) takes its
             config's default horizon in periods of 0.01 s (``agents.default_horizon_s``).
+        rig: the plant's rig record (``nmpc_gym.realism.RigSpec``: named rigs and the family its rig id draws
+            from); None: the plant takes only the sensing and timing effects of ``realism=``.
     """
 
     name: str
@@ -150,6 +152,7 @@ class Plant:
     rest: Callable[[np.ndarray], np.ndarray] | None = None
     symbolic: Callable[[Any, Any, Any], Any] | None = None
     horizons: Mapping[str, float] = field(default_factory=dict)
+    rig: Any = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.params_type, type) and issubclass(self.params_type, PlantParams)):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -9,6 +10,7 @@ import numpy as np
 from numba import njit
 
 from nmpc_gym.plants.base import Plant, PlantParams
+from nmpc_gym.realism import Realism, RigSpec
 from nmpc_gym.references import ReferenceProfile
 
 
@@ -57,6 +59,61 @@ def _draw(canvas, x, r, params: PendulumParams) -> None:
     canvas.circle((0, 0), 0.04 * l, (0, 0, 0))
 
 
+# The pendulum's rig (nmpc_gym.realism): ../shared/rig-anchors.md section 8.2 (a Quanser-like pendulum: 1 m,
+# 1 kg, |u| <= 20 N m at 10 ms). Friction is what the model (b = 0.1) lacks: extra viscous 0-0.2 (a total of
+# 0.1-0.3 N m s/rad) and Coulomb 0-0.2 N m; latency 2-20 ms (the sources' range, not the table's pole-scaled
+# 5-60 ms); the actuator lag, Stribeck curve, DAC and jitter as the arm's (section 5).
+PENDULUM_LAB = Realism(
+    actuator_lag=0.3e-3, input_resolution=1 / 2048, dead_zone=0.02, no_load_speed=15.0, coulomb=0.05,
+    static_ratio=1.2, stribeck_velocity=0.1, viscous=0.1, encoder_counts=2048, velocity="difference",
+    velocity_cutoff=10.0, latency=10e-3, jitter=0.05e-3, overrun_probability=1e-3,
+)  # fmt: skip
+PENDULUM_RIG = RigSpec(
+    lab=PENDULUM_LAB,
+    harsh=dataclasses.replace(
+        PENDULUM_LAB,
+        torque_gain=0.88,
+        actuator_lag=2e-3,
+        dead_zone=0.065,
+        no_load_speed=5.0,
+        coulomb=0.2,
+        static_ratio=1.5,
+        viscous=0.2,
+        velocity_cutoff=5.0,
+        latency=20e-3,
+        sensor_delay=1,
+        jitter=0.5e-3,
+        overrun_probability=1e-2,
+    ),  # fmt: skip
+    flexible=dataclasses.replace(PENDULUM_LAB, armature=0.05, stiffness=5e3, joint_damping=1.6, backlash=5e-3),
+    ranges={
+        "torque_gain": (0.88, 1.12),
+        "actuator_lag": (0.05e-3, 2e-3),
+        "dead_zone": (0.0, 0.065),
+        "no_load_speed": (5.0, 20.0),
+        "coulomb": (0.0, 0.2),
+        "static_ratio": (1.0, 1.5),
+        "stribeck_velocity": (0.02, 2.0),
+        "viscous": (0.0, 0.2),
+        "encoder_counts": (2048, 4096),
+        "velocity_cutoff": (5.0, 20.0),
+        "latency": (2e-3, 20e-3),
+        "sensor_delay": (0, 1),
+        "jitter": (0.01e-3, 0.5e-3),
+        "overrun_probability": (0.0, 1e-2),
+    },  # fmt: skip
+    log=("actuator_lag", "stribeck_velocity", "latency", "jitter"),
+    sources={
+        "encoder_counts": "Quanser QUBE 2048, SRV02 4096 counts/rev",
+        "viscous": "Quanser damping ratio about 0.037",
+        "coulomb": "cart-pendulum 0.6 % of m g l; up to 2 % inferred",
+        "torque_gain": "SRV02 +-12 %",
+        "dead_zone": "QUBE 0.65 V of 10 V",
+        "no_load_speed": "SRV02 about 9 rad/s",
+        "latency": "2-20 ms (loop latencies of lab rigs)",
+    },
+)
+
 PENDULUM = Plant(
     name="pendulum",
     description="torque-driven pendulum about upright, viscous friction",
@@ -85,4 +142,5 @@ PENDULUM = Plant(
     # the horizon study's choices (docs/horizons.md, recommended horizons) [s]; nlmpc, studied on Van der Pol only,
     # solves rti's problem to convergence and takes rti's horizon
     horizons={"nmpc": 0.2, "snmpc": 0.1, "pidnmpc": 0.2, "gnmpc": 0.2, "rti": 0.2, "nlmpc": 0.2},
+    rig=PENDULUM_RIG,
 )

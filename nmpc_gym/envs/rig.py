@@ -1,0 +1,417 @@
+"""The rig's compiled step: one control period of envs with ``realism`` effects (``nmpc_gym.realism``), for the
+single env (a batch of one) and the batched env alike, so the two agree bit for bit by construction.
+
+Templates compiled per plant by ``nmpc_gym.dynamics.integrators.specialise`` (``kernels_for(plant)``). Per env i:
+
+- ``R[i]``: the rig (``realism.to_row``: scalars, then one slot per joint of every per-joint field);
+- ``X[i]``: the plant's true state; ``W[i]``: the rig's own state (``W_*`` offsets: the actuator's applied torque,
+  the held and the previous command, the motor angle and speed of a flexible joint, the last measured positions and
+  velocity estimate, the physical time);
+- ``Qt[i], Qc[i], Qn[i]``: the commands waiting for their due time (sorted; an overtaken command is dropped);
+- ``Dr[i], Dh[i]``: the ring of the last measurements (the sensor delay); ``M[i]``: the measurement the agent sees.
+"""
+
+from __future__ import annotations
+
+import types
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from nmpc_gym import realism as rl
+from nmpc_gym import streams
+from nmpc_gym.dynamics import PlantDefinition
+from nmpc_gym.dynamics.integrators import deriv, specialise
+from nmpc_gym.realism import (
+    dead_zone,
+    low_pass_factor,
+    period,
+    quantise,
+    rate_limited,
+    solve_small,
+    stribeck,
+    torque_speed,
+    transmission,
+)
+
+KERNELS = ("rig_deriv", "actuator", "rig_rk4", "rig_step", "rig_sense", "rig_start")
+
+_S = {n: k for k, n in enumerate(rl.SCALARS)}
+GAIN, LAG, RATE, RES, DZ, NLS = (_S[n] for n in rl.ACTUATOR)
+RATIO, VS, EPS = _S["static_ratio"], _S["stribeck_velocity"], _S["friction_smoothing"]
+COUNTS, SIDE, VMODE, CUTOFF, SDELAY = (
+    _S["encoder_counts"],
+    _S["encoder_side"],
+    _S["velocity"],
+    _S["velocity_cutoff"],
+    _S["sensor_delay"],
+)
+LAT, JIT, OVR, HMAX = _S["latency"], _S["jitter"], _S["overrun_probability"], _S["max_substep"]
+NS = len(rl.SCALARS)
+_J = {n: k for k, n in enumerate(rl.PER_JOINT)}
+FC, BV, ARM, STIFF, DAMP, PLAY = (
+    _J[n] for n in ("coulomb", "viscous", "armature", "stiffness", "joint_damping", "backlash")
+)
+MAX_FLEX_SUBSTEP = 1e-3  # the physics sub-step bound with a flexible joint [s] ...
+FLEX_STEPS_PER_RADIAN = 0.2  # ... and at most 0.2 / sqrt(K / J) (an RK4 step well inside its accuracy)
+
+
+def w_size(nu: int, ny: int) -> int:
+    """Length of a rig state row ``W``."""
+    return 5 * nu + 2 * ny + 1
+
+
+# -- templates (plain Python; compiled per plant by ``specialise``) ------------------------------------------------
+def rig_deriv(z, at, p, r, u_max, pos, vel, nx, out, xa, ua, xo, B):
+    """d/dt of the rig's augmented state z = (x, motor angles, motor speeds) with the actuator's torques ``at``.
+
+    The torque on joint j, ``at[j]`` (gain and disturbance included), is cut by the torque-speed line. A rigid
+    joint takes it minus the extra friction at the joint speed, and with an armature J the link equations become
+    (M + J) ddq = tau - h, solved as (I + B J) ddq = M^-1 (tau - h) with B = M^-1 from unit-torque differences
+    of ``deriv`` (exact for input-affine dynamics). A flexible joint's motor (J dw = tau - spring - friction) drives
+    the link through the spring-damper with backlash."""
+    nu = at.shape[0]
+    rigid_armature = False
+    for j in range(nu):
+        flexible = r[NS + STIFF * nu + j] > 0.0
+        speed = z[nx + nu + j] if flexible else z[vel[j]]
+        tau = torque_speed(at[j], speed, u_max[j], r[NLS])
+        fr = stribeck(speed, r[NS + FC * nu + j], r[RATIO], r[VS], r[EPS], r[NS + BV * nu + j])
+        if flexible:
+            link = transmission(
+                z[nx + j] - z[pos[j]], speed - z[vel[j]], r[NS + STIFF * nu + j], r[NS + DAMP * nu + j],
+                r[NS + PLAY * nu + j],
+            )  # fmt: skip
+            out[nx + j] = z[nx + nu + j]
+            out[nx + nu + j] = (tau - link - fr) / r[NS + ARM * nu + j]
+            ua[j] = link
+        else:
+            out[nx + j] = 0.0
+            out[nx + nu + j] = 0.0
+            ua[j] = tau - fr
+            if r[NS + ARM * nu + j] > 0.0:
+                rigid_armature = True
+    for k in range(nx):
+        xa[k] = z[k]
+    deriv(xa, ua, p, xo)
+    if rigid_armature:
+        for j in range(nu):  # B[:, j] = d ddq / d tau_j (out[:nx] as scratch)
+            v = ua[j]
+            ua[j] = v + 1.0
+            deriv(xa, ua, p, out)
+            ua[j] = v
+            for m in range(nu):
+                B[m, j] = out[vel[m]] - xo[vel[m]]
+        A = np.eye(nu)
+        rhs = np.empty(nu)
+        for m in range(nu):
+            rhs[m] = xo[vel[m]]
+            for j in range(nu):
+                if r[NS + STIFF * nu + j] == 0.0:
+                    A[m, j] += B[m, j] * r[NS + ARM * nu + j]
+        acc = solve_small(A, rhs)
+        for m in range(nu):
+            xo[vel[m]] = acc[m]
+    for k in range(nx):
+        out[k] = xo[k]
+
+
+def actuator(c, a0, dist, r, theta, at):
+    """The actuator's torques ``at`` a time theta after a segment began at torques a0 with the command c held:
+    gain (c + (a0 - c) exp(-theta / lag)) + dist, the first-order lag solved exactly (no lag: gain c + dist)."""
+    lag = r[LAG]
+    decay = np.exp(-theta / lag) if lag > 0.0 else 0.0
+    for j in range(c.shape[0]):
+        a = c[j] + (a0[j] - c[j]) * decay if lag > 0.0 else c[j]
+        at[j] = r[GAIN] * a + dist[j]
+
+
+def rig_rk4(z, c, a0, dist, p, r, u_max, pos, vel, nx, h, n, k1, k2, k3, k4, tmp, at, xa, ua, xo, B):
+    """n classical RK4 steps of size h of the augmented state z, in place (the ideal env's RK4 arithmetic), over a
+    segment with the command c held, from actuator torques a0 (the lag's exact solution at each stage time)."""
+    m = z.shape[0]
+    for s in range(n):
+        theta = s * h
+        actuator(c, a0, dist, r, theta, at)
+        rig_deriv(z, at, p, r, u_max, pos, vel, nx, k1, xa, ua, xo, B)
+        for i in range(m):
+            tmp[i] = z[i] + 0.5 * h * k1[i]
+        actuator(c, a0, dist, r, theta + 0.5 * h, at)
+        rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k2, xa, ua, xo, B)
+        for i in range(m):
+            tmp[i] = z[i] + 0.5 * h * k2[i]
+        rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k3, xa, ua, xo, B)
+        for i in range(m):
+            tmp[i] = z[i] + h * k3[i]
+        actuator(c, a0, dist, r, theta + h, at)
+        rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k4, xa, ua, xo, B)
+        for i in range(m):
+            z[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+def rig_step(
+    X, U, P, R, W, Qt, Qc, Qn, Dr, Dh, M, dt, h_env, env_latency, K, n_steps, ref, out_idx, vel, Q, Rw, x_limit,
+    u_max, dist, k_dist, active, Jz, Ou, Os, Zn, sigma, noisy, obs, y, cost, sat, div, trunc,
+):  # fmt: skip
+    """One control period of every active env with its rig ``R[i]`` (the module docstring names the arrays).
+
+    The saturated action becomes the command (rate limit, DAC resolution, dead zone) and joins the queue, due
+    ``env_latency + latency`` later; the period T (``realism.period`` from the draws ``Jz``, ``Ou``, ``Os``) is
+    integrated in segments split exactly at the commands' due times, each in RK4 steps no longer than the
+    sub-step bound (the env's sub-step h_env, ``max_substep``, and 1 ms or less with a flexible joint). Then, as
+    the ideal step: divergence (clipped into bounds), stage cost of the saturated action against the reference
+    at the new period, truncation, and the measurement (``rig_sense``, noise ``sigma Zn[i]``) and observation."""
+    N, nx = X.shape
+    nu = U.shape[1]
+    ny = out_idx.shape[0]
+    mz = nx + 2 * nu
+    z = np.empty(mz)
+    k1, k2, k3, k4, tmp = np.empty(mz), np.empty(mz), np.empty(mz), np.empty(mz), np.empty(mz)
+    xa, xo, ua, B = np.empty(nx), np.empty(nx), np.empty(nu), np.empty((nu, nu))
+    u, c, hold, d, a0, at = np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu)
+    for i in range(N):
+        if not active[i]:
+            continue
+        r = R[i]
+        p = P[i]
+        s = False
+        for j in range(nu):
+            v = U[i, j]
+            if v > u_max[j]:
+                v, s = u_max[j], True
+            elif v < -u_max[j]:
+                v, s = -u_max[j], True
+            u[j] = v
+            cj = rate_limited(v, W[i, 2 * nu + j], r[RATE] * u_max[j] * dt)
+            W[i, 2 * nu + j] = cj
+            c[j] = dead_zone(quantise(cj, r[RES] * u_max[j]), r[DZ] * u_max[j])
+        k = K[i]
+        for j in range(nu):
+            d[j] = dist[j] if k >= k_dist else 0.0
+        t0 = W[i, 5 * nu + 2 * ny]
+        T = period(dt, r[JIT], Jz[i], Ou[i] < r[OVR], Os[i])
+        # the queue: drop what this command overtakes, then append it
+        due = t0 + (env_latency + r[LAT])
+        n = Qn[i]
+        while n > 0 and Qt[i, n - 1] >= due:
+            n -= 1
+        Qt[i, n] = due
+        for j in range(nu):
+            Qc[i, n, j] = c[j]
+        n += 1
+        hmax = h_env if r[HMAX] <= 0.0 else min(h_env, r[HMAX])
+        for j in range(nu):
+            kj = r[NS + STIFF * nu + j]
+            if kj > 0.0:
+                hmax = min(hmax, MAX_FLEX_SUBSTEP, FLEX_STEPS_PER_RADIAN / np.sqrt(kj / r[NS + ARM * nu + j]))
+        for q in range(nx):
+            z[q] = X[i, q]
+        for j in range(nu):
+            a0[j] = W[i, j]
+            z[nx + j] = W[i, 3 * nu + j]
+            z[nx + nu + j] = W[i, 4 * nu + j]
+            hold[j] = W[i, nu + j]
+        t = 0.0  # time into the period (offsets from t0: an ideal period integrates dt itself, as the ideal env)
+        while True:
+            head = 0  # commands due by now apply, the latest one holds
+            while head < n and Qt[i, head] - t0 <= t:
+                for j in range(nu):
+                    hold[j] = Qc[i, head, j]
+                head += 1
+            if head > 0:
+                for m in range(head, n):
+                    Qt[i, m - head] = Qt[i, m]
+                    for j in range(nu):
+                        Qc[i, m - head, j] = Qc[i, m, j]
+                n -= head
+            if t >= T:
+                break
+            stop = Qt[i, 0] - t0 if n > 0 and Qt[i, 0] - t0 < T else T
+            steps = max(1, int(np.ceil((stop - t) / hmax - 1e-9)))
+            length = stop - t
+            rig_rk4(z, hold, a0, d, p, r, u_max, out_idx, vel, nx, length / steps, steps, k1, k2, k3, k4, tmp, at,
+                    xa, ua, xo, B)  # fmt: skip
+            decay = np.exp(-length / r[LAG]) if r[LAG] > 0.0 else 0.0
+            for j in range(nu):  # the lag's state at the segment's end
+                a0[j] = hold[j] + (a0[j] - hold[j]) * decay
+            t = stop
+        Qn[i] = n
+        W[i, 5 * nu + 2 * ny] = t0 + T
+        for j in range(nu):
+            W[i, j] = a0[j]
+            W[i, nu + j] = hold[j]
+            W[i, 3 * nu + j] = z[nx + j]
+            W[i, 4 * nu + j] = z[nx + nu + j]
+        k += 1
+        K[i] = k
+        bad = False
+        for q in range(nx):
+            if not (abs(z[q]) <= x_limit[q]):  # also true for NaN
+                bad = True
+        for q in range(nx):
+            v = z[q]
+            if bad:
+                if np.isnan(v):
+                    v = 0.0
+                v = min(max(v, -x_limit[q]), x_limit[q])
+            X[i, q] = v
+        cst = 0.0
+        for j in range(ny):
+            e = X[i, out_idx[j]] - ref[i, k * ny + j]
+            cst += Q[j] * e * e
+        for j in range(nu):
+            cst += Rw[j] * u[j] * u[j]
+        cost[i] = cst
+        sat[i] = s
+        div[i] = bad
+        trunc[i] = k >= n_steps
+        rig_sense(i, X, W, R, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, False)
+        for q in range(nx):
+            obs[i, q] = M[i, q]
+        for j in range(ny):
+            y[i, j] = M[i, out_idx[j]]
+        obs[i, nx:] = ref[i, k * ny : k * ny + obs.shape[1] - nx]
+
+
+def rig_sense(i, X, W, R, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, first):
+    """Env i's measurement into ``M[i]``: its state with noise ``sigma Zn[i]`` (clipped to the limits), the positions
+    read by the encoder (link or motor side, quantised), the velocities estimated from them (backward difference
+    over dt, low-passed) when asked, all through the ring of ``sensor_delay`` samples. ``first``: the episode's
+    first measurement (the ring filled with it, the difference velocity 0)."""
+    nx = X.shape[1]
+    ny = out_idx.shape[0]
+    nu = (W.shape[1] - 2 * ny - 1) // 5
+    r = R[i]
+    m = np.empty(nx)
+    for q in range(nx):
+        v = X[i, q]
+        if noisy:
+            v = min(max(v + sigma[q] * Zn[i, q], -x_limit[q]), x_limit[q])
+        m[q] = v
+    quantum = 2.0 * np.pi / r[COUNTS] if r[COUNTS] > 0.0 else 0.0
+    alpha = low_pass_factor(r[CUTOFF], dt)
+    for j in range(ny):
+        pj = m[out_idx[j]]
+        if r[SIDE] == 1.0 and r[NS + STIFF * nu + j] > 0.0:
+            pj = W[i, 3 * nu + j] + (m[out_idx[j]] - X[i, out_idx[j]])  # the motor angle (with the same noise)
+        pj = quantise(pj, quantum)
+        m[out_idx[j]] = pj
+        if r[VMODE] == 1.0:
+            v = 0.0 if first else (pj - W[i, 5 * nu + j]) / dt
+            v = alpha * W[i, 5 * nu + ny + j] + (1.0 - alpha) * v if not first else 0.0
+            W[i, 5 * nu + ny + j] = v
+            m[vel[j]] = v
+        W[i, 5 * nu + j] = pj
+    depth = int(r[SDELAY]) + 1
+    if first:
+        for s in range(depth):
+            for q in range(nx):
+                Dr[i, s, q] = m[q]
+        Dh[i] = 0
+    else:
+        Dh[i] = (Dh[i] + 1) % depth
+        for q in range(nx):
+            Dr[i, Dh[i], q] = m[q]
+    oldest = (Dh[i] + 1) % depth
+    for q in range(nx):
+        M[i, q] = Dr[i, oldest, q]
+
+
+def rig_start(rows, X, W, R, Qn, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt):
+    """A new episode's rig state for the envs ``rows`` (indices): the actuator at rest, no command yet (zero
+    torque until the first is due), a flexible joint's motor at the link, time 0, the first measurement."""
+    nu = (W.shape[1] - 2 * out_idx.shape[0] - 1) // 5
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        for q in range(W.shape[1]):
+            W[i, q] = 0.0
+        for j in range(nu):
+            W[i, 3 * nu + j] = X[i, out_idx[j]]
+            W[i, 4 * nu + j] = X[i, vel[j]]
+        Qn[i] = 0
+        rig_sense(i, X, W, R, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, True)
+
+
+def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
+    """This module's kernels (``KERNELS``) compiled for ``plant``."""
+    return specialise(plant.deriv, __name__)
+
+
+@njit(cache=True)
+def draw_rows(S, active, R, Jz, Ou, Os, noisy, Zn):
+    """The per-step draws of the envs of the bool mask ``active`` from their generator rows, in the single env's
+    order: the period's jitter (a standard normal, if the rig has jitter), the overrun (two uniforms, if it has
+    overruns), then the measurement noise."""
+    for i in range(active.shape[0]):
+        if active[i]:
+            if R[i, JIT] > 0.0:
+                Jz[i] = streams.standard_normal(S, i)
+            if R[i, OVR] > 0.0:
+                Ou[i] = streams.random(S, i)
+                Os[i] = stretch_of(streams.random(S, i))
+            if noisy:
+                for j in range(Zn.shape[1]):
+                    Zn[i, j] = streams.standard_normal(S, i)
+
+
+@njit(cache=True)
+def stretch_of(u01):
+    """An overrun's stretch [periods] from a U(0, 1) number: U(OVERRUN)."""
+    return rl.OVERRUN[0] + u01 * (rl.OVERRUN[1] - rl.OVERRUN[0])
+
+
+class RigRows:
+    """The rig arrays of ``n`` envs of one task, and its compiled step: the single env holds one row, the batch
+    one per env (the same kernels, so the two agree bit for bit).
+
+    Args:
+        n: number of envs.
+        env: the single env whose task and ``realism`` plan (``TrackingEnv.rig_plan``) the rows run.
+    """
+
+    def __init__(self, n: int, env: Any) -> None:
+        task, plan = env.task, env.rig_plan
+        nx, nu, ny = task.nx, task.nu, task.ny
+        self.nu, self.dt = nu, env.dt
+        self.base, self.slots, self.low, self.high, self.kinds = plan
+        self.R = np.tile(self.base, (n, 1))
+        self.W = np.zeros((n, w_size(nu, ny)))
+        self._highest = self.base.copy()  # each slot's largest value in the family (sizes the queue and ring)
+        self._highest[self.slots] = np.maximum(self._highest[self.slots], self.high)
+        self.Qt, self.Qc, self.Qn = np.zeros((n, 0)), np.zeros((n, 0, nu)), np.zeros(n, dtype=np.int64)
+        self.ensure_latency(env.latency)
+        depth = int(self._highest[SDELAY]) + 1
+        self.Dr, self.Dh, self.M = np.zeros((n, depth, nx)), np.zeros(n, dtype=np.int64), np.zeros((n, nx))
+        self.Jz, self.Ou, self.Os = np.zeros(n), np.ones(n), np.zeros(n)
+        self.vel = np.array(env.plant.velocity_index, dtype=np.int64)
+        self.kernels = kernels_for(env.plant)
+
+    def ensure_latency(self, env_latency: float) -> None:
+        """Room in the command queue for every command still waiting at a total latency of ``env_latency`` plus
+        the rig's largest (the queue keeps what it holds)."""
+        shortest = self.dt - 3.0 * self._highest[JIT]  # the shortest period the jitter allows (> 0)
+        cap = int(np.ceil((env_latency + self._highest[LAT]) / shortest)) + 2
+        n = self.Qt.shape[0]
+        if cap > self.Qt.shape[1]:
+            Qt, Qc = np.zeros((n, cap)), np.zeros((n, cap, self.nu))
+            Qt[:, : self.Qt.shape[1]], Qc[:, : self.Qc.shape[1]] = self.Qt, self.Qc
+            self.Qt, self.Qc = Qt, Qc
+
+    def draw(self, i: int, rng: np.random.Generator) -> None:
+        """Row i's rig for a new episode from ``rng`` (the base, with each ranged slot drawn in order)."""
+        self.R[i] = self.base
+        for s, lo, hi, kind in zip(self.slots, self.low, self.high, self.kinds, strict=True):
+            self.R[i, s] = rl.draw_value(rng.random(), lo, hi, kind)
+
+    def draw_step(self, i: int, rng: np.random.Generator) -> None:
+        """Row i's per-step draws from ``rng`` (``draw_rows``' order, without the noise)."""
+        if self.R[i, JIT] > 0.0:
+            self.Jz[i] = rng.standard_normal()
+        if self.R[i, OVR] > 0.0:
+            self.Ou[i] = rng.random()
+            self.Os[i] = stretch_of(rng.random())
+
+    def realism(self, i: int) -> rl.Realism:
+        """Row i's rig as a ``Realism`` (what ``info["realism"]`` reports)."""
+        return rl.from_row(self.R[i], self.nu)
