@@ -7,7 +7,7 @@ EXTRAS := rl,render,plots,nlmpc,tune,ray,dev,docs
 LOCK := requirements.lock
 
 .PHONY: setup lock test-latest test-oldest demo lint test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning \
-	rl-ablation results yardstick docs clean
+	rl-ablation results yardstick sim-to-real docs clean
 
 # Exactly the lock, nothing resolved: pip itself first, then every pinned package without their dependencies
 # (the lock holds them all; pip check proves it consistent), then the project, editable, built with the locked
@@ -124,6 +124,10 @@ results: setup
 # about 25 min on 2 cores, resumable (rerunning continues where an interrupted run stopped)
 yardstick: setup
 	$(PY) scripts/yardstick.py --workers 2
+
+# docs/sim_to_real.md: every default agent on the ideal env and on the rig (about an hour on 2 cores; resumable)
+sim-to-real: setup
+	$(PY) scripts/sim_to_real.py --workers 2
 
 # The documentation site (mkdocs.yml: docs/ plus the API reference from the docstrings) into site/; warnings are errors
 docs: setup

@@ -24,6 +24,8 @@ from typing import Any
 
 import gymnasium as gym
 
+import nmpc_gym
+
 from agents.base import (
     AgentBase,
     ZeroAgent,
@@ -259,7 +261,8 @@ def _make_rl(name: str, env: gym.Env | TrackingTask, task: TrackingTask, options
     )
     if env_id is None:
         raise ValueError(f"agent {name!r} needs an env made with gym.make (to find its model), got {env!r}")
-    return RLAgent(task, name, env_id, options.get("model_path"))
+    # a rig id runs its ideal env's task: the model trained there (an agent never sees the rig)
+    return RLAgent(task, name, nmpc_gym.IDEAL_OF.get(env_id, env_id), options.get("model_path"))
 
 
 __all__ = [

@@ -19,6 +19,10 @@ ENV_IDS = ("nmpc_gym/InvertedPendulum-v0", "nmpc_gym/VanDerPol-v1", "nmpc_gym/Tw
 OLD_ENV_IDS = ("nmpc_gym/VanDerPol-v0",)
 # The rig ids: the task on a rig drawn per episode from documented ranges (nmpc_gym.realism, docs/sim_to_real.md)
 RIG_IDS = ("nmpc_gym/InvertedPendulumRig-v0", "nmpc_gym/TwoLinkArmRig-v0")
+IDEAL_OF = {
+    "nmpc_gym/InvertedPendulumRig-v0": "nmpc_gym/InvertedPendulum-v0",
+    "nmpc_gym/TwoLinkArmRig-v0": "nmpc_gym/TwoLinkArm-v0",
+}
 # id: (env class, batched env class, default keyword arguments)
 _REGISTRATIONS: dict[str, tuple[str, str, dict[str, str | int]]] = {
     "nmpc_gym/InvertedPendulum-v0": ("pendulum:InvertedPendulumEnv", "pendulum:InvertedPendulumVectorEnv", {}),
@@ -52,4 +56,4 @@ def register_plant_env(env_id: str, plant) -> None:
     _register(env_id, plant)
 
 
-__all__ = ["ENV_IDS", "OLD_ENV_IDS", "RIG_IDS", "__version__", "register_plant_env"]
+__all__ = ["ENV_IDS", "OLD_ENV_IDS", "IDEAL_OF", "RIG_IDS", "__version__", "register_plant_env"]

@@ -50,7 +50,7 @@ PLANT_SIDE = ("coulomb", "static_ratio", "stribeck_velocity", "viscous", "armatu
 PER_JOINT = ("coulomb", "viscous", "armature", "stiffness", "joint_damping", "backlash")  # one value per input
 # the effects a plant without a rig record (no joints) accepts
 JOINTLESS = ("encoder_counts", "velocity", "velocity_cutoff", "sensor_delay", "latency", "jitter",
-             "overrun_probability")  # fmt: skip
+             "overrun_probability", "max_substep")  # fmt: skip
 OVERRUN = (1.0, 3.0)  # an overrun stretches the period by U(1, 3) periods
 
 
@@ -73,7 +73,7 @@ class Realism:
     coulomb: float | tuple[float, ...] = 0.0  # Coulomb friction [N m]
     static_ratio: float = 1.0  # breakaway (static) over Coulomb friction [-], >= 1
     stribeck_velocity: float = 0.1  # Stribeck velocity: where friction falls from static to Coulomb [rad/s]
-    friction_smoothing: float = 0.05  # velocity scale of the tanh that smooths the sign of the friction [rad/s]
+    friction_smoothing: float = 0.005  # velocity scale of the tanh smoothing the friction's sign [rad/s], << stribeck
     viscous: float | tuple[float, ...] = 0.0  # viscous friction [N m s / rad]
     # transmission
     armature: float | tuple[float, ...] = 0.0  # reflected rotor inertia [kg m^2] (the motor side of a flexible joint)
@@ -352,10 +352,33 @@ def _pairs(name: str, spec: Any, n: int) -> list[tuple[float, float]]:
         ) from None
 
 
+def from_dict(d: Mapping[str, Any]) -> Realism | RigFamily:
+    """A ``Realism`` from its fields, or a ``RigFamily`` from ``{"base": fields, "ranges": ..., "log": [...]}``
+    (JSON values: lists for tuples), as a run directory's ``env_options`` give them."""
+    d = dict(d)
+    if "ranges" in d:
+        unknown = sorted(set(d) - {"base", "ranges", "log"})
+        if unknown:
+            raise ValueError(f"a realism family takes 'base', 'ranges' and 'log', got {unknown}")
+        ranges = {k: _tuples(v) for k, v in dict(d["ranges"]).items()}
+        return RigFamily(from_dict(d.get("base", {})), ranges, tuple(d.get("log", ())))  # type: ignore[arg-type]
+    unknown = sorted(set(d) - set(FIELDS))
+    if unknown:
+        raise ValueError(f"unknown realism fields {unknown}; valid: {list(FIELDS)}")
+    return Realism(**{k: _tuples(v) for k, v in d.items()})
+
+
+def _tuples(v: Any) -> Any:
+    return tuple(_tuples(x) for x in v) if isinstance(v, (list, tuple)) else v
+
+
 def resolve(value: Any, plant: Any) -> Realism | RigFamily | None:
-    """The ``realism=`` keyword as a ``Realism``, a ``RigFamily`` or None (ideal): presets by name."""
+    """The ``realism=`` keyword as a ``Realism``, a ``RigFamily`` or None (ideal): presets by name, a dict by
+    ``from_dict``."""
     if value is None or isinstance(value, (Realism, RigFamily)):
         return value
+    if isinstance(value, Mapping):
+        return from_dict(value)
     if isinstance(value, str):
         if value not in PRESETS:
             raise ValueError(f"unknown realism preset {value!r}; valid: {list(PRESETS)}, or a Realism / RigFamily")
@@ -367,7 +390,10 @@ def resolve(value: Any, plant: Any) -> Realism | RigFamily | None:
         if value == "rig":
             return RigFamily(rig.lab, rig.ranges, rig.log)
         return getattr(rig, value)
-    raise ValueError(f"realism must be None, a preset name {list(PRESETS)}, a Realism or a RigFamily, got {value!r}")
+    raise ValueError(
+        f"realism must be None, a preset name {list(PRESETS)}, a Realism, a RigFamily or a dict of either, "
+        f"got {value!r}"
+    )
 
 
 # -- the pure kernels of the effects (plant-independent; the rig step in nmpc_gym.envs.rig composes them) -----
