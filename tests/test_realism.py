@@ -191,7 +191,9 @@ def test_batch_equals_single_env_bit_for_bit_with_every_effect(env_id, kw):
             assert o.tobytes() == obs[i].tobytes()
 
 
-@pytest.mark.parametrize("env_id, kw", [(PEND, {}), (VDP, {"measurement_noise": 0.02}), (ARM, {"dynamics": "compiled"})])
+@pytest.mark.parametrize(
+    "env_id, kw", [(PEND, {}), (VDP, {"measurement_noise": 0.02}), (ARM, {"dynamics": "compiled"})]
+)
 def test_the_rig_step_without_effects_is_the_ideal_step_bit_for_bit(env_id, kw):
     """A rig whose only setting is the env's own sub-step runs the compiled rig step with no effect: it must
     reproduce the ideal env's episodes bit for bit (the ideal env is the rig's special case)."""
