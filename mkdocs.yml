@@ -33,6 +33,7 @@ nav:
   - Results:
       - Results: results.md
       - The full-NMPC yardstick: yardstick.md
+      - Sim to real: sim_to_real.md
       - Prediction horizons: horizons.md
       - SAC search: rl_tuning.md
       - PPO search: rl_tuning_ppo.md

@@ -92,7 +92,11 @@ RESET_SIZES = (256, 4096)
 RESET_BUILD = 65536
 RESET_REFERENCES = FAMILIES
 RESET_TARGET_US = 10.0
-PARTS = ("envs", "vector", "ppo", "ppo-curves", "agents", "qp", "cold", "training", "executors", "resets", "summary")
+PARTS = (
+    "envs", "vector", "rig", "ppo", "ppo-curves", "agents", "qp", "cold", "training", "executors", "resets", "summary"
+)  # fmt: skip
+RIG_TARGET = 0.5  # a rig id keeps >= 0.5x its ideal env's steps/s, single and batched (the rig issue)
+RIG_BATCH = 256
 OPT_IN = ("ppo-curves", "summary")  # parts only --only runs (each about 25 min)
 BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "rti", "nlmpc")
 
@@ -946,6 +950,39 @@ def run_vector(args: argparse.Namespace, results: dict) -> None:
     )
 
 
+def bench_rig(steps: int, repeats: int, seconds: float) -> dict:
+    """Each rig id against its ideal env in the same run: the single env (``env_steps_per_second``) and the native
+    batch of ``RIG_BATCH`` envs (``vector_steps_per_second``), ideal first, each rig drawn per episode."""
+    rows: dict = {}
+    for rig_id in nmpc_gym.RIG_IDS:
+        ideal_id = nmpc_gym.IDEAL_OF[rig_id]
+        single = {k: env_steps_per_second(k, steps, repeats) for k in (ideal_id, rig_id)}
+        batch = {}
+        for k in (ideal_id, rig_id):
+            env = gym.make_vec(k, num_envs=RIG_BATCH, vectorization_mode="vector_entry_point")
+            batch[k] = max(vector_steps_per_second(env, seconds) for _ in range(2))
+            env.close()
+        rs, rb = single[rig_id] / single[ideal_id], batch[rig_id] / batch[ideal_id]
+        rows[rig_id] = {
+            "ideal_single_steps_per_s": single[ideal_id], "rig_single_steps_per_s": single[rig_id],
+            "single_ratio": rs, "ideal_batch_steps_per_s": batch[ideal_id], "rig_batch_steps_per_s": batch[rig_id],
+            "batch_ratio": rb, "batch_envs": RIG_BATCH, "target_ratio": RIG_TARGET,
+            "ok": rs >= RIG_TARGET and rb >= RIG_TARGET,
+        }  # fmt: skip
+    return rows
+
+
+def run_rig(args: argparse.Namespace, results: dict) -> None:
+    """The rig part: measure, print, add to ``results``."""
+    results["rig"] = rows = bench_rig(args.steps, args.repeats, args.vector_seconds)
+    print(f"\n{'rig id against its ideal env':34s} {'single':>8s} {'batch ' + str(RIG_BATCH):>10s}  target")
+    for rig_id, row in rows.items():
+        print(
+            f"{rig_id:34s} {row['single_ratio']:8.2f} {row['batch_ratio']:10.2f}  >={RIG_TARGET}"
+            + ("" if row["ok"] else "  BELOW TARGET")
+        )
+
+
 def run_ppo(args: argparse.Namespace, results: dict) -> None:
     """The ppo part: measure, print, add to ``results``."""
     results["ppo"] = bench_ppo(args.ppo_steps)
@@ -1065,6 +1102,7 @@ def run_ppo_curves(args: argparse.Namespace, results: dict) -> None:
 RUNS = {
     "envs": run_envs,
     "vector": run_vector,
+    "rig": run_rig,
     "ppo": run_ppo,
     "agents": run_agents,
     "qp": run_qp,

@@ -486,27 +486,49 @@ def draw_value(u01, low, high, kind):
 
 @njit(cache=True)
 def solve_small(A, b):
-    """x with A x = b for a small dense A (Gaussian elimination with partial pivoting, in place on copies)."""
+    """b := x with A x = b for a small dense A, in place (A is overwritten; Gaussian elimination with partial
+    pivoting; no allocation, so the rig's RK4 stages can call it)."""
     n = b.shape[0]
-    M = A.copy()
-    x = b.copy()
     for c in range(n):
         p = c
         for r in range(c + 1, n):
-            if abs(M[r, c]) > abs(M[p, c]):
+            if abs(A[r, c]) > abs(A[p, c]):
                 p = r
         if p != c:
             for k in range(n):
-                M[c, k], M[p, k] = M[p, k], M[c, k]
-            x[c], x[p] = x[p], x[c]
+                A[c, k], A[p, k] = A[p, k], A[c, k]
+            b[c], b[p] = b[p], b[c]
         for r in range(c + 1, n):
-            f = M[r, c] / M[c, c]
+            f = A[r, c] / A[c, c]
             for k in range(c, n):
-                M[r, k] -= f * M[c, k]
-            x[r] -= f * x[c]
+                A[r, k] -= f * A[c, k]
+            b[r] -= f * b[c]
     for c in range(n - 1, -1, -1):
-        s = x[c]
+        s = b[c]
         for k in range(c + 1, n):
-            s -= M[c, k] * x[k]
-        x[c] = s / M[c, c]
-    return x
+            s -= A[c, k] * b[k]
+        b[c] = s / A[c, c]
+
+
+def field_table() -> list[str]:
+    """Markdown rows of every ``Realism`` field: name, default, unit, valid range and meaning (from the field's
+    comment in this module, so the table cannot drift from the dataclass)."""
+    import inspect
+    import re
+
+    comments: dict[str, str] = {}
+    for line in inspect.getsource(Realism).splitlines():
+        m = re.match(r"\s+(\w+): [^=]+= [^#]+#\s*(.*)", line)
+        if m:
+            comments[m.group(1)] = m.group(2)
+    groups = {n: "actuator" for n in ACTUATOR} | {n: "plant" for n in PLANT_SIDE} | {"friction_smoothing": "plant"}
+    groups |= {n: "sensing" for n in SENSING} | {n: "timing" for n in ("latency", "jitter", "overrun_probability")}
+    groups["max_substep"] = "integration"
+    rows = ["| field | kind | default | unit | valid | meaning |", "|---|---|---|---|---|---|"]
+    for f in dataclasses.fields(Realism):
+        scope = " (per joint)" if f.name in PER_JOINT else ""
+        rows.append(
+            f"| `{f.name}` | {groups[f.name]}{scope} | `{f.default!r}` | {UNITS[f.name]} | {RANGES[f.name]} "
+            f"| {comments.get(f.name, '')} |"
+        )
+    return rows

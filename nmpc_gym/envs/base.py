@@ -15,7 +15,7 @@ from nmpc_gym import realism as rigs
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
-from nmpc_gym.envs.rig import RigRows
+from nmpc_gym.envs.rig import JIT, OVR, RigRows
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference, random_steps_and_segments
 from nmpc_gym.task import TrackingTask
@@ -167,6 +167,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             self._rig_Z, self._one = np.zeros((1, nx)), np.ones(1, dtype=np.bool_)
             self._rig_dist = self.input_disturbance if self._disturbed else np.zeros(nu)
             self._rig_k_dist = self._k_dist if self._disturbed else np.iinfo(np.int64).max
+            self._rig_out = (np.empty((1, self.task.obs_dim)), np.empty((1, ny)), np.zeros(1), np.zeros((3, 1), bool))
+            self._rig_ref = np.zeros((1, (self.n_steps + preview + 1) * ny))
+            self._rig_draws = False
             self._rig_step(np.zeros(nu), active=False)  # compiled (or loaded from the cache) now
             self._rig.draw(0, np.random.default_rng(0))
             self._rig.kernels.rig_start(np.zeros(0, dtype=np.int64), *self._rig_sense_args())
@@ -404,37 +407,33 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             self._rig_Z[0] = rng.standard_normal(self.task.nx)
         self._rig_X[0] = self._x
         self._rig_P = self.params.to_array()[None]
+        self._rig_ref = self._ref.reshape(1, -1)
+        self._rig_draws = bool(rig.R[0, JIT] > 0.0 or rig.R[0, OVR] > 0.0)  # this rig draws per step
         rig.kernels.rig_start(np.zeros(1, dtype=np.int64), *self._rig_sense_args())
         self._y_meas = rig.M[0, self._out].copy()
         return np.concatenate((rig.M[0], self._ref[: self._n_ref]))
 
     def _rig_step(self, u: np.ndarray, active: bool = True) -> tuple[np.ndarray, np.ndarray, float, bool, bool]:
-        """One period on the rig: (observation, measured outputs, stage cost, saturated, diverged)."""
+        """One period on the rig: (observation, measured outputs, stage cost, saturated, diverged), fresh arrays."""
         rig = self._rig
         assert rig is not None
-        obs, y = np.empty((1, self.task.obs_dim)), np.empty((1, self._ny))
-        cost, sat = np.zeros(1), np.zeros(1, dtype=np.bool_)
-        div, trunc = np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.bool_)
-        ref = (
-            self._ref.reshape(1, -1)
-            if self._ref.size
-            else np.zeros((1, (self.n_steps + self.task.preview + 1) * self._ny))
-        )
+        obs, y, cost, flags = self._rig_out
         self._rig_K[0] = self._k
         rig.kernels.rig_step(
             self._rig_X, u.reshape(1, -1), self._rig_P, rig.R, rig.W, rig.Qt, rig.Qc, rig.Qn, rig.Dr, rig.Dh, rig.M,
-            self.dt, self._h, self.latency, self._rig_K, self.n_steps, ref, self._out, rig.vel, self._output_w,
-            self._input_w, self._x_limit, self._u_max, self._rig_dist, self._rig_k_dist,
+            self.dt, self._h, self.latency, self._rig_K, self.n_steps, self._rig_ref, self._out, rig.vel,
+            self._output_w, self._input_w, self._x_limit, self._u_max, self._rig_dist, self._rig_k_dist,
             self._one if active else ~self._one, rig.Jz, rig.Ou, rig.Os, self._rig_Z, self.measurement_noise,
-            self._noisy, obs, y, cost, sat, div, trunc,
+            self._noisy, obs, y, cost, flags[0], flags[1], flags[2],
         )  # fmt: skip
-        return obs[0], y[0], float(cost[0]), bool(sat[0]), bool(div[0])
+        return obs[0].copy(), y[0].copy(), float(cost[0]), bool(flags[0, 0]), bool(flags[1, 0])
 
     def _step_on_rig(self, u: np.ndarray):
         rig = self._rig
         assert rig is not None
         rng = self.np_random
-        rig.draw_step(0, rng)
+        if self._rig_draws:
+            rig.draw_step(0, rng)
         if self._noisy:
             self._rig_Z[0] = rng.standard_normal(self.task.nx)
         self._rig_X[0] = self._x

@@ -53,6 +53,9 @@ ARGUMENTS: dict[str, str] = {
     "nominal value, uniformly, at every reset (limit fields excluded: they set the action space)",
     "latency": "each input is applied this long [s] after the measurement it was computed from (rounded to "
     "the integration sub-steps); the inputs applied so far are held meanwhile",
+    "realism": "the rig: None (ideal), a `nmpc_gym.realism.Realism`, a `RigFamily` (a rig drawn per reset), a "
+    'preset ("ideal", "lab", "harsh", "flexible", "rig") or the dict form of either; every effect off by default '
+    "(docs/envs.md, The rig)",
     "dynamics": 'None or "truth": the plant of truth; "compiled": the compiled closed-form model (what the '
     "batched env steps)",
     "render_mode": 'None, "rgb_array" (numpy rasteriser) or "human" (pygame, the `render` extra)',

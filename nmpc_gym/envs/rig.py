@@ -103,51 +103,53 @@ def rig_deriv(z, at, p, r, u_max, pos, vel, nx, out, xa, ua, xo, B):
             ua[j] = v
             for m in range(nu):
                 B[m, j] = out[vel[m]] - xo[vel[m]]
-        A = np.eye(nu)
-        rhs = np.empty(nu)
-        for m in range(nu):
-            rhs[m] = xo[vel[m]]
+        for m in range(nu):  # (I + B J) ddq = a0, in place on B (as A) and the scratch row of ua
+            ua[m] = xo[vel[m]]
             for j in range(nu):
-                if r[NS + STIFF * nu + j] == 0.0:
-                    A[m, j] += B[m, j] * r[NS + ARM * nu + j]
-        acc = solve_small(A, rhs)
+                rigid = r[NS + STIFF * nu + j] == 0.0
+                B[m, j] = (1.0 if m == j else 0.0) + (B[m, j] * r[NS + ARM * nu + j] if rigid else 0.0)
+        solve_small(B, ua)
         for m in range(nu):
-            xo[vel[m]] = acc[m]
+            xo[vel[m]] = ua[m]
     for k in range(nx):
         out[k] = xo[k]
 
 
-def actuator(c, a0, dist, r, theta, at):
-    """The actuator's torques ``at`` a time theta after a segment began at torques a0 with the command c held:
-    gain (c + (a0 - c) exp(-theta / lag)) + dist, the first-order lag solved exactly (no lag: gain c + dist)."""
-    lag = r[LAG]
-    decay = np.exp(-theta / lag) if lag > 0.0 else 0.0
+def actuator(c, a0, dist, r, decay, at):
+    """The actuator's torques ``at`` at a point of a segment that began at torques a0 with the command c held:
+    gain (c + (a0 - c) decay) + dist, decay = exp(-(time into the segment) / lag), the first-order lag solved
+    exactly (no lag: gain c + dist)."""
+    lagged = r[LAG] > 0.0
     for j in range(c.shape[0]):
-        a = c[j] + (a0[j] - c[j]) * decay if lag > 0.0 else c[j]
+        a = c[j] + (a0[j] - c[j]) * decay if lagged else c[j]
         at[j] = r[GAIN] * a + dist[j]
 
 
 def rig_rk4(z, c, a0, dist, p, r, u_max, pos, vel, nx, h, n, k1, k2, k3, k4, tmp, at, xa, ua, xo, B):
     """n classical RK4 steps of size h of the augmented state z, in place (the ideal env's RK4 arithmetic), over a
-    segment with the command c held, from actuator torques a0 (the lag's exact solution at each stage time)."""
+    segment with the command c held, from actuator torques a0; returns the lag's decay over the segment (the lag
+    solved exactly at each stage time: decay factors exp(-h / (2 lag)) multiplied, two exp per segment)."""
     m = z.shape[0]
-    for s in range(n):
-        theta = s * h
-        actuator(c, a0, dist, r, theta, at)
+    half = np.exp(-0.5 * h / r[LAG]) if r[LAG] > 0.0 else 0.0
+    decay = 1.0
+    for _ in range(n):
+        actuator(c, a0, dist, r, decay, at)
         rig_deriv(z, at, p, r, u_max, pos, vel, nx, k1, xa, ua, xo, B)
         for i in range(m):
             tmp[i] = z[i] + 0.5 * h * k1[i]
-        actuator(c, a0, dist, r, theta + 0.5 * h, at)
+        actuator(c, a0, dist, r, decay * half, at)
         rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k2, xa, ua, xo, B)
         for i in range(m):
             tmp[i] = z[i] + 0.5 * h * k2[i]
         rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k3, xa, ua, xo, B)
         for i in range(m):
             tmp[i] = z[i] + h * k3[i]
-        actuator(c, a0, dist, r, theta + h, at)
+        decay *= half * half
+        actuator(c, a0, dist, r, decay, at)
         rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k4, xa, ua, xo, B)
         for i in range(m):
             z[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return decay
 
 
 def rig_step(
@@ -230,9 +232,8 @@ def rig_step(
             stop = Qt[i, 0] - t0 if n > 0 and Qt[i, 0] - t0 < T else T
             steps = max(1, int(np.ceil((stop - t) / hmax - 1e-9)))
             length = stop - t
-            rig_rk4(z, hold, a0, d, p, r, u_max, out_idx, vel, nx, length / steps, steps, k1, k2, k3, k4, tmp, at,
-                    xa, ua, xo, B)  # fmt: skip
-            decay = np.exp(-length / r[LAG]) if r[LAG] > 0.0 else 0.0
+            decay = rig_rk4(z, hold, a0, d, p, r, u_max, out_idx, vel, nx, length / steps, steps, k1, k2, k3, k4,
+                            tmp, at, xa, ua, xo, B)  # fmt: skip
             for j in range(nu):  # the lag's state at the segment's end
                 a0[j] = hold[j] + (a0[j] - hold[j]) * decay
             t = stop
