@@ -37,6 +37,7 @@ from agents.gnmpc import GNMPCConfig, make_gnmpc
 from agents.lineardmc import DMCConfig, LinearDMC
 from agents.nlmpc import NLMPCConfig, RTIConfig, make_nlmpc, make_rti
 from agents.nmpc import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_snmpc
+from agents.observer import EstimatorTuning, Observer
 from agents.pid import PIDAgent, PIDConfig
 from agents.pidnmpc import PIDnMPC, PIDnMPCConfig
 from agents.rl.policy import RL_AGENTS
@@ -198,6 +199,15 @@ def task_of(env: gym.Env | TrackingTask) -> TrackingTask:
     return task
 
 
+def attach_observer(agent: AgentBase, model: Any, task: TrackingTask, cfg: Any) -> None:
+    """Give a model-based agent the state estimator / delay compensation of its config's ``estimation``
+    (``EstimatorTuning``), on its own prediction model; nothing at the defaults (the observed state, unchanged)."""
+    tuning = getattr(cfg, "estimation", None)
+    assert isinstance(tuning, EstimatorTuning)  # every model-based config composes one
+    if tuning.active:
+        agent.observer = Observer(model, task, tuning)
+
+
 def make(
     name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | None = None, **options: Any
 ) -> AgentBase:
@@ -244,6 +254,7 @@ def make(
             model = task.make_model(model_params, getattr(cfg, "substeps", None))  # None: the task's
             model.warm_up()
             agent = entry.build(model, task, cfg)
+            attach_observer(agent, model, task, cfg)
         agent.warm_up()
     return agent
 

@@ -114,11 +114,16 @@ class AgentBase:
         self.u_max = task.u_max
         self.u_prev = np.zeros(task.nu)
         self.last_info: dict[str, Any] = {"compute_time": 0.0, "fallback": None}
+        # the state estimator / delay compensation (``agents.observer.Observer``; ``agents.make`` attaches it
+        # for ``estimator=`` or ``delay_compensation=``); None: the control law gets the observed state
+        self.observer: Any = None
 
     def reset(self, *, seed: int | None = None) -> None:
         """Start an episode (the MPC agents are deterministic; ``seed`` is accepted for the protocol)."""
         self.u_prev = np.zeros(self.task.nu)
         self.last_info = {"compute_time": 0.0, "fallback": None}
+        if self.observer is not None:
+            self.observer.reset()
         self._reset()
 
     def _reset(self) -> None:
@@ -132,6 +137,8 @@ class AgentBase:
         t0 = time.perf_counter()
         x, r_preview = self.task.split(real_observation(obs, self.task.obs_dim))
         self.last_info = {"fallback": None}
+        if self.observer is not None:  # the estimate, predicted over the known delay (never NaN)
+            x = self.observer.estimate(x, self.last_info)
         try:
             u = self._control(x, r_preview)
             if not np.isfinite(u).all():
@@ -141,6 +148,8 @@ class AgentBase:
             self.last_info["fallback"] = str(exc) or type(exc).__name__
             self._fallback()
         self.u_prev = u
+        if self.observer is not None:
+            self.observer.record(u)
         self.last_info["compute_time"] = time.perf_counter() - t0
         return u.copy()
 

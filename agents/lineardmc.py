@@ -8,6 +8,7 @@ import numpy as np
 
 from agents.base import AgentBase
 from agents.dmc_core import DMCTuning, FixedModelDMC, fd_step_responses
+from agents.observer import EstimatorTuning
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.task import TrackingTask
@@ -26,11 +27,13 @@ class DMCConfig:
         tuning: horizon, control_horizon, lam, lam_rel, use_preview (``DMCTuning``).
         model_horizon: length of the step-response model [samples].
         delta: size of the open-loop test step (input units).
+        estimation: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
     """
 
     tuning: DMCTuning = DMCTuning()
     model_horizon: int = 400
     delta: float = 1e-3
+    estimation: EstimatorTuning = EstimatorTuning()
 
     def __post_init__(self) -> None:
         validation.parts(self)

@@ -18,6 +18,7 @@ from agents.dmc_core import DMCTuning, FixedModelDMC, adaptive_move, fd_step_res
 from agents.lineardmc import operating_state
 from agents.pid import PID, PIDGains, pid_step
 from agents.qp import MOVE_TROUBLE, OK
+from agents.observer import EstimatorTuning
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model, PlantDefinition
 from nmpc_gym.dynamics.integrators import rk4_inplace, specialise
@@ -38,6 +39,7 @@ class PIDnMPCConfig:
         adaptive: re-simulate the closed-loop step responses and free response from the current state
             every sample (nonlinear outer DMC, as nMPC) instead of the fixed model.
         pid: inner PID gains kp, ki, kd (None: the plant's defaults).
+        estimation: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
     """
 
     tuning: DMCTuning = DMCTuning(horizon=50, control_horizon=2, lam=0.3, lam_rel=0.0)
@@ -45,6 +47,7 @@ class PIDnMPCConfig:
     delta: float = 0.05
     adaptive: bool = False
     pid: PIDGains = PIDGains()
+    estimation: EstimatorTuning = EstimatorTuning()
 
     def __post_init__(self) -> None:
         validation.parts(self)

@@ -1,0 +1,317 @@
+"""A state estimator and delay compensation on the agent's own prediction model, options of every model-based
+agent (``EstimatorTuning``, composed into each config; ``agents.make`` attaches an ``Observer``).
+
+The model-based agents re-simulate their predictions from the observed state. On a rig whose velocities are
+estimated by differencing quantised encoder positions, that state is noisy and the agents chatter. Options:
+
+* ``estimator="none"`` (default): the agent uses the observed state, exactly as without the option.
+* ``estimator="kalman"``: an extended Kalman filter on the agent's discretised model (the same RK4 steps as its
+  predictions) measures only the position states (the plant's states that are not velocities,
+  ``Plant.velocity_index``; x1 for Van der Pol) and ignores the observed velocities. Its prediction step uses
+  the input the agent sent last period (with ``delay_compensation`` the one that the latency made apply over
+  that period). Measurement noise: ``position_noise`` [position units^2] on each position (default the
+  variance of a 4096-count encoder's quantisation, (2 pi / 4096)^2 / 12 rad^2). Process noise: a white input
+  disturbance of standard deviation ``process_noise`` x u_max per input and period, entering through the
+  model's input Jacobian of the step (so mostly on the velocities, as a wrong load or friction would).
+  Jacobians by forward differences of the compiled RK4 step, the whole filter step one compiled kernel
+  (``ekf_step``). A non-finite estimate resets the filter to the observed state (``last_info
+  ["estimator_reset"]``). The initial covariance is ``position_noise`` on the positions and
+  ``INITIAL_VELOCITY_VARIANCE`` on the velocities, the initial estimate the first observed state.
+* ``delay_compensation=T`` [s] (default 0): before the control law, the state (estimated or observed) is
+  predicted T seconds ahead with the model and the inputs already sent that apply in that window (the agent
+  remembers its own last inputs): x(t + T) from the inputs sent at t - T .. t - dt. T is the known loop delay
+  (the input latency of ``gym.make(..., latency=T)``; a sensor delay adds to it: the arithmetic is the same,
+  the last T / dt inputs); a fraction of a period is integrated as a shorter RK4 segment (exact on the grid,
+  the env rounds latencies to its integration sub-steps).
+
+A Luenberger observer with a fixed gain was not kept: the EKF costs about the same (one compiled kernel of a
+few dozen RK4 steps per sample) and its gain is chosen by the noise levels and follows the linearisation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nmpc_gym import validation
+from nmpc_gym.dynamics import Model, PlantDefinition
+from nmpc_gym.dynamics.integrators import rk4_inplace, specialise
+from nmpc_gym.task import TrackingTask
+
+KERNELS = ("propagate", "_sandwich", "ekf_step")  # templates compiled per plant (``kernels_for``)
+
+ESTIMATORS = ("none", "kalman")
+ENCODER_COUNTS = 4096
+POSITION_NOISE = (2.0 * math.pi / ENCODER_COUNTS) ** 2 / 12.0  # variance of a 4096-count quantisation [rad^2]
+PROCESS_NOISE = 0.01  # input-disturbance standard deviation per period, as a fraction of u_max
+INITIAL_VELOCITY_VARIANCE = 1.0  # the filter's initial velocity variance [velocity units^2]
+FD_EPS = 1e-6  # relative forward-difference step of the Jacobians
+
+
+@dataclass(frozen=True)
+class EstimatorTuning:
+    """The state estimator and delay compensation of a model-based agent (see ``agents.observer``).
+
+    Attributes:
+        estimator: "none" (the observed state, today's behaviour) or "kalman" (an EKF measuring the positions).
+        delay_compensation: the known loop delay [s] the state is predicted over before the control law (0: off).
+        position_noise: the EKF's measurement noise variance per position [position units^2] (> 0).
+        process_noise: the EKF's process noise, an input-disturbance standard deviation per period as a
+            fraction of each input's limit (> 0).
+    """
+
+    estimator: str = "none"
+    delay_compensation: float = 0.0
+    position_noise: float = POSITION_NOISE
+    process_noise: float = PROCESS_NOISE
+
+    def __post_init__(self) -> None:
+        validation.choice("estimator", self.estimator, ESTIMATORS)
+        validation.real("delay_compensation", self.delay_compensation, nonneg=True)
+        validation.real("position_noise", self.position_noise, positive=True)
+        validation.real("process_noise", self.process_noise, positive=True)
+
+    @property
+    def active(self) -> bool:
+        """Whether the agent needs an ``Observer`` (otherwise it acts on the observed state, unchanged)."""
+        return self.estimator != "none" or self.delay_compensation > 0
+
+
+# -- templates (plain Python; compiled per plant by ``specialise``) ----------------------------------
+def propagate(x0, U, hs, ns, p, d):
+    """The state after the segments s = 0.. of ``ns[s]`` RK4 steps of size ``hs[s]`` with ``U[s] + d`` held."""
+    n = x0.shape[0]
+    x = x0.copy()
+    k1, k2, k3, k4, tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    u = np.empty(U.shape[1])
+    for s in range(U.shape[0]):
+        for b in range(U.shape[1]):
+            u[b] = U[s, b] + d[b]
+        rk4_inplace(x, u, p, hs[s], ns[s], k1, k2, k3, k4, tmp)
+    return x
+
+
+def _sandwich(A, P):
+    """A P A' (small dense matrices, loops: no BLAS call on transposed views)."""
+    n = A.shape[0]
+    AP = np.zeros((n, n))
+    for a in range(n):
+        for c in range(n):
+            acc = 0.0
+            for e in range(n):
+                acc += A[a, e] * P[e, c]
+            AP[a, c] = acc
+    out = np.empty((n, n))
+    for a in range(n):
+        for c in range(n):
+            acc = 0.0
+            for e in range(n):
+                acc += AP[a, e] * A[c, e]
+            out[a, c] = acc
+    return out
+
+
+def ekf_step(x, P, U, hs, ns, p, meas, y, R, w_var, eps):
+    """One EKF step: predict over the segments (``propagate``), update with the positions ``y = x[meas]``.
+
+    Phi = dF/dx and Gamma = dF/dd (d an input disturbance on every segment) by forward differences;
+    P- = Phi P Phi' + Gamma diag(w_var) Gamma'; K = P- H' (H P- H' + diag(R))^-1; Joseph-form update.
+    Returns (x+, P+, K); non-finite values propagate (the caller checks).
+    """
+    nx, nu, nm = x.shape[0], U.shape[1], meas.shape[0]
+    zero = np.zeros(nu)
+    xm = propagate(x, U, hs, ns, p, zero)
+    Phi = np.empty((nx, nx))
+    Gam = np.empty((nx, nu))
+    xp = np.empty(nx)
+    for i in range(nx):
+        step = eps * max(1.0, abs(x[i]))
+        xp[:] = x
+        xp[i] += step
+        fp = propagate(xp, U, hs, ns, p, zero)
+        for a in range(nx):
+            Phi[a, i] = (fp[a] - xm[a]) / step
+    dp = np.zeros(nu)
+    for b in range(nu):
+        step = eps * max(1.0, math.sqrt(w_var[b]))
+        dp[b] = step
+        fp = propagate(x, U, hs, ns, p, dp)
+        dp[b] = 0.0
+        for a in range(nx):
+            Gam[a, b] = (fp[a] - xm[a]) / step
+    Pm = _sandwich(Phi, P)
+    for a in range(nx):
+        for c in range(nx):
+            acc = 0.0
+            for b in range(nu):
+                acc += Gam[a, b] * w_var[b] * Gam[c, b]
+            Pm[a, c] += acc
+    S = np.empty((nm, nm))
+    PHt = np.empty((nx, nm))
+    for a in range(nx):
+        for j in range(nm):
+            PHt[a, j] = Pm[a, meas[j]]
+    for i in range(nm):
+        for j in range(nm):
+            S[i, j] = Pm[meas[i], meas[j]] + (R[i] if i == j else 0.0)
+    K = np.ascontiguousarray(np.linalg.solve(S, np.ascontiguousarray(PHt.T)).T)  # (nx, nm); S symmetric
+    xn = xm.copy()
+    for j in range(nm):
+        e = y[j] - xm[meas[j]]
+        for a in range(nx):
+            xn[a] += K[a, j] * e
+    IKH = np.eye(nx)
+    for a in range(nx):
+        for j in range(nm):
+            IKH[a, meas[j]] -= K[a, j]
+    Pn = _sandwich(IKH, Pm)
+    for a in range(nx):
+        for c in range(nx):
+            acc = 0.0
+            for j in range(nm):
+                acc += K[a, j] * R[j] * K[c, j]
+            Pn[a, c] += acc
+    for a in range(nx):  # symmetrise (rounding)
+        for c in range(a + 1, nx):
+            v = 0.5 * (Pn[a, c] + Pn[c, a])
+            Pn[a, c] = v
+            Pn[c, a] = v
+    return xn, Pn, K
+
+
+def kernels_for(plant: PlantDefinition) -> Any:
+    """This module's kernels (``KERNELS``) compiled for ``plant``."""
+    return specialise(plant.deriv, __name__)
+
+
+def _segment(dt: float, fraction: float, substeps: int) -> tuple[float, int]:
+    """(RK4 step size, number of steps) of a segment of ``fraction`` periods, at least the model's resolution."""
+    n = max(1, math.ceil(fraction * substeps - 1e-9))
+    return fraction * dt / n, n
+
+
+class Observer:
+    """The estimator and delay compensation of one agent (``EstimatorTuning``), on the agent's model.
+
+    Per sample: ``estimate(x_observed, info) -> x`` (the state the control law uses), then ``record(u)`` with the
+    input sent. ``reset()`` at an episode start.
+    """
+
+    def __init__(self, model: Model, task: TrackingTask, tuning: EstimatorTuning) -> None:
+        self.model, self.tuning = model, tuning
+        self.kalman = tuning.estimator == "kalman"
+        vel = set(task.plant.velocity_index)
+        self.meas = np.array([i for i in range(task.nx) if i not in vel], dtype=np.int64)
+        self.R = np.full(self.meas.shape[0], tuning.position_noise)
+        self.w_var = (tuning.process_noise * task.u_max) ** 2
+        dt, nsub = model.dt, model.substeps
+        ratio = tuning.delay_compensation / dt
+        m = math.floor(ratio + 1e-9)
+        f = ratio - m
+        if f < 1e-9:
+            f = 0.0
+        self.delay_periods, self.delay_fraction = m, f
+        # the inputs sent, newest first: hist[j] = u(t - (j + 1) dt); the EKF needs up to u(t - (m + 2) dt)
+        self._hist_len = m + 2
+        # the EKF's period [t - dt, t): u(t - (m + 2) dt) for f dt, then u(t - (m + 1) dt) for (1 - f) dt
+        if f > 0:
+            (h0, n0), (h1, n1) = _segment(dt, f, nsub), _segment(dt, 1.0 - f, nsub)
+            self._ekf_idx = np.array([m + 1, m], dtype=np.int64)
+            self._ekf_h, self._ekf_n = np.array([h0, h1]), np.array([n0, n1], dtype=np.int64)
+        else:
+            self._ekf_idx = np.array([m], dtype=np.int64)
+            self._ekf_h, self._ekf_n = np.array([model.rk4_step]), np.array([nsub], dtype=np.int64)
+        # the window [t, t + T): u(t - (m + 1) dt) for f dt, then u(t - m dt) .. u(t - dt) for dt each
+        idx, hs, ns = [], [], []
+        if f > 0:
+            h0, n0 = _segment(dt, f, nsub)
+            idx, hs, ns = [m], [h0], [n0]
+        for j in range(m - 1, -1, -1):
+            idx.append(j)
+            hs.append(model.rk4_step)
+            ns.append(nsub)
+        self._ahead_idx = np.array(idx, dtype=np.int64)
+        self._ahead_h, self._ahead_n = np.array(hs, dtype=np.float64), np.array(ns, dtype=np.int64)
+        self._zero = np.zeros(task.nu)
+        self._P0 = np.zeros((task.nx, task.nx))
+        for i in range(task.nx):
+            self._P0[i, i] = tuning.position_noise if i in set(self.meas.tolist()) else INITIAL_VELOCITY_VARIANCE
+        self.reset()
+        self.warm_up()
+
+    def reset(self) -> None:
+        """Start an episode: no estimate yet, no input sent (the env's held input starts at zero)."""
+        self.x: np.ndarray | None = None
+        self.P = self._P0.copy()
+        self.K: np.ndarray | None = None  # the last Kalman gain (nx, n_positions)
+        self.hist = np.zeros((self._hist_len, self._zero.shape[0]))
+
+    def record(self, u: np.ndarray) -> None:
+        """The input sent this sample (it applies from t + delay_compensation)."""
+        self.hist[1:] = self.hist[:-1]
+        self.hist[0] = u
+
+    def filtered(self, x_obs: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The EKF estimate of the current state from the observed state's positions; (x, reset)."""
+        if self.x is None:
+            self.x, self.P = x_obs.copy(), self._P0.copy()
+            return self.x, False
+        model = self.model
+        xn, Pn, K = kernels_for(model.plant).ekf_step(
+            self.x,
+            self.P,
+            self.hist[self._ekf_idx],
+            self._ekf_h,
+            self._ekf_n,
+            model.p_array,
+            self.meas,
+            x_obs[self.meas],
+            self.R,
+            self.w_var,
+            FD_EPS,
+        )
+        if not (np.isfinite(xn).all() and np.isfinite(Pn).all()):
+            self.x, self.P = x_obs.copy(), self._P0.copy()
+            return self.x, True
+        self.x, self.P, self.K = xn, Pn, K
+        return xn, False
+
+    def ahead(self, x: np.ndarray) -> np.ndarray:
+        """``x`` predicted over ``delay_compensation`` with the inputs sent that apply in that window."""
+        if self._ahead_idx.shape[0] == 0:
+            return x
+        model = self.model
+        return kernels_for(model.plant).propagate(
+            x, self.hist[self._ahead_idx], self._ahead_h, self._ahead_n, model.p_array, self._zero
+        )
+
+    def estimate(self, x_obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """The state the control law uses: filtered (``estimator``), then predicted over the delay. Never NaN:
+        a non-finite result falls back to the observed state (``info["estimator_reset"]`` is True)."""
+        x, reset = self.filtered(x_obs) if self.kalman else (x_obs, False)
+        x = self.ahead(x)
+        if not np.isfinite(x).all():
+            x, reset = x_obs.copy(), True
+            if self.kalman:
+                self.x, self.P = x_obs.copy(), self._P0.copy()
+        info["estimator_reset"] = reset
+        return x
+
+    def warm_up(self) -> None:
+        """Compile (or load) the kernels now, so that no ``act`` compiles; leaves the observer reset."""
+        x = self.model.plant.rest_state(np.zeros(self.model.ny))
+        self.estimate(x, {})
+        self.record(self._zero)
+        self.estimate(x, {})
+        kernels_for(self.model.plant).propagate(
+            x,
+            np.zeros((1, self._zero.shape[0])),
+            np.array([self.model.rk4_step]),
+            np.array([1]),
+            self.model.p_array,
+            self._zero,
+        )
+        self.reset()
