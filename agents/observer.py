@@ -260,19 +260,23 @@ class Observer:
             self.x, self.P = x_obs.copy(), self._P0.copy()
             return self.x, False
         model = self.model
-        xn, Pn, K = kernels_for(model.plant).ekf_step(
-            self.x,
-            self.P,
-            self.hist[self._ekf_idx],
-            self._ekf_h,
-            self._ekf_n,
-            model.p_array,
-            self.meas,
-            x_obs[self.meas],
-            self.R,
-            self.w_var,
-            FD_EPS,
-        )
+        try:
+            xn, Pn, K = kernels_for(model.plant).ekf_step(
+                self.x,
+                self.P,
+                self.hist[self._ekf_idx],
+                self._ekf_h,
+                self._ekf_n,
+                model.p_array,
+                self.meas,
+                x_obs[self.meas],
+                self.R,
+                self.w_var,
+                FD_EPS,
+            )
+        except np.linalg.LinAlgError:  # a non-finite or singular innovation covariance
+            xn = Pn = np.full(1, np.nan)
+            K = None
         if not (np.isfinite(xn).all() and np.isfinite(Pn).all()):
             self.x, self.P = x_obs.copy(), self._P0.copy()
             return self.x, True
