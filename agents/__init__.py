@@ -11,8 +11,10 @@ Every agent builds its prediction model from the env's public task description
 Layout: ``dmc_core.py`` the DMC core (dynamic matrix, moves, Eq. 4 bookkeeping), ``qp.py`` the box QP,
 ``correction.py`` the model correction (output bias and disturbance estimate, ``estimation.py``), ``costs.py``
 the horizon costs, ``nmpc.py`` nMPC and SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py`` (the agent "dmc"),
-``nlmpc.py`` full NMPC (CasADi), ``gnmpc.py``, ``rl/`` the SB3 adapter (``policy``), its features and training,
-``base.py`` what every agent shares.
+``nlmpc.py`` full NMPC (CasADi), ``gnmpc.py``, ``observer.py`` the state estimator and delay compensation every
+model-based agent offers (``EstimatorTuning``: ``estimator``, ``delay_compensation``, ``position_noise``,
+``process_noise``), ``rl/`` the SB3 adapter (``policy``), its features and training, ``base.py`` what every agent
+shares.
 """
 
 from __future__ import annotations
