@@ -20,6 +20,7 @@ shares.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -265,6 +266,7 @@ def make(
 
 def _make_rl(name: str, env: gym.Env | TrackingTask, task: TrackingTask, options: dict[str, Any]) -> AgentBase:
     from agents.rl import RLAgent  # torch/SB3 only when asked for
+    from agents.rl.policy import read_metadata
 
     unknown = sorted(set(options) - {"model_path"})
     if unknown:
@@ -274,8 +276,12 @@ def _make_rl(name: str, env: gym.Env | TrackingTask, task: TrackingTask, options
     )
     if env_id is None:
         raise ValueError(f"agent {name!r} needs an env made with gym.make (to find its model), got {env!r}")
-    # a rig id runs its ideal env's task: the model trained there (an agent never sees the rig)
-    return RLAgent(task, name, nmpc_gym.IDEAL_OF.get(env_id, env_id), options.get("model_path"))
+    # a rig id runs its ideal env's task: by default the model trained there (an agent never sees the rig); a
+    # model_path may name one trained on the rig id itself (domain randomisation over the rig's effects)
+    model_path = options.get("model_path")
+    if model_path is None or read_metadata(Path(model_path)).get("env_id") != env_id:
+        env_id = nmpc_gym.IDEAL_OF.get(env_id, env_id)
+    return RLAgent(task, name, env_id, model_path)
 
 
 __all__ = [

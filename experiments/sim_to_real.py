@@ -53,7 +53,10 @@ EFFECT_SEEDS = tuple(range(5))
 EFFECT_REFERENCES = ("step", "sine")
 SWEEP_SEEDS = (0, 1, 2)
 SWEEP_REFERENCE = "sine"
-BREAKS = 2.0  # an effect "breaks" an agent that it makes more than 2x worse (the issue's survival bound)
+ROOT = Path(__file__).resolve().parents[1]
+RL_RIG = "ppo | trained on the rig"
+BREAKS = 2.0  # an effect "breaks" an agent that it makes more than 2x worse (the issue's survival bound) ...
+FLOOR = 0.01  # ... and worse than 1 % nRMSE (0.01 rad RMSE on steps): 60x of gnmpc's ideal 3e-6 is still tracking
 TV_BOUND = 3.0  # and the input's total variation may grow at most 3x
 # effect groups: (fields drawn from the plant's rig ranges, fields set in the base rig)
 EFFECTS: dict[str, tuple[tuple[str, ...], dict[str, Any]]] = {
@@ -81,12 +84,19 @@ SWEEPS: dict[str, tuple[str, tuple[Any, ...], dict[str, Any]]] = {
     "Coulomb friction [x lab]": ("coulomb", (0.5, 1.0, 2.0, 4.0, 8.0), {"static_ratio": 1.2}),
 }  # fmt: skip
 MODEL_BASED = ("pidnmpc", "snmpc", "nmpc", "gnmpc", "rti")
-# what each fix sets: (label, agents it applies to, options)
-FIXES: tuple[tuple[str, tuple[str, ...], tuple[tuple[str, Any], ...]], ...] = (
-    ("Kalman filter", MODEL_BASED, (("estimator", "kalman"),)),
-    ("Kalman + delay compensation", MODEL_BASED, (("estimator", "kalman"), ("delay_compensation", "rig"))),
-    ("disturbance estimate off", ("nmpc", "gnmpc"), (("disturbance_gain", 0.0),)),
+KALMAN = (("estimator", "kalman"),)
+COMPENSATED = KALMAN + (("delay_compensation", "rig"),)  # "rig": the plant's lab rig's latency
+SUPPRESSED = {"nmpc": (("lam_rel", 0.1),), "gnmpc": (("du_weight", 1e-4),), "rti": (("du_weight", 1e-4),)}
+# what each fix sets: (label, {agent: options}); move suppression: 10x nMPC's relative lambda, gnmpc's and rti's
+# move-rate weight at the input weight itself (100x their default)
+FIXES: tuple[tuple[str, dict[str, tuple[tuple[str, Any], ...]]], ...] = (
+    ("Kalman filter", {a: KALMAN for a in MODEL_BASED}),
+    ("Kalman + delay compensation", {a: COMPENSATED for a in MODEL_BASED}),
+    ("move suppression", SUPPRESSED),
+    ("Kalman + delay compensation + move suppression", {a: COMPENSATED + o for a, o in SUPPRESSED.items()}),
+    ("disturbance estimate off", {"nmpc": (("disturbance_gain", 0.0),), "gnmpc": (("disturbance_gain", 0.0),)}),
 )
+RIG_MODELS = ROOT / "agents" / "models"  # ppo_<rig id>.zip: PPO trained on the rig
 
 
 def effect_family(plant: Any, effect: str) -> dict[str, Any]:
@@ -151,12 +161,16 @@ def parts(smoke: bool) -> dict[str, EvalConfig]:
         out[f"sweeps_{name}"] = EvalConfig((ideal,), (SWEEP_REFERENCE,), sweep_seeds, sweeps, duration)
         fixes = tuple(
             Variant(a, options=fix_options(opts, plant), label=f"{a} | {label}")
-            for label, names, opts in FIXES
-            for a in names
+            for label, by_agent in FIXES
+            for a, opts in by_agent.items()
             if all(k in agents.options_of(a) for k, _ in opts)
         )
         if fixes:
             out[f"fixes_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, fixes, duration)
+        model = RIG_MODELS / f"ppo_{rig_id.split('/')[-1]}.zip"
+        if model.is_file():  # RL trained with the rig's effects randomised (the rig family: a rig per episode)
+            trained = (Variant("ppo", options=(("model_path", str(model.relative_to(ROOT))),), label=RL_RIG),)
+            out[f"rl_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, trained, duration)
     return out
 
 
@@ -235,7 +249,7 @@ def comparison(runs: Runs, name: str) -> tuple[list[str], dict[str, Any]]:
     ideal, rig = by_key(runs.rows[f"ideal_{name}"]), by_key(runs.rows[f"rig_{name}"])
     lines = [
         "| agent | ideal error (mean / median) | rig error (mean / median) | rig / ideal, median rig | worst rig "
-        "| TV per step ideal → rig | TV ratio | failed on the rig | survives (≤ 2x error, ≤ 3x TV) |",
+        "| TV per step ideal → rig | TV ratio | failed on the rig | survives (≤ 2x error or ≤ 0.01, ≤ 3x TV) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     data: dict[str, Any] = {}
@@ -256,7 +270,7 @@ def comparison(runs: Runs, name: str) -> tuple[list[str], dict[str, Any]]:
         ratio_med = float(np.median(rr)) if rr else math.nan
         worst = float(np.max(rr)) if rr else math.nan
         tvi, tvr = float(np.nanmean(tv_i)), float(np.nanmean(tv_r))
-        survives = fails == 0 and ratio_med <= BREAKS and tvr <= TV_BOUND * tvi
+        survives = fails == 0 and (ratio_med <= BREAKS or dr <= FLOOR) and tvr <= TV_BOUND * tvi
         data[a] = {
             "ideal_mean": mi, "ideal_median": di, "rig_mean": mr, "rig_median": dr, "ratio_median": ratio_med,
             "ratio_worst": worst, "tv_ideal": tvi, "tv_rig": tvr, "failed": fails, "survives": survives,
@@ -303,26 +317,30 @@ def effects_table(runs: Runs, name: str, plant: Any) -> tuple[list[str], dict[st
     groups = effects_of(plant) + ("all (the rig)",)
     rig = by_key(runs.rows[f"rig_{name}"])
     table: dict[str, dict[str, float]] = {}
+    level: dict[str, dict[str, float]] = {}  # the median error with the effect
     for e in groups:
-        table[e] = {}
+        table[e], level[e] = {}, {}
         for a in FEW:
             rr: list[float] = []
+            errors: list[float] = []
             for ref in EFFECT_REFERENCES:
                 i = {s: x for s, x in ideal.get((a, ref), {}).items() if s in EFFECT_SEEDS}
                 r = rig.get((a, ref), {}) if e.startswith("all") else eff.get((f"{a} | {e}", ref), {})
                 r = {s: x for s, x in r.items() if s in EFFECT_SEEDS}
                 rr += list(ratios(i, r))
+                errors += [score(x) for x in r.values()]
             table[e][a] = float(np.median(rr)) if rr else math.nan
+            level[e][a] = float(np.median(errors)) if errors else math.nan
     lines = [
         "| effect | " + " | ".join(AGENTS) + " | breaks (> 2x) | degrades least |",
         "|---|" + "---|" * (len(AGENTS) + 2),
     ]
     for e in groups:
         row = table[e]
-        broken = [a for a in FEW if row[a] > BREAKS]
+        broken = [a for a in FEW if row[a] > BREAKS and not level[e][a] <= FLOOR]
         finite = {a: v for a, v in row.items() if math.isfinite(v)}
         least = min(finite, key=lambda a: finite[a]) if finite else "–"
-        cells = [f"**{g(row[a], 2)}**" if row[a] > BREAKS else g(row[a], 2) for a in FEW]
+        cells = [f"**{g(row[a], 2)}**" if a in broken else g(row[a], 2) for a in FEW]
         lines.append(f"| {e} | " + " | ".join(cells) + f" | {', '.join(broken) or 'none'} | {least} |")
     return lines, table
 
@@ -346,7 +364,9 @@ def sweeps_table(runs: Runs, name: str) -> tuple[list[str], dict[str, Any]]:
                 rows = sw.get((f"{a} | {s} = {lv:g}", SWEEP_REFERENCE), {})
                 v = [score(x) for x in rows.values()]
                 vals.append(float(np.median(v)) if v else math.nan)
-            stop = next((lv * scale for lv, v in zip(levels, vals, strict=True) if not v <= BREAKS * b), None)
+            stop = next(
+                (lv * scale for lv, v in zip(levels, vals, strict=True) if not (v <= BREAKS * b or v <= FLOOR)), None
+            )
             data[s][a] = {"ideal": b, "levels": list(levels), "errors": vals, "stops_at": stop}
             lines.append(
                 f"| {a} | {g(b)} | " + " | ".join(g(v) for v in vals) + f" | {'–' if stop is None else f'{stop:g}'} |"
@@ -356,24 +376,35 @@ def sweeps_table(runs: Runs, name: str) -> tuple[list[str], dict[str, Any]]:
 
 
 def fixes_table(runs: Runs, name: str) -> list[str]:
-    """Section 5: each fix on the rig against the agent's default, median error and TV per step."""
+    """Section 5: each fix on the rig against the agent's default: median error, the fix's error over the ideal one
+    (per seed), TV per step (the ideal env's in brackets), failures."""
     if f"fixes_{name}" not in runs.rows:
         return ["(no fix is available in this version: the agents have no estimator options)"]
-    rig, fx = by_key(runs.rows[f"rig_{name}"]), by_key(runs.rows[f"fixes_{name}"])
+    rig, ideal = by_key(runs.rows[f"rig_{name}"]), by_key(runs.rows[f"ideal_{name}"])
+    fx = by_key(runs.rows[f"fixes_{name}"] + runs.rows.get(f"rl_{name}", []))
     lines = [
-        "| agent | fix | rig error, default → fix (median) | TV per step, default → fix | failed |",
-        "|---|---|---|---|---|",
+        "| agent | fix | rig error, default → fix (median) | fix / ideal (median per seed) "
+        "| TV per step, default → fix (ideal) | failed |",
+        "|---|---|---|---|---|---|",
     ]
-    for label, names, _ in FIXES:
+    fixes = [(label, tuple(by_agent)) for label, by_agent in FIXES] + [(RL_RIG.split(" | ")[1], ("ppo",))]
+    for label, names in fixes:
         for a in names:
+            key = f"{a} | {label}"
             d = [x for ref in FAMILIES for x in rig.get((a, ref), {}).values()]
-            f = [x for ref in FAMILIES for x in fx.get((f"{a} | {label}", ref), {}).values()]
+            f = [x for ref in FAMILIES for x in fx.get((key, ref), {}).values()]
             if not f:
                 continue
+            rr = [v for ref in FAMILIES for v in ratios(ideal.get((a, ref), {}), fx.get((key, ref), {}))]
             ed, ef = mean_median([score(x) for x in d])[1], mean_median([score(x) for x in f])[1]
             td, tf = float(np.nanmean([tv_per_step(x) for x in d])), float(np.nanmean([tv_per_step(x) for x in f]))
+            ti = float(np.nanmean([tv_per_step(x) for ref in FAMILIES for x in ideal.get((a, ref), {}).values()]))
             fails = sum(1 for x in f if not math.isfinite(score(x)))
-            lines.append(f"| {a} | {label} | {g(ed)} → {g(ef)} | {g(td)} → {g(tf)} | {fails} of {len(f)} |")
+            ratio = float(np.median(rr)) if rr else math.nan
+            lines.append(
+                f"| {a} | {label} | {g(ed)} → {g(ef)} | {g(ratio)} | {g(td)} → {g(tf)} ({g(ti)}) "
+                f"| {fails} of {len(f)} |"
+            )
     return lines
 
 
@@ -456,12 +487,15 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
         tables[name] = table
         data["effects"][name] = table
         out += [f"### 3. Effect by effect ({len(EFFECT_SEEDS)} seeds, {', '.join(EFFECT_REFERENCES)})", "",
-                "Median over seeds of (error with the effect) / (ideal error); **bold**: more than 2x.",
+                "Median over seeds of (error with the effect) / (ideal error); **bold**: the effect breaks the agent "
+                f"(more than {BREAKS:g}x and an error above {FLOOR:g}).",
                 ""]  # fmt: skip
         out += lines + ["", "![effects](sim_to_real_effects.png)", ""]
         lines, sweeps = sweeps_table(runs, name)
         data["sweeps"][name] = sweeps
-        out += [f"### 4. Severity sweeps ({SWEEP_REFERENCE}, seeds {list(SWEEP_SEEDS)}; median error)", ""] + lines
+        out += [f"### 4. Severity sweeps ({SWEEP_REFERENCE}, seeds {list(SWEEP_SEEDS)}; median error)", "",
+                f"An agent stops working at the first level where its error passes {BREAKS:g}x its ideal one and "
+                f"{FLOOR:g}.", ""] + lines  # fmt: skip
         out += ["### 5. What fixes what (on the rig)", ""] + fixes_table(runs, name) + [""]
     out += ["## Provenance", "", f"Run directories: `{page.runs}` (each `run.json` holds its configuration, seeds and "
             "versions); made at " + ", ".join(sorted({made_at(page.runs / k) for k in runs.rows})) + "."]  # fmt: skip
