@@ -96,6 +96,7 @@ FIXES: tuple[tuple[str, dict[str, tuple[tuple[str, Any], ...]]], ...] = (
     ("Kalman + delay compensation + move suppression", {a: COMPENSATED + o for a, o in SUPPRESSED.items()}),
     ("disturbance estimate off", {"nmpc": (("disturbance_gain", 0.0),), "gnmpc": (("disturbance_gain", 0.0),)}),
 )
+SNMPC_HORIZONS = (5, 20, 40)  # section 7: SnMPC's single move fitted over fewer or more samples than its default
 RIG_MODELS = ROOT / "agents" / "models"  # ppo_<rig id>.zip: PPO trained on the rig
 
 
@@ -167,6 +168,10 @@ def parts(smoke: bool) -> dict[str, EvalConfig]:
         )
         if fixes:
             out[f"fixes_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, fixes, duration)
+        horizons = tuple(
+            Variant("snmpc", options=(("horizon", n),), label=f"snmpc | horizon {n}") for n in SNMPC_HORIZONS
+        )
+        out[f"snmpc_{name}"] = EvalConfig((ideal, rig_id), FAMILIES, seeds, horizons, duration)
         model = RIG_MODELS / f"ppo_{rig_id.split('/')[-1]}.zip"
         if model.is_file():  # RL trained with the rig's effects randomised (the rig family: a rig per episode)
             trained = (Variant("ppo", options=(("model_path", str(model.relative_to(ROOT))),), label=RL_RIG),)
@@ -408,6 +413,98 @@ def fixes_table(runs: Runs, name: str) -> list[str]:
     return lines
 
 
+def fix_rows(runs: Runs, name: str) -> dict[str, list[dict[str, Any]]]:
+    """Per agent: its default on the rig and every fix of it, each with (error / ideal per seed, median), TV per
+    step over the ideal one, failures and whether it survives (the comparison's bounds)."""
+    ideal, rig = by_key(runs.rows[f"ideal_{name}"]), by_key(runs.rows[f"rig_{name}"])
+    fx = by_key(runs.rows.get(f"fixes_{name}", []) + runs.rows.get(f"rl_{name}", []))
+    labels = [label for label, _ in FIXES] + [RL_RIG.split(" | ")[1]]
+    out: dict[str, list[dict[str, Any]]] = {}
+    for a in AGENTS:
+        cases = [("default", rig, a)] + [(label, fx, f"{a} | {label}") for label in labels]
+        out[a] = []
+        for label, source, key in cases:
+            rows = [x for ref in FAMILIES for x in source.get((key, ref), {}).values()]
+            if not rows:
+                continue
+            rr = [v for ref in FAMILIES for v in ratios(ideal.get((a, ref), {}), source.get((key, ref), {}))]
+            tv_i = float(np.nanmean([tv_per_step(x) for ref in FAMILIES for x in ideal.get((a, ref), {}).values()]))
+            tv = float(np.nanmean([tv_per_step(x) for x in rows]))
+            err = mean_median([score(x) for x in rows])[1]
+            fails = sum(1 for x in rows if not math.isfinite(score(x)))
+            ratio = float(np.median(rr)) if rr else math.nan
+            ok = fails == 0 and (ratio <= BREAKS or err <= FLOOR) and tv <= TV_BOUND * tv_i
+            out[a].append({"fix": label, "ratio": ratio, "error": err, "tv_ratio": tv / tv_i, "failed": fails,
+                           "survives": ok})  # fmt: skip
+    return out
+
+
+def survival_lines(runs: Runs, name: str) -> tuple[list[str], dict[str, Any]]:
+    """Section 6: which default survives the rig, and with which fix (the best surviving one, by error)."""
+    rows = fix_rows(runs, name)
+    lines = [
+        f"Bounds: the error within {BREAKS:g}x the ideal one (median per seed) or below {FLOOR:g}, the input's "
+        f"total variation within {TV_BOUND:g}x, no failure.",
+        "",
+        "| agent | default on the rig: error ratio, TV ratio | survives | the best fix that survives "
+        "| its error ratio, TV ratio |",
+        "|---|---|---|---|---|",
+    ]
+    for a, cases in rows.items():
+        if not cases or cases[0]["fix"] != "default":
+            continue
+        d = cases[0]
+        good = [c for c in cases[1:] if c["survives"]]
+        best = min(good, key=lambda c: c["error"]) if good else None
+        fixed = "–" if d["survives"] else (best["fix"] if best else "**none of the fixes**")
+        numbers = f"{g(best['ratio'])}, {g(best['tv_ratio'])}" if best and not d["survives"] else "–"
+        lines.append(f"| {a} | {g(d['ratio'])}, {g(d['tv_ratio'])} | {'yes' if d['survives'] else '**no**'} "
+                     f"| {fixed} | {numbers} |")  # fmt: skip
+    return lines, rows
+
+
+def snmpc_lines(runs: Runs, name: str, effects: dict[str, dict[str, float]]) -> list[str]:
+    """Section 7: SnMPC against nMPC and gnmpc effect by effect, and SnMPC's horizon on the ideal env and the
+    rig (median per seed of rig / ideal error)."""
+    ideal_id, rig_id, _ = PLANTS[name]
+    lines = ["| effect | snmpc | nmpc | gnmpc |", "|---|---|---|---|"]
+    for e, row in effects.items():
+        lines.append(f"| {e} | {g(row['snmpc'], 2)} | {g(row['nmpc'], 2)} | {g(row['gnmpc'], 2)} |")
+    rows = runs.rows.get(f"snmpc_{name}", [])
+    ideal = by_key([r for r in rows if r["env"] == ideal_id] + runs.rows[f"ideal_{name}"])
+    rig = by_key([r for r in rows if r["env"] == rig_id] + runs.rows[f"rig_{name}"])
+    default = agents.plant_horizon("snmpc", gym_task(ideal_id))
+    lines += ["", "| SnMPC horizon [samples] | ideal error (median) | rig error (median) | rig / ideal per seed |",
+              "|---|---|---|---|"]  # fmt: skip
+    for n in sorted({*SNMPC_HORIZONS, default}):
+        key = "snmpc" if n == default else f"snmpc | horizon {n}"
+        e_i = [score(x) for ref in FAMILIES for x in ideal.get((key, ref), {}).values()]
+        e_r = [score(x) for ref in FAMILIES for x in rig.get((key, ref), {}).values()]
+        rr = [v for ref in FAMILIES for v in ratios(ideal.get((key, ref), {}), rig.get((key, ref), {}))]
+        if e_i:
+            mark = " (default)" if n == default else ""
+            lines.append(
+                f"| {n}{mark} | {g(mean_median(e_i)[1])} | {g(mean_median(e_r)[1])} | {g(float(np.median(rr)))} |"
+            )
+    return lines
+
+
+def gym_task(env_id: str) -> Any:
+    import gymnasium as gym
+
+    return gym.make(env_id).unwrapped.task
+
+
+SNMPC_TEXT = (
+    "SnMPC computes one input change, held over its horizon, as the least-squares fit of its step responses to the "
+    "predicted error over the whole horizon (no move suppression, no second move). An error in the measured "
+    "velocity moves its free response by about dv t, and a single move held over Nu samples answers it with a "
+    "gain that falls with Nu (the fit weighs the late samples, where the step response is large); nMPC's two "
+    "moves and gnmpc's full move sequence answer the early samples at once. The claim tested: if the single "
+    "long move is what buys the robustness, a shorter SnMPC horizon must lose it on the rig."
+)
+
+
 def effect_figure(tables: dict[str, dict[str, dict[str, float]]], path: Path) -> Path:
     import matplotlib
 
@@ -497,6 +594,11 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
                 f"An agent stops working at the first level where its error passes {BREAKS:g}x its ideal one and "
                 f"{FLOOR:g}.", ""] + lines  # fmt: skip
         out += ["### 5. What fixes what (on the rig)", ""] + fixes_table(runs, name) + [""]
+        lines, survival = survival_lines(runs, name)
+        data.setdefault("survival", {})[name] = survival
+        out += ["### 6. Defaults that survive the rig", ""] + lines + [""]
+        out += ["### 7. Why SnMPC holds (the paper's claim, tested)", "", SNMPC_TEXT, ""]
+        out += snmpc_lines(runs, name, table) + [""]
     out += ["## Provenance", "", f"Run directories: `{page.runs}` (each `run.json` holds its configuration, seeds and "
             "versions); made at " + ", ".join(sorted({made_at(page.runs / k) for k in runs.rows})) + "."]  # fmt: skip
     if not runs.smoke or page.docs != Path("docs"):
