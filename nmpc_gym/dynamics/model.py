@@ -100,6 +100,11 @@ class Model:
         """The state one control period later with ``u`` held (a new array)."""
         return self._k.rk4(x, u, self.p_array, self.rk4_step, self.substeps)
 
+    def advance(self, x: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
+        """The state after one RK4 step of any size ``h`` [s] with ``u`` held (a new array); with h equal to
+        ``rk4_step`` the same arithmetic as each sub-step of ``step`` (an env's latency splits a sub-step)."""
+        return self._k.rk4(x, u, self.p_array, h, 1)
+
     def rollout_outputs(self, x0: np.ndarray, U: np.ndarray, nsteps: int) -> np.ndarray:
         """Outputs of constant-input rollouts, shape (len(U), nsteps, ny); ``U`` is (B, nu)."""
         return self._k.rollout_outputs(x0, U, self.p_array, self.rk4_step, self.substeps, nsteps, self.output_index)

@@ -170,7 +170,12 @@ class PinocchioArm:
         return _pin().aba(self.model, self.data, np.asarray(q, float), np.asarray(dq, float), tau - fr).copy()
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """RK4 over one control period with ``u`` held (a new array).
+        """RK4 over one control period with ``u`` held (a new array): ``substeps`` steps of dt / substeps."""
+        return self.advance(x, u, self.dt / self.substeps, self.substeps)
+
+    def advance(self, x: np.ndarray, u: np.ndarray, h: float, n: int = 1) -> np.ndarray:
+        """``n`` RK4 steps of any size ``h`` [s] with ``u`` held (a new array); ``step`` is its h = dt / substeps,
+        n = substeps (an env's latency splits a sub-step with n = 1 and a fraction of h).
 
         The hot path of the env: Python floats around ``pin.aba`` (a 2-DoF state makes numpy
         temporaries the dominant cost), friction applied to the torque before each call.
@@ -181,9 +186,8 @@ class PinocchioArm:
         u1, u2 = float(u[0]), float(u[1])
         tanh = math.tanh
         q1, q2, v1, v2 = x.tolist()
-        h = self.dt / self.substeps
         hh, h6 = 0.5 * h, h / 6.0
-        for _ in range(self.substeps):
+        for _ in range(n):
             # stage 1 at (q, v)
             qa[0], qa[1], va[0], va[1] = q1, q2, v1, v2
             ta[0], ta[1] = u1 - b1 * v1 - f1 * tanh(v1 * ieps), u2 - b2 * v2 - f2 * tanh(v2 * ieps)
