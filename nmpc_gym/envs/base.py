@@ -20,6 +20,26 @@ from nmpc_gym.task import TrackingTask
 
 DYNAMICS = (None, "truth", "compiled")  # None: the plant of truth (single env) / its compiled counterpart (batch)
 MAX_SAMPLES = 10_000_000  # longest reference table an env tabulates (duration / dt + preview + 1)
+LATENCY_ZERO = 1e-9  # [s]: a latency up to this is none (its inputs apply at once)
+ON_GRID = 1e-9  # relative: a latency within this of a whole number of integration sub-steps is that number
+
+
+def latency_substeps(latency: float, h: float) -> tuple[int, float]:
+    """A latency [s] as a position on the integration sub-steps of size h: (whole sub-steps d, fraction f).
+
+    An input computed at the start of sub-step s is applied from s + d + f: in sub-step s + d after f * h
+    with the previous input (an RK4 step of f * h, then one of (1 - f) * h), f in [0, 1). A latency within
+    ``ON_GRID`` (relative) of a whole number of sub-steps is that number with f = 0.0 exactly (no split, the
+    sub-steps' own arithmetic); one up to ``LATENCY_ZERO`` seconds is (0, 0.0): none.
+    """
+    if latency <= LATENCY_ZERO:
+        return 0, 0.0
+    pos = latency / h
+    whole = round(pos)
+    if abs(pos - whole) <= ON_GRID * pos:
+        return int(whole), 0.0
+    d = int(np.floor(pos))
+    return d, pos - d
 
 
 class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -119,7 +139,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             output_index=np.array(plant.output_index, dtype=np.int64),
         )
         self._simulator = self._make_simulator()
-        self._simulator_substep: Any = None  # built on first use by a latency
+        self._pieces: dict[float, Any] = {}  # RK4 steps of h = key [s] for a truth without advance(); by a latency
         self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
@@ -146,8 +166,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._ref = np.zeros(0)
         self._y_meas = self._x[self._out]
         self._window: HumanWindow | None = None
-        self._h = self.dt / substeps  # integration sub-step: the resolution of the latency
-        self._pending: list[tuple[int, int, np.ndarray]] = []  # (sub-step it applies from, sequence, input)
+        self._h = self.dt / substeps  # integration sub-step (a latency splits one at the switching instant)
+        # (sub-step it applies in, fraction of that sub-step after which it applies, sequence, input)
+        self._pending: list[tuple[int, float, int, np.ndarray]] = []
         self._u_applied = np.zeros(nu)
         self._seq = 0
         # compiled (or loaded from numba's cache) now, not in the first step: 0.5 s on an empty cache
@@ -251,7 +272,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         x0, self.reference_name, r, params = self.sample_episode(self.np_random, options)
         if params is not self.params:
             self.params = params
-            self._simulator, self._simulator_substep = self._make_simulator(), None
+            self._simulator, self._pieces = self._make_simulator(), {}
         self._ref = r
         self._x = x0
         self._k = 0
@@ -350,28 +371,50 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         return obs, -cost, diverged, truncated, info
 
     def set_latency(self, latency: float) -> None:
-        """The latency of the next action [s] (the harness's "measured" mode sets the act() time here)."""
+        """The latency of the next action [s] (the harness's "measured" mode sets the act() time here); exact
+        at any value, as the ``latency`` keyword."""
         self.latency = validation.real("latency", latency, nonneg=True)
 
     def _step_with_latency(self, u: np.ndarray, offset: Any, latency: float) -> np.ndarray:
         """One period in which the input u, computed at the start of the period, is applied ``latency``
-        seconds later (rounded to the integration sub-steps); until then the inputs applied so far are held.
-        An input that a later-computed one has already replaced when it becomes due is never applied."""
+        seconds later, exactly: the sub-step in which it becomes due is integrated as two RK4 steps, the
+        inputs applied so far held before the switching instant (``latency_substeps``; a latency of a whole
+        number of sub-steps, or up to 1e-9 s, splits none). An input that a later-computed one has already
+        replaced when it becomes due is never applied."""
         nsub = self.task.substeps
         start = self._k * nsub
-        self._pending.append((start + int(round(latency / self._h)), self._seq, u))
+        d, f = latency_substeps(latency, self._h)
+        self._pending.append((start + d, f, self._seq, u))
         self._seq += 1
-        if self._simulator_substep is None:  # the plant of truth over one sub-step (the same RK4 steps, one at a time)
-            self._simulator_substep = self._make_simulator(self._h, 1)
         x = self._x
         for s in range(start, start + nsub):
-            due = [p for p in self._pending if p[0] <= s]
-            if due:
-                latest = max(due, key=lambda p: p[1])
-                self._u_applied = latest[2]
-                self._pending = [p for p in self._pending if p[0] > s and p[1] > latest[1]]
-            x = self._simulator_substep.step(x, self._u_applied + offset)
+            t = 0.0  # the fraction of sub-step s integrated so far
+            while True:
+                due = [p for p in self._pending if (p[0], p[1]) <= (s, t)]
+                if due:
+                    latest = max(due, key=lambda p: p[2])
+                    self._u_applied = latest[3]
+                    self._pending = [p for p in self._pending if (p[0], p[1]) > (s, t) and p[2] > latest[2]]
+                switch = min((p[1] for p in self._pending if p[0] == s), default=1.0)  # the next input due in s
+                x = self._advance(x, self._u_applied + offset, (switch - t) * self._h if t or switch < 1.0 else None)
+                if switch == 1.0:
+                    break
+                t = switch
         return x
+
+    def _advance(self, x: np.ndarray, u: np.ndarray, h: float | None) -> np.ndarray:
+        """One RK4 step of the plant of truth of size h [s] (None: the sub-step, today's arithmetic exactly)
+        with u held: its ``advance(x, u, h)`` when it has one, else a simulator of one step of h (cached)."""
+        h = self._h if h is None else h
+        simulator = self._simulator
+        if hasattr(simulator, "advance"):
+            return simulator.advance(x, u, h)
+        piece = self._pieces.get(h)
+        if piece is None:
+            if len(self._pieces) >= 64:  # a measured latency gives new fractions every step
+                self._pieces.clear()
+            piece = self._pieces[h] = self._make_simulator(h, 1)
+        return piece.step(x, u)
 
     def _observe(self) -> np.ndarray:
         x = self._x

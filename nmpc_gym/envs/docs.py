@@ -51,8 +51,9 @@ ARGUMENTS: dict[str, str] = {
     "disturbance_start": "time [s] from which `input_disturbance` acts",
     "randomize": "domain randomisation: `{{field: (low, high)}}` draws each params field as a factor of its "
     "nominal value, uniformly, at every reset (limit fields excluded: they set the action space)",
-    "latency": "each input is applied this long [s] after the measurement it was computed from (rounded to "
-    "the integration sub-steps); the inputs applied so far are held meanwhile",
+    "latency": "each input is applied this long [s] after the measurement it was computed from, exactly (the "
+    "integration sub-step containing the switch is split there into two RK4 steps; up to 1e-9 s is none); the "
+    "inputs applied so far are held meanwhile",
     "dynamics": 'None or "truth": the plant of truth; "compiled": the compiled closed-form model (what the '
     "batched env steps)",
     "render_mode": 'None, "rgb_array" (numpy rasteriser) or "human" (pygame, the `render` extra)',
