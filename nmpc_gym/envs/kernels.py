@@ -35,6 +35,7 @@ def batch_step(
     dist,
     k_dist,
     delay,
+    frac,
     U_hist,
     active,
     Z,
@@ -51,9 +52,13 @@ def batch_step(
 
     Per env i (rows of X, P, ref, U_hist, Z, obs, y; entries of K and the flags): the action ``U[i]``
     saturated at ``u_max``, plus ``dist`` from period ``k_dist`` on, held over ``nsub`` RK4 steps of size h
-    with the params ``P[i]``, in place on ``X[i]``; with ``delay >= 0`` (a latency of ``delay`` sub-steps)
-    sub-step s of the episode applies the input computed at period (s - delay) // nsub (zero before the first
-    one), kept in the ring ``U_hist[i]``. Then the period counter ``K[i]`` advances and ``cost[i]`` (the stage
+    with the params ``P[i]``, in place on ``X[i]``; with ``delay >= 0`` (a latency of ``delay + frac``
+    sub-steps, 0 <= frac < 1: ``nmpc_gym.envs.base.latency_substeps``) sub-step s of the episode applies the
+    input computed at period (s - delay) // nsub (zero before the first one), kept in the ring ``U_hist[i]``
+    (``delay // nsub + 2`` periods: the oldest one read is that of the split below), except that with
+    frac > 0 a sub-step with s - delay >= 0 a multiple of nsub is split at the switching instant: an RK4 step
+    of frac * h with the input of the period before (zero before the first one), then one of (1 - frac) * h
+    with the new one. Then the period counter ``K[i]`` advances and ``cost[i]`` (the stage
     cost at the new time against ``ref[i]``, the flattened reference table), ``sat[i]`` (any input
     saturated), ``div[i]`` (state out of bounds or non-finite: it is then clipped into the bounds, NaN to 0)
     and ``trunc[i]`` (K >= n_steps) are written, and the observation (``observe_row``). The same arithmetic
@@ -93,6 +98,16 @@ def batch_step(
                 U_hist[i, k % m, j] = u[j]
             for sub in range(nsub):
                 g = k * nsub + sub - delay
+                if frac > 0.0 and g >= 0 and g % nsub == 0:  # the input of period g // nsub applies after frac h
+                    for j in range(nu):
+                        held = U_hist[i, (g // nsub - 1) % m, j] if g >= nsub else 0.0
+                        ua[j] = held + dist[j] if disturbed else held + 0.0
+                    rk4_inplace(x, ua, p, frac * h, 1, k1, k2, k3, k4, tmp)
+                    for j in range(nu):
+                        held = U_hist[i, (g // nsub) % m, j]
+                        ua[j] = held + dist[j] if disturbed else held + 0.0
+                    rk4_inplace(x, ua, p, (1.0 - frac) * h, 1, k1, k2, k3, k4, tmp)
+                    continue
                 for j in range(nu):
                     held = U_hist[i, (g // nsub) % m, j] if g >= 0 else 0.0
                     ua[j] = held + dist[j] if disturbed else held + 0.0

@@ -21,7 +21,7 @@ from gymnasium.vector.utils import batch_space
 
 from nmpc_gym import references, streams, validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import DYNAMICS, TrackingEnv
+from nmpc_gym.envs.base import DYNAMICS, TrackingEnv, latency_substeps
 from nmpc_gym.envs.kernels import kernels_for
 from nmpc_gym.envs.rendering import Canvas
 
@@ -38,13 +38,14 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     The single env's task (``TrackingEnv``: the same plant, reference, preview, cost, limits, noise,
     disturbance, latency and randomisation), batched: one compiled call integrates every env's period
     (RK4 sub-steps, saturation, input disturbance, latency, stage cost, divergence) and builds its
-    observation (``nmpc_gym.envs.kernels.batch_step``). References (families and mixtures) and randomised params are
-    drawn per env and per reset from that env's own generator, exactly as the single env draws them, so env i
-    reset with ``seed`` is the single env reset with ``seed + i``, bit for bit. The batch steps the plant's
-    compiled dynamics; where the single env's plant of truth is something else (the arm's Pinocchio model)
-    the batch steps its compiled closed-form counterpart, and checks at construction that the two agree to
-    1e-9 over a period from random states (a plant or URDF without such a counterpart is refused, never
-    replaced silently).
+    observation (``nmpc_gym.envs.kernels.batch_step``); a latency off the sub-steps splits the sub-step
+    containing the switch as the single env does, bit for bit. References (families and mixtures) and
+    randomised params are drawn per env and per reset from that env's own generator, exactly as the single
+    env draws them, so env i reset with ``seed`` is the single env reset with ``seed + i``, bit for bit. The
+    batch steps the plant's compiled dynamics; where the single env's plant of truth is something else (the
+    arm's Pinocchio model) the batch steps its compiled closed-form counterpart, and checks at construction
+    that the two agree to 1e-9 over a period from random states (a plant or URDF without such a counterpart
+    is refused, never replaced silently).
 
     ## Action Space
     ``Box(-u_max, u_max, (num_envs, nu), float64)``: one input vector per env, saturated as in the single env.
@@ -131,7 +132,8 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         kernels = kernels_for(proto.plant)
         self._kernel, self._observe_rows = kernels.batch_step, kernels.observe_rows
         self._h = proto.dt / task.substeps
-        self._delay = -1 if proto.latency == 0.0 else int(round(proto.latency / self._h))
+        # the latency as whole sub-steps and a fraction (-1: none), split as the single env splits it
+        self._delay, self._frac = (-1, 0.0) if proto.latency == 0.0 else latency_substeps(proto.latency, self._h)
         self._X = np.zeros((n, task.nx))
         self._K = np.zeros(n, dtype=np.int64)
         self._ref = np.zeros((n, (proto.n_steps + task.preview + 1) * task.ny))
@@ -147,6 +149,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._nominal_x = np.array(proto.plant.nominal_state, dtype=np.float64)
         self._S = np.zeros((n, streams.ROW), dtype=np.uint64)  # env i's generator (np.random.default_rng(seed))
         self._seeded = np.zeros(n, dtype=np.bool_)  # whether env i's generator was seeded yet
+        # the inputs of the periods a step reads: the current one back to that of the split sub-step's first part
         self._U_hist = np.zeros((n, max(self._delay, 0) // task.substeps + 2, task.nu))
         self._Z = np.zeros((n, task.nx))
         self._all = np.ones(n, dtype=np.bool_)
@@ -351,6 +354,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             self._dist,
             self._k_dist,
             self._delay,
+            self._frac,
             self._U_hist,
             active,
             self._Z,
