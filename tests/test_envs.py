@@ -353,6 +353,117 @@ def test_latency_applies_each_input_later_on_the_integration_sub_steps(env_id):
         gym.make(env_id, latency=-0.001)
 
 
+def fine_states(f, x0, switches, n_periods, dt_us=10_000, hf_us=50):
+    """An independent reference of a latency: the states at the ends of ``n_periods`` periods of dt_us [us] of
+    dx/dt = f(x, u) integrated by plain RK4 with steps of at most hf_us [us] (h / 100 for a 5 ms sub-step),
+    each input of ``switches`` [(time [us], input)] held from its time on (zero before the first one). Times in
+    whole microseconds, so the switching instants are exact."""
+    inputs = dict(switches)
+    marks = sorted({t for t, _ in switches} | {k * dt_us for k in range(n_periods + 1)})
+    x, u, out = np.array(x0, float), np.zeros(len(switches[0][1])), []
+    for a, b in zip(marks[:-1], marks[1:], strict=True):
+        u = np.asarray(inputs.get(a, u), float)
+        n = -(-(b - a) // hf_us)
+        hs = (b - a) * 1e-6 / n
+        for _ in range(n):
+            k1 = f(x, u)
+            k2 = f(x + 0.5 * hs * k1, u)
+            k3 = f(x + 0.5 * hs * k2, u)
+            k4 = f(x + hs * k3, u)
+            x = x + hs / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if b % dt_us == 0:
+            out.append(x)
+    return np.array(out)
+
+
+def derivative(env):
+    """dx/dt of the env's plant of truth: the compiled model's f, or Pinocchio's ABA (with the friction)."""
+    truth = env.unwrapped._simulator
+    if hasattr(truth, "acceleration"):
+        return lambda x, u: np.concatenate((x[2:], truth.acceleration(x[:2], x[2:], u)))
+    return truth.f
+
+
+# The arm without its Coulomb friction: its smooth tanh(v / 0.05) makes RK4 at the 5 ms sub-step accurate to
+# only 1.4e-3 with these inputs at any latency (0 included; measured), which would hide the timing under test.
+# Measured agreement at latency 0.002: 1.6e-10 (pendulum), 1.0e-6 (arm); rounded to 0 or 0.005 s: 0.03 / 0.43
+# and 0.045 / 0.64.
+@pytest.mark.parametrize(
+    "env_id,kw,tol", [(PEND, {}, 1e-9), (ARM, {"params": ArmParams(fc1=0.0, fc2=0.0)}, 3e-6)], ids=["pend", "arm"]
+)
+def test_an_off_grid_latency_is_exact_against_a_fine_step_reference(env_id, kw, tol):
+    nu = gym.make(env_id).action_space.shape[0]
+    U = np.random.default_rng(0).uniform(-1, 1, (40, nu)) * 15
+
+    def states(latency):
+        env = gym.make(env_id, latency=latency, reference="step_fixed", **kw)
+        x0 = env.reset(seed=0)[1]["state"]
+        return env, x0, np.array([env.step(U[k])[4]["state"] for k in range(40)])
+
+    env, x0, late = states(0.002)
+    assert type(env.unwrapped._simulator).__name__ == ("PinocchioArm" if env_id == ARM else "Model")
+    ref = fine_states(derivative(env), x0, [(k * 10_000 + 2_000, U[k]) for k in range(40)], 40)
+    assert np.abs(late - ref).max() <= tol
+    for rounded in (0.0, 0.005):  # what the rounding to the 5 ms sub-steps gave: far off
+        assert np.abs(states(rounded)[2] - ref).max() > 1e4 * tol
+
+
+@pytest.mark.parametrize("env_id", [PEND, ARM])
+def test_a_latency_between_sub_steps_is_neither_neighbour(env_id):
+    """Negative control of the former rounding to the sub-steps, under which 0.002 s was 0 and 0.0026 s 5 ms."""
+    nu = gym.make(env_id).action_space.shape[0]
+    U = np.random.default_rng(1).uniform(-1, 1, (20, nu)) * 15
+
+    def states(latency):
+        env = gym.make(env_id, latency=latency, reference="step_fixed")
+        env.reset(seed=0)
+        return np.array([env.step(U[k])[4]["state"] for k in range(20)])
+
+    zero, sub = states(0.0), states(0.005)
+    for latency in (0.002, 0.0026):
+        late = states(latency)
+        assert np.abs(late - zero).max() > 1e-4 and np.abs(late - sub).max() > 1e-4, latency
+
+
+@pytest.mark.parametrize("env_id", [PEND, ARM])
+def test_an_on_grid_latency_keeps_the_sub_steps_arithmetic(env_id):
+    """Whole numbers of sub-steps (within 1e-9 relative) are integrated as before exact latencies: every sub-step
+    one RK4 step of the truth's one-step simulator, with the input due at its start; bit for bit."""
+    nu = gym.make(env_id).action_space.shape[0]
+    U = np.random.default_rng(2).uniform(-1, 1, (30, nu)) * 15
+    for latency, d in ((0.005, 1), (0.005 * (1 + 1e-12), 1), (0.01, 2), (0.015, 3), (0.02, 4)):
+        env = gym.make(env_id, latency=latency, reference="step_fixed").unwrapped
+        x = env.reset(seed=0)[1]["state"]
+        piece = env._make_simulator(env._h, 1)
+        for k in range(30):
+            state = env.step(U[k])[4]["state"]
+            for s in range(2 * k, 2 * k + 2):
+                x = piece.step(x, (U[(s - d) // 2] if s >= d else np.zeros(nu)) + 0.0)
+            assert state.tobytes() == x.tobytes(), (latency, k)
+
+
+def test_set_latency_off_the_sub_steps_keeps_overtaken_inputs_unapplied():
+    """Per-step latencies off the 5 ms sub-steps: input 10 (due at 23.7 ms) is overtaken by -10 (due at 11.3 ms)
+    and never applied; 5 and -5 switch twice inside one sub-step (31.2 and 31.4 ms). Against the fine-step
+    reference of exactly that schedule (measured 1.5e-11), and not the one that applies 10 from 23.7 ms."""
+    env = gym.make(VDP, reference="step_fixed").unwrapped
+    x0 = env.reset(seed=0)[1]["state"]
+    plan = [(0.0237, 10.0), (0.0013, -10.0), (0.0112, 5.0), (0.0014, -5.0)]
+    plan += [(0.0037, u) for u in np.random.default_rng(3).uniform(-10, 10, 6)]
+    states = []
+    for k, (latency, u) in enumerate(plan):
+        env.set_latency(latency)
+        states.append(env.step(np.array([u]))[4]["state"])
+        assert env._u_applied[0] != 10.0
+        if k == 1:
+            assert env._u_applied[0] == -10.0 and not env._pending  # the overtaken input is dropped, not pending
+    switches = [(k * 10_000 + round(latency * 1e6), np.array([u])) for k, (latency, u) in enumerate(plan) if k]
+    ref = fine_states(derivative(env), x0, switches, len(plan))
+    assert np.abs(np.array(states) - ref).max() <= 1e-9
+    applied = fine_states(derivative(env), x0, sorted([(23_700, np.array([10.0])), *switches[1:]]), len(plan))
+    assert np.abs(np.array(states) - applied).max() > 1e-4
+
+
 def test_an_overtaken_input_is_never_applied():
     env = gym.make("nmpc_gym/VanDerPol-v1", reference="step_fixed", initial_state_range=0.0).unwrapped
     env.reset(seed=0)
