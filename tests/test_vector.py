@@ -80,6 +80,33 @@ def test_batch_equals_sync_vector_env_bit_for_bit(env_id, case):
     assert compare_with_sync(env_id, **compiled(env_id, duration=0.3, **kw)) >= 6
 
 
+@pytest.mark.parametrize("latency", [0.002, 0.013, 0.0125, 0.0213, 0.005, 0.01, 0.02])
+@pytest.mark.parametrize("env_id", nmpc_gym.ENV_IDS)
+def test_batch_latency_between_sub_steps_equals_the_single_env(env_id, latency):
+    """Off the 5 ms sub-steps the kernel splits the sub-step of each switch as the single env does, bit for bit
+    (0.0125 and 0.0213: a whole period plus a fraction, the ring's oldest input; 0.005 ... 0.02: no split)."""
+    batch = gym.make_vec(env_id, num_envs=2, **compiled(env_id, latency=latency, reference="step")).unwrapped
+    assert (batch._frac > 0.0) == (latency not in (0.005, 0.01, 0.02))
+    assert compare_with_sync(env_id, **compiled(env_id, duration=0.3, reference="step", latency=latency)) >= 6
+
+
+def test_arm_batch_against_pinocchio_with_a_latency_between_sub_steps():
+    """The compiled batch against the single env's Pinocchio truth with 13 ms of latency (measured 8.9e-15 over 1 s)."""
+    kw = {"duration": 1.0, "reference": "sine", "latency": 0.013}
+    batch = gym.make_vec(ARM, num_envs=2, **kw)
+    singles = [gym.make(ARM, **kw) for _ in range(2)]
+    batch.reset(seed=3)
+    for i, env in enumerate(singles):
+        env.reset(seed=3 + i)
+    assert type(singles[0].unwrapped._simulator).__name__ == "PinocchioArm" and batch.unwrapped._frac > 0.0
+    worst = 0.0
+    for a in actions(batch, 100, scale=0.3):
+        _, _, _, _, info = batch.step(a)
+        for i, env in enumerate(singles):
+            worst = max(worst, float(np.abs(info["state"][i] - env.step(a[i])[4]["state"]).max()))
+    assert 0.0 < worst <= 1e-9, worst
+
+
 @pytest.mark.parametrize("mode", ["same_step", "next_step"])
 def test_autoreset_modes_and_terminations_match(mode):
     # a light pendulum at full torque leaves its state bounds: termination, then autoreset, in both modes
