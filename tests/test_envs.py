@@ -464,6 +464,31 @@ def test_set_latency_off_the_sub_steps_keeps_overtaken_inputs_unapplied():
     assert np.abs(np.array(states) - applied).max() > 1e-4
 
 
+def test_a_truth_without_advance_steps_one_step_simulators_per_size():
+    """A user plant's truth with only step(x, u): the split sub-step is stepped by its simulators of one RK4 step
+    of each size (built once each), the same numbers as the compiled model's advance()."""
+    from example_plant import SPRING
+
+    from nmpc_gym.dynamics import Model
+    from nmpc_gym.envs import TrackingEnv
+
+    class StepOnly:
+        def __init__(self, params, dt, substeps):
+            self.model = Model(SPRING, params, dt, substeps)
+
+        def step(self, x, u):
+            return self.model.step(x, u)
+
+    U = np.random.default_rng(4).uniform(-10, 10, (20, 1))
+    runs = []
+    for plant in (SPRING, dataclasses.replace(SPRING, true_dynamics=StepOnly)):
+        env = TrackingEnv(plant, latency=0.0013, reference="step_fixed")
+        env.reset(seed=0)
+        runs.append(np.array([env.step(u)[4]["state"] for u in U]))
+    assert isinstance(env._simulator, StepOnly) and len(env._pieces) == 3 and env._h in env._pieces  # f h, (1-f) h, h
+    assert runs[0].tobytes() == runs[1].tobytes()
+
+
 def test_an_overtaken_input_is_never_applied():
     env = gym.make("nmpc_gym/VanDerPol-v1", reference="step_fixed", initial_state_range=0.0).unwrapped
     env.reset(seed=0)

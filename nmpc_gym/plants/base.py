@@ -110,7 +110,9 @@ class Plant:
         canvas_extent: ``canvas_extent(params) -> half-width`` of the drawing [world units].
         draw: ``draw(canvas, x, r, params)``: the plant at state x with reference r (``rendering.Canvas``).
         true_dynamics: ``true_dynamics(params, dt, substeps) -> object with step(x, u)``: the env's
-            plant of truth; None: the compiled closed-form model (the arm uses Pinocchio).
+            plant of truth; None: the compiled closed-form model (the arm uses Pinocchio). An optional
+            ``advance(x, u, h)`` (one RK4 step of any size h) serves a latency's split sub-steps; without
+            it the env builds ``true_dynamics(params, h, 1)`` once per step size.
         rest: ``rest(y) -> x``: the state at rest with output y; None: outputs y, every other state 0.
         symbolic: ``symbolic(x, u, p) -> [dx_i/dt]``: the same dynamics as CasADi expressions (x, u, p are
             casadi SX vectors, p in field order); needed by the full-NMPC agents ("nlmpc", "rti") and
