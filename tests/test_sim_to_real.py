@@ -15,9 +15,9 @@ from nmpc_gym.references import FAMILIES
 
 def test_every_variant_of_the_study_builds_its_env():
     configs = s2r.parts(smoke=False)
-    assert {k.split("_")[0] for k in configs} == {"ideal", "rig", "effects", "sweeps", "fixes"}
+    assert {k.split("_")[0] for k in configs} >= {"ideal", "rig", "effects", "sweeps", "fixes", "snmpc"}
     for name, config in configs.items():
-        assert len(config.seeds) >= (10 if name.startswith(("ideal", "rig", "fixes")) else 3)
+        assert len(config.seeds) >= (10 if name.startswith(("ideal", "rig", "fixes", "snmpc", "rl")) else 3)
         seen = set()
         for v in config.variants:
             options = dict(v.env_options)
