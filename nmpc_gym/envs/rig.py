@@ -36,6 +36,7 @@ from nmpc_gym.realism import (
 )
 
 KERNELS = ("rig_deriv", "actuator", "rig_rk4", "rig_step", "rig_sense", "rig_start")
+INLINED = ("rig_deriv", "actuator", "rig_rk4", "rig_sense")  # into rig_step: a call per RK4 stage passes a dozen arrays
 
 _S = {n: k for k, n in enumerate(rl.SCALARS)}
 GAIN, LAG, RATE, RES, DZ, NLS = (_S[n] for n in rl.ACTUATOR)
