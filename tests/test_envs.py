@@ -12,6 +12,7 @@ from nmpc_gym.plants.arm_pinocchio import arm_urdf
 
 IDS = list(nmpc_gym.ENV_IDS)
 PEND, VDP, ARM = IDS
+CHECKED = IDS + list(nmpc_gym.RIG_IDS)  # both checkers also pass on the rig ids
 # The only warnings we accept, both from the checkers' advice for RL: actions are in physical units
 # (N m) and float64 so that MPC agents and the plant agree to machine precision (see README).
 ACCEPTED = ("symmetric and normalized", "dtype float64")
@@ -35,7 +36,7 @@ def test_registered_ids():
     assert env.unwrapped.task.nu == 2
 
 
-@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("env_id", CHECKED)
 def test_gymnasium_checker(env_id):
     env = gym.make(env_id, render_mode="rgb_array")
     with warnings.catch_warnings(record=True) as caught:
@@ -44,7 +45,7 @@ def test_gymnasium_checker(env_id):
     assert all(any(a in str(w.message) for a in ACCEPTED) for w in caught), [str(w.message) for w in caught]
 
 
-@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("env_id", CHECKED)
 def test_sb3_checker(env_id):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 

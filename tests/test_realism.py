@@ -10,7 +10,6 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 from scipy.optimize import curve_fit
 from scipy.signal import lfilter
 
@@ -220,9 +219,9 @@ def test_realism_off_is_todays_env(realism):
 
 
 @pytest.mark.parametrize("env_id", nmpc_gym.RIG_IDS)
-def test_rig_ids_pass_gymnasiums_checker_and_report_the_draw(env_id):
+def test_rig_ids_report_a_draw_per_episode(env_id):
+    """(Both env checkers run on the rig ids in tests/test_envs.py.)"""
     env = gym.make(env_id)
-    check_env(env.unwrapped, skip_render_check=True)
     _, info = env.reset(seed=0)
     _, info2 = env.reset(seed=1)
     assert info["realism"] != info2["realism"]  # a rig per episode, drawn by the seed
