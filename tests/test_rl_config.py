@@ -96,6 +96,8 @@ def test_every_shipped_model_maps_to_the_config_it_was_trained_with():
     SAC models the shipped SAC on one DummyVecEnv env with their recorded reward and hyperparameters."""
     ship = ship_configs()
     paths = sorted(MODEL_DIR.glob("*.json")) + sorted((MODEL_DIR / "seeds").glob("*.json"))
+    rig = [p for p in paths if "Rig-v0" in p.name]  # trained with TrainConfig: the test below
+    paths = [p for p in paths if p not in rig]
     assert len(paths) == 4 * 5 + 3
     for path in paths:
         meta = json.loads(path.read_text())
@@ -185,3 +187,14 @@ def test_no_make_target_writes_the_shipped_models_but_rl_models():
     ]
     assert writers == ["rl-models"]
     assert any("--out runs/" in r for r in targets["train-rl"])
+
+
+def test_the_rig_models_are_the_shipped_ppo_config_on_the_rig_ids():
+    """The PPO models trained on the rig ids (domain randomisation over the rig's effects) store their TrainConfig:
+    the shipped PPO's, unchanged, so ``retrain`` repeats them."""
+    paths = sorted(MODEL_DIR.glob("ppo_*Rig-v0.json"))
+    assert paths
+    for path in paths:
+        meta = json.loads(path.read_text())
+        assert meta["env_id"] in nmpc_gym.RIG_IDS
+        assert TrainConfig.from_metadata(meta) == SHIPPED["ppo"], path.name
