@@ -97,6 +97,7 @@ FIXES: tuple[tuple[str, dict[str, tuple[tuple[str, Any], ...]]], ...] = (
     ("disturbance estimate off", {"nmpc": (("disturbance_gain", 0.0),), "gnmpc": (("disturbance_gain", 0.0),)}),
 )
 SNMPC_HORIZONS = (5, 20, 40)  # section 7: SnMPC's single move fitted over fewer or more samples than its default
+IDENTIFIED = ("identified model", "identified model + Kalman + delay compensation")  # the arm's rotor inertia known
 RIG_MODELS = ROOT / "agents" / "models"  # ppo_<rig id>.zip: PPO trained on the rig
 
 
@@ -168,6 +169,15 @@ def parts(smoke: bool) -> dict[str, EvalConfig]:
         )
         if fixes:
             out[f"fixes_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, fixes, duration)
+        if "J1" in plant.params_type.field_names():  # the rotor inertias the model can hold: the lab rig's
+            known = tuple((f"J{j + 1}", v) for j, v in enumerate(rigs.per_joint("armature", plant.rig.lab.armature, 2)))
+            opts = {IDENTIFIED[0]: (), IDENTIFIED[1]: fix_options(COMPENSATED, plant)}
+            identified = tuple(
+                Variant(a, options=o, model_values=known, label=f"{a} | {label}")
+                for label, o in opts.items()
+                for a in MODEL_BASED
+            )
+            out[f"identified_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, identified, duration)
         horizons = tuple(
             Variant("snmpc", options=(("horizon", n),), label=f"snmpc | horizon {n}") for n in SNMPC_HORIZONS
         )
@@ -386,13 +396,14 @@ def fixes_table(runs: Runs, name: str) -> list[str]:
     if f"fixes_{name}" not in runs.rows:
         return ["(no fix is available in this version: the agents have no estimator options)"]
     rig, ideal = by_key(runs.rows[f"rig_{name}"]), by_key(runs.rows[f"ideal_{name}"])
-    fx = by_key(runs.rows[f"fixes_{name}"] + runs.rows.get(f"rl_{name}", []))
+    fx = by_key(sum((runs.rows.get(f"{part}_{name}", []) for part in ("fixes", "rl", "identified")), []))
     lines = [
         "| agent | fix | rig error, default → fix (median) | fix / ideal (median per seed) "
         "| TV per step, default → fix (ideal) | failed |",
         "|---|---|---|---|---|---|",
     ]
     fixes = [(label, tuple(by_agent)) for label, by_agent in FIXES] + [(RL_RIG.split(" | ")[1], ("ppo",))]
+    fixes += [(label, MODEL_BASED) for label in IDENTIFIED]
     for label, names in fixes:
         for a in names:
             key = f"{a} | {label}"
@@ -417,8 +428,8 @@ def fix_rows(runs: Runs, name: str) -> dict[str, list[dict[str, Any]]]:
     """Per agent: its default on the rig and every fix of it, each with (error / ideal per seed, median), TV per
     step over the ideal one, failures and whether it survives (the comparison's bounds)."""
     ideal, rig = by_key(runs.rows[f"ideal_{name}"]), by_key(runs.rows[f"rig_{name}"])
-    fx = by_key(runs.rows.get(f"fixes_{name}", []) + runs.rows.get(f"rl_{name}", []))
-    labels = [label for label, _ in FIXES] + [RL_RIG.split(" | ")[1]]
+    fx = by_key(sum((runs.rows.get(f"{part}_{name}", []) for part in ("fixes", "rl", "identified")), []))
+    labels = [label for label, _ in FIXES] + [RL_RIG.split(" | ")[1], *IDENTIFIED]
     out: dict[str, list[dict[str, Any]]] = {}
     for a in AGENTS:
         cases = [("default", rig, a)] + [(label, fx, f"{a} | {label}") for label in labels]
@@ -564,8 +575,8 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
         "is per seed. Error: nRMSE (RMSE on the step family); TV: the largest input's total variation per step.",
         "",
         "Not in this page: the full NMPC `nlmpc` (about 20 ms per act(): too slow for this many episodes; `rti` is "
-        "its real-time iteration) and RL trained on the rig (domain randomisation over the effect ranges: the RL "
-        "issue's item 5).",
+        "its real-time iteration). RL trained on the rig (PPO on the rig id: domain randomisation over the effect "
+        "ranges) is in section 5 where its model ships (`agents/models/ppo_<rig id>.zip`).",
         "",
     ]
     data: dict[str, Any] = {"comparison": {}, "effects": {}, "sweeps": {}}

@@ -71,3 +71,22 @@ def test_a_failed_rig_episode_counts_and_fails_survival():
     agent = runs.rows["rig_arm"][0]["agent"]
     assert data[agent]["failed"] == 1 and not data[agent]["survives"]
     assert math.isinf(data[agent]["rig_mean"])
+
+
+def test_an_identified_model_is_a_variant_field(tmp_path):
+    """``Variant.model_values`` sets fields of the agent's model (the sim-to-real page's identified arm): setting
+    the pendulum's m to 1.3 is the same model as the mismatch factor 1.3 (an independent path), bit for bit."""
+    import agents
+    from nmpc_gym.evaluation.runner import evaluate
+    from nmpc_gym.evaluation.spec import EvalConfig, Variant
+
+    pend = ("nmpc_gym/InvertedPendulum-v0",)
+    a = Variant("nmpc", model_values=(("m", 1.3),), label="set")
+    b = Variant("nmpc", mismatch=1.3, label="scaled")
+    rows = evaluate(EvalConfig(pend, ("sine",), (0,), (a, b), 1.0), tmp_path / "run", agents.make)
+    by = {json.loads(r["spec"])["label"]: r for r in rows}
+    assert by["set"]["rmse_0"] == by["scaled"]["rmse_0"] and by["set"]["effort_0"] == by["scaled"]["effort_0"]
+    assert Variant.from_json(a.to_json()) == a and "model_values" not in Variant("nmpc").to_dict()
+    with pytest.raises(ValueError, match=r"unknown PendulumParams fields \['J9'\]"):
+        evaluate(EvalConfig(pend, ("sine",), (0,), (Variant("nmpc", model_values=(("J9", 1.0),)),), 1.0),
+                 tmp_path / "bad", agents.make)  # fmt: skip

@@ -3,6 +3,8 @@ agent's prediction-model params."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import importlib
 from collections.abc import Callable
 from typing import Any
@@ -90,9 +92,21 @@ def make_env(env_id: str, reference: str, variant: Variant, config: EvalConfig) 
 
 
 def model_params(env: gym.Env, variant: Variant) -> Any:
-    """The agent's model params: the nominal plant's (the task's) with ``variant.mismatch_field`` scaled by
-    ``variant.mismatch``; None (the task's own) for a perfect model."""
-    if variant.mismatch == 1.0:
+    """The agent's model params: the nominal plant's (the task's) with ``variant.model_values`` set and
+    ``variant.mismatch_field`` scaled by ``variant.mismatch``; None (the task's own) for a perfect model."""
+    if variant.mismatch == 1.0 and not variant.model_values:
         return None
     u: Any = env.unwrapped  # a TrackingEnv
-    return u.plant.scaled_params(u.task.params, variant.mismatch, variant.mismatch_field)
+    params = u.task.params
+    if variant.model_values:
+        fields = u.plant.params_type.field_names()
+        unknown = [k for k, _ in variant.model_values if k not in fields]
+        if unknown:
+            raise ValueError(
+                f"model_values of {variant.name!r}: unknown {u.plant.params_type.__name__} fields {unknown}; valid: "
+                f"{list(fields)}"
+            )
+        params = dataclasses.replace(params, **dict(variant.model_values))
+    if variant.mismatch == 1.0:
+        return params
+    return u.plant.scaled_params(params, variant.mismatch, variant.mismatch_field)

@@ -22,7 +22,7 @@ from nmpc_gym import validation
 
 # fields left out of a variant's JSON at their default, so that variants written before the field existed
 # read, name and key the same
-_OMITTED_AT_DEFAULT = {"preview": None, "env_options": (), "measured_latency": None}
+_OMITTED_AT_DEFAULT = {"preview": None, "env_options": (), "measured_latency": None, "model_values": ()}
 
 
 def legacy_latency(text: str) -> tuple[float, bool]:
@@ -100,6 +100,8 @@ class Variant:
             ``(("duration", 2.0),)``; they must not repeat a keyword the fields above set.
         measured_latency: True: each input is applied after the agent's measured act() time of its step
             (not bit-reproducible); None: the run's (``EvalConfig.measured_latency``).
+        model_values: (field, value) pairs set in the agent's model params before ``mismatch`` scales its field:
+            an identified model (e.g. the arm's rotor inertias ``(("J1", 0.3), ("J2", 0.15))``).
     """
 
     agent: str
@@ -115,6 +117,7 @@ class Variant:
     preview: int | None = None
     env_options: tuple[tuple[str, Any], ...] = ()
     measured_latency: bool | None = None
+    model_values: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if isinstance(self.latency, str):  # the string form of earlier versions
@@ -154,6 +157,7 @@ class Variant:
         if self.preview is not None:
             parts.append(f"preview {self.preview}")
         parts += [f"env {k}={v}" for k, v in self.env_options]
+        parts += [f"model {k}={v:g}" for k, v in self.model_values]
         return " ".join(parts)
 
     def to_dict(self) -> dict[str, Any]:
@@ -178,6 +182,7 @@ class Variant:
         for key in ("options", "env_options"):
             d[key] = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in d.get(key, ()))
         d["plant_factors"] = tuple(tuple(o) for o in d.get("plant_factors", ()))
+        d["model_values"] = tuple((k, float(v)) for k, v in d.get("model_values", ()))
         return cls(**d)
 
     @classmethod
