@@ -134,7 +134,7 @@ def test_armature_against_pinocchio():
         env.reset(seed=0, options={"initial_state": x0})
         _, _, _, _, info = env.step(u)
         worst = max(worst, float(np.max(np.abs(info["state"] - truth.step(x0, u)))))
-    assert worst < 1e-9  # measured 3e-14
+    assert worst < 1e-9  # measured 3e-15
     plain = PinocchioArm(ArmParams(), 0.01, 2)
     assert np.max(np.abs(plain.step(x0, u) - info["state"])) > 1e-3  # the armature matters
 

@@ -173,11 +173,14 @@ def rig_step(
     k1, k2, k3, k4, tmp = np.empty(mz), np.empty(mz), np.empty(mz), np.empty(mz), np.empty(mz)
     xa, xo, ua, B = np.empty(nx), np.empty(nx), np.empty(nu), np.empty((nu, nu))
     u, c, hold, d, a0, at = np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu)
+    r, p, meas = np.empty(R.shape[1]), np.empty(P.shape[1]), np.empty(nx)  # rows copied, not viewed (as batch_step)
     for i in range(N):
         if not active[i]:
             continue
-        r = R[i]
-        p = P[i]
+        for q in range(r.shape[0]):
+            r[q] = R[i, q]
+        for q in range(p.shape[0]):
+            p[q] = P[i, q]
         s = False
         for j in range(nu):
             v = U[i, j]
@@ -268,7 +271,7 @@ def rig_step(
         sat[i] = s
         div[i] = bad
         trunc[i] = k >= n_steps
-        rig_sense(i, X, W, R, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, False)
+        rig_sense(i, X, W, r, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, False, meas)
         for q in range(nx):
             obs[i, q] = M[i, q]
         for j in range(ny):
@@ -276,16 +279,15 @@ def rig_step(
         obs[i, nx:] = ref[i, k * ny : k * ny + obs.shape[1] - nx]
 
 
-def rig_sense(i, X, W, R, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, first):
+def rig_sense(i, X, W, r, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, first, m):
     """Env i's measurement into ``M[i]``: its state with noise ``sigma Zn[i]`` (clipped to the limits), the positions
     read by the encoder (link or motor side, quantised), the velocities estimated from them (backward difference
     over dt, low-passed) when asked, all through the ring of ``sensor_delay`` samples. ``first``: the episode's
-    first measurement (the ring filled with it, the difference velocity 0)."""
+    first measurement (the ring filled with it, the difference velocity 0). ``r``: env i's rig row; ``m``: scratch
+    of the state's size."""
     nx = X.shape[1]
     ny = out_idx.shape[0]
     nu = (W.shape[1] - 2 * ny - 1) // 5
-    r = R[i]
-    m = np.empty(nx)
     for q in range(nx):
         v = X[i, q]
         if noisy:
@@ -332,7 +334,7 @@ def rig_start(rows, X, W, R, Qn, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, 
             W[i, 3 * nu + j] = X[i, out_idx[j]]
             W[i, 4 * nu + j] = X[i, vel[j]]
         Qn[i] = 0
-        rig_sense(i, X, W, R, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, True)
+        rig_sense(i, X, W, R[i], Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, True, np.empty(X.shape[1]))
 
 
 def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
