@@ -325,7 +325,9 @@ def step_table(runs: Runs, name: str) -> list[str]:
     return lines
 
 
-def effects_table(runs: Runs, name: str, plant: Any) -> tuple[list[str], dict[str, dict[str, float]]]:
+def effects_table(
+    runs: Runs, name: str, plant: Any
+) -> tuple[list[str], dict[str, dict[str, float]], dict[str, dict[str, float]]]:
     """Section 3: per effect and agent the median over seeds and references of (error with the effect) / (ideal
     error), from the same seeds of the ideal part."""
     ideal, eff = by_key(runs.rows[f"ideal_{name}"]), by_key(runs.rows[f"effects_{name}"])
@@ -357,7 +359,7 @@ def effects_table(runs: Runs, name: str, plant: Any) -> tuple[list[str], dict[st
         least = min(finite, key=lambda a: finite[a]) if finite else "–"
         cells = [f"**{g(row[a], 2)}**" if a in broken else g(row[a], 2) for a in FEW]
         lines.append(f"| {e} | " + " | ".join(cells) + f" | {', '.join(broken) or 'none'} | {least} |")
-    return lines, table
+    return lines, table, level
 
 
 def sweeps_table(runs: Runs, name: str) -> tuple[list[str], dict[str, Any]]:
@@ -450,16 +452,19 @@ def fix_rows(runs: Runs, name: str) -> dict[str, list[dict[str, Any]]]:
     return out
 
 
-def survival_lines(runs: Runs, name: str) -> tuple[list[str], dict[str, Any]]:
-    """Section 6: which default survives the rig, and with which fix (the best surviving one, by error)."""
+def survival_lines(
+    runs: Runs, name: str, effects: dict[str, dict[str, float]], levels: dict[str, dict[str, float]]
+) -> tuple[list[str], dict[str, Any]]:
+    """Section 6: which default survives the rig, with which fix (the best surviving one, by error), and for the
+    others the effects that break them alone (section 3's table: why)."""
     rows = fix_rows(runs, name)
     lines = [
         f"Bounds: the error within {BREAKS:g}x the ideal one (median per seed) or below {FLOOR:g}, the input's "
         f"total variation within {TV_BOUND:g}x, no failure.",
         "",
         "| agent | default on the rig: error ratio, TV ratio | survives | the best fix that survives "
-        "| its error ratio, TV ratio |",
-        "|---|---|---|---|---|",
+        "| its error ratio, TV ratio | broken alone by (section 3) |",
+        "|---|---|---|---|---|---|",
     ]
     for a, cases in rows.items():
         if not cases or cases[0]["fix"] != "default":
@@ -469,8 +474,10 @@ def survival_lines(runs: Runs, name: str) -> tuple[list[str], dict[str, Any]]:
         best = min(good, key=lambda c: c["error"]) if good else None
         fixed = "–" if d["survives"] else (best["fix"] if best else "**none of the fixes**")
         numbers = f"{g(best['ratio'])}, {g(best['tv_ratio'])}" if best and not d["survives"] else "–"
+        why = [e for e in effects if not e.startswith("all") and a in effects[e] and effects[e][a] > BREAKS
+               and not levels[e][a] <= FLOOR]  # fmt: skip
         lines.append(f"| {a} | {g(d['ratio'])}, {g(d['tv_ratio'])} | {'yes' if d['survives'] else '**no**'} "
-                     f"| {fixed} | {numbers} |")  # fmt: skip
+                     f"| {fixed} | {numbers} | {', '.join(why) or '–'} |")  # fmt: skip
     return lines, rows
 
 
@@ -591,7 +598,7 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
         out += [f"Ranking by median error, ideal: {' < '.join(ideal_rank)}.", "",
                 f"Ranking on the rig (failures last): {' < '.join(rig_rank)}.", ""]  # fmt: skip
         out += ["Step response (median over the step family's seeds):", ""] + step_table(runs, name) + [""]
-        lines, table = effects_table(runs, name, plant)
+        lines, table, levels = effects_table(runs, name, plant)
         tables[name] = table
         data["effects"][name] = table
         out += [f"### 3. Effect by effect ({len(EFFECT_SEEDS)} seeds, {', '.join(EFFECT_REFERENCES)})", "",
@@ -605,7 +612,7 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
                 f"An agent stops working at the first level where its error passes {BREAKS:g}x its ideal one and "
                 f"{FLOOR:g}.", ""] + lines  # fmt: skip
         out += ["### 5. What fixes what (on the rig)", ""] + fixes_table(runs, name) + [""]
-        lines, survival = survival_lines(runs, name)
+        lines, survival = survival_lines(runs, name, table, levels)
         data.setdefault("survival", {})[name] = survival
         out += ["### 6. Defaults that survive the rig", ""] + lines + [""]
         out += ["### 7. Why SnMPC holds (the paper's claim, tested)", "", SNMPC_TEXT, ""]
