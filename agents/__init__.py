@@ -279,8 +279,10 @@ def _make_rl(name: str, env: gym.Env | TrackingTask, task: TrackingTask, options
     # a rig id runs its ideal env's task: by default the model trained there (an agent never sees the rig); a
     # model_path may name one trained on the rig id itself (domain randomisation over the rig's effects)
     model_path = options.get("model_path")
-    if model_path is None or read_metadata(Path(model_path)).get("env_id") != env_id:
-        env_id = nmpc_gym.IDEAL_OF.get(env_id, env_id)
+    if env_id in nmpc_gym.IDEAL_OF:
+        path = None if model_path is None else Path(model_path)
+        if path is None or not path.with_suffix(".json").is_file() or read_metadata(path).get("env_id") != env_id:
+            env_id = nmpc_gym.IDEAL_OF[env_id]
     return RLAgent(task, name, env_id, model_path)
 
 
