@@ -29,9 +29,13 @@ def random_states(n, seed=0):
 
 
 SMALL_ARM = dataclasses.replace(NOMINAL_ARM, m2=0.3, l1=0.4, lc1=0.15, lc2=0.1, I2=0.004)
+ARMATURE_ARM = dataclasses.replace(NOMINAL_ARM, J1=0.3, J2=0.15)  # the rig's lab armature (ARM_LAB.armature)
+SMALL_ARMATURE_ARM = dataclasses.replace(SMALL_ARM, J1=0.3, J2=0.15)
 
 
-@pytest.mark.parametrize("params", [NOMINAL_ARM, SMALL_ARM])
+@pytest.mark.parametrize(
+    "params", [NOMINAL_ARM, SMALL_ARM, ARMATURE_ARM, SMALL_ARMATURE_ARM], ids=["nominal", "small", "J", "small-J"]
+)
 def test_closed_form_matches_pinocchio(params):
     arm = PinocchioArm(params, 0.01, 2)
     p = params.to_array()
@@ -44,11 +48,29 @@ def test_closed_form_matches_pinocchio(params):
         assert np.abs(ddq - arm.acceleration(q, dq, tau)).max() <= 1e-9
 
 
-def test_closed_form_step_matches_pinocchio_plant():
-    arm, model = PinocchioArm(NOMINAL_ARM, 0.01, 2), Model(ARM, NOMINAL_ARM, 0.01, 2)
+@pytest.mark.parametrize("params", [NOMINAL_ARM, ARMATURE_ARM], ids=["nominal", "J"])
+def test_closed_form_step_matches_pinocchio_plant(params):
+    arm, model = PinocchioArm(params, 0.01, 2), Model(ARM, params, 0.01, 2)
     for q, dq, tau in zip(*random_states(200, seed=1), strict=True):
         x = np.concatenate([q, dq])
         assert np.abs(model.step(x, tau) - arm.step(x, tau)).max() <= 1e-10
+
+
+def test_armature_adds_to_the_diagonal_of_the_mass_matrix_only():
+    """J1 enters M11 only, J2 M22 only (M12 is unchanged: no ArmParams inertia can express that), in the closed
+    form and in Pinocchio (model.armature); J = 0 is the ideal arm exactly."""
+    q = np.array([0.4, -1.1])
+    M0, _, _ = arm_mcg(q, np.zeros(2), NOMINAL_ARM.to_array())
+    M, _, _ = arm_mcg(q, np.zeros(2), ARMATURE_ARM.to_array())
+    np.testing.assert_allclose(M - M0, np.diag([0.3, 0.15]), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        PinocchioArm(ARMATURE_ARM, 0.01, 2).mass_matrix(q) - M0, np.diag([0.3, 0.15]), atol=1e-12
+    )
+    np.testing.assert_array_equal(PinocchioArm(NOMINAL_ARM, 0.01, 2).model.armature, [0.0, 0.0])
+    assert ArmParams.field_names()[-2:] == ("J1", "J2")  # appended: the earlier to_array() indices are unchanged
+    for bad in ({"J1": -0.1}, {"J2": -1e-3}):
+        with pytest.raises(ValueError):
+            ArmParams(**bad)
 
 
 def test_batched_rollouts_agree_with_the_pinocchio_plant():
@@ -226,6 +248,11 @@ def test_urdf_round_trip_and_user_urdf(tmp_path):
     np.testing.assert_allclose(arm.step(x, u), Model(ARM, p, 0.01).step(x, u), atol=1e-10)
     with pytest.raises(ValueError, match="disagree"):
         PinocchioArm(NOMINAL_ARM, 0.01, 2, urdf=path)
+    # a URDF has no armature: it comes from params (with the URDF's inertials, from arm_params_from_urdf)
+    pj = arm_params_from_urdf(path, b1=p.b1, J1=0.3, J2=0.15)
+    arm = PinocchioArm(pj, 0.01, 2, urdf=path)
+    np.testing.assert_array_equal(arm.model.armature, [0.3, 0.15])
+    np.testing.assert_allclose(arm.step(x, u), Model(ARM, pj, 0.01).step(x, u), atol=1e-10)
 
 
 def test_bad_urdfs_are_rejected(tmp_path):

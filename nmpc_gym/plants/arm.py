@@ -28,8 +28,11 @@ class ArmParams(PlantParams):
     """Planar 2-link arm moving in a vertical plane (gravity along -y).
 
     q1 is measured from the horizontal x axis, q2 relative to link 1. Each link's centre of mass lies
-    on its axis at lc from its joint; I1, I2 are the links' inertias about their centres of mass.
-    M(q) ddq + C(q, dq) dq + g(q) + b dq + fc tanh(dq / coulomb_eps) = tau.
+    on its axis at lc from its joint; I1, I2 are the links' inertias about their centres of mass; J1, J2 are
+    the reflected rotor (motor) inertias of the joints (the armature), added to the diagonal of M only:
+    (M(q) + diag(J1, J2)) ddq + C(q, dq) dq + g(q) + b dq + fc tanh(dq / coulomb_eps) = tau.
+    J1 = J2 = 0 (the default) is the ideal arm, bit for bit; an identified model of a rig with the armature
+    effect (``Realism.armature``) sets them to the rig's values.
     """
 
     m1: float = 1.0  # link masses [kg]
@@ -48,9 +51,11 @@ class ArmParams(PlantParams):
     coulomb_eps: float = 0.05  # velocity scale of the tanh smoothing [rad / s]
     u_limit1: float = 60.0  # joint torque limits |tau_i| <= u_limit_i [N m]
     u_limit2: float = 60.0
+    J1: float = 0.0  # reflected rotor inertias (armature), added to M11 and M22 [kg m^2]; last: to_array() layout
+    J2: float = 0.0
 
     POSITIVE: ClassVar[tuple[str, ...]] = ("m1", "m2", "l1", "l2", "I1", "I2", "coulomb_eps", "u_limit1", "u_limit2")
-    NONNEG: ClassVar[tuple[str, ...]] = ("lc1", "lc2", "g", "b1", "b2", "fc1", "fc2")
+    NONNEG: ClassVar[tuple[str, ...]] = ("lc1", "lc2", "g", "b1", "b2", "fc1", "fc2", "J1", "J2")
 
 
 A = ArmParams.index()
@@ -58,7 +63,8 @@ A = ArmParams.index()
 
 @njit(cache=True, nogil=True)
 def arm_mcg(q, dq, p):
-    """M(q), C(q, dq) (so that the Coriolis/centrifugal torque is C @ dq) and g(q) of the 2-link arm."""
+    """M(q) (with the armature: + diag(J1, J2)), C(q, dq) (so that the Coriolis/centrifugal torque is C @ dq) and
+    g(q) of the 2-link arm."""
     m1, m2, l1, lc1, lc2, I1, I2, g = p[A.m1], p[A.m2], p[A.l1], p[A.lc1], p[A.lc2], p[A.I1], p[A.I2], p[A.g]
     a = I1 + I2 + m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2)
     b = m2 * l1 * lc2
@@ -66,10 +72,10 @@ def arm_mcg(q, dq, p):
     c2 = np.cos(q[1])
     s2 = np.sin(q[1])
     M = np.empty((2, 2))
-    M[0, 0] = a + 2.0 * b * c2
+    M[0, 0] = (a + 2.0 * b * c2) + p[A.J1]
     M[0, 1] = d + b * c2
     M[1, 0] = d + b * c2
-    M[1, 1] = d
+    M[1, 1] = d + p[A.J2]
     C = np.empty((2, 2))
     C[0, 0] = -b * s2 * dq[1]
     C[0, 1] = -b * s2 * (dq[0] + dq[1])
@@ -84,25 +90,27 @@ def arm_mcg(q, dq, p):
 
 @njit(cache=True, nogil=True)
 def arm_deriv(x, u, p, out):
-    """dx/dt of x = (q1, q2, dq1, dq2): ddq = M^-1 (tau - C dq - g - b dq - fc tanh(dq / eps)), closed form."""
+    """dx/dt of x = (q1, q2, dq1, dq2): ddq = (M + diag(J))^-1 (tau - C dq - g - b dq - fc tanh(dq / eps)), closed
+    form (J1 is added to M11 and J2 to M22 only; with J = 0 the sums are exact, so the ideal arm is unchanged)."""
     m1, m2, l1, lc1, lc2, I1, I2, g = p[A.m1], p[A.m2], p[A.l1], p[A.lc1], p[A.lc2], p[A.I1], p[A.I2], p[A.g]
     q1, q2, v1, v2 = x[0], x[1], x[2], x[3]
     bb = m2 * l1 * lc2
     d = I2 + m2 * lc2 * lc2
     c2 = np.cos(q2)
     s2 = np.sin(q2)
-    m11 = I1 + I2 + m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2) + 2.0 * bb * c2
+    m11 = (I1 + I2 + m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2) + 2.0 * bb * c2) + p[A.J1]
     m12 = d + bb * c2
+    m22 = d + p[A.J2]
     c12 = np.cos(q1 + q2)
     g2 = m2 * lc2 * g * c12
     g1 = (m1 * lc1 + m2 * l1) * g * np.cos(q1) + g2
     eps = p[A.coulomb_eps]
     rhs0 = u[0] + bb * s2 * v2 * (2.0 * v1 + v2) - g1 - p[A.b1] * v1 - p[A.fc1] * np.tanh(v1 / eps)
     rhs1 = u[1] - bb * s2 * v1 * v1 - g2 - p[A.b2] * v2 - p[A.fc2] * np.tanh(v2 / eps)
-    det = m11 * d - m12 * m12
+    det = m11 * m22 - m12 * m12
     out[0] = v1
     out[1] = v2
-    out[2] = (d * rhs0 - m12 * rhs1) / det
+    out[2] = (m22 * rhs0 - m12 * rhs1) / det
     out[3] = (m11 * rhs1 - m12 * rhs0) / det
 
 
@@ -115,15 +123,16 @@ def arm_symbolic(x, u, p):
     q1, q2, v1, v2 = x[0], x[1], x[2], x[3]
     bb = m2 * l1 * lc2
     d = I2 + m2 * lc2 * lc2
-    m11 = I1 + I2 + m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2) + 2.0 * bb * ca.cos(q2)
+    m11 = (I1 + I2 + m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2) + 2.0 * bb * ca.cos(q2)) + p[A.J1]
     m12 = d + bb * ca.cos(q2)
+    m22 = d + p[A.J2]
     g2 = m2 * lc2 * g * ca.cos(q1 + q2)
     g1 = (m1 * lc1 + m2 * l1) * g * ca.cos(q1) + g2
     eps = p[A.coulomb_eps]
     rhs0 = u[0] + bb * ca.sin(q2) * v2 * (2.0 * v1 + v2) - g1 - p[A.b1] * v1 - p[A.fc1] * ca.tanh(v1 / eps)
     rhs1 = u[1] - bb * ca.sin(q2) * v1 * v1 - g2 - p[A.b2] * v2 - p[A.fc2] * ca.tanh(v2 / eps)
-    det = m11 * d - m12 * m12
-    return [v1, v2, (d * rhs0 - m12 * rhs1) / det, (m11 * rhs1 - m12 * rhs0) / det]
+    det = m11 * m22 - m12 * m12
+    return [v1, v2, (m22 * rhs0 - m12 * rhs1) / det, (m11 * rhs1 - m12 * rhs0) / det]
 
 
 def arm_params_from_urdf(urdf: str | Path, **overrides: float) -> ArmParams:

@@ -127,12 +127,16 @@ def inertial_from_urdf(urdf: str | Path) -> dict[str, float]:
 class PinocchioArm:
     """Plant of truth of the arm: Pinocchio forward dynamics (``pin.aba``) plus our joint friction.
 
+    The armature (``params.J1``, ``params.J2``, the reflected rotor inertias) is set as ``model.armature``, which
+    ``aba`` and ``crba`` add to the diagonal of the mass matrix; it always comes from ``params``, also with a
+    ``urdf`` (a URDF carries no armature).
+
     Args:
         params: the arm's parameters. With ``urdf=None`` the model is generated from them.
         dt: control period [s].
         substeps: RK4 steps per period.
         urdf: optional path of a planar 2-DoF URDF; its inertial values must agree with ``params``
-            (build ``params`` with ``arm_params_from_urdf``); friction and limits come from ``params``.
+            (build ``params`` with ``arm_params_from_urdf``); friction, armature and limits come from ``params``.
     """
 
     def __init__(self, params: Any, dt: float, substeps: int, urdf: str | Path | None = None) -> None:
@@ -152,6 +156,9 @@ class PinocchioArm:
                     "build params with nmpc_gym.plants.arm_params_from_urdf(urdf, ...)"
                 )
         self.model.gravity.linear = np.array([0.0, -params.g, 0.0])
+        # The reflected rotor inertia (ArmParams.J1, J2), added to the diagonal of M by aba and crba. Always from
+        # params, also with a user's URDF (URDF has no armature element; any value the parser set is overwritten).
+        self.model.armature = np.array([float(params.J1), float(params.J2)])
         self.data = self.model.createData()
         self.dt, self.substeps = float(dt), int(substeps)
         self._q = np.zeros(2)
@@ -214,6 +221,7 @@ class PinocchioArm:
         return np.array((q1, q2, v1, v2))
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q) + diag(J1, J2) from Pinocchio's CRBA (the armature included)."""
         return _pin().crba(self.model, self.data, np.asarray(q, float)).copy()
 
     def bias_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
