@@ -1,5 +1,6 @@
 """Symbolic (CasADi) plant models and the full-NMPC agents "nlmpc" (IPOPT) and "rti" (one GN-SQP iteration)."""
 
+import dataclasses
 import copy
 import pickle
 
@@ -23,7 +24,10 @@ IDS = list(nmpc_gym.ENV_IDS)
 @pytest.mark.parametrize("plant", PLANTS, ids=lambda p: p.name)
 def test_symbolic_model_matches_the_compiled_kernel_and_pinocchio(plant):
     sym, rng = symbolic_model(plant), np.random.default_rng(0)
-    for params in (plant.params_type(), plant.scaled_params(plant.params_type(), 1.3)):
+    variants = [plant.params_type(), plant.scaled_params(plant.params_type(), 1.3)]
+    if plant is ARM:  # the armature (reflected rotor inertia) of an identified rig model
+        variants.append(dataclasses.replace(plant.params_type(), J1=0.3, J2=0.15))
+    for params in variants:
         model, p = plant.make_model(params, 0.01, 2), params.to_array()
         F = sym.discretise(0.01, 2)
         arm = PinocchioArm(params, 0.01, 2) if plant is ARM else None

@@ -15,7 +15,9 @@ from scipy.signal import lfilter
 
 import nmpc_gym
 from nmpc_gym import realism as rigs
+from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.rig import RigRows
+from nmpc_gym.plants import ARM as ARM_PLANT
 from nmpc_gym.plants.arm import ARM_RIG, ArmParams
 from nmpc_gym.plants.arm_pinocchio import PinocchioArm
 from nmpc_gym.plants.pendulum import PendulumParams
@@ -137,6 +139,24 @@ def test_armature_against_pinocchio():
     assert worst < 1e-9  # measured 3e-14
     plain = PinocchioArm(ArmParams(), 0.01, 2)
     assert np.max(np.abs(plain.step(x0, u) - info["state"])) > 1e-3  # the armature matters
+
+
+def test_the_identified_arm_model_is_the_rigs_armature():
+    """ArmParams(J1, J2) in M (the closed form an identified model predicts with) against the rig's armature
+    effect ((I + B J) ddq = M^-1 (tau - h) from unit-torque differences): two independent implementations."""
+    J = (0.3, 0.15)
+    env = gym.make(ARM, realism=Realism(armature=J), dynamics="compiled").unwrapped
+    model = Model(ARM_PLANT, ArmParams(J1=J[0], J2=J[1]), 0.01, 2)
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _ in range(30):
+        x0 = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-3, 3, 2)])
+        u = rng.uniform(-60, 60, 2)
+        env.reset(seed=0, options={"initial_state": x0})
+        _, _, _, _, info = env.step(u)
+        worst = max(worst, float(np.max(np.abs(info["state"] - model.step(x0, u)))))
+    assert worst < 1e-12, worst
+    assert np.max(np.abs(Model(ARM_PLANT, ArmParams(), 0.01, 2).step(x0, u) - info["state"])) > 1e-3
 
 
 def test_jitter_stretches_the_integrated_period_by_the_drawn_amount():
