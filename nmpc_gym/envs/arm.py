@@ -25,9 +25,10 @@ class TwoLinkArmEnv(TrackingEnv):
 
     ## Description
     Two revolute joints about z, gravity along -y, q1 from the horizontal and q2 relative to link 1:
-    ``M(q) ddq + C(q, dq) dq + g(q) + b dq + fc tanh(dq / eps) = tau``. The plant of truth is a
-    Pinocchio model (``pin.aba``) built from a URDF generated from ``params`` or loaded from ``urdf``;
-    friction is applied by us. RK4 with ``substeps`` per period, zero-order hold on the input.
+    ``(M(q) + diag(J1, J2)) ddq + C(q, dq) dq + g(q) + b dq + fc tanh(dq / eps) = tau`` (J: the reflected rotor
+    inertia, ``ArmParams.J1``, ``J2``, 0 by default). The plant of truth is a Pinocchio model (``pin.aba``) built
+    from a URDF generated from ``params`` or loaded from ``urdf`` (the armature always from ``params``, as
+    ``model.armature``); friction is applied by us. RK4 with ``substeps`` per period, zero-order hold on the input.
 
     ## Action Space
     ``Box(-u_limit, u_limit, (2,), float64)``: the joint torques (``ArmParams.u_limit1``, ``u_limit2``).
