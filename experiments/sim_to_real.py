@@ -97,7 +97,11 @@ FIXES: tuple[tuple[str, dict[str, tuple[tuple[str, Any], ...]]], ...] = (
     ("disturbance estimate off", {"nmpc": (("disturbance_gain", 0.0),), "gnmpc": (("disturbance_gain", 0.0),)}),
 )
 SNMPC_HORIZONS = (5, 20, 40)  # section 7: SnMPC's single move fitted over fewer or more samples than its default
-IDENTIFIED = ("identified model", "identified model + Kalman + delay compensation")  # the arm's rotor inertia known
+IDENTIFIED = (  # the arm's rotor inertias known (the lab rig's)
+    "identified model",
+    "identified model + Kalman + delay compensation",
+    "identified model + Kalman + delay compensation + move suppression",
+)
 RIG_MODELS = ROOT / "agents" / "models"  # ppo_<rig id>.zip: PPO trained on the rig
 
 
@@ -171,11 +175,15 @@ def parts(smoke: bool) -> dict[str, EvalConfig]:
             out[f"fixes_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, fixes, duration)
         if "J1" in plant.params_type.field_names():  # the rotor inertias the model can hold: the lab rig's
             known = tuple((f"J{j + 1}", v) for j, v in enumerate(rigs.per_joint("armature", plant.rig.lab.armature, 2)))
-            opts = {IDENTIFIED[0]: (), IDENTIFIED[1]: fix_options(COMPENSATED, plant)}
+            opts = {
+                IDENTIFIED[0]: {a: () for a in MODEL_BASED},
+                IDENTIFIED[1]: {a: COMPENSATED for a in MODEL_BASED},
+                IDENTIFIED[2]: {a: COMPENSATED + o for a, o in SUPPRESSED.items()},
+            }
             identified = tuple(
-                Variant(a, options=o, model_values=known, label=f"{a} | {label}")
-                for label, o in opts.items()
-                for a in MODEL_BASED
+                Variant(a, options=fix_options(o, plant), model_values=known, label=f"{a} | {label}")
+                for label, by_agent in opts.items()
+                for a, o in by_agent.items()
             )
             out[f"identified_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, identified, duration)
         horizons = tuple(
