@@ -357,8 +357,8 @@ def effects_table(
             table[e][a] = float(np.median(rr)) if rr else math.nan
             level[e][a] = float(np.median(errors)) if errors else math.nan
     lines = [
-        "| effect | " + " | ".join(AGENTS) + " | breaks (> 2x) | degrades least |",
-        "|---|" + "---|" * (len(AGENTS) + 2),
+        "| effect | " + " | ".join(FEW) + " | breaks (> 2x) | degrades least |",
+        "|---|" + "---|" * (len(FEW) + 2),
     ]
     for e in groups:
         row = table[e]

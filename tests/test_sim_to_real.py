@@ -90,3 +90,12 @@ def test_an_identified_model_is_a_variant_field(tmp_path):
     with pytest.raises(ValueError, match=r"unknown PendulumParams fields \['J9'\]"):
         evaluate(EvalConfig(pend, ("sine",), (0,), (Variant("nmpc", model_values=(("J9", 1.0),)),), 1.0),
                  tmp_path / "bad", agents.make)  # fmt: skip
+
+
+def test_the_effect_table_has_a_column_per_agent_it_shows():
+    runs = fake_runs({}, {})
+    runs.rows["effects_arm"] = []
+    lines, table, _ = s2r.effects_table(runs, "arm", s2r.PLANTS["arm"][2])
+    header, rule, first = lines[0], lines[1], lines[2]
+    assert header.count("|") == rule.count("|") == first.count("|")
+    assert set(table["all (the rig)"]) == set(s2r.FEW)
