@@ -46,7 +46,10 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     batch steps the plant's compiled dynamics; where the single env's plant of truth is something else (the
     arm's Pinocchio model) the batch steps its compiled closed-form counterpart, and checks at construction
     that the two agree to 1e-9 over a period from random states (a plant or URDF without such a counterpart
-    is refused, never replaced silently).
+    is refused, never replaced silently). With ``realism`` (a rig, ``nmpc_gym.realism``) every env steps the
+    compiled rig kernel (``nmpc_gym.envs.rig``) that the single env steps as a batch of one, each env's rig drawn
+    at its resets and its jitter per step from its own generator: env i is the single env seeded seed + i, bit for
+    bit.
 
     ## Action Space
     ``Box(-u_max, u_max, (num_envs, nu), float64)``: one input vector per env, saturated as in the single env.
