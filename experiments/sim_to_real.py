@@ -537,7 +537,8 @@ def effect_figure(tables: dict[str, dict[str, dict[str, float]]], path: Path) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(tables), figsize=(6.5 * len(tables), 5.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(tables), figsize=(7.5 * len(tables), 5.5), squeeze=False)
+    fig.subplots_adjust(wspace=0.4)  # room for the second panel's effect names
     for ax, (name, table) in zip(axes[0], tables.items(), strict=True):
         effects = list(table)
         m = np.array([[table[e][a] for a in FEW] for e in effects])
