@@ -14,8 +14,55 @@ import numpy as np
 from nmpc_gym.dynamics import PlantDefinition
 from nmpc_gym.dynamics.integrators import rk4_inplace, specialise
 
-KERNELS = ("observe_row", "batch_step", "observe_rows")  # templates compiled per plant (``kernels_for``)
-INLINED = ("observe_row",)
+# templates compiled per plant (``kernels_for``); the row helpers are shared with the rig step (nmpc_gym.envs.rig)
+KERNELS = ("saturate_row", "settle_row", "row_cost", "observe_row", "batch_step", "observe_rows")
+INLINED = ("saturate_row", "settle_row", "row_cost", "observe_row")
+
+
+def saturate_row(U, i, u_max, u):
+    """u := env i's action ``U[i]`` saturated at +-u_max; returns whether any input saturated."""
+    s = False
+    for j in range(u.shape[0]):
+        v = U[i, j]
+        if v > u_max[j]:
+            v, s = u_max[j], True
+        elif v < -u_max[j]:
+            v, s = -u_max[j], True
+        u[j] = v
+    return s
+
+
+def settle_row(x, x_limit):
+    """Whether the state (the first ``len(x_limit)`` entries of x) is out of bounds or non-finite; if so it is
+    clipped into the bounds in place, NaN to 0."""
+    n = x_limit.shape[0]
+    bad = False
+    for j in range(n):
+        if not (abs(x[j]) <= x_limit[j]):  # also true for NaN
+            bad = True
+    if bad:
+        for j in range(n):
+            v = x[j]
+            if np.isnan(v):
+                v = 0.0
+            if v > x_limit[j]:
+                v = x_limit[j]
+            elif v < -x_limit[j]:
+                v = -x_limit[j]
+            x[j] = v
+    return bad
+
+
+def row_cost(x, u, ref, i, k, out_idx, Q, R):
+    """The stage cost of state x and input u against env i's reference at period k."""
+    ny = out_idx.shape[0]
+    c = 0.0
+    for j in range(ny):
+        e = x[out_idx[j]] - ref[i, k * ny + j]
+        c += Q[j] * e * e
+    for j in range(u.shape[0]):
+        c += R[j] * u[j] * u[j]
+    return c
 
 
 def batch_step(
@@ -67,7 +114,6 @@ def batch_step(
     """
     N, n = X.shape
     nu = U.shape[1]
-    ny = out_idx.shape[0]
     m = U_hist.shape[1]
     k1, k2, k3, k4, tmp, x = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     p = np.empty(P.shape[1])
@@ -75,14 +121,7 @@ def batch_step(
     for i in range(N):
         if not active[i]:
             continue
-        s = False
-        for j in range(nu):
-            v = U[i, j]
-            if v > u_max[j]:
-                v, s = u_max[j], True
-            elif v < -u_max[j]:
-                v, s = -u_max[j], True
-            u[j] = v
+        s = saturate_row(U, i, u_max, u)
         for j in range(n):
             x[j] = X[i, j]
         for j in range(p.shape[0]):
@@ -114,28 +153,10 @@ def batch_step(
                 rk4_inplace(x, ua, p, h, 1, k1, k2, k3, k4, tmp)
         k += 1
         K[i] = k
-        bad = False
-        for j in range(n):
-            if not (abs(x[j]) <= x_limit[j]):  # also true for NaN
-                bad = True
-        if bad:
-            for j in range(n):
-                v = x[j]
-                if np.isnan(v):
-                    v = 0.0
-                if v > x_limit[j]:
-                    v = x_limit[j]
-                elif v < -x_limit[j]:
-                    v = -x_limit[j]
-                x[j] = v
+        bad = settle_row(x, x_limit)
         for j in range(n):
             X[i, j] = x[j]
-        c = 0.0
-        for j in range(ny):
-            e = x[out_idx[j]] - ref[i, k * ny + j]
-            c += Q[j] * e * e
-        for j in range(nu):
-            c += R[j] * u[j] * u[j]
+        c = row_cost(x, u, ref, i, k, out_idx, Q, R)
         cost[i] = c
         sat[i] = s
         div[i] = bad

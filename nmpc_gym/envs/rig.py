@@ -23,6 +23,7 @@ from nmpc_gym import realism as rl
 from nmpc_gym import streams
 from nmpc_gym.dynamics import PlantDefinition
 from nmpc_gym.dynamics.integrators import deriv, specialise
+from nmpc_gym.envs.kernels import row_cost, saturate_row, settle_row
 from nmpc_gym.realism import (
     dead_zone,
     low_pass_factor,
@@ -181,15 +182,9 @@ def rig_step(
             r[q] = R[i, q]
         for q in range(p.shape[0]):
             p[q] = P[i, q]
-        s = False
+        s = saturate_row(U, i, u_max, u)
         for j in range(nu):
-            v = U[i, j]
-            if v > u_max[j]:
-                v, s = u_max[j], True
-            elif v < -u_max[j]:
-                v, s = -u_max[j], True
-            u[j] = v
-            cj = rate_limited(v, W[i, 2 * nu + j], r[RATE] * u_max[j] * dt)
+            cj = rate_limited(u[j], W[i, 2 * nu + j], r[RATE] * u_max[j] * dt)
             W[i, 2 * nu + j] = cj
             c[j] = dead_zone(quantise(cj, r[RES] * u_max[j]), r[DZ] * u_max[j])
         k = K[i]
@@ -250,23 +245,10 @@ def rig_step(
             W[i, 4 * nu + j] = z[nx + nu + j]
         k += 1
         K[i] = k
-        bad = False
+        bad = settle_row(z, x_limit)  # the plant's state: z's first nx entries
         for q in range(nx):
-            if not (abs(z[q]) <= x_limit[q]):  # also true for NaN
-                bad = True
-        for q in range(nx):
-            v = z[q]
-            if bad:
-                if np.isnan(v):
-                    v = 0.0
-                v = min(max(v, -x_limit[q]), x_limit[q])
-            X[i, q] = v
-        cst = 0.0
-        for j in range(ny):
-            e = X[i, out_idx[j]] - ref[i, k * ny + j]
-            cst += Q[j] * e * e
-        for j in range(nu):
-            cst += Rw[j] * u[j] * u[j]
+            X[i, q] = z[q]
+        cst = row_cost(z, u, ref, i, k, out_idx, Q, Rw)
         cost[i] = cst
         sat[i] = s
         div[i] = bad
