@@ -8,10 +8,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import agents
+from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.provenance import versions
+from nmpc_gym.evaluation.runner import evaluate
+from nmpc_gym.evaluation.spec import EvalConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -80,3 +86,32 @@ def made_at(run: Path) -> str:
 def versions_text() -> str:
     """The versions results depend on, as one comma-separated list."""
     return ", ".join(f"{k} {v}" for k, v in versions().items() if v)
+
+
+class PartRuns:
+    """A page's parts, each a run directory under ``page.runs`` evaluated (or resumed) on one executor: ``rows`` by
+    part name, how many episodes were resumed and the wall time since construction."""
+
+    def __init__(self, page: PageRun) -> None:
+        page.runs.mkdir(parents=True, exist_ok=True)
+        self.page = page
+        self.executor = make_executor(page.executor, page.workers)
+        self.rows: dict[str, list[Any]] = {}
+        self.n_resumed = 0
+        self._t0 = time.perf_counter()
+
+    def evaluate(self, configs: dict[str, EvalConfig], what: str = "") -> None:
+        """Run (or resume) each part of ``configs`` into ``page.runs / name``."""
+        for name, config in configs.items():
+            print(f"{name}: {len(config.jobs())} episodes{what}", flush=True)
+            self.rows[name] = evaluate(
+                config, self.page.runs / name, agents.make, executor=self.executor, progress=self._progress
+            )
+
+    def _progress(self, row: dict) -> None:
+        if row.get("skipped"):
+            self.n_resumed += 1
+
+    @property
+    def wall_s(self) -> float:
+        return time.perf_counter() - self._t0

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,12 +28,10 @@ from typing import Any
 import numpy as np
 
 import agents
-from experiments.pages import PageRun, commit_label, made_at, parse_page_run, versions_text
+from experiments.pages import PageRun, PartRuns, commit_label, made_at, parse_page_run, versions_text
 from nmpc_gym import realism as rigs
-from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.provenance import git_commit
 from nmpc_gym.evaluation.report import number, quality_column
-from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.plants.arm import ARM
 from nmpc_gym.plants.pendulum import PENDULUM
@@ -206,20 +203,9 @@ class Runs:
 
 
 def run(page: PageRun) -> Runs:
-    page.runs.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    executor = make_executor(page.executor, page.workers)
-    rows: dict[str, list[dict[str, str]]] = {}
-    resumed: list[int] = []
-
-    def progress(row: dict) -> None:
-        if row.get("skipped"):
-            resumed.append(1)
-
-    for name, config in parts(page.smoke).items():
-        print(f"{name}: {len(config.jobs())} episodes", flush=True)
-        rows[name] = evaluate(config, page.runs / name, agents.make, executor=executor, progress=progress)
-    return Runs(rows, len(resumed), time.perf_counter() - t0, page.smoke)
+    parts_run = PartRuns(page)
+    parts_run.evaluate(parts(page.smoke))
+    return Runs(parts_run.rows, parts_run.n_resumed, parts_run.wall_s, page.smoke)
 
 
 # -- reading the rows ---------------------------------------------------------------------------------------------

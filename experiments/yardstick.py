@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections import defaultdict
 from dataclasses import dataclass
 from datetime import datetime, UTC
@@ -33,14 +32,11 @@ from pathlib import Path
 import numpy as np
 
 
-import agents
 import nmpc_gym
-from experiments.pages import PageRun, commit_label, made_at, parse_page_run, versions_text
-from nmpc_gym.evaluation.executors import make_executor
+from experiments.pages import PageRun, PartRuns, commit_label, made_at, parse_page_run, versions_text
 from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.report import column_mean, frontier_figure, number
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
-from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.references import FAMILIES, FIXED
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -235,24 +231,11 @@ def parts(family_seeds: tuple[int, ...], seeds: tuple[int, ...], duration: float
 
 def run(page: PageRun) -> Runs:
     """Run (or resume) every part, then the horizon-truncation check where section 3 needs it."""
-    page.runs.mkdir(parents=True, exist_ok=True)
     seeds, family_seeds, duration = ((0,), (0,), 1.0) if page.smoke else (SEEDS, FAMILY_SEEDS, None)
-    t0 = time.perf_counter()
-    executor = make_executor(page.executor, page.workers)
-    rows: dict[str, list[dict[str, str]]] = {}
-    resumed: list[int] = []
-
-    def progress(row: dict) -> None:
-        if row.get("skipped"):
-            resumed.append(1)
-
-    def evaluate_all(configs: dict[str, EvalConfig], what: str = "") -> None:
-        for name, config in configs.items():
-            print(f"{name}: {len(config.jobs())} episodes{what}", flush=True)
-            rows[name] = evaluate(config, page.runs / name, agents.make, executor=executor, progress=progress)
-
-    evaluate_all(parts(family_seeds, seeds, duration))
-    evaluate_all(infeasible_configs(duration), " (references the limits cannot follow)")
+    parts_run = PartRuns(page)
+    rows = parts_run.rows
+    parts_run.evaluate(parts(family_seeds, seeds, duration))
+    parts_run.evaluate(infeasible_configs(duration), " (references the limits cannot follow)")
     infeasible = infeasible_rows([r for name, rs in rows.items() if name.startswith("infeasible_") for r in rs])
     by = group([r for rs in rows.values() for r in rs])
     truncated = [
@@ -262,7 +245,7 @@ def run(page: PageRun) -> Runs:
         if cost(by[(env, ref, "nlmpc cost=task")]) > min(cost(by[(env, ref, a)]) for a in QUALITY_AGENTS)
     ]
     print(f"horizon truncation: {truncated}", flush=True)
-    evaluate_all(horizon_configs(truncated, family_seeds, duration))
+    parts_run.evaluate(horizon_configs(truncated, family_seeds, duration))
     horizon = horizon_rows(truncated, [r for name, rs in rows.items() if name.startswith("horizon_") for r in rs])
     return Runs(
         rows=rows,
@@ -271,8 +254,8 @@ def run(page: PageRun) -> Runs:
         horizon=horizon,
         seeds=seeds,
         family_seeds=family_seeds,
-        n_resumed=len(resumed),
-        wall_s=time.perf_counter() - t0,
+        n_resumed=parts_run.n_resumed,
+        wall_s=parts_run.wall_s,
     )
 
 
