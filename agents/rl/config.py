@@ -101,6 +101,10 @@ class TrainConfig:
         residual: train a correction of a base controller (``agents.rl.residual.Residual``); None: plain.
         randomize: domain randomisation of the true plant during training (the env's ``randomize``: field ->
             (low, high) factors; ``training.randomize_plant``); None: the nominal plant.
+        disturbance: disturbance randomisation during training: each episode draws a constant input disturbance
+            uniform in +-this fraction of each input's limit (the env's ``disturbance_range``); None: none.
+        history: the policy also sees the current error and its own action of this many past periods (frame
+            stacking of the error and input; ``Features.history``); 0: none.
         utd: SAC/TD3 update-to-data ratio: ``gradient_steps = max(1, round(utd x n_envs))`` per batch step,
             replacing the table's gradient_steps; None: the table's.
         seed: the training seed (SB3's, and env i of the batch is seeded seed + i).
@@ -123,6 +127,8 @@ class TrainConfig:
     normalize: bool = False
     residual: Residual | None = None
     randomize: dict[str, tuple[float, float]] | None = None
+    disturbance: float | None = None
+    history: int = 0
     utd: float | None = None
     seed: int = 0
 
@@ -157,6 +163,11 @@ class TrainConfig:
         if self.residual is not None and not isinstance(self.residual, Residual):
             raise ValueError(f"residual must be an agents.rl.residual.Residual or None, got {self.residual!r}")
         set_(self, "randomize", _ranges(self.randomize))
+        if self.disturbance is not None:
+            validation.real("disturbance", self.disturbance, positive=True)
+            if self.disturbance > 1.0:
+                raise ValueError(f"disturbance is a fraction of the input limit in (0, 1], got {self.disturbance!r}")
+        set_(self, "history", validation.integer("history", self.history, minimum=0))
         self._check_utd()
 
     def _check_hyperparameters(self) -> None:

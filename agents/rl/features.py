@@ -8,7 +8,9 @@ observation):
   divided by ``Plant.rl_error_scale``;
 - integral action: the running integral of the current error, ``I += e(t) dt / (error_scale *
   integral_time)``, clamped to +-``integral_clip`` (anti-windup by clamping);
-- the previous action in [-1, 1] (the policy's own last output).
+- the previous action in [-1, 1] (the policy's own last output);
+- optionally (``history`` = h > 0) a short history: the scaled current error of the h previous periods and the
+  h actions before the previous one (frame stacking of the error and the input).
 
 With ``increment`` the policy outputs the *change* of its action: ``a = clip(a_prev + increment * out,
 -1, 1)``, so holding an input needs no particular output (integral action in the structure) and the
@@ -48,6 +50,8 @@ class Features:
         previous_action: whether the previous action is a feature.
         increment: None: the policy outputs its action; a number in (0, 2]: it outputs the action's change
             per step, times this (``FeatureTracker.batch_action``).
+        history: h past periods of the current error e(t-1) ... e(t-h) and of the action a(t-2) ... a(t-h-1)
+            (zero before the episode's start); 0: none.
     """
 
     state_scale: tuple[float, ...]
@@ -57,6 +61,7 @@ class Features:
     integral_clip: float = 3.0
     previous_action: bool = False
     increment: float | None = None
+    history: int = 0
 
     def __post_init__(self) -> None:
         if np.any(validation.real_array("state_scale", self.state_scale) <= 0):
@@ -74,6 +79,7 @@ class Features:
             validation.real("integral_time", self.integral_time, positive=True)
         validation.real("integral_clip", self.integral_clip, positive=True)
         validation.boolean("previous_action", self.previous_action)
+        validation.integer("history", self.history, minimum=0)
         if self.increment is not None:
             validation.real("increment", self.increment, positive=True)
             if self.increment > 2.0:
@@ -94,6 +100,7 @@ class Features:
         previous_action: bool = True,
         preview_steps: tuple[int, ...] = PREVIEW_STEPS,
         increment: float | None = None,
+        history: int = 0,
     ) -> Features:
         """The default features of a task (the plant's scales, the ``preview_steps`` the task offers)."""
         steps = tuple(j for j in preview_steps if j <= task.preview)
@@ -104,6 +111,7 @@ class Features:
             integral_time=integral_time,
             previous_action=previous_action,
             increment=increment,
+            history=history,
         )
 
     @classmethod
@@ -116,6 +124,7 @@ class Features:
             + len(self.preview_steps) * task.ny
             + (task.ny if self.integral_time else 0)
             + (task.nu if self.previous_action else 0)
+            + self.history * (task.ny + task.nu)
         )
 
     def tracker(self, task: TrackingTask, n: int = 1) -> FeatureTracker:
@@ -140,6 +149,8 @@ class FeatureTracker:
         self.n = validation.integer("n", n, minimum=1)
         self.integral = np.zeros((self.n, task.ny))
         self.last_action = np.zeros((self.n, task.nu))
+        self.error_history = np.zeros((self.n, spec.history, task.ny))  # e(t-1) ... e(t-h), scaled
+        self.action_history = np.zeros((self.n, spec.history, task.nu))  # a(t-2) ... a(t-h-1)
         self._stream0 = None if self.n == 1 else np.zeros(1, dtype=np.int64)  # the rows of stream 0
 
     def reset(self, rows: np.ndarray | None = None) -> None:
@@ -147,6 +158,8 @@ class FeatureTracker:
         rows = slice(None) if rows is None else rows
         self.integral[rows] = 0.0
         self.last_action[rows] = 0.0
+        self.error_history[rows] = 0.0
+        self.action_history[rows] = 0.0
 
     def features(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
         """Features of stream 0 at this step from its state x and preview (preview + 1, ny) (advances the
@@ -170,6 +183,10 @@ class FeatureTracker:
             parts.append(integral)
         if self.spec.previous_action:
             parts.append(self.last_action[rows])
+        if self.spec.history:
+            past = self.error_history[rows]
+            parts += [past.reshape(len(X), -1), self.action_history[rows].reshape(len(X), -1)]
+            self.error_history[rows] = np.concatenate((e[:, :1] / self.spec.error_scale, past[:, :-1]), axis=1)
         return np.clip(np.concatenate(parts, axis=1), -FEATURE_CLIP, FEATURE_CLIP).astype(np.float32)
 
     def batch_action(self, out: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
@@ -180,6 +197,9 @@ class FeatureTracker:
         a = np.clip(np.asarray(out, np.float64), -1.0, 1.0)
         if self.spec.increment is not None:
             a = np.clip(self.last_action[rows] + self.spec.increment * a, -1.0, 1.0)
+        if self.spec.history:
+            past = self.action_history[rows]
+            self.action_history[rows] = np.concatenate((self.last_action[rows][:, None], past[:, :-1]), axis=1)
         self.last_action[rows] = a
         return a
 

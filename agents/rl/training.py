@@ -237,10 +237,14 @@ def build(env_id: str, config: TrainConfig, tensorboard: Path | None = None) -> 
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    env_kwargs = {"randomize": config.randomize} if config.randomize else {}
+    env_kwargs: dict[str, Any] = {"randomize": config.randomize} if config.randomize else {}
+    if config.disturbance is not None:
+        env_kwargs["disturbance_range"] = config.disturbance
     mixture = training_mixture(env_id)
     task = gym.make(env_id).unwrapped.task
-    features = Features.for_task(task, preview_steps=config.preview_steps, increment=config.increment)
+    features = Features.for_task(
+        task, preview_steps=config.preview_steps, increment=config.increment, history=config.history
+    )
     reward = training_reward(config, task)
     if config.vec_env == "native":
         from agents.rl.vec_env import make_rl_vec_env

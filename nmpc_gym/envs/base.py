@@ -72,6 +72,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         measurement_noise: float | np.ndarray = 0.0,
         input_disturbance: float | np.ndarray = 0.0,
         disturbance_start: float = 0.0,
+        disturbance_range: float = 0.0,
         randomize: Mapping[str, tuple[float, float]] | None = None,
         latency: float = 0.0,
         realism: rigs.Realism | rigs.RigFamily | str | None = None,
@@ -124,6 +125,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.measurement_noise = validation.vector("measurement_noise", measurement_noise, nx, nonneg=True)
         self.input_disturbance = validation.vector("input_disturbance", input_disturbance, nu)
         self.disturbance_start = validation.real("disturbance_start", disturbance_start)
+        self.disturbance_range = validation.real("disturbance_range", disturbance_range, nonneg=True)
+        if self.disturbance_range > 1.0:
+            raise ValueError(f"disturbance_range is a fraction of the input limit in [0, 1], got {disturbance_range!r}")
         self.latency = validation.real("latency", latency, nonneg=True)
         u_max = plant.u_max(params)
         self.task = TrackingTask(
@@ -163,7 +167,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._ny, self._n_ref = ny, (preview + 1) * ny
         self._noisy = bool(np.any(self.measurement_noise > 0))
         self._k_dist = int(np.ceil(self.disturbance_start / self.dt - 1e-9))  # first disturbed period
-        self._disturbed = bool(np.any(self.input_disturbance != 0))
+        self._disturbed = bool(np.any(self.input_disturbance != 0)) or self.disturbance_range > 0.0
+        self._dist_range = self.disturbance_range * u_max  # the half-width of the drawn disturbance, per input
+        self._dist = self.input_disturbance  # this episode's disturbance (drawn with disturbance_range)
         self._x = np.array(plant.nominal_state, float)
         self._k = 0
         self._done = True  # no episode until reset()
@@ -186,7 +192,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             self._rig_P = self.params.to_array()[None]
             self._rig_X, self._rig_K = np.zeros((1, nx)), np.zeros(1, dtype=np.int64)
             self._rig_Z, self._one = np.zeros((1, nx)), np.ones(1, dtype=np.bool_)
-            self._rig_dist = self.input_disturbance if self._disturbed else np.zeros(nu)
+            self._rig_dist = (self.input_disturbance if self._disturbed else np.zeros(nu))[None]
             self._rig_k_dist = self._k_dist if self._disturbed else np.iinfo(np.int64).max
             self._rig_out = (np.empty((1, self.task.obs_dim)), np.empty((1, ny)), np.zeros(1), np.zeros((3, 1), bool))
             self._rig_ref = np.zeros((1, (self.n_steps + preview + 1) * ny))
@@ -297,7 +303,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode. ``options={"initial_state": x0}`` sets the initial state exactly."""
         super().reset(seed=seed)
-        x0, self.reference_name, r, params = self.sample_episode(self.np_random, options)
+        x0, self.reference_name, r, params, self._dist = self.sample_episode(self.np_random, options)
+        if self._rig is not None:
+            self._rig_dist = self._dist[None]
         if params is not self.params:
             self.params = params
             self._simulator, self._pieces = self._make_simulator(), {}
@@ -312,6 +320,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             obs = self._start_rig()
         info = self._info(0.0, False, False)
         info["params"] = dataclasses.asdict(self.params)  # the true plant of this episode
+        if self.disturbance_range:
+            info["input_disturbance"] = self._dist.copy()  # this episode's drawn disturbance
         if self._rig is not None:
             info["realism"] = dataclasses.asdict(self._rig.realism(0))  # the rig of this episode
         info["reference_name"] = self.reference_name
@@ -321,9 +331,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def sample_episode(
         self, rng: np.random.Generator, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, str | None, np.ndarray, PlantParams]:
+    ) -> tuple[np.ndarray, str | None, np.ndarray, PlantParams, np.ndarray]:
         """What a reset draws from ``rng``, in this order: (initial state, reference name, flattened reference
-        table, true params). The single env and its batch (``TrackingVectorEnv``, one generator per env) both
+        table, true params, input disturbance: ``input_disturbance`` plus, with ``disturbance_range``, one
+        U(-1, 1) x range x u_max per input). The single env and its batch (``TrackingVectorEnv``, one generator per env) both
         call it, so a seed gives the same episode in both. Changes no state of the env."""
         x0 = self.initial_state_option(options)
         if x0 is None:
@@ -344,7 +355,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             params = dataclasses.replace(
                 self.nominal_params, **{k: f * getattr(self.nominal_params, k) for k, f in factors.items()}
             )
-        return np.array(x0, dtype=np.float64), name, np.ascontiguousarray(r).reshape(-1), params
+        dist = self.input_disturbance
+        if self.disturbance_range:  # drawn after the params: a seed's episode is otherwise the same
+            dist = dist + rng.uniform(-1.0, 1.0, self.task.nu) * self._dist_range
+        return np.array(x0, dtype=np.float64), name, np.ascontiguousarray(r).reshape(-1), params, dist
 
     def initial_state_option(self, options: dict[str, Any] | None) -> np.ndarray | None:
         """The validated ``options["initial_state"]`` of a reset, or None (the reset draws it).
@@ -387,10 +401,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             return self._step_on_rig(u_sat)
         disturbed = self._disturbed and self._k >= self._k_dist
         if self.latency == 0.0 and not self._pending:
-            x = self._simulator.step(self._x, u_sat + self.input_disturbance if disturbed else u_sat)
+            x = self._simulator.step(self._x, u_sat + self._dist if disturbed else u_sat)
             self._u_applied = u_sat
         else:
-            x = self._step_with_latency(u_sat, self.input_disturbance if disturbed else 0.0, self.latency)
+            x = self._step_with_latency(u_sat, self._dist if disturbed else 0.0, self.latency)
         self._k += 1
         cost, diverged = _stage(x, u_sat, self._ref, self._k, self._out, self._output_w, self._input_w, self._x_limit)
         if diverged:

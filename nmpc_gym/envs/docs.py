@@ -49,6 +49,9 @@ ARGUMENTS: dict[str, str] = {
     "measurement_noise": "standard deviation of Gaussian noise on the observed state (per state or scalar)",
     "input_disturbance": "constant offset added to the plant input from `disturbance_start` on (per input or scalar)",
     "disturbance_start": "time [s] from which `input_disturbance` acts",
+    "disturbance_range": "disturbance randomisation: at every reset each input's constant disturbance is "
+    "`input_disturbance` plus a uniform draw in +-this fraction of its limit (in [0, 1]; drawn after the params; "
+    '`info["input_disturbance"]` holds it)',
     "randomize": "domain randomisation: `{{field: (low, high)}}` draws each params field as a factor of its "
     "nominal value, uniformly, at every reset (limit fields excluded: they set the action space)",
     "latency": "each input is applied this long [s] after the measurement it was computed from, exactly (the "

@@ -98,7 +98,7 @@ def batch_step(
     """One control period of every active env of a batch: the tracking env's step and observation, compiled.
 
     Per env i (rows of X, P, ref, U_hist, Z, obs, y; entries of K and the flags): the action ``U[i]``
-    saturated at ``u_max``, plus ``dist`` from period ``k_dist`` on, held over ``nsub`` RK4 steps of size h
+    saturated at ``u_max``, plus ``dist[i]`` from period ``k_dist`` on, held over ``nsub`` RK4 steps of size h
     with the params ``P[i]``, in place on ``X[i]``; with ``delay >= 0`` (a latency of ``delay + frac``
     sub-steps, 0 <= frac < 1: ``nmpc_gym.envs.base.latency_substeps``) sub-step s of the episode applies the
     input computed at period (s - delay) // nsub (zero before the first one), kept in the ring ``U_hist[i]``
@@ -130,7 +130,7 @@ def batch_step(
         disturbed = k >= k_dist
         if delay < 0:  # no latency
             for j in range(nu):
-                ua[j] = u[j] + dist[j] if disturbed else u[j]
+                ua[j] = u[j] + dist[i, j] if disturbed else u[j]
             rk4_inplace(x, ua, p, h, nsub, k1, k2, k3, k4, tmp)
         else:  # the input applied at each sub-step (the single env's pending inputs, for a constant latency)
             for j in range(nu):
@@ -140,16 +140,16 @@ def batch_step(
                 if frac > 0.0 and g >= 0 and g % nsub == 0:  # the input of period g // nsub applies after frac h
                     for j in range(nu):
                         held = U_hist[i, (g // nsub - 1) % m, j] if g >= nsub else 0.0
-                        ua[j] = held + dist[j] if disturbed else held + 0.0
+                        ua[j] = held + dist[i, j] if disturbed else held + 0.0
                     rk4_inplace(x, ua, p, frac * h, 1, k1, k2, k3, k4, tmp)
                     for j in range(nu):
                         held = U_hist[i, (g // nsub) % m, j]
-                        ua[j] = held + dist[j] if disturbed else held + 0.0
+                        ua[j] = held + dist[i, j] if disturbed else held + 0.0
                     rk4_inplace(x, ua, p, (1.0 - frac) * h, 1, k1, k2, k3, k4, tmp)
                     continue
                 for j in range(nu):
                     held = U_hist[i, (g // nsub) % m, j] if g >= 0 else 0.0
-                    ua[j] = held + dist[j] if disturbed else held + 0.0
+                    ua[j] = held + dist[i, j] if disturbed else held + 0.0
                 rk4_inplace(x, ua, p, h, 1, k1, k2, k3, k4, tmp)
         k += 1
         K[i] = k

@@ -189,7 +189,7 @@ def rig_step(
             c[j] = dead_zone(quantise(cj, r[RES] * u_max[j]), r[DZ] * u_max[j])
         k = K[i]
         for j in range(nu):
-            d[j] = dist[j] if k >= k_dist else 0.0
+            d[j] = dist[i, j] if k >= k_dist else 0.0
         t0 = W[i, 5 * nu + 2 * ny]
         T = period(dt, r[JIT], Jz[i], Ou[i] < r[OVR], Os[i])
         # the queue: drop what this command overtakes, then append it

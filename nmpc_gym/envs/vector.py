@@ -161,7 +161,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._needs_reset = np.zeros(n, dtype=np.bool_)
         self._all_started = False
         self._u_max, self._x_limit = task.u_max, proto._x_limit
-        self._dist = proto.input_disturbance if proto._disturbed else np.zeros(task.nu)
+        # each env's constant input disturbance (drawn per episode with disturbance_range)
+        self._dist = np.tile(proto.input_disturbance if proto._disturbed else np.zeros(task.nu), (n, 1))
+        self._dist_base, self._dist_range = proto.input_disturbance, proto._dist_range * (proto.disturbance_range > 0)
         self._k_dist = proto._k_dist if proto._disturbed else np.iinfo(np.int64).max
         self._sigma, self._noisy = proto.measurement_noise, proto._noisy
         self._rig = RigRows(n, proto) if proto.rig_plan is not None else None
@@ -456,7 +458,8 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             x0 is None, self._nominal_x, self._x_range, self._cdf, self._codes, self._tables, proto._t, op, amp,
             np.array(profile.start, float), np.array(profile.step_size, float), float(profile.sine_frequency),
             self._ref, self._name_index, drawn, self._P, self._rand_index, self._rand_low, self._rand_high,
-            self._nominal_p, *self._rig_draw, self._noisy, self._Z, proto._r_limit,
+            self._nominal_p, self._dist, self._dist_base, self._dist_range, *self._rig_draw, self._noisy, self._Z,
+            proto._r_limit,
         )  # fmt: skip
         self._seeded[rows] = True
         if self._rig is not None:
@@ -528,6 +531,8 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         }
         if reset:
             info["params"] = dataclasses.asdict(self._params_of(i))
+            if self.single_env.disturbance_range:
+                info["input_disturbance"] = self._dist[i].copy()
             info["reference_name"] = self._names[self._name_index[i]]
         return info
 
@@ -578,6 +583,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         names = np.full(self.num_envs, None, dtype=object)
         names[rows] = np.array(self._names, dtype=object)[self._name_index[rows]]
         extras = {"params": params, "_params": rows.copy(), "reference_name": names, "_reference_name": rows.copy()}
+        if self.single_env.disturbance_range:
+            extras["input_disturbance"] = np.where(rows[:, None], self._dist, 0.0)
+            extras["_input_disturbance"] = rows.copy()
         if self._rig is not None:  # the rig of each env that reset, field by field (a per-joint field: one column each)
             rigs = [dataclasses.asdict(self._rig.realism(i)) if rows[i] else None for i in range(self.num_envs)]
             drawn: dict[str, Any] = {}
@@ -615,7 +623,7 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
             rng = self._rngs[i]
             if s is not None or rng is None:
                 rng = self._rngs[i] = seeding.np_random(s)[0]
-            self._X[i], name, self._ref[i], params = self.single_env.sample_episode(rng, options)
+            self._X[i], name, self._ref[i], params, self._dist[i] = self.single_env.sample_episode(rng, options)
             self._name_index[i] = self._names.index(name)
             if randomized:
                 self._P[i] = params.to_array()
@@ -642,14 +650,15 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
 @njit(cache=True)
 def _reset_kernel(
     rows, reseed, words, counts, S, X, x0, draw_x0, nominal_x, x_range, cdf, codes, tables, t, op, amp, start,
-    step_size, sine_frequency, ref, name_index, drawn, P, rand_index, rand_low, rand_high, nominal_p, rig_base,
-    rig_slots, rig_low, rig_high, rig_kinds, R, noisy, Z, r_limit,
+    step_size, sine_frequency, ref, name_index, drawn, P, rand_index, rand_low, rand_high, nominal_p, D, dist_base,
+    dist_range, rig_base, rig_slots, rig_low, rig_high, rig_kinds, R, noisy, Z, r_limit,
 ):  # fmt: skip
     """Every draw of a reset of the envs ``rows``, in the single env's order (``TrackingEnv.sample_episode``, then
     the first observation's noise), from each env's generator row of ``S`` (``nmpc_gym.streams``): seed the rows
     of ``reseed`` from their entropy words; the initial state (or ``x0``); the mixture's reference (cdf
     searched with one ``random()``, as ``Generator.choice(p=...)``); its member (``references.draw_member``, or
-    the fixed table of code TABLE); the randomised params (one U(low, high) factor per field, in order); the rig
+    the fixed table of code TABLE); the randomised params (one U(low, high) factor per field, in order); the input
+    disturbance (``D[i] = dist_base + U(-1, 1) dist_range`` per input, with a disturbance range); the rig
     (``R[i]``: ``rig_base`` with each ranged slot drawn, ``realism.draw_value``; none without a rig); the
     measurement noise. Returns, per row, whether its reference leaves +-``r_limit``."""
     nx, ny, n_t = X.shape[1], op.shape[0], t.shape[0]
@@ -671,6 +680,9 @@ def _reset_kernel(
         for j in range(rand_index.shape[0]):
             f = streams.uniform(S, i, rand_low[j], rand_high[j])
             P[i, rand_index[j]] = f * nominal_p[rand_index[j]]
+        if np.any(dist_range > 0.0):
+            for j in range(D.shape[1]):
+                D[i, j] = dist_base[j] + streams.uniform(S, i, -1.0, 1.0) * dist_range[j]
         if rig_base.shape[0] > 0:
             for j in range(rig_base.shape[0]):
                 R[i, j] = rig_base[j]
