@@ -184,7 +184,7 @@ class FeatureTracker:
         if self.spec.previous_action:
             parts.append(self.last_action[rows])
         if self.spec.history:
-            past = self.error_history[rows]
+            past = self.error_history[rows].copy()  # a copy: the parts are joined after the update below
             parts += [past.reshape(len(X), -1), self.action_history[rows].reshape(len(X), -1)]
             self.error_history[rows] = np.concatenate((e[:, :1] / self.spec.error_scale, past[:, :-1]), axis=1)
         return np.clip(np.concatenate(parts, axis=1), -FEATURE_CLIP, FEATURE_CLIP).astype(np.float32)

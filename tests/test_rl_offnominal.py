@@ -1,0 +1,165 @@
+"""The off-nominal levers of issue 30: the env's disturbance randomisation (``disturbance_range``), the error and
+input history of the features, their training config fields and the off-nominal page's bookkeeping; each against
+an independent path (the env's fixed ``input_disturbance``, a hand-kept history, the batch against the single env)
+with a negative control."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import nmpc_gym
+from dataclasses import replace
+
+from agents.rl.config import SHIPPED, TrainConfig
+from agents.rl.features import Features
+
+PEND, VDP, ARM = nmpc_gym.ENV_IDS
+RIG = "nmpc_gym/InvertedPendulumRig-v0"
+
+
+def _kw(env_id, **kw):
+    return {**kw, **({"dynamics": "compiled"} if env_id == ARM else {})}
+
+
+@pytest.mark.parametrize("env_id", [PEND, VDP, ARM, RIG])
+def test_disturbance_range_batch_equals_single_env_through_autoresets(env_id):
+    kw = _kw(env_id, disturbance_range=0.2, duration=0.3)
+    n = 3
+    batch = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kw)
+    singles = [gym.make(env_id, **kw) for _ in range(n)]
+    obs, info = batch.reset(seed=11)
+    starts = [e.reset(seed=11 + i) for i, e in enumerate(singles)]
+    assert np.array_equal(obs, np.stack([o for o, _ in starts]))
+    assert np.array_equal(info["input_disturbance"], np.stack([i["input_disturbance"] for _, i in starts]))
+    rng = np.random.default_rng(0)
+    high = batch.single_action_space.high
+    resets = 0
+    for _ in range(70):  # two episode ends per env (next-step autoreset: the single envs reset on done)
+        u = rng.uniform(-1, 1, (n, len(high))) * high
+        ob, r, te, tr, inf = batch.step(u)
+        for i, e in enumerate(singles):
+            if getattr(e, "_done_once", False):
+                o, info_i = e.reset()
+                e._done_once = False
+                assert np.array_equal(ob[i], o) and np.array_equal(
+                    inf["input_disturbance"][i], info_i["input_disturbance"]
+                )
+                resets += 1
+                continue
+            o, ri, tei, tri, _ = e.step(u[i])
+            assert np.array_equal(ob[i], o) and r[i] == ri
+            e._done_once = tei or tri
+    assert resets >= 2 * n
+
+
+@pytest.mark.parametrize("env_id", [PEND, ARM])
+def test_a_drawn_disturbance_acts_as_the_fixed_one(env_id):
+    """The episode with a drawn disturbance is the episode of the env whose fixed input_disturbance is that draw
+    (the fixed disturbance's own code path); without the disturbance the states differ (negative control)."""
+    drawn = gym.make(env_id, **_kw(env_id, disturbance_range=0.1))
+    _, info = drawn.reset(seed=5)
+    d = info["input_disturbance"]
+    u_max = drawn.unwrapped.task.u_max
+    assert np.all(np.abs(d) <= 0.1 * u_max) and np.all(d != 0)
+    fixed = gym.make(env_id, **_kw(env_id, input_disturbance=d))
+    plain = gym.make(env_id, **_kw(env_id))
+    o1, o2, o3 = drawn.reset(seed=5)[0], fixed.reset(seed=5)[0], plain.reset(seed=5)[0]
+    assert np.array_equal(o1, o2) and np.array_equal(o1, o3)  # the draw comes after x0 and the reference
+    u = np.zeros(len(u_max))
+    for _ in range(50):
+        o1, o2, o3 = drawn.step(u)[0], fixed.step(u)[0], plain.step(u)[0]
+    assert np.array_equal(o1, o2)
+    assert not np.allclose(o1, o3)
+
+
+def test_the_draws_cover_the_range_and_bad_ranges_are_refused():
+    env = gym.make(ARM, dynamics="compiled", disturbance_range=0.25)
+    u_max = env.unwrapped.task.u_max
+    draws = np.array([env.reset(seed=s)[1]["input_disturbance"] for s in range(400)]) / u_max
+    assert np.all(np.abs(draws) <= 0.25) and np.all(draws.max(axis=0) > 0.24) and np.all(draws.min(axis=0) < -0.24)
+    assert abs(draws.mean()) < 0.02  # uniform, centred
+    assert "input_disturbance" not in gym.make(ARM).reset(seed=0)[1]  # no draw without a range
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="disturbance_range"):
+            gym.make(PEND, disturbance_range=bad)
+
+
+def test_history_features_hold_the_past_errors_and_actions():
+    task = gym.make(PEND).unwrapped.task
+    f = Features.for_task(task, history=2)
+    base = Features.for_task(task)
+    assert f.dim(task) == base.dim(task) + 2 * (task.ny + task.nu)  # negative control: history 0 has none
+    tracker, plain = f.tracker(task), base.tracker(task)
+    x = np.zeros(task.nx)
+    errors, actions = [0.1, -0.2, 0.3, 0.05], [0.5, -0.4, 0.2, 0.9]
+    for k, (e, a) in enumerate(zip(errors, actions, strict=True)):
+        R = np.full((task.preview + 1, task.ny), e)
+        out, ref = tracker.features(x, R), plain.features(x, R)
+        assert np.array_equal(out[: len(ref)], ref)  # the other features unchanged
+        past_e = [errors[k - j] / f.error_scale if k - j >= 0 else 0.0 for j in (1, 2)]
+        past_a = [actions[k - j] if k - j >= 0 else 0.0 for j in (2, 3)]
+        np.testing.assert_allclose(out[len(ref) :], np.array(past_e + past_a, np.float32))
+        tracker.action(np.array([a]))
+        plain.action(np.array([a]))
+    tracker.reset()
+    assert not np.any(tracker.features(x, R)[len(ref) :])
+    with pytest.raises(ValueError, match="history"):
+        Features.for_task(task, history=-1)
+
+
+def test_the_config_fields_reach_the_training_envs():
+    c = replace(SHIPPED["ppo"], n_envs=2, disturbance=0.15, history=3)
+    assert TrainConfig.from_json(c.to_json()) == c
+    assert TrainConfig.from_json({k: v for k, v in c.to_json().items() if k not in ("disturbance", "history")}) == (
+        replace(c, disturbance=None, history=0)
+    )  # the configs stored before the fields existed
+    from agents.rl.training import build
+
+    training = build(PEND, c)
+    venv = training.venv.venv  # VecMonitor -> RLVecEnv
+    assert venv.venv.single_env.disturbance_range == 0.15 and training.features.history == 3
+    assert training.venv.observation_space.shape == (Features.for_task(venv.task, history=3).dim(venv.task),)
+    for bad, match in (
+        ({"disturbance": 1.5}, "disturbance"),
+        ({"disturbance": -0.1}, "disturbance"),
+        ({"history": -2}, "history"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            replace(SHIPPED["ppo"], **bad)
+
+
+def test_the_levers_and_conditions_of_the_offnominal_page():
+    from experiments.rl import offnominal as o
+
+    r = o.randomize_physics(ARM)
+    assert r["m2"] == (0.6, 1.4) and r["m1"] == (0.9, 1.1)
+    assert not {"g", "u_limit1", "u_limit2", "J1", "J2", "coulomb_eps"} & set(r)  # limits, constants, zeros
+    assert o.lever_config(PEND, "shipped", 0) == SHIPPED["ppo"]
+    assert o.lever_config(PEND, "disturbance", 1) == replace(SHIPPED["ppo"], disturbance=o.TRAIN_DISTURBANCE, seed=1)
+    with pytest.raises(ValueError, match="unknown lever"):
+        o.lever_config(PEND, "magic", 0)
+    variants = o.model_variants(o.Path("/nonexistent"), PEND, (0,))
+    assert [v.label for v in variants] == ["nmpc", "shipped | 0"]  # the shipped model, and nMPC
+    dist = o.condition_config(PEND, "disturbance", variants, (100,))
+    assert {v.input_disturbance for v in dist.variants} == {0.1 * 20.0} and dist.references == ("sine", "irregular")
+    plant = o.condition_config(PEND, "plant x1.3", variants, (100,))
+    assert {v.plant_factors for v in plant.variants} == {((None, 1.3),)}
+    beyond = o.condition_config(PEND, "beyond the limits", variants, (100,))
+    assert beyond.seeds == (0,) and all(ref.startswith("experiments.yardstick:pendulum") for ref in beyond.references)
+
+
+def test_the_summary_checks_mean_and_median_against_the_limits():
+    from experiments.rl import offnominal as o
+
+    data = {
+        PEND: {
+            c: {"sine": {"nmpc": [1.0, 1.0, 10.0], "shipped | 0": [1.4, 1.4, 30.0], "disturbance | 0": [1.0, 1.0, 1.0]}}
+            for c, *_ in o.CONDITIONS
+        }
+    }
+    s = o.summarise(data)[PEND]
+    # the shipped lever: mean 32.8 / 12 = 2.7x (fails every limit), median 1.4 / 1.0 (holds them)
+    assert s["shipped"]["disturbance"]["ratio_mean"] == pytest.approx(32.8 / 12)
+    assert s["shipped"]["disturbance"]["ratio_median"] == pytest.approx(1.4)
+    assert not s["shipped"]["disturbance"]["holds"] and s["disturbance"]["disturbance"]["holds"]
+    assert o.chosen({PEND: s}) == "disturbance"
