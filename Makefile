@@ -7,7 +7,7 @@ EXTRAS := rl,render,plots,nlmpc,tune,ray,dev,docs
 LOCK := requirements.lock
 
 .PHONY: setup lock test-latest test-oldest demo lint test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning \
-	rl-ablation results yardstick sim-to-real docs clean
+	rl-ablation rl-offnominal rl-budget results yardstick sim-to-real docs clean
 
 # Exactly the lock, nothing resolved: pip itself first, then every pinned package without their dependencies
 # (the lock holds them all; pip check proves it consistent), then the project, editable, built with the locked
@@ -115,6 +115,16 @@ rl-tuning: setup
 # The ablation of the RL objective's levers (docs/rl_ablation.md: 7 variants x 2 seeds x 1.5M steps, 2 workers; about 30 min)
 rl-ablation: setup
 	$(PY) -m experiments.rl.ablation --workers 2
+
+# The off-nominal levers (docs/rl_offnominal.md: 3 levers x 2 plants x 2 seeds at the shipped 2M steps, against the
+# shipped PPO and nMPC on validation episodes; about 60 min on 2 cores; finished trainings and episodes are kept)
+rl-offnominal: setup
+	$(PY) -m experiments.rl.offnominal --workers 2
+
+# The PPO budget curve (docs/rl_budget.md, .png: 0.5-20M steps x 3 seeds on the arm; about 5 h on 2 cores, the 10M
+# and 20M trainings most of it; finished trainings are kept, so it resumes across sessions)
+rl-budget: setup
+	$(PY) -m experiments.rl.budget --workers 2
 
 # Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 25 min on 2 cores)
 results: setup

@@ -450,6 +450,20 @@ def _add_config_arguments(p: argparse.ArgumentParser, ppo: Any) -> None:
         "per episode (default 0.3; writes <algo>_dr_<Env>)",
     )
     p.add_argument(
+        "--disturbance",
+        type=float,
+        default=None,
+        metavar="FRACTION",
+        help="disturbance randomisation: a constant input disturbance drawn per episode in +- FRACTION x the "
+        "input limit (the env's disturbance_range)",
+    )
+    p.add_argument(
+        "--history",
+        type=int,
+        default=None,
+        help="the errors and inputs of this many past periods in the features (frame stacking; default 0)",
+    )
+    p.add_argument(
         "--increment",
         type=float,
         default=None,
@@ -527,7 +541,18 @@ def train_config(args: argparse.Namespace) -> tuple[str, Any]:
     base = base or shipped_config(args.algo or "ppo")
     fields: dict[str, Any] = {
         name: getattr(args, name)
-        for name in ("steps", "n_envs", "vec_env", "reward", "rate_weight", "lr_schedule", "utd", "increment")
+        for name in (
+            "steps",
+            "n_envs",
+            "vec_env",
+            "reward",
+            "rate_weight",
+            "lr_schedule",
+            "utd",
+            "increment",
+            "disturbance",
+            "history",
+        )
         if getattr(args, name) is not None
     }
     fields.update(

@@ -163,3 +163,31 @@ def test_the_summary_checks_mean_and_median_against_the_limits():
     assert s["shipped"]["disturbance"]["ratio_median"] == pytest.approx(1.4)
     assert not s["shipped"]["disturbance"]["holds"] and s["disturbance"]["disturbance"]["holds"]
     assert o.chosen({PEND: s}) == "disturbance"
+
+
+def test_the_command_line_sets_the_levers():
+    from experiments.cli import train_config, train_parser
+
+    env_id, config = train_config(train_parser().parse_args(["--env", PEND, "--disturbance", "0.15", "--history", "4"]))
+    assert env_id == PEND and config == replace(SHIPPED["ppo"], disturbance=0.15, history=4)
+    assert train_config(train_parser().parse_args(["--env", PEND]))[1] == SHIPPED["ppo"]  # neither by default
+
+
+def test_the_budget_curve_configs_and_page(tmp_path):
+    from experiments.rl import budget as b
+
+    c = b.budget_config(ARM, "disturbance", 0.5, 2)
+    assert c.steps == 500_000 and c.seed == 2 and c.disturbance is not None and c.eval_freq == SHIPPED["ppo"].eval_freq
+    with pytest.raises(ValueError, match="budget"):
+        b.budget_config(ARM, "disturbance", 0.0, 0)
+    assert b.model_path(tmp_path, ARM, "disturbance + plant", 0.5, 1).name == "TwoLinkArm-v0_0.5M_seed1.zip"
+    points = [
+        {"budget_M": m, "seed": s, "steps": m * 1e6, "train_wall_s": 60.0 * m, "nominal": 2.0 / m, "disturbance": 3.0}
+        for m in (0.5, 1.0)
+        for s in (0, 1)
+    ]
+    data = {"env_id": ARM, "lever": "disturbance", "budgets": [0.5, 1.0, 2.0], "seeds": [0, 1], "points": points}
+    b.figure(data, tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").stat().st_size > 10_000
+    page = b.markdown(data, "cmd", "prov")
+    assert "| 0.5 | 2 | 4.00; 4.00 | 3.00; 3.00 | 0.5 |" in page and "Not trained yet: 2M" in page

@@ -46,10 +46,11 @@ def test_native_batch_equals_dummy_vec_env(env_id, reward):
     assert n_done == 6
 
 
-def test_batched_features_equal_single_trackers():
+@pytest.mark.parametrize("history", [0, 3])
+def test_batched_features_equal_single_trackers(history):
     env = gym.make("nmpc_gym/TwoLinkArm-v0")
     task = env.unwrapped.task
-    spec = Features.for_task(task)
+    spec = Features.for_task(task, history=history)
     batch, singles = spec.tracker(task, 3), [spec.tracker(task) for _ in range(3)]
     rng = np.random.default_rng(1)
     for t in range(50):
@@ -64,6 +65,12 @@ def test_batched_features_equal_single_trackers():
         if t == 20:  # one stream restarts
             batch.reset(np.array([1]))
             singles[1].reset()
+        if t == 30:  # and is stepped alone, as RLVecEnv steps the rows that reset
+            rows = np.array([2])
+            f = batch.batch_features(X[rows], R[rows], rows)
+            assert np.array_equal(f[0], singles[2].features(X[2], R[2]))
+            batch.batch_action(A[rows], rows)
+            singles[2].action(A[2])
     assert np.any(batch.integral != 0)  # the integral feature was exercised (clip included: +-3)
 
 
