@@ -38,6 +38,8 @@ nav:
       - SAC search: rl_tuning.md
       - PPO search: rl_tuning_ppo.md
       - RL ablation: rl_ablation.md
+      - RL off-nominal: rl_offnominal.md
+      - RL budget curve: rl_budget.md
   - API reference: reference/
 
 plugins:

@@ -55,7 +55,9 @@ RL_RESIDUAL = "ppo_residual"
 RL_CHECK_AGENTS = ("pid", "nmpc", *RL_PURE, RL_RESIDUAL)
 RL_CHECK_SEEDS = tuple(range(10))
 DISTURBANCE = 0.1  # the held-out constant input disturbance, x the plant's (smallest) input limit
-DISTURBANCE_REFS = ("sine", "random")
+DISTURBANCE_REFS = ("sine", "irregular")
+TARGET_REFS = ("sine", "irregular")  # the off-nominal targets' references (issue 30)
+PLANT_FACTORS = (0.7, 1.3)  # the true plant's mismatch field in the targets (the main study's plant sweep)
 SEED_FAMILIES = FAMILIES  # the references of the RL seed report
 DR_AGENTS = ("ppo_dr", "ppo", "nmpc", "gnmpc")  # the true-plant sweep's break-even table
 
@@ -69,8 +71,11 @@ def disturbance_of(env_id: str) -> float:
 
 
 def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | None) -> list[dict[str, str]]:
-    """The RL agents, PID and nMPC on the held-out chirp (every plant), the arm's circle and figure8, and
-    with a constant input disturbance (every plant); rows carry ``check`` = "disturbance" for the latter."""
+    """The RL agents, PID and nMPC on the held-out chirp (every plant), the arm's circle and figure8, with a
+    constant input disturbance (every plant; rows carry ``check`` = "disturbance") and on the yardstick's
+    references the input limits cannot follow (seed 0: they are fixed; ``check`` = "beyond")."""
+    from experiments.rl.offnominal import infeasible_references
+
     rows = []
     for envs, refs in ((tuple(nmpc_gym.ENV_IDS), ("chirp",)), ((ARM,), ("circle", "figure8"))):
         config = EvalConfig(
@@ -94,6 +99,17 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
             dict(r, check="disturbance")
             for r in evaluate(config, run / f"rl_disturbance_{env.split('/')[-1]}", agents.make, executor=executor)
         ]
+        config = EvalConfig(
+            envs=(env,),
+            references=infeasible_references(env),
+            seeds=(0,),
+            duration=duration,
+            variants=tuple(Variant(a) for a in RL_CHECK_AGENTS),
+        )
+        rows += [
+            dict(r, check="beyond")
+            for r in evaluate(config, run / f"rl_beyond_{env.split('/')[-1]}", agents.make, executor=executor)
+        ]
     return rows
 
 
@@ -113,14 +129,27 @@ def best_pure_rl(by: dict, env: str) -> str:
 
 
 def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]) -> list[str]:
-    """Issue 20's targets for the best pure-RL agent of each plant and for the residual agent: each with the
-    measured means and medians and whether it holds on both."""
+    """The RL targets (issues 20 and 30) for the best pure-RL agent of each plant and for the residual agent: the
+    nominal and off-nominal ones against nMPC under the same condition, the random family against PID, the held-out
+    references no worse than PID; each with the measured means and medians and whether it holds on both."""
     by = defaultdict(list)
     for r in nominal([r for r in main_rows if not r["failed"]]):
         by[(r["env"], r["reference"], r["agent"])].append(r)
+    for r in main_rows:  # the plant sweep's ends: the true plant's mismatch field changed, every model nominal
+        spec = Variant.from_json(r["spec"])
+        for f in PLANT_FACTORS:
+            if not r["failed"] and spec == Variant(spec.agent, plant_factors=((None, f),)):
+                by[(r["env"], f"{r['reference']}+plant x{f:g}", r["agent"])].append(r)
     for r in check_rows:
         if not r["failed"]:
-            key = f"{r['reference']}+dist" if r.get("check") == "disturbance" else r["reference"]
+            check = r.get("check")
+            key = (
+                f"{r['reference']}+dist"
+                if check == "disturbance"
+                else "beyond"
+                if check == "beyond"
+                else r["reference"]
+            )
             by[(r["env"], key, r["agent"])].append(r)
     lines = [
         "| plant | agent | target | agent mean / median | reference mean / median | holds (mean, median) |",
@@ -143,8 +172,17 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
 
     for env in nmpc_gym.ENV_IDS:
         rl = best_pure_rl(by, env)
-        for ref in ("sine", "irregular"):
-            add(env, rl, f"{ref}: nRMSE <= 3x nMPC's", ref, "nmpc", "nrmse_worst", 3.0)
+        for ref in TARGET_REFS:
+            add(env, rl, f"{ref}: nRMSE <= 1.5x nMPC's", ref, "nmpc", "nrmse_worst", 1.5)
+        for ref in TARGET_REFS:
+            add(
+                env, rl, f"{ref}+dist: nRMSE <= 2x nMPC's (same disturbance)", f"{ref}+dist", "nmpc", "nrmse_worst", 2.0
+            )
+        for f in PLANT_FACTORS:
+            for ref in TARGET_REFS:
+                key = f"{ref}+plant x{f:g}"
+                add(env, rl, f"{key}: nRMSE <= 2x nMPC's (models nominal)", key, "nmpc", "nrmse_worst", 2.0)
+        add(env, rl, "beyond the limits: nRMSE <= 1.5x nMPC's", "beyond", "nmpc", "nrmse_worst", 1.5)
         add(env, rl, "random: nRMSE <= 0.5x PID's", "random", "pid", "nrmse_worst", 0.5)
         offsets = [
             max(
@@ -158,10 +196,10 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
             f"| {env.split('/')[-1]} | {rl} | step: steady offset < 2 % (worst output, last 1 s) | "
             f"{off:.3g} / {off_med:.3g} | 2 | " + ", ".join("yes" if v < 2 else "**no**" for v in (off, off_med)) + " |"
         )
-        held = ["chirp"] + (["circle", "figure8"] if env == ARM else []) + [f"{r}+dist" for r in DISTURBANCE_REFS]
+        held = ["chirp"] + (["circle", "figure8"] if env == ARM else [])
         for ref in held:
             add(env, rl, f"{ref}: no worse than PID", ref, "pid", "nrmse_worst", 1.0)
-        for ref in [*SEED_FAMILIES, *held]:
+        for ref in [*SEED_FAMILIES, *held, *(f"{r}+dist" for r in DISTURBANCE_REFS)]:
             add(
                 env,
                 RL_RESIDUAL,

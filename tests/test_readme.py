@@ -13,7 +13,16 @@ README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 MAX_README_LINES = 250
 # pages written by scripts (their generators own their text); their links are still checked
-GENERATED = {"results.md", "yardstick.md", "horizons.md", "rl_tuning_ppo.md", "rl_ablation.md", "sim_to_real.md"}
+GENERATED = {
+    "results.md",
+    "yardstick.md",
+    "horizons.md",
+    "rl_tuning_ppo.md",
+    "rl_ablation.md",
+    "sim_to_real.md",
+    "rl_offnominal.md",
+    "rl_budget.md",
+}
 
 
 def pages():

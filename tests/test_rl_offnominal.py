@@ -134,12 +134,14 @@ def test_the_levers_and_conditions_of_the_offnominal_page():
     r = o.randomize_physics(ARM)
     assert r["m2"] == (0.6, 1.4) and r["m1"] == (0.9, 1.1)
     assert not {"g", "u_limit1", "u_limit2", "J1", "J2", "coulomb_eps"} & set(r)  # limits, constants, zeros
-    assert o.lever_config(PEND, "shipped", 0) == SHIPPED["ppo"]
-    assert o.lever_config(PEND, "disturbance", 1) == replace(SHIPPED["ppo"], disturbance=o.TRAIN_DISTURBANCE, seed=1)
+    assert o.lever_config(PEND, "none", 0) == o.BASE == replace(SHIPPED["ppo"], disturbance=None, randomize=None)
+    assert o.lever_config(PEND, "disturbance", 1) == replace(o.BASE, disturbance=o.TRAIN_DISTURBANCE, seed=1)
     with pytest.raises(ValueError, match="unknown lever"):
         o.lever_config(PEND, "magic", 0)
-    variants = o.model_variants(o.Path("/nonexistent"), PEND, (0,))
-    assert [v.label for v in variants] == ["nmpc", "shipped | 0"]  # the shipped model, and nMPC
+    assert not o.model_variants(o.Path("/nonexistent"), PEND, (0,))[1:]  # nMPC alone: no model trained there
+    from nmpc_gym.evaluation.spec import Variant
+
+    variants = (Variant("nmpc", label="nmpc"), Variant("ppo", label="none | 0"))
     dist = o.condition_config(PEND, "disturbance", variants, (100,))
     assert {v.input_disturbance for v in dist.variants} == {0.1 * 20.0} and dist.references == ("sine", "irregular")
     plant = o.condition_config(PEND, "plant x1.3", variants, (100,))
@@ -148,20 +150,30 @@ def test_the_levers_and_conditions_of_the_offnominal_page():
     assert beyond.seeds == (0,) and all(ref.startswith("experiments.yardstick:pendulum") for ref in beyond.references)
 
 
+def test_the_base_row_adopts_the_shipped_models_only_if_they_are_its_config(tmp_path):
+    from agents.rl import default_model_path, read_metadata
+    from experiments.rl import offnominal as o
+
+    is_base = TrainConfig.from_metadata(read_metadata(default_model_path("ppo", PEND))) == o.BASE
+    copied = o.adopt_shipped(tmp_path, (PEND,), (0,))
+    assert copied == ([o.model_path(tmp_path, PEND, "none", 0)] if is_base else [])
+    assert [v.label for v in o.model_variants(tmp_path, PEND, (0,))] == ["nmpc"] + (["none | 0"] if is_base else [])
+
+
 def test_the_summary_checks_mean_and_median_against_the_limits():
     from experiments.rl import offnominal as o
 
     data = {
         PEND: {
-            c: {"sine": {"nmpc": [1.0, 1.0, 10.0], "shipped | 0": [1.4, 1.4, 30.0], "disturbance | 0": [1.0, 1.0, 1.0]}}
+            c: {"sine": {"nmpc": [1.0, 1.0, 10.0], "none | 0": [1.4, 1.4, 30.0], "disturbance | 0": [1.0, 1.0, 1.0]}}
             for c, *_ in o.CONDITIONS
         }
     }
     s = o.summarise(data)[PEND]
-    # the shipped lever: mean 32.8 / 12 = 2.7x (fails every limit), median 1.4 / 1.0 (holds them)
-    assert s["shipped"]["disturbance"]["ratio_mean"] == pytest.approx(32.8 / 12)
-    assert s["shipped"]["disturbance"]["ratio_median"] == pytest.approx(1.4)
-    assert not s["shipped"]["disturbance"]["holds"] and s["disturbance"]["disturbance"]["holds"]
+    # the base row: mean 32.8 / 12 = 2.7x (fails every limit), median 1.4 / 1.0 (holds them)
+    assert s["none"]["disturbance"]["ratio_mean"] == pytest.approx(32.8 / 12)
+    assert s["none"]["disturbance"]["ratio_median"] == pytest.approx(1.4)
+    assert not s["none"]["disturbance"]["holds"] and s["disturbance"]["disturbance"]["holds"]
     assert o.chosen({PEND: s}) == "disturbance"
 
 

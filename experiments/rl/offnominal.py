@@ -5,9 +5,10 @@ docs/rl_offnominal.md).
     python -m experiments.rl.offnominal [--envs ID ...] [--seeds 0 1] [--workers 2] [--runs DIR] [--docs DIR]
                                          [--train-only]
 
-Every lever is ``SHIPPED["ppo"]`` with a few fields replaced, trained at the shipped budget on the training seeds
-(the shipped row reuses the shipped models: ``agents/models/ppo_<Env>.zip`` is seed 0, ``agents/models/seeds``
-holds seeds 1 and 2, all of the shipped config). Each model and nMPC (the reference, with its nominal model) are
+Every lever is ``BASE`` (the PPO shipped before these levers: ``SHIPPED["ppo"]`` without randomisation) with a
+few fields replaced, trained at the shipped budget on the training seeds. The base row's models are the earlier
+shipped ones where their stored config is ``BASE`` (``adopt_shipped`` copies them into ``--runs`` before the
+shipped models are replaced), trained otherwise. Each model and nMPC (the reference, with its nominal model) are
 evaluated by the harness on *validation* episodes (evaluation seeds ``VALIDATION_SEEDS``, never the seeds of the
 results page's targets) under each condition of ``CONDITIONS``:
 
@@ -63,9 +64,11 @@ def randomize_physics(env_id: str, mismatch: float = 0.4, others: float = 0.1) -
     return out
 
 
-# (name, what it changes, fields of SHIPPED["ppo"] replaced: a function of the env id)
+# the reference row: the shipped PPO without randomisation (the configuration shipped before these levers)
+BASE: TrainConfig = replace(SHIPPED["ppo"], disturbance=None, randomize=None)
+# (name, what it changes, fields of BASE replaced: a function of the env id)
 LEVERS: tuple[tuple[str, str, Any], ...] = (
-    ("shipped", "the shipped PPO (docs/rl_ablation.md's levers), no randomisation", lambda env: {}),
+    ("none", "the PPO shipped before these levers (docs/rl_ablation.md's), no randomisation", lambda env: {}),
     (
         "disturbance",
         f"a constant input disturbance drawn per episode in +-{TRAIN_DISTURBANCE} x the limit",
@@ -85,11 +88,11 @@ LEVERS: tuple[tuple[str, str, Any], ...] = (
 
 
 def lever_config(env_id: str, lever: str, seed: int) -> TrainConfig:
-    """``SHIPPED["ppo"]`` with the lever's fields and the seed (budget and validation as shipped)."""
+    """``BASE`` with the lever's fields and the seed (budget and validation as shipped)."""
     fields = {name: fn for name, _, fn in LEVERS}
     if lever not in fields:
         raise ValueError(f"unknown lever {lever!r}; valid: {list(fields)}")
-    return replace(SHIPPED["ppo"], **fields[lever](env_id), seed=seed)
+    return replace(BASE, **fields[lever](env_id), seed=seed)
 
 
 def slug(name: str) -> str:
@@ -97,13 +100,31 @@ def slug(name: str) -> str:
 
 
 def model_path(runs: Path, env_id: str, lever: str, seed: int) -> Path:
-    """Where a lever's model is: the shipped models for the shipped row, ``runs`` otherwise."""
-    if lever == "shipped":
-        from agents.rl import MODEL_DIR, default_model_path
-
-        path = default_model_path("ppo", env_id)
-        return path if seed == 0 else MODEL_DIR / "seeds" / f"{path.stem}_seed{seed}.zip"
     return Path(runs) / "models" / slug(lever) / f"{env_id.split('/')[-1]}_seed{seed}.zip"
+
+
+def adopt_shipped(runs: Path, envs: tuple[str, ...], seeds: tuple[int, ...]) -> list[Path]:
+    """Copy the shipped PPO models (seed 0: ``agents/models``, others: ``agents/models/seeds``) whose stored config
+    is the base row's into ``runs`` as that row's models (so they need no training); returns the copies."""
+    import shutil
+
+    from agents.rl import MODEL_DIR, default_model_path, read_metadata
+
+    copied = []
+    for env in envs:
+        for seed in seeds:
+            dest = model_path(runs, env, "none", seed)
+            src = default_model_path("ppo", env)
+            src = src if seed == 0 else MODEL_DIR / "seeds" / f"{src.stem}_seed{seed}.zip"
+            if dest.is_file() or not src.is_file():
+                continue
+            if TrainConfig.from_metadata(read_metadata(src)) != lever_config(env, "none", seed):
+                continue
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            for suffix in (".zip", ".json"):
+                shutil.copy(src.with_suffix(suffix), dest.with_suffix(suffix))
+            copied.append(dest)
+    return copied
 
 
 def _train_job(job: tuple[str, str, int, str]) -> dict[str, Any] | str:
@@ -125,11 +146,11 @@ def train_all(envs: tuple[str, ...], seeds: tuple[int, ...], runs: Path, workers
     jobs = [
         (f"{env}/{lever}/{seed}", (env, lever, seed, str(runs)))
         for env in envs
-        for lever, _, _ in LEVERS[1:]
+        for lever, _, _ in LEVERS
         for seed in seeds
         if not model_path(runs, env, lever, seed).is_file()
     ]
-    failures = {}
+    failures: dict[str, str] = {}
     for key, meta in make_executor("local", workers).map(_train_job, jobs):
         if isinstance(meta, (Lost, str)):
             failures[key] = meta.message if isinstance(meta, Lost) else str(meta)
@@ -272,7 +293,8 @@ def markdown(data: dict[str, Any], summary: dict[str, Any], meta: dict[str, Any]
         "",
         f"Generated by `{command}`; {provenance}.",
         "",
-        'PPO at the shipped budget and configuration (`agents.rl.config.SHIPPED["ppo"]`) with one lever set, '
+        "PPO at the shipped budget, the configuration shipped before these levers (`experiments.rl.offnominal.BASE`:"
+        ' `SHIPPED["ppo"]` without randomisation) with one lever set, '
         f"training seeds {meta['seeds']}, against nMPC (nominal model) under the same condition, on validation "
         f"episodes (evaluation seeds {meta['eval_seeds'][0]}-{meta['eval_seeds'][-1]}; the results page's targets "
         "use seeds 0-9). Conditions: nominal (the four families; target on sine and irregular), a constant input "
@@ -341,6 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     envs, seeds = tuple(args.envs), tuple(args.seeds)
     t0 = time.perf_counter()
+    adopt_shipped(args.runs, envs, seeds)
     failures = train_all(envs, seeds, args.runs, args.workers)
     print(f"trainings done in {time.perf_counter() - t0:.0f} s; failures: {failures or 'none'}", flush=True)
     if args.train_only:
