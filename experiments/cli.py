@@ -450,6 +450,14 @@ def _add_config_arguments(p: argparse.ArgumentParser, ppo: Any) -> None:
         "per episode (default 0.3; writes <algo>_dr_<Env>)",
     )
     p.add_argument(
+        "--randomize-others",
+        type=float,
+        default=None,
+        metavar="FRACTION",
+        help="with --randomize: every other physical field of the true plant drawn in 1 +- FRACTION (ppo_dr: "
+        "--randomize 0.4 --randomize-others 0.1)",
+    )
+    p.add_argument(
         "--disturbance",
         type=float,
         default=None,
@@ -565,7 +573,9 @@ def train_config(args: argparse.Namespace) -> tuple[str, Any]:
     elif args.residual_scale is not None:
         raise ValueError("--residual-scale needs --residual")
     if args.randomize is not None:
-        fields["randomize"] = randomize_plant(env_id, args.randomize)
+        fields["randomize"] = randomize_plant(env_id, args.randomize, args.randomize_others or 0.0)
+    elif args.randomize_others is not None:
+        raise ValueError("--randomize-others needs --randomize")
     if args.preview_steps is not None:
         fields["preview_steps"] = tuple(args.preview_steps)
     if args.normalize:

@@ -32,6 +32,8 @@ class PageRun:
         runs: the run directories' parent.
         docs: where the page and its figures go.
         smoke: a pipeline check (one seed, 1 s episodes); the page says so.
+        rerun: agents whose finished episodes are dropped from the run directories first, so that they run
+            again (after their models were retrained: ``run_directory.forget``).
     """
 
     workers: int
@@ -39,6 +41,15 @@ class PageRun:
     runs: Path
     docs: Path
     smoke: bool
+    rerun: tuple[str, ...] = ()
+
+    def forget_reruns(self) -> int:
+        """Drop the ``rerun`` agents' episodes from every run directory under ``runs``; returns how many."""
+        from nmpc_gym.evaluation.run_directory import forget
+
+        if not self.rerun or not self.runs.is_dir():
+            return 0
+        return sum(forget(csv.parent, set(self.rerun)) for csv in sorted(self.runs.rglob("metrics.csv")))
 
     @property
     def command(self) -> str:
@@ -62,6 +73,13 @@ def parse_page_run(argv: list[str] | None, description: str, name: str, smoke_he
         help=f"where the page goes (default docs, runs/{name}_smoke/docs with --smoke)",
     )
     p.add_argument("--smoke", action="store_true", help=smoke_help)
+    p.add_argument(
+        "--rerun",
+        nargs="+",
+        default=[],
+        metavar="AGENT",
+        help="run these agents' episodes again (their finished ones are dropped first), e.g. after retraining models",
+    )
     args = p.parse_args(argv)
     smoke_dir = ROOT / "runs" / f"{name}_smoke"
     return PageRun(
@@ -70,6 +88,7 @@ def parse_page_run(argv: list[str] | None, description: str, name: str, smoke_he
         runs=args.runs or (smoke_dir if args.smoke else ROOT / "runs" / name),
         docs=args.docs or (smoke_dir / "docs" if args.smoke else ROOT / "docs"),
         smoke=args.smoke,
+        rerun=tuple(args.rerun),
     )
 
 
@@ -94,6 +113,8 @@ class PartRuns:
 
     def __init__(self, page: PageRun) -> None:
         page.runs.mkdir(parents=True, exist_ok=True)
+        if page.rerun:
+            print(f"--rerun {' '.join(page.rerun)}: {page.forget_reruns()} episodes dropped", flush=True)
         self.page = page
         self.executor = make_executor(page.executor, page.workers)
         self.rows: dict[str, list[Any]] = {}

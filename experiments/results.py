@@ -343,6 +343,8 @@ def run(page: PageRun) -> PageData | int:
     """Run (or resume) the studies and the RL checks; an exit code if a study fails."""
     t0 = time.perf_counter()
     page.runs.mkdir(parents=True, exist_ok=True)
+    if page.rerun:
+        print(f"--rerun {' '.join(page.rerun)}: {page.forget_reruns()} episodes dropped", flush=True)
     for name in STUDIES:
         study = Study.from_toml(ROOT / "studies" / f"{name}.toml")
         if page.smoke:

@@ -131,7 +131,9 @@ def test_the_config_fields_reach_the_training_envs():
 def test_the_levers_and_conditions_of_the_offnominal_page():
     from experiments.rl import offnominal as o
 
-    r = o.randomize_physics(ARM)
+    from agents.rl.training import randomize_plant
+
+    r = randomize_plant(ARM, 0.4, 0.1)
     assert r["m2"] == (0.6, 1.4) and r["m1"] == (0.9, 1.1)
     assert not {"g", "u_limit1", "u_limit2", "J1", "J2", "coulomb_eps"} & set(r)  # limits, constants, zeros
     assert o.lever_config(PEND, "none", 0) == o.BASE == replace(SHIPPED["ppo"], disturbance=None, randomize=None)

@@ -135,3 +135,34 @@ def test_repeated_or_unknown_rows_are_refused_not_summarised(tmp_path):
         evaluate(CONFIG, run, agents.make)
     (run / "metrics.csv").write_text(text)  # negative control: the rows as written reopen and summarise
     assert len(evaluate(CONFIG, run, agents.make)) == 2 and len(read_rows(run)) == 2
+
+
+def test_forget_drops_an_agents_episodes_and_the_rerun_repeats_only_them(tmp_path):
+    from nmpc_gym.evaluation.run_directory import forget
+
+    config = EvalConfig(
+        envs=(VDP,), references=("step_fixed",), seeds=(0, 1), variants=(Variant("pid"), Variant("zero")), duration=0.1
+    )
+    run = tmp_path / "run"
+    before = {(r["agent"], r["seed"]): r["rmse_worst"] for r in evaluate(config, run, agents.make)}
+    files = snapshot(run)
+    assert forget(run, {"nmpc"}) == 0 and snapshot(run) == files  # negative control: nothing of it there
+    assert forget(run, {"zero"}) == 2
+    assert {r["agent"] for r in read_rows(run)} == {"pid"}
+    assert not list((run / "episodes").glob("*zero*")) and len(list((run / "episodes").glob("*pid*"))) == 2
+    ran = []
+    after = evaluate(config, run, agents.make, progress=lambda row: ran.append(row.get("agent", "skipped")))
+    assert sorted(ran) == ["skipped", "skipped", "zero", "zero"]  # only the forgotten episodes ran again
+    assert {(r["agent"], r["seed"]): r["rmse_worst"] for r in after} == before
+    held = tmp_path / "held"
+    evaluate(CONFIG, held, agents.make)
+    files = snapshot(held)
+    proc = holder(held)
+    try:
+        with pytest.raises(RunDirectoryError):  # a run in use is not edited
+            forget(held, {"pid"})
+        changed = {k for k in snapshot(held) if snapshot(held)[k] != files.get(k)}
+        assert changed == {".lock"}  # the holder's lock alone: metrics.csv and the episodes untouched
+    finally:
+        proc.kill()
+        proc.wait()

@@ -448,15 +448,31 @@ def agent_name(algo: str, residual: Residual | None = None, randomize: Any = Non
     return algo + ("_residual" if residual is not None else "") + ("_dr" if randomize else "")
 
 
-def randomize_plant(env_id: str, fraction: float = 0.3) -> dict[str, tuple[float, float]]:
+DR_RANDOMIZE = (0.4, 0.1)  # ppo_dr's randomize_plant(env, fraction, others) (docs/rl_offnominal.md's lever)
+
+
+def randomize_plant(env_id: str, fraction: float = 0.3, others: float = 0.0) -> dict[str, tuple[float, float]]:
     """Domain randomisation of the true plant: its ``mismatch_field`` (pendulum m, Van der Pol mu, arm m2) drawn
-    in ``1 +- fraction`` per episode, the ``randomize`` of ``ppo_dr`` (the models of the MPC agents are not
-    involved: "mismatch" names a model's error, this is the plant's variation)."""
-    validation.real("fraction", fraction, positive=True)
-    if fraction >= 1:
-        raise ValueError(f"the randomisation fraction must be in (0, 1), got {fraction!r}")
+    in ``1 +- fraction`` per episode and, with ``others`` > 0, every other physical field in ``1 +- others`` (not
+    the input limits, g, the smoothing constant of the arm's Coulomb friction or a field that is zero, such as
+    the arm's rotor inertias). ``ppo_dr``'s is ``randomize_plant(env_id, *DR_RANDOMIZE)``. The models of the
+    MPC agents are not involved: "mismatch" names a model's error, this is the plant's variation."""
+    for name, value in (("fraction", fraction), ("others", others)):
+        validation.real(name, value, nonneg=True)
+        if value >= 1:
+            raise ValueError(f"the randomisation {name} must be in [0, 1), got {value!r}")
+    if fraction == 0:
+        raise ValueError("the randomisation fraction must be in (0, 1), got 0")
     check_env_id(env_id)
-    return {gym.make(env_id).unwrapped.task.plant.mismatch_field: (1.0 - fraction, 1.0 + fraction)}
+    env = gym.make(env_id).unwrapped
+    plant = env.task.plant
+    out = {plant.mismatch_field: (1.0 - fraction, 1.0 + fraction)}
+    if others:
+        skip = {*plant.limit_fields, "g", "coulomb_eps", plant.mismatch_field}
+        for name in plant.params_type.field_names():
+            if name not in skip and getattr(env.nominal_params, name) != 0.0:
+                out[name] = (1.0 - others, 1.0 + others)
+    return {name: out[name] for name in plant.params_type.field_names() if name in out}  # in field order
 
 
 def randomize_mismatch(env_id: str, fraction: float = 0.3) -> dict[str, tuple[float, float]]:

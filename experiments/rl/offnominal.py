@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from agents.rl.config import SHIPPED, TrainConfig
+from agents.rl.training import DR_RANDOMIZE, randomize_plant
 
 ENVS = ("nmpc_gym/TwoLinkArm-v0", "nmpc_gym/InvertedPendulum-v0")
 DISTURBANCE = 0.1  # the constant input disturbance of the evaluation, x the input limit (the results page's)
@@ -44,24 +45,6 @@ TRAIN_DISTURBANCE = 0.15  # the training's range: +- this x the limit, beyond th
 PLANT_FACTORS = (0.7, 1.3)
 VALIDATION_SEEDS = tuple(range(100, 110))  # the ablation's episodes; the results page's targets use 0-9
 SHIPPED_SEEDS = (0, 1)
-
-
-def randomize_physics(env_id: str, mismatch: float = 0.4, others: float = 0.1) -> dict[str, tuple[float, float]]:
-    """Plant randomisation over every physical field: the mismatch field in 1 +- ``mismatch``, every other field
-    in 1 +- ``others`` (not the input limits, g, the smoothing constant of the arm's Coulomb friction or a field that
-    is zero, such as the arm's rotor inertias)."""
-    import gymnasium as gym
-
-    env = gym.make(env_id).unwrapped
-    plant = env.plant
-    skip = set(plant.limit_fields) | {"g", "coulomb_eps"}
-    out = {}
-    for name in plant.params_type.field_names():
-        if name in skip or getattr(env.nominal_params, name) == 0.0:
-            continue
-        f = mismatch if name == plant.mismatch_field else others
-        out[name] = (1.0 - f, 1.0 + f)
-    return out
 
 
 # the reference row: the shipped PPO without randomisation (the configuration shipped before these levers)
@@ -76,13 +59,14 @@ LEVERS: tuple[tuple[str, str, Any], ...] = (
     ),
     (
         "disturbance + plant",
-        "and every physical field of the true plant drawn per episode (mismatch field 1 +- 0.4, others 1 +- 0.1)",
-        lambda env: {"disturbance": TRAIN_DISTURBANCE, "randomize": randomize_physics(env)},
+        "and every physical field of the true plant drawn per episode (mismatch field 1 +- 0.4, others 1 +- 0.1: "
+        "randomize_plant(env, 0.4, 0.1))",
+        lambda env: {"disturbance": TRAIN_DISTURBANCE, "randomize": randomize_plant(env, *DR_RANDOMIZE)},
     ),
     (
         "disturbance + plant + history",
         "and the errors and inputs of the last 4 periods in the features (frame stacking)",
-        lambda env: {"disturbance": TRAIN_DISTURBANCE, "randomize": randomize_physics(env), "history": 4},
+        lambda env: {"disturbance": TRAIN_DISTURBANCE, "randomize": randomize_plant(env, *DR_RANDOMIZE), "history": 4},
     ),
 )
 

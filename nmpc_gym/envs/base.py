@@ -334,8 +334,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     ) -> tuple[np.ndarray, str | None, np.ndarray, PlantParams, np.ndarray]:
         """What a reset draws from ``rng``, in this order: (initial state, reference name, flattened reference
         table, true params, input disturbance: ``input_disturbance`` plus, with ``disturbance_range``, one
-        U(-1, 1) x range x u_max per input). The single env and its batch (``TrackingVectorEnv``, one generator per env) both
-        call it, so a seed gives the same episode in both. Changes no state of the env."""
+        U(-1, 1) x range x u_max per input). The single env and its batch (``TrackingVectorEnv``, one generator per
+        env) both call it, so a seed gives the same episode in both. Changes no state of the env."""
         x0 = self.initial_state_option(options)
         if x0 is None:
             noise = rng.uniform(-1.0, 1.0, self.task.nx)

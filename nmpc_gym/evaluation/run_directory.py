@@ -397,3 +397,39 @@ class RunDirectory:
         stored: Row = {k: str(row.get(k, "")) for k in self.columns}
         stored["failed"] = failed  # a bool, as the rows read back (``_read_rows``)
         (self.failed if failed else self.done)[key] = stored
+
+
+def forget(path: Path, agents: set[str] | frozenset[str] | tuple[str, ...]) -> int:
+    """Drop the finished episodes of ``agents`` (a variant's agent, whatever its options and conditions) from the
+    run directory at ``path``, so that the next run of its configuration repeats them: after the agents' models
+    were retrained, say. Under the run's lock: the rows leave metrics.csv (rewritten atomically) and their
+    episode files are deleted. Returns how many episodes were dropped (0 where ``path`` holds no metrics.csv).
+
+    Raises:
+        RunDirectoryError: another process holds the run, or metrics.csv is unreadable.
+    """
+    path, names = Path(path), set(agents)
+    csv_path = path / "metrics.csv"
+    if not csv_path.is_file() or not names:
+        return 0
+    lock = RunLock(path)
+    lock.acquire()
+    try:
+        reader = csv.DictReader(csv_path.read_text().splitlines())
+        keep, drop = [], []
+        for row in reader:
+            (drop if Variant.from_json(row["spec"]).agent in names else keep).append(row)
+        if drop:
+            tmp = csv_path.with_name("metrics.csv.tmp")
+            with open(tmp, "w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=list(reader.fieldnames or ()))
+                writer.writeheader()
+                writer.writerows(keep)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, csv_path)
+            for row in drop:
+                (path / "episodes" / f"{row_key(row)}.npz").unlink(missing_ok=True)
+    finally:
+        lock.release()
+    return len(drop)
