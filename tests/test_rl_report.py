@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import trim_mean
 
 import nmpc_gym
-from agents.rl.config import SHIPPED
+from agents.rl.config import PPO_NOMINAL, SHIPPED
 from experiments.rl.report import curve_bands, seed_statistics
 from experiments.rl.ship import SEEDS, shipped_models
 
@@ -65,7 +65,10 @@ def test_shipped_models_are_three_seeds_a_residual_and_a_randomised_one_per_plan
     assert "ppo_TwoLinkArm-v0" in stems and "ppo_TwoLinkArm-v0_seed2" in stems
     configs = {stem: kw["config"] for stem, kw in models}
     assert configs["ppo_residual_VanDerPol-v1"].residual.base == "pid"
-    assert configs["ppo_dr_InvertedPendulum-v0"].randomize == {"m": (0.7, 1.3)}
+    assert configs["ppo_dr_InvertedPendulum-v0"].randomize == {"m": (0.6, 1.4), "l": (0.9, 1.1), "b": (0.9, 1.1)}
+    legacy = dict(shipped_models(("nmpc_gym/VanDerPol-v0",), 1000, Path("runs")))  # the models kept from before
+    assert legacy["ppo_dr_VanDerPol-v0"]["config"].randomize == {"mu": (0.7, 1.3)}
+    assert legacy["ppo_VanDerPol-v0"]["config"] == replace(PPO_NOMINAL, steps=1000)
     assert configs["ppo_TwoLinkArm-v0_seed2"].seed == 2
     shipped = SHIPPED["ppo"]
     assert all(

@@ -93,14 +93,14 @@ class RLAgent(AgentBase):
                     f"only; train one in the process that registers {env_id} with "
                     f"agents.rl.training.train({env_id!r}, replace(SHIPPED[{self.algo!r}]"
                     + (", residual=Residual()" if "residual" in name else "")
-                    + (f", randomize=randomize_plant({env_id!r})" if name.endswith("_dr") else "")
+                    + (f", randomize=randomize_plant({env_id!r}, 0.4, 0.1)" if name.endswith("_dr") else "")
                     + ")) and pass its model_path"
                 )
             raise ValueError(
                 f"no {name} model for {env_id} at {path}{hint}; train one with: "
                 f"python scripts/train_rl.py --env {env_id} --algo {self.algo}"
                 + (" --residual pid" if "residual" in name else "")
-                + (" --randomize" if name.endswith("_dr") else "")
+                + (" --randomize 0.4 --randomize-others 0.1" if name.endswith("_dr") else "")
                 + (" --out agents/models" if model_path is None else "")
             )
         self.metadata = read_metadata(path)

@@ -29,11 +29,12 @@ import numpy as np
 
 from agents.rl.config import TrainConfig
 from experiments.rl import offnominal
+from nmpc_gym.references import FAMILIES
 
 BUDGETS = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0)  # [M env steps]
 SEEDS = (0, 1, 2)
 EVAL_SEEDS = offnominal.VALIDATION_SEEDS
-REFERENCES = ("step", "sine", "irregular", "random")
+REFERENCES = FAMILIES
 DEFAULT_LEVER = "disturbance + plant"
 
 

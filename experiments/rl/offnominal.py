@@ -5,7 +5,7 @@ docs/rl_offnominal.md).
     python -m experiments.rl.offnominal [--envs ID ...] [--seeds 0 1] [--workers 2] [--runs DIR] [--docs DIR]
                                          [--train-only]
 
-Every lever is ``BASE`` (the PPO shipped before these levers: ``SHIPPED["ppo"]`` without randomisation) with a
+Every lever is ``BASE`` (``PPO_NOMINAL``: the shipped PPO without its off-nominal levers, shipped before them) with a
 few fields replaced, trained at the shipped budget on the training seeds. The base row's models are the earlier
 shipped ones where their stored config is ``BASE`` (``adopt_shipped`` copies them into ``--runs`` before the
 shipped models are replaced), trained otherwise. Each model and nMPC (the reference, with its nominal model) are
@@ -36,10 +36,13 @@ from typing import Any
 
 import numpy as np
 
-from agents.rl.config import SHIPPED, TrainConfig
+from agents.rl.config import PPO_NOMINAL, TrainConfig
 from agents.rl.training import DR_RANDOMIZE, randomize_plant
+from nmpc_gym.references import FAMILIES
 
 ENVS = ("nmpc_gym/TwoLinkArm-v0", "nmpc_gym/InvertedPendulum-v0")
+# the levers trained per plant (default: all); the pendulum's are the two shipped configurations and the base
+PLANT_LEVERS = {"nmpc_gym/InvertedPendulum-v0": ("none", "disturbance + history", "disturbance + plant + history")}
 DISTURBANCE = 0.1  # the constant input disturbance of the evaluation, x the input limit (the results page's)
 TRAIN_DISTURBANCE = 0.15  # the training's range: +- this x the limit, beyond the evaluation's 0.1
 PLANT_FACTORS = (0.7, 1.3)
@@ -48,7 +51,7 @@ SHIPPED_SEEDS = (0, 1)
 
 
 # the reference row: the shipped PPO without randomisation (the configuration shipped before these levers)
-BASE: TrainConfig = replace(SHIPPED["ppo"], disturbance=None, randomize=None)
+BASE: TrainConfig = PPO_NOMINAL
 # (name, what it changes, fields of BASE replaced: a function of the env id)
 LEVERS: tuple[tuple[str, str, Any], ...] = (
     ("none", "the PPO shipped before these levers (docs/rl_ablation.md's), no randomisation", lambda env: {}),
@@ -58,6 +61,11 @@ LEVERS: tuple[tuple[str, str, Any], ...] = (
         lambda env: {"disturbance": TRAIN_DISTURBANCE},
     ),
     (
+        "disturbance + history",
+        "and the errors and inputs of the last 4 periods in the features (frame stacking)",
+        lambda env: {"disturbance": TRAIN_DISTURBANCE, "history": 4},
+    ),
+    (
         "disturbance + plant",
         "and every physical field of the true plant drawn per episode (mismatch field 1 +- 0.4, others 1 +- 0.1: "
         "randomize_plant(env, 0.4, 0.1))",
@@ -65,7 +73,7 @@ LEVERS: tuple[tuple[str, str, Any], ...] = (
     ),
     (
         "disturbance + plant + history",
-        "and the errors and inputs of the last 4 periods in the features (frame stacking)",
+        "the plant randomisation and the history together",
         lambda env: {"disturbance": TRAIN_DISTURBANCE, "randomize": randomize_plant(env, *DR_RANDOMIZE), "history": 4},
     ),
 )
@@ -77,6 +85,11 @@ def lever_config(env_id: str, lever: str, seed: int) -> TrainConfig:
     if lever not in fields:
         raise ValueError(f"unknown lever {lever!r}; valid: {list(fields)}")
     return replace(BASE, **fields[lever](env_id), seed=seed)
+
+
+def levers_of(env_id: str) -> tuple[str, ...]:
+    """The levers trained and evaluated on a plant."""
+    return PLANT_LEVERS.get(env_id, tuple(name for name, _, _ in LEVERS))
 
 
 def slug(name: str) -> str:
@@ -130,7 +143,7 @@ def train_all(envs: tuple[str, ...], seeds: tuple[int, ...], runs: Path, workers
     jobs = [
         (f"{env}/{lever}/{seed}", (env, lever, seed, str(runs)))
         for env in envs
-        for lever, _, _ in LEVERS
+        for lever in levers_of(env)
         for seed in seeds
         if not model_path(runs, env, lever, seed).is_file()
     ]
@@ -143,7 +156,7 @@ def train_all(envs: tuple[str, ...], seeds: tuple[int, ...], runs: Path, workers
 
 # (condition, references, what the variant changes, target: the largest ratio to nMPC's that holds)
 CONDITIONS: tuple[tuple[str, tuple[str, ...], str, float], ...] = (
-    ("nominal", ("step", "sine", "irregular", "random"), "", 1.5),
+    ("nominal", FAMILIES, "", 1.5),
     ("disturbance", ("sine", "irregular"), "dist", 2.0),
     ("plant x0.7", ("sine", "irregular"), "plant 0.7", 2.0),
     ("plant x1.3", ("sine", "irregular"), "plant 1.3", 2.0),
@@ -260,14 +273,15 @@ def summarise(data: dict[str, Any]) -> dict[str, Any]:
 
 
 def chosen(summary: dict[str, Any]) -> str:
-    """The lever that holds the most targets over all plants (ties: the lowest geometric-mean ratio)."""
+    """Of the levers evaluated on every plant, the one that holds the most targets (ties: the lowest
+    geometric-mean ratio)."""
+    everywhere = [lever for lever, _, _ in LEVERS if all(lever in rows for rows in summary.values())]
 
     def key(lever: str) -> tuple[int, float]:
-        cells = [c for rows in summary.values() for c in rows.get(lever, {}).values()]
-        held = sum(c["holds"] for c in cells)
-        return (-held, float(np.mean([math.log(c["ratio_mean"]) for c in cells])) if cells else math.inf)
+        cells = [c for rows in summary.values() for c in rows[lever].values()]
+        return (-sum(c["holds"] for c in cells), float(np.mean([math.log(c["ratio_mean"]) for c in cells])))
 
-    return min((lever for lever, _, _ in LEVERS), key=key)
+    return min(everywhere, key=key)
 
 
 def markdown(data: dict[str, Any], summary: dict[str, Any], meta: dict[str, Any], command: str, provenance: str) -> str:
@@ -277,8 +291,8 @@ def markdown(data: dict[str, Any], summary: dict[str, Any], meta: dict[str, Any]
         "",
         f"Generated by `{command}`; {provenance}.",
         "",
-        "PPO at the shipped budget, the configuration shipped before these levers (`experiments.rl.offnominal.BASE`:"
-        ' `SHIPPED["ppo"]` without randomisation) with one lever set, '
+        "PPO at the shipped budget: the configuration shipped before these levers (`agents.rl.config.PPO_NOMINAL`, "
+        "the shipped PPO without its off-nominal levers) with one lever set, "
         f"training seeds {meta['seeds']}, against nMPC (nominal model) under the same condition, on validation "
         f"episodes (evaluation seeds {meta['eval_seeds'][0]}-{meta['eval_seeds'][-1]}; the results page's targets "
         "use seeds 0-9). Conditions: nominal (the four families; target on sine and irregular), a constant input "
@@ -313,7 +327,11 @@ def markdown(data: dict[str, Any], summary: dict[str, Any], meta: dict[str, Any]
             per = data[env][c]
             vals = ", ".join(f"{ref} {np.mean(v[REFERENCE]):.4f}" for ref, v in per.items() if REFERENCE in v)
             lines.append(f"- {c}: {vals}")
-    lines += ["", f"Chosen (most targets held over the plants, ties: lowest mean ratio): **{meta['chosen']}**."]
+    lines += [
+        "",
+        f"Chosen (of the levers evaluated on every plant, the most targets held; ties: the lowest mean ratio): "
+        f"**{meta['chosen']}**.",
+    ]
     lines += ["", "Training cost (one core each, two side by side): " + meta["train_cost"] + "."]
     return "\n".join(lines) + "\n"
 

@@ -1,9 +1,11 @@
 """Train the shipped PPO models (``make rl-models``): per plant ``ppo`` on training seeds 0, 1, 2 (seed 0 is
 the shipped ``agents/models/ppo_<Env>.zip``, seeds 1 and 2 go to ``agents/models/seeds`` for the across-seed
-statistics), ``ppo_residual`` (a correction of PID) and ``ppo_dr`` (the mismatch field of the true plant drawn
-in 1 +- 0.3 per episode), all with the shipped configuration (``agents.rl.config.SHIPPED["ppo"]``, its budget and
-validation frequency included). The trainings run side by
-side on the executor (local processes or Ray), one torch thread each.
+statistics), ``ppo_residual`` (a correction of PID) and ``ppo_dr`` (every physical field of the true plant drawn
+per episode: ``randomize_plant(env, *DR_RANDOMIZE)``), all with the shipped configuration
+(``agents.rl.config.SHIPPED["ppo"]``, its budget, validation frequency and disturbance randomisation included).
+The legacy ``VanDerPol-v0`` keeps the models of the configuration shipped before the disturbance randomisation
+(``LEGACY``: ``PPO_NOMINAL``, ``ppo_dr`` on the mismatch field in 1 +- 0.3); they are not retrained. The trainings
+run side by side on the executor (local processes or Ray), one torch thread each.
 
     python -m experiments.rl.ship [--envs ID ...] [--steps N] [--workers 2] [--executor local|ray] [--runs DIR]
 
@@ -20,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 SEEDS = (0, 1, 2)
+LEGACY = ("nmpc_gym/VanDerPol-v0",)  # envs whose shipped models predate the disturbance randomisation
 
 
 def shipped_models(envs: tuple[str, ...], steps: int | None, runs: Path) -> list[tuple[str, dict[str, Any]]]:
@@ -27,18 +30,21 @@ def shipped_models(envs: tuple[str, ...], steps: int | None, runs: Path) -> list
     the seed, residual or randomisation replaced (and the budget, if ``steps`` is given)."""
     from dataclasses import replace
 
-    from agents.rl.config import SHIPPED
+    from agents.rl.config import PPO_NOMINAL, SHIPPED
     from agents.rl.policy import model_stem
     from agents.rl.residual import Residual
-    from agents.rl.training import randomize_plant
+    from agents.rl.training import DR_RANDOMIZE, randomize_plant
 
-    base = SHIPPED["ppo"] if steps is None else replace(SHIPPED["ppo"], steps=steps)
+    shipped = SHIPPED["ppo"] if steps is None else replace(SHIPPED["ppo"], steps=steps)
     out = []
     for env in envs:
+        legacy = env in LEGACY
+        base = replace(PPO_NOMINAL, steps=shipped.steps) if legacy else shipped
+        dr = randomize_plant(env) if legacy else randomize_plant(env, *DR_RANDOMIZE)
         variants = [(model_stem("ppo", env) + (f"_seed{s}" if s else ""), replace(base, seed=s)) for s in SEEDS]
         variants += [
             (model_stem("ppo_residual", env), replace(base, residual=Residual())),
-            (model_stem("ppo_dr", env), replace(base, randomize=randomize_plant(env))),
+            (model_stem("ppo_dr", env), replace(base, randomize=dr)),
         ]
         out += [(stem, {"env_id": env, "config": config, "name": stem, "out": runs}) for stem, config in variants]
     return out
@@ -52,6 +58,30 @@ def _train(kwargs: dict[str, Any]) -> dict[str, Any] | str:
         return train(kwargs.pop("env_id"), kwargs.pop("config"), **kwargs)
     except Exception as exc:  # report it, keep the other trainings
         return f"{type(exc).__name__}: {exc}"
+
+
+def adopt(sources: list[Path], models: list[tuple[str, dict[str, Any]]], runs: Path) -> list[str]:
+    """Take models trained elsewhere (``<name>.json`` + ``.zip`` anywhere under ``sources``, an ablation's say)
+    whose env and stored config are exactly a shipped model's: copied into ``runs`` under its stem (the metadata's
+    "name" set to it), so that it is not trained again. Returns the adopted stems."""
+    import json
+
+    from agents.rl.config import TrainConfig
+
+    adopted = []
+    wanted = {(kw["env_id"], json.dumps(kw["config"].to_json(), sort_keys=True)): stem for stem, kw in models}
+    for path in sorted(p for src in sources for p in Path(src).rglob("*.json")):
+        meta = json.loads(path.read_text())
+        if "config" not in meta or not path.with_suffix(".zip").is_file():
+            continue
+        key = (meta["env_id"], json.dumps(TrainConfig.from_metadata(meta).to_json(), sort_keys=True))
+        stem = wanted.get(key)
+        if stem is None or (runs / f"{stem}.json").is_file():
+            continue
+        shutil.copy(path.with_suffix(".zip"), runs / f"{stem}.zip")
+        (runs / f"{stem}.json").write_text(json.dumps({**meta, "name": stem}, indent=2))
+        adopted.append(stem)
+    return adopted
 
 
 def install(runs: Path, stems: list[str], models: Path) -> list[Path]:
@@ -80,9 +110,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--executor", default="local")
     p.add_argument("--runs", type=Path, default=Path("runs/rl_models"))
     p.add_argument("--models", type=Path, default=MODEL_DIR)
+    p.add_argument(
+        "--adopt",
+        type=Path,
+        nargs="+",
+        default=[],
+        help="directories of models trained elsewhere: one with exactly a shipped model's env and config is taken "
+        "as that model instead of training it (e.g. runs/rl_offnominal/models)",
+    )
     args = p.parse_args(argv)
     args.runs.mkdir(parents=True, exist_ok=True)
     models = shipped_models(tuple(args.envs), args.steps, args.runs)
+    for stem in adopt(args.adopt, models, args.runs):
+        print(f"adopted {stem}")
     todo = [(stem, kw) for stem, kw in models if not (args.runs / f"{stem}.json").is_file()]
     failed = False
     for stem, meta in make_executor(args.executor, args.workers).map(_train, todo):

@@ -416,7 +416,8 @@ def forget(path: Path, agents: set[str] | frozenset[str] | tuple[str, ...]) -> i
     lock.acquire()
     try:
         reader = csv.DictReader(csv_path.read_text().splitlines())
-        keep, drop = [], []
+        keep: list[dict[str, str]] = []
+        drop: list[dict[str, str]] = []
         for row in reader:
             (drop if Variant.from_json(row["spec"]).agent in names else keep).append(row)
         if drop:
