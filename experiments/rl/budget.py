@@ -35,7 +35,8 @@ BUDGETS = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0)  # [M env steps]
 SEEDS = (0, 1, 2)
 EVAL_SEEDS = offnominal.VALIDATION_SEEDS
 REFERENCES = FAMILIES
-DEFAULT_LEVER = "disturbance + plant"
+DEFAULT_LEVER = "disturbance + history"  # the shipped PPO's levers
+ADOPT_FROM = (Path("runs/rl_offnominal/models"),)  # models of the same configs trained elsewhere (and MODEL_DIR)
 
 
 def budget_config(env_id: str, lever: str, budget: float, seed: int) -> TrainConfig:
@@ -64,6 +65,16 @@ def train_all(env_id: str, lever: str, budgets: tuple[float, ...], seeds: tuple[
     """Train the missing models, the largest budgets first (they bound the wall-clock time of the run)."""
     from nmpc_gym.evaluation.executors import Lost, make_executor
 
+    from agents.rl import MODEL_DIR
+    from experiments.rl.ship import adopt_models
+
+    wanted = [
+        (env_id, budget_config(env_id, lever, b, s), model_path(runs, env_id, lever, b, s))
+        for b in budgets
+        for s in seeds
+    ]
+    for path in adopt_models([MODEL_DIR, *ADOPT_FROM], wanted):  # the shipped models are points of the curve
+        print(f"adopted {path}")
     jobs = [
         (f"{budget:g}M/{seed}", (env_id, lever, budget, seed, str(runs)))
         for budget in sorted(budgets, reverse=True)

@@ -60,28 +60,37 @@ def _train(kwargs: dict[str, Any]) -> dict[str, Any] | str:
         return f"{type(exc).__name__}: {exc}"
 
 
-def adopt(sources: list[Path], models: list[tuple[str, dict[str, Any]]], runs: Path) -> list[str]:
-    """Take models trained elsewhere (``<name>.json`` + ``.zip`` anywhere under ``sources``, an ablation's say)
-    whose env and stored config are exactly a shipped model's: copied into ``runs`` under its stem (the metadata's
-    "name" set to it), so that it is not trained again. Returns the adopted stems."""
+def adopt_models(sources: list[Path], wanted: list[tuple[str, Any, Path]]) -> list[Path]:
+    """Take models trained elsewhere (``<name>.json`` + ``.zip`` anywhere under ``sources``) whose env and stored
+    config are exactly those of one of ``wanted``'s (env id, TrainConfig, path): copied to its path (the metadata's
+    "name" set to its stem) unless that exists, so that it is not trained again. Returns the copies."""
     import json
 
     from agents.rl.config import TrainConfig
 
-    adopted = []
-    wanted = {(kw["env_id"], json.dumps(kw["config"].to_json(), sort_keys=True)): stem for stem, kw in models}
+    def key(env_id: str, config: TrainConfig) -> tuple[str, str]:
+        return env_id, json.dumps(config.to_json(), sort_keys=True)
+
+    targets = {key(env, config): path for env, config, path in wanted}
+    copied = []
     for path in sorted(p for src in sources for p in Path(src).rglob("*.json")):
         meta = json.loads(path.read_text())
         if "config" not in meta or not path.with_suffix(".zip").is_file():
             continue
-        key = (meta["env_id"], json.dumps(TrainConfig.from_metadata(meta).to_json(), sort_keys=True))
-        stem = wanted.get(key)
-        if stem is None or (runs / f"{stem}.json").is_file():
+        dest = targets.get(key(meta["env_id"], TrainConfig.from_metadata(meta)))
+        if dest is None or dest.with_suffix(".json").is_file() or dest.resolve() == path.with_suffix(".zip").resolve():
             continue
-        shutil.copy(path.with_suffix(".zip"), runs / f"{stem}.zip")
-        (runs / f"{stem}.json").write_text(json.dumps({**meta, "name": stem}, indent=2))
-        adopted.append(stem)
-    return adopted
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(path.with_suffix(".zip"), dest.with_suffix(".zip"))
+        dest.with_suffix(".json").write_text(json.dumps({**meta, "name": dest.stem}, indent=2))
+        copied.append(dest)
+    return copied
+
+
+def adopt(sources: list[Path], models: list[tuple[str, dict[str, Any]]], runs: Path) -> list[str]:
+    """``adopt_models`` for the shipped models (into ``runs``, under their stems); returns the adopted stems."""
+    wanted = [(kw["env_id"], kw["config"], Path(runs) / f"{stem}.zip") for stem, kw in models]
+    return [p.stem for p in adopt_models(sources, wanted)]
 
 
 def install(runs: Path, stems: list[str], models: Path) -> list[Path]:
