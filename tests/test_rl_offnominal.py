@@ -236,3 +236,45 @@ def test_ship_adopts_a_model_only_with_exactly_a_shipped_config(tmp_path):
         json.loads((runs / "ppo_InvertedPendulum-v0_seed1.json").read_text())["name"] == "ppo_InvertedPendulum-v0_seed1"
     )
     assert adopt([src], models, runs) == []  # adopted once: the next run keeps it
+
+
+def test_the_results_pages_offnominal_targets_compare_with_nmpc_under_the_same_condition():
+    """experiments.results.rl_targets on hand-made rows: ppo at 1.2x nMPC nominally, 1.9x / 2.5x under the
+    disturbance (sine / irregular), 3x on the plant x0.7 and 1x on x1.3, 1.4x beyond the limits."""
+    from experiments.results import rl_targets
+    from nmpc_gym.evaluation.spec import Variant
+
+    def row(ref, agent, value, spec=None, **extra):
+        spec = spec or Variant(agent)
+        return {"env": PEND, "reference": ref, "agent": agent, "spec": spec.to_json(), "failed": False,
+                "diverged": "False", "nrmse_worst": str(value), "rmse_worst": str(value),
+                "steady_offset_pct_y0": "0.5", **extra}  # fmt: skip
+
+    main, checks = [], []
+    for _ in range(3):  # three episodes each
+        for ref in ("step", "sine", "irregular", "random"):
+            main += [
+                row(ref, "nmpc", 0.01),
+                row(ref, "ppo", 0.012),
+                row(ref, "pid", 0.05),
+                row(ref, "ppo_residual", 0.04),
+            ]
+            for f, ratio in ((0.7, 3.0), (1.3, 1.0)):
+                for agent, value in (("nmpc", 0.01), ("ppo", 0.01 * ratio)):
+                    main.append(row(ref, agent, value, Variant(agent, plant_factors=((None, f),))))
+        for ref, ratio in (("sine", 1.9), ("irregular", 2.5)):
+            checks += [dict(row(ref, a, v), check="disturbance") for a, v in (("nmpc", 0.02), ("ppo", 0.02 * ratio))]
+        checks += [dict(row("experiments.yardstick:pendulum_sine_1_3", a, v), check="beyond") for a, v in
+                   (("nmpc", 0.2), ("ppo", 0.28), ("pid", 0.5), ("ppo_residual", 0.4))]  # fmt: skip
+    lines = [line for line in rl_targets(main, checks) if line.startswith(f"| {PEND.split('/')[-1]} | ppo |")]
+
+    def held(target):
+        (line,) = [line for line in lines if f"| {target}" in line]
+        return line.rsplit("|", 2)[1].strip()
+
+    assert held("sine: nRMSE <= 1.5x nMPC's") == "yes, yes"
+    assert held("sine+dist: nRMSE <= 2x nMPC's") == "yes, yes"
+    assert held("irregular+dist: nRMSE <= 2x nMPC's") == "**no**, **no**"
+    assert held("sine+plant x0.7: nRMSE <= 2x nMPC's") == "**no**, **no**"
+    assert held("sine+plant x1.3: nRMSE <= 2x nMPC's") == "yes, yes"
+    assert held("beyond the limits: nRMSE <= 1.5x nMPC's") == "yes, yes"
