@@ -3,8 +3,8 @@
 Names: "nmpc", "pidnmpc", "snmpc" (Wilson, Charest & Dubay 2016), "pid", "dmc" (linear DMC), "zero",
 the full-NMPC yardsticks "nlmpc" (IPOPT) and "rti" (real-time iteration; both need the nlmpc extra,
 CasADi), "gnmpc" (the compiled Gauss-Newton NMPC grown from the DMC core), and the SB3 baselines "sac",
-"td3", "ppo", "ppo_residual" (a bounded correction of PID) and "ppo_dr" (trained with the true plant
-randomised) (trained models; see agents.rl).
+"td3", "ppo", "ppo_residual" (a bounded correction of PID) and "ppo_dr" (domain randomisation: trained with
+a constant input disturbance drawn per episode and a short error/input history) (trained models; see agents.rl).
 Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
 

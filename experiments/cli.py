@@ -603,7 +603,7 @@ def train_main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--seeds must be distinct (each writes its own model), got {seeds}")
         several = len(seeds) > 1
         executor = executor_of(args)
-        stem = model_stem(agent_name(config.algo, config.residual, config.randomize), env_id)
+        stem = model_stem(agent_name(config.algo, config.residual, config.randomize, config.disturbance), env_id)
         jobs = [(f"{stem}_seed{s}" if several else stem, replace(config, seed=s)) for s in seeds]
         run = functools.partial(
             _train_seed,
@@ -648,7 +648,7 @@ def _train_seed(
     as its message, so the other seeds' results are kept."""
     from agents.rl import agent_name, model_stem, train
 
-    agent = agent_name(config.algo, config.residual, config.randomize)
+    agent = agent_name(config.algo, config.residual, config.randomize, config.disturbance)
     try:
         return train(
             env_id,

@@ -50,7 +50,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 STUDIES = ("results", "results_dt")
 ARM = "nmpc_gym/TwoLinkArm-v0"
-RL_PURE = ("ppo", "ppo_dr")  # the pure-RL agents; the best per plant is held to the targets
+RL_PURE = ("ppo", "ppo_dr")  # the pure-RL agents, each held to every target
 RL_RESIDUAL = "ppo_residual"
 RL_CHECK_AGENTS = ("pid", "nmpc", *RL_PURE, RL_RESIDUAL)
 RL_CHECK_SEEDS = tuple(range(10))
@@ -118,18 +118,8 @@ def _stats(rows: list[dict[str, str]], col: str) -> tuple[float, float]:
     return (float(np.mean(vals)), float(np.median(vals))) if vals else (math.nan, math.nan)
 
 
-def best_pure_rl(by: dict, env: str) -> str:
-    """The pure-RL agent with the lowest geometric-mean nRMSE over the tracking families (step: RMSE)."""
-
-    def score(agent: str) -> float:
-        vals = [_stats(by[(env, ref, agent)], quality_column(ref))[0] for ref in SEED_FAMILIES]
-        return math.exp(np.mean(np.log(vals))) if all(v > 0 and math.isfinite(v) for v in vals) else math.inf
-
-    return min((a for a in RL_PURE if by[(env, "sine", a)]), key=score, default="ppo")
-
-
 def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]) -> list[str]:
-    """The RL targets (issues 20 and 30) for the best pure-RL agent of each plant and for the residual agent: the
+    """The RL targets (issues 20 and 30) for both pure-RL agents of each plant and for the residual agent: the
     nominal and off-nominal ones against nMPC under the same condition, the random family against PID, the held-out
     references no worse than PID; each with the measured means and medians and whether it holds on both."""
     by = defaultdict(list)
@@ -171,34 +161,42 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
         )
 
     for env in nmpc_gym.ENV_IDS:
-        rl = best_pure_rl(by, env)
-        for ref in TARGET_REFS:
-            add(env, rl, f"{ref}: nRMSE <= 1.5x nMPC's", ref, "nmpc", "nrmse_worst", 1.5)
-        for ref in TARGET_REFS:
-            add(
-                env, rl, f"{ref}+dist: nRMSE <= 2x nMPC's (same disturbance)", f"{ref}+dist", "nmpc", "nrmse_worst", 2.0
-            )
-        for f in PLANT_FACTORS:
-            for ref in TARGET_REFS:
-                key = f"{ref}+plant x{f:g}"
-                add(env, rl, f"{key}: nRMSE <= 2x nMPC's (models nominal)", key, "nmpc", "nrmse_worst", 2.0)
-        add(env, rl, "beyond the limits: nRMSE <= 1.5x nMPC's", "beyond", "nmpc", "nrmse_worst", 1.5)
-        add(env, rl, "random: nRMSE <= 0.5x PID's", "random", "pid", "nrmse_worst", 0.5)
-        offsets = [
-            max(
-                (float(r[c]) for c in r if c.startswith("steady_offset_pct_") and r[c] not in ("", "nan")),
-                default=math.nan,
-            )
-            for r in by[(env, "step", rl)]
-        ]
-        off, off_med = (float(np.mean(offsets)), float(np.median(offsets))) if offsets else (math.nan, math.nan)
-        lines.append(
-            f"| {env.split('/')[-1]} | {rl} | step: steady offset < 2 % (worst output, last 1 s) | "
-            f"{off:.3g} / {off_med:.3g} | 2 | " + ", ".join("yes" if v < 2 else "**no**" for v in (off, off_med)) + " |"
-        )
         held = ["chirp"] + (["circle", "figure8"] if env == ARM else [])
-        for ref in held:
-            add(env, rl, f"{ref}: no worse than PID", ref, "pid", "nrmse_worst", 1.0)
+        for rl in RL_PURE:  # both pure-RL agents, every target (no picking)
+            for ref in TARGET_REFS:
+                add(env, rl, f"{ref}: nRMSE <= 1.5x nMPC's", ref, "nmpc", "nrmse_worst", 1.5)
+            for ref in TARGET_REFS:
+                add(
+                    env,
+                    rl,
+                    f"{ref}+dist: nRMSE <= 2x nMPC's (same disturbance)",
+                    f"{ref}+dist",
+                    "nmpc",
+                    "nrmse_worst",
+                    2.0,
+                )
+            for f in PLANT_FACTORS:
+                for ref in TARGET_REFS:
+                    key = f"{ref}+plant x{f:g}"
+                    add(env, rl, f"{key}: nRMSE <= 2x nMPC's (models nominal)", key, "nmpc", "nrmse_worst", 2.0)
+            add(env, rl, "beyond the limits: nRMSE <= 1.5x nMPC's", "beyond", "nmpc", "nrmse_worst", 1.5)
+            add(env, rl, "random: nRMSE <= 0.5x PID's", "random", "pid", "nrmse_worst", 0.5)
+            offsets = [
+                max(
+                    (float(r[c]) for c in r if c.startswith("steady_offset_pct_") and r[c] not in ("", "nan")),
+                    default=math.nan,
+                )
+                for r in by[(env, "step", rl)]
+            ]
+            off, off_med = (float(np.mean(offsets)), float(np.median(offsets))) if offsets else (math.nan, math.nan)
+            lines.append(
+                f"| {env.split('/')[-1]} | {rl} | step: steady offset < 2 % (worst output, last 1 s) | "
+                f"{off:.3g} / {off_med:.3g} | 2 | "
+                + ", ".join("yes" if v < 2 else "**no**" for v in (off, off_med))
+                + " |"
+            )
+            for ref in held:
+                add(env, rl, f"{ref}: no worse than PID", ref, "pid", "nrmse_worst", 1.0)
         for ref in [*SEED_FAMILIES, *held, *(f"{r}+dist" for r in DISTURBANCE_REFS)]:
             add(
                 env,
@@ -475,14 +473,12 @@ def rl_section(data: PageData, fig) -> list[str]:
         "## 6. RL against MPC: the targets",
         "",
         "The RL agents: `ppo` (the tuned PPO on the native "
-        "batch, [rl_tuning_ppo.md](rl_tuning_ppo.md), trained with a constant input disturbance drawn per episode "
-        "in +-0.15 x the limit and the errors and inputs of its last 4 periods as features: the levers chosen in "
-        "[rl_offnominal.md](rl_offnominal.md)), `ppo_dr` (the same, trained with every physical field of the true "
-        "plant drawn per episode: the mismatch field in 1 +- 0.4, the others in 1 +- 0.1) and `ppo_residual` (a "
-        "correction of at most 0.3 x the input limit added to PID). The best pure-RL agent of each plant (lowest "
-        "geometric-mean error over the four families) is held to the targets, every off-nominal one against nMPC "
-        "under the same condition (no softer reference); each claim is checked on the mean and on the median over "
-        "the evaluation seeds "
+        "batch, [rl_tuning_ppo.md](rl_tuning_ppo.md)), `ppo_dr` (the same, trained with a constant input "
+        "disturbance drawn per episode in +-0.15 x the limit and the errors and inputs of its last 4 periods as "
+        "features: the levers chosen in [rl_offnominal.md](rl_offnominal.md)) and `ppo_residual` (a correction of "
+        "at most 0.3 x the input limit added to PID). Both pure-RL agents are held to every target, the "
+        "off-nominal ones against nMPC under the same condition (no softer reference); each claim is checked on "
+        "the mean and on the median over the evaluation seeds "
         f"({len(data.main_study.seeds)} at the nominal point and on the true plant's mismatch field x0.7 and x1.3, "
         "section 3's plant sweep; "
         f"{len(data.check_seeds)} on the chirp, the arm's "
@@ -512,8 +508,9 @@ def rl_section(data: PageData, fig) -> list[str]:
         "",
         *dr_break_even(data.main_rows),
         "",
-        "The ablation of the training objective's levers: [rl_ablation.md](rl_ablation.md); the PPO search: "
-        "[rl_tuning_ppo.md](rl_tuning_ppo.md).",
+        "The ablation of the training objective's levers: [rl_ablation.md](rl_ablation.md); of the off-nominal "
+        "levers: [rl_offnominal.md](rl_offnominal.md); the budget curve: [rl_budget.md](rl_budget.md); the PPO "
+        "search: [rl_tuning_ppo.md](rl_tuning_ppo.md).",
         "",
     ]
 

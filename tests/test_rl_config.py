@@ -14,7 +14,7 @@ pytest.importorskip("stable_baselines3")
 
 import nmpc_gym  # noqa: E402
 from agents.rl import MODEL_DIR, SHIPPED, Residual, TrainConfig, legacy_config, read_metadata  # noqa: E402
-from agents.rl.config import HYPERPARAMS, PPO_NOMINAL  # noqa: E402
+from agents.rl.config import HYPERPARAMS  # noqa: E402
 from agents.rl.training import randomize_plant, retrain, train  # noqa: E402
 from experiments.cli import train_config, train_parser  # noqa: E402
 from experiments.rl.ship import shipped_models  # noqa: E402
@@ -91,8 +91,8 @@ def test_command_line_refuses_contradictions(tmp_path, capsys):
 
 
 def test_every_shipped_model_maps_to_the_config_it_was_trained_with():
-    """A model's metadata gives its config: the stored "config", or for metadata that predates it (the legacy
-    Van der Pol v0's models and SAC's) the mapping legacy_config. For the PPO models that is exactly the config
+    """A model's metadata gives its config: the stored "config", or for metadata that predates it (all but the
+    ppo_dr models of the current envs) the mapping legacy_config. For the PPO models that is exactly the config
     ship.py trains them with (so ``retrain`` / ``--from-model`` repeat the shipped training), for the SAC models
     the shipped SAC on one DummyVecEnv env with their recorded reward and hyperparameters."""
     ship = ship_configs()
@@ -118,7 +118,7 @@ def test_every_shipped_model_maps_to_the_config_it_was_trained_with():
             )
             assert config == expected, path.name
             assert config.eval_freq == 10_000
-    assert legacy == 5 + 3  # the legacy Van der Pol's five PPO models and the three SAC ones
+    assert legacy == 4 * 4 + 1 + 3  # ppo (3 seeds) and ppo_residual per env, v0's ppo_dr, the SAC models
     env, config = cli_config(["--from-model", str(MODEL_DIR / "ppo_residual_VanDerPol-v1.zip")])
     assert (env, config) == ship["ppo_residual_VanDerPol-v1"]
 
@@ -195,10 +195,10 @@ def test_no_make_target_writes_the_shipped_models_but_rl_models():
 
 def test_the_rig_models_are_the_shipped_ppo_config_on_the_rig_ids():
     """The PPO models trained on the rig ids (domain randomisation over the rig's effects) store their TrainConfig:
-    the shipped PPO's of their time (before the disturbance randomisation), so ``retrain`` repeats them."""
+    the shipped PPO's, unchanged, so ``retrain`` repeats them."""
     paths = sorted(MODEL_DIR.glob("ppo_*Rig-v0.json"))
     assert paths
     for path in paths:
         meta = json.loads(path.read_text())
         assert meta["env_id"] in nmpc_gym.RIG_IDS
-        assert TrainConfig.from_metadata(meta) == PPO_NOMINAL, path.name
+        assert TrainConfig.from_metadata(meta) == SHIPPED["ppo"], path.name

@@ -240,7 +240,7 @@ def test_train_config_refuses_bad_levers():
 def test_missing_residual_model_says_how_to_train_it(tmp_path):
     with pytest.raises(ValueError, match="--algo ppo --residual pid"):
         agents.make("ppo_residual", gym.make(VDP), model_path=tmp_path / "none.zip")
-    with pytest.raises(ValueError, match="--algo ppo --randomize"):
+    with pytest.raises(ValueError, match="--algo ppo --disturbance 0.15 --history 4"):
         agents.make("ppo_dr", gym.make(VDP), model_path=tmp_path / "none.zip")
 
 

@@ -10,7 +10,7 @@ import pytest
 import nmpc_gym
 from dataclasses import replace
 
-from agents.rl.config import SHIPPED, TrainConfig
+from agents.rl.config import DR_LEVERS, SHIPPED, TrainConfig
 from agents.rl.features import Features
 
 PEND, VDP, ARM = nmpc_gym.ENV_IDS
@@ -136,7 +136,8 @@ def test_the_levers_and_conditions_of_the_offnominal_page():
     r = randomize_plant(ARM, 0.4, 0.1)
     assert r["m2"] == (0.6, 1.4) and r["m1"] == (0.9, 1.1)
     assert not {"g", "u_limit1", "u_limit2", "J1", "J2", "coulomb_eps"} & set(r)  # limits, constants, zeros
-    assert o.lever_config(PEND, "none", 0) == o.BASE == replace(SHIPPED["ppo"], disturbance=None, history=0)
+    assert o.lever_config(PEND, "none", 0) == o.BASE == SHIPPED["ppo"]
+    assert o.lever_config(PEND, "disturbance + history", 0) == replace(SHIPPED["ppo"], **DR_LEVERS)  # ppo_dr
     assert o.lever_config(PEND, "disturbance", 1) == replace(o.BASE, disturbance=o.TRAIN_DISTURBANCE, seed=1)
     with pytest.raises(ValueError, match="unknown lever"):
         o.lever_config(PEND, "magic", 0)
@@ -208,11 +209,11 @@ def test_the_budget_curve_configs_and_page(tmp_path):
 
 
 def test_randomize_plant_others_and_its_bad_values():
-    from agents.rl.training import DR_RANDOMIZE, randomize_plant
+    from agents.rl.training import randomize_plant
 
     assert randomize_plant(PEND, 0.4, 0.1) == {"m": (0.6, 1.4), "l": (0.9, 1.1), "b": (0.9, 1.1)}
     assert randomize_plant(PEND, 0.4) == {"m": (0.6, 1.4)}  # negative control: others 0, the mismatch field alone
-    assert list(randomize_plant(VDP, *DR_RANDOMIZE)) == ["mu", "k"]  # in field order (the order of the draws)
+    assert list(randomize_plant(VDP, 0.4, 0.1)) == ["mu", "k"]  # in field order (the order of the draws)
     for args, match in (((0.0,), "fraction"), ((0.3, 1.0), "others"), ((0.3, -0.1), "others"), ((1.2,), "fraction")):
         with pytest.raises(ValueError, match=match):
             randomize_plant(PEND, *args)
@@ -227,7 +228,9 @@ def test_ship_adopts_a_model_only_with_exactly_a_shipped_config(tmp_path):
     src.mkdir()
     runs.mkdir()
     for name, config in (("a", replace(SHIPPED["ppo"], seed=1)), ("b", replace(SHIPPED["ppo"], seed=1, history=4))):
-        (src / f"{name}.json").write_text(json.dumps({"env_id": PEND, "name": name, "config": config.to_json()}))
+        (src / f"{name}.json").write_text(
+            json.dumps({"algo": "ppo", "env_id": PEND, "name": name, "config": config.to_json()})
+        )
         (src / f"{name}.zip").write_bytes(name.encode())
     models = shipped_models((PEND,), None, runs)
     assert adopt([src], models, runs) == ["ppo_InvertedPendulum-v0_seed1"]  # b (history 4) is no shipped model

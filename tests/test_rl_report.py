@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import trim_mean
 
 import nmpc_gym
-from agents.rl.config import PPO_NOMINAL, SHIPPED
+from agents.rl.config import DR_LEVERS, SHIPPED
 from experiments.rl.report import curve_bands, seed_statistics
 from experiments.rl.ship import SEEDS, shipped_models
 
@@ -65,14 +65,15 @@ def test_shipped_models_are_three_seeds_a_residual_and_a_randomised_one_per_plan
     assert "ppo_TwoLinkArm-v0" in stems and "ppo_TwoLinkArm-v0_seed2" in stems
     configs = {stem: kw["config"] for stem, kw in models}
     assert configs["ppo_residual_VanDerPol-v1"].residual.base == "pid"
-    assert configs["ppo_dr_InvertedPendulum-v0"].randomize == {"m": (0.6, 1.4), "l": (0.9, 1.1), "b": (0.9, 1.1)}
-    legacy = dict(shipped_models(("nmpc_gym/VanDerPol-v0",), 1000, Path("runs")))  # the models kept from before
-    assert legacy["ppo_dr_VanDerPol-v0"]["config"].randomize == {"mu": (0.7, 1.3)}
-    assert legacy["ppo_VanDerPol-v0"]["config"] == replace(PPO_NOMINAL, steps=1000)
+    dr = configs["ppo_dr_InvertedPendulum-v0"]
+    assert dr.randomize is None and (dr.disturbance, dr.history) == (DR_LEVERS["disturbance"], DR_LEVERS["history"])
+    legacy = dict(shipped_models(("nmpc_gym/VanDerPol-v0",), 1000, Path("runs")))  # the ppo_dr kept from before
+    assert legacy["ppo_dr_VanDerPol-v0"]["config"] == replace(SHIPPED["ppo"], steps=1000, randomize={"mu": (0.7, 1.3)})
     assert configs["ppo_TwoLinkArm-v0_seed2"].seed == 2
     shipped = SHIPPED["ppo"]
     assert all(
-        replace(c, steps=shipped.steps, seed=0, residual=None, randomize=None) == shipped for c in configs.values()
+        replace(c, steps=shipped.steps, seed=0, residual=None, randomize=None, disturbance=None, history=0) == shipped
+        for c in configs.values()
     )
     assert all(c.steps == 1000 for c in configs.values())
     assert shipped_models(tuple(nmpc_gym.ENV_IDS), None, Path("runs"))[0][1]["config"] == shipped  # the full budget

@@ -12,7 +12,6 @@ config existed is mapped field by field (``legacy_config``).
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from dataclasses import asdict, dataclass, fields
 from collections.abc import Mapping
@@ -233,11 +232,10 @@ def _ranges(randomize: Any) -> dict[str, tuple[float, float]] | None:
 # The shipped trainings, one per algorithm: the only source of the defaults.
 # PPO (agents/models/ppo_*.zip, ppo_residual_*, ppo_dr_*; experiments.rl.ship): the recorded search
 # (docs/rl_tuning_ppo.md) with the levers the ablation found to help (docs/rl_ablation.md), validated every
-# 250k steps, and the off-nominal levers the off-nominal ablation chose (docs/rl_offnominal.md): a constant input
-# disturbance drawn per episode in +-0.15 x the limit and the errors and inputs of the last 4 periods as features.
-# SAC (not a default agent) and the untuned TD3: one env, the env's reward, validated every 10k steps; the
-# shipped sac_*.zip (the v0 envs) predate the native batch and the tuned SAC table: their configs (legacy_config)
-# are this one on DummyVecEnv with their recorded hyperparameters (and the arm's "rate" reward).
+# 250k steps (ppo_dr adds DR_LEVERS). SAC (not a default agent) and the untuned TD3: one env, the env's reward,
+# validated every 10k steps; the shipped sac_*.zip (the v0 envs) predate the native batch and the tuned SAC table:
+# their configs (legacy_config) are this one on DummyVecEnv with their recorded hyperparameters (and the arm's
+# "rate" reward).
 SHIPPED: Mapping[str, TrainConfig] = MappingProxyType(
     {
         "ppo": TrainConfig(
@@ -251,8 +249,6 @@ SHIPPED: Mapping[str, TrainConfig] = MappingProxyType(
             checkpoint_freq=1_000_000,
             tolerance=(1.0, 0.05),
             lr_schedule="linear",
-            disturbance=0.15,
-            history=4,
         ),
         **{
             algo: TrainConfig(
@@ -271,9 +267,10 @@ SHIPPED: Mapping[str, TrainConfig] = MappingProxyType(
 )  # read-only: build other configs with dataclasses.replace
 
 
-# the shipped PPO without its off-nominal levers (no disturbance randomisation, no history): the configuration of
-# the models kept from before them (the legacy Van der Pol v0's, the rig ids') and the off-nominal ablation's base
-PPO_NOMINAL: TrainConfig = dataclasses.replace(SHIPPED["ppo"], disturbance=None, history=0)
+# ppo_dr's levers on top of SHIPPED["ppo"], the off-nominal ablation's choice (docs/rl_offnominal.md): a constant
+# input disturbance drawn per episode in +-0.15 x each input's limit, and the errors and inputs of the last 4 periods
+# as features (the legacy Van der Pol v0's ppo_dr keeps the mismatch field in 1 +- 0.3 instead)
+DR_LEVERS: Mapping[str, Any] = MappingProxyType({"disturbance": 0.15, "history": 4})
 
 
 def shipped_config(algo: str) -> TrainConfig:
@@ -350,9 +347,9 @@ def _roundness(n: int) -> int:
 
 
 __all__ = [
+    "DR_LEVERS",
     "HYPERPARAMS",
     "LR_SCHEDULES",
-    "PPO_NOMINAL",
     "SAC_ENTROPY_PER_INPUT",
     "SHIPPED",
     "VEC_ENVS",

@@ -23,7 +23,8 @@ from nmpc_gym.task import TrackingTask
 
 ALGOS = ("sac", "td3", "ppo")
 # the RL agents by name: a trained model family each, with its algorithm. "ppo_residual" corrects the PID
-# baseline (agents.rl.residual); "ppo_dr" is trained with the true plant randomised (domain randomisation)
+# baseline (agents.rl.residual); "ppo_dr" is trained with domain randomisation (agents.rl.config.DR_LEVERS: a
+# constant input disturbance per episode, a short error/input history; the legacy v0 envs': the true plant's field)
 RL_AGENTS = {"sac": "sac", "td3": "td3", "ppo": "ppo", "ppo_residual": "ppo", "ppo_dr": "ppo"}
 MODEL_DIR = Path(__file__).resolve().parents[1] / "models"
 UNTUNED = ("td3",)  # no shipped model: trained only with the starting hyperparameters, never tuned
@@ -93,14 +94,14 @@ class RLAgent(AgentBase):
                     f"only; train one in the process that registers {env_id} with "
                     f"agents.rl.training.train({env_id!r}, replace(SHIPPED[{self.algo!r}]"
                     + (", residual=Residual()" if "residual" in name else "")
-                    + (f", randomize=randomize_plant({env_id!r}, 0.4, 0.1)" if name.endswith("_dr") else "")
+                    + (", **DR_LEVERS" if name.endswith("_dr") else "")
                     + ")) and pass its model_path"
                 )
             raise ValueError(
                 f"no {name} model for {env_id} at {path}{hint}; train one with: "
                 f"python scripts/train_rl.py --env {env_id} --algo {self.algo}"
                 + (" --residual pid" if "residual" in name else "")
-                + (" --randomize 0.4 --randomize-others 0.1" if name.endswith("_dr") else "")
+                + (" --disturbance 0.15 --history 4" if name.endswith("_dr") else "")
                 + (" --out agents/models" if model_path is None else "")
             )
         self.metadata = read_metadata(path)

@@ -347,7 +347,7 @@ def metadata(env_id: str, training: _Training, outcome: dict[str, Any], stem: st
     best_step, best_score, _ = min(log, key=lambda p: p[1])
     return {
         "algo": config.algo,
-        "agent": agent_name(config.algo, config.residual, config.randomize),
+        "agent": agent_name(config.algo, config.residual, config.randomize, config.disturbance),
         "env_id": env_id,
         "name": stem,
         "config": config.to_json(),
@@ -425,7 +425,7 @@ def train(
     sb3()[1].set_num_threads(threads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = name or model_stem(agent_name(config.algo, config.residual, config.randomize), env_id)
+    stem = name or model_stem(agent_name(config.algo, config.residual, config.randomize, config.disturbance), env_id)
     training = build(env_id, config, tensorboard)
     outcome = learn(training, out, stem, progress_bar)
     meta = metadata(env_id, training, outcome, stem, threads)
@@ -442,20 +442,18 @@ def retrain(model_path: Path, *, out: Path = Path("runs/retrain"), threads: int 
     return train(meta["env_id"], config, out=out, name=meta["name"], threads=threads or int(meta.get("threads", 1)))
 
 
-def agent_name(algo: str, residual: Residual | None = None, randomize: Any = None) -> str:
+def agent_name(algo: str, residual: Residual | None = None, randomize: Any = None, disturbance: Any = None) -> str:
     """The agent a training run makes: ``<algo>``, ``<algo>_residual`` with a residual, ``_dr`` appended with
-    domain randomisation (``agents.rl.policy.RL_AGENTS`` lists those with a name in ``agents.make``)."""
-    return algo + ("_residual" if residual is not None else "") + ("_dr" if randomize else "")
-
-
-DR_RANDOMIZE = (0.4, 0.1)  # ppo_dr's randomize_plant(env, fraction, others) (docs/rl_offnominal.md's lever)
+    domain randomisation of the plant or of a disturbance (``agents.rl.policy.RL_AGENTS`` lists those with a name
+    in ``agents.make``)."""
+    return algo + ("_residual" if residual is not None else "") + ("_dr" if randomize or disturbance else "")
 
 
 def randomize_plant(env_id: str, fraction: float = 0.3, others: float = 0.0) -> dict[str, tuple[float, float]]:
     """Domain randomisation of the true plant: its ``mismatch_field`` (pendulum m, Van der Pol mu, arm m2) drawn
     in ``1 +- fraction`` per episode and, with ``others`` > 0, every other physical field in ``1 +- others`` (not
     the input limits, g, the smoothing constant of the arm's Coulomb friction or a field that is zero, such as
-    the arm's rotor inertias). ``ppo_dr``'s is ``randomize_plant(env_id, *DR_RANDOMIZE)``. The models of the
+    the arm's rotor inertias). The models of the
     MPC agents are not involved: "mismatch" names a model's error, this is the plant's variation."""
     for name, value in (("fraction", fraction), ("others", others)):
         validation.real(name, value, nonneg=True)

@@ -1,10 +1,9 @@
 """Train the shipped PPO models (``make rl-models``): per plant ``ppo`` on training seeds 0, 1, 2 (seed 0 is
 the shipped ``agents/models/ppo_<Env>.zip``, seeds 1 and 2 go to ``agents/models/seeds`` for the across-seed
-statistics), ``ppo_residual`` (a correction of PID) and ``ppo_dr`` (every physical field of the true plant drawn
-per episode: ``randomize_plant(env, *DR_RANDOMIZE)``), all with the shipped configuration
-(``agents.rl.config.SHIPPED["ppo"]``, its budget, validation frequency and disturbance randomisation included).
-The legacy ``VanDerPol-v0`` keeps the models of the configuration shipped before the disturbance randomisation
-(``LEGACY``: ``PPO_NOMINAL``, ``ppo_dr`` on the mismatch field in 1 +- 0.3); they are not retrained. The trainings
+statistics), ``ppo_residual`` (a correction of PID) and ``ppo_dr`` (``agents.rl.config.DR_LEVERS``: a constant
+input disturbance drawn per episode and a 4-period error/input history), all with the shipped configuration
+(``agents.rl.config.SHIPPED["ppo"]``, its budget and validation frequency included). The legacy ``VanDerPol-v0``
+keeps its ``ppo_dr`` of before (``LEGACY``: the mismatch field in 1 +- 0.3); it is not retrained. The trainings
 run side by side on the executor (local processes or Ray), one torch thread each.
 
     python -m experiments.rl.ship [--envs ID ...] [--steps N] [--workers 2] [--executor local|ray] [--runs DIR]
@@ -22,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 SEEDS = (0, 1, 2)
-LEGACY = ("nmpc_gym/VanDerPol-v0",)  # envs whose shipped models predate the disturbance randomisation
+LEGACY = ("nmpc_gym/VanDerPol-v0",)  # envs whose ppo_dr predates DR_LEVERS
 
 
 def shipped_models(envs: tuple[str, ...], steps: int | None, runs: Path) -> list[tuple[str, dict[str, Any]]]:
@@ -30,21 +29,19 @@ def shipped_models(envs: tuple[str, ...], steps: int | None, runs: Path) -> list
     the seed, residual or randomisation replaced (and the budget, if ``steps`` is given)."""
     from dataclasses import replace
 
-    from agents.rl.config import PPO_NOMINAL, SHIPPED
+    from agents.rl.config import DR_LEVERS, SHIPPED
     from agents.rl.policy import model_stem
     from agents.rl.residual import Residual
-    from agents.rl.training import DR_RANDOMIZE, randomize_plant
+    from agents.rl.training import randomize_plant
 
-    shipped = SHIPPED["ppo"] if steps is None else replace(SHIPPED["ppo"], steps=steps)
+    base = SHIPPED["ppo"] if steps is None else replace(SHIPPED["ppo"], steps=steps)
     out = []
     for env in envs:
-        legacy = env in LEGACY
-        base = replace(PPO_NOMINAL, steps=shipped.steps) if legacy else shipped
-        dr = randomize_plant(env) if legacy else randomize_plant(env, *DR_RANDOMIZE)
+        dr = replace(base, randomize=randomize_plant(env)) if env in LEGACY else replace(base, **DR_LEVERS)
         variants = [(model_stem("ppo", env) + (f"_seed{s}" if s else ""), replace(base, seed=s)) for s in SEEDS]
         variants += [
             (model_stem("ppo_residual", env), replace(base, residual=Residual())),
-            (model_stem("ppo_dr", env), replace(base, randomize=dr)),
+            (model_stem("ppo_dr", env), dr),
         ]
         out += [(stem, {"env_id": env, "config": config, "name": stem, "out": runs}) for stem, config in variants]
     return out
@@ -75,9 +72,9 @@ def adopt_models(sources: list[Path], wanted: list[tuple[str, Any, Path]]) -> li
     copied = []
     for path in sorted(p for src in sources for p in Path(src).rglob("*.json")):
         meta = json.loads(path.read_text())
-        if "config" not in meta or not path.with_suffix(".zip").is_file():
-            continue
-        dest = targets.get(key(meta["env_id"], TrainConfig.from_metadata(meta)))
+        if not {"algo", "env_id"} <= set(meta) or not path.with_suffix(".zip").is_file():
+            continue  # not a model's metadata
+        dest = targets.get(key(meta["env_id"], TrainConfig.from_metadata(meta)))  # stored, or legacy_config's
         if dest is None or dest.with_suffix(".json").is_file() or dest.resolve() == path.with_suffix(".zip").resolve():
             continue
         dest.parent.mkdir(parents=True, exist_ok=True)
