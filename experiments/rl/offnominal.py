@@ -357,7 +357,7 @@ def train_cost(runs: Path, envs: tuple[str, ...], seeds: tuple[int, ...]) -> str
 
 
 def main(argv: list[str] | None = None) -> int:
-    from experiments.pages import commit_label, versions_text
+    from experiments.pages import commit_label, made_at, versions_text
     from nmpc_gym.evaluation.provenance import git_commit
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -394,7 +394,11 @@ def main(argv: list[str] | None = None) -> int:
         "git": git,
     }
     command = "python -m experiments.rl.offnominal " + " ".join(argv if argv is not None else sys.argv[1:])
-    provenance = f"commit `{commit_label(git)}`; evaluation {meta['eval_wall_s'] / 60:.1f} min; {versions_text()}"
+    made = sorted({made_at(p) for p in (args.runs / "eval").iterdir() if (p / "run.json").is_file()})
+    provenance = (
+        f"commit `{commit_label(git)}` (episodes from run directories created at {', '.join(made)}); evaluation "
+        f"{meta['eval_wall_s'] / 60:.1f} min in the last invocation; {versions_text()}"
+    )
     args.docs.mkdir(parents=True, exist_ok=True)
     (args.docs / "rl_offnominal.json").write_text(
         json.dumps({"meta": meta, "summary": summary, "data": data}, indent=1, default=float)
