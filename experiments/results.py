@@ -97,7 +97,12 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
         )
         rows += [
             dict(r, check="disturbance")
-            for r in evaluate(config, run / f"rl_disturbance_{env.split('/')[-1]}", agents.make, executor=executor)
+            for r in evaluate(
+                config,
+                run / f"rl_disturbance_{env.split('/')[-1]}_{'_'.join(DISTURBANCE_REFS)}",
+                agents.make,
+                executor=executor,
+            )
         ]
         config = EvalConfig(
             envs=(env,),
