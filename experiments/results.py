@@ -134,7 +134,7 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
         spec = Variant.from_json(r["spec"])
         for f in PLANT_FACTORS:
             if not r["failed"] and spec == Variant(spec.agent, plant_factors=((None, f),)):
-                by[(r["env"], f"{r['reference']}+plant x{f:g}", r["agent"])].append(r)
+                by[(r["env"], f"{r['reference']}+plant x{f:g}", spec.agent)].append(r)
     for r in check_rows:
         if not r["failed"]:
             check = r.get("check")
