@@ -115,13 +115,14 @@ def evaluate_curve(
         ("nominal", REFERENCES, variants),
         ("disturbance", ("sine", "irregular"), [replace(v, input_disturbance=d) for v in variants]),
     ):
-        config = EvalConfig(envs=(env_id,), references=refs, seeds=EVAL_SEEDS, variants=tuple(vs))
-        name = f"{env_id.split('/')[-1]}_{condition}"
-        for r in evaluate(config, runs / "eval" / name, agents.make, executor=executor):
-            bad = r["failed"] or r["diverged"] == "True"
-            values[(condition, r["reference"], r["agent"])].append(
-                math.inf if bad else float(r[quality_column(r["reference"])])
-            )
+        for v in vs:  # a run directory per model: a model trained later adds a directory, changes none
+            config = EvalConfig(envs=(env_id,), references=refs, seeds=EVAL_SEEDS, variants=(v,))
+            name = f"{env_id.split('/')[-1]}_{condition}/{offnominal.slug(v.name.replace(' | ', '_seed'))}"
+            for r in evaluate(config, runs / "eval" / name, agents.make, executor=executor):
+                bad = r["failed"] or r["diverged"] == "True"
+                values[(condition, r["reference"], r["agent"])].append(
+                    math.inf if bad else float(r[quality_column(r["reference"])])
+                )
     for (budget, seed), meta in sorted(metas.items()):
         point = {"budget_M": budget, "seed": seed, "steps": meta["steps"], "train_wall_s": meta["train_wall_s"]}
         for condition, refs in (("nominal", REFERENCES), ("disturbance", ("sine", "irregular"))):

@@ -229,11 +229,12 @@ def evaluate_all(
         variants = model_variants(runs, env, seeds)
         per: dict[str, Any] = {}
         for condition, _, _, _ in CONDITIONS:
-            config = condition_config(env, condition, variants, eval_seeds)
-            rows = evaluate(
-                config, runs / "eval" / f"{env.split('/')[-1]}_{slug(condition)}", agents.make, executor=executor
-            )
             values: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+            rows = []
+            for v in variants:  # a run directory per model: a lever trained later adds directories, changes none
+                config = condition_config(env, condition, (v,), eval_seeds)
+                where = f"{env.split('/')[-1]}_{slug(condition)}/{slug(v.name.replace(' | ', '_seed'))}"
+                rows += evaluate(config, runs / "eval" / where, agents.make, executor=executor)
             for r in rows:
                 bad = r["failed"] or r["diverged"] == "True"
                 v = float(r[quality_column(r["reference"])]) if not bad else float("inf")
@@ -394,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
         "git": git,
     }
     command = "python -m experiments.rl.offnominal " + " ".join(argv if argv is not None else sys.argv[1:])
-    made = sorted({made_at(p) for p in (args.runs / "eval").iterdir() if (p / "run.json").is_file()})
+    made = sorted({made_at(p.parent) for p in (args.runs / "eval").rglob("run.json")})
     provenance = (
         f"commit `{commit_label(git)}` (episodes from run directories created at {', '.join(made)}); evaluation "
         f"{meta['eval_wall_s'] / 60:.1f} min in the last invocation; {versions_text()}"
