@@ -281,3 +281,19 @@ def test_the_results_pages_offnominal_targets_compare_with_nmpc_under_the_same_c
     assert held("sine+plant x0.7: nRMSE <= 2x nMPC's") == "**no**, **no**"
     assert held("sine+plant x1.3: nRMSE <= 2x nMPC's") == "yes, yes"
     assert held("beyond the limits: nRMSE <= 1.5x nMPC's") == "yes, yes"
+
+
+def test_ship_trains_again_a_model_of_an_earlier_config_under_the_same_stem(tmp_path):
+    import json
+
+    from experiments.rl.ship import shipped_models, trained
+
+    models = dict(shipped_models((PEND,), None, tmp_path))
+    kw = models["ppo_dr_InvertedPendulum-v0"]
+    path = tmp_path / "ppo_dr_InvertedPendulum-v0.json"
+    assert not trained(path, kw)  # nothing there
+    path.write_text(json.dumps({"algo": "ppo", "env_id": PEND, "config": kw["config"].to_json()}))
+    assert trained(path, kw)
+    earlier = replace(SHIPPED["ppo"], randomize={"m": (0.7, 1.3)})  # the ppo_dr of before DR_LEVERS
+    path.write_text(json.dumps({"algo": "ppo", "env_id": PEND, "config": earlier.to_json()}))
+    assert not trained(path, kw)

@@ -90,6 +90,19 @@ def adopt(sources: list[Path], models: list[tuple[str, dict[str, Any]]], runs: P
     return [p.stem for p in adopt_models(sources, wanted)]
 
 
+def trained(meta_path: Path, kw: dict[str, Any]) -> bool:
+    """Whether ``meta_path`` is a finished training of exactly this env and config (a model of an earlier config
+    under the same stem is trained again, not installed)."""
+    import json
+
+    from agents.rl.config import TrainConfig
+
+    if not meta_path.is_file():
+        return False
+    meta = json.loads(meta_path.read_text())
+    return bool(meta.get("env_id") == kw["env_id"] and TrainConfig.from_metadata(meta) == kw["config"])
+
+
 def install(runs: Path, stems: list[str], models: Path) -> list[Path]:
     """Copy trained models (zip + json) into ``models`` (seed k > 0 into ``models/seeds``)."""
     copied = []
@@ -129,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     models = shipped_models(tuple(args.envs), args.steps, args.runs)
     for stem in adopt(args.adopt, models, args.runs):
         print(f"adopted {stem}")
-    todo = [(stem, kw) for stem, kw in models if not (args.runs / f"{stem}.json").is_file()]
+    todo = [(stem, kw) for stem, kw in models if not trained(args.runs / f"{stem}.json", kw)]
     failed = False
     for stem, meta in make_executor(args.executor, args.workers).map(_train, todo):
         if isinstance(meta, (Lost, str)):
