@@ -66,7 +66,7 @@ def train_all(env_id: str, lever: str, budgets: tuple[float, ...], seeds: tuple[
     from nmpc_gym.evaluation.executors import Lost, make_executor
 
     from agents.rl import MODEL_DIR
-    from experiments.rl.ship import adopt_models
+    from experiments.rl.ship import adopt_models, trained
 
     wanted = [
         (env_id, budget_config(env_id, lever, b, s), model_path(runs, env_id, lever, b, s))
@@ -79,7 +79,10 @@ def train_all(env_id: str, lever: str, budgets: tuple[float, ...], seeds: tuple[
         (f"{budget:g}M/{seed}", (env_id, lever, budget, seed, str(runs)))
         for budget in sorted(budgets, reverse=True)
         for seed in seeds
-        if not model_path(runs, env_id, lever, budget, seed).is_file()
+        if not trained(
+            model_path(runs, env_id, lever, budget, seed).with_suffix(".json"),
+            {"env_id": env_id, "config": budget_config(env_id, lever, budget, seed)},
+        )
     ]
     failures = {}
     for key, meta in make_executor("local", workers).map(_train_job, jobs):

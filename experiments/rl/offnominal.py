@@ -144,6 +144,7 @@ def _train_job(job: tuple[str, str, int, str]) -> dict[str, Any] | str:
 def train_all(envs: tuple[str, ...], seeds: tuple[int, ...], runs: Path, workers: int) -> dict[str, str]:
     """Train every lever x env x seed whose model is missing (side by side on local processes); returns the
     failures."""
+    from experiments.rl.ship import trained
     from nmpc_gym.evaluation.executors import Lost, make_executor
 
     jobs = [
@@ -151,7 +152,10 @@ def train_all(envs: tuple[str, ...], seeds: tuple[int, ...], runs: Path, workers
         for env in envs
         for lever in levers_of(env)
         for seed in seeds
-        if not model_path(runs, env, lever, seed).is_file()
+        if not trained(
+            model_path(runs, env, lever, seed).with_suffix(".json"),
+            {"env_id": env, "config": lever_config(env, lever, seed)},
+        )
     ]
     failures: dict[str, str] = {}
     for key, meta in make_executor("local", workers).map(_train_job, jobs):
