@@ -21,7 +21,6 @@ from collections import defaultdict
 from datetime import datetime, UTC
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
 
@@ -29,6 +28,7 @@ import agents
 import nmpc_gym
 from experiments.cli import Execution, run_study, training_costs
 from experiments.pages import PageRun, commit_label, parse_page_run, versions_text
+from experiments.rl.offnominal import DISTURBANCE, disturbance_of, infeasible_references
 from experiments.rl.report import BOOTSTRAP_REPS
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.provenance import git_commit, versions
@@ -54,7 +54,6 @@ RL_PURE = ("ppo", "ppo_dr")  # the pure-RL agents, each held to every target
 RL_RESIDUAL = "ppo_residual"
 RL_CHECK_AGENTS = ("pid", "nmpc", *RL_PURE, RL_RESIDUAL)
 RL_CHECK_SEEDS = tuple(range(10))
-DISTURBANCE = 0.1  # the held-out constant input disturbance, x the plant's (smallest) input limit
 DISTURBANCE_REFS = ("sine", "irregular")
 TARGET_REFS = ("sine", "irregular")  # the off-nominal targets' references (issue 30)
 PLANT_FACTORS = (0.7, 1.3)  # the true plant's mismatch field in the targets (the main study's plant sweep)
@@ -66,16 +65,10 @@ def nominal(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [r for r in rows if Variant.from_json(r["spec"]) == Variant(Variant.from_json(r["spec"]).agent)]
 
 
-def disturbance_of(env_id: str) -> float:
-    return DISTURBANCE * float(min(gym.make(env_id).unwrapped.task.u_max))
-
-
 def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | None) -> list[dict[str, str]]:
     """The RL agents, PID and nMPC on the held-out chirp (every plant), the arm's circle and figure8, with a
     constant input disturbance (every plant; rows carry ``check`` = "disturbance") and on the yardstick's
     references the input limits cannot follow (seed 0: they are fixed; ``check`` = "beyond")."""
-    from experiments.rl.offnominal import infeasible_references
-
     rows = []
     for envs, refs in ((tuple(nmpc_gym.ENV_IDS), ("chirp",)), ((ARM,), ("circle", "figure8"))):
         config = EvalConfig(
