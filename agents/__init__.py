@@ -9,7 +9,7 @@ Every agent builds its prediction model from the env's public task description
 (``env.unwrapped.task``); ``model_params=`` gives it a mismatched model.
 
 Layout: ``dmc_core.py`` the DMC core (dynamic matrix, moves, Eq. 4 bookkeeping), ``qp.py`` the box QP,
-``correction.py`` the model correction (output bias and disturbance estimate, ``estimation.py``), ``costs.py``
+``correction.py`` the model correction (output bias and disturbance estimate, ``disturbance.py``), ``costs.py``
 the horizon costs, ``nmpc.py`` nMPC and SnMPC, ``pidnmpc.py``, ``pid.py``, ``lineardmc.py`` (the agent "dmc"),
 ``nlmpc.py`` full NMPC (CasADi), ``gnmpc.py``, ``observer.py`` the state estimator and delay compensation every
 model-based agent offers (``EstimatorTuning``: ``estimator``, ``delay_compensation``, ``position_noise``,
@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 import nmpc_gym
 
@@ -204,24 +205,79 @@ def task_of(env: gym.Env | TrackingTask) -> TrackingTask:
     return task
 
 
+def _identified(
+    result: Any, name: str, task: TrackingTask, entry: Any, model_params: Any, dead_zone: Any, options: dict[str, Any]
+) -> tuple[Any, Any, dict[str, Any]]:
+    """``make``'s (model_params, dead_zone, options) from an identification (see ``make``)."""
+    from nmpc_gym.identification import IdentificationResult, load
+
+    if isinstance(result, (str, Path)):
+        result = load(result, task.plant)
+    if not isinstance(result, IdentificationResult):
+        raise ValueError(f"identified takes an IdentificationResult or the path of its JSON, got {result!r}")
+    if model_params is not None or dead_zone is not None:
+        raise ValueError("give identified= or model_params= / dead_zone=, not both")
+    if result.plant and result.plant != task.plant.name:
+        raise ValueError(f"identified is a model of the {result.plant!r} plant; this env's plant is {task.plant.name!r}")
+    if not entry.model_based:
+        return None, result.dead_zone, options
+    if "delay_compensation" not in options and "observer" not in options:
+        options = {**options, "delay_compensation": float(result.delay)}
+    return result.params, result.dead_zone, options
+
+
+def dead_zone_band(value: Any, task: TrackingTask, agent: str) -> np.ndarray:
+    """Validate ``make``'s ``dead_zone``: one value or one per input, each in [0, the input's limit)."""
+    try:
+        band = np.broadcast_to(np.asarray(value, dtype=np.float64), (task.nu,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"dead_zone takes one number or {task.nu} (one per input) [input units], got {value!r}"
+        ) from None
+    if not (np.isfinite(band).all() and (band >= 0).all() and (band < task.u_max).all()):
+        raise ValueError(
+            f"dead_zone of agent {agent!r} must be >= 0 and below the input limits {task.u_max.tolist()}, got {value!r}"
+        )
+    return band
+
+
 def attach_observer(agent: AgentBase, model: Any, task: TrackingTask, cfg: Any) -> None:
-    """Give a model-based agent the state estimator / delay compensation of its config's ``estimation``
-    (``EstimatorTuning``), on its own prediction model; nothing at the defaults (the observed state, unchanged)."""
-    tuning = getattr(cfg, "estimation", None)
+    """Give a model-based agent the state estimator / delay compensation of its config's ``observer``
+    (``EstimatorTuning``), on its own prediction model, resolved for the task's declared sensing (``estimator="auto"``:
+    nothing on exact sensing, the observed state unchanged; ``agent.observer_tuning`` records what was chosen)."""
+    tuning = getattr(cfg, "observer", None)
     assert isinstance(tuning, EstimatorTuning)  # every model-based config composes one
+    tuning = tuning.resolve(task, agent.name)
+    agent.observer_tuning = tuning
     if tuning.active:
         agent.observer = Observer(model, task, tuning)
 
 
 def make(
-    name: str, env: gym.Env | TrackingTask, *, model_params: PlantParams | None = None, **options: Any
+    name: str,
+    env: gym.Env | TrackingTask,
+    *,
+    model_params: PlantParams | None = None,
+    dead_zone: Any = None,
+    identified: Any = None,
+    **options: Any,
 ) -> AgentBase:
     """Build an agent for an env, compiled and warmed up (no ``act`` ever compiles).
 
     Args:
         name: one of ``AGENT_NAMES``.
         env: an nmpc_gym env (or its ``TrackingTask``).
-        model_params: params of the agent's prediction model (default: the env's true params).
+        model_params: params of the agent's prediction model (default: the task's nominal params,
+            ``task.params``; never an episode's drawn ones), e.g. an identified model
+            (``nmpc_gym.identification``).
+        dead_zone: the actuator dead zone the agent inverts [input units], one value or one per input (>= 0,
+            below the input limit): the command is the law's input plus the band in its direction
+            (``agents.base.dead_zone_inverse``); None (default): no inversion. An identified rig's
+            ``dead_zone``.
+        identified: a rig's identification (``nmpc_gym.identification.IdentificationResult``, or the JSON path
+            ``nmpc-gym-identify`` wrote): the lab workflow in one keyword. The model-based agents predict with its
+            ``params`` and compensate its measured ``delay`` (unless ``delay_compensation`` is given); every
+            agent inverts its ``dead_zone``. Not together with ``model_params`` or ``dead_zone``.
         **options: the agent's options (``options_of(name)``): the fields of its config class (``NMPCConfig``,
             ``SnMPCConfig``, ``PIDnMPCConfig``, ``PIDConfig``, ``DMCConfig``, ``GNMPCConfig``, ``NLMPCConfig``,
             ``RTIConfig``) and of the tunings they compose, e.g. ``horizon=30``; ``model_path`` for the RL agents.
@@ -233,6 +289,8 @@ def make(
     """
     entry = _entry(name)
     task = task_of(env)
+    if identified is not None:
+        model_params, dead_zone, options = _identified(identified, name, task, entry, model_params, dead_zone, options)
     if model_params is not None and not entry.model_based:
         raise ValueError(
             f"agent {name!r} has no prediction model; model_params applies to "
@@ -260,6 +318,8 @@ def make(
             model.warm_up()
             agent = entry.build(model, task, cfg)
             attach_observer(agent, model, task, cfg)
+        if dead_zone is not None:
+            agent.dead_zone = dead_zone_band(dead_zone, task, name)
         agent.warm_up()
     return agent
 

@@ -99,6 +99,17 @@ def real_observation(obs: Any, dim: int) -> np.ndarray:
     return arr
 
 
+DEAD_ZONE_RAMP = 0.25  # the inverse's linear ramp about zero, as a fraction of the band (no jump at u = 0)
+
+
+def dead_zone_inverse(u: np.ndarray, band: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """The command that makes an actuator with a dead zone of half-width ``band`` apply ``u``: u + band sign(u),
+    the sign a linear ramp over ``DEAD_ZONE_RAMP`` x band about zero (a noisy u near 0 does not chatter by the
+    full band), within the limits. The textbook actuator compensation (the dead-zone inverse)."""
+    ramp = np.clip(u / np.maximum(DEAD_ZONE_RAMP * band, 1e-300), -1.0, 1.0)
+    return np.clip(u + band * ramp, -u_max, u_max)
+
+
 class AgentBase:
     """Base class of the controllers.
 
@@ -117,6 +128,10 @@ class AgentBase:
         # the state estimator / delay compensation (``agents.observer.Observer``; ``agents.make`` attaches it
         # for ``estimator=`` or ``delay_compensation=``); None: the control law gets the observed state
         self.observer: Any = None
+        self.observer_tuning: Any = None  # the resolved ``EstimatorTuning`` of a model-based agent (``agents.make``)
+        # the actuator's dead zone this agent inverts [input units per input] (``agents.make(..., dead_zone=)``,
+        # e.g. an identified one); None: the command is the control law's input
+        self.dead_zone: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None) -> None:
         """Start an episode (the MPC agents are deterministic; ``seed`` is accepted for the protocol)."""
@@ -150,6 +165,8 @@ class AgentBase:
         self.u_prev = u
         if self.observer is not None:
             self.observer.record(u)
+        if self.dead_zone is not None:  # the torque the law asked for, through the actuator's dead zone
+            u = dead_zone_inverse(u, self.dead_zone, self.u_max)
         self.last_info["compute_time"] = time.perf_counter() - t0
         return u.copy()
 

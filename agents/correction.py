@@ -5,7 +5,7 @@ corrects the next predictions with the difference, in up to two ways:
 
 * the output bias phi = y_m(t) - y_hat(t|t-1) of Eq. 5, added over the horizon (``output_bias``: nMPC,
   SnMPC, PIDnMPC's adaptive mode, gnmpc);
-* nMPC's input-disturbance estimate d (``agents.estimation.DisturbanceEstimate``, on when its gain > 0),
+* nMPC's input-disturbance estimate d (``agents.disturbance.DisturbanceEstimate``, on when its gain > 0),
   which the model rollouts include (nMPC, SnMPC, gnmpc, the full NMPCs).
 
 Lifecycle: ``reset()`` at an episode start; per sample ``update(x) -> (d, phi)``, the control law, then
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.estimation import DisturbanceEstimate
+from agents.disturbance import DisturbanceEstimate
 from nmpc_gym.dynamics import Model
 from nmpc_gym.task import TrackingTask
 

@@ -32,7 +32,7 @@ from numba import njit
 from agents.base import AgentBase, NumericalTrouble
 from agents.costs import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
 from agents.correction import ModelCorrection
-from agents.estimation import disturbance_gain
+from agents.disturbance import disturbance_gain
 from agents.qp import DIVERGENCE_LIMIT, DIVERGING, MOVE_TROUBLE, OK, QP_FAILED, box_qp
 from agents.observer import EstimatorTuning
 from nmpc_gym import validation
@@ -55,7 +55,7 @@ class GNMPCConfig:
         iterations: Gauss-Newton iterations per sample (1: the real-time iteration).
         disturbance_gain: nMPC's input-disturbance estimate gain in [0, 1] (0: off).
         substeps: RK4 sub-steps of the prediction model (None: the task's).
-        estimation: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
+        observer: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
     """
 
     horizon: int = 30
@@ -64,7 +64,7 @@ class GNMPCConfig:
     iterations: int = 1
     disturbance_gain: float = 0.5
     substeps: int | None = None
-    estimation: EstimatorTuning = EstimatorTuning()
+    observer: EstimatorTuning = EstimatorTuning()
 
     def __post_init__(self) -> None:
         validation.parts(self)

@@ -27,13 +27,13 @@ class DMCConfig:
         tuning: horizon, control_horizon, lam, lam_rel, use_preview (``DMCTuning``).
         model_horizon: length of the step-response model [samples].
         delta: size of the open-loop test step (input units).
-        estimation: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
+        observer: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
     """
 
     tuning: DMCTuning = DMCTuning()
     model_horizon: int = 400
     delta: float = 1e-3
-    estimation: EstimatorTuning = EstimatorTuning()
+    observer: EstimatorTuning = EstimatorTuning()
 
     def __post_init__(self) -> None:
         validation.parts(self)

@@ -31,7 +31,7 @@ import numpy as np
 from agents.base import AgentBase, NumericalTrouble
 from agents.costs import COSTS, DU_WEIGHT_FACTOR, check_du_weight, require_preview
 from agents.correction import ModelCorrection
-from agents.estimation import disturbance_gain
+from agents.disturbance import disturbance_gain
 from agents.observer import EstimatorTuning
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model
@@ -82,13 +82,13 @@ class NLMPCConfig:
     Attributes:
         ocp: horizon, cost, du_weight, terminal_weight, substeps, disturbance_gain (``OCPTuning``).
         max_iter: IPOPT iteration limit per sample; tol: IPOPT's convergence tolerance.
-        estimation: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
+        observer: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
     """
 
     ocp: OCPTuning = OCPTuning()
     max_iter: int = 200
     tol: float = 1e-8
-    estimation: EstimatorTuning = EstimatorTuning()
+    observer: EstimatorTuning = EstimatorTuning()
 
     @property
     def substeps(self) -> int | None:
@@ -109,12 +109,12 @@ class RTIConfig:
         qp_solver: the CasADi conic solver of the QP (``QP_SOLVERS``), default "piqp" (sparse interior
             point), the fastest of them in ``scripts/benchmark.py --only qp``, which measures each solver's
             act() time and failures on the arm's QPs.
-        estimation: as for "nlmpc" (``EstimatorTuning``).
+        observer: as for "nlmpc" (``EstimatorTuning``).
     """
 
     ocp: OCPTuning = OCPTuning()
     qp_solver: str = "piqp"
-    estimation: EstimatorTuning = EstimatorTuning()
+    observer: EstimatorTuning = EstimatorTuning()
 
     @property
     def substeps(self) -> int | None:

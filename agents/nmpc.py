@@ -31,7 +31,7 @@ import numpy as np
 from agents.base import AgentBase, NumericalTrouble
 from agents.dmc_core import DMCTuning, adaptive_move, fd_step_responses, targets
 from agents.correction import ModelCorrection
-from agents.estimation import disturbance_gain
+from agents.disturbance import disturbance_gain
 from agents.qp import MOVE_TROUBLE, OK
 from agents.observer import EstimatorTuning
 from nmpc_gym import validation
@@ -190,13 +190,13 @@ class NMPCConfig:
         tuning: horizon N, control_horizon n_moves, lam, lam_rel, use_preview (``DMCTuning``).
         prediction: delta, disturbance_gain, phi_trend, substeps (``PredictionTuning``).
         limits: limit_mode, limit_horizon, limit_moves, limit_lam_rel, limit_share (``LimitTuning``).
-        estimation: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
+        observer: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
     """
 
     tuning: DMCTuning = DMCTuning()
     prediction: PredictionTuning = PredictionTuning()
     limits: LimitTuning = LimitTuning()
-    estimation: EstimatorTuning = EstimatorTuning()
+    observer: EstimatorTuning = EstimatorTuning()
 
     def __post_init__(self) -> None:
         validation.parts(self)
@@ -219,7 +219,7 @@ class SnMPCConfig:
         limits: as for nMPC (``LimitTuning``); the limits plan is the same for both agents (uniform
             weights instead of alpha, its own suppression), so SnMPC's simplification applies while the
             reference is within reach.
-        estimation: as for nMPC (``EstimatorTuning``).
+        observer: as for nMPC (``EstimatorTuning``).
     """
 
     horizon: int = 20
@@ -228,7 +228,7 @@ class SnMPCConfig:
     use_preview: bool = True
     prediction: PredictionTuning = PredictionTuning()
     limits: LimitTuning = LimitTuning()
-    estimation: EstimatorTuning = EstimatorTuning()
+    observer: EstimatorTuning = EstimatorTuning()
 
     def __post_init__(self) -> None:
         validation.parts(self)

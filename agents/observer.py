@@ -1,35 +1,41 @@
-"""A state estimator and delay compensation on the agent's own prediction model, options of every model-based
-agent (``EstimatorTuning``, composed into each config; ``agents.make`` attaches an ``Observer``).
+"""The observer of a model-based agent: a state estimator and delay compensation on the agent's own prediction model
+(``EstimatorTuning``, composed into each config as ``observer``; ``agents.make`` attaches an ``Observer``).
 
-The model-based agents re-simulate their predictions from the observed state. On a rig whose velocities are
-estimated by differencing quantised encoder positions, that state is noisy and the agents chatter. Options:
+A controller is model + estimator + control law. The model-based agents re-simulate their predictions from the state
+they are given; on a rig whose velocities are differenced quantised encoder positions and whose loop has a latency,
+the observed state is noisy and late, and the agents chatter or lose the reference. The estimators (``ESTIMATORS``):
 
-* ``estimator="none"`` (default): the agent uses the observed state, exactly as without the option.
-* ``estimator="kalman"``: an extended Kalman filter on the agent's discretised model (the same RK4 steps as its
-  predictions) measures only the position states (the plant's states that are not velocities,
-  ``Plant.velocity_index``; x1 for Van der Pol) and ignores the observed velocities. Its prediction step uses
-  the input the agent sent last period (with ``delay_compensation`` the one that the latency made apply over
-  that period). Measurement noise: ``position_noise`` [position units^2] on each position (default the
-  variance of a 4096-count encoder's quantisation, (2 pi / 4096)^2 / 12 rad^2). Process noise: a white input
-  disturbance of standard deviation ``process_noise`` x u_max per input and period, entering through the
-  model's input Jacobian of the step (so mostly on the velocities, as a wrong load or friction would).
-  Jacobians by forward differences of the compiled RK4 step, the whole filter step one compiled kernel
-  (``ekf_step``). A non-finite estimate resets the filter to the observed state (``last_info
-  ["estimator_reset"]``). The initial covariance is ``position_noise`` on the positions and
-  ``INITIAL_VELOCITY_VARIANCE`` on the velocities, the initial estimate the first observed state.
-* ``delay_compensation=T`` [s] (default 0): before the control law, the state (estimated or observed) is
-  predicted T seconds ahead with the model and the inputs already sent that apply in that window (the agent
-  remembers its own last inputs): x(t + T) from the inputs sent at t - T .. t - dt. T is the known loop delay
-  (the input latency of ``gym.make(..., latency=T)``; a sensor delay adds to it: the arithmetic is the same,
-  the last T / dt inputs); a fraction of a period is integrated as a shorter RK4 segment (exact on the grid,
-  the env rounds latencies to its integration sub-steps).
+* ``"none"``: state feedback, the observed state as it is.
+* ``"kalman"``: an extended Kalman filter on the agent's discretised model (the same RK4 steps as its predictions)
+  that measures only the position states (the plant's states that are not velocities, ``Plant.velocity_index``;
+  x1 for Van der Pol) and ignores the observed velocities. Its prediction step uses the input the agent sent last
+  period (with ``delay_compensation`` the one that the delay made apply over that period). Measurement noise:
+  ``position_noise`` [position units^2] per position. Process noise: a white input disturbance of standard deviation
+  ``process_noise`` x u_max per input and period through the model's input Jacobian of the step (so mostly on the
+  velocities, as a wrong load or friction would). Jacobians by forward differences of the compiled RK4 step, the
+  whole filter step one compiled kernel (``ekf_step``).
+* ``"auto"`` (the default): chosen from what the task declares it observes (``task.sensing``, a ``Sensing``):
+  exact sensing -> ``"none"`` with no delay compensation (the ideal envs act exactly as without an observer, bit
+  for bit); measured sensing -> the plant's choice for the agent (``Plant.estimators``, picked by measurement on the
+  plant's rig family; ``"kalman"`` where the plant names none).
 
-A Luenberger observer with a fixed gain was not kept: the EKF costs about the same (one compiled kernel of a
-few dozen RK4 steps per sample) and its gain is chosen by the noise levels and follows the linearisation.
+``delay_compensation=T`` [s]: before the control law, the state (estimated or observed) is predicted T seconds ahead
+with the model and the inputs already sent that apply in that window (the agent remembers its own last inputs):
+x(t + T) from the inputs sent at t - T .. t - dt. T is the known loop delay; a fraction of a period is integrated
+as a shorter RK4 segment (the env applies a latency exactly, at the switching instant). Default (None): the declared
+delay, ``task.sensing.delay(dt)`` (latency plus sensor delay); 0 switches it off. ``position_noise`` defaults
+(None) to the declared quantisation's variance, quantum^2 / 12 (``Sensing.position_variances``), or to a
+4096-count encoder's where the sensing declares exact positions. A non-finite estimate resets the filter to the
+observed state (``last_info["estimator_reset"]``). The initial covariance is ``position_noise`` on the positions
+and ``INITIAL_VELOCITY_VARIANCE`` on the velocities, the initial estimate the first observed state.
+
+A Luenberger observer with a fixed gain was not kept: the EKF costs about the same (one compiled kernel of a few
+dozen RK4 steps per sample) and its gain is chosen by the noise levels and follows the linearisation.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -43,7 +49,7 @@ from nmpc_gym.task import TrackingTask
 
 KERNELS = ("propagate", "_sandwich", "ekf_step")  # templates compiled per plant (``kernels_for``)
 
-ESTIMATORS = ("none", "kalman")
+ESTIMATORS = ("auto", "none", "kalman")
 ENCODER_COUNTS = 4096
 POSITION_NOISE = (2.0 * math.pi / ENCODER_COUNTS) ** 2 / 12.0  # variance of a 4096-count quantisation [rad^2]
 PROCESS_NOISE = 0.01  # input-disturbance standard deviation per period, as a fraction of u_max
@@ -56,27 +62,51 @@ class EstimatorTuning:
     """The state estimator and delay compensation of a model-based agent (see ``agents.observer``).
 
     Attributes:
-        estimator: "none" (the observed state, today's behaviour) or "kalman" (an EKF measuring the positions).
-        delay_compensation: the known loop delay [s] the state is predicted over before the control law (0: off).
-        position_noise: the EKF's measurement noise variance per position [position units^2] (> 0).
+        estimator: "auto" (from ``task.sensing``: see the module docstring), "none" (the observed state) or
+            "kalman" (an EKF measuring the positions).
+        delay_compensation: the known loop delay [s] the state is predicted over before the control law (0: off;
+            None: the task's declared delay, ``task.sensing.delay(dt)``).
+        position_noise: the EKF's measurement noise variance per position [position units^2] (> 0; None: from the
+            declared quantisation).
         process_noise: the EKF's process noise, an input-disturbance standard deviation per period as a
             fraction of each input's limit (> 0).
     """
 
-    estimator: str = "none"
-    delay_compensation: float = 0.0
-    position_noise: float = POSITION_NOISE
+    estimator: str = "auto"
+    delay_compensation: float | None = None
+    position_noise: float | None = None
     process_noise: float = PROCESS_NOISE
 
     def __post_init__(self) -> None:
         validation.choice("estimator", self.estimator, ESTIMATORS)
-        validation.real("delay_compensation", self.delay_compensation, nonneg=True)
-        validation.real("position_noise", self.position_noise, positive=True)
+        if self.delay_compensation is not None:
+            validation.real("delay_compensation", self.delay_compensation, nonneg=True)
+        if self.position_noise is not None:
+            validation.real("position_noise", self.position_noise, positive=True)
         validation.real("process_noise", self.process_noise, positive=True)
+
+    def resolve(self, task: TrackingTask, agent: str = "") -> EstimatorTuning:
+        """This tuning with every automatic value decided for ``agent`` on ``task`` (``task.sensing``): a concrete
+        estimator, the delay compensation [s] and the position noise (a resolved tuning comes back unchanged)."""
+        sensing = task.sensing
+        estimator = self.estimator
+        if estimator == "auto":
+            estimator = "none" if sensing.exact else task.plant.estimators.get(agent, "kalman")
+        delay = self.delay_compensation
+        if delay is None:
+            delay = 0.0 if sensing.exact else sensing.delay(task.dt)
+        noise = self.position_noise
+        if noise is None:
+            vel = set(task.plant.velocity_index)
+            declared = sensing.position_variances([i for i in range(task.nx) if i not in vel])
+            noise = float(np.max(declared)) if declared.size and np.max(declared) > 0 else POSITION_NOISE
+        return dataclasses.replace(self, estimator=estimator, delay_compensation=delay, position_noise=noise)
 
     @property
     def active(self) -> bool:
-        """Whether the agent needs an ``Observer`` (otherwise it acts on the observed state, unchanged)."""
+        """Whether a resolved tuning needs an ``Observer`` (otherwise the agent acts on the observed state)."""
+        if self.estimator == "auto" or self.delay_compensation is None:
+            raise ValueError("resolve() the tuning for a task first")
         return self.estimator != "none" or self.delay_compensation > 0
 
 
@@ -201,6 +231,7 @@ class Observer:
     """
 
     def __init__(self, model: Model, task: TrackingTask, tuning: EstimatorTuning) -> None:
+        tuning = tuning.resolve(task)
         self.model, self.tuning = model, tuning
         self.kalman = tuning.estimator == "kalman"
         vel = set(task.plant.velocity_index)

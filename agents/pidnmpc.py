@@ -39,7 +39,7 @@ class PIDnMPCConfig:
         adaptive: re-simulate the closed-loop step responses and free response from the current state
             every sample (nonlinear outer DMC, as nMPC) instead of the fixed model.
         pid: inner PID gains kp, ki, kd (None: the plant's defaults).
-        estimation: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
+        observer: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
     """
 
     tuning: DMCTuning = DMCTuning(horizon=50, control_horizon=2, lam=0.3, lam_rel=0.0)
@@ -47,7 +47,7 @@ class PIDnMPCConfig:
     delta: float = 0.05
     adaptive: bool = False
     pid: PIDGains = PIDGains()
-    estimation: EstimatorTuning = EstimatorTuning()
+    observer: EstimatorTuning = EstimatorTuning()
 
     def __post_init__(self) -> None:
         validation.parts(self)

@@ -12,7 +12,7 @@ from numba.core.registry import CPUDispatcher
 
 import agents
 import agents.dmc_core
-import agents.estimation
+import agents.disturbance
 import agents.gnmpc
 import agents.nlmpc
 import agents.nmpc
@@ -252,7 +252,7 @@ def test_a_box_qp_that_does_not_converge_has_its_own_reason():
 
 def compiled_signatures():
     """Number of compiled specialisations of every numba kernel the agents and envs use."""
-    modules = [agents.dmc_core, agents.qp, agents.nmpc, agents.estimation, agents.gnmpc, nmpc_gym.envs.base]
+    modules = [agents.dmc_core, agents.qp, agents.nmpc, agents.disturbance, agents.gnmpc, nmpc_gym.envs.base]
     kernels = [v for m in modules for v in vars(m).values() if isinstance(v, CPUDispatcher)]
     # every module's templates compiled per plant (the dynamics', the agents', the batched env's)
     kernels += [v for k in integrators._CACHE.values() for v in vars(k).values() if isinstance(v, CPUDispatcher)]

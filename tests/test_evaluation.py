@@ -220,7 +220,8 @@ def test_frontier_points_average_seeds_then_references_geometrically_and_take_th
 
 def test_latency_in_the_harness(tmp_path):
     # nMPC at 0.2 s, where 20 ms of latency matter (at Van der Pol's 0.5 s default they hardly do: 0.251 -> 0.247)
-    nmpc = Variant("nmpc", options=(("horizon", 20),))
+    # the naive agent (no estimator, no delay compensation): by default nMPC compensates a declared latency
+    nmpc = Variant("nmpc", options=(("horizon", 20), ("estimator", "none"), ("delay_compensation", 0.0)))
     base = dict(envs=(VDP,), references=("sine_fixed",), seeds=(0,), variants=(nmpc,), duration=1.0)
     conditions = {"0": {}, "late": {"latency": 0.02}, "measured": {"measured_latency": True}}
     rows = {

@@ -153,7 +153,7 @@ def test_delay_compensation_on_the_grid_tracks_better():
     env = gym.make(ARM, reference="sine", duration=2.0, latency=0.02)
     cost = {}
     for dc in (0.0, 0.02):
-        agent = agents.make("gnmpc", env, delay_compensation=dc)
+        agent = agents.make("gnmpc", env, delay_compensation=dc, estimator="none")
         cost[dc] = np.array([rollout(agent, env, s)[1] for s in SEEDS])
     np.testing.assert_allclose(cost[0.0], [1.621, 1.585, 1.524], rtol=0.2)
     np.testing.assert_allclose(cost[0.02], [0.161, 0.099, 0.170], rtol=0.2)
@@ -202,17 +202,18 @@ def test_every_model_based_agent_takes_the_options():
         opts = set(agents.options_of(name))
         wanted = {"estimator", "delay_compensation", "position_noise", "process_noise"}
         assert wanted <= opts if agents.is_model_based(name) else not wanted & opts, name
-    assert EstimatorTuning().position_noise == pytest.approx((2 * np.pi / 4096) ** 2 / 12) == POSITION_NOISE
+    exact = EstimatorTuning(estimator="kalman").resolve(gym.make(PEND).unwrapped.task)
+    assert exact.position_noise == pytest.approx((2 * np.pi / 4096) ** 2 / 12) == POSITION_NOISE
 
 
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        ({"estimator": "ukf"}, r"estimator must be one of \['none', 'kalman'\], got 'ukf'"),
+        ({"estimator": "ukf"}, r"estimator must be one of \['auto', 'none', 'kalman'\], got 'ukf'"),
         ({"delay_compensation": -1}, "delay_compensation must be >= 0, got -1"),
         ({"position_noise": 0}, "position_noise must be > 0, got 0"),
         ({"process_noise": float("nan")}, "process_noise must be a finite real number, got nan"),
-        ({"estimator": "kalman", "estimation": EstimatorTuning()}, "give estimation= or its fields"),
+        ({"estimator": "kalman", "observer": EstimatorTuning()}, "give observer= or its fields"),
     ],
 )
 def test_bad_values_are_refused(options, message):
@@ -247,3 +248,61 @@ def test_reset_restarts_the_filter_and_a_bad_estimate_never_leaves():
     assert np.isfinite(u).all() and agent.last_info["estimator_reset"] is True
     assert np.isfinite(agent.observer.x).all()
     assert agent.act(obs) is not None and agent.last_info["estimator_reset"] is False
+
+
+# -- estimator="auto": the declared sensing decides ------------------------------------------------------------
+MODEL_BASED = [n for n in agents.AGENT_NAMES if agents.is_model_based(n) and n not in ("nlmpc", "rti")]
+
+
+@pytest.mark.parametrize("name", MODEL_BASED)
+def test_auto_on_exact_sensing_builds_no_observer_and_acts_bit_for_bit(name):
+    """The ideal envs declare exact sensing: the default builds no estimator and acts exactly as state feedback
+    (``estimator="none"``), bit for bit; the negative control: the Kalman filter changes the actions there too
+    (the comparison can tell)."""
+    env = gym.make(ARM, reference="sine", duration=0.3)
+    default = agents.make(name, env)
+    assert default.observer is None and default.observer_tuning.estimator == "none"
+    assert default.observer_tuning.delay_compensation == 0.0
+    a, _ = rollout(default, env, 0)
+    b, _ = rollout(agents.make(name, env, estimator="none", delay_compensation=0.0), env, 0)
+    assert np.array_equal(a, b)
+    c, _ = rollout(agents.make(name, env, estimator="kalman", position_noise=1e-4), env, 0)
+    assert not np.array_equal(a, c)
+
+
+def test_auto_on_a_rig_builds_the_declared_estimator():
+    """A rig id declares quantised positions, difference velocities and its loop latency: the default is the
+    plant's estimator (Kalman) with the position noise of the declared quantum and delay compensation over the
+    declared delay; explicit options override each."""
+    env = gym.make("nmpc_gym/TwoLinkArmRig-v0", reference="sine", duration=0.3)
+    sensing = env.unwrapped.task.sensing
+    agent = agents.make("nmpc", env)
+    tuning = agent.observer_tuning
+    assert agent.observer is not None and tuning.estimator == "kalman"
+    assert tuning.delay_compensation == pytest.approx(sensing.delay(0.01)) == pytest.approx(0.003)
+    assert tuning.position_noise == pytest.approx((2 * np.pi / 4096) ** 2 / 12)
+    assert np.isfinite(rollout(agent, env, 0)[0]).all()
+    naive = agents.make("nmpc", env, estimator="none", delay_compensation=0.0)
+    assert naive.observer is None
+    only_delay = agents.make("nmpc", env, estimator="none")
+    assert only_delay.observer is not None and only_delay.observer_tuning.delay_compensation == pytest.approx(0.003)
+
+
+def test_auto_compensates_the_latency_keyword():
+    """``gym.make(..., latency=T)`` declares T: the default compensates it (a Kalman filter and T ahead)."""
+    env = gym.make(ARM, reference="sine", duration=0.3, latency=0.02)
+    tuning = agents.make("gnmpc", env).observer_tuning
+    assert (tuning.estimator, tuning.delay_compensation) == ("kalman", pytest.approx(0.02))
+
+
+def test_a_plants_declared_estimator_choice_is_used():
+    """``Plant.estimators`` names the estimator per agent (picked by measurement); an agent it does not name takes
+    the Kalman filter."""
+    env = gym.make(ARM, latency=0.01)
+    task = env.unwrapped.task
+    plant = dataclasses.replace(task.plant, estimators={"nmpc": "none"})
+    task = dataclasses.replace(task, plant=plant)
+    assert EstimatorTuning().resolve(task, "nmpc").estimator == "none"
+    assert EstimatorTuning().resolve(task, "gnmpc").estimator == "kalman"
+    with pytest.raises(ValueError, match="resolve"):
+        _ = EstimatorTuning().active

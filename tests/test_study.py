@@ -114,6 +114,9 @@ def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys, monkeypatch):
     # nMPC at its config's 0.2 s, where the numbers below were measured (at Van der Pol's 0.5 s default 30 ms of
     # latency do not hurt it: 0.114 -> 0.112); --workers 1 runs in this process
     monkeypatch.setattr(agents, "plant_horizon", lambda name, task: agents.default_horizon(name))
+    # the naive agents (no estimator, no delay compensation: by default nMPC compensates the declared latency, and
+    # the sweep's crossing below needs one that does not; tests/test_observer.py covers the compensation)
+    monkeypatch.setattr(agents, "attach_observer", lambda *args: None)
     out = tmp_path / "sweep"
     argv = [
         "--envs",
@@ -147,7 +150,7 @@ def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys, monkeypatch):
         assert (out / "sweeps" / f"VanDerPol-v1_{name}.png").is_file()
     data = json.loads((out / "sweeps.json").read_text())[VDP]
     lat = {c["agent"]: c for c in data["latency"]["curves"]}
-    # 3 periods late hurts the MPC: measured nRMSE 0.0797 -> 1.134 (x 14.2), threshold x 10; PID barely moves
+    # 3 periods late hurts the naive MPC: measured nRMSE 0.0797 -> 1.134 (x 14.2), threshold x 10; PID barely moves
     # (0.768 -> 0.750: within 5 %)
     assert lat["nmpc"]["mean"][1] > 10 * lat["nmpc"]["mean"][0], lat["nmpc"]["mean"]
     assert lat["pid"]["mean"][1] == pytest.approx(lat["pid"]["mean"][0], rel=0.05), lat["pid"]["mean"]

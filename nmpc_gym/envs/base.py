@@ -18,7 +18,7 @@ from nmpc_gym.envs.rendering import Canvas, HumanWindow
 from nmpc_gym.envs.rig import JIT, OVR, RigRows
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference, random_steps_and_segments
-from nmpc_gym.task import TrackingTask
+from nmpc_gym.task import Sensing, TrackingTask
 
 DYNAMICS = (None, "truth", "compiled")  # None: the plant of truth (single env) / its compiled counterpart (batch)
 MAX_SAMPLES = 10_000_000  # longest reference table an env tabulates (duration / dt + preview + 1)
@@ -130,6 +130,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"disturbance_range is a fraction of the input limit in [0, 1], got {disturbance_range!r}")
         self.latency = validation.real("latency", latency, nonneg=True)
         u_max = plant.u_max(params)
+        self.realism, self.rig_plan = self._check_realism(realism, dt)
         self.task = TrackingTask(
             plant=plant,
             params=params,
@@ -144,10 +145,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             ny=ny,
             nu=nu,
             output_index=np.array(plant.output_index, dtype=np.int64),
+            sensing=declared_sensing(self.realism, plant, dt, self.measurement_noise, self.latency),
         )
         self._simulator = self._make_simulator()
         self._pieces: dict[float, Any] = {}  # RK4 steps of h = key [s] for a truth without advance(); by a latency
-        self.realism, self.rig_plan = self._check_realism(realism)
         self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
@@ -254,15 +255,15 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             dataclasses.replace(params, **{k: v[corner] * getattr(params, k) for k, v in out.items()})
         return out
 
-    def _check_realism(self, realism: Any) -> tuple[Any, Any]:
+    def _check_realism(self, realism: Any, dt: float) -> tuple[Any, Any]:
         """(the realism keyword resolved, the plan of its kernel row: ``realism.family_plan``'s, or None for no
         effect at all: the ideal env's own step)."""
         spec = rigs.resolve(realism, self.plant)
         if isinstance(spec, rigs.RigFamily):
-            return spec, rigs.family_plan(spec, self.plant, self.dt)
-        if spec is None or not rigs.check(spec, self.plant, self.dt).effects():
+            return spec, rigs.family_plan(spec, self.plant, dt)
+        if spec is None or not rigs.check(spec, self.plant, dt).effects():
             return spec, None
-        return spec, rigs.family_plan(rigs.RigFamily(spec, {}), self.plant, self.dt)
+        return spec, rigs.family_plan(rigs.RigFamily(spec, {}), self.plant, dt)
 
     def _tabulate_fixed_reference(self, reference: ReferenceSpec) -> np.ndarray | None:
         """Validate the reference now; a callable or an array is tabulated once (it cannot depend on the seed)."""
@@ -565,6 +566,26 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._window is not None:
             self._window.close()
             self._window = None
+
+
+def declared_sensing(
+    spec: rigs.Realism | rigs.RigFamily | None, plant: Plant, dt: float, noise: np.ndarray, latency: float
+) -> Sensing:
+    """The env's ``task.sensing``: its rig's sensing and timing fields (a family's base rig: the lab's nominal values,
+    never an episode's draw), the ``measurement_noise`` and the ``latency`` keyword added."""
+    rig = spec.base if isinstance(spec, rigs.RigFamily) else spec
+    if rig is None:
+        rig = rigs.IDEAL
+    n_pos = plant.nx - len(plant.velocity_index)
+    counts = float(rig.encoder_counts)
+    return Sensing(
+        position_quantum=(2.0 * np.pi / counts,) * n_pos if counts > 0 else (),
+        velocity=rig.velocity,
+        velocity_cutoff=float(rig.velocity_cutoff),
+        noise=tuple(float(v) for v in noise) if np.any(noise > 0) else (),
+        latency=float(rig.latency) + latency,
+        sensor_delay=int(rig.sensor_delay),
+    )
 
 
 def register_plant_env(env_id: str, plant: Plant) -> None:

@@ -101,6 +101,24 @@ def observation_table(plant: Plant) -> list[str]:
     return _table(("Num", "Observation", "Min", "Max", "Unit"), rows)
 
 
+def sensing_lines(plant: Plant) -> list[str]:
+    """What the observation's state is (``task.sensing``, a ``nmpc_gym.task.Sensing``), on the ideal env and on the
+    plant's rig family (its lab rig's declared values, not an episode's draw)."""
+    from nmpc_gym import realism as rigs
+    from nmpc_gym.envs.base import declared_sensing
+
+    nx = len(plant.state_names)
+    lines = [
+        "Sensing (`env.unwrapped.task.sensing`, what the agents' default estimator reads): exact by default; "
+        "`measurement_noise=`, `latency=` and `realism=` declare theirs."
+    ]
+    if plant.rig is not None:
+        family = rigs.resolve("rig", plant)
+        declared = declared_sensing(family, plant, 0.01, np.zeros(nx), 0.0)
+        lines[0] += f' With `realism="rig"` (the rig id), its lab rig\'s: {declared.describe()}.'
+    return lines
+
+
 def reward_table(plant: Plant) -> list[str]:
     """Markdown rows of the stage-cost weights (reward = -cost)."""
     rows = [(f"Q: `{n}`", _num(w)) for n, w in zip(plant.output_names, plant.output_weights, strict=True)]
@@ -210,7 +228,7 @@ def env_docstring(cls: type, plant: Plant, doc: str, arguments: Mapping[str, str
     lines = inspect.cleandoc(doc).splitlines()
     for section, block in (
         ("Action Space", action_table(plant)),
-        ("Observation Space", observation_table(plant)),
+        ("Observation Space", [*observation_table(plant), "", *sensing_lines(plant)]),
         ("Rewards", reward_table(plant)),
         ("Starting State", starting_state_table(plant)),
         ("Arguments", [*arguments_table(cls, plant, arguments), "", *reference_table(plant)]),

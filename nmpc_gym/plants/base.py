@@ -123,6 +123,9 @@ class Plant:
             config's default horizon in periods of 0.01 s (``agents.default_horizon_s``).
         rig: the plant's rig record (``nmpc_gym.realism.RigSpec``: named rigs and the family its rig id draws
             from); None: the plant takes only the sensing and timing effects of ``realism=``.
+        estimators: the state estimator each model-based agent takes by default on this plant when the task's
+            sensing is not exact (``agents.observer``, ``estimator="auto"``), by agent name, chosen by measurement
+            on the plant's rig family (docs/rig_ready.md); an agent not named here takes ``"kalman"``.
     """
 
     name: str
@@ -155,6 +158,7 @@ class Plant:
     symbolic: Callable[[Any, Any, Any], Any] | None = None
     horizons: Mapping[str, float] = field(default_factory=dict)
     rig: Any = None
+    estimators: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.params_type, type) and issubclass(self.params_type, PlantParams)):
