@@ -218,7 +218,9 @@ def _identified(
     if model_params is not None or dead_zone is not None:
         raise ValueError("give identified= or model_params= / dead_zone=, not both")
     if result.plant and result.plant != task.plant.name:
-        raise ValueError(f"identified is a model of the {result.plant!r} plant; this env's plant is {task.plant.name!r}")
+        raise ValueError(
+            f"identified is a model of the {result.plant!r} plant; this env's plant is {task.plant.name!r}"
+        )
     if not entry.model_based:
         return None, result.dead_zone, options
     if "delay_compensation" not in options and "observer" not in options:
