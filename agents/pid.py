@@ -6,6 +6,8 @@ The PID law is this module's compiled kernel (``pid_step``, a template compiled 
 
 from __future__ import annotations
 
+import math
+
 import types
 from dataclasses import dataclass
 
@@ -55,6 +57,11 @@ def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
     return specialise(plant.deriv, __name__)
 
 
+# [Hz] the derivative filter on estimated velocities: measured on both rig families (docs/rig_ready.md), 5 Hz
+# gave the lowest input variation of 2 / 5 / 10 Hz at the same error
+DERIVATIVE_CUTOFF = 5.0
+
+
 @dataclass(frozen=True)
 class PIDGains:
     """PID gains per channel: a number, one per channel, or None for the plant's defaults (``Plant.pid_gains``)."""
@@ -88,14 +95,26 @@ class PIDConfig:
     Attributes:
         pid: the gains (options kp, ki, kd).
         track_next: track r(t + dt) (the next sample) instead of r(t).
+        derivative_cutoff: the first-order low-pass of the velocities the derivative term acts on [Hz]; 0: none
+            (the measured velocity as it is). None (default): from the task's declared sensing: none where the
+            velocities are exact, ``DERIVATIVE_CUTOFF`` where they are estimated (differences, noise, delays).
     """
 
     pid: PIDGains = PIDGains()
     track_next: bool = False
+    derivative_cutoff: float | None = None
 
     def __post_init__(self) -> None:
         validation.parts(self)
         validation.boolean("track_next", self.track_next)
+        if self.derivative_cutoff is not None:
+            validation.real("derivative_cutoff", self.derivative_cutoff, nonneg=True)
+
+    def cutoff(self, task: TrackingTask) -> float:
+        """The derivative filter's cutoff [Hz] on ``task`` (``derivative_cutoff`` resolved)."""
+        if self.derivative_cutoff is not None:
+            return float(self.derivative_cutoff)
+        return 0.0 if task.sensing.exact else DERIVATIVE_CUTOFF
 
 
 class PID:
@@ -140,7 +159,8 @@ class PID:
 
 
 class PIDAgent(AgentBase):
-    """The PID baseline."""
+    """The PID baseline; the derivative acts on the measured velocities through a first-order low-pass
+    (``PIDConfig.derivative_cutoff``; none on exact sensing)."""
 
     name = "pid"
 
@@ -150,9 +170,20 @@ class PIDAgent(AgentBase):
         if cfg.track_next and task.preview == 0:
             raise ValueError("track_next=True tracks r(t + dt), which needs preview >= 1; the env has preview = 0")
         self.row = 1 if cfg.track_next else 0
+        self.derivative_cutoff = cfg.cutoff(task)
+        # the filter's pole per period (exact discretisation of 1 / (1 + s / (2 pi fc)) with the input held)
+        self._pole = math.exp(-2.0 * math.pi * self.derivative_cutoff * task.dt) if self.derivative_cutoff else 0.0
+        self._vel = np.array(task.plant.velocity_index, dtype=np.int64)
+        self._v: np.ndarray | None = None
 
     def _reset(self) -> None:
         self.pid.reset()
+        self._v = None
 
     def _control(self, x: np.ndarray, r_preview: np.ndarray) -> np.ndarray:
+        if self.derivative_cutoff:
+            v = x[self._vel]
+            self._v = v.copy() if self._v is None else self._pole * self._v + (1.0 - self._pole) * v
+            x = x.copy()
+            x[self._vel] = self._v
         return self.pid(x, r_preview[self.row])

@@ -136,9 +136,21 @@ def effects_of(plant: Any) -> tuple[str, ...]:
     )
 
 
+def naive(agent: str, options: tuple = ()) -> tuple:
+    """``options`` on top of the agent as it was before the rig-ready defaults: state feedback on the observed state
+    without delay compensation (the model-based agents), no derivative filter (PID). This page measures what the rig
+    does to a controller that ignores it; docs/rig_ready.md the rig-ready defaults."""
+    base: dict[str, Any] = {}
+    if agents.is_model_based(agent):
+        base = {"estimator": "none", "delay_compensation": 0.0}
+    elif agent == "pid":
+        base = {"derivative_cutoff": 0.0}
+    return tuple({**base, **dict(options)}.items())
+
+
 def variant(agent: str, label: str, realism: dict[str, Any] | None, options: tuple = ()) -> Variant:
     env_options = (("realism", realism),) if realism is not None else ()
-    return Variant(agent, options=options, label=f"{agent} | {label}", env_options=env_options)
+    return Variant(agent, options=naive(agent, options), label=f"{agent} | {label}", env_options=env_options)
 
 
 def fix_options(options: tuple, plant: Any) -> tuple:
@@ -151,8 +163,9 @@ def parts(smoke: bool) -> dict[str, EvalConfig]:
     duration = 1.0 if smoke else None
     out: dict[str, EvalConfig] = {}
     for name, (ideal, rig_id, plant) in PLANTS.items():
-        out[f"ideal_{name}"] = EvalConfig((ideal,), FAMILIES, seeds, tuple(Variant(a) for a in AGENTS), duration)
-        out[f"rig_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, tuple(Variant(a) for a in AGENTS), duration)
+        plain = tuple(Variant(a, options=naive(a)) for a in AGENTS)
+        out[f"ideal_{name}"] = EvalConfig((ideal,), FAMILIES, seeds, plain, duration)
+        out[f"rig_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, plain, duration)
         effects = tuple(variant(a, e, effect_family(plant, e)) for e in effects_of(plant) for a in FEW)
         out[f"effects_{name}"] = EvalConfig((ideal,), EFFECT_REFERENCES, effect_seeds, effects, duration)
         sweeps = tuple(
@@ -163,7 +176,7 @@ def parts(smoke: bool) -> dict[str, EvalConfig]:
         )
         out[f"sweeps_{name}"] = EvalConfig((ideal,), (SWEEP_REFERENCE,), sweep_seeds, sweeps, duration)
         fixes = tuple(
-            Variant(a, options=fix_options(opts, plant), label=f"{a} | {label}")
+            Variant(a, options=naive(a, fix_options(opts, plant)), label=f"{a} | {label}")
             for label, by_agent in FIXES
             for a, opts in by_agent.items()
             if all(k in agents.options_of(a) for k, _ in opts)
@@ -178,13 +191,14 @@ def parts(smoke: bool) -> dict[str, EvalConfig]:
                 IDENTIFIED[2]: {a: COMPENSATED + o for a, o in SUPPRESSED.items()},
             }
             identified = tuple(
-                Variant(a, options=fix_options(o, plant), model_values=known, label=f"{a} | {label}")
+                Variant(a, options=naive(a, fix_options(o, plant)), model_values=known, label=f"{a} | {label}")
                 for label, by_agent in opts.items()
                 for a, o in by_agent.items()
             )
             out[f"identified_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, identified, duration)
         horizons = tuple(
-            Variant("snmpc", options=(("horizon", n),), label=f"snmpc | horizon {n}") for n in SNMPC_HORIZONS
+            Variant("snmpc", options=naive("snmpc", (("horizon", n),)), label=f"snmpc | horizon {n}")
+            for n in SNMPC_HORIZONS
         )
         out[f"snmpc_{name}"] = EvalConfig((ideal, rig_id), FAMILIES, seeds, horizons, duration)
         model = RIG_MODELS / f"ppo_{rig_id.split('/')[-1]}.zip"

@@ -105,3 +105,31 @@ def test_dead_zone_compensation_tracks_through_a_dead_zone():
 def test_bad_dead_zones_are_refused(value, message):
     with pytest.raises(ValueError, match=message):
         agents.make("pid", gym.make(PEND), dead_zone=value)
+
+
+# -- PID's derivative filter ------------------------------------------------------------------------------------
+def test_pid_filters_its_derivative_only_on_estimated_velocities():
+    """On exact sensing the default PID has no filter (its actions bit for bit those of ``derivative_cutoff=0``); on
+    the pendulum's rig it filters at 5 Hz, which cuts the input's total variation the differenced velocities
+    cause. Measured total variation (2 s of sine on rigs 0-2; no filter / 5 Hz): 59.5 / 30.0, 204.4 / 69.2,
+    224.7 / 98.0 N m (0.50x, 0.34x, 0.44x). Asserted: the filter below 0.6x on every seed (the negative control:
+    none)."""
+    from nmpc_gym.evaluation.episode import rollout
+    from nmpc_gym.evaluation.metrics import episode_metrics
+
+    ideal = gym.make(PEND, reference="sine", duration=2.0)
+    default = agents.make("pid", ideal)
+    assert default.derivative_cutoff == 0.0
+    a = rollout(ideal, default, 0).actions
+    b = rollout(ideal, agents.make("pid", ideal, derivative_cutoff=0.0), 0).actions
+    assert np.array_equal(a, b)
+    rig = gym.make(PEND_RIG, reference="sine", duration=2.0)
+    assert agents.make("pid", rig).derivative_cutoff == 5.0
+    for seed in (0, 1, 2):
+        tv = [
+            episode_metrics(rollout(rig, agents.make("pid", rig, **kw), seed), False)["total_variation_0"]
+            for kw in ({"derivative_cutoff": 0.0}, {})
+        ]
+        assert tv[1] < 0.6 * tv[0], (seed, tv)
+    with pytest.raises(ValueError, match="derivative_cutoff must be >= 0, got -1"):
+        agents.make("pid", rig, derivative_cutoff=-1)
