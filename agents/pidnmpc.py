@@ -40,6 +40,10 @@ class PIDnMPCConfig:
             every sample (nonlinear outer DMC, as nMPC) instead of the fixed model.
         pid: inner PID gains kp, ki, kd (None: the plant's defaults).
         observer: estimator, delay_compensation, position_noise, process_noise (``EstimatorTuning``).
+        setpoint_windup: let the outer DMC move a setpoint further while the inner PID's input is saturated in
+            that direction. False (default): such a move is held (the cascade's anti-windup: the linear closed-loop
+            model does not know the limits, and without it a reference beyond the actuators runs the setpoint
+            away until the plant is lost).
     """
 
     tuning: DMCTuning = DMCTuning(horizon=50, control_horizon=2, lam=0.3, lam_rel=0.0)
@@ -48,9 +52,11 @@ class PIDnMPCConfig:
     adaptive: bool = False
     pid: PIDGains = PIDGains()
     observer: EstimatorTuning = EstimatorTuning()
+    setpoint_windup: bool = False
 
     def __post_init__(self) -> None:
         validation.parts(self)
+        validation.boolean("setpoint_windup", self.setpoint_windup)
         validation.integer("model_horizon", self.model_horizon, minimum=1)
         validation.real("delta", self.delta, positive=True)
         validation.boolean("adaptive", self.adaptive)
@@ -134,6 +140,7 @@ class PIDnMPC(AgentBase):
         self.core = FixedModelDMC(a, cfg.tuning, task.output_weights)
         self.tuning = cfg.tuning
         self.model, self.delta, self.adaptive = model, cfg.delta, cfg.adaptive
+        self.setpoint_windup = cfg.setpoint_windup
         self.setpoint: np.ndarray | None = None
         self._no_limit = np.full(task.ny, np.inf)
         self._w = np.tile(task.output_weights, cfg.tuning.horizon)
@@ -157,6 +164,9 @@ class PIDnMPC(AgentBase):
             self.setpoint = self._adaptive_setpoint(x, r_preview)
         else:
             dv = self.core.move(y_m, r_preview, self.setpoint, self._no_limit)
+            if not self.setpoint_windup:  # a larger setpoint asks the PID for a larger input (kp, ki > 0)
+                saturated = np.abs(self.u_prev) >= self.u_max * (1.0 - 1e-12)
+                dv = np.where(saturated & (dv * self.u_prev > 0.0), 0.0, dv)
             self.setpoint = self.setpoint + dv
             self.core.apply(dv)
         return self.pid(x, self.setpoint)

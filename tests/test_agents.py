@@ -396,14 +396,18 @@ def test_phi_trend_keeps_the_tracking():
 
 
 def test_adaptive_pidnmpc_beats_the_fixed_model():
-    # Van der Pol "random" (jumps of up to 2): the fixed closed-loop model breaks down (measured nRMSE
-    # 6.22 and 6.02 on seeds 0 and 1), re-simulating the closed loop does not (0.96 and 0.27)
+    # Van der Pol "random" (jumps of up to 2): the fixed closed-loop model breaks down when its setpoints wind up
+    # against the saturated PID (setpoint_windup=True; measured nRMSE 6.22 and 6.02 on seeds 0 and 1); holding
+    # them (the default) keeps it near (2.00 and 0.595), re-simulating the closed loop does better (0.96 and 0.27)
     for seed in (0, 1):
+        y, r, *_ = episode(VDP, "pidnmpc", reference="random", seed=seed, setpoint_windup=True)
+        windup = worst_nrmse(y, r)
         y, r, *_ = episode(VDP, "pidnmpc", reference="random", seed=seed)
-        fixed = worst_nrmse(y, r)
+        held = worst_nrmse(y, r)
         y, r, _, term, flags = episode(VDP, "pidnmpc", reference="random", seed=seed, adaptive=True)
         assert not term and not any(flags)
-        assert worst_nrmse(y, r) < 0.2 * fixed and worst_nrmse(y, r) < 1.1
+        assert worst_nrmse(y, r) < 0.2 * windup and worst_nrmse(y, r) < 0.6 * held and worst_nrmse(y, r) < 1.1
+        assert held < 0.4 * windup
     # and on the arm (irregular 0.147 -> 0.118, sine 0.148 -> 0.125, measured)
     for reference, adaptive_measured in (("irregular_fixed", 0.118), ("sine_fixed", 0.125)):
         y, r, *_ = episode(ARM, "pidnmpc", reference=reference)
@@ -452,3 +456,19 @@ def test_plant_horizons_are_validated(bad):
     vdp = gym.make(VDP).unwrapped.task.plant
     with pytest.raises(ValueError, match="horizons"):
         dataclasses.replace(vdp, horizons=bad)
+
+
+def test_pidnmpc_holds_its_setpoints_while_the_pid_saturates():
+    """A chirp that saturates the pendulum's input, the true mass 30 % above the model's: with setpoint windup the
+    linear closed-loop model keeps moving the PID setpoint while the PID is saturated, and the pendulum falls over
+    (measured: max |theta| 4.41 rad, nRMSE 4.09); holding the setpoint (the default) keeps it up (max |theta| 0.81
+    rad, nRMSE 1.06; nMPC 0.55 rad, 0.59). Asserted: held below 1 rad, windup above 3 rad (the negative control)."""
+    from nmpc_gym.evaluation.episode import rollout
+
+    env = gym.make(PEND, reference="chirp", params=dataclasses.replace(PendulumParams(), m=1.3))
+    worst = {}
+    for windup in (False, True):
+        agent = agents.make("pidnmpc", env, model_params=PendulumParams(), setpoint_windup=windup)
+        ep = rollout(env, agent, 0)
+        worst[windup] = float(np.abs(ep.outputs).max())
+    assert worst[False] < 1.0 and worst[True] > 3.0, worst
