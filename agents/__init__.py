@@ -43,7 +43,7 @@ from agents.gnmpc import GNMPCConfig, make_gnmpc
 from agents.lineardmc import DMCConfig, LinearDMC
 from agents.nlmpc import NLMPCConfig, RTIConfig, make_nlmpc, make_rti
 from agents.nmpc import NMPCConfig, NonlinearDMC, SnMPCConfig, make_nmpc, make_snmpc
-from agents.observer import EstimatorTuning, Observer
+from agents.observer import EstimatorTuning, FilterDisturbance, Observer
 from agents.pid import PIDAgent, PIDConfig
 from agents.pidnmpc import PIDnMPC, PIDnMPCConfig
 from agents.rl.policy import RL_AGENTS
@@ -243,6 +243,9 @@ def dead_zone_band(value: Any, task: TrackingTask, agent: str) -> np.ndarray:
     return band
 
 
+OFFSET_FREE_AGENTS = ("nmpc", "snmpc", "gnmpc", "nlmpc", "rti")  # their predictions include the disturbance d
+
+
 def attach_observer(agent: AgentBase, model: Any, task: TrackingTask, cfg: Any) -> None:
     """Give a model-based agent the state estimator / delay compensation of its config's ``observer``
     (``EstimatorTuning``), on its own prediction model, resolved for the task's declared sensing (``estimator="auto"``:
@@ -251,8 +254,15 @@ def attach_observer(agent: AgentBase, model: Any, task: TrackingTask, cfg: Any) 
     assert isinstance(tuning, EstimatorTuning)  # every model-based config composes one
     tuning = tuning.resolve(task, agent.name)
     agent.observer_tuning = tuning
+    if tuning.estimator == "offset_free" and agent.name not in OFFSET_FREE_AGENTS:
+        raise ValueError(
+            f"estimator='offset_free' replaces the input-disturbance estimate of the agent's predictions; agent "
+            f"{agent.name!r} has none (valid: {list(OFFSET_FREE_AGENTS)}; 'kalman' for the others)"
+        )
     if tuning.active:
         agent.observer = Observer(model, task, tuning)
+        if tuning.estimator == "offset_free":  # one source of d: the filter's
+            agent.correction.estimate = FilterDisturbance(model, agent.observer)
 
 
 def make(

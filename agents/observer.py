@@ -14,6 +14,12 @@ the observed state is noisy and late, and the agents chatter or lose the referen
   ``process_noise`` x u_max per input and period through the model's input Jacobian of the step (so mostly on the
   velocities, as a wrong load or friction would). Jacobians by forward differences of the compiled RK4 step, the
   whole filter step one compiled kernel (``ekf_step``).
+* ``"offset_free"``: the same filter with its state augmented by a constant input disturbance d (a random walk of
+  ``disturbance_noise`` x u_max per period; initial standard deviation ``INITIAL_DISTURBANCE_STD`` x u_max): the
+  offset-free estimator of the MPC literature. The agent's predictions then use the filter's d in place of its own
+  one-step disturbance estimate (``agents.disturbance``: one source for one concept; ``FilterDisturbance``), and
+  the delay compensation includes it. For the agents whose predictions include a disturbance (nmpc, snmpc,
+  gnmpc, nlmpc, rti).
 * ``"auto"`` (the default): chosen from what the task declares it observes (``task.sensing``, a ``Sensing``):
   exact sensing -> ``"none"`` with no delay compensation (the ideal envs act exactly as without an observer, bit
   for bit); measured sensing -> the plant's choice for the agent (``Plant.estimators``, picked by measurement on the
@@ -47,13 +53,22 @@ from nmpc_gym.dynamics import Model, PlantDefinition
 from nmpc_gym.dynamics.integrators import rk4_inplace, specialise
 from nmpc_gym.task import TrackingTask
 
-KERNELS = ("propagate", "_sandwich", "ekf_step")  # templates compiled per plant (``kernels_for``)
+KERNELS = (
+    "propagate",
+    "_sandwich",
+    "_jacobians",
+    "_update",
+    "ekf_step",
+    "ekf_offset_free_step",
+)  # templates compiled per plant (``kernels_for``)
 
-ESTIMATORS = ("auto", "none", "kalman")
+ESTIMATORS = ("auto", "none", "kalman", "offset_free")
 ENCODER_COUNTS = 4096
 POSITION_NOISE = (2.0 * math.pi / ENCODER_COUNTS) ** 2 / 12.0  # variance of a 4096-count quantisation [rad^2]
 PROCESS_NOISE = 0.01  # input-disturbance standard deviation per period, as a fraction of u_max
 INITIAL_VELOCITY_VARIANCE = 1.0  # the filter's initial velocity variance [velocity units^2]
+DISTURBANCE_NOISE = 0.002  # the offset-free filter's random walk of d per period, as a fraction of u_max
+INITIAL_DISTURBANCE_STD = 0.1  # the offset-free filter's initial standard deviation of d, as a fraction of u_max
 FD_EPS = 1e-6  # relative forward-difference step of the Jacobians
 
 
@@ -62,20 +77,23 @@ class EstimatorTuning:
     """The state estimator and delay compensation of a model-based agent (see ``agents.observer``).
 
     Attributes:
-        estimator: "auto" (from ``task.sensing``: see the module docstring), "none" (the observed state) or
-            "kalman" (an EKF measuring the positions).
+        estimator: "auto" (from ``task.sensing``: see the module docstring), "none" (the observed state),
+            "kalman" (an EKF measuring the positions) or "offset_free" (the EKF with an input-disturbance state).
         delay_compensation: the known loop delay [s] the state is predicted over before the control law (0: off;
             None: the task's declared delay, ``task.sensing.delay(dt)``).
         position_noise: the EKF's measurement noise variance per position [position units^2] (> 0; None: from the
             declared quantisation).
         process_noise: the EKF's process noise, an input-disturbance standard deviation per period as a
             fraction of each input's limit (> 0).
+        disturbance_noise: the offset-free filter's random walk of d, a standard deviation per period as a fraction
+            of each input's limit (> 0).
     """
 
     estimator: str = "auto"
     delay_compensation: float | None = None
     position_noise: float | None = None
     process_noise: float = PROCESS_NOISE
+    disturbance_noise: float = DISTURBANCE_NOISE
 
     def __post_init__(self) -> None:
         validation.choice("estimator", self.estimator, ESTIMATORS)
@@ -84,6 +102,7 @@ class EstimatorTuning:
         if self.position_noise is not None:
             validation.real("position_noise", self.position_noise, positive=True)
         validation.real("process_noise", self.process_noise, positive=True)
+        validation.real("disturbance_noise", self.disturbance_noise, positive=True)
 
     def resolve(self, task: TrackingTask, agent: str = "") -> EstimatorTuning:
         """This tuning with every automatic value decided for ``agent`` on ``task`` (``task.sensing``): a concrete
@@ -144,16 +163,10 @@ def _sandwich(A, P):
     return out
 
 
-def ekf_step(x, P, U, hs, ns, p, meas, y, R, w_var, eps):
-    """One EKF step: predict over the segments (``propagate``), update with the positions ``y = x[meas]``.
-
-    Phi = dF/dx and Gamma = dF/dd (d an input disturbance on every segment) by forward differences;
-    P- = Phi P Phi' + Gamma diag(w_var) Gamma'; K = P- H' (H P- H' + diag(R))^-1; Joseph-form update.
-    Returns (x+, P+, K); non-finite values propagate (the caller checks).
-    """
-    nx, nu, nm = x.shape[0], U.shape[1], meas.shape[0]
-    zero = np.zeros(nu)
-    xm = propagate(x, U, hs, ns, p, zero)
+def _jacobians(x, U, hs, ns, p, d, w_var, eps):
+    """(F(x, d), Phi = dF/dx, Gamma = dF/dd) of the segments (``propagate``) by forward differences."""
+    nx, nu = x.shape[0], U.shape[1]
+    xm = propagate(x, U, hs, ns, p, d)
     Phi = np.empty((nx, nx))
     Gam = np.empty((nx, nu))
     xp = np.empty(nx)
@@ -161,17 +174,66 @@ def ekf_step(x, P, U, hs, ns, p, meas, y, R, w_var, eps):
         step = eps * max(1.0, abs(x[i]))
         xp[:] = x
         xp[i] += step
-        fp = propagate(xp, U, hs, ns, p, zero)
+        fp = propagate(xp, U, hs, ns, p, d)
         for a in range(nx):
             Phi[a, i] = (fp[a] - xm[a]) / step
-    dp = np.zeros(nu)
+    dp = d.copy()
     for b in range(nu):
         step = eps * max(1.0, math.sqrt(w_var[b]))
-        dp[b] = step
+        dp[b] = d[b] + step
         fp = propagate(x, U, hs, ns, p, dp)
-        dp[b] = 0.0
+        dp[b] = d[b]
         for a in range(nx):
             Gam[a, b] = (fp[a] - xm[a]) / step
+    return xm, Phi, Gam
+
+
+def _update(xm, Pm, meas, y, R):
+    """The measurement update of the positions ``y = x[meas]``: K = P- H' (H P- H' + diag(R))^-1, Joseph form.
+    Returns (x+, P+, K)."""
+    n, nm = xm.shape[0], meas.shape[0]
+    S = np.empty((nm, nm))
+    PHt = np.empty((n, nm))
+    for a in range(n):
+        for j in range(nm):
+            PHt[a, j] = Pm[a, meas[j]]
+    for i in range(nm):
+        for j in range(nm):
+            S[i, j] = Pm[meas[i], meas[j]] + (R[i] if i == j else 0.0)
+    K = np.ascontiguousarray(np.linalg.solve(S, np.ascontiguousarray(PHt.T)).T)  # (n, nm); S symmetric
+    xn = xm.copy()
+    for j in range(nm):
+        e = y[j] - xm[meas[j]]
+        for a in range(n):
+            xn[a] += K[a, j] * e
+    IKH = np.eye(n)
+    for a in range(n):
+        for j in range(nm):
+            IKH[a, meas[j]] -= K[a, j]
+    Pn = _sandwich(IKH, Pm)
+    for a in range(n):
+        for c in range(n):
+            acc = 0.0
+            for j in range(nm):
+                acc += K[a, j] * R[j] * K[c, j]
+            Pn[a, c] += acc
+    for a in range(n):  # symmetrise (rounding)
+        for c in range(a + 1, n):
+            v = 0.5 * (Pn[a, c] + Pn[c, a])
+            Pn[a, c] = v
+            Pn[c, a] = v
+    return xn, Pn, K
+
+
+def ekf_step(x, P, U, hs, ns, p, meas, y, R, w_var, eps):
+    """One EKF step: predict over the segments (``propagate``), update with the positions ``y = x[meas]``.
+
+    Phi = dF/dx and Gamma = dF/dd (d an input disturbance on every segment) by forward differences;
+    P- = Phi P Phi' + Gamma diag(w_var) Gamma'; then ``_update``. Returns (x+, P+, K); non-finite values
+    propagate (the caller checks).
+    """
+    nx, nu = x.shape[0], U.shape[1]
+    xm, Phi, Gam = _jacobians(x, U, hs, ns, p, np.zeros(nu), w_var, eps)
     Pm = _sandwich(Phi, P)
     for a in range(nx):
         for c in range(nx):
@@ -179,37 +241,37 @@ def ekf_step(x, P, U, hs, ns, p, meas, y, R, w_var, eps):
             for b in range(nu):
                 acc += Gam[a, b] * w_var[b] * Gam[c, b]
             Pm[a, c] += acc
-    S = np.empty((nm, nm))
-    PHt = np.empty((nx, nm))
+    return _update(xm, Pm, meas, y, R)
+
+
+def ekf_offset_free_step(z, P, U, hs, ns, p, meas, y, R, w_var, q_var, eps):
+    """One step of the offset-free EKF on z = [x; d], d a constant input disturbance (a random walk of variance
+    ``q_var`` per period) that every segment adds to the inputs: Phi_z = [[Phi, Gamma], [0, I]], the process noise
+    Gamma diag(w_var) Gamma' on x and diag(q_var) on d; the same update (``_update``). Returns (z+, P+, K)."""
+    nu = U.shape[1]
+    nx = z.shape[0] - nu
+    xm, Phi, Gam = _jacobians(z[:nx], U, hs, ns, p, z[nx:], w_var, eps)
+    A = np.zeros((nx + nu, nx + nu))
     for a in range(nx):
-        for j in range(nm):
-            PHt[a, j] = Pm[a, meas[j]]
-    for i in range(nm):
-        for j in range(nm):
-            S[i, j] = Pm[meas[i], meas[j]] + (R[i] if i == j else 0.0)
-    K = np.ascontiguousarray(np.linalg.solve(S, np.ascontiguousarray(PHt.T)).T)  # (nx, nm); S symmetric
-    xn = xm.copy()
-    for j in range(nm):
-        e = y[j] - xm[meas[j]]
-        for a in range(nx):
-            xn[a] += K[a, j] * e
-    IKH = np.eye(nx)
-    for a in range(nx):
-        for j in range(nm):
-            IKH[a, meas[j]] -= K[a, j]
-    Pn = _sandwich(IKH, Pm)
+        for c in range(nx):
+            A[a, c] = Phi[a, c]
+        for b in range(nu):
+            A[a, nx + b] = Gam[a, b]
+    for b in range(nu):
+        A[nx + b, nx + b] = 1.0
+    Pm = _sandwich(A, P)
     for a in range(nx):
         for c in range(nx):
             acc = 0.0
-            for j in range(nm):
-                acc += K[a, j] * R[j] * K[c, j]
-            Pn[a, c] += acc
-    for a in range(nx):  # symmetrise (rounding)
-        for c in range(a + 1, nx):
-            v = 0.5 * (Pn[a, c] + Pn[c, a])
-            Pn[a, c] = v
-            Pn[c, a] = v
-    return xn, Pn, K
+            for b in range(nu):
+                acc += Gam[a, b] * w_var[b] * Gam[c, b]
+            Pm[a, c] += acc
+    for b in range(nu):
+        Pm[nx + b, nx + b] += q_var[b]
+    zm = np.empty(nx + nu)
+    zm[:nx] = xm
+    zm[nx:] = z[nx:]
+    return _update(zm, Pm, meas, y, R)
 
 
 def kernels_for(plant: PlantDefinition) -> Any:
@@ -223,6 +285,36 @@ def _segment(dt: float, fraction: float, substeps: int) -> tuple[float, int]:
     return fraction * dt / n, n
 
 
+class FilterDisturbance:
+    """The offset-free filter's d in the place of an agent's one-step disturbance estimate
+    (``agents.disturbance.DisturbanceEstimate``'s interface: ``d``, ``gain``, ``update``, ``predict``, ``reset``,
+    ``forget``), so that the agent's predictions use the filter's estimate: one source of d."""
+
+    gain = 1.0  # the agent's correction makes (and keeps) the one-step prediction F(x, u + d)
+
+    def __init__(self, model: Model, observer: Observer) -> None:
+        self.model, self.observer = model, observer
+        self.x_pred: np.ndarray | None = None
+
+    @property
+    def d(self) -> np.ndarray:
+        return self.observer.d
+
+    def reset(self) -> None:
+        self.x_pred = None
+
+    def forget(self) -> None:
+        self.x_pred = None
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        """The filter's d (the filter updated it from this sample's measurement already)."""
+        return self.observer.d
+
+    def predict(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        self.x_pred = self.model.step(x, u + self.observer.d)
+        return self.x_pred
+
+
 class Observer:
     """The estimator and delay compensation of one agent (``EstimatorTuning``), on the agent's model.
 
@@ -233,7 +325,10 @@ class Observer:
     def __init__(self, model: Model, task: TrackingTask, tuning: EstimatorTuning) -> None:
         tuning = tuning.resolve(task)
         self.model, self.tuning = model, tuning
-        self.kalman = tuning.estimator == "kalman"
+        self.offset_free = tuning.estimator == "offset_free"
+        self.kalman = tuning.estimator in ("kalman", "offset_free")
+        self.q_var = (tuning.disturbance_noise * task.u_max) ** 2
+        self._d_limit = task.u_max
         vel = set(task.plant.velocity_index)
         self.meas = np.array([i for i in range(task.nx) if i not in vel], dtype=np.int64)
         self.R = np.full(self.meas.shape[0], tuning.position_noise)
@@ -267,17 +362,21 @@ class Observer:
         self._ahead_idx = np.array(idx, dtype=np.int64)
         self._ahead_h, self._ahead_n = np.array(hs, dtype=np.float64), np.array(ns, dtype=np.int64)
         self._zero = np.zeros(task.nu)
-        self._P0 = np.zeros((task.nx, task.nx))
+        nz = task.nx + (task.nu if self.offset_free else 0)  # the filter's state: x, or [x; d]
+        self._P0 = np.zeros((nz, nz))
         for i in range(task.nx):
             self._P0[i, i] = tuning.position_noise if i in set(self.meas.tolist()) else INITIAL_VELOCITY_VARIANCE
+        for b in range(nz - task.nx):
+            self._P0[task.nx + b, task.nx + b] = (INITIAL_DISTURBANCE_STD * task.u_max[b]) ** 2
         self.reset()
         self.warm_up()
 
     def reset(self) -> None:
-        """Start an episode: no estimate yet, no input sent (the env's held input starts at zero)."""
+        """Start an episode: no estimate yet, no input sent (the env's held input starts at zero), d = 0."""
         self.x: np.ndarray | None = None
+        self.d = self._zero.copy()  # the offset-free filter's input disturbance (0 for the other estimators)
         self.P = self._P0.copy()
-        self.K: np.ndarray | None = None  # the last Kalman gain (nx, n_positions)
+        self.K: np.ndarray | None = None  # the last Kalman gain (n, n_positions)
         self.hist = np.zeros((self._hist_len, self._zero.shape[0]))
 
     def record(self, u: np.ndarray) -> None:
@@ -285,42 +384,47 @@ class Observer:
         self.hist[1:] = self.hist[:-1]
         self.hist[0] = u
 
+    def _restart(self, x_obs: np.ndarray) -> np.ndarray:
+        self.x, self.P, self.d = x_obs.copy(), self._P0.copy(), self._zero.copy()
+        return self.x
+
     def filtered(self, x_obs: np.ndarray) -> tuple[np.ndarray, bool]:
         """The EKF estimate of the current state from the observed state's positions; (x, reset)."""
         if self.x is None:
-            self.x, self.P = x_obs.copy(), self._P0.copy()
-            return self.x, False
+            return self._restart(x_obs), False
         model = self.model
+        kernels = kernels_for(model.plant)
+        U = self.hist[self._ekf_idx]
         try:
-            xn, Pn, K = kernels_for(model.plant).ekf_step(
-                self.x,
-                self.P,
-                self.hist[self._ekf_idx],
-                self._ekf_h,
-                self._ekf_n,
-                model.p_array,
-                self.meas,
-                x_obs[self.meas],
-                self.R,
-                self.w_var,
-                FD_EPS,
-            )
+            if self.offset_free:
+                zn, Pn, K = kernels.ekf_offset_free_step(
+                    np.concatenate([self.x, self.d]), self.P, U, self._ekf_h, self._ekf_n, model.p_array,
+                    self.meas, x_obs[self.meas], self.R, self.w_var, self.q_var, FD_EPS,
+                )  # fmt: skip
+            else:
+                zn, Pn, K = kernels.ekf_step(
+                    self.x, self.P, U, self._ekf_h, self._ekf_n, model.p_array, self.meas, x_obs[self.meas], self.R,
+                    self.w_var, FD_EPS,
+                )  # fmt: skip
         except np.linalg.LinAlgError:  # a non-finite or singular innovation covariance
-            xn = Pn = np.full(1, np.nan)
+            zn = Pn = np.full(1, np.nan)
             K = None
-        if not (np.isfinite(xn).all() and np.isfinite(Pn).all()):
-            self.x, self.P = x_obs.copy(), self._P0.copy()
-            return self.x, True
-        self.x, self.P, self.K = xn, Pn, K
-        return xn, False
+        if not (np.isfinite(zn).all() and np.isfinite(Pn).all()):
+            return self._restart(x_obs), True
+        nx = x_obs.shape[0]
+        self.x, self.P, self.K = zn[:nx], Pn, K
+        if self.offset_free:
+            self.d = np.clip(zn[nx:], -self._d_limit, self._d_limit)
+        return self.x, False
 
     def ahead(self, x: np.ndarray) -> np.ndarray:
-        """``x`` predicted over ``delay_compensation`` with the inputs sent that apply in that window."""
+        """``x`` predicted over ``delay_compensation`` with the inputs sent that apply in that window (plus the
+        offset-free filter's d)."""
         if self._ahead_idx.shape[0] == 0:
             return x
         model = self.model
         return kernels_for(model.plant).propagate(
-            x, self.hist[self._ahead_idx], self._ahead_h, self._ahead_n, model.p_array, self._zero
+            x, self.hist[self._ahead_idx], self._ahead_h, self._ahead_n, model.p_array, self.d
         )
 
     def estimate(self, x_obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
@@ -331,7 +435,7 @@ class Observer:
         if not np.isfinite(x).all():
             x, reset = x_obs.copy(), True
             if self.kalman:
-                self.x, self.P = x_obs.copy(), self._P0.copy()
+                self._restart(x_obs)
         info["estimator_reset"] = reset
         return x
 

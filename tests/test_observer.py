@@ -209,7 +209,7 @@ def test_every_model_based_agent_takes_the_options():
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        ({"estimator": "ukf"}, r"estimator must be one of \['auto', 'none', 'kalman'\], got 'ukf'"),
+        ({"estimator": "ukf"}, r"estimator must be one of \['auto', 'none', 'kalman', 'offset_free'\], got 'ukf'"),
         ({"delay_compensation": -1}, "delay_compensation must be >= 0, got -1"),
         ({"position_noise": 0}, "position_noise must be > 0, got 0"),
         ({"process_noise": float("nan")}, "process_noise must be a finite real number, got nan"),
@@ -306,3 +306,36 @@ def test_a_plants_declared_estimator_choice_is_used():
     assert EstimatorTuning().resolve(task, "gnmpc").estimator == "kalman"
     with pytest.raises(ValueError, match="resolve"):
         _ = EstimatorTuning().active
+
+
+# -- the offset-free filter -------------------------------------------------------------------------------------
+def test_offset_free_filter_estimates_a_constant_input_disturbance():
+    """A constant input disturbance of 2 N m on the pendulum (sine, 3 s, clean measurements): the offset-free
+    filter's d converges to it (the independent reference: the env's injected value; measured 2.0000), and nMPC
+    with it tracks as with exact state feedback (RMSE after 1 s, measured 0.000684 both). The plain Kalman filter,
+    whose model lacks d, is biased (the negative control: d 2.027, RMSE 0.0142, 20x worse)."""
+    env = gym.make(PEND, reference="sine", input_disturbance=2.0, duration=3.0)
+    rmse = {}
+    for est in ("none", "kalman", "offset_free"):
+        agent = agents.make("nmpc", env, estimator=est)
+        obs, _ = env.reset(seed=0)
+        agent.reset()
+        err = []
+        for k in range(300):
+            obs, _, _, _, info = env.step(agent.act(obs))
+            if k >= 100:
+                err.append(info["output"][0] - info["reference"][0])
+        rmse[est] = float(np.sqrt(np.mean(np.square(err))))
+        if est == "offset_free":
+            assert agent.observer.d == pytest.approx([2.0], abs=0.01)
+            assert agent.correction.d is agent.observer.d or np.array_equal(agent.correction.d, agent.observer.d)
+    assert rmse["offset_free"] == pytest.approx(rmse["none"], rel=0.05)
+    assert rmse["kalman"] > 5 * rmse["offset_free"], rmse
+
+
+def test_offset_free_needs_an_agent_with_a_disturbance_estimate():
+    for name in ("pidnmpc", "dmc"):
+        with pytest.raises(ValueError, match="offset_free.*has none"):
+            agents.make(name, gym.make(PEND), estimator="offset_free")
+    with pytest.raises(ValueError, match="disturbance_noise must be > 0, got 0"):
+        agents.make("nmpc", gym.make(PEND), estimator="offset_free", disturbance_noise=0)
