@@ -7,7 +7,7 @@ EXTRAS := rl,render,plots,nlmpc,tune,ray,dev,docs
 LOCK := requirements.lock
 
 .PHONY: setup lock test-latest test-oldest demo lint test test-slow benchmark benchmark-vector train-rl rl-models rl-tuning \
-	rl-ablation rl-offnominal rl-budget results yardstick sim-to-real docs clean
+	rl-ablation rl-offnominal rl-budget results yardstick sim-to-real rig-ready docs clean
 
 # Exactly the lock, nothing resolved: pip itself first, then every pinned package without their dependencies
 # (the lock holds them all; pip check proves it consistent), then the project, editable, built with the locked
@@ -138,6 +138,11 @@ yardstick: setup
 # docs/sim_to_real.md: every default agent on the ideal env and on the rig (about an hour on 2 cores; resumable)
 sim-to-real: setup
 	$(PY) scripts/sim_to_real.py --workers 2
+
+# docs/rig_ready.md: the lab workflow (identify the rig, the rig-ready defaults) on the rig families, per default
+# agent (one process; resumable: every episode and identification is stored under runs/rig_ready as it finishes)
+rig-ready: setup
+	$(PY) scripts/rig_ready.py
 
 # The documentation site (mkdocs.yml: docs/ plus the API reference from the docstrings) into site/; warnings are errors
 docs: setup

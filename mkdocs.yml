@@ -34,6 +34,7 @@ nav:
       - Results: results.md
       - The full-NMPC yardstick: yardstick.md
       - Sim to real: sim_to_real.md
+      - The lab workflow on the rig: rig_ready.md
       - Prediction horizons: horizons.md
       - SAC search: rl_tuning.md
       - PPO search: rl_tuning_ppo.md

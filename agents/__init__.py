@@ -262,7 +262,7 @@ def attach_observer(agent: AgentBase, model: Any, task: TrackingTask, cfg: Any) 
     if tuning.active:
         agent.observer = Observer(model, task, tuning)
         if tuning.estimator == "offset_free":  # one source of d: the filter's
-            agent.correction.estimate = FilterDisturbance(model, agent.observer)
+            agent.correction.estimate = FilterDisturbance(model, agent.observer)  # type: ignore[attr-defined]
 
 
 def make(

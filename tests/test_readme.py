@@ -177,11 +177,23 @@ def test_every_hand_written_page_is_in_the_site_nav():
 
 
 def test_readme_environment_snippet_runs():
-    (snippet,) = [b for b in code_blocks(README.read_text(), "python") if "gym.make(" in b]
+    (snippet,) = [b for b in code_blocks(README.read_text(), "python") if "import nmpc_gym  # registers" in b]
     namespace = {}
     exec(compile(snippet, "README.md", "exec"), namespace)  # the README's own example
     assert namespace["x"].shape == (4,) and namespace["r_preview"].shape[1] == 2
     namespace["env"].close()
+
+
+def test_readme_lab_workflow_snippet_runs():
+    """The five lines of the lab workflow, verbatim: identify the rig, make the agent with the identified model, run
+    it (about 20 s: the 30 s experiment and one episode)."""
+    import numpy as np
+
+    (snippet,) = [b for b in code_blocks(README.read_text(), "python") if "identify(" in b]
+    namespace: dict = {}
+    exec(compile(snippet, "README.md", "exec"), namespace)
+    assert namespace["agent"].observer is not None and namespace["agent"].dead_zone is not None
+    assert np.isfinite(namespace["episode"].actions).all() and not namespace["episode"].terminated
 
 
 def test_the_own_plant_page_example_is_the_example_plant(tmp_path, monkeypatch):

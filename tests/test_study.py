@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import agents
+import agents.pid
 from nmpc_gym.evaluation.scenario import tracking_env
 from experiments.cli import sweep_main
 from nmpc_gym.evaluation.spec import Variant
@@ -114,9 +115,11 @@ def test_sweep_command_runs_resumes_and_reports(tmp_path, capsys, monkeypatch):
     # nMPC at its config's 0.2 s, where the numbers below were measured (at Van der Pol's 0.5 s default 30 ms of
     # latency do not hurt it: 0.114 -> 0.112); --workers 1 runs in this process
     monkeypatch.setattr(agents, "plant_horizon", lambda name, task: agents.default_horizon(name))
-    # the naive agents (no estimator, no delay compensation: by default nMPC compensates the declared latency, and
-    # the sweep's crossing below needs one that does not; tests/test_observer.py covers the compensation)
+    # the naive agents (no estimator, no delay compensation, no derivative filter: by default nMPC compensates the
+    # declared latency and PID filters its derivative, and the sweep's crossing below needs agents that do not;
+    # tests/test_observer.py and tests/test_sensing.py cover those defaults)
     monkeypatch.setattr(agents, "attach_observer", lambda *args: None)
+    monkeypatch.setattr(agents.pid, "DERIVATIVE_CUTOFF", 0.0)
     out = tmp_path / "sweep"
     argv = [
         "--envs",
