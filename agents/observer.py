@@ -65,7 +65,10 @@ KERNELS = (
 ESTIMATORS = ("auto", "none", "kalman", "offset_free")
 ENCODER_COUNTS = 4096
 POSITION_NOISE = (2.0 * math.pi / ENCODER_COUNTS) ** 2 / 12.0  # variance of a 4096-count quantisation [rad^2]
-PROCESS_NOISE = 0.01  # input-disturbance standard deviation per period, as a fraction of u_max
+# the input-disturbance standard deviation per period, as a fraction of u_max: of 0.0025 / 0.005 / 0.01 / 0.02,
+# measured on both rig families, 0.005 gave the lower input variation at about the same error (docs/rig_ready.md
+# compares 0.01 against it)
+PROCESS_NOISE = 0.005
 INITIAL_VELOCITY_VARIANCE = 1.0  # the filter's initial velocity variance [velocity units^2]
 DISTURBANCE_NOISE = 0.002  # the offset-free filter's random walk of d per period, as a fraction of u_max
 INITIAL_DISTURBANCE_STD = 0.1  # the offset-free filter's initial standard deviation of d, as a fraction of u_max

@@ -57,8 +57,8 @@ def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
     return specialise(plant.deriv, __name__)
 
 
-# [Hz] the derivative filter on estimated velocities: measured on both rig families (docs/rig_ready.md), 5 Hz
-# gave the lowest input variation of 2 / 5 / 10 Hz at the same error
+# [Hz] the derivative filter on estimated velocities: of 2 / 5 / 10 Hz, measured on both rig families, 5 Hz gave the
+# lowest input variation at about the same error (docs/rig_ready.md compares no filter against it)
 DERIVATIVE_CUTOFF = 5.0
 
 

@@ -6,8 +6,9 @@ For each plant with a rig (pendulum, arm), each reference family and seed, the r
 first identified from an experiment on it (``nmpc_gym.identification.identify``: observations and commands only),
 then every default agent runs on it four ways:
 
-* ``naive``: state feedback on the observed state, no delay compensation, the nominal model (what the agents did
-  by default before ``estimator="auto"``; ``estimator="none", delay_compensation=0``);
+* ``naive``: state feedback on the observed state, no delay compensation, the nominal model, PID without its
+  derivative filter (what the agents did by default before the rig-ready defaults; ``estimator="none",
+  delay_compensation=0``, ``derivative_cutoff=0``);
 * ``rig-ready``: the defaults (``estimator="auto"``: the estimator and delay compensation the task's declared
   sensing picks), the nominal model;
 * ``lab workflow``: the defaults with the identified model (``agents.make(..., identified=result)``: its params,
@@ -15,7 +16,8 @@ then every default agent runs on it four ways:
 * ``true model``: the same with the rig's true equivalent model, delay and dead zone (``identification.oracle``:
   the upper bound of the lab workflow; the check that identification loses little);
 * ``lab workflow, offset-free``: the lab workflow with ``estimator="offset_free"`` in place of the plain Kalman
-  filter ``auto`` picks (the agents that offer it): the measurement behind that choice.
+  filter ``auto`` picks (the agents that offer it), and ``lab workflow, process noise 0.01``: with the filter's
+  earlier process noise (the default is 0.005): the measurements behind those choices.
 
 Each against the same agent's default on the ideal env (same reference and seed). Every episode and every
 identification is stored under ``--runs`` as it finishes; a rerun resumes.
@@ -48,10 +50,18 @@ from nmpc_gym.references import FAMILIES
 ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ("pid", "pidnmpc", "snmpc", "nmpc", "gnmpc", "rti", "dmc")
 NOT_ON = {"pendulum": ("dmc",)}  # classic DMC needs an open-loop stable plant (docs/agents.md)
-ROWS = ("naive", "rig-ready", "lab workflow", "true model", "lab workflow, offset-free")
-# the row that justifies auto's estimator choice, for the agents that offer the offset-free filter
-OFFSET_FREE = "lab workflow, offset-free"
-SEEDS = 5  # rigs per reference family (4 families: 20 rigs per plant)
+ROWS = (
+    "naive",
+    "rig-ready",
+    "lab workflow",
+    "true model",
+    "lab workflow, offset-free",
+    "lab workflow, process noise 0.01",
+)
+# the rows behind the defaults' choices: the offset-free filter in place of the plain one (the agents that offer
+# it), and the plain filter's earlier process noise (the model-based agents)
+OFFSET_FREE, NOISE = ROWS[4], ROWS[5]
+SEEDS = 10  # rigs per reference family (4 families: 40 rigs per plant)
 ID_DURATION = 20.0  # [s] of identification experiment per rig
 ID_FIELDS = {"pendulum": ("m", "b"), "arm": ("J1", "J2", "b1", "b2", "fc1", "fc2")}
 # why an agent does not survive even with the true model: the rig family with one group of effects removed
@@ -70,13 +80,15 @@ def options(agent: str, row: str, result: Any, true: Any) -> dict[str, Any]:
     """``agents.make`` keywords of one row."""
     based = agents.is_model_based(agent)
     if row == "naive":
-        return {"estimator": "none", "delay_compensation": 0.0} if based else {}
+        return {"estimator": "none", "delay_compensation": 0.0} if based else {"derivative_cutoff": 0.0}
     if row == "rig-ready":
         return {}
     if row == "lab workflow":
         return {"identified": result}
     if row == OFFSET_FREE:
         return {"identified": result, "estimator": "offset_free"}
+    if row == NOISE:
+        return {"identified": result, "process_noise": 0.01}
     out: dict[str, Any] = {"dead_zone": true.dead_zone}
     if based:
         out.update(model_params=true.params, delay_compensation=true.delay)
@@ -143,7 +155,10 @@ def run(store: Store, seeds: int, smoke: bool) -> float:
                         continue
                     for row in ("ideal",) + ROWS:
                         key = f"{plant}|{agent}|{row}|{reference}|{seed}"
-                        if key in store.done or (row == OFFSET_FREE and agent not in agents.OFFSET_FREE_AGENTS):
+                        skip = (row == OFFSET_FREE and agent not in agents.OFFSET_FREE_AGENTS) or (
+                            row == NOISE and not agents.is_model_based(agent)
+                        )
+                        if key in store.done or skip:
                             continue
                         env_id = ideal_id if row == "ideal" else rig_id
                         env = gym.make(env_id, reference=reference, **smoke_duration(smoke))
@@ -284,16 +299,18 @@ def render(store: Store, wall_s: float, seeds: int) -> tuple[str, dict[str, Any]
         f"An agent *survives* the rig when its median per-seed error is within {BREAKS:g}x its ideal-env error "
         f"(or below {FLOOR:g}), its input total variation within {TV_BOUND:g}x, with no failure (the "
         "[sim-to-real page](sim_to_real.md)'s bounds), over 4 reference families x "
-        f"{seeds} rigs per plant.",
+        f"{seeds} rigs each per plant.",
         "",
         *summary,
         "",
-        "Rows: *naive* = state feedback on the observed state with the nominal model; *rig-ready* = the "
-        'defaults (`estimator="auto"`: a Kalman filter on the declared quantised positions and delay compensation '
-        "over the declared latency); *lab workflow* = the defaults with the identified model "
-        "(`agents.make(name, env, identified=identify(env))`: its params, its measured delay, its dead zone "
-        "inverted); *true model* = the same with the rig's true equivalent model (the upper bound); *lab workflow, "
-        "offset-free* = the lab workflow with the offset-free filter instead of the plain one (`auto`'s choice).",
+        "Rows: *naive* = state feedback on the observed state with the nominal model (PID: no derivative filter); "
+        '*rig-ready* = the defaults (`estimator="auto"`: a Kalman filter on the declared quantised positions and '
+        "delay compensation over the declared latency; PID: its derivative filtered at 5 Hz); *lab workflow* = the "
+        "defaults with the identified model (`agents.make(name, env, identified=identify(env))`: its params, its "
+        "measured delay, its dead zone inverted); *true model* = the same with the rig's true equivalent model (the "
+        "upper bound); *lab workflow, offset-free* and *lab workflow, process noise 0.01* = the lab workflow with the"
+        " offset-free filter instead of the plain one, or with the plain filter's earlier process noise (the "
+        "measurements behind the defaults).",
         "",
     ]
     for plant in PLANTS:

@@ -108,11 +108,12 @@ def test_kalman_reconstructs_the_velocity_from_clean_positions():
     Measured worst error [rad/s] after 0.2 s / 0.5 s: perfect model 1.4e-7 / 1.3e-9 (the differences 0.195 /
     0.048: they lag half a period, the negative control); the model's m2 1.2x the true one 0.23 / 0.12 (the
     differences 0.23 / 0.055: on a clean rig a wrong model costs the filter more than differencing does; the
-    filter pays off on quantised positions, below). Stated bounds: 1e-5 after 0.2 s and 0.2 after 0.5 s."""
+    filter pays off on quantised positions, below). Stated bounds: 1e-5 after 0.2 s and 0.2 after 0.5 s, at process_noise=0.01 (where they were measured; the
+    default 0.005 trusts the wrong model more: 0.28)."""
     env = Encoder(gym.make(ARM, reference="sine", duration=1.5), counts=None)
     wrong = dataclasses.replace(env.unwrapped.params, m2=1.2 * env.unwrapped.params.m2)
     for model_params, start, bound in ((None, 20, 1e-5), (wrong, 50, 0.2)):
-        agent = agents.make("gnmpc", env, estimator="kalman", model_params=model_params)
+        agent = agents.make("gnmpc", env, estimator="kalman", model_params=model_params, process_noise=0.01)
         for seed in (0, 1):
             obs, _ = env.reset(seed=seed)
             agent.reset()
@@ -130,7 +131,7 @@ def test_kalman_reconstructs_the_velocity_from_clean_positions():
 def test_quantised_encoder_gnmpc_chatter_and_the_kalman_fix():
     """gnmpc on the arm with 4096-count encoders and differenced velocities: the input total variation per
     step, measured (seeds 0-2, 2 s of "sine"): estimator="none" 73.0, 77.6, 72.2 N m (the negative control),
-    "kalman" 4.02, 4.26, 3.74 N m (2.67, 2.65, 2.25 on the clean env); the mean cost 0.48 -> 0.135.
+    "kalman" 3.54, 3.58, 3.16 N m (2.67, 2.65, 2.25 on the clean env); the mean cost 0.48 -> 0.135.
     Asserted: each within 25 % of the measured values, and kalman below a tenth of none."""
     env = Encoder(gym.make(ARM, reference="sine", duration=2.0))
     tv, cost = {}, {}
@@ -140,7 +141,7 @@ def test_quantised_encoder_gnmpc_chatter_and_the_kalman_fix():
         tv[est] = np.array([total_variation(U) for U, _ in runs])
         cost[est] = np.array([c for _, c in runs])
     np.testing.assert_allclose(tv["none"], [73.0, 77.6, 72.2], rtol=0.25)
-    np.testing.assert_allclose(tv["kalman"], [4.02, 4.26, 3.74], rtol=0.25)
+    np.testing.assert_allclose(tv["kalman"], [3.54, 3.58, 3.16], rtol=0.25)
     assert (tv["kalman"] < tv["none"] / 10).all()
     assert cost["kalman"].mean() < 0.5 * cost["none"].mean()
 
