@@ -108,8 +108,8 @@ def test_kalman_reconstructs_the_velocity_from_clean_positions():
     Measured worst error [rad/s] after 0.2 s / 0.5 s: perfect model 1.4e-7 / 1.3e-9 (the differences 0.195 /
     0.048: they lag half a period, the negative control); the model's m2 1.2x the true one 0.23 / 0.12 (the
     differences 0.23 / 0.055: on a clean rig a wrong model costs the filter more than differencing does; the
-    filter pays off on quantised positions, below). Stated bounds: 1e-5 after 0.2 s and 0.2 after 0.5 s, at process_noise=0.01 (where they were measured; the
-    default 0.005 trusts the wrong model more: 0.28)."""
+    filter pays off on quantised positions, below). Stated bounds: 1e-5 after 0.2 s and 0.2 after 0.5 s, at
+    process_noise=0.01 (where they were measured; the default 0.005 trusts the wrong model more: 0.28)."""
     env = Encoder(gym.make(ARM, reference="sine", duration=1.5), counts=None)
     wrong = dataclasses.replace(env.unwrapped.params, m2=1.2 * env.unwrapped.params.m2)
     for model_params, start, bound in ((None, 20, 1e-5), (wrong, 50, 0.2)):
