@@ -168,6 +168,31 @@ def test_the_result_builds_a_model_based_agent(arm_env, arm_lsq):
     assert np.all(np.isfinite(u))
 
 
+def test_agents_make_takes_the_identification_or_its_json(arm_env, arm_lsq, tmp_path):
+    """``identified=``: the params, the measured delay compensated (unless given) and the dead zone inverted; from
+    the result or the JSON the CLI writes; not with model_params, not for another plant."""
+    import agents
+
+    path = tmp_path / "arm.json"
+    path.write_text(arm_lsq.to_json())
+    for given in (arm_lsq, str(path)):
+        agent = agents.make("gnmpc", arm_env, identified=given)
+        assert agent.model.params == arm_lsq.params and agent.dead_zone == pytest.approx(arm_lsq.dead_zone)
+        assert agent.observer_tuning.delay_compensation == pytest.approx(arm_lsq.delay)
+    assert (
+        agents.make("gnmpc", arm_env, identified=arm_lsq, delay_compensation=0.0).observer_tuning.delay_compensation
+        == 0
+    )
+    pid = agents.make("pid", arm_env, identified=arm_lsq)  # the dead zone only: PID has no model
+    assert pid.dead_zone == pytest.approx(arm_lsq.dead_zone)
+    with pytest.raises(ValueError, match="not both"):
+        agents.make("nmpc", arm_env, identified=arm_lsq, model_params=arm_lsq.params)
+    with pytest.raises(ValueError, match="'arm' plant, not 'pendulum'"):
+        agents.make("nmpc", gym.make("nmpc_gym/InvertedPendulum-v0"), identified=str(path))
+    with pytest.raises(ValueError, match="identified takes an IdentificationResult or the path of its JSON"):
+        agents.make("nmpc", arm_env, identified=42)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
