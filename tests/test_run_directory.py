@@ -92,11 +92,14 @@ def test_stale_lock_of_a_killed_evaluate_is_taken_over(tmp_path):
 
 def test_two_concurrent_evaluate_commands(tmp_path):
     """The issue's reproduction: two evaluate commands on one --out started half a second apart (Van der Pol,
-    pid + nmpc, step + sine, 12 seeds; the issue used 8). The second refuses at once; the first is then killed
-    mid-run and a third takes its stale lock over and finishes: every episode once, none twice."""
+    pid + nmpc, step + sine, 40 seeds; the issue used 8). The second refuses at once; the first is then killed
+    mid-run and a third takes its stale lock over and finishes: every episode once, none twice. (40 seeds: with
+    the numba cache warm the first ran 12 seeds' 48 episodes within the second's start-up, and was no longer
+    mid-run when killed.)"""
+    seeds = 40
     run = tmp_path / "run"
     cmd = [sys.executable, "scripts/evaluate.py", "--envs", VDP, "--agents", "pid", "nmpc", "--references",
-           "step", "sine", "--seeds", *map(str, range(12)), "--workers", "1", "--out", str(run),
+           "step", "sine", "--seeds", *map(str, range(seeds)), "--workers", "1", "--out", str(run),
            "--no-figures"]  # fmt: skip
     first = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -117,7 +120,8 @@ def test_two_concurrent_evaluate_commands(tmp_path):
     assert f"taking over the lock of pid {first.pid}" in third.stderr
     with open(run / "metrics.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 48 and len({(r["agent"], r["reference"], r["seed"]) for r in rows}) == 48
+    n = 2 * 2 * seeds
+    assert len(rows) == n and len({(r["agent"], r["reference"], r["seed"]) for r in rows}) == n
 
 
 def test_repeated_or_unknown_rows_are_refused_not_summarised(tmp_path):
