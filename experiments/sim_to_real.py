@@ -163,7 +163,7 @@ def parts(smoke: bool) -> dict[str, EvalConfig]:
     duration = 1.0 if smoke else None
     out: dict[str, EvalConfig] = {}
     for name, (ideal, rig_id, plant) in PLANTS.items():
-        plain = tuple(Variant(a, options=naive(a)) for a in AGENTS)
+        plain = tuple(Variant(a, options=naive(a), label=a) for a in AGENTS)  # rows keyed by the agent
         out[f"ideal_{name}"] = EvalConfig((ideal,), FAMILIES, seeds, plain, duration)
         out[f"rig_{name}"] = EvalConfig((rig_id,), FAMILIES, seeds, plain, duration)
         effects = tuple(variant(a, e, effect_family(plant, e)) for e in effects_of(plant) for a in FEW)
@@ -626,7 +626,8 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
         out += ["### 6. Defaults that survive the rig", ""] + lines + [""]
         out += ["### 7. Why SnMPC holds (the paper's claim, tested)", "", SNMPC_TEXT, ""]
         out += snmpc_lines(runs, name, table) + [""]
-    out += ["## Provenance", "", f"Run directories: `{page.runs}` (each `run.json` holds its configuration, seeds and "
+    where = page.runs.relative_to(ROOT) if page.runs.is_relative_to(ROOT) else page.runs  # never a machine path
+    out += ["## Provenance", "", f"Run directories: `{where}` (each `run.json` holds its configuration, seeds and "
             "versions); made at " + ", ".join(sorted({made_at(page.runs / k) for k in runs.rows})) + "."]  # fmt: skip
     if not runs.smoke or page.docs != Path("docs"):
         effect_figure(tables, page.docs / "sim_to_real_effects.png")

@@ -99,3 +99,16 @@ def test_the_effect_table_has_a_column_per_agent_it_shows():
     header, rule, first = lines[0], lines[1], lines[2]
     assert header.count("|") == rule.count("|") == first.count("|")
     assert set(table["all (the rig)"]) == set(s2r.FEW)
+
+
+def test_the_ideal_and_rig_rows_are_keyed_by_the_agent():
+    """The pinned naive options must not rename the rows: the tables look the ideal and rig rows up by agent name
+    (a variant with options and no label is named after its options, and every table came out empty)."""
+    from nmpc_gym.evaluation.run_directory import job_row
+
+    configs = s2r.parts(smoke=True)
+    for part in ("ideal_arm", "rig_arm", "ideal_pendulum", "rig_pendulum"):
+        rows = [job_row((configs[part].envs[0], "sine", 0, v)) for v in configs[part].variants]
+        assert {k[0] for k in s2r.by_key(rows)} == set(s2r.AGENTS), part
+    for v in configs["rig_arm"].variants:
+        assert dict(v.options) == dict(s2r.naive(v.agent)), v  # the naive agent: no estimator, no PID filter
