@@ -463,14 +463,14 @@ def fix_rows(runs: Runs, name: str) -> dict[str, list[dict[str, Any]]]:
 def survival_lines(
     runs: Runs, name: str, effects: dict[str, dict[str, float]], levels: dict[str, dict[str, float]]
 ) -> tuple[list[str], dict[str, Any]]:
-    """Section 6: which default survives the rig, with which fix (the best surviving one, by error), and for the
+    """Section 6: which naive agent survives the rig, with which fix (the best surviving one, by error), and for the
     others the effects that break them alone (section 3's table: why)."""
     rows = fix_rows(runs, name)
     lines = [
         f"Bounds: the error within {BREAKS:g}x the ideal one (median per seed) or below {FLOOR:g}, the input's "
         f"total variation within {TV_BOUND:g}x, no failure.",
         "",
-        "| agent | default on the rig: error ratio, TV ratio | survives | the best fix that survives "
+        "| agent | naive on the rig: error ratio, TV ratio | survives | the best fix that survives "
         "| its error ratio, TV ratio | broken alone by (section 3) |",
         "|---|---|---|---|---|---|",
     ]
@@ -586,7 +586,12 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
         "The rig ids (`nmpc_gym/TwoLinkArmRig-v0`, `nmpc_gym/InvertedPendulumRig-v0`) run the plant's task "
         "(references, limits, cost, observation layout) on a rig drawn per episode from the ranges below "
         "(`nmpc_gym.realism`; the effects and their order are on the [Environments page](envs.md#the-rig)). "
-        "Every agent keeps the ideal model it has today; the RL agents are the models trained on the ideal env. "
+        "Every agent here is **naive**: the nominal model, state feedback on the observed state, no delay "
+        'compensation, PID without its derivative filter (`estimator="none", delay_compensation=0`, '
+        "`derivative_cutoff=0`): this page measures what the rig does to a controller that ignores it. The "
+        'defaults (`estimator="auto"`) and the lab workflow (identify the rig, then `agents.make(..., '
+        "identified=...)`) are measured on [the lab workflow page](rig_ready.md). The RL agents are the models "
+        "trained on the ideal env. "
         "Seed s runs the same reference and initial state on the ideal env and on rig s, so every ratio below "
         "is per seed. Error: nRMSE (RMSE on the step family); TV: the largest input's total variation per step.",
         "",
@@ -623,7 +628,7 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
         out += ["### 5. What fixes what (on the rig)", ""] + fixes_table(runs, name) + [""]
         lines, survival = survival_lines(runs, name, table, levels)
         data.setdefault("survival", {})[name] = survival
-        out += ["### 6. Defaults that survive the rig", ""] + lines + [""]
+        out += ["### 6. Naive agents that survive the rig", ""] + lines + [""]
         out += ["### 7. Why SnMPC holds (the paper's claim, tested)", "", SNMPC_TEXT, ""]
         out += snmpc_lines(runs, name, table) + [""]
     where = page.runs.relative_to(ROOT) if page.runs.is_relative_to(ROOT) else page.runs  # never a machine path
