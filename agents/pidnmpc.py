@@ -43,7 +43,7 @@ class PIDnMPCConfig:
         setpoint_windup: let the outer DMC move a setpoint further while the inner PID's input is saturated in
             that direction. False (default): such a move is held (the cascade's anti-windup: the linear closed-loop
             model does not know the limits, and without it a reference beyond the actuators runs the setpoint
-            away until the plant is lost).
+            away until the plant is lost). The adaptive mode re-simulates the saturating loop and needs no hold.
     """
 
     tuning: DMCTuning = DMCTuning(horizon=50, control_horizon=2, lam=0.3, lam_rel=0.0)
