@@ -56,6 +56,7 @@ from nmpc_gym.task import TrackingTask
 KERNELS = (
     "propagate",
     "_sandwich",
+    "_add_weighted",
     "_jacobians",
     "_update",
     "ekf_step",
@@ -191,6 +192,17 @@ def _jacobians(x, U, hs, ns, p, d, w_var, eps):
     return xm, Phi, Gam
 
 
+def _add_weighted(M, G, w):
+    """M[:n, :n] += G diag(w) G' in place, n = G's rows (a process or measurement noise through its gain)."""
+    n, m = G.shape
+    for a in range(n):
+        for c in range(n):
+            acc = 0.0
+            for b in range(m):
+                acc += G[a, b] * w[b] * G[c, b]
+            M[a, c] += acc
+
+
 def _update(xm, Pm, meas, y, R):
     """The measurement update of the positions ``y = x[meas]``: K = P- H' (H P- H' + diag(R))^-1, Joseph form.
     Returns (x+, P+, K)."""
@@ -214,12 +226,7 @@ def _update(xm, Pm, meas, y, R):
         for j in range(nm):
             IKH[a, meas[j]] -= K[a, j]
     Pn = _sandwich(IKH, Pm)
-    for a in range(n):
-        for c in range(n):
-            acc = 0.0
-            for j in range(nm):
-                acc += K[a, j] * R[j] * K[c, j]
-            Pn[a, c] += acc
+    _add_weighted(Pn, K, R)
     for a in range(n):  # symmetrise (rounding)
         for c in range(a + 1, n):
             v = 0.5 * (Pn[a, c] + Pn[c, a])
@@ -235,15 +242,10 @@ def ekf_step(x, P, U, hs, ns, p, meas, y, R, w_var, eps):
     P- = Phi P Phi' + Gamma diag(w_var) Gamma'; then ``_update``. Returns (x+, P+, K); non-finite values
     propagate (the caller checks).
     """
-    nx, nu = x.shape[0], U.shape[1]
+    nu = U.shape[1]
     xm, Phi, Gam = _jacobians(x, U, hs, ns, p, np.zeros(nu), w_var, eps)
     Pm = _sandwich(Phi, P)
-    for a in range(nx):
-        for c in range(nx):
-            acc = 0.0
-            for b in range(nu):
-                acc += Gam[a, b] * w_var[b] * Gam[c, b]
-            Pm[a, c] += acc
+    _add_weighted(Pm, Gam, w_var)
     return _update(xm, Pm, meas, y, R)
 
 
@@ -263,12 +265,7 @@ def ekf_offset_free_step(z, P, U, hs, ns, p, meas, y, R, w_var, q_var, eps):
     for b in range(nu):
         A[nx + b, nx + b] = 1.0
     Pm = _sandwich(A, P)
-    for a in range(nx):
-        for c in range(nx):
-            acc = 0.0
-            for b in range(nu):
-                acc += Gam[a, b] * w_var[b] * Gam[c, b]
-            Pm[a, c] += acc
+    _add_weighted(Pm, Gam, w_var)  # on the x block
     for b in range(nu):
         Pm[nx + b, nx + b] += q_var[b]
     zm = np.empty(nx + nu)
