@@ -55,16 +55,16 @@ from nmpc_gym.evaluation.metrics import episode_metrics
 from nmpc_gym.evaluation.provenance import git_commit, versions
 
 REFERENCE_ENV = "Pendulum-v1"
-# single envs against Pendulum-v1 in the same run (issue 18: the batched env must not slow them down)
+# single envs against Pendulum-v1 in the same run (the batched env must not slow them down)
 TARGETS = dict(zip(nmpc_gym.ENV_IDS, (1.5, 1.5, 0.55), strict=True))  # pendulum, Van der Pol, arm
-# the native batch (issue 18): env-steps/s at these sizes >= VECTOR_TARGET x gym.make_vec(id, 256, "sync"); the
+# the native batch: env-steps/s at these sizes >= VECTOR_TARGET x gym.make_vec(id, 256, "sync"); the
 # pendulum at 1024 envs >= LIMIT_TARGET x a bare compiled batched RK4 step of the same plant (the limit line)
 VECTOR_SIZES = (256, 1024)
 VECTOR_TARGET = 100.0
 LIMIT_TARGET = 0.3
 MEMORY_ENVS, MEMORY_LIMIT_MB = 4096, 200.0
 PPO_SPEED_TARGET = 1.5  # SB3 PPO per env step, native batch over DummyVecEnv, same hyperparameters
-# the untuned PPO of issue 20's measurement: rollouts of 8192 env steps at every n_envs
+# an untuned PPO, fixed so that speed comparisons stay like for like: rollouts of 8192 env steps at every n_envs
 PPO_BENCH = {
     "learning_rate": 3e-4,
     "batch_size": 2048,
@@ -76,9 +76,9 @@ PPO_BENCH = {
     "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0},
 }
 PPO_ROLLOUT = 8192
-# p50 act() targets [ms] (issue 3): nMPC and SnMPC 0.1 on the SISO plants and 0.2 on the arm, PIDnMPC 0.03
-# the CasADi real-time iteration rti 0.4 / 0.4 / 1.0 at N = 30 (issue 9), the compiled Gauss-Newton gnmpc
-# 0.1 / 0.1 / 0.2 at N = 30 (issue 12); nlmpc (IPOPT) has no target
+# p50 act() targets [ms]: nMPC and SnMPC 0.1 on the SISO plants and 0.2 on the arm, PIDnMPC 0.03
+# the CasADi real-time iteration rti 0.4 / 0.4 / 1.0 at N = 30, the compiled Gauss-Newton gnmpc
+# 0.1 / 0.1 / 0.2 at N = 30; nlmpc (IPOPT) has no target
 AGENT_TARGETS_MS = {
     "nmpc": (0.1, 0.1, 0.2),
     "snmpc": (0.1, 0.1, 0.2),
@@ -86,7 +86,7 @@ AGENT_TARGETS_MS = {
     "rti": (0.4, 0.4, 1.0),
     "gnmpc": (0.1, 0.1, 0.2),
 }
-# compiled batched resets (issue 28, item 10): µs per env of a reset, the compiled path against the per-env
+# compiled batched resets: µs per env of a reset, the compiled path against the per-env
 # Python one it replaced (PerEnvResetVectorEnv) in the same run, at these batch sizes, and a 65 536-env build
 RESET_SIZES = (256, 4096)
 RESET_BUILD = 65536
@@ -349,7 +349,7 @@ def bench_vector(seconds: float) -> dict:
 
 
 def bench_ppo_config(n_envs: int, vec_env: str, steps: int, seed: int = 0) -> Any:
-    """The benchmark's PPO: the shipped config (``agents.rl.config.SHIPPED["ppo"]``) with issue 20's untuned
+    """The benchmark's PPO: the shipped config (``agents.rl.config.SHIPPED["ppo"]``) with fixed untuned
     hyperparameters (``PPO_BENCH``, rollouts of ``PPO_ROLLOUT`` env steps), a constant learning rate and no
     tolerance bonus (which needs the native batch)."""
     from dataclasses import replace
@@ -542,7 +542,7 @@ def ppo_curves_figure(curves: dict, path: Path) -> None:
     plt.close(fig)
 
 
-COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take longer (issue 8)
+COLD_LIMIT_MS = 1.0  # no act() of the first episode on a cold cache may take longer
 # the numba-compiled agents and SAC; rti/nlmpc compile nothing at act time (CasADi builds its solver at
 # construction) and their solve times alone exceed 1 ms on the arm (see the agents part)
 COLD_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "ppo", "ppo_residual")
@@ -722,10 +722,10 @@ def bench_executors() -> dict:
     return out
 
 
-# issue 28 item 9: the summary in bounded memory. The former bootstrap_ci (scipy BCa, 9999 resamples in one
+# the summary in bounded memory. The earlier bootstrap_ci (scipy BCa, 9999 resamples in one
 # batch, an n x (n - 1) jackknife) and read_rows (a dict of strings per row) are kept here as references,
 # timed beside the new code in the same run at sizes where they still fit in memory.
-SUMMARY_OLD_N = (2000, 10000)  # former bootstrap_ci: ~2.5 GB at 10k values (the issue's tracemalloc figure)
+SUMMARY_OLD_N = (2000, 10000)  # former bootstrap_ci: ~2.5 GB at 10k values (measured with tracemalloc)
 SUMMARY_NEW_N = (100_000, 1_000_000)
 SUMMARY_OLD_ROWS = 100_000  # former read_rows: a dict of strings per row
 SUMMARY_ROWS = 1_000_000  # the n-row summary (read_rows + summary_markdown) of --summary-rows
@@ -733,7 +733,8 @@ SUMMARY_READ_ROWS = 1_000_000  # read_rows alone
 
 
 def former_bootstrap_ci(values: np.ndarray, statistic: str = "mean") -> tuple[float, float, float]:
-    """``metrics.bootstrap_ci`` before issue 28 (commit f5a86fe), verbatim but for the argument checks."""
+    """The earlier ``metrics.bootstrap_ci`` (scipy BCa in one batch), verbatim but for the argument checks: the
+    reference the bounded-memory one is timed against."""
     import warnings
 
     from scipy.stats import DegenerateDataWarning, bootstrap
@@ -760,7 +761,8 @@ def former_bootstrap_ci(values: np.ndarray, statistic: str = "mean") -> tuple[fl
 
 
 def former_read_rows(path: Path) -> list[dict[str, str]]:
-    """``report.read_rows`` before issue 28: ``csv.DictReader``'s dicts and a dict of the episode keys."""
+    """The earlier ``report.read_rows``: ``csv.DictReader``'s dicts and a dict of the episode keys (the reference
+    the compact one is timed against)."""
     import csv
 
     from nmpc_gym.evaluation.run_directory import row_key
@@ -1009,7 +1011,7 @@ def run_agents(args: argparse.Namespace, results: dict) -> None:
             f"{row['over_1ms']:6d} {row['probe_max_ms']:9.3f} {row['probe_over_1ms']:11d}{flag}"
         )
     rows = results["agents"]
-    for env in nmpc_gym.ENV_IDS:  # issue 12: gnmpc at least 4x faster than the CasADi RTI in the same run
+    for env in nmpc_gym.ENV_IDS:  # gnmpc at least 4x faster than the CasADi RTI in the same run
         ratio = rows[f"rti {env}"]["p50_ms"] / rows[f"gnmpc {env}"]["p50_ms"]
         results.setdefault("rti_over_gnmpc_p50", {})[env] = ratio
         print(f"rti / gnmpc p50 on {env}: {ratio:.2f}x")

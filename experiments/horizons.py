@@ -1,4 +1,4 @@
-"""Run (or resume) the horizon study and write docs/horizons.md from its saved data (issue 19).
+"""Run (or resume) the horizon study and write docs/horizons.md from its saved data.
 
     python scripts/horizons.py [--workers 1] [--runs runs/horizons] [--docs docs] [--no-run]
 

@@ -55,7 +55,7 @@ RL_RESIDUAL = "ppo_residual"
 RL_CHECK_AGENTS = ("pid", "nmpc", *RL_PURE, RL_RESIDUAL)
 RL_CHECK_SEEDS = tuple(range(10))
 DISTURBANCE_REFS = ("sine", "irregular")
-TARGET_REFS = ("sine", "irregular")  # the off-nominal targets' references (issue 30)
+TARGET_REFS = ("sine", "irregular")  # the off-nominal targets' references
 PLANT_FACTORS = (0.7, 1.3)  # the true plant's mismatch field in the targets (the main study's plant sweep)
 SEED_FAMILIES = FAMILIES  # the references of the RL seed report
 DR_AGENTS = ("ppo_dr", "ppo", "nmpc", "gnmpc")  # the true-plant sweep's break-even table
@@ -117,7 +117,7 @@ def _stats(rows: list[dict[str, str]], col: str) -> tuple[float, float]:
 
 
 def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]) -> list[str]:
-    """The RL targets (issues 20 and 30) for both pure-RL agents of each plant and for the residual agent: the
+    """The RL targets for both pure-RL agents of each plant and for the residual agent: the
     nominal and off-nominal ones against nMPC under the same condition, the random family against PID, the held-out
     references no worse than PID; each with the measured means and medians and whether it holds on both."""
     by = defaultdict(list)

@@ -1,4 +1,4 @@
-"""The off-nominal levers of issue 30: the env's disturbance randomisation (``disturbance_range``), the error and
+"""The off-nominal levers of the RL agents: the env's disturbance randomisation (``disturbance_range``), the error and
 input history of the features, their training config fields and the off-nominal page's bookkeeping; each against
 an independent path (the env's fixed ``input_disturbance``, a hand-kept history, the batch against the single env)
 with a negative control."""

@@ -1,4 +1,4 @@
-"""One vocabulary (issue 28, item 5): one meaning and one type per name, constants imported from where they
+"""One vocabulary: one meaning and one type per name, constants imported from where they
 live, and run directories written in the older forms still reopen and resume (tests/legacy/)."""
 
 import ast
