@@ -1171,12 +1171,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def recorded_argv(argv: list[str]) -> list[str]:
+    """The command line as the JSON records it: a path relative to the checkout, or its file name if it lies
+    outside (a temporary file), never a machine path."""
+    root = Path(__file__).resolve().parents[1]
+    out = []
+    for a in argv:
+        p = Path(a)
+        if p.is_absolute():
+            a = str(p.resolve().relative_to(root)) if p.resolve().is_relative_to(root) else p.name
+        out.append(a)
+    return out
+
+
 def write_results(path: Path, results: dict, merge: bool) -> None:
     """Write ``results`` to ``path``; with ``merge``, into the file's record (its other parts kept)."""
     if merge and path.is_file():
         provenance = {k: results.pop(k) for k in ("versions", "git", "machine", "argv")}
         merged = json.loads(path.read_text())
-        merged.setdefault("merged", []).append({**provenance, "parts": sorted(results)})
+        # an earlier merged run whose parts this one replaces all describes nothing left in the file
+        earlier = [m for m in merged.get("merged", []) if not set(m.get("parts", ())) <= set(results)]
+        merged["merged"] = [*earlier, {**provenance, "parts": sorted(results)}]
         results = {**merged, **results}
     path.write_text(json.dumps(results, indent=2))
 
@@ -1196,7 +1211,7 @@ def main(argv: list[str] | None = None) -> int:
         "versions": versions(),
         "git": git_commit(),
         "machine": platform.platform(),
-        "argv": sys.argv[1:] if argv is None else list(argv),
+        "argv": recorded_argv(sys.argv[1:] if argv is None else list(argv)),
     }
     for part, run in RUNS.items():
         if args.only is None and part not in OPT_IN or args.only is not None and part in args.only:

@@ -15,6 +15,23 @@ def test_merge_replaces_only_the_parts_run(tmp_path):
     assert "stale" not in merged["envs"] and set(merged["envs"]) >= {"nmpc_gym/VanDerPol-v1"}
     (run,) = merged["merged"]
     assert run["parts"] == ["envs"] and run["git"]["commit"] != "old" and run["argv"][:2] == ["--only", "envs"]
+    assert run["argv"][-2:] == ["benchmark.json", "--merge"]  # a path outside the checkout: its name only
+    # a second merge of the same part replaces the first run's record (it describes nothing left)
+    assert benchmark.main(["--only", "envs", "--steps", "50", "--repeats", "1", "--json", str(out), "--merge"]) == 0
+    assert len(json.loads(out.read_text())["merged"]) == 1
     # without --merge the file is the run alone (negative control)
     assert benchmark.main(["--only", "envs", "--steps", "50", "--repeats", "1", "--json", str(out)]) == 0
     assert "agents" not in json.loads(out.read_text())
+
+
+def test_recorded_argv_holds_no_machine_path():
+    from experiments import benchmark
+
+    inside = str(benchmark.Path(benchmark.__file__).resolve().parents[1] / "docs" / "benchmark.json")
+    assert benchmark.recorded_argv(["--json", inside, "--only", "cold"]) == [
+        "--json",
+        "docs/benchmark.json",
+        "--only",
+        "cold",
+    ]
+    assert benchmark.recorded_argv(["--json", "/tmp/x/cold.json"]) == ["--json", "cold.json"]
