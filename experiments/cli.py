@@ -6,7 +6,6 @@ import argparse
 import json
 import sys
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +14,7 @@ from typing import Any
 import nmpc_gym
 from agents import AGENT_NAMES, is_model_based, make
 from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figures
-from nmpc_gym.evaluation.spec import EvalConfig, legacy_latency
+from nmpc_gym.evaluation.spec import EvalConfig
 from nmpc_gym.evaluation.study import Study, Sweep
 from nmpc_gym.evaluation.runner import evaluate, validate, variants
 from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError
@@ -52,8 +51,7 @@ def evaluate_parser() -> argparse.ArgumentParser:
         type=latency_seconds,
         default=0.0,
         metavar="SECONDS",
-        help="each input is applied this many seconds after its measurement (default 0; the older "
-        "'fixed:T' and 'measured' are deprecated)",
+        help="each input is applied this many seconds after its measurement (default 0)",
     )
     p.add_argument(
         "--measured-latency",
@@ -64,28 +62,14 @@ def evaluate_parser() -> argparse.ArgumentParser:
     return p
 
 
-def latency_seconds(text: str) -> float | str:
-    """``--latency``: a number of seconds; the older strings 'fixed:T' and 'measured' are passed on (with a
-    DeprecationWarning naming the new form, ``evaluate_main``)."""
+def latency_seconds(text: str) -> float:
+    """``--latency``: a number of seconds (``check_latency`` bounds it)."""
     try:
         return float(text)
     except ValueError:
-        if text == "measured" or text.startswith("fixed:"):
-            return text
         raise argparse.ArgumentTypeError(
             f"--latency takes a number of seconds (e.g. 0.003; --measured-latency for the act() time), got {text!r}"
         ) from None
-
-
-def cli_latency(latency: float | str, measured_latency: bool) -> tuple[float, bool]:
-    """``(latency [s], measured_latency)`` of the flags; a string from ``latency_seconds`` is the deprecated
-    form and warns, naming the new flags."""
-    if not isinstance(latency, str):
-        return latency, measured_latency
-    seconds, measured = legacy_latency(latency)
-    new = "--measured-latency" if measured else f"--latency {seconds:g}"
-    warnings.warn(f"--latency {latency} is deprecated; write {new}", DeprecationWarning, stacklevel=2)
-    return seconds, measured or measured_latency
 
 
 def add_import_argument(p: argparse.ArgumentParser) -> None:
@@ -228,7 +212,6 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    latency, measured_latency = cli_latency(args.latency, args.measured_latency)
     try:
         config = EvalConfig(
             envs=tuple(args.envs),
@@ -236,8 +219,8 @@ def evaluate_main(argv: list[str] | None = None) -> int:
             seeds=tuple(args.seeds),
             variants=variants(args.agents, is_model_based, args.mismatch, args.disturbance, args.noise),
             duration=args.duration,
-            latency=latency,
-            measured_latency=measured_latency,
+            latency=args.latency,
+            measured_latency=args.measured_latency,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -330,11 +313,9 @@ def sweep_main(argv: list[str] | None = None) -> int:
 
 
 def same_study(saved: Path, study: Study) -> bool:
-    """``saved`` (a run directory's study.toml, perhaps in the form of an earlier version) describes ``study``."""
+    """``saved`` (a run directory's study.toml) describes ``study``."""
     try:
-        with warnings.catch_warnings():  # a stored file in an older form is not the user's to update
-            warnings.simplefilter("ignore", DeprecationWarning)
-            return Study.from_toml(saved) == study
+        return Study.from_toml(saved) == study
     except ValueError:
         return False
 

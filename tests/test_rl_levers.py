@@ -1,4 +1,4 @@
-"""The RL levers of issue 20: incremental actions, the residual on PID, observation normalisation, the annealed
+"""The RL levers: incremental actions, the residual on PID, observation normalisation, the annealed
 tolerance reward, domain randomisation of the mismatch field; each checked against an independent computation
 (the PID agent, SB3's VecNormalize, the formula) and with the acting adapter equal to the training env."""
 
@@ -307,10 +307,3 @@ def test_tiny_residual_and_normalized_training_writes_loadable_models(tmp_path):
     assert agent.residual is not None and agent.normalization is not None
     ep = rollout(gym.make(PEND, reference="sine", duration=0.5), agent, seed=0)
     assert np.isfinite(ep.actions).all()
-
-
-def test_the_old_name_randomize_mismatch_warns_and_gives_the_same():
-    from agents.rl.training import randomize_mismatch
-
-    with pytest.warns(DeprecationWarning, match="randomize_plant"):
-        assert randomize_mismatch(ARM, 0.2) == randomize_plant(ARM, 0.2)

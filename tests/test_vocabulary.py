@@ -1,10 +1,9 @@
-"""One vocabulary: one meaning and one type per name, constants imported from where they
-live, and run directories written in the older forms still reopen and resume (tests/legacy/)."""
+"""One vocabulary: one meaning and one type per name (the latency a float in seconds, ``EvalConfig`` holds
+variants), constants imported from where they live, and no deprecated aliases."""
 
 import ast
 import csv
 import json
-import shutil
 import warnings
 from pathlib import Path
 
@@ -13,7 +12,7 @@ import pytest
 
 import agents
 import nmpc_gym  # noqa: F401
-from experiments.cli import Execution, cli_latency, evaluate_parser, run_study, sweep_main
+from experiments.cli import evaluate_parser
 from nmpc_gym.evaluation.report import read_rows
 from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError
 from nmpc_gym.evaluation.runner import evaluate
@@ -25,11 +24,8 @@ from nmpc_gym.references import FAMILIES, FIXED
 from test_evaluation import flaky_factory  # "zero" fails on seed 1 mid-episode
 
 ROOT = Path(__file__).resolve().parents[1]
-LEGACY = ROOT / "tests" / "legacy"
 VDP = "nmpc_gym/VanDerPol-v1"
 BASE = dict(envs=(VDP,), references=("step_fixed",), seeds=(0, 1), duration=0.1)
-# the matrix of tests/legacy/evaluate in today's words (make_legacy_runs.py wrote it in the older ones)
-LEGACY_VARIANTS = (Variant("pid"), Variant("pid", latency=0.01), Variant("pid", measured_latency=True), Variant("zero"))
 
 
 # -- latency: a float in seconds everywhere, measured_latency a bool -------------------------------------------
@@ -57,42 +53,27 @@ def test_latency_is_seconds_in_every_layer():
         EvalConfig(**BASE, variants=(Variant("pid"),), measured_latency="yes")
 
 
-@pytest.mark.parametrize(
-    "old, new",
-    [("fixed:0.01", {"latency": 0.01}), ("0", {"latency": 0.0}), ("measured", {"measured_latency": True})],
-)
-def test_the_string_latency_still_works_with_a_deprecation_warning(old, new):
-    with pytest.warns(DeprecationWarning, match="string latency is deprecated; write " + next(iter(new))):
-        config = EvalConfig(**BASE, variants=(Variant("pid"),), latency=old)
-    assert config == EvalConfig(**BASE, variants=(Variant("pid"),), **new)
-    with pytest.warns(DeprecationWarning, match="Study"):
-        study = Study(
-            envs=(VDP,),
-            agents=("pid",),
-            references=("sine",),
-            seeds=(0,),
-            sweeps=(Sweep("noise", (0.1,)),),
-            latency=old,
-        )
-    assert (study.latency, study.measured_latency) == (config.latency, config.measured_latency)
-    if old != "0":  # "--latency 0" is a number of seconds: no deprecation
-        with pytest.warns(DeprecationWarning, match="--latency .* is deprecated; write --"):
-            latency = cli_latency(evaluate_parser().parse_args(["--latency", old]).latency, False)
-        assert latency == (config.latency, config.measured_latency)
-    with pytest.warns(DeprecationWarning, match="Variant"):
-        variant = Variant("pid", latency=old)
-    assert variant == Variant("pid", latency=new.get("latency"), measured_latency=new.get("measured_latency"))
+@pytest.mark.parametrize("text", ["fixed:0.01", "0", "measured"])
+def test_a_string_latency_is_refused_in_every_layer(text):
+    with pytest.raises(ValueError, match="latency must be"):
+        EvalConfig(**BASE, variants=(Variant("pid"),), latency=text)
+    with pytest.raises(ValueError, match="latency must be"):
+        Study(envs=(VDP,), agents=("pid",), references=("sine",), seeds=(0,), sweeps=(Sweep("noise", (0.1,)),),
+              latency=text)  # fmt: skip
+    with pytest.raises(ValueError, match="latency must be"):
+        Variant("pid", latency=text)
+    with pytest.raises(ValueError, match="latency must be"):
+        EvalConfig.from_dict({**EvalConfig(**BASE, variants=(Variant("pid"),)).to_dict(), "latency": text})
 
 
-def test_the_new_latency_flags_do_not_warn():
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", DeprecationWarning)
-        args = evaluate_parser().parse_args(["--latency", "0.003"])
-        assert cli_latency(args.latency, args.measured_latency) == (0.003, False)
-        args = evaluate_parser().parse_args(["--measured-latency"])
-        assert cli_latency(args.latency, args.measured_latency) == (0.0, True)
-    with pytest.raises(SystemExit):
-        evaluate_parser().parse_args(["--latency", "late"])
+def test_the_latency_flags():
+    args = evaluate_parser().parse_args(["--latency", "0.003"])
+    assert (args.latency, args.measured_latency) == (0.003, False)
+    args = evaluate_parser().parse_args(["--measured-latency"])
+    assert (args.latency, args.measured_latency) == (0.0, True)
+    for text in ("late", "fixed:0.01", "measured"):
+        with pytest.raises(SystemExit):
+            evaluate_parser().parse_args(["--latency", text])
 
 
 # -- to_dict / to_json agree between Variant and EvalConfig ----------------------------------------------------
@@ -104,8 +85,8 @@ def test_to_json_is_a_string_and_to_dict_a_dict_for_both():
         assert isinstance(value.to_json(), str) and isinstance(value.to_dict(), dict)
         assert json.loads(value.to_json()) == value.to_dict()
         assert kind.from_json(value.to_json()) == value and kind.from_dict(value.to_dict()) == value
-    with pytest.warns(DeprecationWarning, match="use EvalConfig.from_dict"):
-        assert EvalConfig.from_json(config.to_dict()) == config
+    with pytest.raises(TypeError):  # from_json reads the string to_json returns, not its dict
+        EvalConfig.from_json(config.to_dict())
 
 
 # -- failed: a bool before storage and after -------------------------------------------------------------------
@@ -127,65 +108,20 @@ def test_failed_is_a_bool_before_and_after_storage(tmp_path):
 
 
 # -- EvalConfig.variants holds Variants, Study.agents names ----------------------------------------------------
-def test_eval_config_holds_variants_and_agents_is_a_deprecated_name():
+def test_eval_config_holds_variants():
     variants = (Variant("pid"), Variant("nmpc"))
     config = EvalConfig(**BASE, variants=variants)
-    assert config.variants == variants
-    with pytest.warns(DeprecationWarning, match="write EvalConfig\\(variants=...\\)"):
-        assert EvalConfig(**BASE, agents=variants) == config
-    with pytest.warns(DeprecationWarning, match="read EvalConfig.variants"):
-        assert config.agents == variants
-    with pytest.raises(ValueError, match="not both"):
-        EvalConfig(**BASE, variants=variants, agents=variants)
+    assert config.variants == variants and not hasattr(config, "agents")
+    with pytest.raises(TypeError, match="agents"):
+        EvalConfig(**BASE, agents=variants)
+    with pytest.raises(ValueError, match="needs variants="):
+        EvalConfig(**BASE)
     assert "variants" in config.to_dict() and "agents" not in config.to_dict()
+    with pytest.raises(ValueError, match=r"unknown EvalConfig key\(s\) \['agents'\]"):
+        EvalConfig.from_dict({**config.to_dict(), "agents": config.to_dict()["variants"]})
     study = Study(envs=(VDP,), agents=("pid",), references=("sine",), seeds=(0,), sweeps=(Sweep("noise", (0.1,)),))
     assert all(isinstance(a, str) for a in study.agents)
     assert all(isinstance(v, Variant) for v in study.config(agents).variants)
-
-
-# -- run directories of the older forms reopen and resume ------------------------------------------------------
-def test_an_old_evaluate_run_reopens_and_resumes_without_redoing_episodes(tmp_path):
-    out = tmp_path / "evaluate"
-    shutil.copytree(LEGACY / "evaluate", out)
-    stored = json.loads((out / "run.json").read_text())["config"]
-    assert "agents" in stored and stored["latency"] == "0"  # the fixture really is in the old form
-    before = (out / "metrics.csv").read_text().splitlines()
-    episodes = {p.name: p.stat().st_mtime_ns for p in (out / "episodes").iterdir()}
-    config = EvalConfig(**BASE, variants=LEGACY_VARIANTS)
-    assert EvalConfig.from_dict(stored) == config
-    seen = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", DeprecationWarning)  # reading stored old forms is not the user's to fix
-        rows = evaluate(config, out, flaky_factory, progress=seen.append)
-    assert sum(bool(s.get("skipped")) for s in seen) == 7 and len(seen) == 8  # only the failed episode re-ran
-    assert [(r["agent"], r["seed"]) for r in seen if not r.get("skipped")] == [("zero", 1)]
-    after = (out / "metrics.csv").read_text().splitlines()
-    assert after[:-1] == [line for line in before if "boom" not in line]  # done rows kept as they were
-    assert len(after) == len(before) and all(isinstance(r["failed"], bool) for r in rows)
-    assert {p.name: p.stat().st_mtime_ns for p in (out / "episodes").iterdir()} == episodes  # none rewritten
-
-
-def test_an_old_sweep_reopens_and_resumes_without_redoing_episodes(tmp_path, capsys):
-    out = tmp_path / "sweep"
-    shutil.copytree(LEGACY / "sweep", out)
-    assert 'latency = "0"' in (out / "study.toml").read_text()  # the old form
-    before = (out / "metrics.csv").read_text()
-    study = Study(
-        envs=(VDP,),
-        agents=("pid",),
-        references=("step_fixed",),
-        seeds=(0,),
-        sweeps=(Sweep("latency", (0.0, 0.01)),),
-        duration=0.1,
-    )
-    assert run_study(study, Execution(out=out, workers=1, no_figures=True)) == 0, capsys.readouterr().err
-    assert (out / "metrics.csv").read_text() == before  # nothing re-run, nothing repeated
-    assert json.loads((out / "sweeps.json").read_text())[VDP]["latency"]["curves"][0]["x"] == [0.0, 0.01]
-    with pytest.warns(DeprecationWarning, match="write latency=0.0"):  # the old file as a user's study file
-        assert (
-            sweep_main(["--study", str(out / "study.toml"), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
-        )
-    assert (out / "metrics.csv").read_text() == before
 
 
 # -- constants defined once ------------------------------------------------------------------------------------
@@ -255,11 +191,24 @@ def test_no_caller_tests_failed_against_a_string():
     assert hits == [], f"a row's failed is a bool (before storage and after): {hits}"
 
 
-def test_the_old_latency_helpers_still_answer_with_a_deprecation_warning():
-    from nmpc_gym.evaluation.spec import latency_of, parse_latency
+def warns_deprecation(source: str) -> bool:
+    """``source`` calls ``warnings.warn(..., DeprecationWarning, ...)``."""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", None) == "warn":
+            values = [*node.args, *(k.value for k in node.keywords)]
+            if any(isinstance(v, ast.Name) and v.id == "DeprecationWarning" for v in values):
+                return True
+    return False
 
-    config = EvalConfig(**BASE, variants=(Variant("pid"),), latency=0.01)
-    with pytest.warns(DeprecationWarning, match="use legacy_latency"):
-        assert parse_latency("fixed:0.02") == ("fixed", 0.02) and parse_latency("measured") == ("measured", 0.0)
-    with pytest.warns(DeprecationWarning, match="use latency_conditions"):
-        assert latency_of(Variant("pid"), config) == ("fixed", 0.01)
+
+def test_no_deprecated_aliases_are_kept():
+    """No version was released, so the packages carry one name per thing: none issues a DeprecationWarning."""
+    old = 'def old(x):\n    warnings.warn("old is deprecated", DeprecationWarning, stacklevel=2)\n    return x\n'
+    assert warns_deprecation(old) and not warns_deprecation(old.replace("DeprecationWarning", "UserWarning"))
+    hits = [
+        str(path.relative_to(ROOT))
+        for package in ("nmpc_gym", "agents", "experiments", "scripts")
+        for path in sorted((ROOT / package).rglob("*.py"))
+        if warns_deprecation(path.read_text())
+    ]
+    assert hits == [], f"deprecated aliases: {hits}"

@@ -10,7 +10,6 @@ fixed references. The validation score is the geometric mean over those episodes
 
 from __future__ import annotations
 
-import warnings
 
 import copy
 import json
@@ -471,12 +470,6 @@ def randomize_plant(env_id: str, fraction: float = 0.3, others: float = 0.0) -> 
             if name not in skip and getattr(env.nominal_params, name) != 0.0:
                 out[name] = (1.0 - others, 1.0 + others)
     return {name: out[name] for name in plant.params_type.field_names() if name in out}  # in field order
-
-
-def randomize_mismatch(env_id: str, fraction: float = 0.3) -> dict[str, tuple[float, float]]:
-    """Deprecated name of ``randomize_plant`` (it randomises the true plant, not a model's mismatch)."""
-    warnings.warn("randomize_mismatch is deprecated; use randomize_plant", DeprecationWarning, stacklevel=2)
-    return randomize_plant(env_id, fraction)
 
 
 def check_env_id(env_id: str) -> None:

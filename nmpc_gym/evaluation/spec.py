@@ -2,8 +2,7 @@
 
 Both are frozen values with the same two serial forms: ``to_dict`` / ``from_dict`` (a JSON-able dict) and
 ``to_json`` / ``from_json`` (that dict as a JSON string). The run directory stores these forms, and rows are
-matched back to variants through them, never by parsing a display name. Forms written by earlier versions
-(the latency as a string "0" / "fixed:T" / "measured", the variants under "agents") are read too.
+matched back to variants through them, never by parsing a display name.
 
 Vocabulary (docs/evaluation.md): ``latency`` is always a float in seconds (as ``gym.make``'s keyword), and
 ``measured_latency`` a bool (each input applied after the agent's measured act() time instead);
@@ -14,49 +13,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import warnings
 from dataclasses import dataclass
 from typing import Any
 
 from nmpc_gym import validation
 
-# fields left out of a variant's JSON at their default, so that variants written before the field existed
-# read, name and key the same
+# fields left out of a variant's JSON at their default: a variant that does not set them has the same JSON form
+# (and so the same key in a run directory) as one without those fields
 _OMITTED_AT_DEFAULT = {"preview": None, "env_options": (), "measured_latency": None, "model_values": ()}
-
-
-def legacy_latency(text: str) -> tuple[float, bool]:
-    """The latency of the string form earlier versions used: "0" or "fixed:T" -> (T, False) (T >= 0 seconds),
-    "measured" -> (0.0, True).
-
-    Raises:
-        ValueError: any other string.
-    """
-    if text == "measured":
-        return 0.0, True
-    value = text.split(":", 1)[1] if text.startswith("fixed:") else text
-    try:
-        T = float(value)
-    except ValueError:
-        T = -1.0
-    if text != "0" and not text.startswith("fixed:") or not T >= 0 or T == float("inf"):
-        raise ValueError(
-            f"latency must be a number of seconds >= 0 (e.g. 0.003; measured_latency=True for the act() time), "
-            f"or one of the older strings '0', 'fixed:T', 'measured'; got {text!r}"
-        )
-    return T, False
-
-
-def _deprecated_latency(owner: str, text: str, stacklevel: int = 4) -> tuple[float, bool]:
-    latency, measured = legacy_latency(text)
-    new = "measured_latency=True" if measured else f"latency={latency!r}"
-    warnings.warn(
-        f"{owner}(latency={text!r}): the string latency is deprecated; write {new} (latency is a float in "
-        "seconds, as gym.make's keyword)",
-        DeprecationWarning,
-        stacklevel=stacklevel,
-    )
-    return latency, measured
 
 
 def check_latency(owner: str, latency: Any, measured_latency: Any) -> tuple[float, bool]:
@@ -120,10 +84,6 @@ class Variant:
     model_values: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
-        if isinstance(self.latency, str):  # the string form of earlier versions
-            latency, measured = _deprecated_latency("Variant", self.latency)
-            object.__setattr__(self, "latency", None if measured else latency)
-            object.__setattr__(self, "measured_latency", True if measured else self.measured_latency)
         if self.own_latency:
             measured = False if self.measured_latency is None else self.measured_latency
             latency, _ = check_latency(
@@ -148,7 +108,7 @@ class Variant:
         parts += [f"plant {k} x{f:g}" for k, f in self.plant_factors]
         if self.dt is not None:
             parts.append(f"dt {self.dt:g}")
-        if self.own_latency:  # the words of the string form earlier versions named variants by
+        if self.own_latency:  # "latency fixed:T" / "latency measured" (part of the episode files' key)
             parts.append("latency measured" if self.measured_latency else f"latency fixed:{self.latency or 0.0:g}")
         if self.input_disturbance:
             parts.append(f"dist {self.input_disturbance:g}")
@@ -161,7 +121,7 @@ class Variant:
         return " ".join(parts)
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON form (pairs as lists), fields at their default left out where older variants lacked them."""
+        """The JSON form (pairs as lists), the fields of ``_OMITTED_AT_DEFAULT`` left out at their default."""
         d = dataclasses.asdict(self)
         for key, default in _OMITTED_AT_DEFAULT.items():
             if d[key] == default:
@@ -174,11 +134,8 @@ class Variant:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Variant:
-        """The inverse of ``to_dict`` (also of the forms earlier versions wrote: a string latency)."""
+        """The inverse of ``to_dict``."""
         d = dict(d)
-        if isinstance(d.get("latency"), str):
-            latency, measured = legacy_latency(d["latency"])
-            d["latency"], d["measured_latency"] = (None, True) if measured else (latency, None)
         for key in ("options", "env_options"):
             d[key] = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in d.get(key, ()))
         d["plant_factors"] = tuple(tuple(o) for o in d.get("plant_factors", ()))
@@ -204,7 +161,7 @@ class EvalConfig:
         references: reference names of the envs (``env.reference_names``), or ``"module:function"``: a
             callable ``r(t)`` importable by that name (``scenario.resolve_reference``).
         seeds: episode seeds (integers >= 0).
-        variants: the variants (agents with their conditions); ``agents=`` is its deprecated name.
+        variants: the variants (agents with their conditions).
         duration: episode length [s]; None: each env's default.
         latency: the delay [s] from a measurement to the input computed from it (``gym.make``'s
             ``latency``); a variant's own overrides it.
@@ -227,37 +184,17 @@ class EvalConfig:
         seeds: tuple[int, ...],
         variants: tuple[Variant, ...] | None = None,
         duration: float | None = None,
-        latency: float | str = 0.0,
+        latency: float = 0.0,
         measured_latency: bool = False,
-        *,
-        agents: tuple[Variant, ...] | None = None,
     ) -> None:
-        if agents is not None:
-            if variants is not None:
-                raise ValueError("EvalConfig: give variants= only (agents= is its deprecated name), not both")
-            warnings.warn(
-                "EvalConfig(agents=...) is deprecated; write EvalConfig(variants=...) (agents are names, "
-                "as in Study.agents; the matrix holds variants)",
-                DeprecationWarning,
-                stacklevel=2,
-            )
-            variants = agents
         if variants is None:
             raise ValueError("EvalConfig needs variants= (a tuple of Variant)")
-        if isinstance(latency, str):  # the string form of earlier versions
-            latency, measured_latency = _deprecated_latency("EvalConfig", latency, stacklevel=3)
         latency, measured_latency = check_latency("EvalConfig", latency, measured_latency)
         for name, value in (("envs", envs), ("references", references), ("seeds", seeds), ("variants", variants)):
             object.__setattr__(self, name, tuple(value))
         object.__setattr__(self, "duration", duration)
         object.__setattr__(self, "latency", latency)
         object.__setattr__(self, "measured_latency", measured_latency)
-
-    @property
-    def agents(self) -> tuple[Variant, ...]:
-        """Deprecated name of ``variants``."""
-        warnings.warn("EvalConfig.agents is deprecated; read EvalConfig.variants", DeprecationWarning, stacklevel=2)
-        return self.variants
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form stored in run.json (a JSON-able dict)."""
@@ -271,13 +208,8 @@ class EvalConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EvalConfig:
-        """The inverse of ``to_dict`` (also of the form earlier versions wrote: the variants under "agents",
-        the latency as a string)."""
+        """The inverse of ``to_dict``."""
         d = dict(d)
-        if "agents" in d and "variants" not in d:
-            d["variants"] = d.pop("agents")
-        if isinstance(d.get("latency"), str):
-            d["latency"], d["measured_latency"] = legacy_latency(d["latency"])
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
@@ -286,17 +218,8 @@ class EvalConfig:
         return cls(**d)
 
     @classmethod
-    def from_json(cls, text: str | dict[str, Any]) -> EvalConfig:
-        """The inverse of ``to_json`` (a dict, as ``to_json`` returned before, is read with a
-        DeprecationWarning naming ``from_dict``)."""
-        if isinstance(text, dict):
-            warnings.warn(
-                "EvalConfig.from_json(dict) is deprecated; use EvalConfig.from_dict (from_json reads the JSON "
-                "string that to_json returns)",
-                DeprecationWarning,
-                stacklevel=2,
-            )
-            return cls.from_dict(text)
+    def from_json(cls, text: str) -> EvalConfig:
+        """The inverse of ``to_json``."""
         return cls.from_dict(json.loads(text))
 
     def jobs(self) -> list[tuple[str, str, int, Variant]]:
@@ -309,17 +232,3 @@ def latency_conditions(variant: Variant, config: EvalConfig) -> tuple[float, boo
     if variant.own_latency:
         return (variant.latency or 0.0, bool(variant.measured_latency))
     return config.latency, config.measured_latency
-
-
-def parse_latency(text: str) -> tuple[str, float]:
-    """Deprecated: ("fixed", T) or ("measured", 0.0) of a string latency; use ``legacy_latency``."""
-    warnings.warn("parse_latency is deprecated; use legacy_latency (-> (seconds, measured))", DeprecationWarning, 2)
-    latency, measured = legacy_latency(text)
-    return ("measured", 0.0) if measured else ("fixed", latency)
-
-
-def latency_of(variant: Variant, config: EvalConfig) -> tuple[str, float]:
-    """Deprecated: ("fixed", T) or ("measured", 0.0); use ``latency_conditions`` (-> (seconds, measured))."""
-    warnings.warn("latency_of is deprecated; use latency_conditions (-> (seconds, measured))", DeprecationWarning, 2)
-    latency, measured = latency_conditions(variant, config)
-    return ("measured", 0.0) if measured else ("fixed", latency)

@@ -57,7 +57,7 @@ import numpy as np
 
 from nmpc_gym.evaluation.run_directory import ID_COLUMNS, config_columns
 from nmpc_gym.evaluation.scenario import tracking_env
-from nmpc_gym.evaluation.spec import EvalConfig, Variant, _deprecated_latency, check_latency
+from nmpc_gym.evaluation.spec import EvalConfig, Variant, check_latency
 
 VARIABLES = ("mismatch", "plant", "dt", "horizon", "noise", "disturbance", "latency")
 FACTOR_VARIABLES = ("mismatch", "plant")
@@ -180,8 +180,7 @@ class Study:
         sweeps: the swept variables.
         duration: episode length [s]; None: each env's default.
         metric: the metrics.csv column the curves show.
-        latency: the nominal latency [s] (``EvalConfig.latency``); the string forms of earlier versions
-            ("0", "fixed:T", "measured") are read with a DeprecationWarning.
+        latency: the nominal latency [s] (``EvalConfig.latency``).
         measured_latency: the nominal latency is each agent's measured act() time
             (``EvalConfig.measured_latency``).
     """
@@ -209,10 +208,6 @@ class Study:
             object.__setattr__(self, name, tuple(value))
         if not isinstance(self.metric, str):
             raise ValueError(f"metric must be a string (a metrics.csv column), got {self.metric!r}")
-        if isinstance(self.latency, str):  # the string form of earlier versions
-            latency, measured = _deprecated_latency("Study", self.latency)
-            object.__setattr__(self, "latency", latency)
-            object.__setattr__(self, "measured_latency", measured or self.measured_latency)
         latency, measured = check_latency("study", self.latency, self.measured_latency)
         object.__setattr__(self, "latency", latency)
         if self.duration is not None and (not isinstance(self.duration, (int, float)) or self.duration <= 0):
