@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.stats import bootstrap
 
-from experiments.benchmark import former_bootstrap_ci  # the reference: bootstrap_ci as it was (f5a86fe)
+from experiments.benchmark import former_bootstrap_ci  # the reference: scipy's bootstrap in one batch
 from nmpc_gym.evaluation import metrics as M
 from nmpc_gym.evaluation.metrics import STATISTICS, bca_interval, bootstrap_ci, jackknife
 

@@ -1,4 +1,4 @@
-"""Contract holes closed: each test here failed before its fix (issue 8, section 3)."""
+"""Contract holes closed: each test here failed before its fix."""
 
 import copy
 import csv

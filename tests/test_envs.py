@@ -515,7 +515,7 @@ def test_randomisation_keeps_a_seeds_start_and_reference():
 
 
 # sha256 of VanDerPol-v0's observations and rewards under PID, references sine/irregular/random/step, seeds 0
-# and 1 (v0_digest), computed on the code before v1 was registered (commit 8914b6d)
+# and 1 (v0_digest), computed on the code before v1 was registered
 V0_DIGEST = "82071dda4c4b245a76cdcf03835c27520175605e7dfeb9a0258888ca8c815992"
 
 

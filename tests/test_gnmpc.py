@@ -165,7 +165,7 @@ def test_more_iterations_converge_to_the_nonlinear_optimum_of_one_sample():
 @pytest.mark.parametrize("reference", ["sine_fixed", "random"])
 @pytest.mark.parametrize("mismatch", [1.0, 1.2])
 def test_gnmpc_is_within_2x_of_nlmpc_and_its_task_cost_within_10_percent(env_id, reference, mismatch):
-    """Issue 12's targets against IPOPT to convergence (not rti), true model and the mismatch field 20 %
+    """gnmpc's targets against IPOPT to convergence (not rti), true model and the mismatch field 20 %
     too large (measured: ratios 0.95-1.00, task cost +0.00-0.09 %; docs/yardstick.md)."""
     pytest.importorskip("casadi")
     from test_nlmpc import cost

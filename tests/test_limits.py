@@ -1,4 +1,4 @@
-"""nMPC and SnMPC on references the input limits cannot follow (issue 13): the limits plan.
+"""nMPC and SnMPC on references the input limits cannot follow: the limits plan.
 
 Measured nRMSE (worst output after 0.5 s, seed 0, 6 s), thresholds at measured x 1.05, every agent at its config's
 own horizon (the per-plant defaults are measured on the yardstick page, section 6); the full NMPC reference is "rti"

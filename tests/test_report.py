@@ -1,4 +1,4 @@
-"""The tails in the summaries: median, IQM, the share above 3x the median (issue 19)."""
+"""The tails in the summaries: median, IQM, the share above 3x the median."""
 
 import re
 

@@ -91,8 +91,8 @@ def test_stale_lock_of_a_killed_evaluate_is_taken_over(tmp_path):
 
 
 def test_two_concurrent_evaluate_commands(tmp_path):
-    """The issue's reproduction: two evaluate commands on one --out started half a second apart (Van der Pol,
-    pid + nmpc, step + sine, 40 seeds; the issue used 8). The second refuses at once; the first is then killed
+    """Two evaluate commands on one --out started half a second apart (Van der Pol, pid + nmpc, step + sine,
+    40 seeds). The second refuses at once; the first is then killed
     mid-run and a third takes its stale lock over and finishes: every episode once, none twice. (40 seeds: with
     the numba cache warm the first ran 12 seeds' 48 episodes within the second's start-up, and was no longer
     mid-run when killed.)"""
