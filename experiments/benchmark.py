@@ -95,7 +95,7 @@ RESET_TARGET_US = 10.0
 PARTS = (
     "envs", "vector", "rig", "ppo", "ppo-curves", "agents", "qp", "cold", "training", "executors", "resets", "summary"
 )  # fmt: skip
-RIG_TARGET = 0.5  # a rig id keeps >= 0.5x its ideal env's steps/s, single and batched (the rig issue)
+RIG_TARGET = 0.5  # a rig id keeps >= 0.5x its ideal env's steps/s, single and batched
 RIG_BATCH = 256
 OPT_IN = ("ppo-curves", "summary")  # parts only --only runs (each about 25 min)
 BENCH_AGENTS = ("nmpc", "snmpc", "pidnmpc", "pid", "dmc", "gnmpc", "rti", "nlmpc")

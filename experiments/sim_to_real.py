@@ -52,7 +52,7 @@ SWEEP_SEEDS = (0, 1, 2)
 SWEEP_REFERENCE = "sine"
 ROOT = Path(__file__).resolve().parents[1]
 RL_RIG = "ppo | trained on the rig"
-BREAKS = 2.0  # an effect "breaks" an agent that it makes more than 2x worse (the survival bound) ...
+BREAKS = 2.0  # an effect "breaks" an agent that it makes more than 2x worse (the survival bound) ...
 FLOOR = 0.01  # ... and worse than 1 % nRMSE (0.01 rad RMSE on steps): 60x of gnmpc's ideal 3e-6 is still tracking
 TV_BOUND = 3.0  # and the input's total variation may grow at most 3x
 # effect groups: (fields drawn from the plant's rig ranges, fields set in the base rig)

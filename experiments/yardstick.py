@@ -2,7 +2,7 @@
 
     python scripts/yardstick.py [--workers 2] [--executor local|ray] [--runs runs/yardstick] [--docs docs]
 
-One run of every comparison the full-NMPC issues ask for, so that each README number about ``nlmpc``,
+One run of every comparison of the paper's schemes with the full NMPC, so that each README number about ``nlmpc``,
 ``rti`` and ``gnmpc`` comes out of the project with its seeds, commit and versions:
 
 1. quality: PID, PIDnMPC, SnMPC, nMPC, gnmpc, rti and nlmpc (default options: the tracking cost)
