@@ -23,6 +23,7 @@ nav:
   - Home: index.md
   - Guide:
       - Environments: envs.md
+      - Sources of the rig ranges: rig_sources.md
       - Agents: agents.md
       - Full NMPC and gnmpc: nmpc.md
       - RL baselines: rl.md

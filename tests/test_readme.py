@@ -233,3 +233,43 @@ def test_the_readme_agents_table_lists_every_agent():
     rows = [line for line in section.splitlines() if line.startswith("| `")]
     listed = {name for row in rows for name in re.findall(r"`(\w+)`", row.split("|")[1])}
     assert listed == set(agents.AGENT_NAMES)
+
+
+NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e-?\d+)?")
+
+
+def flat(value):
+    """The numbers of a field value or range, flattened: 0.1, (0.1, 1.0), ((0.5, 6.0), (0.3, 3.0))."""
+    if isinstance(value, (tuple, list)):
+        return [x for v in value for x in flat(v)]
+    return [float(value)]
+
+
+def page_numbers(cell):
+    """The numbers of a table cell, joint by joint: "0.5 – 6.0 / 0.3 – 3.0 (log)" -> [0.5, 6.0, 0.3, 3.0]."""
+    return [float(x) for x in NUMBER.findall(cell.replace("(log)", ""))]
+
+
+def rig_table(heading):
+    """{field: (lab cell, range cell)} of the table under ``heading`` in docs/rig_sources.md."""
+    section = (DOCS / "rig_sources.md").read_text().split(heading + "\n", 1)[1].split("\n## ", 1)[0]
+    rows = [line.split("|")[1:-1] for line in section.splitlines() if line.startswith("| `")]
+    return {cells[0].strip().strip("`"): (cells[2], cells[3]) for cells in rows}
+
+
+@pytest.mark.parametrize("plant, heading", [("arm", "## The two-link arm"), ("pendulum", "## The pendulum")])
+def test_the_rig_sources_page_has_the_code_s_ranges(plant, heading):
+    """docs/rig_sources.md is written by hand: each plant's table lists exactly the fields its rig family draws,
+    with the family's lab value and range (the numbers, joint by joint) and whether it is drawn log-uniformly."""
+    from nmpc_gym.plants.arm import ARM
+    from nmpc_gym.plants.pendulum import PENDULUM
+
+    rig = {"arm": ARM, "pendulum": PENDULUM}[plant].rig
+    table = rig_table(heading)
+    assert set(table) == set(rig.ranges), sorted(set(table) ^ set(rig.ranges))
+    for name, (lab, drawn) in table.items():
+        assert page_numbers(lab) == pytest.approx(flat(getattr(rig.lab, name))), (plant, name, lab)
+        assert page_numbers(drawn) == pytest.approx(flat(rig.ranges[name])), (plant, name, drawn)
+        assert ("(log)" in drawn) == (name in rig.log), (plant, name, drawn)
+    # the negative control: a range off by a digit is told apart
+    assert page_numbers("0.88 – 1.13") != pytest.approx(flat(rig.ranges["torque_gain"]))

@@ -224,11 +224,11 @@ def pinocchio_arm(params: ArmParams, dt: float, substeps: int, urdf: str | Path 
 
 HANGING = (-np.pi / 2, 0.0)
 
-# The arm's rig (nmpc_gym.realism): ../shared/rig-anchors.md section 8.1, a 1 m / 1 kg arm with |tau| <= 60 N m at
-# 10 ms, joint 1 then joint 2. lab: the table's default column; ranges: its ranges (log-uniform where they span
-# a decade); flexible: the geared variant (strain-wave stiffness, damping ratio 0.05 on the motor inertia, 5 mrad
-# of backlash). The joint-side velocity is the backward difference at 100 Hz low-passed at 5-20 Hz (the table's
-# "alt." row); a 12-bit DAC is assumed (no source in the table: [INF]).
+# The arm's rig (nmpc_gym.realism): a 1 m / 1 kg arm with |tau| <= 60 N m at 10 ms, joint 1 then joint 2; every
+# range and its source is on docs/rig_sources.md. lab: one mid-severity rig; ranges: drawn per episode (log-uniform
+# where they span a decade); flexible: the geared variant (strain-wave stiffness, damping ratio 0.05 on the motor
+# inertia, 5 mrad of backlash). The joint-side velocity is the backward difference at 100 Hz low-passed at 5-20 Hz;
+# a 12-bit DAC is assumed (inferred: no source gives the arm's).
 ARM_LAB = Realism(
     torque_gain=1.0, actuator_lag=0.3e-3, input_resolution=1 / 2048, no_load_speed=8.0, coulomb=(2.0, 1.0),
     static_ratio=1.2, stribeck_velocity=0.1, viscous=(1.0, 0.3), armature=(0.3, 0.15), encoder_counts=4096,

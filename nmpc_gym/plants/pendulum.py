@@ -59,10 +59,10 @@ def _draw(canvas, x, r, params: PendulumParams) -> None:
     canvas.circle((0, 0), 0.04 * l, (0, 0, 0))
 
 
-# The pendulum's rig (nmpc_gym.realism): ../shared/rig-anchors.md section 8.2 (a Quanser-like pendulum: 1 m,
-# 1 kg, |u| <= 20 N m at 10 ms). Friction is what the model (b = 0.1) lacks: extra viscous 0-0.2 (a total of
-# 0.1-0.3 N m s/rad) and Coulomb 0-0.2 N m; latency 2-20 ms (the sources' range, not the table's pole-scaled
-# 5-60 ms); the actuator lag, Stribeck curve, DAC and jitter as the arm's (section 5).
+# The pendulum's rig (nmpc_gym.realism): a Quanser-like pendulum, 1 m, 1 kg, |u| <= 20 N m at 10 ms; every range
+# and its source is on docs/rig_sources.md. Friction is what the model (b = 0.1) lacks: extra viscous 0-0.2 (a
+# total of 0.1-0.3 N m s/rad) and Coulomb 0-0.2 N m; latency 2-20 ms (the lab rigs' loop latencies, not scaled by
+# the pendulum's slower pole); the actuator lag, Stribeck curve, DAC and jitter as the arm's.
 PENDULUM_LAB = Realism(
     actuator_lag=0.3e-3, input_resolution=1 / 2048, dead_zone=0.02, no_load_speed=15.0, coulomb=0.05,
     static_ratio=1.2, stribeck_velocity=0.1, viscous=0.1, encoder_counts=2048, velocity="difference",
