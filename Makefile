@@ -88,13 +88,14 @@ test-slow: setup
 benchmark: setup
 	$(PY) scripts/benchmark.py --json docs/benchmark.json
 
-# The batched envs and SB3 on them (docs/benchmark_vector.json, docs/ppo_native_vs_dummy.png; about 15 min)
+# The batched envs and SB3 on them (docs/benchmark_vector.json, docs/ppo_native_vs_dummy.png)
 benchmark-vector: setup
 	$(PY) scripts/benchmark.py --only envs vector ppo ppo-curves --figure docs/ppo_native_vs_dummy.png \
 	    --json docs/benchmark_vector.json
 
 # Train the shipped PPO configuration (agents.rl.SHIPPED["ppo"]: 2M steps on 128 native envs, validated every
-# 250k) on each plant, seed 0, into runs/train-rl, one plant after another (about 5 min each on one core).
+# 250k) on each plant, seed 0, into runs/train-rl, one plant after another (docs/results.md's training cost: 290-1189 s
+# per plant on one core).
 # It writes runs/ only: the shipped models in agents/models are retrained by make rl-models alone.
 train-rl: setup
 	for env in nmpc_gym/InvertedPendulum-v0 nmpc_gym/VanDerPol-v1 nmpc_gym/TwoLinkArm-v0; do \
@@ -103,44 +104,51 @@ train-rl: setup
 
 # Retrain the shipped PPO models (agents/models/ppo*_*.zip, agents/models/seeds): per plant ppo on training
 # seeds 0, 1, 2, ppo_residual and ppo_dr (seed 0), 2M steps each on the native batch, two side by side
-# (experiments.rl.ship; resumable; about 40 min)
+# (experiments.rl.ship; resumable; docs/results.md records 263-1189 s of one core per model, two side by side)
 rl-models: setup
 	$(PY) -m experiments.rl.ship --workers 2
 
 # The PPO search as recorded in docs/rl_tuning.db (study ppo_TwoLinkArm-v0) and docs/rl_tuning_ppo.md, repeated into
-# runs/ (10 trials of 1.5M steps, about 30 min on one core; a rerun adds trials to runs/rl_tuning.db's study)
+# runs/ (10 trials of 1.5M steps; the recorded search took 26 min of one core; a rerun adds trials to
+# runs/rl_tuning.db's study)
 rl-tuning: setup
 	mkdir -p runs && $(PY) -m experiments.rl.tuning nmpc_gym/TwoLinkArm-v0 runs/rl_tuning.db 10 1500000 0 ppo 250000
 
-# The ablation of the RL objective's levers (docs/rl_ablation.md: 7 variants x 2 seeds x 1.5M steps, 2 workers; about 30 min)
+# The ablation of the RL objective's levers (docs/rl_ablation.md: 7 variants x 2 seeds x 1.5M steps, 2 workers; its
+# page records 50 min of one core in all, two side by side)
 rl-ablation: setup
 	$(PY) -m experiments.rl.ablation --workers 2
 
-# The off-nominal levers (docs/rl_offnominal.md: 3 levers x 2 plants x 2 seeds at the shipped 2M steps, against the
-# shipped PPO and nMPC on validation episodes; about 60 min on 2 cores; finished trainings and episodes are kept)
+# The off-nominal levers (docs/rl_offnominal.md: 5 levers on the arm, 3 on the pendulum, x 2 seeds at the shipped 2M
+# steps, against the shipped PPO and nMPC on validation episodes; its page records 4.7-10.9 min of one core per
+# training; finished trainings and episodes are kept)
 rl-offnominal: setup
 	$(PY) -m experiments.rl.offnominal --workers 2
 
-# The PPO budget curve (docs/rl_budget.md, .png: 0.5-20M steps x 3 seeds on the arm; about 5 h on 2 cores, the 10M
-# and 20M trainings most of it; finished trainings are kept, so it resumes across sessions)
+# The PPO budget curve (docs/rl_budget.md, .png: 0.5-20M steps x 3 seeds on the arm; its page records 2.1-16.1 min of
+# one core per training at 0.5-5M steps, the 10M and 20M trainings not run yet; finished trainings are kept, so it
+# resumes across sessions)
 rl-budget: setup
 	$(PY) -m experiments.rl.budget --workers 2
 
-# Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (about 25 min on 2 cores)
+# Regenerate docs/results.md and docs/results/*.png from the studies in studies/ (its page records 16.1 min on 2 cores)
 results: setup
 	$(PY) scripts/results.py --workers 2
 
 # Regenerate docs/yardstick.md and docs/frontier.png: the paper's schemes against the full NMPC (nlmpc, rti, gnmpc);
-# about 25 min on 2 cores, resumable (rerunning continues where an interrupted run stopped)
+# its page records 77.8 min on 2 cores for 1537 of its 2249 episodes (the others resumed); resumable (rerunning
+# continues where an interrupted run stopped)
 yardstick: setup
 	$(PY) scripts/yardstick.py --workers 2
 
-# docs/sim_to_real.md: every default agent on the ideal env and on the rig (about an hour on 2 cores; resumable)
+# docs/sim_to_real.md: pid, pidnmpc, snmpc, nmpc, gnmpc, rti and the three PPO models (experiments.sim_to_real.AGENTS)
+# on the ideal env and on the rig (resumable)
 sim-to-real: setup
 	$(PY) scripts/sim_to_real.py --workers 2
 
-# docs/rig_ready.md: the lab workflow (identify the rig, the rig-ready defaults) on the rig families, per default
-# agent (one process; resumable: every episode and identification is stored under runs/rig_ready as it finishes)
+# docs/rig_ready.md: the lab workflow (identify the rig, the rig-ready defaults) on the rig families, per model-based
+# agent and PID (one process, its page records 6.7 min; resumable: every episode and identification is stored under
+# runs/rig_ready as it finishes)
 rig-ready: setup
 	$(PY) scripts/rig_ready.py
 
