@@ -1,10 +1,10 @@
-"""Generate docs/rig_ready.md: the lab workflow on the rig families, per default agent (``make rig-ready``).
+"""Generate docs/rig_ready.md: the lab workflow on the rig families, per agent of ``AGENTS`` (``make rig-ready``).
 
     python scripts/rig_ready.py [--runs runs/rig_ready] [--docs docs] [--seeds 5] [--smoke]
 
 For each plant with a rig (pendulum, arm), each reference family and seed, the rig that ``reset(seed)`` draws is
 first identified from an experiment on it (``nmpc_gym.identification.identify``: observations and commands only),
-then every default agent runs on it four ways:
+then every agent of ``AGENTS`` (PID and the model-based agents) runs on it four ways:
 
 * ``naive``: state feedback on the observed state, no delay compensation, the nominal model, PID without its
   derivative filter (what the agents did by default before the rig-ready defaults; ``estimator="none",

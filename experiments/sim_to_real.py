@@ -1,4 +1,4 @@
-"""Regenerate docs/sim_to_real.md: every default agent on the ideal env and on the rig (``make sim-to-real``).
+"""Regenerate docs/sim_to_real.md: the agents of ``AGENTS`` on the ideal env and on the rig (``make sim-to-real``).
 
     python scripts/sim_to_real.py [--workers 2] [--executor local|ray] [--runs runs/sim_to_real] [--docs docs]
 
