@@ -30,6 +30,7 @@ nav:
       - Evaluation and studies: evaluation.md
       - Benchmarks: benchmarks.md
       - Adding your own plant: own_plant.md
+      - Sensing wrappers: wrappers.md
       - Reproducibility: reproducibility.md
   - Results:
       - Results: results.md

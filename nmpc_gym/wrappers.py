@@ -102,7 +102,7 @@ class EncoderQuantization(gym.ObservationWrapper[Obs, Act, Obs], gym.utils.Recor
         low, high = space.low.astype(np.float64), space.high.astype(np.float64)
         low[self.indices] -= 0.5 * self.quanta
         high[self.indices] += 0.5 * self.quanta
-        self.observation_space = gym.spaces.Box(low, high, dtype=space.dtype)
+        self.observation_space = gym.spaces.Box(low.astype(space.dtype), high.astype(space.dtype), dtype=space.dtype)
 
     def observation(self, observation: Obs) -> Obs:
         out = _copy(observation)
@@ -167,7 +167,7 @@ class DifferenceVelocity(gym.ObservationWrapper[Obs, Act, Obs], gym.utils.Record
             reach = (high[self.position_indices] - low[self.position_indices]) / self.dt
         reach = np.where(np.isfinite(reach), reach, np.inf)
         low[self.velocity_indices], high[self.velocity_indices] = -reach, reach
-        self.observation_space = gym.spaces.Box(low, high, dtype=space.dtype)
+        self.observation_space = gym.spaces.Box(low.astype(space.dtype), high.astype(space.dtype), dtype=space.dtype)
         self._last = np.zeros(len(self.position_indices))  # the previous positions (float64)
         self._estimate = np.zeros(len(self.position_indices))  # the previous estimates (float64)
         self._first = True
