@@ -1,13 +1,13 @@
-"""bootstrap_ci in bounded memory: the former numbers bit for bit up to EXACT_MAX_N values, scipy's interval to
-rounding above, and the textbook normal interval for a large sample."""
+"""bootstrap_ci in bounded memory: scipy's one-batch numbers (tests/reference_bootstrap.py) bit for bit up to
+EXACT_MAX_N values, scipy's interval to rounding above, and the textbook normal interval for a large sample."""
 
 import numpy as np
 import pytest
 from scipy.stats import bootstrap
 
-from experiments.benchmark import former_bootstrap_ci  # the reference: scipy's bootstrap in one batch
 from nmpc_gym.evaluation import metrics as M
 from nmpc_gym.evaluation.metrics import STATISTICS, bca_interval, bootstrap_ci, jackknife
+from reference_bootstrap import reference_bootstrap_ci
 
 
 def samples() -> list[np.ndarray]:
@@ -26,9 +26,9 @@ def samples() -> list[np.ndarray]:
 
 
 @pytest.mark.parametrize("statistic", list(STATISTICS))
-def test_the_former_intervals_bit_for_bit_up_to_the_switch(statistic):
+def test_the_reference_intervals_bit_for_bit_up_to_the_switch(statistic):
     for a in samples():
-        assert bootstrap_ci(a, statistic=statistic) == former_bootstrap_ci(a, statistic), (statistic, a.size)
+        assert bootstrap_ci(a, statistic=statistic) == reference_bootstrap_ci(a, statistic), (statistic, a.size)
 
 
 @pytest.mark.parametrize("statistic", list(STATISTICS))

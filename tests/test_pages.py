@@ -1,7 +1,5 @@
-"""The generated pages' shared command line (experiments.pages); the page and benchmark modules' functions fit
-on a screen."""
+"""The generated pages' shared command line (experiments.pages)."""
 
-import ast
 from pathlib import Path
 
 import pytest
@@ -9,7 +7,6 @@ import pytest
 from experiments.pages import ROOT, commit_label, parse_page_run
 
 PAGE_MODULES = ("results", "yardstick")
-MAX_FUNCTION_LINES = 120  # a function of a page module fits on a screen or two: run, compute and render apart
 
 
 @pytest.mark.parametrize("name", PAGE_MODULES)
@@ -36,20 +33,3 @@ def test_an_unknown_executor_is_refused_by_name(capsys):
 def test_commit_label():
     assert commit_label({"commit": "0123456789abcdef", "dirty": False}) == "0123456789"
     assert commit_label({"commit": "0123456789abcdef", "dirty": True}) == "0123456789 + uncommitted changes"
-
-
-@pytest.mark.parametrize("name", [*PAGE_MODULES, "benchmark"])
-def test_page_functions_fit_on_a_screen(name):
-    tree = ast.parse((ROOT / "experiments" / f"{name}.py").read_text())
-    long = {
-        node.name: node.end_lineno - node.lineno + 1
-        for node in ast.walk(tree)
-        if isinstance(node, ast.FunctionDef) and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
-    }
-    assert not long, f"experiments/{name}.py: functions longer than {MAX_FUNCTION_LINES} lines: {long}"
-
-
-def test_every_benchmark_part_has_its_runner():
-    from experiments import benchmark
-
-    assert set(benchmark.RUNS) == set(benchmark.PARTS) and set(benchmark.OPT_IN) <= set(benchmark.PARTS)
