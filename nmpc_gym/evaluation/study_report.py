@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -225,102 +225,102 @@ def sweep_report(
         for sw in study.sweeps:
             cs = curves(rows, study, sw, env_id, catalog)
             label = f"{sw.variable}" + (f" ({sw.field})" if sw.field else "")
-            xs = sorted({x for c in cs for x in c.x})
-            lines += [
-                f"### {label}: {UNITS[sw.variable]}",
-                "",
-                "| agent | " + " | ".join(_fmt(x) for x in xs) + " |",
-                "|---" * (len(xs) + 1) + "|",
-            ]
-            for c in cs:
-                cells = []
-                for x in xs:
-                    if x in c.x:
-                        i = c.x.index(x)
-                        cell = f"{_fmt(c.mean[i])} [{_fmt(c.lo[i])}, {_fmt(c.hi[i])}]"
-                        cell += f" ({c.diverged[i]} div.)" if c.diverged[i] else ""
-                    else:
-                        cell = "—"
-                    cells.append(cell)
-                lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
-            lines += [
-                "",
-                "Tails at each point: median [95 % CI] / IQM [95 % CI] / max / share of episodes above "
-                "3x the point's median:",
-                "",
-                "| agent | " + " | ".join(_fmt(x) for x in xs) + " |",
-                "|---" * (len(xs) + 1) + "|",
-            ]
-            for c in cs:
-                cells = []
-                for x in xs:
-                    if x not in c.x:
-                        cells.append("—")
-                        continue
-                    i = c.x.index(x)
-                    cells.append(
-                        f"{_fmt(c.median[i])} [{_fmt(c.median_lo[i])}, {_fmt(c.median_hi[i])}] / "
-                        f"{_fmt(c.iqm[i])} [{_fmt(c.iqm_lo[i])}, {_fmt(c.iqm_hi[i])}] / {_fmt(c.max[i])} / "
-                        f"{_pct(c.share_above_3x_median[i])}"
-                    )
-                lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
-            if sw.variable == "horizon":
-                lines += [
-                    "",
-                    "act() p50 [ms] (median over episodes) at each horizon:",
-                    "",
-                    "| agent | " + " | ".join(_fmt(x) for x in xs) + " |",
-                    "|---" * (len(xs) + 1) + "|",
-                ]
-                for c in cs:
-                    cells = [f"{c.ct_p50_ms[c.x.index(x)]:.4f}" if x in c.x else "—" for x in xs]
-                    lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
-            cross, cross_median = (
-                [
-                    (x, text)
-                    for i, a in enumerate(cs)
-                    for b in cs[i + 1 :]
-                    for x, text in crossings(a, b, sw.variable in FACTOR_VARIABLES, statistic)
-                ]
-                for statistic in ("mean", "median")
-            )
-            lines += [""]
-            if cross or cross_median:
-                lines += [
-                    "Break-even points (linear interpolation between sweep points) of the mean curves, each checked "
-                    "on the median curves:",
-                    "",
-                ]
-                for x, text in sorted(cross):
-                    on_median = [xm for xm, tm in cross_median if tm == text]
-                    check = f"median ≈ {_fmt(on_median[0])}" if on_median else "**not on the median**"
-                    lines.append(f"- {text} at {label} ≈ {_fmt(x)} ({check})")
-                seen = {t for _, t in cross}
-                lines += [
-                    f"- {t} at {label} ≈ {_fmt(x)} on the median only" for x, t in sorted(cross_median) if t not in seen
-                ]
-            else:
-                lines += ["No curves cross within the swept range (mean or median)."]
-            entry: dict[str, Any] = {
-                "curves": [dataclasses.asdict(c) for c in cs],
-                "crossings": [{"x": x, "event": t} for x, t in cross],
-                "crossings_median": [{"x": x, "event": t} for x, t in cross_median],
-            }
-            if sw.variable == "dt":
-                lines += ["", "| agent | p95 act() [ms] per dt | fits down to dt | misses at dt |", "|---|---|---|---|"]
-                entry["deadlines"] = {}
-                for c in cs:
-                    fit, miss = deadline_points(c)
-                    entry["deadlines"][c.agent] = {"fits_down_to": fit, "misses_at": miss}
-                    per = ", ".join(f"{_fmt(x * 1e3)} ms: {ct:.3f}" for x, ct in zip(c.x, c.ct_p95_ms, strict=True))
-                    lines.append(
-                        f"| {c.agent} | {per} | {_fmt(fit) if fit else 'none'} | {_fmt(miss) if miss else 'none'} |"
-                    )
-            lines.append("")
-            data[env_id][sw.name] = entry
+            section, data[env_id][sw.name] = _sweep_section(cs, sw, label)
+            lines += section
             if figures:
                 _sweep_figure(run / "sweeps" / f"{env_name}_{sw.name}.png", cs, sw, label, study.metric, env_name)
     return "\n".join(lines), data
+
+
+def _sweep_section(cs: list[Curve], sw: Sweep, label: str) -> tuple[list[str], dict[str, Any]]:
+    """The lines of one env's sweep of one variable (its tables, break-even points and, for dt, deadlines) and
+    its entry of ``sweeps.json``."""
+    xs = sorted({x for c in cs for x in c.x})
+
+    def mean_cell(c: Curve, i: int) -> str:
+        return f"{_fmt(c.mean[i])} [{_fmt(c.lo[i])}, {_fmt(c.hi[i])}]" + (
+            f" ({c.diverged[i]} div.)" if c.diverged[i] else ""
+        )
+
+    def tails_cell(c: Curve, i: int) -> str:
+        return (
+            f"{_fmt(c.median[i])} [{_fmt(c.median_lo[i])}, {_fmt(c.median_hi[i])}] / "
+            f"{_fmt(c.iqm[i])} [{_fmt(c.iqm_lo[i])}, {_fmt(c.iqm_hi[i])}] / {_fmt(c.max[i])} / "
+            f"{_pct(c.share_above_3x_median[i])}"
+        )
+
+    lines = [f"### {label}: {UNITS[sw.variable]}", "", *_point_table(cs, xs, mean_cell), ""]
+    lines += [
+        "Tails at each point: median [95 % CI] / IQM [95 % CI] / max / share of episodes above 3x the point's median:",
+        "",
+        *_point_table(cs, xs, tails_cell),
+    ]
+    if sw.variable == "horizon":
+        lines += ["", "act() p50 [ms] (median over episodes) at each horizon:", ""]
+        lines += _point_table(cs, xs, lambda c, i: f"{c.ct_p50_ms[i]:.4f}")
+    cross, cross_median = (
+        [
+            (x, text)
+            for i, a in enumerate(cs)
+            for b in cs[i + 1 :]
+            for x, text in crossings(a, b, sw.variable in FACTOR_VARIABLES, statistic)
+        ]
+        for statistic in ("mean", "median")
+    )
+    lines += ["", *_crossing_lines(cross, cross_median, label)]
+    entry: dict[str, Any] = {
+        "curves": [dataclasses.asdict(c) for c in cs],
+        "crossings": [{"x": x, "event": t} for x, t in cross],
+        "crossings_median": [{"x": x, "event": t} for x, t in cross_median],
+    }
+    if sw.variable == "dt":
+        deadline_lines, entry["deadlines"] = _deadlines(cs)
+        lines += ["", *deadline_lines]
+    lines.append("")
+    return lines, entry
+
+
+def _point_table(cs: list[Curve], xs: list[float], cell: Callable[[Curve, int], str]) -> list[str]:
+    """A markdown table of one row per curve and one column per sweep point: ``cell(curve, index of the point)``,
+    or a dash where the curve has no such point."""
+    lines = ["| agent | " + " | ".join(_fmt(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+    for c in cs:
+        cells = [cell(c, c.x.index(x)) if x in c.x else "—" for x in xs]
+        lines.append(f"| {c.agent} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _crossing_lines(cross: list[tuple[float, str]], cross_median: list[tuple[float, str]], label: str) -> list[str]:
+    """The break-even points of the mean curves, each checked on the median curves, then those of the median
+    curves alone (or a line saying none cross)."""
+    if not (cross or cross_median):
+        return ["No curves cross within the swept range (mean or median)."]
+    lines = [
+        "Break-even points (linear interpolation between sweep points) of the mean curves, each checked "
+        "on the median curves:",
+        "",
+    ]
+    for x, text in sorted(cross):
+        on_median = [xm for xm, tm in cross_median if tm == text]
+        check = f"median ≈ {_fmt(on_median[0])}" if on_median else "**not on the median**"
+        lines.append(f"- {text} at {label} ≈ {_fmt(x)} ({check})")
+    seen = {t for _, t in cross}
+    return lines + [
+        f"- {t} at {label} ≈ {_fmt(x)} on the median only" for x, t in sorted(cross_median) if t not in seen
+    ]
+
+
+def _deadlines(cs: list[Curve]) -> tuple[list[str], dict[str, dict]]:
+    """The dt sweep's compute deadlines: a table of each agent's p95 act() time per dt, the smallest dt it fits
+    in and the largest it misses at, and the same as ``{agent: {"fits_down_to", "misses_at"}}``."""
+    lines = ["| agent | p95 act() [ms] per dt | fits down to dt | misses at dt |", "|---|---|---|---|"]
+    deadlines = {}
+    for c in cs:
+        fit, miss = deadline_points(c)
+        deadlines[c.agent] = {"fits_down_to": fit, "misses_at": miss}
+        per = ", ".join(f"{_fmt(x * 1e3)} ms: {ct:.3f}" for x, ct in zip(c.x, c.ct_p95_ms, strict=True))
+        lines.append(f"| {c.agent} | {per} | {_fmt(fit) if fit else 'none'} | {_fmt(miss) if miss else 'none'} |")
+    return lines, deadlines
 
 
 def _sweep_figure(path: Path, cs: list[Curve], sw: Sweep, label: str, metric: str, env_name: str) -> None:
