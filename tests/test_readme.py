@@ -273,3 +273,88 @@ def test_the_rig_sources_page_has_the_code_s_ranges(plant, heading):
         assert ("(log)" in drawn) == (name in rig.log), (plant, name, drawn)
     # the negative control: a range off by a digit is told apart
     assert page_numbers("0.88 – 1.13") != pytest.approx(flat(rig.ranges["torque_gain"]))
+
+
+# -- the README's Layout block against the tree ----------------------------------------------------------------
+PACKAGES = ("nmpc_gym", "agents", "experiments")
+
+
+def layout_entries(text):
+    """{path: description} of a Layout block: a line at column 0 opens an entry (its path, then the
+    description); indented lines continue it."""
+    entries: dict[str, str] = {}
+    last = None
+    for line in text.splitlines():
+        if line and not line[0].isspace():
+            path, _, description = line.partition(" ")
+            last = path.rstrip("/")
+            entries[last] = description.strip()
+        elif line.strip():
+            entries[last] += " " + line.strip()
+    return entries
+
+
+def named_modules(entry, description):
+    """The modules a description names (``name.py``; a name with a slash is relative to the checkout)."""
+    return {Path(m) if "/" in m else Path(entry) / m for m in re.findall(r"([\w/]+\.py)\b", description)}
+
+
+def package_modules(root):
+    """Every module of the packages (``__init__`` and ``__main__`` aside)."""
+    return {
+        p.relative_to(root)
+        for package in PACKAGES
+        for p in (root / package).rglob("*.py")
+        if "__pycache__" not in p.parts and p.name not in ("__init__.py", "__main__.py")
+    }
+
+
+def layout_problems(entries, root):
+    """(listed paths that do not exist, package modules the block does not name)."""
+    listed = {Path(e) for e in entries} | {m for e, d in entries.items() for m in named_modules(e, d)}
+    missing = sorted(str(p) for p in listed if not (root / p).exists())
+    unlisted = sorted(str(m) for m in package_modules(root) if m not in listed)
+    return missing, unlisted
+
+
+def test_the_readme_layout_lists_every_module_and_nothing_else():
+    block = code_blocks(README.read_text().split("## Layout", 1)[1])[0]
+    missing, unlisted = layout_problems(layout_entries(block), ROOT)
+    assert not missing, f"the README's Layout block lists what does not exist: {missing}"
+    assert not unlisted, f"the README's Layout block does not name these modules: {unlisted}"
+
+
+def test_the_layout_check_finds_a_missing_and_an_unlisted_module(tmp_path):
+    for path in ("nmpc_gym/__init__.py", "nmpc_gym/task.py", "nmpc_gym/extra.py", "agents/pid.py"):
+        (tmp_path / path).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / path).write_text("")
+    (tmp_path / "experiments").mkdir()
+    block = "nmpc_gym/    task.py (the task), gone.py\nagents/      controllers:\n             pid.py\n"
+    assert layout_entries(block) == {"nmpc_gym": "task.py (the task), gone.py", "agents": "controllers: pid.py"}
+    assert layout_problems(layout_entries(block), tmp_path) == (["nmpc_gym/gone.py"], ["nmpc_gym/extra.py"])
+
+
+# -- what make demo runs, as the README and docs/evaluation.md say it ------------------------------------------
+def demo_arguments():
+    """The parsed arguments of ``make demo``'s ``scripts/evaluate.py`` command (the Makefile's recipe)."""
+    import shlex
+
+    from experiments.cli import evaluate_parser
+
+    recipe = (ROOT / "Makefile").read_text().split("\ndemo:", 1)[1].split("\n\n", 1)[0]
+    (command,) = [line.strip() for line in recipe.splitlines()[1:] if "scripts/evaluate.py" in line]
+    words = shlex.split(command)
+    return evaluate_parser().parse_args(words[words.index("scripts/evaluate.py") + 1 :])
+
+
+def test_the_demo_runs_the_default_agents_the_readme_and_the_evaluation_page_name():
+    from experiments.cli import DEFAULT_AGENTS, DEFAULT_REFERENCES
+
+    args = demo_arguments()
+    assert args.agents == list(DEFAULT_AGENTS) and args.references == list(DEFAULT_REFERENCES)
+    sentence = README.read_text().split("`make demo` runs", 1)[1].split("prints", 1)[0]
+    assert re.findall(r"`(\w+)`", sentence) == list(DEFAULT_AGENTS), sentence
+    page = (DOCS / "evaluation.md").read_text().split("(`make demo`)", 1)[1].split("seeds", 1)[0]
+    sets = re.findall(r"\{([^}]*)\}", page)
+    assert [a.strip() for a in sets[0].split(",")] == list(DEFAULT_AGENTS), page
+    assert [r.strip() for r in sets[1].split(",")] == list(DEFAULT_REFERENCES), page
