@@ -31,11 +31,11 @@ from experiments.pages import commit_label, versions_text
 from experiments.cli import Execution, run_study
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.metrics import (
-    LOST_FACTOR,
-    LOST_FLOOR,
+    TAIL_FACTOR,
+    TAIL_FLOOR,
     bootstrap_ci,
     episode_metrics,
-    lost_reference,
+    in_tail,
     share_above,
 )
 from nmpc_gym.evaluation.provenance import git_commit
@@ -51,7 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 STUDIES = ("horizons", "horizons_rti", "horizons_nlmpc")
 VDP = "nmpc_gym/VanDerPol-v1"
-TAIL, FLOOR = LOST_FACTOR, LOST_FLOOR  # an episode "loses the reference" (metrics.lost_reference)
+TAIL, FLOOR = TAIL_FACTOR, TAIL_FLOOR  # an episode in its group's tail "loses the reference" here (metrics.in_tail)
 QUALITY = 2.0  # a candidate default keeps every family's median within QUALITY x the best over the horizons
 MAX_COST = 10.0  # if none does, a horizon that holds only at a larger cost than this in median is no default
 ABLATION_AGENTS = ("nmpc", "gnmpc")
@@ -123,7 +123,7 @@ def group_stats(rs: list[dict[str, str]], reference: str) -> dict[str, float]:
         "iqm_lo": qlo,
         "iqm_hi": qhi,
         "max": float(finite.max()) if finite.size else math.nan,
-        "n_above": int(lost_reference(finite).sum()),
+        "n_above": int(in_tail(finite).sum()),
         "n_above_literal": int((finite > TAIL * np.median(finite)).sum()) if finite.size else 0,
         "share_above": share_above(vals, TAIL),
         "ct_p50_ms": float(np.median([number(r["ct_p50_ms"]) for r in ok])) if ok else math.nan,

@@ -80,13 +80,31 @@ def test_steady_offset_of_a_response_that_stops_short():
     assert np.isnan(M.steady_offset(y, r, t, np.array([0.0]))[0])
 
 
-def test_lost_reference_is_three_times_the_median_and_above_the_floor():
-    from nmpc_gym.evaluation.metrics import lost_reference
+def test_the_tail_is_three_times_the_median_and_above_the_floor():
+    from nmpc_gym.evaluation.metrics import in_tail
 
     tracking = [0.006] * 9
-    assert not lost_reference(tracking + [0.072]).any()  # 12x the median, but tracking (below 0.1)
-    assert lost_reference(tracking + [0.5]).tolist() == [False] * 9 + [True]
-    assert not lost_reference([0.3] * 9 + [0.8]).any()  # 2.7x a median of 0.3: uniformly poor, not lost
-    assert lost_reference([0.3] * 9 + [0.95]).sum() == 1
-    assert lost_reference([0.01, float("nan")]).tolist() == [False, True]  # a non-finite error is lost
+    assert not in_tail(tracking + [0.072]).any()  # 12x the median, but tracking (below 0.1)
+    assert in_tail(tracking + [0.5]).tolist() == [False] * 9 + [True]
+    assert not in_tail([0.3] * 9 + [0.8]).any()  # 2.7x a median of 0.3: uniformly poor, no tail
+    assert in_tail([0.3] * 9 + [0.95]).sum() == 1
+    assert in_tail([0.01, float("nan")]).tolist() == [False, True]  # a non-finite error is in the tail
+    assert in_tail([]).size == 0
+
+
+def test_lost_is_judged_against_the_reference_s_scale_not_the_group_s():
+    from nmpc_gym.evaluation.metrics import LOST_LEVEL, in_tail, lost_reference, lost_scale
+
+    spinning = [22.1, 23.6, 41.7, 26.3, 27.1]  # dmc's pendulum on sines, nRMSE of seeds 0-4: every episode lost
+    assert lost_reference(spinning).all() and not in_tail(spinning).any()  # the tail rule alone saw none
+    assert not lost_reference([0.4, 0.78, 0.9, 0.99]).any()  # PID's loose tracking: below the reference's scale
+    assert lost_reference([0.99, 1.01]).tolist() == [False, True] and LOST_LEVEL == 1.0
+    assert lost_reference([0.01, float("nan"), float("inf")]).tolist() == [False, True, True]
     assert lost_reference([]).size == 0
+    # on steps the metric is the RMSE in output units, judged against the plant's largest step size
+    assert lost_scale("step", (0.8, 0.5)) == 0.8 and lost_scale("step_fixed", (0.5,)) == 0.5
+    assert lost_scale("sine", (0.8, 0.5)) == 1.0
+    assert lost_reference([0.7, 0.9], scale=0.8).tolist() == [False, True]
+    for bad in (0.0, -1.0, float("nan"), float("inf"), "1"):
+        with pytest.raises(ValueError, match="scale must be a finite number > 0"):
+            lost_reference([0.1], scale=bad)

@@ -1,4 +1,4 @@
-"""The tails in the summaries: median, IQM, the share above 3x the median."""
+"""The tails in the summaries: median, IQM, the share above 3x the median, the lost and the tail counts."""
 
 import re
 
@@ -71,23 +71,51 @@ def test_the_mean_interval_is_unchanged():
     assert bootstrap_ci(x) == (float(x.mean()), float(ci.low), float(ci.high))
 
 
-def test_summary_shows_median_iqm_and_the_tail_next_to_the_mean():
-    text = summary_markdown(
-        rows("trapped", TYPICAL + [2.0]) + rows("clean", TYPICAL) + rows("trapped", [0.1, 0.12, 0.5], reference="step")
-    )
-    header = next(x for x in text.splitlines() if x.startswith("| agent | nRMSE"))
-    assert header.startswith("| agent | nRMSE (worst output) | median [95 % CI] | IQM [95 % CI] | lost |")
+SPINS = [22.1, 23.6, 41.7, 26.3, 27.1]  # every episode far off the reference (nRMSE), none far off the others
+
+
+def table_cells(section):
+    """{agent: its row's cells} of the first table in ``section``."""
     cells = {}
-    for line in text.splitlines():
-        m = re.match(r"\| (trapped|clean) \| (.*) \|$", line)
+    for line in section.splitlines():
+        m = re.match(r"\| (trapped|clean|spins) \| (.*) \|$", line)
         if m and m.group(1) not in cells:
             cells[m.group(1)] = [c.strip() for c in m.group(2).split("|")]
+    return cells
+
+
+def test_summary_shows_median_iqm_lost_and_tail_next_to_the_mean():
+    text = summary_markdown(
+        rows("trapped", TYPICAL + [2.0])
+        + rows("clean", TYPICAL)
+        + rows("spins", SPINS)
+        + rows("trapped", [0.1, 0.12, 0.5], reference="step")
+        + rows("spins", [7.9, 9.9, 9.0], reference="step")
+    )
+    header = next(x for x in text.splitlines() if x.startswith("| agent | nRMSE"))
+    assert header.startswith("| agent | nRMSE (worst output) | median [95 % CI] | IQM [95 % CI] | lost | tail |")
+    sine, step = text.split("### sine")[1].split("### step")
+    cells = table_cells(sine)
     x = np.array(TYPICAL + [2.0])
-    mean, median, q, tail = cells["trapped"][:4]
+    mean, median, q, lost, tail = cells["trapped"][:5]
     assert float(mean.split()[0]) == pytest.approx(x.mean(), abs=1e-3)
     assert float(median.split()[0]) == pytest.approx(np.median(x), abs=1e-3)
     assert float(q.split()[0]) == pytest.approx(trim_mean(x, 0.25), abs=1e-3)
-    assert tail == "1/10" and cells["clean"][3] == "0/9"
-    step = next(x for x in text.split("### step")[1].splitlines() if x.startswith("| agent"))
-    assert step.startswith("| agent | RMSE (worst) | median [95 % CI] | IQM [95 % CI] | lost |")
-    assert "1/3" in text.split("### step")[1]  # 0.5 > 3 x 0.12
+    assert (lost, tail) == ("1/10", "1/10") and cells["clean"][3:5] == ["0/9", "0/9"]
+    # the negative control of the group's own median: a group that loses every episode has no tail, but is lost
+    assert cells["spins"][3:5] == ["5/5", "0/5"]
+    assert next(x for x in step.splitlines() if x.startswith("| agent")).startswith(
+        "| agent | RMSE (worst) | median [95 % CI] | IQM [95 % CI] | lost | tail |"
+    )
+    cells = table_cells(step)  # RMSE against Van der Pol's step size 0.5
+    assert cells["trapped"][3:5] == ["0/3", "1/3"]  # 0.5 is not above the step size; it is above 3 x 0.12
+    assert cells["spins"][3:5] == ["3/3", "0/3"]
+    assert "nRMSE above 1, no closer than a constant output at the reference's mean" in text
+
+
+def test_a_step_of_an_unregistered_env_has_no_lost_count():
+    from nmpc_gym.evaluation.report import lost_cell, lost_scale_of
+
+    assert lost_scale_of("nobody/Unknown-v0", "step") is None and lost_scale_of("nobody/Unknown-v0", "sine") == 1.0
+    assert lost_scale_of(VDP, "step") == 0.5
+    assert lost_cell([9.0, 9.0], None) == "n/a" and lost_cell([9.0, 0.1], 0.5) == "1/2"

@@ -7,10 +7,13 @@ value per column. ``t`` is in seconds and ``dt`` is the sampling period.
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+
+from nmpc_gym.references import STEPS
 
 TRANSIENT_TIME = 0.5  # [s] errors before this are excluded from the "after the transient" metrics
 SETTLING_BAND = 0.02  # 2 % settling band
@@ -126,19 +129,46 @@ def _iqm_axis(a: np.ndarray, axis: int = -1) -> np.ndarray:
 STATISTICS: dict[str, Callable[..., Any]] = {"mean": np.mean, "median": np.median, "iqm": _iqm_axis}
 
 
-LOST_FACTOR = 3.0  # an episode loses the reference when its error is above LOST_FACTOR x its group's median ...
-LOST_FLOOR = 0.1  # ... and above this error (nRMSE; RMSE in output units on steps): where tracking is lost (at
-# medians of 1e-4 to 1e-2, 3x the median is still close tracking; the trapped Van der Pol seeds sit at 0.5-2.3)
+# An episode *lost the reference* when its error is at least the reference's own scale: nRMSE (RMSE / std(r))
+# above LOST_LEVEL, where a constant output at the reference's mean scores 1 (a lagging sine reaches it at 60 degrees
+# of phase); on steps, where std(r) is 0 after the transient, RMSE above LOST_LEVEL x the plant's step size
+# (``lost_scale``). Measured: in the results page's runs PID, the loosest tracker, has group medians of nRMSE
+# 0.40-0.78 (its worst episode, 1.01 on the arm's irregular reference, is lost), pidnmpc's trapped Van der Pol
+# episodes 1.7-2.5; dmc on the pendulum, which spins, RMSE 8-10 rad on steps (16-20x the step size) and nRMSE
+# 22-54 on sine and irregular (seeds 0-4).
+LOST_LEVEL = 1.0
+# The tail rule beside it (``in_tail``): an episode far above its own group's median, a mean set by a few episodes.
+TAIL_FACTOR = 3.0  # above TAIL_FACTOR x the group's median ...
+TAIL_FLOOR = 0.1  # ... and above this error (nRMSE; RMSE in output units on steps): at medians of 1e-4 to 1e-2,
+# 3x the median is still close tracking
 
 
-def lost_reference(values: np.ndarray) -> np.ndarray:
-    """Which of a group's errors (one per episode) lost the reference: above ``LOST_FACTOR`` x the group's
-    median and above ``LOST_FLOOR``. Non-finite errors count as lost."""
+def lost_reference(values: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """Which errors (one per episode) lost the reference: above ``LOST_LEVEL x scale``, judged against the
+    reference's scale, not the group's, so a group whose every episode is lost counts every one. ``scale``: 1 for
+    nRMSE, the step size for a step's RMSE (``lost_scale``). Non-finite errors count as lost."""
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"lost_reference: scale must be a finite number > 0 (1 for nRMSE, the step size for a "
+                         f"step's RMSE), got {scale!r}")  # fmt: skip
+    a = np.asarray(values, float)
+    return ~np.isfinite(a) | (a > LOST_LEVEL * scale)
+
+
+def lost_scale(reference: str, step_size: Sequence[float]) -> float:
+    """The scale ``lost_reference`` judges a reference's first summary metric on: 1 for nRMSE, the plant's largest
+    step size for a step reference (whose metric is the RMSE in output units)."""
+    return float(max(step_size)) if reference in STEPS else 1.0
+
+
+def in_tail(values: np.ndarray) -> np.ndarray:
+    """Which of a group's errors (one per episode) are its tail: above ``TAIL_FACTOR`` x the group's median and
+    above ``TAIL_FLOOR``. A group whose every episode is lost has no tail (``lost_reference`` counts those).
+    Non-finite errors count as in the tail."""
     a = np.asarray(values, float)
     finite = a[np.isfinite(a)]
     if finite.size == 0:
         return ~np.isfinite(a)
-    return ~np.isfinite(a) | (a > max(LOST_FACTOR * float(np.median(finite)), LOST_FLOOR))
+    return ~np.isfinite(a) | (a > max(TAIL_FACTOR * float(np.median(finite)), TAIL_FLOOR))
 
 
 def share_above(values: np.ndarray, factor: float = 3.0) -> float:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
@@ -12,7 +13,16 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.evaluation.episode import Episode
-from nmpc_gym.evaluation.metrics import LOST_FACTOR, LOST_FLOOR, bootstrap_ci, bootstrap_cis, lost_reference
+from nmpc_gym.evaluation.metrics import (
+    LOST_LEVEL,
+    TAIL_FACTOR,
+    TAIL_FLOOR,
+    bootstrap_ci,
+    bootstrap_cis,
+    in_tail,
+    lost_reference,
+    lost_scale,
+)
 from nmpc_gym.evaluation.run_directory import RunDirectoryError, episode_key, row_key
 from nmpc_gym.evaluation.spec import Variant
 from nmpc_gym.evaluation.table import Row, Table
@@ -108,10 +118,38 @@ def mean_ci(values: list[float], fmt: str, statistic: str = "mean") -> str:
     return f"{fmt.format(est)} [{fmt.format(lo)}, {fmt.format(hi)}]" if len(finite) > 1 else fmt.format(est)
 
 
-def lost_cell(values: list[float]) -> str:
-    """ "k/n": the episodes of a group that lost the reference (``metrics.lost_reference``), of its finite ones."""
+def lost_cell(values: list[float], scale: float | None) -> str:
+    """ "k/n": the episodes of a group that lost the reference (``metrics.lost_reference``: error above the
+    reference's ``scale``), of its finite ones; "n/a" without a scale."""
     finite = np.array([v for v in values if math.isfinite(v)])
-    return "n/a" if not finite.size else f"{int(lost_reference(finite).sum())}/{finite.size}"
+    if not finite.size or scale is None:
+        return "n/a"
+    return f"{int(lost_reference(finite, scale).sum())}/{finite.size}"
+
+
+def tail_cell(values: list[float]) -> str:
+    """ "k/n": the episodes of a group in its tail (``metrics.in_tail``: far above the group's own median), of its
+    finite ones."""
+    finite = np.array([v for v in values if math.isfinite(v)])
+    return "n/a" if not finite.size else f"{int(in_tail(finite).sum())}/{finite.size}"
+
+
+@functools.cache
+def _step_sizes(env_id: str) -> tuple[float, ...] | None:
+    try:
+        unwrapped: Any = gym.make(env_id).unwrapped
+        return tuple(unwrapped.task.plant.references.step_size)
+    except (gym.error.Error, AttributeError):
+        return None
+
+
+def lost_scale_of(env_id: str, reference: str) -> float | None:
+    """``metrics.lost_scale`` of an env and reference: 1 for nRMSE; on a step reference the plant's step size,
+    None if ``env_id`` is not a registered nmpc_gym env."""
+    if reference not in STEPS:
+        return 1.0
+    sizes = _step_sizes(env_id)
+    return None if sizes is None else lost_scale(reference, sizes)
 
 
 def columns_of(reference: str) -> tuple[tuple[str, str, str], ...]:
@@ -129,7 +167,7 @@ def row_samples(
     return first + [(v, f, "mean") for v, (_, _, f) in zip(values[1:], cols[1:], strict=True)]
 
 
-TAIL_HEADERS = ("median [95 % CI]", "IQM [95 % CI]", "lost")
+TAIL_HEADERS = ("median [95 % CI]", "IQM [95 % CI]", "lost", "tail")
 
 
 def summary_markdown(
@@ -154,8 +192,11 @@ def summary_markdown(
         "Mean over seeds [95 % bootstrap confidence interval of the mean]. For the first metric of each "
         "table (nRMSE; RMSE on steps) also the median and the interquartile mean (IQM, the mean of the "
         "middle half: scipy.stats.trim_mean(x, 0.25)) with their 95 % bootstrap intervals, and the "
-        f"episodes that lost the reference (k of n: above {LOST_FACTOR:g}x the group's median and above "
-        f"{LOST_FLOOR:g}): a mean far above the median and IQM is set by a few episodes. nRMSE = "
+        f"two counts of its episodes (k of n): lost, those that lost the reference (an error above "
+        f"{LOST_LEVEL:g}x the reference's scale: nRMSE above {LOST_LEVEL:g}, no closer than a constant output at the "
+        "reference's mean; on steps RMSE above the plant's step size), and tail, those far above their group's own "
+        f"median (above {TAIL_FACTOR:g}x it and above {TAIL_FLOOR:g}): a mean far above the median and IQM is set "
+        "by a few episodes. nRMSE = "
         "RMSE(y - r) / std(r) after the first 0.5 s (n/a for steps, where r is constant then); tracking "
         "metrics use the true outputs.",
         "",
@@ -203,7 +244,8 @@ def summary_markdown(
                 if (e, r_) != (env, ref):
                     continue
                 cells = [mean_ci(v, f, st) for v, f, st in samples[(env, ref, agent)]]
-                cells.insert(3, lost_cell([number(r[cols[0][0]]) for r in ok]))
+                first = [number(r[cols[0][0]]) for r in ok]
+                cells[3:3] = [lost_cell(first, lost_scale_of(env, ref)), tail_cell(first)]
                 bad = f"{sum(1 for r in g if r['failed'])}/{sum(r.get('diverged') == 'True' for r in ok)}"
                 lines.append(f"| {agent} | " + " | ".join(cells) + f" | {bad} |")
             lines.append("")
