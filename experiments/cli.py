@@ -17,7 +17,7 @@ from nmpc_gym.evaluation.report import read_rows, summary_markdown, write_figure
 from nmpc_gym.evaluation.spec import EvalConfig
 from nmpc_gym.evaluation.study import Study, Sweep
 from nmpc_gym.evaluation.runner import evaluate, validate, variants
-from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError
+from nmpc_gym.evaluation.run_directory import RunDirectory, RunDirectoryError, check_run_code
 
 # sac is an option, not a default: 240k steps of it track 40-60x worse than nMPC (docs/results.md, RL section)
 DEFAULT_AGENTS = ("nmpc", "pidnmpc", "snmpc", "pid", "dmc", "gnmpc", "rti", "ppo")
@@ -114,6 +114,13 @@ def add_execution_arguments(p: argparse.ArgumentParser, out: str) -> None:
     )
     p.add_argument("--out", type=Path, default=Path(out), help=f"run directory (default {out})")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--accept-changed-code",
+        action="store_true",
+        help="resume --out although other code than this checkout's made it (its run.json code fingerprint "
+        "differs, or it has none): its episodes are kept as they are and summary.md lists the differing files; "
+        "without it such a directory is refused",
+    )
 
 
 def executor_of(args: Execution | argparse.Namespace) -> Any:
@@ -186,7 +193,15 @@ def _run(
     progress = Progress(len(config.jobs()))
     t0 = time.perf_counter()
     try:
-        rows = evaluate(config, args.out, make, executor=executor, progress=progress, validated=True)
+        rows = evaluate(
+            config,
+            args.out,
+            make,
+            executor=executor,
+            progress=progress,
+            validated=True,
+            accept_changed_code=args.accept_changed_code,
+        )
     except (ValueError, RunDirectoryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return None
@@ -194,12 +209,24 @@ def _run(
         progress.close()
     wall = time.perf_counter() - t0
     for row in progress.failed:
-        print(f"FAILED {row['agent']} on {row['env']} {row['reference']} seed {row['seed']}: {row['error']}")
+        print(f"FAILED {row['variant']} on {row['env']} {row['reference']} seed {row['seed']}: {row['error']}")
     print(
         f"{len(rows)} episodes in {args.out}/ ({len(config.jobs())} in the matrix, {wall:.1f} s this run, "
         f"executor {args.executor}, {args.workers} worker(s))"
     )
     return rows, progress, wall
+
+
+def changed_code_note(out: Path) -> str:
+    """A closing paragraph for the reports of the run directory ``out`` when other code than the running code's
+    made it (accepted with ``--accept-changed-code``), naming the files that differ; "" otherwise."""
+    changes = check_run_code(out, accept_changed_code=True)
+    if not changes:
+        return ""
+    return (
+        f"\n**Made in part by other code than this checkout's** (resumed with --accept-changed-code): "
+        f"{changes.describe()}.\n"
+    )
 
 
 def evaluate_main(argv: list[str] | None = None) -> int:
@@ -231,6 +258,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     (args.out / "summary.md").write_text(summary_markdown(rows, training))  # first: figures may fail
     figures = [] if args.no_figures else write_figures(args.out, rows)
     summary = summary_markdown(rows, training, [str(f.relative_to(args.out)) for f in figures])
+    summary += changed_code_note(args.out)
     (args.out / "summary.md").write_text(summary)
     print(summary)
     print(f"summary: {args.out / 'summary.md'}" + (f"; figures: {args.out / 'figures'}/" if figures else ""))
@@ -299,6 +327,7 @@ class Execution:
     executor: str = "local"
     ray_address: str | None = None
     no_figures: bool = False
+    accept_changed_code: bool = False
 
 
 def sweep_main(argv: list[str] | None = None) -> int:
@@ -351,9 +380,10 @@ def run_study(study: Study, run: Execution | argparse.Namespace) -> int:
         return 2
     rows = read_rows(out)
     text, data = sweep_report(out, study, rows, agents, figures=not run.no_figures)
+    text += changed_code_note(out)
     (out / "sweeps.md").write_text(text)
     (out / "sweeps.json").write_text(json.dumps(data, indent=1, default=float))
-    (out / "summary.md").write_text(summary_markdown(rows, training_costs(config)))
+    (out / "summary.md").write_text(summary_markdown(rows, training_costs(config)) + changed_code_note(out))
     print(text)
     print(f"study: {saved}; sweeps: {out / 'sweeps.md'}" + ("" if run.no_figures else f"; figures: {out / 'sweeps'}/"))
     return 0

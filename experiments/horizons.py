@@ -18,6 +18,7 @@ import argparse
 import functools
 import json
 import math
+import sys
 import time
 from collections import defaultdict
 from datetime import datetime, UTC
@@ -27,7 +28,7 @@ import numpy as np
 
 
 import agents
-from experiments.pages import commit_label, versions_text
+from experiments.pages import add_accept_argument, code_note, commit_label, versions_text
 from experiments.cli import Execution, run_study
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.metrics import (
@@ -40,6 +41,7 @@ from nmpc_gym.evaluation.metrics import (
 )
 from nmpc_gym.evaluation.provenance import git_commit
 from nmpc_gym.evaluation.report import load_episode, number, read_rows
+from nmpc_gym.evaluation.run_directory import RunDirectoryError, check_run_code
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.evaluation.study import Study
 from nmpc_gym.evaluation.runner import evaluate
@@ -149,7 +151,7 @@ def holds(stats: dict[str, dict[str, float]]) -> bool:
     ) == len(FAMILIES)
 
 
-def run_adaptive(run: Path, workers: int) -> list[dict[str, str]]:
+def run_adaptive(run: Path, workers: int, accept_changed_code: bool = False) -> list[dict[str, str]]:
     """PIDnMPC with re-simulated closed-loop responses (``adaptive=True``) on Van der Pol at the study's
     horizons, every seeded family, 10 seeds (the preview lengthened as the study does)."""
     values = Study.from_toml(ROOT / "studies" / "horizons.toml").sweeps[0].values
@@ -161,14 +163,16 @@ def run_adaptive(run: Path, workers: int) -> list[dict[str, str]]:
             Variant("pidnmpc", options=(("adaptive", True), ("horizon", n)), preview=n if n > preview else None)
         )
     config = EvalConfig(envs=(VDP,), references=FAMILIES, seeds=tuple(range(10)), variants=tuple(specs))
-    return evaluate(config, run, agents.make, executor=make_executor("local", workers))
+    executor = make_executor("local", workers)
+    return evaluate(config, run, agents.make, executor=executor, accept_changed_code=accept_changed_code)
 
 
-def run_ablation(run: Path, workers: int) -> list[dict[str, str]]:
+def run_ablation(run: Path, workers: int, accept_changed_code: bool = False) -> list[dict[str, str]]:
     """Van der Pol sine and irregular at the default horizons, with and without the disturbance estimate."""
     specs = tuple(Variant(a, options=(("disturbance_gain", 0.0),)) for a in ABLATION_AGENTS)
     config = EvalConfig(envs=(VDP,), references=ABLATION_FAMILIES, seeds=tuple(range(10)), variants=specs)
-    return evaluate(config, run, agents.make, executor=make_executor("local", workers))
+    executor = make_executor("local", workers)
+    return evaluate(config, run, agents.make, executor=executor, accept_changed_code=accept_changed_code)
 
 
 def dominant_frequency(t: np.ndarray, y: np.ndarray, t0: float = 2.0) -> float:
@@ -275,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help=f"parts to run (default all: ablation {' '.join(STUDIES)} adaptive matched)",
     )
+    add_accept_argument(p)
     args = p.parse_args(argv)
     agents_md = args.docs / "agents.md"
     if agents_md.is_file():  # the agents page's table follows the plant records
@@ -289,19 +294,31 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.only or ("ablation", *STUDIES, "adaptive", "matched"):
             t0 = time.perf_counter()
             if name == "ablation":
-                run_ablation(args.runs / "ablation", args.workers)
+                run_ablation(args.runs / "ablation", args.workers, args.accept_changed_code)
             elif name == "adaptive":
-                run_adaptive(args.runs / "adaptive", args.workers)
+                run_adaptive(args.runs / "adaptive", args.workers, args.accept_changed_code)
             elif name == "matched":
                 matched_start(args.runs)
             else:
                 study = Study.from_toml(ROOT / "studies" / f"{name}.toml")
-                code = run_study(study, Execution(args.runs / name, workers=args.workers, no_figures=True))
+                execution = Execution(
+                    args.runs / name,
+                    workers=args.workers,
+                    no_figures=True,
+                    accept_changed_code=args.accept_changed_code,
+                )
+                code = run_study(study, execution)
                 if code != 0:
                     return code
             walls[name] = walls.get(name, 0.0) + time.perf_counter() - t0  # a resumed run adds its part
             walls["workers"] = args.workers
             (args.runs / "walls.json").write_text(json.dumps(walls, indent=1))
+    try:  # the stored runs the page reads: made by this code, or accepted
+        for run in sorted({p.parent for p in args.runs.rglob("run.json")}):
+            check_run_code(run, args.accept_changed_code)
+    except RunDirectoryError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     page, data = write_page(args.runs, info, walls, args.docs)
     (args.docs / "horizons.md").write_text(page)
     (args.docs / "horizons.json").write_text(json.dumps(data, indent=1, default=float))
@@ -337,7 +354,8 @@ def write_page(runs: Path, info: dict, walls: dict[str, float], docs: Path) -> t
         + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items() if k != "workers")
         + "); versions: "
         + versions_text()
-        + ".",
+        + "."
+        + (f" {note}" if (note := code_note(runs)) else ""),
         "",
         "Every plant, every seeded family (a seed draws the reference), 10 seeds per point; the horizon is "
         f"the agent's prediction horizon in seconds at dt = {nominal_dt():g} s (`agents.horizon_at`: nMPC's and "

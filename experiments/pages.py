@@ -1,7 +1,9 @@
 """What the generated pages share: their command line, the smoke-run switch and the provenance they print.
 
 ``make results`` and ``make yardstick`` take the same options (workers, executor, run directories, where the
-page goes, ``--smoke``); a smoke run writes its page beside its run directories, never into ``docs/``.
+page goes, ``--smoke``, ``--accept-changed-code``); a smoke run writes its page beside its run directories, never
+into ``docs/``. A page shows paths relative to the checkout (``shown_path``) and lists the run directories that
+other code made (``code_note``).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Any
 import agents
 from nmpc_gym.evaluation.executors import make_executor
 from nmpc_gym.evaluation.provenance import versions
+from nmpc_gym.evaluation.run_directory import check_run_code
 from nmpc_gym.evaluation.runner import evaluate
 from nmpc_gym.evaluation.spec import EvalConfig
 
@@ -34,6 +37,8 @@ class PageRun:
         smoke: a pipeline check (one seed, 1 s episodes); the page says so.
         rerun: agents whose finished episodes are dropped from the run directories first, so that they run
             again (after their models were retrained: ``run_directory.forget``).
+        accept_changed_code: resume run directories made by other code than the running code's (their run.json
+            fingerprints differ, or they have none) instead of refusing them; the page lists them (``code_note``).
     """
 
     workers: int
@@ -42,6 +47,7 @@ class PageRun:
     docs: Path
     smoke: bool
     rerun: tuple[str, ...] = ()
+    accept_changed_code: bool = False
 
     def forget_reruns(self) -> int:
         """Drop the ``rerun`` agents' episodes from every run directory under ``runs``; returns how many."""
@@ -54,7 +60,8 @@ class PageRun:
     @property
     def command(self) -> str:
         """The options as the page quotes them."""
-        return f"--workers {self.workers} --executor {self.executor}"
+        accept = " --accept-changed-code" if self.accept_changed_code else ""
+        return f"--workers {self.workers} --executor {self.executor}{accept}"
 
 
 def parse_page_run(argv: list[str] | None, description: str, name: str, smoke_help: str) -> PageRun:
@@ -80,6 +87,7 @@ def parse_page_run(argv: list[str] | None, description: str, name: str, smoke_he
         metavar="AGENT",
         help="run these agents' episodes again (their finished ones are dropped first), e.g. after retraining models",
     )
+    add_accept_argument(p)
     args = p.parse_args(argv)
     smoke_dir = ROOT / "runs" / f"{name}_smoke"
     return PageRun(
@@ -89,6 +97,40 @@ def parse_page_run(argv: list[str] | None, description: str, name: str, smoke_he
         docs=args.docs or (smoke_dir / "docs" if args.smoke else ROOT / "docs"),
         smoke=args.smoke,
         rerun=tuple(args.rerun),
+        accept_changed_code=args.accept_changed_code,
+    )
+
+
+def add_accept_argument(p: argparse.ArgumentParser) -> None:
+    """``--accept-changed-code``: resume run directories that other code made (the page then lists them)."""
+    p.add_argument(
+        "--accept-changed-code",
+        action="store_true",
+        help="resume run directories made by other code than this checkout's (their run.json code fingerprint "
+        "differs, or they have none) instead of refusing them; the page lists the differing files",
+    )
+
+
+def shown_path(path: Path) -> str:
+    """``path`` as a page shows it: relative to the checkout, or by its name alone when it is outside (a page never
+    shows a machine's absolute path)."""
+    full = Path(path).resolve()
+    return full.relative_to(ROOT).as_posix() if full.is_relative_to(ROOT) else full.name
+
+
+def code_note(runs: Path | list[Path]) -> str:
+    """A page's sentence on the run directories under ``runs`` (each directory holding a run.json, or a list of
+    them) that other code than the running code made, naming the files that differ per directory; "" when the
+    running code made them all. Only run directories accepted with ``--accept-changed-code`` get this far (the
+    others are refused)."""
+    dirs = sorted({p.parent for p in Path(runs).rglob("run.json")}) if isinstance(runs, Path) else sorted(runs)
+    differ = [(d, check_run_code(d, accept_changed_code=True)) for d in dirs]
+    parts = [f"`{shown_path(d)}` ({changes.describe()})" for d, changes in differ if changes]
+    if not parts:
+        return ""
+    return (
+        f"Run directories made by other code than this commit's, their episodes accepted as they are "
+        f"(`--accept-changed-code`): {'; '.join(parts)}."
     )
 
 
@@ -126,7 +168,12 @@ class PartRuns:
         for name, config in configs.items():
             print(f"{name}: {len(config.jobs())} episodes{what}", flush=True)
             self.rows[name] = evaluate(
-                config, self.page.runs / name, agents.make, executor=self.executor, progress=self._progress
+                config,
+                self.page.runs / name,
+                agents.make,
+                executor=self.executor,
+                progress=self._progress,
+                accept_changed_code=self.page.accept_changed_code,
             )
 
     def _progress(self, row: dict) -> None:

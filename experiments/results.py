@@ -27,7 +27,7 @@ import numpy as np
 import agents
 import nmpc_gym
 from experiments.cli import Execution, run_study, training_costs
-from experiments.pages import PageRun, commit_label, parse_page_run, versions_text
+from experiments.pages import PageRun, code_note, commit_label, parse_page_run, versions_text
 from experiments.rl.offnominal import DISTURBANCE, disturbance_of, infeasible_references
 from experiments.rl.report import BOOTSTRAP_REPS
 from nmpc_gym.evaluation.executors import make_executor
@@ -65,10 +65,13 @@ def nominal(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [r for r in rows if Variant.from_json(r["spec"]) == Variant(Variant.from_json(r["spec"]).agent)]
 
 
-def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | None) -> list[dict[str, str]]:
+def rl_checks(
+    run: Path, executor, seeds: tuple[int, ...], duration: float | None, accept_changed_code: bool = False
+) -> list[dict[str, str]]:
     """The RL agents, PID and nMPC on the held-out chirp (every plant), the arm's circle and figure8, with a
     constant input disturbance (every plant; rows carry ``check`` = "disturbance") and on the yardstick's
-    references the input limits cannot follow (seed 0: they are fixed; ``check`` = "beyond")."""
+    references the input limits cannot follow (seed 0: they are fixed; ``check`` = "beyond").
+    ``accept_changed_code``: resume run directories other code made (``evaluate``)."""
     rows = []
     for envs, refs in ((tuple(nmpc_gym.ENV_IDS), ("chirp",)), ((ARM,), ("circle", "figure8"))):
         config = EvalConfig(
@@ -78,7 +81,13 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
             duration=duration,
             variants=tuple(Variant(a) for a in RL_CHECK_AGENTS),
         )
-        rows += evaluate(config, run / f"rl_{'_'.join(refs)}", agents.make, executor=executor)
+        rows += evaluate(
+            config,
+            run / f"rl_{'_'.join(refs)}",
+            agents.make,
+            executor=executor,
+            accept_changed_code=accept_changed_code,
+        )
     for env in nmpc_gym.ENV_IDS:
         d = disturbance_of(env)
         config = EvalConfig(
@@ -95,6 +104,7 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
                 run / f"rl_disturbance_{env.split('/')[-1]}_{'_'.join(DISTURBANCE_REFS)}",
                 agents.make,
                 executor=executor,
+                accept_changed_code=accept_changed_code,
             )
         ]
         config = EvalConfig(
@@ -106,7 +116,13 @@ def rl_checks(run: Path, executor, seeds: tuple[int, ...], duration: float | Non
         )
         rows += [
             dict(r, check="beyond")
-            for r in evaluate(config, run / f"rl_beyond_{env.split('/')[-1]}", agents.make, executor=executor)
+            for r in evaluate(
+                config,
+                run / f"rl_beyond_{env.split('/')[-1]}",
+                agents.make,
+                executor=executor,
+                accept_changed_code=accept_changed_code,
+            )
         ]
     return rows
 
@@ -122,7 +138,7 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
     references no worse than PID; each with the measured means and medians and whether it holds on both."""
     by = defaultdict(list)
     for r in nominal([r for r in main_rows if not r["failed"]]):
-        by[(r["env"], r["reference"], r["agent"])].append(r)
+        by[(r["env"], r["reference"], r["variant"])].append(r)
     for r in main_rows:  # the plant sweep's ends: the true plant's mismatch field changed, every model nominal
         spec = Variant.from_json(r["spec"])
         for f in PLANT_FACTORS:
@@ -138,7 +154,7 @@ def rl_targets(main_rows: list[dict[str, str]], check_rows: list[dict[str, str]]
                 if check == "beyond"
                 else r["reference"]
             )
-            by[(r["env"], key, r["agent"])].append(r)
+            by[(r["env"], key, r["variant"])].append(r)
     lines = [
         "| plant | agent | target | agent mean / median | reference mean / median | holds (mean, median) |",
         "|---|---|---|---|---|---|",
@@ -218,10 +234,16 @@ def seed_models(env_id: str) -> list[Path]:
 
 
 def rl_seed_report(
-    run: Path, executor, seeds: tuple[int, ...], duration: float | None, figdir: Path
+    run: Path,
+    executor,
+    seeds: tuple[int, ...],
+    duration: float | None,
+    figdir: Path,
+    accept_changed_code: bool = False,
 ) -> tuple[list[str], list[dict[str, str]], dict]:
     """PPO across its training seeds: IQM / mean with stratified bootstrap CIs (rliable) over training
-    seeds x evaluation episodes per plant and family, and the learning curves with bands."""
+    seeds x evaluation episodes per plant and family, and the learning curves with bands.
+    ``accept_changed_code``: resume run directories other code made (``evaluate``)."""
     from agents.rl import read_metadata
     from experiments.rl.report import learning_curves_figure, seed_statistics
 
@@ -243,17 +265,23 @@ def rl_seed_report(
         config = EvalConfig(
             envs=(env,), references=SEED_FAMILIES, seeds=seeds, duration=duration, variants=tuple(specs)
         )
-        rows = evaluate(config, run / f"rl_seeds_{env.split('/')[-1]}", agents.make, executor=executor)
+        rows = evaluate(
+            config,
+            run / f"rl_seeds_{env.split('/')[-1]}",
+            agents.make,
+            executor=executor,
+            accept_changed_code=accept_changed_code,
+        )
         all_rows += rows
         for ref in SEED_FAMILIES:
             col = quality_column(ref)
             cells = {
-                (r["agent"], int(r["seed"])): number(r[col]) if not r["failed"] else math.nan
+                (r["variant"], int(r["seed"])): number(r[col]) if not r["failed"] else math.nan
                 for r in rows
                 if r["reference"] == ref
             }
             mat = np.array([[cells.get((sp.name, s), math.nan) for s in seeds] for sp in specs[:-1]])
-            nmpc = column_mean([r for r in rows if r["agent"] == "nmpc" and r["reference"] == ref], col)
+            nmpc = column_mean([r for r in rows if r["variant"] == "nmpc" and r["reference"] == ref], col)
             if len(mat) < 2 or not np.isfinite(mat).all():
                 why = "one training seed" if len(mat) < 2 else "failed or non-finite episodes"
                 lines.append(f"| {env.split('/')[-1]} | {ref} | {len(paths)} | n/a ({why}) | | | {nmpc:.4f} |")
@@ -347,16 +375,24 @@ def run(page: PageRun) -> PageData | int:
             study = dataclasses.replace(
                 study, seeds=(0,), duration=1.0, agents=tuple(a for a in study.agents if a in RL_CHECK_AGENTS)
             )
-        code = run_study(study, Execution(page.runs / name, workers=page.workers, executor=page.executor))
+        execution = Execution(
+            page.runs / name,
+            workers=page.workers,
+            executor=page.executor,
+            accept_changed_code=page.accept_changed_code,
+        )
+        code = run_study(study, execution)
         if code != 0:
             return code
     executor = make_executor(page.executor, page.workers)
     check_seeds, duration = ((0,), 1.0) if page.smoke else (RL_CHECK_SEEDS, None)
-    check_rows = rl_checks(page.runs, executor, check_seeds, duration)
+    check_rows = rl_checks(page.runs, executor, check_seeds, duration, page.accept_changed_code)
     figdir = page.docs / "results"
     if figdir.exists():
         shutil.rmtree(figdir)
-    seed_lines, seed_rows, seed_data = rl_seed_report(page.runs, executor, check_seeds, duration, figdir)
+    seed_lines, seed_rows, seed_data = rl_seed_report(
+        page.runs, executor, check_seeds, duration, figdir, page.accept_changed_code
+    )
     wall = time.perf_counter() - t0
     main_run, dt_run = page.runs / "results", page.runs / "results_dt"
     return PageData(
@@ -414,7 +450,10 @@ def render(page: PageRun, info: dict, data: PageData, copied: list[str]) -> tupl
         f"from commit `{commit_label(info)}`; "
         f"{n_main + n_dt + n_check} episodes ({failed} failed) in {data.wall_s / 60:.1f} min on this machine "
         f"({page.workers} workers). Studies: `studies/results.toml`, `studies/results_dt.toml` (each saved in its run "
-        "directory with metrics.csv, episodes and run.json); versions: " + versions_text() + ".",
+        "directory with metrics.csv, episodes and run.json); versions: "
+        + versions_text()
+        + "."
+        + (f" {note}" if (note := code_note(page.runs)) else ""),
         "",
         "References are the seeded families (a seed draws the reference, see the README), so the 95 % "
         "bootstrap intervals cover references as well as initial states. nRMSE is the worst output's "

@@ -28,7 +28,16 @@ from typing import Any
 import numpy as np
 
 import agents
-from experiments.pages import PageRun, PartRuns, commit_label, made_at, parse_page_run, versions_text
+from experiments.pages import (
+    PageRun,
+    PartRuns,
+    code_note,
+    commit_label,
+    made_at,
+    parse_page_run,
+    shown_path,
+    versions_text,
+)
 from nmpc_gym import realism as rigs
 from nmpc_gym.evaluation.provenance import git_commit
 from nmpc_gym.evaluation.report import number, quality_column
@@ -241,7 +250,7 @@ def by_key(rows: list[dict[str, str]]) -> dict[tuple[str, str], dict[int, dict[s
     """{(variant label or agent, reference): {seed: row}}."""
     out: dict[tuple[str, str], dict[int, dict[str, str]]] = defaultdict(dict)
     for r in rows:
-        label = json.loads(r["spec"]).get("label") or r["agent"]
+        label = json.loads(r["spec"]).get("label") or r["variant"]
         out[(label, r["reference"])][int(r["seed"])] = r
     return out
 
@@ -631,9 +640,11 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict[str, Any]]:
         out += ["### 6. Naive agents that survive the rig", ""] + lines + [""]
         out += ["### 7. Why SnMPC holds (the paper's claim, tested)", "", SNMPC_TEXT, ""]
         out += snmpc_lines(runs, name, table) + [""]
-    where = page.runs.relative_to(ROOT) if page.runs.is_relative_to(ROOT) else page.runs  # never a machine path
-    out += ["## Provenance", "", f"Run directories: `{where}` (each `run.json` holds its configuration, seeds and "
-            "versions); made at " + ", ".join(sorted({made_at(page.runs / k) for k in runs.rows})) + "."]  # fmt: skip
+    made = ", ".join(sorted({made_at(page.runs / k) for k in runs.rows}))
+    note = code_note([page.runs / k for k in runs.rows])
+    out += ["## Provenance", "", f"Run directories: `{shown_path(page.runs)}` (each `run.json` holds its "
+            f"configuration, seeds, versions and code fingerprint); made at {made}."
+            + (f" {note}" if note else "")]  # fmt: skip
     if not runs.smoke or page.docs != Path("docs"):
         effect_figure(tables, page.docs / "sim_to_real_effects.png")
     return "\n".join(out) + "\n", data

@@ -27,19 +27,26 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass
 from datetime import datetime, UTC
-from pathlib import Path
 
 import numpy as np
 
 
 import nmpc_gym
-from experiments.pages import PageRun, PartRuns, commit_label, made_at, parse_page_run, versions_text
+from experiments.pages import (
+    PageRun,
+    PartRuns,
+    code_note,
+    commit_label,
+    made_at,
+    parse_page_run,
+    shown_path,
+    versions_text,
+)
 from nmpc_gym.evaluation.provenance import git_commit, versions
 from nmpc_gym.evaluation.report import column_mean, frontier_figure, number
 from nmpc_gym.evaluation.spec import EvalConfig, Variant
 from nmpc_gym.references import FAMILIES, FIXED
 
-ROOT = Path(__file__).resolve().parents[1]
 
 ENVS = tuple(nmpc_gym.ENV_IDS)
 SEEDS = (0, 1, 2)  # the fixed trajectories: a seed only moves the initial state
@@ -159,7 +166,7 @@ def infeasible_configs(duration: float | None) -> dict[str, EvalConfig]:
 
 def infeasible_rows(rows: list[dict[str, str]]) -> list[dict]:
     """Part 5's table rows: per reference, each agent's nRMSE (the worst output)."""
-    by = {(r["reference"], r["agent"]): number(r["nrmse_worst"]) for r in rows if not r["failed"]}
+    by = {(r["reference"], r["variant"]): number(r["nrmse_worst"]) for r in rows if not r["failed"]}
     out = []
     for env_id, label, fn in INFEASIBLE:
         row: dict = {"env": env_id, "reference": label}
@@ -443,7 +450,7 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict]:
     }
     created = sorted({made_at(page.runs / name) for name in runs.rows})
     n, resumed = sum(len(rs) for rs in runs.rows.values()), runs.n_resumed
-    where = page.runs.relative_to(ROOT) if page.runs.is_relative_to(ROOT) else page.runs
+    note = code_note([page.runs / name for name in runs.rows])
     text = [
         "# The full-NMPC yardstick" + (" (SMOKE RUN: seed 0, 1 s episodes; not results)" if page.smoke else ""),
         "",
@@ -453,7 +460,7 @@ def render(page: PageRun, info: dict, runs: Runs) -> tuple[str, dict]:
         f"machine{f' ({resumed} resumed from the run directories of an earlier one)' if resumed else ''}; "
         f"run directories created at {', '.join(f'`{c}`' for c in created)}; seeds {list(runs.family_seeds)} "
         f"on the families, {list(runs.seeds)} on the fixed trajectories; versions " + versions_text() + ". Run "
-        f"directories (metrics.csv, episodes, run.json) in `{where}/`.",
+        f"directories (metrics.csv, episodes, run.json) in `{shown_path(page.runs)}/`." + (f" {note}" if note else ""),
         "",
         "nRMSE: RMSE(y − r) / std(r) of the worst output after the first 0.5 s (on steps, where std(r) = 0 after "
         "the step, the RMSE); cost: minus the return (the env's summed stage cost Σ Q (y − r)² + R u²); means "

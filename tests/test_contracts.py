@@ -347,7 +347,7 @@ def test_the_writer_refuses_values_for_unknown_columns(tmp_path):
     cfg = EvalConfig(envs=(VDP,), references=("step_fixed",), seeds=(0,), variants=(Variant("pid"),), duration=0.1)
     rd = RunDirectory.open(tmp_path / "run", cfg)
     with pytest.raises(RunDirectoryError, match="rmse_1"):
-        rd.write("k", {"agent": "pid", "rmse_1": 0.1}, None)
+        rd.write("k", {"variant": "pid", "rmse_1": 0.1}, None)
 
 
 def test_datetime_is_not_mistaken_for_a_number():

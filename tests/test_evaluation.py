@@ -95,7 +95,7 @@ def test_failing_episode_is_recorded_and_others_go_on(tmp_path):
     rows = evaluate(cfg, tmp_path / "run", flaky_factory, workers=2)
     failed = [r for r in rows if r["failed"]]
     assert len(rows) == 4 and len(failed) == 1 and "boom" in failed[0]["error"]
-    assert failed[0]["agent"] == "zero" and failed[0]["seed"] == "1"
+    assert failed[0]["variant"] == "zero" and failed[0]["seed"] == "1"
 
 
 @pytest.mark.parametrize(
@@ -174,7 +174,7 @@ def test_command_line_runs_the_matrix_and_reports(tmp_path, capsys):
     assert "nmpc model x1.2" in text and "Compute time" in text
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert len(rows) == 2 * 2 * 3  # envs x references x (nmpc, nmpc x1.2, pid)
-    assert {r["agent"] for r in rows} == {"nmpc", "nmpc model x1.2", "pid"}
+    assert {r["variant"] for r in rows} == {"nmpc", "nmpc model x1.2", "pid"}
     assert (out / "summary.md").is_file() and (out / "figures" / "compute_time.png").is_file()
     assert (out / "figures" / "TwoLinkArm-v0_irregular_fixed.png").is_file()
     assert (out / "figures" / "frontier.png").is_file()
@@ -192,8 +192,8 @@ def test_command_line_bad_input(tmp_path, capsys):
 
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     cfg = small_config(envs=(VDP, ARM), variants=(Variant("nmpc"), Variant("pidnmpc")), duration=1.0)
-    one = {(r["agent"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "a", agents.make, workers=1)}
-    two = {(r["agent"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "b", agents.make, workers=2)}
+    one = {(r["variant"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "a", agents.make, workers=1)}
+    two = {(r["variant"], r["env"], r["seed"]): r for r in evaluate(cfg, tmp_path / "b", agents.make, workers=2)}
     cols = [c for c in next(iter(one.values())) if not c.startswith("ct_") and c != "deadline_misses"]
     assert one.keys() == two.keys()
     assert all(one[k][c] == two[k][c] for k in one for c in cols)
@@ -203,7 +203,7 @@ def test_frontier_points_average_seeds_then_references_geometrically_and_take_th
     from nmpc_gym.evaluation.report import frontier_points
 
     def row(agent, ref, nrmse, ct):
-        return {"env": VDP, "agent": agent, "reference": ref, "nrmse_worst": str(nrmse), "ct_p50_ms": str(ct)}
+        return {"env": VDP, "variant": agent, "reference": ref, "nrmse_worst": str(nrmse), "ct_p50_ms": str(ct)}
 
     rows = [
         row("a", "sine_fixed", 0.1, 1.0),
@@ -246,7 +246,7 @@ def test_summary_reports_bootstrap_confidence_intervals():
     rows = [
         {
             "env": VDP,
-            "agent": "a",
+            "variant": "a",
             "reference": "sine",
             "failed": False,
             "diverged": "False",

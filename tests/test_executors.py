@@ -28,7 +28,7 @@ def small_config(seeds=(0, 1, 2)):
 
 def results(run: Path) -> dict:
     rows = list(csv.DictReader(open(run / "metrics.csv")))
-    return {(r["agent"], r["reference"], r["seed"]): {k: v for k, v in r.items() if k not in TIMING} for r in rows}
+    return {(r["variant"], r["reference"], r["seed"]): {k: v for k, v in r.items() if k not in TIMING} for r in rows}
 
 
 def test_make_executor_names_the_valid_choices():
@@ -88,7 +88,7 @@ def episodes_with_a_dying_worker(tmp_path: Path, executor, always: bool) -> dict
         envs=(VDP,), references=("sine",), seeds=(0, 1, 2), variants=(Variant("pid"), Variant("nmpc")), duration=1.0
     )
     rows = evaluate(config, tmp_path / "run", factory, executor=executor)
-    return {(r["agent"], r["seed"]): r for r in rows}
+    return {(r["variant"], r["seed"]): r for r in rows}
 
 
 @pytest.mark.parametrize("always", [False, True])

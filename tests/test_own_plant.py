@@ -77,7 +77,7 @@ def test_the_harness_runs_the_new_plant_with_mismatch(tmp_path):
     )
     rows = evaluate(config, tmp_path / "run", agents.make, workers=2)
     assert len(rows) == 6 and not any(r["failed"] for r in rows)
-    score = {(r["agent"], r["seed"]): float(r["nrmse_worst"]) for r in rows}
+    score = {(r["variant"], r["seed"]): float(r["nrmse_worst"]) for r in rows}
     for seed in ("0", "1"):
         assert score[("nmpc", seed)] < 0.1 * score[("pid", seed)]
         assert score[("nmpc model x1.3", seed)] != score[("nmpc", seed)]  # the k3 mismatch reached the model

@@ -17,7 +17,7 @@ def rows(agent, values, reference="sine"):
     return [
         {
             "env": VDP,
-            "agent": agent,
+            "variant": agent,
             "reference": reference,
             "failed": False,
             "diverged": "False",

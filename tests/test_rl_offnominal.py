@@ -249,7 +249,7 @@ def test_the_results_pages_offnominal_targets_compare_with_nmpc_under_the_same_c
 
     def row(ref, agent, value, spec=None, **extra):
         spec = spec or Variant(agent)  # the row's agent is the variant's name, as a sweep writes it
-        return {"env": PEND, "reference": ref, "agent": spec.name, "spec": spec.to_json(), "failed": False,
+        return {"env": PEND, "reference": ref, "variant": spec.name, "spec": spec.to_json(), "failed": False,
                 "diverged": "False", "nrmse_worst": str(value), "rmse_worst": str(value),
                 "steady_offset_pct_y0": "0.5", **extra}  # fmt: skip
 

@@ -121,7 +121,7 @@ def test_two_concurrent_evaluate_commands(tmp_path):
     with open(run / "metrics.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     n = 2 * 2 * seeds
-    assert len(rows) == n and len({(r["agent"], r["reference"], r["seed"]) for r in rows}) == n
+    assert len(rows) == n and len({(r["variant"], r["reference"], r["seed"]) for r in rows}) == n
 
 
 def test_repeated_or_unknown_rows_are_refused_not_summarised(tmp_path):
@@ -148,16 +148,16 @@ def test_forget_drops_an_agents_episodes_and_the_rerun_repeats_only_them(tmp_pat
         envs=(VDP,), references=("step_fixed",), seeds=(0, 1), variants=(Variant("pid"), Variant("zero")), duration=0.1
     )
     run = tmp_path / "run"
-    before = {(r["agent"], r["seed"]): r["rmse_worst"] for r in evaluate(config, run, agents.make)}
+    before = {(r["variant"], r["seed"]): r["rmse_worst"] for r in evaluate(config, run, agents.make)}
     files = snapshot(run)
     assert forget(run, {"nmpc"}) == 0 and snapshot(run) == files  # negative control: nothing of it there
     assert forget(run, {"zero"}) == 2
-    assert {r["agent"] for r in read_rows(run)} == {"pid"}
+    assert {r["variant"] for r in read_rows(run)} == {"pid"}
     assert not list((run / "episodes").glob("*zero*")) and len(list((run / "episodes").glob("*pid*"))) == 2
     ran = []
-    after = evaluate(config, run, agents.make, progress=lambda row: ran.append(row.get("agent", "skipped")))
+    after = evaluate(config, run, agents.make, progress=lambda row: ran.append(row.get("variant", "skipped")))
     assert sorted(ran) == ["skipped", "skipped", "zero", "zero"]  # only the forgotten episodes ran again
-    assert {(r["agent"], r["seed"]): r["rmse_worst"] for r in after} == before
+    assert {(r["variant"], r["seed"]): r["rmse_worst"] for r in after} == before
     held = tmp_path / "held"
     evaluate(CONFIG, held, agents.make)
     files = snapshot(held)

@@ -37,7 +37,7 @@ def test_every_variant_of_the_study_builds_its_env():
 def row(agent: str, ref: str, seed: int, error: float, tv: float, label: str | None = None) -> dict[str, str]:
     spec = {"agent": agent, **({"label": label} if label else {})}
     cell = "" if not math.isfinite(error) else str(error)
-    return {"agent": agent, "reference": ref, "seed": str(seed), "spec": json.dumps(spec), "failed": False,
+    return {"variant": agent, "reference": ref, "seed": str(seed), "spec": json.dumps(spec), "failed": False,
             "diverged": "False", "rmse_worst": cell, "nrmse_worst": cell, "steps": "601",
             "total_variation_0": str(tv * 600)}  # fmt: skip
 
@@ -68,7 +68,7 @@ def test_a_failed_rig_episode_counts_and_fails_survival():
     runs = fake_runs({}, {})
     runs.rows["rig_arm"][0] = {**runs.rows["rig_arm"][0], "failed": True}
     _, data = s2r.comparison(runs, "arm")
-    agent = runs.rows["rig_arm"][0]["agent"]
+    agent = runs.rows["rig_arm"][0]["variant"]
     assert data[agent]["failed"] == 1 and not data[agent]["survives"]
     assert math.isinf(data[agent]["rig_mean"])
 

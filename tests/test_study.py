@@ -317,7 +317,7 @@ def test_horizon_sweep_runs_and_reports_tails_and_compute(tmp_path):
     assert sweep_main(argv) == 0
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert len(rows) == (1 + 2) * 2  # nominal pid, nmpc at 0.1 s and 1.2 s (preview 120; no nominal run), 2 seeds
-    assert {r["agent"] for r in rows} == {"pid", "nmpc horizon=10", "nmpc horizon=120 preview 120"}
+    assert {r["variant"] for r in rows} == {"pid", "nmpc horizon=10", "nmpc horizon=120 preview 120"}
     (curve,) = json.loads((out / "sweeps.json").read_text())[VDP]["horizon"]["curves"]  # pid has no horizon
     assert curve["agent"] == "nmpc" and curve["x"] == [0.1, 1.2]
     assert len(curve["median"]) == 2 and len(curve["share_above_3x_median"]) == 2 and all(curve["ct_p50_ms"])

@@ -19,7 +19,7 @@ ODD_TEXTS = ["", "-0", "1_000", " 1", "NaN", "1.50", "0x10", 'a "quoted", cell',
 def metrics_csv(path, n, odd=True):
     """A metrics.csv of n rows: the identity columns, floats, ints, flags, an error column that is mostly
     empty, and (odd) cells whose text is not a number's repr."""
-    fields = ["agent", "env", "reference", "seed", "spec", "failed", "error", "rmse_0", "steps", "late"]
+    fields = ["variant", "env", "reference", "seed", "spec", "failed", "error", "rmse_0", "steps", "late"]
     with open(path / "metrics.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
@@ -27,7 +27,7 @@ def metrics_csv(path, n, odd=True):
             agent = ("pid", "zero")[i % 2]
             w.writerow(
                 {
-                    "agent": agent,
+                    "variant": agent,
                     "env": "nmpc_gym/VanDerPol-v1",
                     "reference": "sine",
                     "seed": i // 2,

@@ -97,7 +97,7 @@ def test_failed_is_a_bool_before_and_after_storage(tmp_path):
     rows = evaluate(config, out, flaky_factory, progress=seen.append)
     for source in (seen, rows, read_rows(out)):
         assert sorted(type(r["failed"]).__name__ for r in source) == ["bool"] * 4, source
-        assert [(r["agent"], r["seed"]) for r in source if r["failed"]] in ([("zero", 1)], [("zero", "1")])
+        assert [(r["variant"], r["seed"]) for r in source if r["failed"]] in ([("zero", 1)], [("zero", "1")])
     with RunDirectory.open(out, config) as rd:  # reopened: the failed row is dropped, the done ones are bools
         assert [r["failed"] for r in rd.done.values()] == [False] * 3
     assert list(csv.DictReader(open(out / "metrics.csv")))[0]["failed"] == "False"  # the file format is unchanged

@@ -49,7 +49,7 @@ def summary_table(path: Path, rows: int, seed: int = 0) -> Path:
             for k in range(m):
                 i = start + k
                 agent = ("pid", "zero")[i % 2]
-                own = {"agent": agent, "seed": i // 2, "spec": Variant(agent).to_json(), "steps": 50}
+                own = {"variant": agent, "seed": i // 2, "spec": Variant(agent).to_json(), "steps": 50}
                 w.writerow(
                     [
                         own.get(c, fixed.get(c, float(values[k, j]))) if c != "deadline_misses" else 0

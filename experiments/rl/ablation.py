@@ -66,7 +66,9 @@ def slug(name: str) -> str:
     return name.replace(" ", "_")
 
 
-def run(env_id: str, steps: int, seeds: tuple[int, ...], runs: Path, workers: int = 1) -> dict[str, Any]:
+def run(
+    env_id: str, steps: int, seeds: tuple[int, ...], runs: Path, workers: int = 1, accept_changed_code: bool = False
+) -> dict[str, Any]:
     """Train (or reuse) every variant x seed, evaluate each model; returns the table's data."""
     import agents
     from nmpc_gym.evaluation.executors import Lost, make_executor
@@ -95,11 +97,11 @@ def run(env_id: str, steps: int, seeds: tuple[int, ...], runs: Path, workers: in
                 metas[(name, seed)] = json.loads(path.with_suffix(".json").read_text())
                 specs.append(Variant("ppo", options=(("model_path", str(path)),), label=f"{name} | {seed}"))
     config = EvalConfig(envs=(env_id,), references=FAMILIES, seeds=EVAL_SEEDS, variants=tuple(specs))
-    rows = evaluate(config, runs / "eval", agents.make, executor=executor)
+    rows = evaluate(config, runs / "eval", agents.make, executor=executor, accept_changed_code=accept_changed_code)
     scores: dict[tuple[str, str], list[float]] = defaultdict(list)
     offsets: dict[str, list[float]] = defaultdict(list)
     for r in rows:
-        name = r["agent"].split(" | ")[0]  # the spec's label
+        name = r["variant"].split(" | ")[0]  # the spec's label
         value = float(r[quality_column(r["reference"])]) if not r["failed"] else math.nan
         scores[(name, r["reference"])].append(value)
         if r["reference"] == "step":
@@ -166,6 +168,7 @@ def markdown(data: dict[str, Any], command: str, provenance: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from experiments.pages import add_accept_argument, code_note
     from nmpc_gym.evaluation.provenance import git_commit, versions
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -175,9 +178,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--runs", type=Path, default=Path("runs/rl_ablation"))
     p.add_argument("--docs", type=Path, default=Path("docs"))
+    add_accept_argument(p)
     args = p.parse_args(argv)
     info = git_commit()
-    data = run(args.env, args.steps, tuple(args.seeds), args.runs, args.workers)
+    data = run(args.env, args.steps, tuple(args.seeds), args.runs, args.workers, args.accept_changed_code)
     data["git"], data["versions"] = info, versions()
     command = (
         f"python -m experiments.rl.ablation --env {args.env} --steps {args.steps} --seeds "
@@ -193,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
             command,
             f"{commit}; training {train_min:.0f} min of "
             "one core in all (two side by side), evaluation "
-            f"{data['wall_s'] / 60:.0f} min in the last invocation",
+            f"{data['wall_s'] / 60:.0f} min in the last invocation"
+            + (f". {note}".rstrip(".") if (note := code_note([args.runs / "eval"])) else ""),
         )
     )
     print(f"wrote {args.docs / 'rl_ablation.md'}")

@@ -92,10 +92,17 @@ def train_all(env_id: str, lever: str, budgets: tuple[float, ...], seeds: tuple[
 
 
 def evaluate_curve(
-    env_id: str, lever: str, budgets: tuple[float, ...], seeds: tuple[int, ...], runs: Path, workers: int
+    env_id: str,
+    lever: str,
+    budgets: tuple[float, ...],
+    seeds: tuple[int, ...],
+    runs: Path,
+    workers: int,
+    accept_changed_code: bool = False,
 ) -> dict[str, Any]:
     """Each trained model and nMPC, nominal and disturbed; per budget and seed: the error over nMPC's (geometric
-    mean over the references of the mean over episodes), the training's steps and wall-clock time."""
+    mean over the references of the mean over episodes), the training's steps and wall-clock time.
+    ``accept_changed_code``: resume run directories other code made (``evaluate``)."""
     import agents
     from nmpc_gym.evaluation.executors import make_executor
     from nmpc_gym.evaluation.report import quality_column
@@ -121,9 +128,11 @@ def evaluate_curve(
         for v in vs:  # a run directory per model: a model trained later adds a directory, changes none
             config = EvalConfig(envs=(env_id,), references=refs, seeds=EVAL_SEEDS, variants=(v,))
             name = f"{env_id.split('/')[-1]}_{condition}/{offnominal.slug(v.name.replace(' | ', '_seed'))}"
-            for r in evaluate(config, runs / "eval" / name, agents.make, executor=executor):
+            for r in evaluate(
+                config, runs / "eval" / name, agents.make, executor=executor, accept_changed_code=accept_changed_code
+            ):
                 bad = r["failed"] or r["diverged"] == "True"
-                values[(condition, r["reference"], r["agent"])].append(
+                values[(condition, r["reference"], r["variant"])].append(
                     math.inf if bad else float(r[quality_column(r["reference"])])
                 )
     for (budget, seed), meta in sorted(metas.items()):
@@ -206,7 +215,7 @@ def markdown(data: dict[str, Any], command: str, provenance: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from experiments.pages import commit_label, versions_text
+    from experiments.pages import add_accept_argument, code_note, commit_label, versions_text
     from nmpc_gym.evaluation.provenance import git_commit
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -219,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--docs", type=Path, default=Path("docs"))
     p.add_argument("--train-only", action="store_true")
     p.add_argument("--skip-training", action="store_true", help="evaluate the models trained so far")
+    add_accept_argument(p)
     args = p.parse_args(argv)
     budgets, seeds = tuple(args.budgets), tuple(args.seeds)
     budget_config(args.env, args.lever, budgets[0], seeds[0])  # an unknown lever or bad budget: fail now
@@ -227,12 +237,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.train_only:
         return 0
     git, t0 = git_commit(), time.perf_counter()
-    data = evaluate_curve(args.env, args.lever, budgets, seeds, args.runs, args.workers)
+    data = evaluate_curve(args.env, args.lever, budgets, seeds, args.runs, args.workers, args.accept_changed_code)
     data.update(env_id=args.env, lever=args.lever, budgets=list(budgets), seeds=list(seeds), failures=failures, git=git)
     command = "python -m experiments.rl.budget " + " ".join(argv if argv is not None else sys.argv[1:])
     provenance = (
         f"commit `{commit_label(git)}`; evaluation {(time.perf_counter() - t0) / 60:.1f} min; {versions_text()}"
-    )
+    ) + (f". {note}".rstrip(".") if (note := code_note(args.runs / "eval")) else "")
     args.docs.mkdir(parents=True, exist_ok=True)
     (args.docs / "rl_budget.json").write_text(json.dumps(data, indent=1, default=float))
     figure(data, args.docs / "rl_budget.png")

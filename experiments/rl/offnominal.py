@@ -219,9 +219,15 @@ def model_variants(runs: Path, env_id: str, seeds: tuple[int, ...]) -> tuple[Any
 
 
 def evaluate_all(
-    envs: tuple[str, ...], seeds: tuple[int, ...], runs: Path, workers: int, eval_seeds: tuple[int, ...]
+    envs: tuple[str, ...],
+    seeds: tuple[int, ...],
+    runs: Path,
+    workers: int,
+    eval_seeds: tuple[int, ...],
+    accept_changed_code: bool = False,
 ) -> dict[str, Any]:
-    """Every model and nMPC under every condition; returns {env: {condition: {reference: {label: [values]}}}}."""
+    """Every model and nMPC under every condition; returns {env: {condition: {reference: {label: [values]}}}}.
+    ``accept_changed_code``: resume run directories other code made (``evaluate``)."""
     import agents
     from nmpc_gym.evaluation.executors import make_executor
     from nmpc_gym.evaluation.report import quality_column
@@ -238,11 +244,17 @@ def evaluate_all(
             for v in variants:  # a run directory per model: a lever trained later adds directories, changes none
                 config = condition_config(env, condition, (v,), eval_seeds)
                 where = f"{env.split('/')[-1]}_{slug(condition)}/{slug(v.name.replace(' | ', '_seed'))}"
-                rows += evaluate(config, runs / "eval" / where, agents.make, executor=executor)
+                rows += evaluate(
+                    config,
+                    runs / "eval" / where,
+                    agents.make,
+                    executor=executor,
+                    accept_changed_code=accept_changed_code,
+                )
             for r in rows:
                 bad = r["failed"] or r["diverged"] == "True"
                 v = float(r[quality_column(r["reference"])]) if not bad else float("inf")
-                values[r["reference"]][r["agent"]].append(v)
+                values[r["reference"]][r["variant"]].append(v)
             per[condition] = {ref: dict(v) for ref, v in values.items()}
         data[env] = per
     return data
@@ -362,7 +374,7 @@ def train_cost(runs: Path, envs: tuple[str, ...], seeds: tuple[int, ...]) -> str
 
 
 def main(argv: list[str] | None = None) -> int:
-    from experiments.pages import commit_label, made_at, versions_text
+    from experiments.pages import add_accept_argument, code_note, commit_label, made_at, versions_text
     from nmpc_gym.evaluation.provenance import git_commit
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -373,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=Path, default=Path("runs/rl_offnominal"))
     p.add_argument("--docs", type=Path, default=Path("docs"))
     p.add_argument("--train-only", action="store_true", help="train the missing models, evaluate nothing")
+    add_accept_argument(p)
     args = p.parse_args(argv)
     envs, seeds = tuple(args.envs), tuple(args.seeds)
     t0 = time.perf_counter()
@@ -383,7 +396,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     git = git_commit()
     t1 = time.perf_counter()
-    data = evaluate_all(envs, seeds, args.runs, args.workers, tuple(args.eval_seeds))
+    data = evaluate_all(envs, seeds, args.runs, args.workers, tuple(args.eval_seeds), args.accept_changed_code)
     summary = summarise(data)
     meta = {
         "envs": list(envs),
@@ -403,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
     provenance = (
         f"commit `{commit_label(git)}` (episodes from run directories created at {', '.join(made)}); evaluation "
         f"{meta['eval_wall_s'] / 60:.1f} min in the last invocation; {versions_text()}"
-    )
+    ) + (f". {note}".rstrip(".") if (note := code_note(args.runs / "eval")) else "")
     args.docs.mkdir(parents=True, exist_ok=True)
     (args.docs / "rl_offnominal.json").write_text(
         json.dumps({"meta": meta, "summary": summary, "data": data}, indent=1, default=float)

@@ -23,7 +23,7 @@ from nmpc_gym.evaluation.metrics import (
     lost_reference,
     lost_scale,
 )
-from nmpc_gym.evaluation.run_directory import RunDirectoryError, episode_key, row_key
+from nmpc_gym.evaluation.run_directory import RunDirectoryError, episode_key, row_key, upgrade_header
 from nmpc_gym.evaluation.spec import Variant
 from nmpc_gym.evaluation.table import Row, Table
 from nmpc_gym.references import STEPS
@@ -69,7 +69,9 @@ def read_rows(path: Path) -> list[Row]:
     """
     file = Path(path) / "metrics.csv"
     try:
-        rows = Table.read(file, bools=("failed",)).rows()
+        table = Table.read(file, bools=("failed",))
+        table.rename(upgrade_header(table.fieldnames))  # the header of an earlier version in today's names
+        rows = table.rows()
     except ValueError as exc:
         raise RunDirectoryError(str(exc)) from None
     variants: dict[str, Variant] = {}
@@ -182,10 +184,10 @@ def summary_markdown(
     """
     groups: dict[tuple[str, str, str], list[Mapping[str, str]]] = defaultdict(list)
     for r in rows:
-        groups[(r["env"], r["reference"], r["agent"])].append(r)
+        groups[(r["env"], r["reference"], r["variant"])].append(r)
     envs = list(dict.fromkeys(r["env"] for r in rows))
     refs = list(dict.fromkeys(r["reference"] for r in rows))
-    agents = list(dict.fromkeys(r["agent"] for r in rows))
+    agents = list(dict.fromkeys(r["variant"] for r in rows))
     lines = [
         "# Evaluation summary",
         "",
@@ -305,7 +307,7 @@ def write_figures(run: Path, rows: Sequence[Mapping[str, str]], seed: int | None
         if int(r["seed"]) == seed:
             by_case[(r["env"], r["reference"])].append(r)
     for (env, ref), group in by_case.items():
-        eps = [(r["agent"], load_episode(episodes, r)) for r in group]
+        eps = [(r["variant"], load_episode(episodes, r)) for r in group]
         ny, nu = eps[0][1].outputs.shape[1], eps[0][1].actions.shape[1]
         fig, axes = plt.subplots(2 * ny + nu, 1, figsize=(9, 2.2 * (2 * ny + nu)), sharex=True)
         for i in range(ny):
@@ -332,12 +334,12 @@ def write_figures(run: Path, rows: Sequence[Mapping[str, str]], seed: int | None
         written.append(path)
     # compute-time distribution
     envs = list(dict.fromkeys(r["env"] for r in ok))
-    agents = list(dict.fromkeys(r["agent"] for r in ok))
+    agents = list(dict.fromkeys(r["variant"] for r in ok))
     fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.5), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
         data, labels = [], []
         for agent in agents:
-            rs = [r for r in ok if r["env"] == env and r["agent"] == agent]
+            rs = [r for r in ok if r["env"] == env and r["variant"] == agent]
             if not rs:
                 continue
             cts = np.concatenate([load_episode(episodes, r).compute_times for r in rs[:3]]) * 1e3
@@ -367,8 +369,8 @@ def frontier_points(rows: Sequence[Mapping[str, str]]) -> dict[str, dict[str, tu
     """
     out: dict[str, dict[str, tuple[float, float, float, float]]] = defaultdict(dict)
     for env in dict.fromkeys(r["env"] for r in rows):
-        for agent in dict.fromkeys(r["agent"] for r in rows):
-            rs = [r for r in rows if r["env"] == env and r["agent"] == agent]
+        for agent in dict.fromkeys(r["variant"] for r in rows):
+            rs = [r for r in rows if r["env"] == env and r["variant"] == agent]
             per_ref = []
             for ref in dict.fromkeys(r["reference"] for r in rs):
                 vals = [number(r["nrmse_worst"]) for r in rs if r["reference"] == ref]

@@ -1,6 +1,6 @@
 """Run directories: the files of one evaluation, safe to resume and guarded against concurrent use.
 
-A run directory holds ``run.json`` (configuration, versions, git commit), ``metrics.csv`` (one row per
+A run directory holds ``run.json`` (configuration, versions, git commit, code fingerprint), ``metrics.csv`` (one row per
 finished episode, appended and flushed as each finishes), ``episodes/*.npz`` (the Episode data, written
 atomically before its row), ``failures/*.txt`` (the traceback of each failed episode) and ``.lock``.
 
@@ -11,6 +11,11 @@ atomically before its row), ``failures/*.txt`` (the traceback of each failed epi
   so the lock of a crashed or killed run is taken over (with a ``StaleLockWarning`` naming it).
 - Reopening refuses rows that do not belong to the configuration or repeat an episode: a summary is never
   built from them.
+- Reopening refuses a directory made by other code (its run.json code fingerprint differs from the running
+  code's, ``provenance.check_code``, or it has none), naming the files, unless ``accept_changed_code``; the
+  acceptance is recorded in run.json (``accepted_code``).
+- metrics.csv's first column is ``variant`` (the variant's name); directories written when it was called
+  ``agent`` are read through ``upgrade_header`` (and their header is rewritten when they are resumed).
 """
 
 from __future__ import annotations
@@ -28,11 +33,14 @@ from typing import Any
 
 from nmpc_gym.evaluation.episode import Episode
 from nmpc_gym.evaluation.metrics import PER_INPUT, PER_OUTPUT
-from nmpc_gym.evaluation.provenance import git_commit, versions
+from nmpc_gym.evaluation import provenance
+from nmpc_gym.evaluation.provenance import ChangedCodeError, CodeChanges, git_commit, versions
 from nmpc_gym.evaluation.scenario import is_callable_reference, tracking_env
 from nmpc_gym.evaluation.spec import EvalConfig, Variant, latency_conditions
 
-ID_COLUMNS = ("agent", "env", "reference", "seed", "spec", "failed", "error")
+ID_COLUMNS = ("variant", "env", "reference", "seed", "spec", "failed", "error")
+# the identity columns of run directories written before the first was named for what it holds (the variant's name)
+OLD_ID_COLUMNS = ("agent",) + ID_COLUMNS[1:]
 # a metrics.csv row: every cell a string as stored, except ``failed``, a bool before storage and after
 # (``RunDirectory``, ``report.read_rows``)
 Row = dict[str, Any]
@@ -69,6 +77,34 @@ def config_columns(config: EvalConfig) -> tuple[str, ...]:
     return columns(max(p.ny for p in plants), max(p.nu for p in plants))
 
 
+def upgrade_header(fieldnames: Any) -> tuple[str, ...]:
+    """metrics.csv's header in today's names: a header of an earlier version (``OLD_ID_COLUMNS`` first) with its
+    first column renamed ``variant``; any other header unchanged."""
+    names = tuple(fieldnames or ())
+    if names[: len(OLD_ID_COLUMNS)] == OLD_ID_COLUMNS:
+        return ID_COLUMNS + names[len(OLD_ID_COLUMNS) :]
+    return names
+
+
+def check_run_code(path: Path, accept_changed_code: bool = False) -> CodeChanges:
+    """How the code that made the run directory at ``path`` differs from the running code (its run.json's
+    fingerprint against ``provenance.current_code``), for readers of a stored run.
+
+    Raises:
+        RunDirectoryError: they differ (or run.json has no fingerprint) and ``accept_changed_code`` is False;
+            the message names the files; or run.json is missing or corrupted.
+    """
+    meta_path = Path(path) / "run.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise RunDirectoryError(f"{meta_path} is missing or corrupted ({exc})") from None
+    try:
+        return provenance.check_code(repr(str(path)), meta.get("code"), accept_changed_code)
+    except ChangedCodeError as exc:
+        raise RunDirectoryError(str(exc)) from None
+
+
 def _safe(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
 
@@ -83,7 +119,7 @@ def job_row(job: tuple[str, str, int, Variant]) -> dict[str, Any]:
     """The identity columns of an episode's metrics.csv row."""
     env_id, reference, seed, variant = job
     return {
-        "agent": variant.name,
+        "variant": variant.name,
         "env": env_id,
         "reference": reference,
         "seed": seed,
@@ -224,6 +260,8 @@ class RunDirectory:
     done: dict[str, Row] = field(default_factory=dict)
     failed: dict[str, Row] = field(default_factory=dict)  # failed in this session
     lock: RunLock | None = None
+    # how the code that made the directory differs from the running code (accepted: ``open``)
+    code_changes: CodeChanges = CodeChanges()
 
     @property
     def csv_path(self) -> Path:
@@ -255,13 +293,19 @@ class RunDirectory:
             RunLock(Path(path)).check_free()
 
     @classmethod
-    def open(cls, path: Path, config: EvalConfig) -> RunDirectory:
+    def open(cls, path: Path, config: EvalConfig, *, accept_changed_code: bool = False) -> RunDirectory:
         """Create the run directory of ``config`` at ``path`` or reopen it to resume, and lock it.
+
+        Args:
+            accept_changed_code: resume a directory made by other code than the running code's (its fingerprint
+                differs, or it has none): its episodes are kept, ``code_changes`` names the files and run.json
+                records the acceptance (``accepted_code``). Without it such a directory is refused.
 
         Raises:
             RunDirectoryError: in use by another process, not a run directory, unwritable, corrupted, holding
-                another configuration, or holding rows that repeat an episode or belong to no episode of
-                ``config``. Nothing is changed then (except an empty ``.lock`` file when the lock was free).
+                another configuration, made by other code (and ``accept_changed_code`` is False), or holding rows
+                that repeat an episode or belong to no episode of ``config``. Nothing is changed then (except an
+                empty ``.lock`` file when the lock was free).
         """
         path = Path(path)
         meta_path = path / "run.json"
@@ -282,13 +326,13 @@ class RunDirectory:
             raise RunDirectoryError(f"cannot write to the output directory {str(path)!r}: {exc}") from None
         rd = cls(path, config_columns(config), frozenset(episode_key(*job) for job in config.jobs()), lock=lock)
         try:
-            rd._open(config, meta_path)
+            rd._open(config, meta_path, accept_changed_code)
         except BaseException:
             lock.release()
             raise
         return rd
 
-    def _open(self, config: EvalConfig, meta_path: Path) -> None:
+    def _open(self, config: EvalConfig, meta_path: Path, accept_changed_code: bool) -> None:
         try:
             self.episodes.mkdir(exist_ok=True)
         except OSError as exc:
@@ -298,6 +342,7 @@ class RunDirectory:
                 "config": config.to_dict(),
                 "versions": versions(),
                 "git": git_commit(),
+                "code": provenance.current_code(),
                 # with the measured latency the applied inputs depend on this machine's act() times
                 "bit_reproducible": not any(latency_conditions(s, config)[1] for s in config.variants),
                 "created": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -320,7 +365,21 @@ class RunDirectory:
                 f"{str(self.path)!r} holds a run with another configuration (differs in {diff}); "
                 "rerun the same command to resume it, or choose another --out"
             )
+        try:
+            self.code_changes = provenance.check_code(repr(str(self.path)), meta.get("code"), accept_changed_code)
+        except ChangedCodeError as exc:
+            raise RunDirectoryError(f"{exc}; nothing was changed") from None
         self._read_rows()
+        if self.code_changes:  # accepted: the directory now holds episodes of both codes
+            accepted = {
+                "at": datetime.now(UTC).isoformat(timespec="seconds"),
+                "sha256": provenance.current_code()["sha256"],
+                **self.code_changes.to_json(),
+            }
+            meta["accepted_code"] = [*meta.get("accepted_code", []), accepted]
+            tmp = meta_path.with_name("run.json.tmp")
+            tmp.write_text(json.dumps(meta, indent=2))
+            os.replace(tmp, meta_path)
 
     def _read_rows(self) -> None:
         try:
@@ -333,7 +392,9 @@ class RunDirectory:
                 "remove that last line to resume; nothing was changed"
             )
         reader = csv.DictReader(text.splitlines())
-        if tuple(reader.fieldnames or ()) != self.columns:
+        stored_header = tuple(reader.fieldnames or ())
+        reader.fieldnames = list(upgrade_header(stored_header))
+        if tuple(reader.fieldnames) != self.columns:
             raise RunDirectoryError(
                 f"{self.csv_path} has unexpected columns; it was written by another version or edited; "
                 "nothing was changed"
@@ -365,7 +426,7 @@ class RunDirectory:
                     f"{self.csv_path} line {n} refers to a missing episode file {key}.npz; nothing was changed"
                 )
             self.done[key] = row
-        if failed:  # forget failed episodes so that they run again
+        if failed or stored_header != self.columns:  # forget failed episodes so that they run again; today's header
             tmp = self.csv_path.with_name("metrics.csv.tmp")
             with open(tmp, "w", newline="") as fh:
                 writer = csv.DictWriter(fh, fieldnames=self.columns)

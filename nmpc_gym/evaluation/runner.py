@@ -94,6 +94,7 @@ def evaluate(
     executor: Any = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
     validated: bool = False,
+    accept_changed_code: bool = False,
 ) -> list[Row]:
     """Run every episode of ``config`` not yet in ``out``; returns all rows of the run (cells as strings,
     ``failed`` a bool, as ``report.read_rows`` reads them).
@@ -110,18 +111,21 @@ def evaluate(
             workers begin with the compiled kernels and torch already loaded).
         progress: called with each finished row (and once per skipped episode with ``{"skipped": True}``).
         validated: the caller already ran ``validate(config, agent_factory)`` (it builds every agent once).
+        accept_changed_code: resume ``out`` even when other code than the running code's made it (its run.json
+            code fingerprint differs, or it has none; ``RunDirectory.open``); otherwise that is refused.
 
     Raises:
         ValueError: unknown envs, references, agents or options (nothing is written).
         RunDirectoryError: ``out`` is in use by another process, unwritable, corrupted, holds another
-            configuration or rows that are not episodes of this one.
+            configuration or rows that are not episodes of this one, or was made by other code (the message names
+            the files) and ``accept_changed_code`` is False.
     """
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     RunDirectory.check_free(Path(out))  # a run in use refuses at once, before the agents are built
     if not validated:
         validate(config, agent_factory)
-    with RunDirectory.open(Path(out), config) as rd:
+    with RunDirectory.open(Path(out), config, accept_changed_code=accept_changed_code) as rd:
         return _run(config, rd, agent_factory, workers, executor, progress)
 
 

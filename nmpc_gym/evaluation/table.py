@@ -11,7 +11,7 @@ mapping over one row: every cell reads back as the exact text of the file, but t
 from __future__ import annotations
 
 import csv
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +167,13 @@ class Table:
 
     def has(self, name: str) -> bool:
         return name in self._position
+
+    def rename(self, fieldnames: Sequence[str]) -> None:
+        """Give the columns new names, in order (as many as the header has)."""
+        if len(fieldnames) != len(self.fieldnames):
+            raise ValueError(f"rename needs {len(self.fieldnames)} column names, got {len(fieldnames)}")
+        self.fieldnames = list(fieldnames)
+        self._position = {name: j for j, name in enumerate(self.fieldnames)}
 
     def rows(self) -> list[Row]:
         return [Row(self, i) for i in range(self.size)]
