@@ -124,12 +124,16 @@ def code_note(runs: Path | list[Path]) -> str:
     running code made them all. Only run directories accepted with ``--accept-changed-code`` get this far (the
     others are refused)."""
     dirs = sorted({p.parent for p in Path(runs).rglob("run.json")}) if isinstance(runs, Path) else sorted(runs)
-    differ = [(d, check_run_code(d, accept_changed_code=True)) for d in dirs]
-    parts = [f"`{shown_path(d)}` ({changes.describe()})" for d, changes in differ if changes]
-    if not parts:
+    by_change: dict[str, list[str]] = {}  # the directories whose differences read the same, together
+    for d in dirs:
+        changes = check_run_code(d, accept_changed_code=True)
+        if changes:
+            by_change.setdefault(changes.describe(), []).append(f"`{shown_path(d)}`")
+    if not by_change:
         return ""
+    parts = [f"{', '.join(names)} ({what})" for what, names in by_change.items()]
     return (
-        f"Run directories made by other code than this commit's, their episodes accepted as they are "
+        f"Run directories made by other code than this page's, their episodes accepted as they are "
         f"(`--accept-changed-code`): {'; '.join(parts)}."
     )
 

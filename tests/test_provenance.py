@@ -141,7 +141,7 @@ def test_a_run_directory_without_a_fingerprint_is_treated_as_made_by_other_code(
     meta = json.loads((run / "run.json").read_text())
     del meta["code"]
     (run / "run.json").write_text(json.dumps(meta))
-    with pytest.raises(RunDirectoryError, match="no code fingerprint .*re-run it"):
+    with pytest.raises(RunDirectoryError, match="no code fingerprint: made before .*re-run it"):
         evaluate(CONFIG, run, agents.make)
     assert evaluate(CONFIG, run, agents.make, accept_changed_code=True)
     assert check_run_code(run, accept_changed_code=True).unknown

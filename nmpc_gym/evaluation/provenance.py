@@ -87,7 +87,7 @@ MODEL_DIR = "agents/models"  # every file under it (the trained policies and the
 _BY_PRODUCT_DIRS = ("_ckpt", "_eval")
 _BY_PRODUCT_NAMES = ("_curve.png", "_interrupted.")
 DATA_SUFFIXES = (".urdf",)
-NO_FINGERPRINT = "no code fingerprint (made before run directories recorded one)"
+NO_FINGERPRINT = "no code fingerprint: made before run directories recorded one"
 
 
 def fingerprinted_files(root: Path = ROOT) -> list[Path]:
