@@ -40,7 +40,7 @@ from nmpc_gym.dynamics import Model, PlantDefinition
 from nmpc_gym.dynamics.integrators import deriv, rk4_advance, rk4_inplace, specialise
 from nmpc_gym.task import TrackingTask
 
-KERNELS = ("shooting_sensitivities",)  # templates compiled per plant (``kernels_for``)
+KERNELS = ("input_sensitivities", "shooting_sensitivities")  # templates compiled per plant (``kernels_for``)
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,32 @@ class GNMPCConfig:
             validation.integer("substeps", self.substeps, minimum=1)
 
 
+def input_sensitivities(Phi, Gam, out):
+    """G (N ny, N nu) with G[i ny + a, j nu + b] = d y_{i+1, a} / d u_{j, b}, from the periods' transitions Phi
+    (N, nx, nx) and input matrices Gam (N, nx, nu): the forward sensitivity recursion."""
+    N, nx, nu = Gam.shape
+    ny = out.shape[0]
+    G = np.zeros((N * ny, N * nu))
+    M = np.empty((nx, nu))
+    Mn = np.empty((nx, nu))
+    for j in range(N):  # input u_j: x_{j+1} sensitivity Gamma_j, then propagated by Phi_{j+1}, Phi_{j+2}, ...
+        M[:, :] = Gam[j]
+        for i in range(j, N):
+            if i > j:
+                Pi = Phi[i]
+                for a in range(nx):
+                    for b in range(nu):
+                        acc = 0.0
+                        for e in range(nx):
+                            acc += Pi[a, e] * M[e, b]
+                        Mn[a, b] = acc
+                M[:, :] = Mn
+            for a in range(ny):
+                for b in range(nu):
+                    G[i * ny + a, j * nu + b] = M[out[a], b]
+    return G
+
+
 def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
     """Single shooting along an input trajectory: the outputs and their Jacobian.
 
@@ -87,7 +113,8 @@ def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
     Phi_k = T^nsub, Gamma_k = (T^(nsub-1) + ... + I) S with T = I + hA + (hA)^2/2 + (hA)^3/6 + (hA)^4/24,
     S = h (I + hA/2 + (hA)^2/6 + (hA)^3/24) B. This is the exact Jacobian of the RK4 step for a linear
     plant and a frozen-Jacobian approximation of it otherwise (Gauss-Newton needs no more); G follows by
-    the forward sensitivity recursion, allocation-free.
+    the forward sensitivity recursion (``input_sensitivities``). One loop per period, not a helper per stage:
+    the same steps as numba-inlined helpers measured 5-40 % slower (arm to Van der Pol).
     """
     N, nu = U.shape
     nx, ny = x0.shape[0], out.shape[0]
@@ -96,18 +123,10 @@ def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
     Y = np.empty((N, ny))
     k1, k2, k3, k4, tmp_x = np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx)
     x = x0.copy()
-    up = np.empty(nu)
-    f0 = np.empty(nx)
-    fp = np.empty(nx)
-    xp = np.empty(nx)
-    A = np.empty((nx, nx))
-    B = np.empty((nx, nu))
-    P = np.empty((nx, nx))  # powers of hA
-    T = np.empty((nx, nx))
-    Q = np.empty((nx, nx))  # I + hA/2 + (hA)^2/6 + (hA)^3/24
-    tmp = np.empty((nx, nx))
-    S = np.empty((nx, nu))
-    SG = np.empty((nx, nu))
+    up, f0, fp, xp = np.empty(nu), np.empty(nx), np.empty(nx), np.empty(nx)
+    A, B, S, SG = np.empty((nx, nx)), np.empty((nx, nu)), np.empty((nx, nu)), np.empty((nx, nu))
+    # P: the powers of hA; Q = I + hA/2 + (hA)^2/6 + (hA)^3/24
+    P, T, Q, tmp = np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx))
     for k in range(N):
         for b in range(nu):
             up[b] = U[k, b] + d[b]
@@ -178,25 +197,7 @@ def shooting_sensitivities(x0, U, d, p, h, nsub, out, eps):
             rk4_inplace(x, up, p, h, nsub - 1, k1, k2, k3, k4, tmp_x)
         for a in range(ny):
             Y[k, a] = x[out[a]]
-    G = np.zeros((N * ny, N * nu))
-    M = np.empty((nx, nu))
-    Mn = np.empty((nx, nu))
-    for j in range(N):  # input u_j: x_{j+1} sensitivity Gamma_j, then propagated by Phi_{j+1}, Phi_{j+2}, ...
-        M[:, :] = Gam[j]
-        for i in range(j, N):
-            if i > j:
-                Pi = Phi[i]
-                for a in range(nx):
-                    for b in range(nu):
-                        acc = 0.0
-                        for e in range(nx):
-                            acc += Pi[a, e] * M[e, b]
-                        Mn[a, b] = acc
-                M[:, :] = Mn
-            for a in range(ny):
-                for b in range(nu):
-                    G[i * ny + a, j * nu + b] = M[out[a], b]
-    return Y, G
+    return Y, input_sensitivities(Phi, Gam, out)
 
 
 def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
