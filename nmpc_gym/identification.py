@@ -866,6 +866,37 @@ def _check_fields(spec: _Spec, task: Any, fields: Sequence[str] | None) -> tuple
     return fields
 
 
+def _amplitude(spec: _Spec, task: Any, amplitude: float | Sequence[float] | None) -> np.ndarray:
+    """The excitation's peak per input: ``amplitude`` checked against u_max, or the plant's default share of it."""
+    u_max = np.asarray(task.u_max, float)
+    if amplitude is None:
+        return spec.amplitude * u_max
+    amp = validation.vector("amplitude", amplitude, task.nu, positive=True)
+    if np.any(amp > u_max):
+        raise ValueError(f"amplitude must be in (0, u_max = {u_max.tolist()}], got {amplitude!r}")
+    return amp
+
+
+def _check_regressor(spec: _Spec, fields: tuple[str, ...], actuator: bool) -> None:
+    """Method "regressor" is the arm's, with its default fields and the actuator model; otherwise a ValueError."""
+    if spec.plant is not ARM:
+        raise ValueError(f"method 'regressor' (Pinocchio's torque regressor) is for the arm, not {spec.plant.name!r}")
+    if set(fields) != set(SPECS["arm"].default_fields) or not actuator:
+        raise ValueError(
+            f"method 'regressor' fits the arm's {list(SPECS['arm'].default_fields)} with the gain and the dead "
+            f"zone; got fields {list(fields)}, actuator={actuator}"
+        )
+
+
+def _position_quantum(task: Any) -> np.ndarray:
+    """The encoder resolution per measured position the task declares (its datasheet; 0: exact)."""
+    n_pos = len(task.plant.output_index)
+    quantum = np.zeros(n_pos)
+    declared = task.sensing.position_quantum
+    quantum[: len(declared)] = declared[:n_pos]
+    return quantum
+
+
 def identify(
     env: Any,
     fields: Sequence[str] | None = None,
@@ -908,22 +939,9 @@ def identify(
     actuator = validation.boolean("actuator", actuator)
     stribeck = validation.boolean("stribeck", stribeck)
     u_max = np.asarray(task.u_max, float)
-    if amplitude is None:
-        amp = spec.amplitude * u_max
-    else:
-        amp = validation.vector("amplitude", amplitude, task.nu, positive=True)
-        if np.any(amp > u_max):
-            raise ValueError(f"amplitude must be in (0, u_max = {u_max.tolist()}], got {amplitude!r}")
+    amp = _amplitude(spec, task, amplitude)
     if method == "regressor":
-        if spec.plant is not ARM:
-            raise ValueError(
-                f"method 'regressor' (Pinocchio's torque regressor) is for the arm, not {spec.plant.name!r}"
-            )
-        if set(fields) != set(SPECS["arm"].default_fields) or not actuator:
-            raise ValueError(
-                f"method 'regressor' fits the arm's {list(SPECS['arm'].default_fields)} with the gain and the dead "
-                f"zone; got fields {list(fields)}, actuator={actuator}"
-            )
+        _check_regressor(spec, fields, actuator)
     dt = task.dt
     if CUTOFF >= 0.45 / dt:
         raise ValueError(f"identification filters at {CUTOFF} Hz: it needs dt < {0.45 / CUTOFF:.3g} s, got dt = {dt}")
@@ -931,11 +949,7 @@ def identify(
     exc = _excitation(excitation, n, dt, amp, seed)
     episodes = _run(env, spec, task, seed, duration, exc)
     filt = _butter(dt)
-    n_pos = len(task.plant.output_index)
-    quantum = np.zeros(n_pos)
-    declared = task.sensing.position_quantum  # the lab's encoder resolution (its datasheet)
-    quantum[: len(declared)] = declared[:n_pos]
-    fit_pieces, held = _pieces(episodes, dt, int(round((1.0 - HOLDOUT) * n)), filt, quantum)
+    fit_pieces, held = _pieces(episodes, dt, int(round((1.0 - HOLDOUT) * n)), filt, _position_quantum(task))
     prob = _Problem(spec, task, episodes, fit_pieces, filt, fields, actuator, stribeck)
     eq, cov, delay = _fit_lsq(prob)
     if method == "regressor":
