@@ -417,6 +417,13 @@ def train_parser() -> argparse.ArgumentParser:
 
 def _add_config_arguments(p: argparse.ArgumentParser, ppo: Any) -> None:
     """The options that replace fields of the config (``TrainConfig``; ``ppo``: the shipped PPO, for the help)."""
+    _add_budget_arguments(p, ppo)
+    _add_policy_arguments(p)
+    _add_schedule_arguments(p, ppo)
+
+
+def _add_budget_arguments(p: argparse.ArgumentParser, ppo: Any) -> None:
+    """The config's steps, seeds and envs, its reward and learning rate."""
     p.add_argument(
         "--steps", type=int, default=None, help=f"environment steps (default: the config's; ppo {ppo.steps})"
     )
@@ -442,6 +449,11 @@ def _add_config_arguments(p: argparse.ArgumentParser, ppo: Any) -> None:
         "input size); ppo 'rate', sac/td3 'env'",
     )
     p.add_argument("--learning-rate", type=float, default=None, help="replace the hyperparameters' learning rate")
+
+
+def _add_policy_arguments(p: argparse.ArgumentParser) -> None:
+    """What the policy is (a residual, incremental) and sees (history, preview, normalisation), and the envs it
+    trains on (plant and disturbance randomisation)."""
     p.add_argument(
         "--residual",
         default=None,
@@ -498,6 +510,10 @@ def _add_config_arguments(p: argparse.ArgumentParser, ppo: Any) -> None:
     p.add_argument(
         "--normalize", action="store_true", help="normalise observations (VecNormalize; saved with the model)"
     )
+
+
+def _add_schedule_arguments(p: argparse.ArgumentParser, ppo: Any) -> None:
+    """The tolerance and rate rewards, the learning-rate schedule, the update ratio, validations and checkpoints."""
     p.add_argument(
         "--tolerance",
         type=float,
