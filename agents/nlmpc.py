@@ -38,7 +38,7 @@ from nmpc_gym.dynamics import Model
 from nmpc_gym.dynamics.symbolic import casadi, symbolic_model
 from nmpc_gym.task import TrackingTask
 
-QP_SOLVERS = ("piqp", "qrqp", "proxqp", "qpoases", "osqp")  # the default first (benchmark.py --only qp)
+QP_SOLVERS = ("piqp", "qrqp", "proxqp", "qpoases", "osqp")  # the default first (scripts/benchmark.py --only qp)
 
 
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
