@@ -45,7 +45,8 @@ from nmpc_gym import identification
 from nmpc_gym import realism as rigs
 from nmpc_gym.evaluation.episode import rollout
 from nmpc_gym.evaluation.metrics import episode_metrics
-from nmpc_gym.evaluation.provenance import ChangedCodeError, check_code, current_code, git_commit
+from nmpc_gym.evaluation import provenance
+from nmpc_gym.evaluation.provenance import ChangedCodeError, check_code, git_commit
 from nmpc_gym.references import FAMILIES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,7 +128,7 @@ class Store:
             check_code(repr(shown_path(root)), json.loads(run.read_text()).get("code"), accept_changed_code)
         (root / "identified").mkdir(parents=True, exist_ok=True)
         if not run.is_file():
-            meta = {"git": git_commit(), "versions": versions_text(), "code": current_code()}
+            meta = {"git": git_commit(), "versions": versions_text(), "code": provenance.current_code()}
             run.write_text(json.dumps(meta, indent=1))
         self.episodes = root / "episodes.jsonl"
         self.done: dict[str, dict[str, Any]] = {}

@@ -89,6 +89,8 @@ def test_the_fingerprint_hashes_each_source_and_model_file_and_leaves_out_by_pro
         changed=("agents/pid.py",), added=("experiments/new.py",), removed=("nmpc_gym/plant.py",)
     )
     assert code_changes(fp, fp) == CodeChanges() and not CodeChanges()  # the negative control
+    many = CodeChanges(changed=tuple(f"m{i}.py" for i in range(25)))
+    assert many.describe() == "changed " + ", ".join(f"m{i}.py" for i in range(20)) + " and 5 more"
     assert code_changes(None, fp).unknown and code_changes({"sha256": "x"}, fp).unknown  # none, or malformed
 
 

@@ -158,15 +158,16 @@ class CodeChanges:
     def __bool__(self) -> bool:
         return self.unknown or bool(self.changed or self.added or self.removed)
 
-    def describe(self) -> str:
-        """The differences as one phrase naming every file ("" when there are none)."""
+    def describe(self, limit: int = 20) -> str:
+        """The differences as one phrase naming the files, at most ``limit`` of each kind (then how many more: the
+        fields hold them all); "" when there are none."""
         if self.unknown:
             return NO_FINGERPRINT
-        parts = [
-            f"{what} {', '.join(files)}"
-            for what, files in (("changed", self.changed), ("added", self.added), ("removed", self.removed))
-            if files
-        ]
+        parts = []
+        for what, files in (("changed", self.changed), ("added", self.added), ("removed", self.removed)):
+            if files:
+                more = f" and {len(files) - limit} more" if len(files) > limit else ""
+                parts.append(f"{what} {', '.join(files[:limit])}{more}")
         return "; ".join(parts)
 
     def to_json(self) -> dict[str, Any]:
