@@ -455,9 +455,9 @@ def test_set_latency_off_the_sub_steps_keeps_overtaken_inputs_unapplied():
     for k, (latency, u) in enumerate(plan):
         env.set_latency(latency)
         states.append(env.step(np.array([u]))[4]["state"])
-        assert env._u_applied[0] != 10.0
+        assert env.held_input[0] != 10.0
         if k == 1:
-            assert env._u_applied[0] == -10.0 and not env._pending  # the overtaken input is dropped, not pending
+            assert env.held_input[0] == -10.0 and env.queued_inputs == 0  # the overtaken input is dropped, not pending
     switches = [(k * 10_000 + round(latency * 1e6), np.array([u])) for k, (latency, u) in enumerate(plan) if k]
     ref = fine_states(derivative(env), x0, switches, len(plan))
     assert np.abs(np.array(states) - ref).max() <= 1e-9
@@ -499,7 +499,7 @@ def test_an_overtaken_input_is_never_applied():
     env.step(np.array([-10.0]))
     for _ in range(3):
         env.step(np.array([-10.0]))
-        assert env._u_applied[0] == -10.0
+        assert env.held_input[0] == -10.0
 
 
 def test_randomisation_keeps_a_seeds_start_and_reference():

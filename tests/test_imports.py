@@ -134,9 +134,9 @@ OWNED_KERNELS = {
     "closed_loop_rollouts": "agents/pidnmpc.py",
     "reference_input_excess": "agents/nmpc.py",
     "shooting_sensitivities": "agents/gnmpc.py",
-    "batch_step": "nmpc_gym/envs/kernels.py",
-    "observe_row": "nmpc_gym/envs/kernels.py",
-    "observe_rows": "nmpc_gym/envs/kernels.py",
+    "rig_step": "nmpc_gym/envs/rig.py",
+    "observe_row": "nmpc_gym/envs/rig.py",
+    "observe_rows": "nmpc_gym/envs/rig.py",
 }
 
 

@@ -219,7 +219,7 @@ def test_the_rig_step_without_effects_is_the_ideal_step_bit_for_bit(env_id, kw):
     h = gym.make(env_id).unwrapped._h
     ideal = gym.make(env_id, reference="sine", **kw)
     rig = gym.make(env_id, reference="sine", realism=Realism(max_substep=h), **kw)
-    assert rig.unwrapped._rig is not None and ideal.unwrapped._rig is None
+    assert rig.unwrapped.rig_plan is not None and ideal.unwrapped.rig_plan is None
     a, b = ideal.reset(seed=4)[0], rig.reset(seed=4)[0]
     assert a.tobytes() == b.tobytes()
     U = np.random.default_rng(1).uniform(-1, 1, (200, ideal.action_space.shape[0])) * ideal.action_space.high
@@ -232,7 +232,7 @@ def test_the_rig_step_without_effects_is_the_ideal_step_bit_for_bit(env_id, kw):
 def test_realism_off_is_todays_env(realism):
     ref = gym.make(PEND, reference="irregular")
     env = gym.make(PEND, reference="irregular", realism=realism)
-    assert env.unwrapped._rig is None
+    assert env.unwrapped.rig_plan is None
     assert ref.reset(seed=2)[0].tobytes() == env.reset(seed=2)[0].tobytes()
     for k in range(50):
         assert ref.step(np.array([k * 0.1]))[0].tobytes() == env.step(np.array([k * 0.1]))[0].tobytes()

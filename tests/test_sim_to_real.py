@@ -27,7 +27,7 @@ def test_every_variant_of_the_study_builds_its_env():
             seen.add(key)
             env = gym.make(config.envs[0], **options)  # the realism dicts resolve (bad ones raise here)
             if "realism" in options:
-                assert env.unwrapped._rig is not None, v.name
+                assert env.unwrapped.rig_plan is not None, v.name
     effects = s2r.parts(smoke=False)["effects_arm"]
     assert {v.name.split(" | ")[1] for v in effects.variants} >= {"latency", "velocity estimate", "flexible joint"}
     # the pendulum's rig has no armature range: no armature row (it would be the ideal env)

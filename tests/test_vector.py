@@ -85,8 +85,6 @@ def test_batch_equals_sync_vector_env_bit_for_bit(env_id, case):
 def test_batch_latency_between_sub_steps_equals_the_single_env(env_id, latency):
     """Off the 5 ms sub-steps the kernel splits the sub-step of each switch as the single env does, bit for bit
     (0.0125 and 0.0213: a whole period plus a fraction, the ring's oldest input; 0.005 ... 0.02: no split)."""
-    batch = gym.make_vec(env_id, num_envs=2, **compiled(env_id, latency=latency, reference="step")).unwrapped
-    assert (batch._frac > 0.0) == (latency not in (0.005, 0.01, 0.02))
     assert compare_with_sync(env_id, **compiled(env_id, duration=0.3, reference="step", latency=latency)) >= 6
 
 
@@ -98,7 +96,7 @@ def test_arm_batch_against_pinocchio_with_a_latency_between_sub_steps():
     batch.reset(seed=3)
     for i, env in enumerate(singles):
         env.reset(seed=3 + i)
-    assert type(singles[0].unwrapped._simulator).__name__ == "PinocchioArm" and batch.unwrapped._frac > 0.0
+    assert type(singles[0].unwrapped._simulator).__name__ == "PinocchioArm"
     worst = 0.0
     for a in actions(batch, 100, scale=0.3):
         _, _, _, _, info = batch.step(a)

@@ -22,26 +22,6 @@ from nmpc_gym.task import Sensing, TrackingTask
 
 DYNAMICS = (None, "truth", "compiled")  # None: the plant of truth (single env) / its compiled counterpart (batch)
 MAX_SAMPLES = 10_000_000  # longest reference table an env tabulates (duration / dt + preview + 1)
-LATENCY_ZERO = 1e-9  # [s]: a latency up to this is none (its inputs apply at once)
-ON_GRID = 1e-9  # relative: a latency within this of a whole number of integration sub-steps is that number
-
-
-def latency_substeps(latency: float, h: float) -> tuple[int, float]:
-    """A latency [s] as a position on the integration sub-steps of size h: (whole sub-steps d, fraction f).
-
-    An input computed at the start of sub-step s is applied from s + d + f: in sub-step s + d after f * h
-    with the previous input (an RK4 step of f * h, then one of (1 - f) * h), f in [0, 1). A latency within
-    ``ON_GRID`` (relative) of a whole number of sub-steps is that number with f = 0.0 exactly (no split, the
-    sub-steps' own arithmetic); one up to ``LATENCY_ZERO`` seconds is (0, 0.0): none.
-    """
-    if latency <= LATENCY_ZERO:
-        return 0, 0.0
-    pos = latency / h
-    whole = round(pos)
-    if abs(pos - whole) <= ON_GRID * pos:
-        return int(whole), 0.0
-    d = int(np.floor(pos))
-    return d, pos - d
 
 
 class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -149,6 +129,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self._simulator = self._make_simulator()
         self._pieces: dict[float, Any] = {}  # RK4 steps of h = key [s] for a truth without advance(); by a latency
+        self._pieces_buffer = (np.zeros(0), np.zeros((0, nu)))
         self._x_limit = np.array(plant.state_limit, float)
         self._r_limit = self._x_limit[self.task.output_index]
         self._paths = plant.paths(params)
@@ -178,29 +159,28 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._y_meas = self._x[self._out]
         self._window: HumanWindow | None = None
         self._h = self.dt / substeps  # integration sub-step (a latency splits one at the switching instant)
-        # (sub-step it applies in, fraction of that sub-step after which it applies, sequence, input)
-        self._pending: list[tuple[int, float, int, np.ndarray]] = []
-        self._u_applied = np.zeros(nu)
-        self._seq = 0
         # compiled (or loaded from numba's cache) now, not in the first step: 0.5 s on an empty cache
         _stage(self._x, np.zeros(nu), np.zeros(2 * ny), 1, self._out, self._output_w, self._input_w, self._x_limit)
         _saturate(np.zeros(nu), u_max)
         self._simulator.step(self._x, np.zeros(nu))
         random_steps_and_segments(np.zeros(2), np.zeros(ny), np.ones(ny), np.random.default_rng(0))  # its table too
-        self._rig: RigRows | None = None
-        if self.rig_plan is not None:
-            self._rig = RigRows(1, self)
-            self._rig_P = self.params.to_array()[None]
-            self._rig_X, self._rig_K = np.zeros((1, nx)), np.zeros(1, dtype=np.int64)
-            self._rig_Z, self._one = np.zeros((1, nx)), np.ones(1, dtype=np.bool_)
-            self._rig_dist = (self.input_disturbance if self._disturbed else np.zeros(nu))[None]
-            self._rig_k_dist = self._k_dist if self._disturbed else np.iinfo(np.int64).max
-            self._rig_out = (np.empty((1, self.task.obs_dim)), np.empty((1, ny)), np.zeros(1), np.zeros((3, 1), bool))
-            self._rig_ref = np.zeros((1, (self.n_steps + preview + 1) * ny))
-            self._rig_draws = False
-            self._rig_step(np.zeros(nu), active=False)  # compiled (or loaded from the cache) now
-            self._rig.draw(0, np.random.default_rng(0))
-            self._rig.kernels.rig_start(np.zeros(0, dtype=np.int64), *self._rig_sense_args())
+        # every env steps through the compiled step (nmpc_gym.envs.rig), a batch of one; an ideal env whose plant of
+        # truth is not the compiled model (the arm's Pinocchio) integrates the step's pieces with that truth instead
+        self._rig = RigRows(1, self)
+        self._in_kernel = self.rig_plan is not None or isinstance(self._simulator, Model)
+        self._rig_P = self.params.to_array()[None]
+        self._rig_X, self._rig_K = np.zeros((1, nx)), np.zeros(1, dtype=np.int64)
+        self._rig_Z, self._one = np.zeros((1, nx)), np.ones(1, dtype=np.bool_)
+        self._rig_dist = (self.input_disturbance if self._disturbed else np.zeros(nu))[None]
+        self._rig_k_dist = self._k_dist if self._disturbed else np.iinfo(np.int64).max
+        self._rig_out = (np.empty((1, self.task.obs_dim)), np.empty((1, ny)), np.zeros(1), np.zeros((3, 1), bool))
+        self._rig_ref = np.zeros((1, (self.n_steps + preview + 1) * ny))
+        self._rig_draws = False
+        self._hold = np.zeros(nu)
+        self._rig_step(np.zeros(nu), active=False)  # compiled (or loaded from the cache) now
+        self._rig.draw(0, np.random.default_rng(0))
+        self._rig.kernels.rig_start(np.zeros(0, dtype=np.int64), *self._rig_sense_args())
+        self._truth_pieces(np.zeros(nu), warm_up=True)
 
     # -- plant-specific hooks ---------------------------------------------------------------------
     def _make_simulator(self, dt: float | None = None, substeps: int | None = None) -> Any:
@@ -257,13 +237,20 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _check_realism(self, realism: Any, dt: float) -> tuple[Any, Any]:
         """(the realism keyword resolved, the plan of its kernel row: ``realism.family_plan``'s, or None for no
-        effect at all: the ideal env's own step)."""
+        effect at all: the ideal env)."""
         spec = rigs.resolve(realism, self.plant)
         if isinstance(spec, rigs.RigFamily):
             return spec, rigs.family_plan(spec, self.plant, dt)
         if spec is None or not rigs.check(spec, self.plant, dt).effects():
             return spec, None
         return spec, rigs.family_plan(rigs.RigFamily(spec, {}), self.plant, dt)
+
+    @property
+    def kernel_plan(self) -> Any:
+        """The plan of the compiled step's rig rows (``realism.family_plan``): the rig's, or the ideal one."""
+        if self.rig_plan is not None:
+            return self.rig_plan
+        return rigs.family_plan(rigs.RigFamily(rigs.IDEAL, {}), self.plant, self.dt)
 
     def _tabulate_fixed_reference(self, reference: ReferenceSpec) -> np.ndarray | None:
         """Validate the reference now; a callable or an array is tabulated once (it cannot depend on the seed)."""
@@ -305,8 +292,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         """Start an episode. ``options={"initial_state": x0}`` sets the initial state exactly."""
         super().reset(seed=seed)
         x0, self.reference_name, r, params, self._dist = self.sample_episode(self.np_random, options)
-        if self._rig is not None:
-            self._rig_dist = self._dist[None]
+        self._rig_dist = self._dist[None]
         if params is not self.params:
             self.params = params
             self._simulator, self._pieces = self._make_simulator(), {}
@@ -314,16 +300,12 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._x = x0
         self._k = 0
         self._done = False
-        self._pending, self._u_applied, self._seq = [], np.zeros(self.task.nu), 0
-        if self._rig is None:
-            obs = self._observe()
-        else:
-            obs = self._start_rig()
+        obs = self._start_rig()
         info = self._info(0.0, False, False)
         info["params"] = dataclasses.asdict(self.params)  # the true plant of this episode
         if self.disturbance_range:
             info["input_disturbance"] = self._dist.copy()  # this episode's drawn disturbance
-        if self._rig is not None:
+        if self.rig_plan is not None:
             info["realism"] = dataclasses.asdict(self._rig.realism(0))  # the rig of this episode
         info["reference_name"] = self.reference_name
         if self.render_mode == "human":
@@ -395,17 +377,13 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(
                 f"action must have shape {self._u_shape} (inputs {list(self.plant.input_names)}), got shape {u.shape}"
             )
-        u_sat, finite, saturated = _saturate(u.astype(np.float64, copy=False), self._u_max)
+        u = u.astype(np.float64, copy=False)
+        u_sat, finite, saturated = _saturate(u, self._u_max)
         if not finite:
             raise ValueError(f"action must be finite, got {u.tolist()}")
-        if self._rig is not None:
-            return self._step_on_rig(u_sat)
-        disturbed = self._disturbed and self._k >= self._k_dist
-        if self.latency == 0.0 and not self._pending:
-            x = self._simulator.step(self._x, u_sat + self._dist if disturbed else u_sat)
-            self._u_applied = u_sat
-        else:
-            x = self._step_with_latency(u_sat, self._dist if disturbed else 0.0, self.latency)
+        if self._in_kernel:
+            return self._step_on_rig(u)  # the step saturates it (and reports it)
+        x = self._step_truth(u_sat)
         self._k += 1
         cost, diverged = _stage(x, u_sat, self._ref, self._k, self._out, self._output_w, self._input_w, self._x_limit)
         if diverged:
@@ -420,12 +398,22 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             self.render()
         return obs, -cost, diverged, truncated, info
 
+    @property
+    def held_input(self) -> np.ndarray:
+        """The input the plant holds now: the last command applied (zero before the first is due)."""
+        nu = self.task.nu
+        return (self._rig.W[0, nu : 2 * nu] if self._in_kernel else self._hold).copy()
+
+    @property
+    def queued_inputs(self) -> int:
+        """How many computed inputs wait for their latency to pass."""
+        return int(self._rig.Qn[0])
+
     def set_latency(self, latency: float) -> None:
         """The latency of the next action [s] (the harness's "measured" mode sets the act() time here); exact
         at any value, as the ``latency`` keyword."""
         self.latency = validation.real("latency", latency, nonneg=True)
-        if self._rig is not None:
-            self._rig.ensure_latency(self.latency)
+        self._rig.ensure_latency(self.latency)
 
     # -- the rig (``realism``): one row of the compiled rig step (nmpc_gym.envs.rig) ---------------------------
     def _rig_sense_args(self) -> tuple[Any, ...]:
@@ -440,6 +428,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         assert rig is not None
         rng = self.np_random
         rig.draw(0, rng)
+        self._hold[:] = 0.0
+        if not self._in_kernel:  # the plant of truth: the rig's queue only, the measurement as below
+            rig.Qn[0] = 0
+            return self._observe()
         if self._noisy:
             self._rig_Z[0] = rng.standard_normal(self.task.nx)
         self._rig_X[0] = self._x
@@ -484,46 +476,55 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             self.render()
         return obs, -cost, diverged, truncated, info
 
-    def _step_with_latency(self, u: np.ndarray, offset: Any, latency: float) -> np.ndarray:
-        """One period in which the input u, computed at the start of the period, is applied ``latency``
-        seconds later, exactly: the sub-step in which it becomes due is integrated as two RK4 steps, the
-        inputs applied so far held before the switching instant (``latency_substeps``; a latency of a whole
-        number of sub-steps, or up to 1e-9 s, splits none). An input that a later-computed one has already
-        replaced when it becomes due is never applied."""
-        nsub = self.task.substeps
-        start = self._k * nsub
-        d, f = latency_substeps(latency, self._h)
-        self._pending.append((start + d, f, self._seq, u))
-        self._seq += 1
-        x = self._x
-        for s in range(start, start + nsub):
-            t = 0.0  # the fraction of sub-step s integrated so far
-            while True:
-                due = [p for p in self._pending if (p[0], p[1]) <= (s, t)]
-                if due:
-                    latest = max(due, key=lambda p: p[2])
-                    self._u_applied = latest[3]
-                    self._pending = [p for p in self._pending if (p[0], p[1]) > (s, t) and p[2] > latest[2]]
-                switch = min((p[1] for p in self._pending if p[0] == s), default=1.0)  # the next input due in s
-                x = self._advance(x, self._u_applied + offset, (switch - t) * self._h if t or switch < 1.0 else None)
-                if switch == 1.0:
-                    break
-                t = switch
+    def _truth_pieces(self, u: np.ndarray, warm_up: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The current period's pieces for a plant of truth outside the kernels: (lengths [s], commands held), from
+        the compiled step's queue (``rig.truth_pieces``: the latency split exactly where the kernel splits it)."""
+        rig = self._rig
+        cap = self.task.substeps + rig.Qt.shape[1] + 1
+        if self._pieces_buffer[0].shape[0] < cap:
+            self._pieces_buffer = (np.zeros(cap), np.zeros((cap, self.task.nu)))
+        lengths, commands = self._pieces_buffer
+        if warm_up:
+            queue = (np.zeros_like(rig.Qt), np.zeros_like(rig.Qc), np.zeros(1, dtype=np.int64))
+        else:
+            queue = (rig.Qt, rig.Qc, rig.Qn)
+        m = rig.kernels.truth_pieces(*queue, u, self._k, self.task.substeps, self._h, self.latency, self._hold,
+                                     lengths, commands)  # fmt: skip
+        return lengths[:m], commands[:m]
+
+    def _step_truth(self, u: np.ndarray) -> np.ndarray:
+        """One period of the plant of truth: the pieces of ``_truth_pieces``, consecutive whole sub-steps with one
+        command integrated together (the same RK4 steps)."""
+        lengths, commands = self._truth_pieces(u)
+        offset = self._dist if self._disturbed and self._k >= self._k_dist else None
+        x, h, j, m = self._x, self._h, 0, len(lengths)
+        if self.latency == 0.0:  # the command applies at once: one period
+            return self._simulator.step(x, u if offset is None else u + offset)
+        while j < m:
+            n = 1
+            if lengths[j] == h:
+                while j + n < m and lengths[j + n] == h and np.array_equal(commands[j + n], commands[j]):
+                    n += 1
+            v = commands[j] if offset is None else commands[j] + offset
+            x = self._advance(x, v, None if lengths[j] == h else float(lengths[j]), n)
+            j += n
         return x
 
-    def _advance(self, x: np.ndarray, u: np.ndarray, h: float | None) -> np.ndarray:
-        """One RK4 step of the plant of truth of size h [s] (None: the sub-step, today's arithmetic exactly)
-        with u held: its ``advance(x, u, h)`` when it has one, else a simulator of one step of h (cached)."""
+    def _advance(self, x: np.ndarray, u: np.ndarray, h: float | None, n: int = 1) -> np.ndarray:
+        """n RK4 steps of the plant of truth of size h [s] (None: the sub-step, today's arithmetic exactly)
+        with u held: its ``advance(x, u, h, n)`` when it has one, else a simulator of one step of h (cached)."""
         h = self._h if h is None else h
         simulator = self._simulator
         if hasattr(simulator, "advance"):
-            return simulator.advance(x, u, h)
+            return simulator.advance(x, u, h, n)
         piece = self._pieces.get(h)
         if piece is None:
             if len(self._pieces) >= 64:  # a measured latency gives new fractions every step
                 self._pieces.clear()
             piece = self._pieces[h] = self._make_simulator(h, 1)
-        return piece.step(x, u)
+        for _ in range(n):
+            x = piece.step(x, u)
+        return x
 
     def _observe(self) -> np.ndarray:
         x = self._x

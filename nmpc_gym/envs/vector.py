@@ -21,8 +21,7 @@ from gymnasium.vector.utils import batch_space
 
 from nmpc_gym import realism, references, streams, validation
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.base import DYNAMICS, TrackingEnv, latency_substeps
-from nmpc_gym.envs.kernels import kernels_for
+from nmpc_gym.envs.base import DYNAMICS, TrackingEnv
 from nmpc_gym.envs.rig import RigRows, draw_rows
 from nmpc_gym.envs.rendering import Canvas
 
@@ -39,15 +38,14 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     The single env's task (``TrackingEnv``: the same plant, reference, preview, cost, limits, noise,
     disturbance, latency and randomisation), batched: one compiled call integrates every env's period
     (RK4 sub-steps, saturation, input disturbance, latency, stage cost, divergence) and builds its
-    observation (``nmpc_gym.envs.kernels.batch_step``); a latency off the sub-steps splits the sub-step
-    containing the switch as the single env does, bit for bit. References (families and mixtures) and
+    observation: the compiled step ``nmpc_gym.envs.rig.rig_step``, which the single env steps as a batch of one
+    (a latency off the sub-steps splits the sub-step containing the switch). References (families and mixtures) and
     randomised params are drawn per env and per reset from that env's own generator, exactly as the single
     env draws them, so env i reset with ``seed`` is the single env reset with ``seed + i``, bit for bit. The
     batch steps the plant's compiled dynamics; where the single env's plant of truth is something else (the
     arm's Pinocchio model) the batch steps its compiled closed-form counterpart, and checks at construction
     that the two agree to 1e-9 over a period from random states (a plant or URDF without such a counterpart
-    is refused, never replaced silently). With ``realism`` (a rig, ``nmpc_gym.realism``) every env steps the
-    compiled rig kernel (``nmpc_gym.envs.rig``) that the single env steps as a batch of one, each env's rig drawn
+    is refused, never replaced silently). With ``realism`` (a rig, ``nmpc_gym.realism``) each env's rig is drawn
     at its resets and its jitter per step from its own generator: env i is the single env seeded seed + i, bit for
     bit.
 
@@ -133,11 +131,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self.closed = False
 
         n, task = self.num_envs, self.task
-        kernels = kernels_for(proto.plant)
-        self._kernel, self._observe_rows = kernels.batch_step, kernels.observe_rows
         self._h = proto.dt / task.substeps
-        # the latency as whole sub-steps and a fraction (-1: none), split as the single env splits it
-        self._delay, self._frac = (-1, 0.0) if proto.latency == 0.0 else latency_substeps(proto.latency, self._h)
         self._X = np.zeros((n, task.nx))
         self._K = np.zeros(n, dtype=np.int64)
         self._ref = np.zeros((n, (proto.n_steps + task.preview + 1) * task.ny))
@@ -153,8 +147,6 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._nominal_x = np.array(proto.plant.nominal_state, dtype=np.float64)
         self._S = np.zeros((n, streams.ROW), dtype=np.uint64)  # env i's generator (np.random.default_rng(seed))
         self._seeded = np.zeros(n, dtype=np.bool_)  # whether env i's generator was seeded yet
-        # the inputs of the periods a step reads: the current one back to that of the split sub-step's first part
-        self._U_hist = np.zeros((n, max(self._delay, 0) // task.substeps + 2, task.nu))
         self._Z = np.zeros((n, task.nx))
         self._all = np.ones(n, dtype=np.bool_)
         self._started = np.zeros(n, dtype=np.bool_)
@@ -166,19 +158,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._dist_base, self._dist_range = proto.input_disturbance, proto._dist_range * (proto.disturbance_range > 0)
         self._k_dist = proto._k_dist if proto._disturbed else np.iinfo(np.int64).max
         self._sigma, self._noisy = proto.measurement_noise, proto._noisy
-        self._rig = RigRows(n, proto) if proto.rig_plan is not None else None
-        if self._rig is not None:
-            self._rig_draw = (
-                self._rig.base,
-                self._rig.slots,
-                self._rig.low,
-                self._rig.high,
-                self._rig.kinds,
-                self._rig.R,
-            )
-        else:
-            none = np.zeros(0)
-            self._rig_draw = (none, np.zeros(0, np.int64), none, none, np.zeros(0, np.int64), np.zeros((n, 0)))
+        self._rig = RigRows(n, proto)
+        rig = self._rig
+        self._rig_draw = (rig.base, rig.slots, rig.low, rig.high, rig.kinds, rig.R)
         self._vel = np.array(proto.plant.velocity_index, dtype=np.int64)
         # compiled (or loaded from numba's cache) now, not in the first step
         self._step_rows(np.zeros((n, task.nu)), np.zeros(n, dtype=np.bool_))
@@ -351,51 +333,11 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         return U
 
     def _step_rows(self, U: np.ndarray, active: np.ndarray) -> None:
-        """Step and observe the active envs (measurement noise drawn from each env's generator), into fresh
-        observation, output and flag arrays (what ``step`` returns; the envs that reset fill their rows)."""
-        task = self.task
-        if self._rig is not None:
-            self._step_rig_rows(U, active)
-            return
-        if self._noisy:
-            self._draw_noise(active)
-        self._fresh_outputs()
-        self._kernel(
-            self._X,
-            U,
-            self._P,
-            self._h,
-            task.substeps,
-            self._K,
-            self.n_steps,
-            self._ref,
-            task.output_index,
-            task.output_weights,
-            task.input_weights,
-            self._x_limit,
-            self._u_max,
-            self._dist,
-            self._k_dist,
-            self._delay,
-            self._frac,
-            self._U_hist,
-            active,
-            self._Z,
-            self._sigma,
-            self._noisy,
-            self._obs,
-            self._y,
-            self._cost,
-            self._sat,
-            self._div,
-            self._trunc,
-        )
-
-    def _step_rig_rows(self, U: np.ndarray, active: np.ndarray) -> None:
-        """``_step_rows`` on the rig: each env's per-step draws, then the compiled rig step (nmpc_gym.envs.rig)."""
+        """Step and observe the active envs into fresh observation, output and flag arrays (what ``step`` returns;
+        the envs that reset fill their rows): each env's per-step draws, then the compiled step
+        (nmpc_gym.envs.rig)."""
         rig, task = self._rig, self.task
-        assert rig is not None
-        draw_rows(self._S, active, rig.R, rig.Jz, rig.Ou, rig.Os, self._noisy, self._Z)
+        self._draw_step(active)
         self._fresh_outputs()
         rig.kernels.rig_step(
             self._X, U, self._P, rig.R, rig.W, rig.Qt, rig.Qc, rig.Qn, rig.Dr, rig.Dh, rig.M, self.dt, self._h,
@@ -415,13 +357,12 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     def _observe(self, rows: np.ndarray) -> None:
         """(Re)build the observations of the envs of the bool mask ``rows`` from their state and last noise (on the
         rig: from their last measurement)."""
-        rig = self._rig is not None
-        self._observe_rows(
+        self._rig.kernels.observe_rows(
             rows,
-            self._rig.M if self._rig is not None else self._X,
+            self._rig.M,
             self._Z,
             self._sigma,
-            self._noisy and not rig,
+            False,
             self._x_limit,
             self._ref,
             self._K,
@@ -462,12 +403,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             proto._r_limit,
         )  # fmt: skip
         self._seeded[rows] = True
-        if self._rig is not None:
-            rig = self._rig
-            rig.kernels.rig_start(
-                rows, self._X, rig.W, rig.R, rig.Qn, rig.Dr, rig.Dh, rig.M, self._Z, self._sigma, self._noisy,
-                self._x_limit, self.task.output_index, self._vel, self.dt,
-            )  # fmt: skip
+        self._start_rig_rows(rows)
         codes = self._codes[self._name_index[rows]]
         for name in references.SIN_FAMILIES:
             sel = np.flatnonzero(codes == references.FAMILY_CODES[name])
@@ -478,9 +414,18 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         if np.count_nonzero(bad):
             proto._check_reference_limits(self._ref[rows[np.flatnonzero(bad)[0]]].reshape(-1, ny))  # raises
 
-    def _draw_noise(self, active: np.ndarray) -> None:
-        """The measurement noise of the envs of the bool mask ``active``, from their generators."""
-        _noise_rows(self._S, active, self._Z)
+    def _draw_step(self, active: np.ndarray) -> None:
+        """The per-step draws of the envs of the bool mask ``active`` from their generators (``rig.draw_rows``)."""
+        rig = self._rig
+        draw_rows(self._S, active, rig.R, rig.Jz, rig.Ou, rig.Os, self._noisy, self._Z)
+
+    def _start_rig_rows(self, rows: np.ndarray) -> None:
+        """The compiled step's state of a new episode for the envs ``rows`` (indices), and their first measurement."""
+        rig = self._rig
+        rig.kernels.rig_start(
+            rows, self._X, rig.W, rig.R, rig.Qn, rig.Dr, rig.Dh, rig.M, self._Z, self._sigma, self._noisy,
+            self._x_limit, self.task.output_index, self._vel, self.dt,
+        )  # fmt: skip
 
     @staticmethod
     def _reference_plan(proto: TrackingEnv) -> tuple[tuple[str | None, ...], np.ndarray, np.ndarray, np.ndarray]:
@@ -586,7 +531,9 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         if self.single_env.disturbance_range:
             extras["input_disturbance"] = np.where(rows[:, None], self._dist, 0.0)
             extras["_input_disturbance"] = rows.copy()
-        if self._rig is not None:  # the rig of each env that reset, field by field (a per-joint field: one column each)
+        if (
+            self.single_env.rig_plan is not None
+        ):  # the rig of each env that reset, field by field (a per-joint field: one column each)
             rigs = [dataclasses.asdict(self._rig.realism(i)) if rows[i] else None for i in range(self.num_envs)]
             drawn: dict[str, Any] = {}
             for name in realism.FIELDS:
@@ -602,12 +549,12 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
     drawn per env in Python, and the reset infos gathered per env with ``VectorEnv._add_info``.
 
     Kept as the independent reference of the compiled resets (tests/test_vector.py checks the two equal bit for
-    bit; ``experiments/benchmark.py --only resets`` times them in the same run), not registered anywhere.
+    bit; ``experiments/benchmark --only resets`` times them in the same run), not registered anywhere.
     """
 
     def __init__(self, num_envs: int, **kwargs: Any) -> None:
         super().__init__(num_envs, **kwargs)
-        if self._rig is not None:
+        if self.single_env.rig_plan is not None:
             raise ValueError("PerEnvResetVectorEnv is the reference of the ideal resets; it takes no realism")
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
 
@@ -630,11 +577,15 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
             self._K[i] = 0
             if self._noisy:
                 self._Z[i] = rng.standard_normal(self.task.nx)
+        self._rig.R[rows] = self._rig.base
+        self._start_rig_rows(np.asarray(rows, dtype=np.int64))
         self._cost[rows], self._sat[rows], self._div[rows], self._trunc[rows] = 0.0, False, False, False
         self._started[rows] = True
         self._all_started = bool(self._started.all())
 
-    def _draw_noise(self, active: np.ndarray) -> None:
+    def _draw_step(self, active: np.ndarray) -> None:
+        if not self._noisy:
+            return
         for i in np.flatnonzero(active):
             rng = self._rngs[i]
             assert rng is not None  # every env was reset (seeded) before it steps
