@@ -429,7 +429,11 @@ def stribeck(v, coulomb, static_ratio, stribeck_velocity, smoothing, viscous):
     if coulomb == 0.0 and viscous == 0.0:
         return 0.0
     r = v / stribeck_velocity
-    return coulomb * (1.0 + (static_ratio - 1.0) * np.exp(-r * r)) * np.tanh(v / smoothing) + viscous * v
+    # exp(-r^2) is exactly 0.0 beyond r^2 = 745.2 and tanh(s) exactly +-1.0 beyond |s| = 19.5 (float64): skipped
+    bump = 0.0 if r * r > 746.0 else np.exp(-r * r)
+    s = v / smoothing
+    sign = 1.0 if s > 20.0 else (-1.0 if s < -20.0 else np.tanh(s))
+    return coulomb * (1.0 + (static_ratio - 1.0) * bump) * sign + viscous * v
 
 
 @njit(cache=True)

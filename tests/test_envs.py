@@ -575,3 +575,29 @@ def test_vanderpol_v1_is_v0_with_a_1s_preview(reference):
     np.testing.assert_array_equal(same.reset(seed=3)[0], v0.reset(seed=3)[0])
     batch = gym.make_vec("nmpc_gym/VanDerPol-v1", num_envs=2, reference=reference)
     assert batch.single_observation_space.shape == (2 + 101,)
+
+
+@pytest.mark.parametrize("env_id", [PEND, VDP, "nmpc_gym/TwoLinkArm-v0"])
+def test_the_compiled_steps_latency_is_the_reference_schedule_bit_for_bit(env_id):
+    """The compiled step (its queue of due times on the sub-step grid) against the independent per-step Python
+    schedule of tests/reference_latency.py: constant latencies on and off the sub-steps, longer than a period, and a
+    latency changed every step (inputs overtaken), bit for bit; the same schedule with the latency's fraction
+    dropped differs (the negative control)."""
+    from reference_latency import LatencySchedule
+
+    kw = {"dynamics": "compiled"} if "Arm" in env_id else {}
+    rng = np.random.default_rng(5)
+    for latencies in ([0.0137] * 40, [0.02] * 40, [0.0734] * 40, list(rng.uniform(0.0, 0.03, 40))):
+        env = gym.make(env_id, reference="sine", **kw).unwrapped
+        x0 = env.reset(seed=1)[1]["state"]
+        ref = LatencySchedule(env.plant, env.params, env.dt, env.task.substeps, x0)
+        coarse = LatencySchedule(env.plant, env.params, env.dt, env.task.substeps, x0)
+        U = rng.uniform(-1, 1, (len(latencies), env.task.nu)) * env.task.u_max * 0.5
+        same, close = True, True
+        for u, latency in zip(U, latencies, strict=True):
+            env.set_latency(latency)
+            state = env.step(u)[4]["state"]
+            same &= state.tobytes() == ref.step(u, latency).tobytes()
+            close &= coarse.step(u, round(latency / ref.h) * ref.h).tobytes() == state.tobytes()
+        assert same, latencies[0]
+        assert not close or latencies[0] == 0.02, latencies[0]

@@ -26,7 +26,7 @@ from numba import njit
 from nmpc_gym import realism as rl
 from nmpc_gym import streams
 from nmpc_gym.dynamics import PlantDefinition
-from nmpc_gym.dynamics.integrators import deriv, specialise
+from nmpc_gym.dynamics.integrators import deriv, rk4_inplace, specialise
 from nmpc_gym.realism import (
     dead_zone,
     low_pass_factor,
@@ -51,6 +51,7 @@ KERNELS = (
     "enqueue",
     "rig_deriv",
     "actuator",
+    "torque_held",
     "lag_half",
     "rig_rk4",
     "rig_step",
@@ -69,10 +70,11 @@ INLINED = (
     "enqueue",
     "rig_deriv",
     "actuator",
+    "torque_held",
     "lag_half",
     "rig_rk4",
     "rig_sense",
-)  # into rig_step: a call per RK4 stage passes a dozen arrays
+)  # into rig_step: measured faster than a call per RK4 stage
 
 _S = {n: k for k, n in enumerate(rl.SCALARS)}
 GAIN, LAG, RATE, RES, DZ, NLS = (_S[n] for n in rl.ACTUATOR)
@@ -232,6 +234,19 @@ def actuator(c, a0, dist, r, decay, at):
         at[j] = r[GAIN] * a + dist[j]
 
 
+def torque_held(r, nu):
+    """Whether rig row r's torque is constant over a piece of the period (no actuator lag, torque-speed line,
+    friction, armature or flexible joint): then the plant's state alone is integrated with it."""
+    if r[LAG] > 0.0 or r[NLS] > 0.0:
+        return False
+    for j in range(nu):
+        if r[NS + FC * nu + j] != 0.0 or r[NS + BV * nu + j] != 0.0 or r[NS + ARM * nu + j] != 0.0:
+            return False
+        if r[NS + STIFF * nu + j] != 0.0:
+            return False
+    return True
+
+
 def lag_half(h, r):
     """The actuator lag's decay over half an RK4 step of size h, exp(-h / (2 lag)) (0 without a lag)."""
     return np.exp(-0.5 * h / r[LAG]) if r[LAG] > 0.0 else 0.0
@@ -354,6 +369,7 @@ def rig_step(
     xa, xo, ua, B = np.empty(nx), np.empty(nx), np.empty(nu), np.empty((nu, nu))
     u, c, hold, d, a0, at = np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu)
     r, p, meas = np.empty(R.shape[1]), np.empty(P.shape[1]), np.empty(nx)  # rows copied, not viewed (cheaper)
+    xs = np.empty(nx)
     for i in range(N):
         if not active[i]:
             continue
@@ -382,7 +398,8 @@ def rig_step(
         nT = nsub if exact else max(1, int(np.ceil(T / hmax - 1e-9)))
         hT = h_env if exact else T / nT
         base = float(k * nsub)
-        enqueue(Qt, Qc, Qn, i, c, base, t0, env_latency + r[LAT], h_env, exact)
+        if env_latency + r[LAT] > LATENCY_ZERO or not torque_held(r, nu):
+            enqueue(Qt, Qc, Qn, i, c, base, t0, env_latency + r[LAT], h_env, exact)
         for q in range(nx):
             z[q] = X[i, q]
         for j in range(nu):
@@ -392,6 +409,23 @@ def rig_step(
             hold[j] = W[i, nu + j]
         half_step = lag_half(hT, r)
         sub, t = 0, 0.0
+        if torque_held(r, nu):  # the plant's own RK4 on x with the piece's torque (the same arithmetic, cheaper)
+            for q in range(nx):
+                xs[q] = z[q]
+            if env_latency + r[LAT] <= LATENCY_ZERO:  # the command applies at once (and overtakes any queued)
+                Qn[i] = 0
+                for j in range(nu):
+                    hold[j] = c[j]
+                    ua[j] = r[GAIN] * c[j] + d[j]
+                rk4_inplace(xs, ua, p, hT, nT, k1, k2, k3, k4, tmp)
+                sub = nT
+            while sub < nT:
+                length, sub, t = next_piece(Qt, Qc, Qn, i, base, t0, hT, exact, hold, sub, t)
+                for j in range(nu):
+                    ua[j] = r[GAIN] * hold[j] + d[j]
+                rk4_inplace(xs, ua, p, length, 1, k1, k2, k3, k4, tmp)
+            for q in range(nx):
+                z[q] = xs[q]
         while sub < nT:
             length, sub, t = next_piece(Qt, Qc, Qn, i, base, t0, hT, exact, hold, sub, t)
             half = half_step if length == hT else lag_half(length, r)
@@ -415,7 +449,14 @@ def rig_step(
         sat[i] = s
         div[i] = bad
         trunc[i] = k >= n_steps
-        rig_sense(i, X, W, r, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, False, meas)
+        if r[COUNTS] == 0.0 and r[VMODE] == 0.0 and r[SDELAY] == 0.0:  # the state itself, with the noise
+            for q in range(nx):
+                v = X[i, q]
+                if noisy:
+                    v = min(max(v + sigma[q] * Zn[i, q], -x_limit[q]), x_limit[q])
+                M[i, q] = v
+        else:
+            rig_sense(i, X, W, r, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, False, meas)
         for q in range(nx):
             obs[i, q] = M[i, q]
         for j in range(ny):
