@@ -254,12 +254,29 @@ def committed_docs() -> list[Path]:
     return [ROOT / n for n in names if (ROOT / n).is_file()]
 
 
+# Pages known to fail the scan until they are re-run, each with the banner its top carries. Neither can be
+# re-rendered from stored episodes (this machine holds none of theirs); the entry leaves when its page is re-run.
+STALE = {
+    "docs/yardstick.md": "make yardstick",  # prints the machine path of its run directories (numbers from clean commits)
+    "docs/rl_offnominal.md": "make rl-offnominal",  # partly from run directories made with uncommitted changes
+}
+
+
 def test_no_committed_doc_shows_a_machine_path_or_comes_from_changes_not_in_its_commit():
-    problems = []
+    problems, stale = [], {}
     for path in committed_docs():
         try:
             text = path.read_text()
         except UnicodeDecodeError:  # a figure or a database
             continue
-        problems += provenance_problems(str(path.relative_to(ROOT)), text)
+        name = str(path.relative_to(ROOT))
+        found = provenance_problems(name, text)
+        if name in STALE:
+            stale[name] = (found, text)
+        else:
+            problems += found
     assert not problems, "re-render these pages from a clean tree:\n" + "\n".join(problems)
+    for name, command in STALE.items():
+        found, text = stale[name]
+        assert found, f"{name} passes the scan now: remove it from STALE"
+        assert text.startswith("# ") and f"**Stale provenance** (re-run `{command}`)" in text.splitlines()[2], name
