@@ -257,7 +257,7 @@ def committed_docs() -> list[Path]:
 # Pages known to fail the scan until they are re-run, each with the banner its top carries. Neither can be
 # re-rendered from stored episodes (this machine holds none of theirs); the entry leaves when its page is re-run.
 STALE = {
-    "docs/yardstick.md": "make yardstick",  # prints the machine path of its run directories (numbers from clean commits)
+    "docs/yardstick.md": "make yardstick",  # printed its run directories' machine path
     "docs/rl_offnominal.md": "make rl-offnominal",  # partly from run directories made with uncommitted changes
 }
 

@@ -16,7 +16,7 @@ from scipy.signal import lfilter
 import nmpc_gym
 from nmpc_gym import realism as rigs
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.rig import RigRows
+from nmpc_gym.envs.rig import StepRows
 from nmpc_gym.plants import ARM as ARM_PLANT
 from nmpc_gym.plants.arm import ARM_RIG, ArmParams
 from nmpc_gym.plants.arm_pinocchio import PinocchioArm
@@ -300,13 +300,13 @@ def test_queue_grows_with_the_harness_latency():
     """``set_latency`` (the harness's measured mode) may raise the latency past the queue's room."""
     env = gym.make(PEND, realism=Realism(latency=0.001)).unwrapped
     env.reset(seed=0)
-    assert isinstance(env._rig, RigRows)
-    room = env._rig.Qt.shape[1]
+    assert isinstance(env._rig, StepRows)
+    room = env._rig.Q.shape[1]
     env.set_latency(0.2)
-    assert env._rig.Qt.shape[1] > room
+    assert env._rig.Q.shape[1] > room
     for _ in range(30):
         env.step(np.array([1.0]))  # 20 periods of commands wait: no overflow
-    assert env._rig.Qn[0] >= 19
+    assert env.queued_inputs >= 19
 
 
 def test_an_overtaken_command_is_never_applied_on_the_rig():
@@ -318,7 +318,7 @@ def test_an_overtaken_command_is_never_applied_on_the_rig():
     env.step(np.array([-10.0]))  # ... overtaken by this one, due 0.1 ms after it was sent
     for _ in range(3):
         env.step(np.array([-10.0]))
-    assert env._rig.W[0, 1] == -10.0 and env._rig.Qn[0] == 0  # the held command; nothing waits
+    assert env._rig.W[0, 1] == -10.0 and env.queued_inputs == 0  # the held command; nothing waits
 
 
 def test_rig_preset_values_are_what_the_plants_record():

@@ -15,7 +15,7 @@ from nmpc_gym import realism as rigs
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
-from nmpc_gym.envs.rig import JIT, OVR, RigRows
+from nmpc_gym.envs.rig import JIT, OVR, StepRows
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference, random_steps_and_segments
 from nmpc_gym.task import Sensing, TrackingTask
@@ -166,21 +166,21 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         random_steps_and_segments(np.zeros(2), np.zeros(ny), np.ones(ny), np.random.default_rng(0))  # its table too
         # every env steps through the compiled step (nmpc_gym.envs.rig), a batch of one; an ideal env whose plant of
         # truth is not the compiled model (the arm's Pinocchio) integrates the step's pieces with that truth instead
-        self._rig = RigRows(1, self)
+        self._rig = StepRows(1, self)
         self._in_kernel = self.rig_plan is not None or isinstance(self._simulator, Model)
         self._rig_P = self.params.to_array()[None]
-        self._rig_X, self._rig_K = np.zeros((1, nx)), np.zeros(1, dtype=np.int64)
-        self._rig_Z, self._one = np.zeros((1, nx)), np.ones(1, dtype=np.bool_)
+        self._rig_X = np.zeros((1, nx))
         self._rig_dist = (self.input_disturbance if self._disturbed else np.zeros(nu))[None]
-        self._rig_k_dist = self._k_dist if self._disturbed else np.iinfo(np.int64).max
-        self._rig_out = (np.empty((1, self.task.obs_dim)), np.empty((1, ny)), np.zeros(1), np.zeros((3, 1), bool))
+        self._rig_out = (np.empty((1, self.task.obs_dim)), np.zeros((1, 4)))
         self._rig_ref = np.zeros((1, (self.n_steps + preview + 1) * ny))
         self._rig_draws = False
         self._hold = np.zeros(nu)
-        self._rig_step(np.zeros(nu), active=False)  # compiled (or loaded from the cache) now
+        # compiled (or loaded from numba's cache) now, not in the first step
+        self._rig_step(np.zeros(nu), active=False)
         self._rig.draw(0, np.random.default_rng(0))
-        self._rig.kernels.rig_start(np.zeros(0, dtype=np.int64), *self._rig_sense_args())
-        self._truth_pieces(np.zeros(nu), warm_up=True)
+        self._rig.start(np.zeros(0, dtype=np.int64), self._rig_X)
+        self._truth_pieces(np.zeros(nu))
+        self._rig.I[0, 1] = 0  # that warm-up's command leaves the queue
 
     # -- plant-specific hooks ---------------------------------------------------------------------
     def _make_simulator(self, dt: float | None = None, substeps: int | None = None) -> Any:
@@ -407,64 +407,51 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     @property
     def queued_inputs(self) -> int:
         """How many computed inputs wait for their latency to pass."""
-        return int(self._rig.Qn[0])
+        return int(self._rig.I[0, 1])
 
     def set_latency(self, latency: float) -> None:
         """The latency of the next action [s] (the harness's "measured" mode sets the act() time here); exact
         at any value, as the ``latency`` keyword."""
         self.latency = validation.real("latency", latency, nonneg=True)
-        self._rig.ensure_latency(self.latency)
+        self._rig.set_latency(self.latency)
 
-    # -- the rig (``realism``): one row of the compiled rig step (nmpc_gym.envs.rig) ---------------------------
-    def _rig_sense_args(self) -> tuple[Any, ...]:
-        rig = self._rig
-        assert rig is not None
-        return (self._rig_X, rig.W, rig.R, rig.Qn, rig.Dr, rig.Dh, rig.M, self._rig_Z, self.measurement_noise,
-                self._noisy, self._x_limit, self._out, rig.vel, self.dt)  # fmt: skip
-
+    # -- one row of the compiled step (nmpc_gym.envs.rig) ---------------------------------------------------------
     def _start_rig(self) -> np.ndarray:
         """The episode's rig (drawn after the episode's other draws), its noise, state and first measurement."""
         rig = self._rig
-        assert rig is not None
         rng = self.np_random
         rig.draw(0, rng)
         self._hold[:] = 0.0
-        if not self._in_kernel:  # the plant of truth: the rig's queue only, the measurement as below
-            rig.Qn[0] = 0
+        if not self._in_kernel:  # the plant of truth: the step's queue only, the measurement as below
+            rig.I[0, 1] = 0
             return self._observe()
         if self._noisy:
-            self._rig_Z[0] = rng.standard_normal(self.task.nx)
+            rig.Z[0, : self.task.nx] = rng.standard_normal(self.task.nx)
         self._rig_X[0] = self._x
         self._rig_P = self.params.to_array()[None]
         self._rig_ref = self._ref.reshape(1, -1)
         self._rig_draws = bool(rig.R[0, JIT] > 0.0 or rig.R[0, OVR] > 0.0)  # this rig draws per step
-        rig.kernels.rig_start(np.zeros(1, dtype=np.int64), *self._rig_sense_args())
+        rig.start(np.zeros(1, dtype=np.int64), self._rig_X)
         self._y_meas = rig.M[0, self._out].copy()
         return np.concatenate((rig.M[0], self._ref[: self._n_ref]))
 
     def _rig_step(self, u: np.ndarray, active: bool = True) -> tuple[np.ndarray, np.ndarray, float, bool, bool]:
         """One period on the rig: (observation, measured outputs, stage cost, saturated, diverged), fresh arrays."""
         rig = self._rig
-        assert rig is not None
-        obs, y, cost, flags = self._rig_out
-        self._rig_K[0] = self._k
-        rig.kernels.rig_step(
-            self._rig_X, u.reshape(1, -1), self._rig_P, rig.R, rig.W, rig.Qt, rig.Qc, rig.Qn, rig.Dr, rig.Dh, rig.M,
-            self.dt, self._h, self.latency, self._rig_K, self.n_steps, self._rig_ref, self._out, rig.vel,
-            self._output_w, self._input_w, self._x_limit, self._u_max, self._rig_dist, self._rig_k_dist,
-            self._one if active else ~self._one, rig.Jz, rig.Ou, rig.Os, self._rig_Z, self.measurement_noise,
-            self._noisy, obs, y, cost, flags[0], flags[1], flags[2],
-        )  # fmt: skip
-        return obs[0].copy(), y[0].copy(), float(cost[0]), bool(flags[0, 0]), bool(flags[1, 0])
+        obs, flags = self._rig_out
+        rig.I[0, 0] = self._k
+        rig.step(self._rig_X, u.reshape(1, -1), self._rig_P, self._rig_ref, self._rig_dist, active=np.array([active]),
+                 obs=obs, flags=flags)  # fmt: skip
+        f = flags[0]
+        return obs[0].copy(), rig.M[0, self._out].copy(), float(f[0]), bool(f[1]), bool(f[2])
 
     def _step_on_rig(self, u: np.ndarray):
         rig = self._rig
-        assert rig is not None
         rng = self.np_random
         if self._rig_draws:
             rig.draw_step(0, rng)
         if self._noisy:
-            self._rig_Z[0] = rng.standard_normal(self.task.nx)
+            rig.Z[0, : self.task.nx] = rng.standard_normal(self.task.nx)
         self._rig_X[0] = self._x
         obs, self._y_meas, cost, saturated, diverged = self._rig_step(u)
         self._x = self._rig_X[0].copy()
@@ -476,20 +463,14 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             self.render()
         return obs, -cost, diverged, truncated, info
 
-    def _truth_pieces(self, u: np.ndarray, warm_up: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def _truth_pieces(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The current period's pieces for a plant of truth outside the kernels: (lengths [s], commands held), from
         the compiled step's queue (``rig.truth_pieces``: the latency split exactly where the kernel splits it)."""
-        rig = self._rig
-        cap = self.task.substeps + rig.Qt.shape[1] + 1
+        cap = self.task.substeps + self._rig.Q.shape[1] + 1
         if self._pieces_buffer[0].shape[0] < cap:
             self._pieces_buffer = (np.zeros(cap), np.zeros((cap, self.task.nu)))
         lengths, commands = self._pieces_buffer
-        if warm_up:
-            queue = (np.zeros_like(rig.Qt), np.zeros_like(rig.Qc), np.zeros(1, dtype=np.int64))
-        else:
-            queue = (rig.Qt, rig.Qc, rig.Qn)
-        m = rig.kernels.truth_pieces(*queue, u, self._k, self.task.substeps, self._h, self.latency, self._hold,
-                                     lengths, commands)  # fmt: skip
+        m = self._rig.pieces(u, self._k, self.task.substeps, self._h, self._hold, self._pieces_buffer)
         return lengths[:m], commands[:m]
 
     def _step_truth(self, u: np.ndarray) -> np.ndarray:

@@ -40,41 +40,12 @@ from nmpc_gym.realism import (
 )
 
 KERNELS = (
-    "saturate_row",
-    "settle_row",
-    "row_cost",
-    "observe_row",
-    "observe_rows",
-    "grid_split",
-    "due_at",
-    "next_piece",
-    "enqueue",
-    "rig_deriv",
-    "actuator",
-    "torque_held",
-    "lag_half",
-    "rig_rk4",
-    "rig_step",
-    "rig_sense",
-    "rig_start",
-    "truth_pieces",
-)
-INLINED = (
-    "saturate_row",
-    "settle_row",
-    "row_cost",
-    "observe_row",
-    "grid_split",
-    "due_at",
-    "next_piece",
-    "enqueue",
-    "rig_deriv",
-    "actuator",
-    "torque_held",
-    "lag_half",
-    "rig_rk4",
-    "rig_sense",
-)  # into rig_step: measured faster than a call per RK4 stage
+    "saturate_row", "settle_row", "row_cost", "observe_row", "observe_rows", "task_views", "rig_deriv", "actuator",
+    "torque_held", "lag_half", "rig_rk4", "grid_split", "due_at", "next_piece", "enqueue", "command", "period_grid",
+    "apply_at_once", "integrate", "rig_step", "rig_sense", "rig_start", "truth_pieces",
+)  # fmt: skip
+# inlined into their callers: measured faster than a call per RK4 stage (the plant's deriv stays a call)
+INLINED = tuple(n for n in KERNELS if n not in ("observe_rows", "rig_step", "rig_start", "truth_pieces"))
 
 _S = {n: k for k, n in enumerate(rl.SCALARS)}
 GAIN, LAG, RATE, RES, DZ, NLS = (_S[n] for n in rl.ACTUATOR)
@@ -92,6 +63,8 @@ _J = {n: k for k, n in enumerate(rl.PER_JOINT)}
 FC, BV, ARM, STIFF, DAMP, PLAY = (
     _J[n] for n in ("coulomb", "viscous", "armature", "stiffness", "joint_damping", "backlash")
 )
+C_FIXED = 3  # the constants row C: dt, the sub-step, the env's latency, then the task's vectors
+CI_FIXED = 4  # the integer row CI: episode length, first disturbed period, noisy, sub-steps, then indices
 LATENCY_ZERO = 1e-9  # [s]: a latency up to this is none (its command applies at once)
 ON_GRID = 1e-9  # relative: a due time within this of a grid step's start is that start (no split)
 MAX_FLEX_SUBSTEP = 1e-3  # the physics sub-step bound with a flexible joint [s] ...
@@ -150,26 +123,30 @@ def row_cost(x, u, ref, i, k, out_idx, Q, R):
     return c
 
 
-def observe_row(i, X, Z, sigma, noisy, x_limit, ref, k, out_idx, obs, y):
-    """Env i's observation at period k into ``obs[i]``: its state, measured with noise ``sigma Z[i]`` (clipped
-    to the state limits) when ``noisy``, then the reference preview; ``y[i]``: the measured outputs."""
-    nx = X.shape[1]
-    ny = out_idx.shape[0]
+def observe_row(i, M, ref, k, ny, obs):
+    """Env i's observation at period k into ``obs[i]``: its measurement ``M[i]``, then the reference preview."""
+    nx = M.shape[1]
     for j in range(nx):
-        v = X[i, j]
-        if noisy:
-            v = min(max(v + sigma[j] * Z[i, j], -x_limit[j]), x_limit[j])
-        obs[i, j] = v
-    for j in range(ny):
-        y[i, j] = obs[i, out_idx[j]]
+        obs[i, j] = M[i, j]
     obs[i, nx:] = ref[i, k * ny : k * ny + obs.shape[1] - nx]
 
 
-def observe_rows(rows, X, Z, sigma, noisy, x_limit, ref, K, out_idx, obs, y):
-    """``observe_row`` for every env of the bool mask ``rows``."""
-    for i in range(X.shape[0]):
+def observe_rows(rows, M, ref, I, ny, obs):
+    """``observe_row`` for every env of the bool mask ``rows`` (at its period ``I[i, 0]``)."""
+    for i in range(M.shape[0]):
         if rows[i]:
-            observe_row(i, X, Z, sigma, noisy, x_limit, ref, K[i], out_idx, obs, y)
+            observe_row(i, M, ref, I[i, 0], ny, obs)
+
+
+def task_views(C, CI, nx, nu):
+    """The task's constants as views: (output weights, input weights, state limits, input limits, noise std,
+    output indices, velocity indices) of the rows ``C`` and ``CI`` (``StepRows`` lays them out)."""
+    ny = (CI.shape[0] - CI_FIXED) // 2
+    o = C_FIXED
+    Q, Rw = C[o : o + ny], C[o + ny : o + ny + nu]
+    o += ny + nu
+    x_limit, u_max, sigma = C[o : o + nx], C[o + nx : o + nx + nu], C[o + nx + nu : o + 2 * nx + nu]
+    return Q, Rw, x_limit, u_max, sigma, CI[CI_FIXED : CI_FIXED + ny], CI[CI_FIXED + ny : CI_FIXED + 2 * ny]
 
 
 def rig_deriv(z, at, p, r, u_max, pos, vel, nx, out, xa, ua, xo, B):
@@ -252,25 +229,29 @@ def lag_half(h, r):
     return np.exp(-0.5 * h / r[LAG]) if r[LAG] > 0.0 else 0.0
 
 
-def rig_rk4(z, c, a0, dist, p, r, u_max, pos, vel, nx, h, half, k1, k2, k3, k4, tmp, at, xa, ua, xo, B):
+def rig_rk4(z, p, r, h, half, u_max, pos, vel, S, Sx, Su, B):
     """One classical RK4 step of size h of the augmented state z, in place (the ideal env's RK4 arithmetic), with
-    the command c held, from actuator torques a0; returns the lag's decay over the step (the lag solved exactly at
-    each stage time from ``half`` = ``lag_half(h, r)``)."""
+    the command ``Su[2]`` held, from actuator torques ``Su[4]`` (disturbance ``Su[3]``); returns the lag's decay
+    over the step (the lag solved exactly at each stage time from ``half`` = ``lag_half(h, r)``). Scratch: the
+    stages and a state (``S``: k1, k2, k3, k4, tmp), ``Sx`` (two plant states), ``Su`` (inputs)."""
     m = z.shape[0]
-    actuator(c, a0, dist, r, 1.0, at)
-    rig_deriv(z, at, p, r, u_max, pos, vel, nx, k1, xa, ua, xo, B)
+    nx = Sx.shape[1]
+    c, d, a0, at, ua = Su[2], Su[3], Su[4], Su[5], Su[6]
+    k1, k2, k3, k4, tmp = S[0], S[1], S[2], S[3], S[4]
+    actuator(c, a0, d, r, 1.0, at)
+    rig_deriv(z, at, p, r, u_max, pos, vel, nx, k1, Sx[0], ua, Sx[1], B)
     for i in range(m):
         tmp[i] = z[i] + 0.5 * h * k1[i]
-    actuator(c, a0, dist, r, half, at)
-    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k2, xa, ua, xo, B)
+    actuator(c, a0, d, r, half, at)
+    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k2, Sx[0], ua, Sx[1], B)
     for i in range(m):
         tmp[i] = z[i] + 0.5 * h * k2[i]
-    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k3, xa, ua, xo, B)
+    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k3, Sx[0], ua, Sx[1], B)
     for i in range(m):
         tmp[i] = z[i] + h * k3[i]
     decay = half * half
-    actuator(c, a0, dist, r, decay, at)
-    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k4, xa, ua, xo, B)
+    actuator(c, a0, d, r, decay, at)
+    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k4, Sx[0], ua, Sx[1], B)
     for i in range(m):
         z[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     return decay
@@ -286,40 +267,40 @@ def grid_split(pos, scale):
     return d, pos - d
 
 
-def due_at(Qt, i, q, base, t0, hT, exact):
+def due_at(Q, i, q, base, t0, hT, exact):
     """(grid step, fraction) of queued command q of env i in the current period (grid steps of hT from its start):
     on the exact grid from its whole-step index (``base``: the period's first step), else from its due time [s]
     (``t0``: the period's start)."""
     if exact:
-        return Qt[i, q, 1] - base, Qt[i, q, 2]
-    pos = (Qt[i, q, 0] - t0) / hT
+        return Q[i, q, 1] - base, Q[i, q, 2]
+    pos = (Q[i, q, 0] - t0) / hT
     return grid_split(pos, max(1.0, abs(pos)))
 
 
-def next_piece(Qt, Qc, Qn, i, base, t0, hT, exact, hold, sub, t):
-    """The next piece of the period: the commands due by grid position (sub, t) applied (``hold`` := the latest,
-    the queue shifted), then (length [s], the next position): to the next command's due time inside grid step
-    sub, else to the step's end (a whole step is hT itself)."""
-    n = Qn[i]
+def next_piece(Q, I, i, grid, hold, sub, t):
+    """The next piece of the period on ``grid`` = (first grid step, start time [s], step hT, steps, exact, latency):
+    the commands due by grid position (sub, t) applied (``hold`` := the latest, the queue shifted), then (length
+    [s], the next position): to the next command's due time inside grid step sub, else to the step's end (a whole
+    step is hT itself)."""
+    base, t0, hT, exact = grid[0], grid[1], grid[2], grid[4]
+    n = I[i, 1]
     head = 0
     while head < n:
-        g, f = due_at(Qt, i, head, base, t0, hT, exact)
+        g, f = due_at(Q, i, head, base, t0, hT, exact)
         if g > sub or (g == sub and f > t):
             break
         for j in range(hold.shape[0]):
-            hold[j] = Qc[i, head, j]
+            hold[j] = Q[i, head, 3 + j]
         head += 1
     if head > 0:
         for m in range(head, n):
-            for c in range(3):
-                Qt[i, m - head, c] = Qt[i, m, c]
-            for j in range(hold.shape[0]):
-                Qc[i, m - head, j] = Qc[i, m, j]
+            for c in range(Q.shape[2]):
+                Q[i, m - head, c] = Q[i, m, c]
         n -= head
-        Qn[i] = n
+        I[i, 1] = n
     switch = 1.0
     if n > 0:
-        g, f = due_at(Qt, i, 0, base, t0, hT, exact)
+        g, f = due_at(Q, i, 0, base, t0, hT, exact)
         if g == sub:
             switch = f
     if switch == 1.0:
@@ -327,156 +308,182 @@ def next_piece(Qt, Qc, Qn, i, base, t0, hT, exact, hold, sub, t):
     return (switch - t) * hT, sub, switch
 
 
-def enqueue(Qt, Qc, Qn, i, c, base, t0, latency, h, exact):
-    """Command c of env i joins the queue, due ``latency`` [s] after the period's start (``t0`` on the plant's
-    clock, grid step ``base``), after dropping the queued commands it overtakes (due no earlier than it)."""
+def enqueue(Q, I, i, c, grid, h):
+    """Command c of env i joins the queue, due the grid's latency [s] after the period's start (grid step ``base``,
+    time ``t0`` on the plant's clock), after dropping the queued commands it overtakes (due no earlier than it)."""
+    base, t0, exact, latency = grid[0], grid[1], grid[4], grid[5]
     g, f = grid_split(latency / h, latency / h) if latency > LATENCY_ZERO else (0.0, 0.0)
     g += base
     due = t0 + latency
-    n = Qn[i]
+    n = I[i, 1]
     while n > 0 and (
-        (Qt[i, n - 1, 1] > g or (Qt[i, n - 1, 1] == g and Qt[i, n - 1, 2] >= f)) if exact else Qt[i, n - 1, 0] >= due
+        (Q[i, n - 1, 1] > g or (Q[i, n - 1, 1] == g and Q[i, n - 1, 2] >= f)) if exact else Q[i, n - 1, 0] >= due
     ):
         n -= 1
-    Qt[i, n, 0], Qt[i, n, 1], Qt[i, n, 2] = due, g, f
+    Q[i, n, 0], Q[i, n, 1], Q[i, n, 2] = due, g, f
     for j in range(c.shape[0]):
-        Qc[i, n, j] = c[j]
-    Qn[i] = n + 1
+        Q[i, n, 3 + j] = c[j]
+    I[i, 1] = n + 1
 
 
-def rig_step(
-    X, U, P, R, W, Qt, Qc, Qn, Dr, Dh, M, dt, h_env, env_latency, K, n_steps, ref, out_idx, vel, Q, Rw, x_limit,
-    u_max, dist, k_dist, active, Jz, Ou, Os, Zn, sigma, noisy, obs, y, cost, sat, div, trunc,
-):  # fmt: skip
-    """One control period of every active env with its rig ``R[i]`` (the module docstring names the arrays).
+def command(U, i, W, r, u_max, dt, Su):
+    """Env i's saturated action into ``Su[0]`` and the command it becomes into ``Su[1]`` (rate limit, DAC
+    resolution, dead zone; the rate limiter's state in ``W``); returns whether the action saturated."""
+    nu = Su.shape[1]
+    s = saturate_row(U, i, u_max, Su[0])
+    for j in range(nu):
+        cj = rate_limited(Su[0, j], W[i, 2 * nu + j], r[RATE] * u_max[j] * dt)
+        W[i, 2 * nu + j] = cj
+        Su[1, j] = dead_zone(quantise(cj, r[RES] * u_max[j]), r[DZ] * u_max[j])
+    return s
 
-    The saturated action becomes the command (rate limit, DAC resolution, dead zone) and joins the queue, due
-    ``env_latency + latency`` later; the period T (``realism.period`` from the draws ``Jz``, ``Ou``, ``Os``) is
-    integrated on a grid of RK4 steps, each grid step that a command's due time falls in split there exactly
-    (``next_piece``). The grid: the env's sub-steps h_env when the period is dt and the sub-step bound allows
-    them (due positions from whole steps and fractions: the ideal env's arithmetic), else nT steps of T / nT no
-    longer than the bound (h_env, ``max_substep``, 1 ms or less with a flexible joint; due positions from the
-    plant's clock, within 1e-9 of a step's start is that start). Then: divergence (clipped into bounds), stage
-    cost of the saturated action against the reference
-    at the new period, truncation, and the measurement (``rig_sense``, noise ``sigma Zn[i]``) and observation."""
+
+def period_grid(r, T, dt, h_env, nsub, nu):
+    """(exact, steps nT, step hT) of a period of length T: the env's own sub-steps (exact: due positions as whole
+    steps and fractions, the ideal env's arithmetic) when the period is dt and the sub-step bound allows them, else
+    nT steps of T / nT no longer than the bound (h_env, ``max_substep``, 1 ms or less with a flexible joint)."""
+    hmax = h_env if r[HMAX] <= 0.0 else min(h_env, r[HMAX])
+    for j in range(nu):
+        kj = r[NS + STIFF * nu + j]
+        if kj > 0.0:
+            hmax = min(hmax, MAX_FLEX_SUBSTEP, FLEX_STEPS_PER_RADIAN / np.sqrt(kj / r[NS + ARM * nu + j]))
+    if r[JIT] == 0.0 and r[OVR] == 0.0 and hmax >= h_env:
+        return True, nsub, h_env
+    nT = max(1, int(np.ceil(T / hmax - 1e-9)))
+    return False, nT, T / nT
+
+
+def apply_at_once(z, p, r, I, i, hT, nT, S, Sx, Su):
+    """A period whose command ``Su[1]`` applies at once (no latency; it overtakes any queued) with a torque held
+    over the period (``torque_held``): the plant's own nT RK4 steps of hT on z's plant state (the pieces'
+    arithmetic)."""
+    nx, nu = Sx.shape[1], Su.shape[1]
+    xs, ua = Sx[2], Su[6]
+    I[i, 1] = 0
+    for j in range(nu):
+        Su[2, j] = Su[1, j]
+        ua[j] = r[GAIN] * Su[1, j] + Su[3, j]
+    for q in range(nx):
+        xs[q] = z[q]
+    rk4_inplace(xs, ua, p, hT, nT, S[0], S[1], S[2], S[3], S[4])
+    for q in range(nx):
+        z[q] = xs[q]
+
+
+def integrate(z, p, r, Q, I, i, grid, u_max, pos, vel, S, Sx, Su, B):
+    """The period on ``grid`` (``next_piece``), in place on the augmented state z: the command ``Su[1]`` queued,
+    each piece one RK4 step with the
+    command held (``Su[2]``) from the actuator's state (``Su[4]``); a torque held over a piece integrates the
+    plant's own RK4 on x (the same arithmetic, cheaper)."""
+    nx, nu = Sx.shape[1], Su.shape[1]
+    hT, nT = grid[2], grid[3]
+    c, hold, d, a0, ua, xs = Su[1], Su[2], Su[3], Su[4], Su[6], Sx[2]
+    held = torque_held(r, nu)
+    sub, t = 0, 0.0
+    enqueue(Q, I, i, c, grid, grid[6])
+    if held:
+        for q in range(nx):
+            xs[q] = z[q]
+        while sub < nT:
+            length, sub, t = next_piece(Q, I, i, grid, hold, sub, t)
+            for j in range(nu):
+                ua[j] = r[GAIN] * hold[j] + d[j]
+            rk4_inplace(xs, ua, p, length, 1, S[0], S[1], S[2], S[3], S[4])
+        for q in range(nx):
+            z[q] = xs[q]
+        return
+    half_step = lag_half(hT, r)
+    while sub < nT:
+        length, sub, t = next_piece(Q, I, i, grid, hold, sub, t)
+        half = half_step if length == hT else lag_half(length, r)
+        decay = rig_rk4(z, p, r, length, half, u_max, pos, vel, S, Sx, Su, B)
+        for j in range(nu):  # the lag's state at the piece's end
+            a0[j] = hold[j] + (a0[j] - hold[j]) * decay
+
+
+def rig_step(X, U, P, ref, dist, R, W, M, Q, I, Dr, Z, C, CI, obs, F):
+    """One control period of every env i with ``I[i, 3]`` set, with its rig ``R[i]`` (the module docstring names
+    the arrays; ``StepRows.step`` calls it).
+
+    The saturated action becomes the command (``command``) and joins the queue, due ``env_latency + latency``
+    later; the period T (``realism.period`` from the draws in ``Z``) is integrated on a grid of RK4 steps
+    (``period_grid``), each grid step that a command's due time falls in split there exactly (``next_piece``;
+    off the exact grid, due positions from the plant's clock, within 1e-9 of a step's start is that start). Then:
+    divergence (clipped into bounds), stage cost of the saturated action against the reference at the new period,
+    truncation (``F[i]``: cost, saturated, diverged, truncated), the measurement (``rig_sense``) and the
+    observation."""
     N, nx = X.shape
     nu = U.shape[1]
+    Qw, Rw, x_limit, u_max, sigma, out_idx, vel = task_views(C, CI, nx, nu)
     ny = out_idx.shape[0]
-    nsub = int(round(dt / h_env))
+    dt, h_env, n_steps, k_dist, noisy, nsub = C[0], C[1], CI[0], CI[1], CI[2] != 0, CI[3]
     mz = nx + 2 * nu
-    z = np.empty(mz)
-    k1, k2, k3, k4, tmp = np.empty(mz), np.empty(mz), np.empty(mz), np.empty(mz), np.empty(mz)
-    xa, xo, ua, B = np.empty(nx), np.empty(nx), np.empty(nu), np.empty((nu, nu))
-    u, c, hold, d, a0, at = np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu), np.empty(nu)
+    z, S, Sx, Su, B = np.empty(mz), np.empty((5, mz)), np.empty((3, nx)), np.empty((7, nu)), np.empty((nu, nu))
     r, p, meas = np.empty(R.shape[1]), np.empty(P.shape[1]), np.empty(nx)  # rows copied, not viewed (cheaper)
-    xs = np.empty(nx)
     for i in range(N):
-        if not active[i]:
+        if I[i, 3] == 0:
             continue
         for q in range(r.shape[0]):
             r[q] = R[i, q]
         for q in range(p.shape[0]):
             p[q] = P[i, q]
-        s = saturate_row(U, i, u_max, u)
+        s = command(U, i, W, r, u_max, dt, Su)
+        k = I[i, 0]
         for j in range(nu):
-            cj = rate_limited(u[j], W[i, 2 * nu + j], r[RATE] * u_max[j] * dt)
-            W[i, 2 * nu + j] = cj
-            c[j] = dead_zone(quantise(cj, r[RES] * u_max[j]), r[DZ] * u_max[j])
-        k = K[i]
-        for j in range(nu):
-            d[j] = dist[i, j] if k >= k_dist else 0.0
+            Su[3, j] = dist[i, j] if k >= k_dist else 0.0
         t0 = W[i, 5 * nu + 2 * ny]
-        T = period(dt, r[JIT], Jz[i], Ou[i] < r[OVR], Os[i])
-        hmax = h_env if r[HMAX] <= 0.0 else min(h_env, r[HMAX])
-        for j in range(nu):
-            kj = r[NS + STIFF * nu + j]
-            if kj > 0.0:
-                hmax = min(hmax, MAX_FLEX_SUBSTEP, FLEX_STEPS_PER_RADIAN / np.sqrt(kj / r[NS + ARM * nu + j]))
-        # the exact grid (the env's sub-steps, a latency's split where the ideal env splits it) unless the period
-        # or the sub-step differs from the env's; then steps of T / nT <= hmax, due times from the plant's clock
-        exact = r[JIT] == 0.0 and r[OVR] == 0.0 and hmax >= h_env
-        nT = nsub if exact else max(1, int(np.ceil(T / hmax - 1e-9)))
-        hT = h_env if exact else T / nT
-        base = float(k * nsub)
-        if env_latency + r[LAT] > LATENCY_ZERO or not torque_held(r, nu):
-            enqueue(Qt, Qc, Qn, i, c, base, t0, env_latency + r[LAT], h_env, exact)
+        T = period(dt, r[JIT], Z[i, nx], Z[i, nx + 1] < r[OVR], Z[i, nx + 2])
+        exact, nT, hT = period_grid(r, T, dt, h_env, nsub, nu)
+        grid = (float(k * nsub), t0, hT, nT, exact, C[2] + r[LAT], h_env)
         for q in range(nx):
             z[q] = X[i, q]
         for j in range(nu):
-            a0[j] = W[i, j]
+            Su[4, j] = W[i, j]
             z[nx + j] = W[i, 3 * nu + j]
             z[nx + nu + j] = W[i, 4 * nu + j]
-            hold[j] = W[i, nu + j]
-        half_step = lag_half(hT, r)
-        sub, t = 0, 0.0
-        if torque_held(r, nu):  # the plant's own RK4 on x with the piece's torque (the same arithmetic, cheaper)
-            for q in range(nx):
-                xs[q] = z[q]
-            if env_latency + r[LAT] <= LATENCY_ZERO:  # the command applies at once (and overtakes any queued)
-                Qn[i] = 0
-                for j in range(nu):
-                    hold[j] = c[j]
-                    ua[j] = r[GAIN] * c[j] + d[j]
-                rk4_inplace(xs, ua, p, hT, nT, k1, k2, k3, k4, tmp)
-                sub = nT
-            while sub < nT:
-                length, sub, t = next_piece(Qt, Qc, Qn, i, base, t0, hT, exact, hold, sub, t)
-                for j in range(nu):
-                    ua[j] = r[GAIN] * hold[j] + d[j]
-                rk4_inplace(xs, ua, p, length, 1, k1, k2, k3, k4, tmp)
-            for q in range(nx):
-                z[q] = xs[q]
-        while sub < nT:
-            length, sub, t = next_piece(Qt, Qc, Qn, i, base, t0, hT, exact, hold, sub, t)
-            half = half_step if length == hT else lag_half(length, r)
-            decay = rig_rk4(z, hold, a0, d, p, r, u_max, out_idx, vel, nx, length, half, k1, k2, k3, k4, tmp, at, xa,
-                            ua, xo, B)  # fmt: skip
-            for j in range(nu):  # the lag's state at the piece's end
-                a0[j] = hold[j] + (a0[j] - hold[j]) * decay
+            Su[2, j] = W[i, nu + j]
+        if grid[5] <= LATENCY_ZERO and torque_held(r, nu):  # applied at once: the plant's own RK4 (inline: faster)
+            apply_at_once(z, p, r, I, i, hT, nT, S, Sx, Su)
+        else:
+            integrate(z, p, r, Q, I, i, grid, u_max, out_idx, vel, S, Sx, Su, B)
         W[i, 5 * nu + 2 * ny] = t0 + T
         for j in range(nu):
-            W[i, j] = a0[j]
-            W[i, nu + j] = hold[j]
+            W[i, j] = Su[4, j]
+            W[i, nu + j] = Su[2, j]
             W[i, 3 * nu + j] = z[nx + j]
             W[i, 4 * nu + j] = z[nx + nu + j]
         k += 1
-        K[i] = k
+        I[i, 0] = k
         bad = settle_row(z, x_limit)  # the plant's state: z's first nx entries
         for q in range(nx):
             X[i, q] = z[q]
-        cst = row_cost(z, u, ref, i, k, out_idx, Q, Rw)
-        cost[i] = cst
-        sat[i] = s
-        div[i] = bad
-        trunc[i] = k >= n_steps
+        F[i, 0] = row_cost(z, Su[0], ref, i, k, out_idx, Qw, Rw)
+        F[i, 1], F[i, 2], F[i, 3] = s, bad, k >= n_steps
         if r[COUNTS] == 0.0 and r[VMODE] == 0.0 and r[SDELAY] == 0.0:  # the state itself, with the noise
             for q in range(nx):
                 v = X[i, q]
                 if noisy:
-                    v = min(max(v + sigma[q] * Zn[i, q], -x_limit[q]), x_limit[q])
+                    v = min(max(v + sigma[q] * Z[i, q], -x_limit[q]), x_limit[q])
                 M[i, q] = v
         else:
-            rig_sense(i, X, W, r, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, False, meas)
-        for q in range(nx):
-            obs[i, q] = M[i, q]
-        for j in range(ny):
-            y[i, j] = M[i, out_idx[j]]
-        obs[i, nx:] = ref[i, k * ny : k * ny + obs.shape[1] - nx]
+            rig_sense(i, X, W, M, r, Dr, I, Z, C, CI, False, meas)
+        observe_row(i, M, ref, k, ny, obs)
 
 
-def rig_sense(i, X, W, r, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, first, m):
-    """Env i's measurement into ``M[i]``: its state with noise ``sigma Zn[i]`` (clipped to the limits), the positions
+def rig_sense(i, X, W, M, r, Dr, I, Z, C, CI, first, m):
+    """Env i's measurement into ``M[i]``: its state with noise ``sigma Z[i]`` (clipped to the limits), the positions
     read by the encoder (link or motor side, quantised), the velocities estimated from them (backward difference
-    over dt, low-passed) when asked, all through the ring of ``sensor_delay`` samples. ``first``: the episode's
-    first measurement (the ring filled with it, the difference velocity 0). ``r``: env i's rig row; ``m``: scratch
-    of the state's size."""
+    over dt, low-passed) when asked, all through the ring of ``sensor_delay`` samples (``Dr[i]``, its head
+    ``I[i, 2]``). ``first``: the episode's first measurement (the ring filled with it, the difference velocity 0).
+    ``r``: env i's rig row; ``m``: scratch of the state's size."""
     nx = X.shape[1]
-    ny = out_idx.shape[0]
-    nu = (W.shape[1] - 2 * ny - 1) // 5
+    nu = (W.shape[1] - 1 - 2 * ((CI.shape[0] - CI_FIXED) // 2)) // 5
+    Qw, Rw, x_limit, u_max, sigma, out_idx, vel = task_views(C, CI, nx, nu)
+    ny, dt = out_idx.shape[0], C[0]
     for q in range(nx):
         v = X[i, q]
-        if noisy:
-            v = min(max(v + sigma[q] * Zn[i, q], -x_limit[q]), x_limit[q])
+        if CI[2] != 0:
+            v = min(max(v + sigma[q] * Z[i, q], -x_limit[q]), x_limit[q])
         m[q] = v
     quantum = 2.0 * np.pi / r[COUNTS] if r[COUNTS] > 0.0 else 0.0
     alpha = low_pass_factor(r[CUTOFF], dt)
@@ -497,20 +504,23 @@ def rig_sense(i, X, W, r, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt
         for s in range(depth):
             for q in range(nx):
                 Dr[i, s, q] = m[q]
-        Dh[i] = 0
+        I[i, 2] = 0
     else:
-        Dh[i] = (Dh[i] + 1) % depth
+        I[i, 2] = (I[i, 2] + 1) % depth
         for q in range(nx):
-            Dr[i, Dh[i], q] = m[q]
-    oldest = (Dh[i] + 1) % depth
+            Dr[i, I[i, 2], q] = m[q]
+    oldest = (I[i, 2] + 1) % depth
     for q in range(nx):
         M[i, q] = Dr[i, oldest, q]
 
 
-def rig_start(rows, X, W, R, Qn, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt):
-    """A new episode's rig state for the envs ``rows`` (indices): the actuator at rest, no command yet (zero
+def rig_start(rows, X, W, M, R, Dr, I, Z, C, CI):
+    """A new episode's step state for the envs ``rows`` (indices): the actuator at rest, no command yet (zero
     torque until the first is due), a flexible joint's motor at the link, time 0, the first measurement."""
-    nu = (W.shape[1] - 2 * out_idx.shape[0] - 1) // 5
+    nx = X.shape[1]
+    ny = (CI.shape[0] - CI_FIXED) // 2
+    nu = (W.shape[1] - 1 - 2 * ny) // 5
+    out_idx, vel = CI[CI_FIXED : CI_FIXED + ny], CI[CI_FIXED + ny : CI_FIXED + 2 * ny]
     for k in range(rows.shape[0]):
         i = rows[k]
         for q in range(W.shape[1]):
@@ -518,20 +528,20 @@ def rig_start(rows, X, W, R, Qn, Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, 
         for j in range(nu):
             W[i, 3 * nu + j] = X[i, out_idx[j]]
             W[i, 4 * nu + j] = X[i, vel[j]]
-        Qn[i] = 0
-        rig_sense(i, X, W, R[i], Dr, Dh, M, Zn, sigma, noisy, x_limit, out_idx, vel, dt, True, np.empty(X.shape[1]))
+        I[i, 0], I[i, 1] = 0, 0
+        rig_sense(i, X, W, M, R[i], Dr, I, Z, C, CI, True, np.empty(nx))
 
 
-def truth_pieces(Qt, Qc, Qn, c, k, nsub, h, latency, hold, lengths, commands):
+def truth_pieces(Q, I, c, k, nsub, h, latency, hold, lengths, commands):
     """Period k of an ideal env whose plant of truth steps outside the kernels (the arm's Pinocchio model): command
     c joins the queue of row 0 (due ``latency`` [s] later), and the period's pieces on the sub-step grid (size h)
     are written as ``lengths[m]`` [s] with the command held ``commands[m]`` (``hold``: the command held when the
     period starts, updated); returns their number. The same queue and split as ``rig_step``."""
-    base = float(k * nsub)
-    enqueue(Qt, Qc, Qn, 0, c, base, 0.0, latency, h, True)
+    grid = (float(k * nsub), 0.0, h, nsub, True, latency, h)
+    enqueue(Q, I, 0, c, grid, h)
     sub, t, m = 0, 0.0, 0
     while sub < nsub:
-        length, sub, t = next_piece(Qt, Qc, Qn, 0, base, 0.0, h, True, hold, sub, t)
+        length, sub, t = next_piece(Q, I, 0, grid, hold, sub, t)
         lengths[m] = length
         for j in range(hold.shape[0]):
             commands[m, j] = hold[j]
@@ -545,20 +555,21 @@ def kernels_for(plant: PlantDefinition) -> types.SimpleNamespace:
 
 
 @njit(cache=True)
-def draw_rows(S, active, R, Jz, Ou, Os, noisy, Zn):
+def draw_rows(S, active, R, Z, noisy):
     """The per-step draws of the envs of the bool mask ``active`` from their generator rows, in the single env's
     order: the period's jitter (a standard normal, if the rig has jitter), the overrun (two uniforms, if it has
-    overruns), then the measurement noise."""
+    overruns), then the measurement noise (``Z[i]``: the noise, then the jitter, overrun and stretch draws)."""
+    nx = Z.shape[1] - 3
     for i in range(active.shape[0]):
         if active[i]:
             if R[i, JIT] > 0.0:
-                Jz[i] = streams.standard_normal(S, i)
+                Z[i, nx] = streams.standard_normal(S, i)
             if R[i, OVR] > 0.0:
-                Ou[i] = streams.random(S, i)
-                Os[i] = stretch_of(streams.random(S, i))
+                Z[i, nx + 1] = streams.random(S, i)
+                Z[i, nx + 2] = stretch_of(streams.random(S, i))
             if noisy:
-                for j in range(Zn.shape[1]):
-                    Zn[i, j] = streams.standard_normal(S, i)
+                for j in range(nx):
+                    Z[i, j] = streams.standard_normal(S, i)
 
 
 @njit(cache=True)
@@ -567,42 +578,86 @@ def stretch_of(u01):
     return rl.OVERRUN[0] + u01 * (rl.OVERRUN[1] - rl.OVERRUN[0])
 
 
-class RigRows:
-    """The rig arrays of ``n`` envs of one task, and its compiled step: the single env holds one row, the batch
-    one per env (the same kernels, so the two agree bit for bit).
+class StepRows:
+    """The compiled step's state of ``n`` envs of one task, and the typed facade of its kernels: the single env
+    holds one row, the batch one per env (the same kernels, so the two agree bit for bit). The env keeps its
+    plant's state X, params P, reference table and disturbance; the rows hold the rest:
+
+    - ``R``: the rig of each env (``realism.to_row``; the ideal row without effects);
+    - ``W``: the step's own state per env (the actuator's torque, the held and the previous command, a flexible
+      joint's motor angle and speed, the last measured positions and velocity estimate, the plant's clock);
+      ``M``: the measurement the agent sees;
+    - ``Q``: the queued commands (due time [s], whole grid step, fraction, command), ``I``: per env its period,
+      queue length, sensor ring head and whether it steps; ``Dr``: the sensor delay's ring;
+    - ``Z``: the per-step draws (the measurement noise, the jitter and overrun draws);
+    - ``C``, ``CI``: the task's constants (dt, sub-step, latency, weights, limits, noise; episode length, first
+      disturbed period, noisy, sub-steps, output and velocity indices).
 
     Args:
         n: number of envs.
-        env: the single env whose task and ``realism`` plan (``TrackingEnv.rig_plan``) the rows run.
+        env: the single env whose task and step plan (``TrackingEnv.kernel_plan``) the rows run.
     """
 
     def __init__(self, n: int, env: Any) -> None:
         task, plan = env.task, env.kernel_plan
         nx, nu, ny = task.nx, task.nu, task.ny
-        self.nu, self.dt = nu, env.dt
+        self.nu, self.nx, self.ny, self.dt = nu, nx, ny, env.dt
         self.base, self.slots, self.low, self.high, self.kinds = plan
         self.R = np.tile(self.base, (n, 1))
-        self.W = np.zeros((n, w_size(nu, ny)))
+        self.W, self.M = np.zeros((n, w_size(nu, ny))), np.zeros((n, nx))
         self._highest = self.base.copy()  # each slot's largest value in the family (sizes the queue and ring)
         self._highest[self.slots] = np.maximum(self._highest[self.slots], self.high)
-        self.Qt, self.Qc, self.Qn = np.zeros((n, 0, 3)), np.zeros((n, 0, nu)), np.zeros(n, dtype=np.int64)
-        self.ensure_latency(env.latency)
+        self.Q, self.I = np.zeros((n, 0, 3 + nu)), np.zeros((n, 4), dtype=np.int64)
         depth = int(self._highest[SDELAY]) + 1
-        self.Dr, self.Dh, self.M = np.zeros((n, depth, nx)), np.zeros(n, dtype=np.int64), np.zeros((n, nx))
-        self.Jz, self.Ou, self.Os = np.zeros(n), np.ones(n), np.zeros(n)
-        self.vel = np.array(env.plant.velocity_index, dtype=np.int64)
+        self.Dr, self.Z = np.zeros((n, depth, nx)), np.zeros((n, nx + 3))
+        self.Z[:, nx + 1] = 1.0  # no overrun before the first draw
+        h = env.dt / task.substeps
+        self.C = np.concatenate(
+            ([env.dt, h, 0.0], task.output_weights, task.input_weights, env._x_limit, task.u_max, env.measurement_noise)
+        ).astype(np.float64)
+        k_dist = env._k_dist if env._disturbed else np.iinfo(np.int64).max
+        self.CI = np.concatenate(
+            ([env.n_steps, k_dist, int(env._noisy), task.substeps], task.output_index, env.plant.velocity_index)
+        ).astype(np.int64)
+        self.set_latency(env.latency)
         self.kernels = kernels_for(env.plant)
 
-    def ensure_latency(self, env_latency: float) -> None:
-        """Room in the command queue for every command still waiting at a total latency of ``env_latency`` plus
-        the rig's largest (the queue keeps what it holds)."""
+    @property
+    def K(self) -> np.ndarray:
+        """Each env's period (a view)."""
+        return self.I[:, 0]
+
+    def set_latency(self, env_latency: float) -> None:
+        """The env's latency of the next commands [s], with room in the command queue for every command still
+        waiting at that latency plus the rig's largest (the queue keeps what it holds)."""
+        self.C[2] = env_latency
         shortest = self.dt - 3.0 * self._highest[JIT]  # the shortest period the jitter allows (> 0)
         cap = int(np.ceil((env_latency + self._highest[LAT]) / shortest)) + 2
-        n = self.Qt.shape[0]
-        if cap > self.Qt.shape[1]:
-            Qt, Qc = np.zeros((n, cap, 3)), np.zeros((n, cap, self.nu))
-            Qt[:, : self.Qt.shape[1]], Qc[:, : self.Qc.shape[1]] = self.Qt, self.Qc
-            self.Qt, self.Qc = Qt, Qc
+        if cap > self.Q.shape[1]:
+            Q = np.zeros((self.Q.shape[0], cap, self.Q.shape[2]))
+            Q[:, : self.Q.shape[1]] = self.Q
+            self.Q = Q
+
+    def step(self, X: np.ndarray, U: np.ndarray, P: np.ndarray, ref: np.ndarray, dist: np.ndarray, *,
+             active: np.ndarray, obs: np.ndarray, flags: np.ndarray) -> None:  # fmt: skip
+        """One period of the envs of the bool mask ``active`` (``rig_step``), in place on X, into the observations
+        ``obs`` and ``flags`` (per env: stage cost, saturated, diverged, truncated)."""
+        self.I[:, 3] = active
+        self.kernels.rig_step(X, U, P, ref, dist, self.R, self.W, self.M, self.Q, self.I, self.Dr, self.Z, self.C,
+                              self.CI, obs, flags)  # fmt: skip
+
+    def start(self, rows: np.ndarray, X: np.ndarray) -> None:
+        """A new episode's step state for the envs ``rows`` (indices) and their first measurement."""
+        self.kernels.rig_start(rows, X, self.W, self.M, self.R, self.Dr, self.I, self.Z, self.C, self.CI)
+
+    def observe(self, rows: np.ndarray, ref: np.ndarray, obs: np.ndarray) -> None:
+        """The observations of the envs of the bool mask ``rows`` from their last measurement."""
+        self.kernels.observe_rows(rows, self.M, ref, self.I, self.ny, obs)
+
+    def pieces(self, u: np.ndarray, k: int, nsub: int, h: float, hold: np.ndarray, out: tuple) -> int:
+        """Row 0's period k for a plant of truth outside the kernels (``truth_pieces``): the number of pieces
+        written into ``out`` = (lengths, commands)."""
+        return self.kernels.truth_pieces(self.Q, self.I, u, k, nsub, h, self.C[2], hold, *out)
 
     def draw(self, i: int, rng: np.random.Generator) -> None:
         """Row i's rig for a new episode from ``rng`` (the base, with each ranged slot drawn in order)."""
@@ -612,11 +667,12 @@ class RigRows:
 
     def draw_step(self, i: int, rng: np.random.Generator) -> None:
         """Row i's per-step draws from ``rng`` (``draw_rows``' order, without the noise)."""
+        nx = self.nx
         if self.R[i, JIT] > 0.0:
-            self.Jz[i] = rng.standard_normal()
+            self.Z[i, nx] = rng.standard_normal()
         if self.R[i, OVR] > 0.0:
-            self.Ou[i] = rng.random()
-            self.Os[i] = stretch_of(rng.random())
+            self.Z[i, nx + 1] = rng.random()
+            self.Z[i, nx + 2] = stretch_of(rng.random())
 
     def realism(self, i: int) -> rl.Realism:
         """Row i's rig as a ``Realism`` (what ``info["realism"]`` reports)."""

@@ -22,7 +22,7 @@ from gymnasium.vector.utils import batch_space
 from nmpc_gym import realism, references, streams, validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import DYNAMICS, TrackingEnv
-from nmpc_gym.envs.rig import RigRows, draw_rows
+from nmpc_gym.envs.rig import StepRows, draw_rows
 from nmpc_gym.envs.rendering import Canvas
 
 # autoreset_mode: an AutoresetMode, its value ("NextStep") or its name in lower case ("next_step")
@@ -131,9 +131,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self.closed = False
 
         n, task = self.num_envs, self.task
-        self._h = proto.dt / task.substeps
         self._X = np.zeros((n, task.nx))
-        self._K = np.zeros(n, dtype=np.int64)
         self._ref = np.zeros((n, (proto.n_steps + task.preview + 1) * task.ny))
         self._P = np.tile(proto.nominal_params.to_array(), (n, 1))
         self._names, self._cdf, self._codes, self._tables = self._reference_plan(proto)
@@ -147,7 +145,6 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._nominal_x = np.array(proto.plant.nominal_state, dtype=np.float64)
         self._S = np.zeros((n, streams.ROW), dtype=np.uint64)  # env i's generator (np.random.default_rng(seed))
         self._seeded = np.zeros(n, dtype=np.bool_)  # whether env i's generator was seeded yet
-        self._Z = np.zeros((n, task.nx))
         self._all = np.ones(n, dtype=np.bool_)
         self._started = np.zeros(n, dtype=np.bool_)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
@@ -156,12 +153,10 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         # each env's constant input disturbance (drawn per episode with disturbance_range)
         self._dist = np.tile(proto.input_disturbance if proto._disturbed else np.zeros(task.nu), (n, 1))
         self._dist_base, self._dist_range = proto.input_disturbance, proto._dist_range * (proto.disturbance_range > 0)
-        self._k_dist = proto._k_dist if proto._disturbed else np.iinfo(np.int64).max
-        self._sigma, self._noisy = proto.measurement_noise, proto._noisy
-        self._rig = RigRows(n, proto)
-        rig = self._rig
+        self._noisy = proto._noisy
+        self._rig = rig = StepRows(n, proto)
+        self._K, self._Z = rig.K, rig.Z  # each env's period (a view) and per-step draws
         self._rig_draw = (rig.base, rig.slots, rig.low, rig.high, rig.kinds, rig.R)
-        self._vel = np.array(proto.plant.velocity_index, dtype=np.int64)
         # compiled (or loaded from numba's cache) now, not in the first step
         self._step_rows(np.zeros((n, task.nu)), np.zeros(n, dtype=np.bool_))
         self._observe(np.zeros(n, dtype=np.bool_))
@@ -336,40 +331,33 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         """Step and observe the active envs into fresh observation, output and flag arrays (what ``step`` returns;
         the envs that reset fill their rows): each env's per-step draws, then the compiled step
         (nmpc_gym.envs.rig)."""
-        rig, task = self._rig, self.task
         self._draw_step(active)
-        self._fresh_outputs()
-        rig.kernels.rig_step(
-            self._X, U, self._P, rig.R, rig.W, rig.Qt, rig.Qc, rig.Qn, rig.Dr, rig.Dh, rig.M, self.dt, self._h,
-            self.latency, self._K, self.n_steps, self._ref, task.output_index, self._vel, task.output_weights,
-            task.input_weights, self._x_limit, self._u_max, self._dist, self._k_dist, active, rig.Jz, rig.Ou, rig.Os,
-            self._Z, self._sigma, self._noisy, self._obs, self._y, self._cost, self._sat, self._div, self._trunc,
-        )  # fmt: skip
+        n = self.num_envs
+        self._obs, flags = np.empty((n, self.task.obs_dim)), np.empty((n, 4))
+        self._rig.step(self._X, U, self._P, self._ref, self._dist, active=active, obs=self._obs, flags=flags)
+        # every row a call returns is written: by the step (stepped envs) or by _reset_rows (reset ones)
+        self._cost, self._sat, self._div, self._trunc = (
+            flags[:, 0].copy(),
+            flags[:, 1] > 0,
+            flags[:, 2] > 0,
+            flags[:, 3] > 0,
+        )
 
     def _fresh_outputs(self) -> None:
-        """New arrays for what the next call returns (observations, outputs, cost and flags)."""
+        """New arrays for what a reset returns (observations, cost and flags): never write into a step's."""
         n = self.num_envs
-        self._obs, self._y = np.empty((n, self.task.obs_dim)), np.empty((n, self.task.ny))
-        # every row a call returns is written: by the kernel (stepped envs) or by _reset_rows (reset ones)
-        self._cost, self._sat = np.empty(n), np.empty(n, dtype=np.bool_)
-        self._div, self._trunc = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+        self._obs = np.empty((n, self.task.obs_dim))
+        self._cost, self._sat = np.zeros(n), np.zeros(n, dtype=np.bool_)
+        self._div, self._trunc = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
+
+    @property
+    def _y(self) -> np.ndarray:
+        """Each env's measured outputs (in its observation)."""
+        return self._obs[:, self.task.output_index]
 
     def _observe(self, rows: np.ndarray) -> None:
-        """(Re)build the observations of the envs of the bool mask ``rows`` from their state and last noise (on the
-        rig: from their last measurement)."""
-        self._rig.kernels.observe_rows(
-            rows,
-            self._rig.M,
-            self._Z,
-            self._sigma,
-            False,
-            self._x_limit,
-            self._ref,
-            self._K,
-            self.task.output_index,
-            self._obs,
-            self._y,
-        )
+        """(Re)build the observations of the envs of the bool mask ``rows`` from their last measurement."""
+        self._rig.observe(rows, self._ref, self._obs)
 
     def _reset_rows(self, rows: np.ndarray, seeds: list[int | None] | None, options: dict[str, Any] | None) -> None:
         """Start new episodes in ``rows`` (indices): the single env's reset draws, from each env's generator, in one
@@ -416,16 +404,11 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
 
     def _draw_step(self, active: np.ndarray) -> None:
         """The per-step draws of the envs of the bool mask ``active`` from their generators (``rig.draw_rows``)."""
-        rig = self._rig
-        draw_rows(self._S, active, rig.R, rig.Jz, rig.Ou, rig.Os, self._noisy, self._Z)
+        draw_rows(self._S, active, self._rig.R, self._Z, self._noisy)
 
     def _start_rig_rows(self, rows: np.ndarray) -> None:
         """The compiled step's state of a new episode for the envs ``rows`` (indices), and their first measurement."""
-        rig = self._rig
-        rig.kernels.rig_start(
-            rows, self._X, rig.W, rig.R, rig.Qn, rig.Dr, rig.Dh, rig.M, self._Z, self._sigma, self._noisy,
-            self._x_limit, self.task.output_index, self._vel, self.dt,
-        )  # fmt: skip
+        self._rig.start(rows, self._X)
 
     @staticmethod
     def _reference_plan(proto: TrackingEnv) -> tuple[tuple[str | None, ...], np.ndarray, np.ndarray, np.ndarray]:
@@ -576,7 +559,7 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
                 self._P[i] = params.to_array()
             self._K[i] = 0
             if self._noisy:
-                self._Z[i] = rng.standard_normal(self.task.nx)
+                self._Z[i, : self.task.nx] = rng.standard_normal(self.task.nx)
         self._rig.R[rows] = self._rig.base
         self._start_rig_rows(np.asarray(rows, dtype=np.int64))
         self._cost[rows], self._sat[rows], self._div[rows], self._trunc[rows] = 0.0, False, False, False
@@ -589,7 +572,7 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
         for i in np.flatnonzero(active):
             rng = self._rngs[i]
             assert rng is not None  # every env was reset (seeded) before it steps
-            self._Z[i] = rng.standard_normal(self.task.nx)
+            self._Z[i, : self.task.nx] = rng.standard_normal(self.task.nx)
 
     def _reset_infos(self, rows: np.ndarray) -> dict[str, Any]:
         infos: dict[str, Any] = {}
@@ -646,12 +629,3 @@ def _reset_kernel(
             if not abs(ref[i, q]) <= r_limit[q % ny]:
                 bad[k] = True
     return bad
-
-
-@njit(cache=True)
-def _noise_rows(S, active, Z):
-    """Z[i] := standard normal draws of env i's generator row, for the envs of the bool mask ``active``."""
-    for i in range(active.shape[0]):
-        if active[i]:
-            for j in range(Z.shape[1]):
-                Z[i, j] = streams.standard_normal(S, i)
