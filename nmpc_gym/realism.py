@@ -188,6 +188,8 @@ def check(realism: Realism, plant: Any, dt: float) -> Realism:
         if name in _CODES:
             continue
         v = values[name]
+        if name not in PER_JOINT and isinstance(v, (tuple, list, np.ndarray)):
+            raise ValueError(f"realism.{name} is one number for the rig ({RANGES[name]}), got {v!r}")
         for x in v if isinstance(v, tuple) else (v,):
             if not (
                 isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)

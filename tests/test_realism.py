@@ -336,3 +336,38 @@ def test_the_environments_page_lists_every_realism_field():
     block = page.split(start, 1)[1].split("\n<!-- end of the realism fields -->", 1)[0]
     assert block == "\n".join(rigs.field_table())
     assert all(f"`{name}`" in block for name in rigs.FIELDS)
+
+
+BAD_VALUES = {"NaN": float("nan"), "inf": float("inf"), "negative": -1.0, "a string": "x", "three joints": (0.1,) * 3,
+              "None": None}  # fmt: skip
+
+
+@pytest.mark.parametrize("field", rigs.FIELDS)
+def test_every_realism_field_refuses_bad_values_at_construction(field):
+    """Each field of the conditions spec through NaN, inf, a negative, a string, the wrong length and None: a
+    ValueError or TypeError when the env is made, never an env (a list of one value per joint is valid input)."""
+    for name, value in BAD_VALUES.items():
+        with pytest.raises((ValueError, TypeError)):
+            gym.make(ARM, realism=Realism(**{field: value}))
+            pytest.fail(f"realism.{field} = {name} was accepted")
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"latency": 1e9}, "at most the episode's duration = 6.0 s"),
+        ({"realism": Realism(latency=1e9)}, "at most the episode's duration"),
+        ({"latency": 5.0, "realism": Realism(latency=2.0)}, r"5.0 \+ 2.0 = 7.0 s"),
+        ({"realism": Realism(sensor_delay=10**9)}, "fewer samples than the episode's 600"),
+    ],
+)
+def test_a_latency_or_sensor_delay_beyond_the_episode_is_refused(kw, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(ARM, **kw)
+
+
+def test_set_latency_beyond_the_episode_is_refused_and_changes_nothing():
+    env = gym.make(PEND, latency=0.01).unwrapped
+    with pytest.raises(ValueError, match="at most the episode's duration"):
+        env.set_latency(1e9)
+    assert env.latency == 0.01 and gym.make(PEND, latency=6.0).unwrapped.latency == 6.0  # the bound itself is valid

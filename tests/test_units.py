@@ -16,7 +16,6 @@ MAX_PARAMETERS = 16  # every parameter of the signature: self, positional, keywo
 # grow; one that no longer offends must leave the list (the test says so), and no other file may have any.
 ALLOWED = {
     "nmpc_gym/envs/base.py:TrackingEnv.__init__": (143, 18),
-    "nmpc_gym/envs/vector.py:_reset_kernel": (47, 39),
 }
 ALLOWED_FILES = ("nmpc_gym/envs/", "nmpc_gym/realism.py", "nmpc_gym/task.py")
 

@@ -15,7 +15,7 @@ from nmpc_gym import realism as rigs
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
-from nmpc_gym.envs.rig import JIT, OVR, StepRows
+from nmpc_gym.envs.rig import JIT, LAT, OVR, SDELAY, StepRows
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference, random_steps_and_segments
 from nmpc_gym.task import Sensing, TrackingTask
@@ -111,6 +111,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.latency = validation.real("latency", latency, nonneg=True)
         u_max = plant.u_max(params)
         self.realism, self.rig_plan = self._check_realism(realism, dt)
+        self._check_timing(self.latency)
         self.task = TrackingTask(
             plant=plant,
             params=params,
@@ -159,9 +160,14 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._y_meas = self._x[self._out]
         self._window: HumanWindow | None = None
         self._h = self.dt / substeps  # integration sub-step (a latency splits one at the switching instant)
-        # compiled (or loaded from numba's cache) now, not in the first step: 0.5 s on an empty cache
+        self._start_step()
+
+    def _start_step(self) -> None:
+        """The compiled step's row of this env (``StepRows``), every kernel compiled (or loaded from numba's cache)
+        now, not in the first step (0.5 s on an empty cache)."""
+        nx, nu, ny = self.task.nx, self.task.nu, self.task.ny
         _stage(self._x, np.zeros(nu), np.zeros(2 * ny), 1, self._out, self._output_w, self._input_w, self._x_limit)
-        _saturate(np.zeros(nu), u_max)
+        _saturate(np.zeros(nu), self._u_max)
         self._simulator.step(self._x, np.zeros(nu))
         random_steps_and_segments(np.zeros(2), np.zeros(ny), np.ones(ny), np.random.default_rng(0))  # its table too
         # every env steps through the compiled step (nmpc_gym.envs.rig), a batch of one; an ideal env whose plant of
@@ -172,7 +178,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._rig_X = np.zeros((1, nx))
         self._rig_dist = (self.input_disturbance if self._disturbed else np.zeros(nu))[None]
         self._rig_out = (np.empty((1, self.task.obs_dim)), np.zeros((1, 4)))
-        self._rig_ref = np.zeros((1, (self.n_steps + preview + 1) * ny))
+        self._rig_ref = np.zeros((1, (self.n_steps + self.task.preview + 1) * ny))
         self._rig_draws = False
         self._hold = np.zeros(nu)
         # compiled (or loaded from numba's cache) now, not in the first step
@@ -244,6 +250,25 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if spec is None or not rigs.check(spec, self.plant, dt).effects():
             return spec, None
         return spec, rigs.family_plan(rigs.RigFamily(spec, {}), self.plant, dt)
+
+    def _check_timing(self, latency: float) -> None:
+        """A latency (the env's plus the rig's largest) no longer than the episode, and a sensor delay of fewer
+        samples than the episode has: anything longer never acts within an episode (and would size the command
+        queue and the sensor ring beyond reason)."""
+        base, slots, _, high, _ = self.kernel_plan
+        highest = base.copy()
+        highest[slots] = np.maximum(highest[slots], high)
+        total = latency + highest[LAT]
+        if total > self.duration:
+            raise ValueError(
+                f"latency must be at most the episode's duration = {self.duration} s (the env's latency plus the "
+                f"rig's largest), got {latency!r} + {float(highest[LAT])!r} = {float(total)!r} s"
+            )
+        if highest[SDELAY] >= self.n_steps:
+            raise ValueError(
+                f"realism.sensor_delay must be fewer samples than the episode's {self.n_steps}, got "
+                f"{int(highest[SDELAY])}"
+            )
 
     @property
     def kernel_plan(self) -> Any:
@@ -412,7 +437,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     def set_latency(self, latency: float) -> None:
         """The latency of the next action [s] (the harness's "measured" mode sets the act() time here); exact
         at any value, as the ``latency`` keyword."""
-        self.latency = validation.real("latency", latency, nonneg=True)
+        latency = validation.real("latency", latency, nonneg=True)
+        self._check_timing(latency)
+        self.latency = latency
         self._rig.set_latency(self.latency)
 
     # -- one row of the compiled step (nmpc_gym.envs.rig) ---------------------------------------------------------

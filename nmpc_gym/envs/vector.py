@@ -156,7 +156,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         self._noisy = proto._noisy
         self._rig = rig = StepRows(n, proto)
         self._K, self._Z = rig.K, rig.Z  # each env's period (a view) and per-step draws
-        self._rig_draw = (rig.base, rig.slots, rig.low, rig.high, rig.kinds, rig.R)
+        self._rig_draw = (rig.base, rig.slots, rig.low, rig.high, rig.kinds)
         # compiled (or loaded from numba's cache) now, not in the first step
         self._step_rows(np.zeros((n, task.nu)), np.zeros(n, dtype=np.bool_))
         self._observe(np.zeros(n, dtype=np.bool_))
@@ -382,14 +382,13 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
         drawn = np.zeros((m, 6 * ny))
         profile = proto.plant.references
         op, amp = np.array(profile.operating_point, float), np.array(profile.amplitude, float)
-        bad = _reset_kernel(
-            rows, reseed, words, counts, self._S, self._X, np.zeros(self.task.nx) if x0 is None else x0,
-            x0 is None, self._nominal_x, self._x_range, self._cdf, self._codes, self._tables, proto._t, op, amp,
-            np.array(profile.start, float), np.array(profile.step_size, float), float(profile.sine_frequency),
-            self._ref, self._name_index, drawn, self._P, self._rand_index, self._rand_low, self._rand_high,
-            self._nominal_p, self._dist, self._dist_base, self._dist_range, *self._rig_draw, self._noisy, self._Z,
-            proto._r_limit,
-        )  # fmt: skip
+        seeding = (rows, reseed, words, counts)
+        start = (self._nominal_x, self._x_range, np.zeros(self.task.nx) if x0 is None else x0, x0 is None)
+        reference = (self._cdf, self._codes, self._tables, proto._t, op, amp, np.array(profile.start, float),
+                     np.array(profile.step_size, float), float(profile.sine_frequency), proto._r_limit)  # fmt: skip
+        plant = (self._rand_index, self._rand_low, self._rand_high, self._nominal_p, self._dist_base, self._dist_range)
+        bad = _reset_kernel(self._S, self._X, self._ref, self._name_index, drawn, self._P, self._dist, self._rig.R,
+                            self._Z, self._noisy, seeding, start, reference, plant, self._rig_draw)  # fmt: skip
         self._seeded[rows] = True
         self._start_rig_rows(rows)
         codes = self._codes[self._name_index[rows]]
@@ -582,11 +581,7 @@ class PerEnvResetVectorEnv(TrackingVectorEnv):
 
 
 @njit(cache=True)
-def _reset_kernel(
-    rows, reseed, words, counts, S, X, x0, draw_x0, nominal_x, x_range, cdf, codes, tables, t, op, amp, start,
-    step_size, sine_frequency, ref, name_index, drawn, P, rand_index, rand_low, rand_high, nominal_p, D, dist_base,
-    dist_range, rig_base, rig_slots, rig_low, rig_high, rig_kinds, R, noisy, Z, r_limit,
-):  # fmt: skip
+def _reset_kernel(S, X, ref, name_index, drawn, P, D, R, Z, noisy, seeding, start_plan, reference, plant, rig):
     """Every draw of a reset of the envs ``rows``, in the single env's order (``TrackingEnv.sample_episode``, then
     the first observation's noise), from each env's generator row of ``S`` (``nmpc_gym.streams``): seed the rows
     of ``reseed`` from their entropy words; the initial state (or ``x0``); the mixture's reference (cdf
@@ -594,7 +589,17 @@ def _reset_kernel(
     the fixed table of code TABLE); the randomised params (one U(low, high) factor per field, in order); the input
     disturbance (``D[i] = dist_base + U(-1, 1) dist_range`` per input, with a disturbance range); the rig
     (``R[i]``: ``rig_base`` with each ranged slot drawn, ``realism.draw_value``; none without a rig); the
-    measurement noise. Returns, per row, whether its reference leaves +-``r_limit``."""
+    measurement noise. Returns, per row, whether its reference leaves +-``r_limit``.
+
+    The plans, as tuples: ``seeding`` = (rows, reseed, words, counts); ``start_plan`` = (nominal_x, x_range, x0,
+    draw_x0); ``reference`` = (cdf, codes, tables, t, op, amp, start, step_size, sine_frequency, r_limit); ``plant``
+    = (rand_index, rand_low, rand_high, nominal_p, dist_base, dist_range); ``rig`` = (rig_base, rig_slots,
+    rig_low, rig_high, rig_kinds)."""
+    rows, reseed, words, counts = seeding
+    nominal_x, x_range, x0, draw_x0 = start_plan
+    cdf, codes, tables, t, op, amp, start, step_size, sine_frequency, r_limit = reference
+    rand_index, rand_low, rand_high, nominal_p, dist_base, dist_range = plant
+    rig_base, rig_slots, rig_low, rig_high, rig_kinds = rig
     nx, ny, n_t = X.shape[1], op.shape[0], t.shape[0]
     bad = np.zeros(rows.shape[0], dtype=np.bool_)
     for k in range(rows.shape[0]):
