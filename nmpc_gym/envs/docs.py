@@ -56,7 +56,7 @@ ARGUMENTS: dict[str, str] = {
     "nominal value, uniformly, at every reset (limit fields excluded: they set the action space)",
     "latency": "each input is applied this long [s] after the measurement it was computed from, exactly (the "
     "integration sub-step containing the switch is split there into two RK4 steps; up to 1e-9 s is none); the "
-    "inputs applied so far are held meanwhile",
+    "inputs applied so far are held meanwhile; at most the episode's duration (with the rig's latency)",
     "realism": "the rig: None (ideal), a `nmpc_gym.realism.Realism`, a `RigFamily` (a rig drawn per reset), a "
     'preset ("ideal", "lab", "harsh", "flexible", "rig") or the dict form of either; every effect off by default '
     "(docs/envs.md, The rig)",
