@@ -13,6 +13,7 @@ import agents
 import nmpc_gym  # noqa: F401  (registers the envs)
 from agents.observer import POSITION_NOISE, EstimatorTuning, Observer
 from nmpc_gym.plants import PendulumParams
+from nmpc_gym.realism import Realism
 
 ARM, PEND = "nmpc_gym/TwoLinkArm-v0", "nmpc_gym/InvertedPendulum-v0"
 SEEDS = (0, 1, 2)
@@ -129,11 +130,13 @@ def test_kalman_reconstructs_the_velocity_from_clean_positions():
 
 
 def test_quantised_encoder_gnmpc_chatter_and_the_kalman_fix():
-    """gnmpc on the arm with 4096-count encoders and differenced velocities: the input total variation per
+    """gnmpc on the package's own rig (the arm with 4096-count encoders and differenced velocities; the values below
+    were measured with this file's Encoder wrapper and hold on the rig within the same tolerance): the input total
+    variation per
     step, measured (seeds 0-2, 2 s of "sine"): estimator="none" 73.0, 77.6, 72.2 N m (the negative control),
     "kalman" 3.54, 3.58, 3.16 N m (2.67, 2.65, 2.25 on the clean env); the mean cost 0.48 -> 0.135.
     Asserted: each within 25 % of the measured values, and kalman below a tenth of none."""
-    env = Encoder(gym.make(ARM, reference="sine", duration=2.0))
+    env = gym.make(ARM, reference="sine", duration=2.0, realism=Realism(encoder_counts=4096, velocity="difference"))
     tv, cost = {}, {}
     for est in ("none", "kalman"):
         agent = agents.make("gnmpc", env, estimator=est)
