@@ -503,11 +503,13 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     def _step_truth(self, u: np.ndarray) -> np.ndarray:
         """One period of the plant of truth: the pieces of ``_truth_pieces``, consecutive whole sub-steps with one
         command integrated together (the same RK4 steps)."""
-        lengths, commands = self._truth_pieces(u)
         offset = self._dist if self._disturbed and self._k >= self._k_dist else None
+        if self.latency == 0.0:  # the command applies at once (overtaking any queued): one period, as the pieces
+            self._rig.I[0, 1] = 0
+            self._hold[:] = u
+            return self._simulator.step(self._x, u if offset is None else u + offset)
+        lengths, commands = self._truth_pieces(u)
         x, h, j, m = self._x, self._h, 0, len(lengths)
-        if self.latency == 0.0:  # the command applies at once: one period
-            return self._simulator.step(x, u if offset is None else u + offset)
         while j < m:
             n = 1
             if lengths[j] == h:
