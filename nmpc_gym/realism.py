@@ -4,7 +4,7 @@ drawn from documented ranges (``RigSpec``), and each effect's small pure kernel.
 An env's ``realism=`` keyword takes a ``Realism`` (one rig), a ``RigSpec``'s family (a rig drawn per episode from
 its ranges by the env's generator, as references are) or a preset name (``PRESETS``: "ideal", "lab", "harsh",
 "flexible" and "rig", the plant's family). Every effect is off by default, and an env without effects steps
-exactly as before (bit for bit). The compiled rig step (``nmpc_gym.envs.rig``) applies the effects in this order:
+exactly as before (bit for bit). The envs' compiled step (``nmpc_gym.envs.step``) applies the effects in this order:
 
 1. the command (the saturated action) on the computer: rate limit, DAC resolution, dead zone;
 2. timing: the command waits ``latency`` (plus the env's own ``latency``) before it is applied, exactly (the
@@ -22,9 +22,10 @@ The joints are the plant's outputs (``output_index``) with their velocities (``v
 j's torque. Plants without a ``rig`` record (Van der Pol, an electrical oscillator; a user's plant) accept the
 sensing and timing effects only.
 
-Sources of the ranges: ``docs/sim_to_real.md`` ("The rig") cites them; they come from datasheets and papers of lab
-arms and pendulums (Quanser QUBE/SRV02, strain-wave and planetary gears, CICESE and eRob80 friction
-identifications, real-time loop jitter measurements).
+Sources of the ranges: ``docs/rig_sources.md`` names, field by field and plant by plant, the datasheets,
+identification papers and real-time loop measurements each range comes from (Quanser QUBE-Servo 3 / SRV02,
+strain-wave and planetary gears, the CICESE, Franka and eRob80 friction and inertia identifications, ros2_control and
+EtherCAT jitter), and marks what is inferred.
 """
 
 from __future__ import annotations
@@ -398,7 +399,7 @@ def resolve(value: Any, plant: Any) -> Realism | RigFamily | None:
     )
 
 
-# -- the pure kernels of the effects (plant-independent; the rig step in nmpc_gym.envs.rig composes them) -----
+# -- the pure kernels of the effects (plant-independent; the rig step in nmpc_gym.envs.step composes them) -----
 @njit(cache=True)
 def quantise(x, quantum):
     """x rounded to the nearest multiple of ``quantum`` (> 0; 0: x unchanged)."""

@@ -134,9 +134,9 @@ OWNED_KERNELS = {
     "closed_loop_rollouts": "agents/pidnmpc.py",
     "reference_input_excess": "agents/nmpc.py",
     "shooting_sensitivities": "agents/gnmpc.py",
-    "rig_step": "nmpc_gym/envs/rig.py",
-    "observe_row": "nmpc_gym/envs/rig.py",
-    "observe_rows": "nmpc_gym/envs/rig.py",
+    "period_step": "nmpc_gym/envs/step.py",
+    "observe_row": "nmpc_gym/envs/step.py",
+    "observe_rows": "nmpc_gym/envs/step.py",
 }
 
 

@@ -16,7 +16,7 @@ from scipy.signal import lfilter
 import nmpc_gym
 from nmpc_gym import realism as rigs
 from nmpc_gym.dynamics import Model
-from nmpc_gym.envs.rig import StepRows
+from nmpc_gym.envs.step import StepRows
 from nmpc_gym.plants import ARM as ARM_PLANT
 from nmpc_gym.plants.arm import ARM_RIG, ArmParams
 from nmpc_gym.plants.arm_pinocchio import PinocchioArm

@@ -372,11 +372,11 @@ def test_compiled_resets_of_paths_and_initial_states():
 def test_resets_do_not_compile():
     """The batch compiles (or loads) its reset kernels at construction: a reset of any kind adds no signature."""
     from nmpc_gym import references
-    from nmpc_gym.envs import rig, vector
+    from nmpc_gym.envs import step, vector
 
     mixture = {"random": 1.0, "sine": 1.0, "irregular": 1.0}
     env = gym.make_vec(ARM, num_envs=3, reference=mixture, measurement_noise=0.01)
-    kernels = (vector._reset_kernel, rig.draw_rows, references._sine_arguments, references._scale)
+    kernels = (vector._reset_kernel, step.draw_rows, references._sine_arguments, references._scale)
     kernels += (references._irregular_arguments, references._irregular_sum, references._sign_of_sin_where_certain)
     before = [len(k.signatures) for k in kernels]
     names = set()

@@ -8,7 +8,7 @@ rollouts from one state) exist once for every plant, with no dispatch on a plant
 
 Kernels belong to their owners: this module holds only the integrators (RK4, constant-input rollouts, the
 input gain B(x)). A module with kernels of its own (a controller's in ``agents/``, the env step in
-``nmpc_gym.envs.rig``) writes them there as templates: plain functions calling ``deriv`` and this module's
+``nmpc_gym.envs.step``) writes them there as templates: plain functions calling ``deriv`` and this module's
 templates (imported by name, ``from nmpc_gym.dynamics.integrators import deriv, rk4_inplace``) or another
 owner's, names them in a module-level ``KERNELS`` (and those to inline into their callers in ``INLINED``), and
 compiles them with ``specialise(plant.deriv, __name__)``.

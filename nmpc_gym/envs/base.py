@@ -15,7 +15,7 @@ from nmpc_gym import realism as rigs
 from nmpc_gym import validation
 from nmpc_gym.dynamics import Model, check_integration
 from nmpc_gym.envs.rendering import Canvas, HumanWindow
-from nmpc_gym.envs.rig import JIT, LAT, OVR, SDELAY, StepRows
+from nmpc_gym.envs.step import JIT, LAT, OVR, SDELAY, StepRows
 from nmpc_gym.plants.base import Plant, PlantParams
 from nmpc_gym.references import BASE_REFERENCES, ReferenceSpec, build_reference, random_steps_and_segments
 from nmpc_gym.task import Sensing, TrackingTask
@@ -170,7 +170,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         _saturate(np.zeros(nu), self._u_max)
         self._simulator.step(self._x, np.zeros(nu))
         random_steps_and_segments(np.zeros(2), np.zeros(ny), np.ones(ny), np.random.default_rng(0))  # its table too
-        # every env steps through the compiled step (nmpc_gym.envs.rig), a batch of one; an ideal env whose plant of
+        # every env steps through the compiled step (nmpc_gym.envs.step), a batch of one; an ideal env whose plant of
         # truth is not the compiled model (the arm's Pinocchio) integrates the step's pieces with that truth instead
         self._rig = StepRows(1, self)
         self._in_kernel = self.rig_plan is not None or isinstance(self._simulator, Model)
@@ -442,7 +442,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.latency = latency
         self._rig.set_latency(self.latency)
 
-    # -- one row of the compiled step (nmpc_gym.envs.rig) ---------------------------------------------------------
+    # -- one row of the compiled step (nmpc_gym.envs.step) ---------------------------------------------------------
     def _start_rig(self) -> np.ndarray:
         """The episode's rig (drawn after the episode's other draws), its noise, state and first measurement."""
         rig = self._rig

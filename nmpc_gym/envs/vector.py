@@ -22,7 +22,7 @@ from gymnasium.vector.utils import batch_space
 from nmpc_gym import realism, references, streams, validation
 from nmpc_gym.dynamics import Model
 from nmpc_gym.envs.base import DYNAMICS, TrackingEnv
-from nmpc_gym.envs.rig import StepRows, draw_rows
+from nmpc_gym.envs.step import StepRows, draw_rows
 from nmpc_gym.envs.rendering import Canvas
 
 # autoreset_mode: an AutoresetMode, its value ("NextStep") or its name in lower case ("next_step")
@@ -38,7 +38,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     The single env's task (``TrackingEnv``: the same plant, reference, preview, cost, limits, noise,
     disturbance, latency and randomisation), batched: one compiled call integrates every env's period
     (RK4 sub-steps, saturation, input disturbance, latency, stage cost, divergence) and builds its
-    observation: the compiled step ``nmpc_gym.envs.rig.rig_step``, which the single env steps as a batch of one
+    observation: the compiled step ``nmpc_gym.envs.step.period_step``, which the single env steps as a batch of one
     (a latency off the sub-steps splits the sub-step containing the switch). References (families and mixtures) and
     randomised params are drawn per env and per reset from that env's own generator, exactly as the single
     env draws them, so env i reset with ``seed`` is the single env reset with ``seed + i``, bit for bit. The
@@ -330,7 +330,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
     def _step_rows(self, U: np.ndarray, active: np.ndarray) -> None:
         """Step and observe the active envs into fresh observation, output and flag arrays (what ``step`` returns;
         the envs that reset fill their rows): each env's per-step draws, then the compiled step
-        (nmpc_gym.envs.rig)."""
+        (nmpc_gym.envs.step)."""
         self._draw_step(active)
         n = self.num_envs
         self._obs, flags = np.empty((n, self.task.obs_dim)), np.empty((n, 4))
@@ -402,7 +402,7 @@ class TrackingVectorEnv(gym.vector.VectorEnv):
             proto._check_reference_limits(self._ref[rows[np.flatnonzero(bad)[0]]].reshape(-1, ny))  # raises
 
     def _draw_step(self, active: np.ndarray) -> None:
-        """The per-step draws of the envs of the bool mask ``active`` from their generators (``rig.draw_rows``)."""
+        """The per-step draws of the envs of the bool mask ``active`` from their generators (``step.draw_rows``)."""
         draw_rows(self._S, active, self._rig.R, self._Z, self._noisy)
 
     def _start_rig_rows(self, rows: np.ndarray) -> None:

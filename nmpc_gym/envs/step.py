@@ -40,12 +40,12 @@ from nmpc_gym.realism import (
 )
 
 KERNELS = (
-    "saturate_row", "settle_row", "row_cost", "observe_row", "observe_rows", "task_views", "rig_deriv", "actuator",
-    "torque_held", "lag_half", "rig_rk4", "grid_split", "due_at", "next_piece", "enqueue", "command", "period_grid",
-    "apply_at_once", "integrate", "rig_step", "rig_sense", "rig_start", "truth_pieces",
+    "saturate_row", "settle_row", "row_cost", "observe_row", "observe_rows", "task_views", "augmented_deriv",
+    "actuator", "torque_held", "lag_half", "augmented_rk4", "grid_split", "due_at", "next_piece", "enqueue", "command",
+    "period_grid", "apply_at_once", "integrate", "period_step", "sense_row", "episode_start", "truth_pieces",
 )  # fmt: skip
 # inlined into their callers: measured faster than a call per RK4 stage (the plant's deriv stays a call)
-INLINED = tuple(n for n in KERNELS if n not in ("observe_rows", "rig_step", "rig_start", "truth_pieces"))
+INLINED = tuple(n for n in KERNELS if n not in ("observe_rows", "period_step", "episode_start", "truth_pieces"))
 
 _S = {n: k for k, n in enumerate(rl.SCALARS)}
 GAIN, LAG, RATE, RES, DZ, NLS = (_S[n] for n in rl.ACTUATOR)
@@ -149,7 +149,7 @@ def task_views(C, CI, nx, nu):
     return Q, Rw, x_limit, u_max, sigma, CI[CI_FIXED : CI_FIXED + ny], CI[CI_FIXED + ny : CI_FIXED + 2 * ny]
 
 
-def rig_deriv(z, at, p, r, u_max, pos, vel, nx, out, xa, ua, xo, B):
+def augmented_deriv(z, at, p, r, u_max, pos, vel, nx, out, xa, ua, xo, B):
     """d/dt of the rig's augmented state z = (x, motor angles, motor speeds) with the actuator's torques ``at``.
 
     The torque on joint j, ``at[j]`` (gain and disturbance included), is cut by the torque-speed line. A rigid
@@ -229,7 +229,7 @@ def lag_half(h, r):
     return np.exp(-0.5 * h / r[LAG]) if r[LAG] > 0.0 else 0.0
 
 
-def rig_rk4(z, p, r, h, half, u_max, pos, vel, S, Sx, Su, B):
+def augmented_rk4(z, p, r, h, half, u_max, pos, vel, S, Sx, Su, B):
     """One classical RK4 step of size h of the augmented state z, in place (the ideal env's RK4 arithmetic), with
     the command ``Su[2]`` held, from actuator torques ``Su[4]`` (disturbance ``Su[3]``); returns the lag's decay
     over the step (the lag solved exactly at each stage time from ``half`` = ``lag_half(h, r)``). Scratch: the
@@ -239,19 +239,19 @@ def rig_rk4(z, p, r, h, half, u_max, pos, vel, S, Sx, Su, B):
     c, d, a0, at, ua = Su[2], Su[3], Su[4], Su[5], Su[6]
     k1, k2, k3, k4, tmp = S[0], S[1], S[2], S[3], S[4]
     actuator(c, a0, d, r, 1.0, at)
-    rig_deriv(z, at, p, r, u_max, pos, vel, nx, k1, Sx[0], ua, Sx[1], B)
+    augmented_deriv(z, at, p, r, u_max, pos, vel, nx, k1, Sx[0], ua, Sx[1], B)
     for i in range(m):
         tmp[i] = z[i] + 0.5 * h * k1[i]
     actuator(c, a0, d, r, half, at)
-    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k2, Sx[0], ua, Sx[1], B)
+    augmented_deriv(tmp, at, p, r, u_max, pos, vel, nx, k2, Sx[0], ua, Sx[1], B)
     for i in range(m):
         tmp[i] = z[i] + 0.5 * h * k2[i]
-    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k3, Sx[0], ua, Sx[1], B)
+    augmented_deriv(tmp, at, p, r, u_max, pos, vel, nx, k3, Sx[0], ua, Sx[1], B)
     for i in range(m):
         tmp[i] = z[i] + h * k3[i]
     decay = half * half
     actuator(c, a0, d, r, decay, at)
-    rig_deriv(tmp, at, p, r, u_max, pos, vel, nx, k4, Sx[0], ua, Sx[1], B)
+    augmented_deriv(tmp, at, p, r, u_max, pos, vel, nx, k4, Sx[0], ua, Sx[1], B)
     for i in range(m):
         z[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     return decay
@@ -396,12 +396,12 @@ def integrate(z, p, r, Q, I, i, grid, u_max, pos, vel, S, Sx, Su, B):
     while sub < nT:
         length, sub, t = next_piece(Q, I, i, grid, hold, sub, t)
         half = half_step if length == hT else lag_half(length, r)
-        decay = rig_rk4(z, p, r, length, half, u_max, pos, vel, S, Sx, Su, B)
+        decay = augmented_rk4(z, p, r, length, half, u_max, pos, vel, S, Sx, Su, B)
         for j in range(nu):  # the lag's state at the piece's end
             a0[j] = hold[j] + (a0[j] - hold[j]) * decay
 
 
-def rig_step(X, U, P, ref, dist, R, W, M, Q, I, Dr, Z, C, CI, obs, F):
+def period_step(X, U, P, ref, dist, R, W, M, Q, I, Dr, Z, C, CI, obs, F):
     """One control period of every env i with ``I[i, 3]`` set, with its rig ``R[i]`` (the module docstring names
     the arrays; ``StepRows.step`` calls it).
 
@@ -410,7 +410,7 @@ def rig_step(X, U, P, ref, dist, R, W, M, Q, I, Dr, Z, C, CI, obs, F):
     (``period_grid``), each grid step that a command's due time falls in split there exactly (``next_piece``;
     off the exact grid, due positions from the plant's clock, within 1e-9 of a step's start is that start). Then:
     divergence (clipped into bounds), stage cost of the saturated action against the reference at the new period,
-    truncation (``F[i]``: cost, saturated, diverged, truncated), the measurement (``rig_sense``) and the
+    truncation (``F[i]``: cost, saturated, diverged, truncated), the measurement (``sense_row``) and the
     observation."""
     N, nx = X.shape
     nu = U.shape[1]
@@ -466,11 +466,11 @@ def rig_step(X, U, P, ref, dist, R, W, M, Q, I, Dr, Z, C, CI, obs, F):
                     v = min(max(v + sigma[q] * Z[i, q], -x_limit[q]), x_limit[q])
                 M[i, q] = v
         else:
-            rig_sense(i, X, W, M, r, Dr, I, Z, C, CI, False, meas)
+            sense_row(i, X, W, M, r, Dr, I, Z, C, CI, False, meas)
         observe_row(i, M, ref, k, ny, obs)
 
 
-def rig_sense(i, X, W, M, r, Dr, I, Z, C, CI, first, m):
+def sense_row(i, X, W, M, r, Dr, I, Z, C, CI, first, m):
     """Env i's measurement into ``M[i]``: its state with noise ``sigma Z[i]`` (clipped to the limits), the positions
     read by the encoder (link or motor side, quantised), the velocities estimated from them (backward difference
     over dt, low-passed) when asked, all through the ring of ``sensor_delay`` samples (``Dr[i]``, its head
@@ -514,7 +514,7 @@ def rig_sense(i, X, W, M, r, Dr, I, Z, C, CI, first, m):
         M[i, q] = Dr[i, oldest, q]
 
 
-def rig_start(rows, X, W, M, R, Dr, I, Z, C, CI):
+def episode_start(rows, X, W, M, R, Dr, I, Z, C, CI):
     """A new episode's step state for the envs ``rows`` (indices): the actuator at rest, no command yet (zero
     torque until the first is due), a flexible joint's motor at the link, time 0, the first measurement."""
     nx = X.shape[1]
@@ -529,14 +529,14 @@ def rig_start(rows, X, W, M, R, Dr, I, Z, C, CI):
             W[i, 3 * nu + j] = X[i, out_idx[j]]
             W[i, 4 * nu + j] = X[i, vel[j]]
         I[i, 0], I[i, 1] = 0, 0
-        rig_sense(i, X, W, M, R[i], Dr, I, Z, C, CI, True, np.empty(nx))
+        sense_row(i, X, W, M, R[i], Dr, I, Z, C, CI, True, np.empty(nx))
 
 
 def truth_pieces(Q, I, c, k, nsub, h, latency, hold, lengths, commands):
     """Period k of an ideal env whose plant of truth steps outside the kernels (the arm's Pinocchio model): command
     c joins the queue of row 0 (due ``latency`` [s] later), and the period's pieces on the sub-step grid (size h)
     are written as ``lengths[m]`` [s] with the command held ``commands[m]`` (``hold``: the command held when the
-    period starts, updated); returns their number. The same queue and split as ``rig_step``."""
+    period starts, updated); returns their number. The same queue and split as ``period_step``."""
     grid = (float(k * nsub), 0.0, h, nsub, True, latency, h)
     enqueue(Q, I, 0, c, grid, h)
     sub, t, m = 0, 0.0, 0
@@ -640,15 +640,15 @@ class StepRows:
 
     def step(self, X: np.ndarray, U: np.ndarray, P: np.ndarray, ref: np.ndarray, dist: np.ndarray, *,
              active: np.ndarray, obs: np.ndarray, flags: np.ndarray) -> None:  # fmt: skip
-        """One period of the envs of the bool mask ``active`` (``rig_step``), in place on X, into the observations
+        """One period of the envs of the bool mask ``active`` (``period_step``), in place on X, into the observations
         ``obs`` and ``flags`` (per env: stage cost, saturated, diverged, truncated)."""
         self.I[:, 3] = active
-        self.kernels.rig_step(X, U, P, ref, dist, self.R, self.W, self.M, self.Q, self.I, self.Dr, self.Z, self.C,
+        self.kernels.period_step(X, U, P, ref, dist, self.R, self.W, self.M, self.Q, self.I, self.Dr, self.Z, self.C,
                               self.CI, obs, flags)  # fmt: skip
 
     def start(self, rows: np.ndarray, X: np.ndarray) -> None:
         """A new episode's step state for the envs ``rows`` (indices) and their first measurement."""
-        self.kernels.rig_start(rows, X, self.W, self.M, self.R, self.Dr, self.I, self.Z, self.C, self.CI)
+        self.kernels.episode_start(rows, X, self.W, self.M, self.R, self.Dr, self.I, self.Z, self.C, self.CI)
 
     def observe(self, rows: np.ndarray, ref: np.ndarray, obs: np.ndarray) -> None:
         """The observations of the envs of the bool mask ``rows`` from their last measurement."""
