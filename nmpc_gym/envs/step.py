@@ -40,9 +40,10 @@ from nmpc_gym.realism import (
 )
 
 KERNELS = (
-    "saturate_row", "settle_row", "row_cost", "observe_row", "observe_rows", "task_views", "augmented_deriv",
-    "actuator", "torque_held", "lag_half", "augmented_rk4", "grid_split", "due_at", "next_piece", "enqueue", "command",
-    "period_grid", "apply_at_once", "integrate", "period_step", "sense_row", "episode_start", "truth_pieces",
+    "saturate_row", "settle_row", "row_cost", "observe_row", "observe_rows", "task_views", "armature_accelerations",
+    "augmented_deriv", "actuator", "torque_held", "lag_half", "augmented_rk4", "grid_split", "due_at", "next_piece",
+    "enqueue", "command", "period_grid", "apply_at_once", "rigid_deriv", "rigid_rk4", "rigid", "integrate",
+    "period_step", "sense_row", "episode_start", "truth_pieces",
 )  # fmt: skip
 # inlined into their callers: measured faster than a call per RK4 stage (the plant's deriv stays a call)
 INLINED = tuple(n for n in KERNELS if n not in ("observe_rows", "period_step", "episode_start", "truth_pieces"))
@@ -149,6 +150,29 @@ def task_views(C, CI, nx, nu):
     return Q, Rw, x_limit, u_max, sigma, CI[CI_FIXED : CI_FIXED + ny], CI[CI_FIXED + ny : CI_FIXED + 2 * ny]
 
 
+def armature_accelerations(x, ua, p, r, vel, f, scratch, B):
+    """The joint accelerations in f (``deriv`` at x with the torques ua) corrected for the rigid joints' armature J:
+    (M + J) ddq = tau - h, solved as (I + B J) ddq = M^-1 (tau - h) with B = M^-1 from unit-torque differences of
+    ``deriv`` (exact for input-affine dynamics; a flexible joint's motor carries its own inertia). ``ua`` is
+    overwritten; ``scratch``: a state-sized row."""
+    nu = ua.shape[0]
+    for j in range(nu):  # B[:, j] = d ddq / d tau_j
+        v = ua[j]
+        ua[j] = v + 1.0
+        deriv(x, ua, p, scratch)
+        ua[j] = v
+        for m in range(nu):
+            B[m, j] = scratch[vel[m]] - f[vel[m]]
+    for m in range(nu):  # (I + B J) ddq = a0, in place on B (as A) and ua
+        ua[m] = f[vel[m]]
+        for j in range(nu):
+            rigid = r[NS + STIFF * nu + j] == 0.0
+            B[m, j] = (1.0 if m == j else 0.0) + (B[m, j] * r[NS + ARM * nu + j] if rigid else 0.0)
+    solve_small(B, ua)
+    for m in range(nu):
+        f[vel[m]] = ua[m]
+
+
 def augmented_deriv(z, at, p, r, u_max, pos, vel, nx, out, xa, ua, xo, B):
     """d/dt of the rig's augmented state z = (x, motor angles, motor speeds) with the actuator's torques ``at``.
 
@@ -182,21 +206,7 @@ def augmented_deriv(z, at, p, r, u_max, pos, vel, nx, out, xa, ua, xo, B):
         xa[k] = z[k]
     deriv(xa, ua, p, xo)
     if rigid_armature:
-        for j in range(nu):  # B[:, j] = d ddq / d tau_j (out[:nx] as scratch)
-            v = ua[j]
-            ua[j] = v + 1.0
-            deriv(xa, ua, p, out)
-            ua[j] = v
-            for m in range(nu):
-                B[m, j] = out[vel[m]] - xo[vel[m]]
-        for m in range(nu):  # (I + B J) ddq = a0, in place on B (as A) and the scratch row of ua
-            ua[m] = xo[vel[m]]
-            for j in range(nu):
-                rigid = r[NS + STIFF * nu + j] == 0.0
-                B[m, j] = (1.0 if m == j else 0.0) + (B[m, j] * r[NS + ARM * nu + j] if rigid else 0.0)
-        solve_small(B, ua)
-        for m in range(nu):
-            xo[vel[m]] = ua[m]
+        armature_accelerations(xa, ua, p, r, vel, xo, out, B)  # out as scratch
     for k in range(nx):
         out[k] = xo[k]
 
@@ -370,6 +380,56 @@ def apply_at_once(z, p, r, I, i, hT, nT, S, Sx, Su):
         z[q] = xs[q]
 
 
+def rigid_deriv(x, at, p, r, u_max, vel, out, ua, scratch, B):
+    """``augmented_deriv`` for rigid joints, on the plant's state x alone (no motor states): the torques ``at`` cut
+    by the torque-speed line, minus the friction the model lacks, and the armature's (M + J) ddq = tau - h; the same
+    arithmetic (``scratch``: a state-sized row for the unit-torque differences)."""
+    nu = at.shape[0]
+    armature = False
+    for j in range(nu):
+        speed = x[vel[j]]
+        tau = torque_speed(at[j], speed, u_max[j], r[NLS])
+        ua[j] = tau - stribeck(speed, r[NS + FC * nu + j], r[RATIO], r[VS], r[EPS], r[NS + BV * nu + j])
+        if r[NS + ARM * nu + j] > 0.0:
+            armature = True
+    deriv(x, ua, p, out)
+    if armature:
+        armature_accelerations(x, ua, p, r, vel, out, scratch, B)
+
+
+def rigid_rk4(x, p, r, h, half, u_max, vel, S, Sx, Su, B):
+    """``augmented_rk4`` for rigid joints, on the plant's state x alone (``rigid_deriv``): the same arithmetic
+    on x, without the motor states' copies."""
+    n = x.shape[0]
+    c, d, a0, at, ua = Su[2], Su[3], Su[4], Su[5], Su[6]
+    k1, k2, k3, k4, tmp, scratch = S[0], S[1], S[2], S[3], S[4], Sx[0]
+    actuator(c, a0, d, r, 1.0, at)
+    rigid_deriv(x, at, p, r, u_max, vel, k1, ua, scratch, B)
+    for i in range(n):
+        tmp[i] = x[i] + 0.5 * h * k1[i]
+    actuator(c, a0, d, r, half, at)
+    rigid_deriv(tmp, at, p, r, u_max, vel, k2, ua, scratch, B)
+    for i in range(n):
+        tmp[i] = x[i] + 0.5 * h * k2[i]
+    rigid_deriv(tmp, at, p, r, u_max, vel, k3, ua, scratch, B)
+    for i in range(n):
+        tmp[i] = x[i] + h * k3[i]
+    decay = half * half
+    actuator(c, a0, d, r, decay, at)
+    rigid_deriv(tmp, at, p, r, u_max, vel, k4, ua, scratch, B)
+    for i in range(n):
+        x[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return decay
+
+
+def rigid(r, nu):
+    """Whether every joint of rig row r is rigid (no stiffness: no motor-side state)."""
+    for j in range(nu):
+        if r[NS + STIFF * nu + j] != 0.0:
+            return False
+    return True
+
+
 def integrate(z, p, r, Q, I, i, grid, u_max, pos, vel, S, Sx, Su, B):
     """The period on ``grid`` (``next_piece``), in place on the augmented state z: the command ``Su[1]`` queued,
     each piece one RK4 step with the
@@ -393,12 +453,22 @@ def integrate(z, p, r, Q, I, i, grid, u_max, pos, vel, S, Sx, Su, B):
             z[q] = xs[q]
         return
     half_step = lag_half(hT, r)
+    solid = rigid(r, nu)  # rigid joints: the plant's state alone (the same arithmetic on x, fewer copies)
+    if solid:
+        for q in range(nx):
+            xs[q] = z[q]
     while sub < nT:
         length, sub, t = next_piece(Q, I, i, grid, hold, sub, t)
         half = half_step if length == hT else lag_half(length, r)
-        decay = augmented_rk4(z, p, r, length, half, u_max, pos, vel, S, Sx, Su, B)
+        if solid:
+            decay = rigid_rk4(xs, p, r, length, half, u_max, vel, S, Sx, Su, B)
+        else:
+            decay = augmented_rk4(z, p, r, length, half, u_max, pos, vel, S, Sx, Su, B)
         for j in range(nu):  # the lag's state at the piece's end
             a0[j] = hold[j] + (a0[j] - hold[j]) * decay
+    if solid:
+        for q in range(nx):
+            z[q] = xs[q]
 
 
 def period_step(X, U, P, ref, dist, R, W, M, Q, I, Dr, Z, C, CI, obs, F):
