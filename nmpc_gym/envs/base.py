@@ -111,6 +111,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.latency = validation.real("latency", latency, nonneg=True)
         u_max = plant.u_max(params)
         self.realism, self.rig_plan = self._check_realism(realism, dt)
+        plan = self.kernel_plan  # the rig's largest latency and sensor delay bound the env's latency
+        highest = plan[0].copy()
+        highest[plan[1]] = np.maximum(highest[plan[1]], plan[3])
+        self._rig_latency, self._rig_sensor_delay = float(highest[LAT]), int(highest[SDELAY])
         self._check_timing(self.latency)
         self.task = TrackingTask(
             plant=plant,
@@ -181,6 +185,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._rig_ref = np.zeros((1, (self.n_steps + self.task.preview + 1) * ny))
         self._rig_draws = False
         self._hold = np.zeros(nu)
+        self._active = (np.zeros(1, dtype=np.bool_), np.ones(1, dtype=np.bool_))
         # compiled (or loaded from numba's cache) now, not in the first step
         self._rig_step(np.zeros(nu), active=False)
         self._rig.draw(0, np.random.default_rng(0))
@@ -255,19 +260,16 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         """A latency (the env's plus the rig's largest) no longer than the episode, and a sensor delay of fewer
         samples than the episode has: anything longer never acts within an episode (and would size the command
         queue and the sensor ring beyond reason)."""
-        base, slots, _, high, _ = self.kernel_plan
-        highest = base.copy()
-        highest[slots] = np.maximum(highest[slots], high)
-        total = latency + highest[LAT]
+        total = latency + self._rig_latency
         if total > self.duration:
             raise ValueError(
                 f"latency must be at most the episode's duration = {self.duration} s (the env's latency plus the "
-                f"rig's largest), got {latency!r} + {float(highest[LAT])!r} = {float(total)!r} s"
+                f"rig's largest), got {latency!r} + {self._rig_latency!r} = {total!r} s"
             )
-        if highest[SDELAY] >= self.n_steps:
+        if self._rig_sensor_delay >= self.n_steps:
             raise ValueError(
                 f"realism.sensor_delay must be fewer samples than the episode's {self.n_steps}, got "
-                f"{int(highest[SDELAY])}"
+                f"{self._rig_sensor_delay}"
             )
 
     @property
@@ -467,7 +469,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         rig = self._rig
         obs, flags = self._rig_out
         rig.I[0, 0] = self._k
-        rig.step(self._rig_X, u.reshape(1, -1), self._rig_P, self._rig_ref, self._rig_dist, active=np.array([active]),
+        rig.step(self._rig_X, u.reshape(1, -1), self._rig_P, self._rig_ref, self._rig_dist, active=self._active[active],
                  obs=obs, flags=flags)  # fmt: skip
         f = flags[0]
         return obs[0].copy(), rig.M[0, self._out].copy(), float(f[0]), bool(f[1]), bool(f[2])

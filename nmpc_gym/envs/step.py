@@ -4,15 +4,19 @@ by construction. The ideal env is the rig with no effect: on the env's own sub-s
 applies at its exact instant, the sub-step it falls in split there), its episodes those of the ideal arithmetic.
 A plant of truth that is not compiled (the arm's Pinocchio model) integrates the same pieces (``truth_pieces``).
 
-Templates compiled per plant by ``nmpc_gym.dynamics.integrators.specialise`` (``kernels_for(plant)``). Per env i:
+Templates compiled per plant by ``nmpc_gym.dynamics.integrators.specialise`` (``kernels_for(plant)``); the
+arrays, per env i (``StepRows`` holds them and is the kernels' typed facade):
 
-- ``R[i]``: the rig (``realism.to_row``: scalars, then one slot per joint of every per-joint field);
-- ``X[i]``: the plant's true state; ``W[i]``: the rig's own state (``W_*`` offsets: the actuator's applied torque,
-  the held and the previous command, the motor angle and speed of a flexible joint, the last measured positions and
-  velocity estimate, the physical time);
-- ``Qt[i], Qc[i], Qn[i]``: the commands waiting for their due time (sorted; an overtaken command is dropped): due
-  time [s], whole grid step and fraction, and the command;
-- ``Dr[i], Dh[i]``: the ring of the last measurements (the sensor delay); ``M[i]``: the measurement the agent sees.
+- ``X[i]``: the plant's true state; ``R[i]``: the rig (``realism.to_row``: scalars, then one slot per joint of every
+  per-joint field; the ideal row has no effect);
+- ``W[i]``: the step's own state (the actuator's applied torque, the held and the previous command, the motor angle
+  and speed of a flexible joint, the last measured positions and velocity estimate, the plant's clock); ``M[i]``:
+  the measurement the agent sees;
+- ``Q[i]``: the commands waiting for their due time (sorted; an overtaken command is dropped): due time [s], whole
+  grid step and fraction, and the command; ``I[i]``: the period, the queue's length, the sensor ring's head and
+  whether the env steps; ``Dr[i]``: the ring of the last measurements (the sensor delay);
+- ``Z[i]``: the per-step draws (the measurement noise, then the jitter, overrun and stretch draws);
+- ``C``, ``CI``: the task's constants (``C_FIXED`` and ``CI_FIXED`` scalars, then the vectors ``task_views`` names).
 """
 
 from __future__ import annotations
