@@ -190,8 +190,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._rig_step(np.zeros(nu), active=False)
         self._rig.draw(0, np.random.default_rng(0))
         self._rig.start(np.zeros(0, dtype=np.int64), self._rig_X)
-        self._truth_pieces(np.zeros(nu))
-        self._rig.I[0, 1] = 0  # that warm-up's command leaves the queue
+        if not self._in_kernel:  # the plant of truth's pieces (compiled only for the envs that use them)
+            self._truth_pieces(np.zeros(nu))
+            self._rig.I[0, 1] = 0  # that warm-up's command leaves the queue
 
     # -- plant-specific hooks ---------------------------------------------------------------------
     def _make_simulator(self, dt: float | None = None, substeps: int | None = None) -> Any:

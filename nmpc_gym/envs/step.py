@@ -49,8 +49,10 @@ KERNELS = (
     "enqueue", "command", "period_grid", "apply_at_once", "rigid_deriv", "rigid_rk4", "rigid", "integrate",
     "period_step", "sense_row", "episode_start", "truth_pieces",
 )  # fmt: skip
-# inlined into their callers: measured faster than a call per RK4 stage (the plant's deriv stays a call)
-INLINED = tuple(n for n in KERNELS if n not in ("observe_rows", "period_step", "episode_start", "truth_pieces"))
+# inlined into their callers: measured faster than a call per RK4 stage (the plant's deriv stays a call); the two
+# RK4 steps stay calls (one per step: inlining them too measured 3 % faster but compiles 1.5x longer on a cold cache)
+CALLED = ("observe_rows", "period_step", "episode_start", "truth_pieces", "augmented_rk4", "rigid_rk4")
+INLINED = tuple(n for n in KERNELS if n not in CALLED)
 
 _S = {n: k for k, n in enumerate(rl.SCALARS)}
 GAIN, LAG, RATE, RES, DZ, NLS = (_S[n] for n in rl.ACTUATOR)
